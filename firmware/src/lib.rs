@@ -1,0 +1,2 @@
+//! no_std two-axis PTU servo controller (being written).
+#![no_std]

@@ -1,0 +1,391 @@
+//! Pinhole camera with OpenCV's plumb_bob (Brown-Conrady) distortion.
+//!
+//! Written here rather than taken from `opencv-ros-camera` / `cam-geom` because the fusion
+//! needs three things those crates do not give together: OpenCV's exact plumb_bob formula
+//! including `k3` (as `cv::projectPoints` evaluates it), an inverse distortion whose
+//! convergence tolerance and iteration budget are explicit and whose failure is a typed
+//! error instead of a silently wrong point, and plain `f64` arithmetic that the per-pixel
+//! mapping can inline in its hot loop.
+//!
+//! Conventions: camera (optical) frame x right, y down, z forward; pixel coordinates with
+//! the origin at the centre of the top-left pixel (OpenCV).
+//!
+//! No function here panics on any input.
+
+use thiserror::Error;
+
+/// Errors of the camera model.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum CameraError {
+    /// The inverse distortion did not reach the tolerance within the iteration budget.
+    #[error("inverse distortion did not converge at ({x}, {y}) after {iterations} iterations (residual {residual:e})")]
+    NoConvergence {
+        /// Distorted normalised x that was being inverted.
+        x: f64,
+        /// Distorted normalised y that was being inverted.
+        y: f64,
+        /// Iterations spent.
+        iterations: usize,
+        /// Remaining residual in normalised units.
+        residual: f64,
+    },
+    /// Intrinsic parameters that cannot describe a camera (zero focal length, NaN, ...).
+    #[error("invalid intrinsics: {0}")]
+    InvalidIntrinsics(String),
+}
+
+/// OpenCV plumb_bob distortion coefficients (k1, k2, p1, p2, k3).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Distortion {
+    /// Radial r² coefficient.
+    pub k1: f64,
+    /// Radial r⁴ coefficient.
+    pub k2: f64,
+    /// First tangential coefficient.
+    pub p1: f64,
+    /// Second tangential coefficient.
+    pub p2: f64,
+    /// Radial r⁶ coefficient.
+    pub k3: f64,
+}
+
+/// Settings of the iterative inverse distortion.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UndistortOptions {
+    /// Stop when the re-distorted point is this close to the input (normalised units).
+    pub tolerance: f64,
+    /// Give up (with [`CameraError::NoConvergence`]) after this many Newton steps.
+    pub max_iterations: usize,
+}
+
+impl Default for UndistortOptions {
+    fn default() -> Self {
+        // 1e-12 normalised is ~1e-9 px at f = 1000 px: far below any bar we are held to.
+        Self {
+            tolerance: 1e-12,
+            max_iterations: 50,
+        }
+    }
+}
+
+impl Distortion {
+    /// No distortion.
+    pub const NONE: Self = Self {
+        k1: 0.0,
+        k2: 0.0,
+        p1: 0.0,
+        p2: 0.0,
+        k3: 0.0,
+    };
+
+    /// Builds from an OpenCV coefficient vector `[k1, k2, p1, p2, k3]` (4 or 5 entries, or
+    /// 8/12/14 with all higher-order terms zero).
+    pub fn from_coefficients(c: &[f64]) -> Result<Self, CameraError> {
+        let get = |i: usize| c.get(i).copied().unwrap_or(0.0);
+        match c.len() {
+            0 | 4 | 5 => {}
+            8 | 12 | 14 if c[5..].iter().all(|v| *v == 0.0) => {}
+            n => {
+                return Err(CameraError::InvalidIntrinsics(format!(
+                    "{n} distortion coefficients: only plumb_bob (k1, k2, p1, p2, k3) is supported"
+                )))
+            }
+        }
+        if c.iter().any(|v| !v.is_finite()) {
+            return Err(CameraError::InvalidIntrinsics(
+                "non-finite distortion coefficient".into(),
+            ));
+        }
+        Ok(Self {
+            k1: get(0),
+            k2: get(1),
+            p1: get(2),
+            p2: get(3),
+            k3: get(4),
+        })
+    }
+
+    /// True when every coefficient is zero.
+    pub fn is_zero(&self) -> bool {
+        *self == Self::NONE
+    }
+
+    /// Applies the distortion to a normalised point (x/z, y/z).
+    #[inline]
+    pub fn distort(&self, x: f64, y: f64) -> (f64, f64) {
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+        let xy2 = 2.0 * x * y;
+        (
+            x * radial + self.p1 * xy2 + self.p2 * (r2 + 2.0 * x * x),
+            y * radial + self.p1 * (r2 + 2.0 * y * y) + self.p2 * xy2,
+        )
+    }
+
+    /// Jacobian of [`Distortion::distort`] as `[[dxd/dx, dxd/dy], [dyd/dx, dyd/dy]]`.
+    fn jacobian(&self, x: f64, y: f64) -> [[f64; 2]; 2] {
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+        let dradial = self.k1 + r2 * (2.0 * self.k2 + 3.0 * self.k3 * r2);
+        [
+            [
+                radial + 2.0 * x * x * dradial + 2.0 * self.p1 * y + 6.0 * self.p2 * x,
+                2.0 * x * y * dradial + 2.0 * self.p1 * x + 2.0 * self.p2 * y,
+            ],
+            [
+                2.0 * x * y * dradial + 2.0 * self.p1 * x + 2.0 * self.p2 * y,
+                radial + 2.0 * y * y * dradial + 6.0 * self.p1 * y + 2.0 * self.p2 * x,
+            ],
+        ]
+    }
+
+    /// Inverts the distortion by Newton's method (OpenCV's fixed-point iteration converges
+    /// slowly or not at all for strong distortion; Newton converges quadratically and the
+    /// residual check makes failure explicit).
+    pub fn undistort(
+        &self,
+        xd: f64,
+        yd: f64,
+        opts: &UndistortOptions,
+    ) -> Result<(f64, f64), CameraError> {
+        if self.is_zero() {
+            return Ok((xd, yd));
+        }
+        let (mut x, mut y) = (xd, yd);
+        let mut residual = f64::INFINITY;
+        for it in 0..=opts.max_iterations {
+            let (fx, fy) = self.distort(x, y);
+            let (ex, ey) = (fx - xd, fy - yd);
+            residual = ex.hypot(ey);
+            if !residual.is_finite() {
+                break;
+            }
+            if residual <= opts.tolerance {
+                // A root where the model folds over (negative radial factor or Jacobian)
+                // is a ray from behind the lens, not the one the pixel saw.
+                let j = self.jacobian(x, y);
+                let r2 = x * x + y * y;
+                let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+                if radial > 0.0 && j[0][0] * j[1][1] - j[0][1] * j[1][0] > 0.0 {
+                    return Ok((x, y));
+                }
+                break;
+            }
+            if it == opts.max_iterations {
+                break;
+            }
+            let j = self.jacobian(x, y);
+            let det = j[0][0] * j[1][1] - j[0][1] * j[1][0];
+            if det.abs() < 1e-12 || !det.is_finite() {
+                break;
+            }
+            let dx = (j[1][1] * ex - j[0][1] * ey) / det;
+            let dy = (-j[1][0] * ex + j[0][0] * ey) / det;
+            // Damp huge steps: they mean we left the region where the model is monotone.
+            let step = dx.hypot(dy);
+            let scale = if step > 0.5 { 0.5 / step } else { 1.0 };
+            x -= dx * scale;
+            y -= dy * scale;
+        }
+        Err(CameraError::NoConvergence {
+            x: xd,
+            y: yd,
+            iterations: opts.max_iterations,
+            residual,
+        })
+    }
+}
+
+/// A pinhole camera with plumb_bob distortion and its image size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraModel {
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+    /// Focal length in x, pixels.
+    pub fx: f64,
+    /// Focal length in y, pixels.
+    pub fy: f64,
+    /// Principal point x, pixels.
+    pub cx: f64,
+    /// Principal point y, pixels.
+    pub cy: f64,
+    /// Skew (K[0][1]); zero for every real calibration we read.
+    pub skew: f64,
+    /// Lens distortion.
+    pub distortion: Distortion,
+    /// Settings of the inverse distortion.
+    pub undistort_options: UndistortOptions,
+}
+
+impl CameraModel {
+    /// Builds a camera from its intrinsics, checking that they are usable.
+    pub fn new(
+        width: u32,
+        height: u32,
+        fx: f64,
+        fy: f64,
+        cx: f64,
+        cy: f64,
+        distortion: Distortion,
+    ) -> Result<Self, CameraError> {
+        let cam = Self {
+            width,
+            height,
+            fx,
+            fy,
+            cx,
+            cy,
+            skew: 0.0,
+            distortion,
+            undistort_options: UndistortOptions::default(),
+        };
+        cam.validate()?;
+        Ok(cam)
+    }
+
+    /// Checks focal lengths, principal point and size.
+    pub fn validate(&self) -> Result<(), CameraError> {
+        let vals = [self.fx, self.fy, self.cx, self.cy, self.skew];
+        if vals.iter().any(|v| !v.is_finite()) {
+            return Err(CameraError::InvalidIntrinsics("non-finite value".into()));
+        }
+        if self.fx <= 0.0 || self.fy <= 0.0 {
+            return Err(CameraError::InvalidIntrinsics(format!(
+                "focal lengths must be positive (fx = {}, fy = {})",
+                self.fx, self.fy
+            )));
+        }
+        if self.width == 0 || self.height == 0 {
+            return Err(CameraError::InvalidIntrinsics("zero image size".into()));
+        }
+        Ok(())
+    }
+
+    /// The 3x3 camera matrix K.
+    pub fn k_matrix(&self) -> nalgebra::Matrix3<f64> {
+        nalgebra::Matrix3::new(
+            self.fx, self.skew, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0,
+        )
+    }
+
+    /// Projects a point in the camera frame to pixel coordinates; `None` behind the camera.
+    #[inline]
+    pub fn project(&self, p: [f64; 3]) -> Option<[f64; 2]> {
+        if p[2] <= 0.0 || !p[2].is_finite() {
+            return None;
+        }
+        let inv = 1.0 / p[2];
+        Some(self.normalized_to_pixel(p[0] * inv, p[1] * inv))
+    }
+
+    /// Distorts a normalised point and applies K.
+    #[inline]
+    pub fn normalized_to_pixel(&self, x: f64, y: f64) -> [f64; 2] {
+        let (xd, yd) = self.distortion.distort(x, y);
+        [
+            self.fx * xd + self.skew * yd + self.cx,
+            self.fy * yd + self.cy,
+        ]
+    }
+
+    /// Back-projects a pixel to the normalised ray `(x, y)` with z = 1 (K⁻¹ then dist⁻¹).
+    pub fn pixel_to_normalized(&self, u: f64, v: f64) -> Result<[f64; 2], CameraError> {
+        let yd = (v - self.cy) / self.fy;
+        let xd = (u - self.cx - self.skew * yd) / self.fx;
+        let (x, y) = self
+            .distortion
+            .undistort(xd, yd, &self.undistort_options)?;
+        Ok([x, y])
+    }
+
+    /// Normalised rays of every pixel, row-major; computed once per camera because the
+    /// inverse distortion is the expensive part of the depth mapping.
+    pub fn ray_table(&self) -> Result<Vec<[f64; 2]>, CameraError> {
+        let mut out = Vec::with_capacity(self.width as usize * self.height as usize);
+        for v in 0..self.height {
+            for u in 0..self.width {
+                out.push(self.pixel_to_normalized(f64::from(u), f64::from(v))?);
+            }
+        }
+        Ok(out)
+    }
+
+    /// A copy with the image size and intrinsics scaled by `s` (for pyramids and tests);
+    /// respects the pixel-centre origin convention.
+    pub fn scaled(&self, s: f64) -> Self {
+        let mut c = self.clone();
+        c.width = ((f64::from(self.width) * s).round() as u32).max(1);
+        c.height = ((f64::from(self.height) * s).round() as u32).max(1);
+        c.fx *= s;
+        c.fy *= s;
+        c.skew *= s;
+        c.cx = (self.cx + 0.5) * s - 0.5;
+        c.cy = (self.cy + 0.5) * s - 0.5;
+        c
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn strong() -> Distortion {
+        Distortion {
+            k1: -0.28,
+            k2: 0.09,
+            p1: 0.001,
+            p2: -0.0015,
+            k3: -0.012,
+        }
+    }
+
+    #[test]
+    fn distort_matches_formula_by_hand() {
+        // x = 0.3, y = -0.2: r2 = 0.13, radial = 1 - 0.0364 + 0.001521 - 0.000026364
+        let d = strong();
+        let (x, y) = (0.3_f64, -0.2_f64);
+        let r2 = 0.13_f64;
+        let radial = 1.0 - 0.28 * r2 + 0.09 * r2 * r2 - 0.012 * r2 * r2 * r2;
+        let xd = x * radial + 2.0 * 0.001 * x * y + -0.0015 * (r2 + 2.0 * x * x);
+        let yd = y * radial + 0.001 * (r2 + 2.0 * y * y) + 2.0 * -0.0015 * x * y;
+        let got = d.distort(x, y);
+        assert!((got.0 - xd).abs() < 1e-15 && (got.1 - yd).abs() < 1e-15);
+    }
+
+    #[test]
+    fn undistort_inverts_distort() {
+        let d = strong();
+        let o = UndistortOptions::default();
+        for i in -6..=6 {
+            for j in -5..=5 {
+                let (x, y) = (f64::from(i) * 0.1, f64::from(j) * 0.1);
+                let (xd, yd) = d.distort(x, y);
+                let (ux, uy) = d.undistort(xd, yd, &o).unwrap();
+                assert!((ux - x).abs() < 1e-9 && (uy - y).abs() < 1e-9, "{x} {y}");
+            }
+        }
+    }
+
+    #[test]
+    fn undistort_reports_non_convergence() {
+        // Barrel distortion this strong folds over: points far out have no preimage.
+        let d = Distortion {
+            k1: -0.9,
+            ..Distortion::NONE
+        };
+        let err = d.undistort(3.0, 3.0, &UndistortOptions::default());
+        assert!(matches!(err, Err(CameraError::NoConvergence { .. })));
+    }
+
+    #[test]
+    fn rejects_bad_intrinsics() {
+        assert!(CameraModel::new(640, 480, 0.0, 500.0, 320.0, 240.0, Distortion::NONE).is_err());
+        assert!(
+            CameraModel::new(640, 480, f64::NAN, 500.0, 320.0, 240.0, Distortion::NONE).is_err()
+        );
+        assert!(Distortion::from_coefficients(&[0.1, 0.0, 0.0]).is_err());
+        assert!(Distortion::from_coefficients(&[0.1, 0.0, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0]).is_err());
+    }
+}

@@ -1,0 +1,199 @@
+//! Depth grid <-> point cloud in the head frame, keeping each point's grid cell.
+
+use kiddo::immutable::float::kdtree::ImmutableKdTree;
+use kiddo::SquaredEuclidean;
+
+use super::{angles_of, direction, DepthGrid, PlanError, PlannerConfig, Window};
+
+/// Largest grid an inferred step may produce (cells); the step grows until the grid fits.
+const INFERRED_MAX_CELLS: usize = 250_000;
+
+/// In-range points of a scan, each with the row-major index of its pan/tilt cell.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Cloud {
+    /// Head-frame points, metres.
+    pub points: Vec<[f64; 3]>,
+    /// Grid cell (row * cols + col) of each point.
+    pub cells: Vec<usize>,
+}
+
+/// True when a range is inside the RMLD's useful range (layer 1).
+pub fn in_range(r: f64, cfg: &PlannerConfig) -> bool {
+    r.is_finite() && r >= cfg.min_range_m && r <= cfg.max_range_m
+}
+
+/// Points of every in-range cell of a depth grid (layer 1 drops no-return and out-of-range
+/// cells from the cloud; they stay in the grid as `Out`).
+pub fn cloud_from_grid(grid: &DepthGrid, cfg: &PlannerConfig) -> Cloud {
+    let mut cloud = Cloud::default();
+    for row in 0..grid.rows {
+        for col in 0..grid.cols {
+            if let Some(r) = grid.get(col, row).filter(|&r| in_range(r, cfg)) {
+                let (p, t) = grid.angles(col, row);
+                let d = direction(p, t);
+                cloud.points.push([d[0] * r, d[1] * r, d[2] * r]);
+                cloud.cells.push(row * grid.cols + col);
+            }
+        }
+    }
+    cloud
+}
+
+/// Median angular nearest-neighbour distance of (a sample of) the points, degrees.
+fn median_angular_spacing(angles: &[[f64; 2]]) -> Option<f64> {
+    if angles.len() < 2 {
+        return None;
+    }
+    let tree: ImmutableKdTree<f64, u32, 2, 32> = ImmutableKdTree::new_from_slice(angles);
+    let stride = (angles.len() / 2000).max(1);
+    let mut d: Vec<f64> = angles
+        .iter()
+        .step_by(stride)
+        .filter_map(|q| {
+            tree.nearest_n::<SquaredEuclidean>(q, 2)
+                .iter()
+                .map(|n| n.distance.sqrt())
+                .find(|&x| x > 1e-9)
+        })
+        .collect();
+    if d.is_empty() {
+        return None;
+    }
+    let mid = d.len() / 2;
+    d.select_nth_unstable_by(mid, f64::total_cmp);
+    Some(d[mid])
+}
+
+/// Bins a recorded cloud (head frame) into a pan/tilt depth grid and the in-range cloud.
+///
+/// `window` defaults to the angular bounding box of the points, `step_deg` to the median
+/// angular spacing of the points (clamped to 0.1..2°, grown until the grid has at most 250k
+/// cells). A cell's range is the nearest point in it (what the LRF would see). Points outside
+/// the window or not finite are dropped.
+pub fn grid_from_points(
+    points: &[[f64; 3]],
+    window: Option<Window>,
+    step_deg: Option<f64>,
+    cfg: &PlannerConfig,
+) -> Result<(DepthGrid, Cloud), PlanError> {
+    let pts: Vec<([f64; 3], [f64; 2], f64)> = points
+        .iter()
+        .filter(|p| p.iter().all(|v| v.is_finite()))
+        .filter_map(|&p| {
+            let (pan, tilt, r) = angles_of(p);
+            (r > 1e-9).then_some((p, [pan, tilt], r))
+        })
+        .collect();
+    if pts.is_empty() {
+        return Err(PlanError::EmptyCloud);
+    }
+    let window = match window {
+        Some(w) => {
+            w.validate()?;
+            w
+        }
+        None => {
+            let mut w = Window {
+                pan_deg: [f64::INFINITY, f64::NEG_INFINITY],
+                tilt_deg: [f64::INFINITY, f64::NEG_INFINITY],
+            };
+            for (_, a, _) in &pts {
+                w.pan_deg = [w.pan_deg[0].min(a[0]), w.pan_deg[1].max(a[0])];
+                w.tilt_deg = [w.tilt_deg[0].min(a[1]), w.tilt_deg[1].max(a[1])];
+            }
+            w
+        }
+    };
+    let step = match step_deg {
+        Some(s) => {
+            super::check_positive("step_deg", s)?;
+            s
+        }
+        None => {
+            let angles: Vec<[f64; 2]> = pts.iter().map(|x| x.1).collect();
+            let mut s = median_angular_spacing(&angles).unwrap_or(1.0).clamp(0.1, 2.0);
+            s = (s * 100.0).round() / 100.0;
+            let area = (window.pan_deg[1] - window.pan_deg[0] + s)
+                * (window.tilt_deg[1] - window.tilt_deg[0] + s);
+            if area / (s * s) > INFERRED_MAX_CELLS as f64 {
+                s = (area / INFERRED_MAX_CELLS as f64).sqrt() * 1.01;
+            }
+            s
+        }
+    };
+    let cells = (((window.pan_deg[1] - window.pan_deg[0]) / step + 1.0)
+        * ((window.tilt_deg[1] - window.tilt_deg[0]) / step + 1.0))
+        .ceil();
+    if !(cells.is_finite() && cells <= super::MAX_GRID_CELLS as f64) {
+        return Err(PlanError::GridTooLarge {
+            cells: if cells.is_finite() {
+                cells as usize
+            } else {
+                usize::MAX
+            },
+            limit: super::MAX_GRID_CELLS,
+        });
+    }
+    let mut grid = DepthGrid::for_window(&window, step);
+    let mut cloud = Cloud::default();
+    for (p, a, r) in pts {
+        let Some((c, row)) = grid.cell_of(a[0], a[1]) else {
+            continue;
+        };
+        let nearest = grid.get(c, row).map_or(r, |old| old.min(r));
+        grid.set(c, row, Some(nearest));
+        if in_range(r, cfg) {
+            cloud.points.push(p);
+            cloud.cells.push(row * grid.cols + c);
+        }
+    }
+    Ok((grid, cloud))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grid_round_trip_keeps_cells_and_ranges() {
+        let w = Window {
+            pan_deg: [-10.0, 10.0],
+            tilt_deg: [-5.0, 5.0],
+        };
+        let mut g = DepthGrid::for_window(&w, 1.0);
+        for row in 0..g.rows {
+            for col in 0..g.cols {
+                g.set(col, row, Some(3.0 + col as f64 * 0.01));
+            }
+        }
+        g.set(0, 0, None);
+        g.set(1, 0, Some(100.0));
+        let cfg = PlannerConfig::default();
+        let c = cloud_from_grid(&g, &cfg);
+        assert_eq!(c.points.len(), g.cols * g.rows - 2);
+        let (g2, c2) = grid_from_points(&c.points, Some(w), Some(1.0), &cfg).unwrap();
+        assert_eq!((g2.cols, g2.rows), (g.cols, g.rows));
+        assert_eq!(c2.cells, c.cells);
+        for (a, b) in g.ranges_m.iter().zip(&g2.ranges_m).skip(2) {
+            assert!((a.unwrap() - b.unwrap()).abs() < 1e-9);
+        }
+        // Inferred step and window.
+        let (g3, _) = grid_from_points(&c.points, None, None, &cfg).unwrap();
+        assert!((g3.step_deg - 1.0).abs() < 0.02, "{}", g3.step_deg);
+    }
+
+    #[test]
+    fn empty_and_bad_clouds_are_errors() {
+        let cfg = PlannerConfig::default();
+        assert_eq!(
+            grid_from_points(&[], None, None, &cfg).unwrap_err(),
+            PlanError::EmptyCloud
+        );
+        assert_eq!(
+            grid_from_points(&[[f64::NAN, 0.0, 0.0]], None, None, &cfg).unwrap_err(),
+            PlanError::EmptyCloud
+        );
+        assert!(grid_from_points(&[[1.0, 0.0, 0.0]], None, Some(-1.0), &cfg).is_err());
+        assert!(grid_from_points(&[[1.0, 0.0, 0.0], [1.0, 1.0, 0.0]], None, Some(1e-6), &cfg).is_err());
+    }
+}

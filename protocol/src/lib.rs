@@ -1,0 +1,23 @@
+//! Wire formats of the Apache gas-inspection head: the one place where every message that
+//! crosses a wire is defined (the interface-control crate).
+//!
+//! - [`frame`]: COBS + CRC-32 framing of postcard messages for serial byte streams.
+//! - [`planner`]: mission planner <-> host daemon (requests, responses, events).
+//! - [`ptu`]: host <-> PTU firmware (commands, replies, telemetry).
+//! - [`can`]: the PTU link mapped onto classic CAN 2.0 frames.
+//! - [`lrf`], [`rmld`]: the ASCII line protocols of the laser range finder and the methane
+//!   detector.
+//! - [`units`]: the fixed-point wire units and their conversions.
+//!
+//! `no_std`, no allocator; no decoder or parser in this crate panics on any input.
+#![no_std]
+#![deny(missing_docs)]
+
+// pub mod can; (being written)
+pub mod frame;
+pub mod lrf;
+pub mod line;
+pub mod planner;
+pub mod ptu;
+pub mod rmld;
+pub mod units;

@@ -1,0 +1,347 @@
+//! PTU link: the messages between the host daemon and the PTU firmware.
+//!
+//! The host sends [`PtuCommand`]s; the firmware answers every command with a [`PtuReply::Ack`]
+//! or a typed [`PtuReply::Nack`] that names the sequence number of the command's frame, and
+//! sends [`PtuReply::State`] telemetry at the configured rate. Over serial the messages travel
+//! in [`crate::frame`] frames; over CAN they use the mapping in [`crate::can`].
+//!
+//! Units: angles in millidegrees (`i32`), rates in millidegrees per second, accelerations in
+//! millidegrees per second squared, time in microseconds since the firmware started
+//! (see [`crate::units`]). Axis 0 is pan, axis 1 is tilt.
+//!
+//! Nothing in this module panics: codes unknown on the wire decode to `Unknown(u8)` variants
+//! and encode back to the same byte.
+
+use postcard::experimental::max_size::MaxSize;
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+/// Number of axes of the PTU (pan, tilt).
+pub const AXES: usize = 2;
+
+/// A pan/tilt pair of millidegree angles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, MaxSize)]
+pub struct PanTilt {
+    /// Pan angle, millidegrees (positive = left, towards +y).
+    pub pan: i32,
+    /// Tilt angle, millidegrees (positive = up).
+    pub tilt: i32,
+}
+
+impl PanTilt {
+    /// A pair from two millidegree values.
+    pub const fn new(pan: i32, tilt: i32) -> Self {
+        Self { pan, tilt }
+    }
+
+    /// A pair from degrees, rounded and saturated to millidegrees.
+    pub fn from_deg(pan_deg: f64, tilt_deg: f64) -> Self {
+        Self {
+            pan: crate::units::deg_to_mdeg(pan_deg),
+            tilt: crate::units::deg_to_mdeg(tilt_deg),
+        }
+    }
+
+    /// The pair in degrees, `(pan, tilt)`.
+    pub fn to_deg(self) -> (f64, f64) {
+        (crate::units::mdeg_to_deg(self.pan), crate::units::mdeg_to_deg(self.tilt))
+    }
+
+    /// The value of axis `i` (0 = pan, anything else = tilt).
+    pub const fn axis(self, i: usize) -> i32 {
+        if i == 0 {
+            self.pan
+        } else {
+            self.tilt
+        }
+    }
+}
+
+/// Soft limits and motion limits of both axes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
+pub struct Limits {
+    /// Lowest allowed angle per axis, millidegrees.
+    pub min: PanTilt,
+    /// Highest allowed angle per axis, millidegrees.
+    pub max: PanTilt,
+    /// Highest allowed speed of either axis, millidegrees per second.
+    pub max_vel: u32,
+    /// Highest allowed acceleration of either axis, millidegrees per second squared.
+    pub max_acc: u32,
+}
+
+impl Default for Limits {
+    /// The PTU's factory limits: pan ±170°, tilt −60°..+60°, 60°/s, 120°/s².
+    fn default() -> Self {
+        Self {
+            min: PanTilt::new(-170_000, -60_000),
+            max: PanTilt::new(170_000, 60_000),
+            max_vel: 60_000,
+            max_acc: 120_000,
+        }
+    }
+}
+
+impl Limits {
+    /// Whether `p` lies within the soft limits on both axes (inclusive).
+    pub const fn contains(&self, p: PanTilt) -> bool {
+        p.pan >= self.min.pan
+            && p.pan <= self.max.pan
+            && p.tilt >= self.min.tilt
+            && p.tilt <= self.max.tilt
+    }
+}
+
+/// A command from the host to the PTU firmware.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
+pub enum PtuCommand {
+    /// Point-to-point move of both axes; with `sync` both axes arrive at the same time.
+    MoveTo {
+        /// Target angles.
+        target: PanTilt,
+        /// Speed limit per axis, millidegrees per second (clamped to the configured limit).
+        max_vel: u32,
+        /// Acceleration limit per axis, millidegrees per second squared (clamped likewise).
+        max_acc: u32,
+        /// Synchronise the axes so both arrive together.
+        sync: bool,
+    },
+    /// A constant-velocity straight segment from `from` to `to` (the primitive of a scan
+    /// line). The firmware ramps up before `from` and down after `to`, so the whole segment is
+    /// flown at `velocity`; the ramps must themselves stay inside the soft limits.
+    Sweep {
+        /// Start of the constant-velocity part.
+        from: PanTilt,
+        /// End of the constant-velocity part.
+        to: PanTilt,
+        /// Angular speed along the segment, millidegrees per second.
+        velocity: u32,
+    },
+    /// Constant velocity per axis until the next command (jogging); stops at the soft limits.
+    Velocity {
+        /// Pan rate, millidegrees per second.
+        pan: i32,
+        /// Tilt rate, millidegrees per second.
+        tilt: i32,
+    },
+    /// Controlled stop of both axes at the configured deceleration.
+    Stop,
+    /// Run the homing sequence (seek home switch, back off, index).
+    Home,
+    /// Replace the soft and motion limits (must lie within the mechanical range).
+    SetLimits(Limits),
+    /// Clear a latched fault or E-stop (refused while the cause is still present).
+    ClearFault,
+    /// Keeps the host watchdog fed; no other effect.
+    Heartbeat,
+    /// Ask for one `State` reply now.
+    GetState,
+    /// Set the `State` telemetry rate in Hz (0 = only on `GetState`).
+    SetTelemetryRate {
+        /// Telemetry rate, Hz.
+        hz: u16,
+    },
+}
+
+/// Why the firmware refused a command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum NackCode {
+    /// A target or the planned profile would leave the soft limits.
+    OutOfLimits,
+    /// Motion other than homing is refused until the axes are homed.
+    NotHomed,
+    /// A fault or E-stop is latched; send `ClearFault` first.
+    FaultActive,
+    /// The frame could not be decoded (bad CRC, COBS or payload).
+    BadFrame,
+    /// A parameter is invalid (zero velocity, limits outside the mechanical range, ...).
+    InvalidArgument,
+    /// The command cannot be executed in the current state (e.g. homing in progress).
+    Busy,
+    /// A code this build does not know.
+    Unknown(u8),
+}
+
+impl NackCode {
+    /// The code's byte on the wire.
+    pub const fn to_u8(self) -> u8 {
+        match self {
+            Self::OutOfLimits => 1,
+            Self::NotHomed => 2,
+            Self::FaultActive => 3,
+            Self::BadFrame => 4,
+            Self::InvalidArgument => 5,
+            Self::Busy => 6,
+            Self::Unknown(c) => c,
+        }
+    }
+
+    /// The code for a byte from the wire.
+    pub const fn from_u8(c: u8) -> Self {
+        match c {
+            1 => Self::OutOfLimits,
+            2 => Self::NotHomed,
+            3 => Self::FaultActive,
+            4 => Self::BadFrame,
+            5 => Self::InvalidArgument,
+            6 => Self::Busy,
+            c => Self::Unknown(c),
+        }
+    }
+}
+
+/// The latched fault of the PTU, if any.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[non_exhaustive]
+pub enum FaultCode {
+    /// No fault.
+    #[default]
+    None,
+    /// Pan following error above the threshold; motor disabled.
+    FollowingErrorPan,
+    /// Tilt following error above the threshold; motor disabled.
+    FollowingErrorTilt,
+    /// Pan encoder fault or stall (driven but not moving).
+    StallPan,
+    /// Tilt encoder fault or stall.
+    StallTilt,
+    /// A hard end-of-travel switch was hit on pan.
+    LimitSwitchPan,
+    /// A hard end-of-travel switch was hit on tilt.
+    LimitSwitchTilt,
+    /// The E-stop input was asserted (latched).
+    EStop,
+    /// Homing failed (home switch not found within the travel).
+    HomingFailed,
+    /// A code this build does not know.
+    Unknown(u8),
+}
+
+impl FaultCode {
+    /// The code's byte on the wire.
+    pub const fn to_u8(self) -> u8 {
+        match self {
+            Self::None => 0,
+            Self::FollowingErrorPan => 1,
+            Self::FollowingErrorTilt => 2,
+            Self::StallPan => 3,
+            Self::StallTilt => 4,
+            Self::LimitSwitchPan => 5,
+            Self::LimitSwitchTilt => 6,
+            Self::EStop => 7,
+            Self::HomingFailed => 8,
+            Self::Unknown(c) => c,
+        }
+    }
+
+    /// The code for a byte from the wire.
+    pub const fn from_u8(c: u8) -> Self {
+        match c {
+            0 => Self::None,
+            1 => Self::FollowingErrorPan,
+            2 => Self::FollowingErrorTilt,
+            3 => Self::StallPan,
+            4 => Self::StallTilt,
+            5 => Self::LimitSwitchPan,
+            6 => Self::LimitSwitchTilt,
+            7 => Self::EStop,
+            8 => Self::HomingFailed,
+            c => Self::Unknown(c),
+        }
+    }
+}
+
+/// Implements serde (as one byte) and `MaxSize` for a code enum with `to_u8`/`from_u8`.
+macro_rules! byte_code {
+    ($t:ty) => {
+        impl Serialize for $t {
+            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.serialize_u8(self.to_u8())
+            }
+        }
+        impl<'de> Deserialize<'de> for $t {
+            fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                u8::deserialize(d).map(Self::from_u8)
+            }
+        }
+        impl MaxSize for $t {
+            const POSTCARD_MAX_SIZE: usize = 1;
+        }
+    };
+}
+byte_code!(NackCode);
+byte_code!(FaultCode);
+pub(crate) use byte_code;
+
+/// Status flags of the PTU, a bit set on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, MaxSize)]
+pub struct StateFlags(pub u16);
+
+impl StateFlags {
+    /// Both axes are homed; positions are valid.
+    pub const HOMED: u16 = 1 << 0;
+    /// A trajectory is being executed.
+    pub const MOVING: u16 = 1 << 1;
+    /// The last commanded target was reached and the axes have settled.
+    pub const AT_TARGET: u16 = 1 << 2;
+    /// A soft limit or end-of-travel switch is active.
+    pub const LIMIT: u16 = 1 << 3;
+    /// A fault is latched (see the fault code).
+    pub const FAULT: u16 = 1 << 4;
+    /// The E-stop is latched.
+    pub const ESTOP: u16 = 1 << 5;
+    /// The host watchdog expired (no heartbeat); the axes were stopped.
+    pub const WATCHDOG: u16 = 1 << 6;
+    /// Homing is in progress.
+    pub const HOMING: u16 = 1 << 7;
+    /// A sweep's constant-velocity segment is being flown right now.
+    pub const IN_SEGMENT: u16 = 1 << 8;
+
+    /// Whether every bit of `mask` is set.
+    pub const fn has(self, mask: u16) -> bool {
+        self.0 & mask == mask
+    }
+
+    /// The flags with `mask` set or cleared.
+    pub const fn with(self, mask: u16, on: bool) -> Self {
+        if on {
+            Self(self.0 | mask)
+        } else {
+            Self(self.0 & !mask)
+        }
+    }
+}
+
+/// Telemetry: the state of the PTU at one instant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, MaxSize)]
+pub struct PtuState {
+    /// Firmware time of the sample, microseconds since start (wraps after ~71 minutes).
+    pub time_us: u32,
+    /// Measured position, millidegrees.
+    pub position: PanTilt,
+    /// Measured velocity, millidegrees per second.
+    pub velocity: PanTilt,
+    /// Status flags.
+    pub flags: StateFlags,
+    /// The latched fault, `FaultCode::None` if there is none.
+    pub fault: FaultCode,
+}
+
+/// A message from the PTU firmware to the host.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
+pub enum PtuReply {
+    /// The command in the frame with sequence number `seq` was accepted.
+    Ack {
+        /// Sequence number of the command's frame.
+        seq: u16,
+    },
+    /// The command in the frame with sequence number `seq` was refused.
+    Nack {
+        /// Sequence number of the command's frame.
+        seq: u16,
+        /// Why.
+        code: NackCode,
+    },
+    /// Telemetry.
+    State(PtuState),
+}
