@@ -1,2 +1,76 @@
-//! no_std two-axis PTU servo controller (being written).
+//! `apache-firmware`: the no_std two-axis servo controller of the Apache head's pan-tilt unit.
+//!
+//! The [`Controller`] runs the PTU link of [`apache_protocol::ptu`] (COBS frames on a serial
+//! port, or the CAN mapping of [`apache_protocol::can`]), plans trapezoidal, synchronised and
+//! constant-velocity sweep trajectories, closes a PID loop with velocity and acceleration
+//! feedforward on each axis, and supervises soft limits, end-of-travel switches, following
+//! error, stalls, the E-stop and the host watchdog. No allocator, no clock, no panics on
+//! input: time comes in as the `dt` of [`Controller::step`].
+//!
+//! # Wiring a board
+//!
+//! A board support crate builds one [`AxisHw`] per axis from its HAL's embedded-hal 1.0
+//! peripherals (a PWM channel implementing `SetDutyCycle`, direction and enable
+//! `OutputPin`s, a timer in encoder mode wrapped in an [`Encoder`], and the home and
+//! end-of-travel `InputPin`s), adds the E-stop input, a UART implementing
+//! `embedded_io::{Read, ReadReady, Write, WriteReady}` (or [`NoSerial`]) and a CAN queue
+//! implementing [`CanBus`] (or [`NoCan`]), and calls [`Controller::step`] from a 1 kHz timer
+//! interrupt:
+//!
+//! ```ignore
+//! // In the board crate (HAL types are the board's own):
+//! let pan = AxisHw::new(tim1_ch1, pan_dir, pan_en, QeiCounter(tim2), pan_home, pan_lim_n, pan_lim_p);
+//! let tilt = AxisHw::new(tim1_ch2, tilt_dir, tilt_en, QeiCounter(tim3), tilt_home, tilt_lim_n, tilt_lim_p);
+//! let hw = Hardware { pan, tilt, estop, serial: uart2, can: CanQueue::new(fdcan1) };
+//! let mut ctl = Controller::new(Config::default(), hw)?;
+//! // 1 kHz timer interrupt (the controller lives in a critical-section Mutex or RTIC resource):
+//! ctl.step(0.001);
+//! ```
+//!
+//! Switch inputs of [`AxisHw`] are active high and the E-stop active low; a board with
+//! other polarities wraps its pins or implements [`AxisIo`] directly. `embedded_io`'s
+//! `Read`/`Write` are blocking by contract, so the controller only calls them after
+//! `ReadReady`/`WriteReady` report that they will not block; outgoing frames wait in a
+//! 512-byte ring and a full ring drops whole frames (counted in [`LinkStats`]).
+//!
+//! # Link behaviour
+//!
+//! - Every command gets an `Ack` or a typed `Nack` on the link it came from; an intact frame
+//!   whose payload is not a command gets `Nack(BadFrame)`; frames with a bad CRC or COBS are
+//!   dropped and counted.
+//! - Any valid command feeds the host watchdog (default 250 ms) and clears its flag; when
+//!   it expires the axes make a controlled stop at [`Config::stop_decel`] and `WATCHDOG` is
+//!   set.
+//! - `State` telemetry goes out at the configured rate (default 100 Hz) on each link that
+//!   has received at least one valid frame.
+//!
+//! # Homing
+//!
+//! The home switch is a half-moon flag (active on the positive side). `Home` seeks its edge
+//! at `seek_vel`, backs off to the negative side, re-approaches at `approach_vel` and latches
+//! the encoder at the edge as the home position. Motion other than homing is refused with
+//! `NotHomed` until then.
 #![no_std]
+#![deny(missing_docs)]
+#![cfg_attr(
+    not(test),
+    deny(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::panic,
+        clippy::indexing_slicing,
+        clippy::arithmetic_side_effects
+    )
+)]
+
+pub mod config;
+pub mod controller;
+pub mod hw;
+pub mod link;
+pub mod trajectory;
+
+pub use config::{AxisConfig, Config, ConfigError, Gains, HomingConfig};
+pub use controller::{Controller, NoCan};
+pub use hw::{AxisHw, AxisInputs, AxisIo, CanBus, Encoder, Hardware, NoSerial};
+pub use link::{Link, LinkStats};
+pub use trajectory::{Reference, Trapezoid};

@@ -13,7 +13,7 @@
 #![no_std]
 #![deny(missing_docs)]
 
-// pub mod can; (being written)
+pub mod can;
 pub mod frame;
 pub mod lrf;
 pub mod line;

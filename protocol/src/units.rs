@@ -70,7 +70,7 @@ fn sat_u32(x: f64) -> u32 {
 
 /// `f64::round` is not in `core`; half away from zero, exact for |x| < 2^52.
 fn round(x: f64) -> f64 {
-    if !(x.abs() < 4_503_599_627_370_496.0) {
+    if x.is_nan() || x.abs() >= 4_503_599_627_370_496.0 {
         return x;
     }
     let t = x as i64 as f64;

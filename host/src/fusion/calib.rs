@@ -199,7 +199,11 @@ pub fn camera_from_yaml_str(text: &str, context: &str) -> Result<CameraModel, Ca
     }
     let width = dimension(&root, "image_width", context)?;
     let height = dimension(&root, "image_height", context)?;
-    let (_, _, k) = matrix(get(&root, "camera_matrix", context)?, "camera_matrix", context)?;
+    let (_, _, k) = matrix(
+        get(&root, "camera_matrix", context)?,
+        "camera_matrix",
+        context,
+    )?;
     if k.len() != 9 {
         return Err(CalibError::BadValue {
             context: context.to_string(),
@@ -216,7 +220,10 @@ pub fn camera_from_yaml_str(text: &str, context: &str) -> Result<CameraModel, Ca
     }
     if let Some(model) = root.get("distortion_model").and_then(Value::as_str) {
         let m = model.trim().to_ascii_lowercase();
-        if !matches!(m.as_str(), "plumb_bob" | "radtan" | "rational_polynomial" | "") {
+        if !matches!(
+            m.as_str(),
+            "plumb_bob" | "radtan" | "rational_polynomial" | ""
+        ) {
             return Err(CalibError::BadValue {
                 context: context.to_string(),
                 key: "distortion_model".into(),
@@ -231,11 +238,10 @@ pub fn camera_from_yaml_str(text: &str, context: &str) -> Result<CameraModel, Ca
         Some(v) => matrix(v, "distortion_coefficients", context)?.2,
         None => Vec::new(),
     };
-    let distortion =
-        Distortion::from_coefficients(&dist).map_err(|source| CalibError::Camera {
-            context: context.to_string(),
-            source,
-        })?;
+    let distortion = Distortion::from_coefficients(&dist).map_err(|source| CalibError::Camera {
+        context: context.to_string(),
+        source,
+    })?;
     let cam = CameraModel {
         width,
         height,
@@ -278,7 +284,10 @@ pub fn extrinsics_from_yaml_str(text: &str, context: &str) -> Result<Matrix4<f64
         message,
     };
     if d.len() != 16 || !(r == 0 || (r == 4 && c == 4)) {
-        return Err(bad(format!("expected a 4x4 matrix, got {} entries", d.len())));
+        return Err(bad(format!(
+            "expected a 4x4 matrix, got {} entries",
+            d.len()
+        )));
     }
     if d.iter().any(|v| !v.is_finite()) {
         return Err(bad("non-finite entry".into()));
@@ -314,7 +323,13 @@ pub fn load_extrinsics(path: &Path) -> Result<Matrix4<f64>, CalibError> {
 /// which YAML 1.1 readers (PyYAML) also take as a float; 17 digits so it round-trips.
 fn yaml_num(f: f64) -> String {
     if !f.is_finite() {
-        return if f.is_nan() { ".Nan".into() } else if f > 0.0 { ".Inf".into() } else { "-.Inf".into() };
+        return if f.is_nan() {
+            ".Nan".into()
+        } else if f > 0.0 {
+            ".Inf".into()
+        } else {
+            "-.Inf".into()
+        };
     }
     let s = format!("{f:.16e}");
     match s.split_once('e') {

@@ -294,9 +294,7 @@ impl CameraModel {
     pub fn pixel_to_normalized(&self, u: f64, v: f64) -> Result<[f64; 2], CameraError> {
         let yd = (v - self.cy) / self.fy;
         let xd = (u - self.cx - self.skew * yd) / self.fx;
-        let (x, y) = self
-            .distortion
-            .undistort(xd, yd, &self.undistort_options)?;
+        let (x, y) = self.distortion.undistort(xd, yd, &self.undistort_options)?;
         Ok([x, y])
     }
 

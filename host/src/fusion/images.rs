@@ -202,7 +202,9 @@ pub fn celsius_to_optris_raw(t: f32) -> u16 {
     (t * 10.0 + 1000.0).round().clamp(0.0, 65535.0) as u16
 }
 
-fn read_tiff(path: &Path) -> Result<(u32, u32, tiff::ColorType, tiff::decoder::DecodingResult), ImageError> {
+fn read_tiff(
+    path: &Path,
+) -> Result<(u32, u32, tiff::ColorType, tiff::decoder::DecodingResult), ImageError> {
     let f = File::open(path).map_err(|source| ImageError::Io {
         path: path.display().to_string(),
         source,
@@ -241,7 +243,14 @@ pub fn load_thermal(path: &Path) -> Result<ImageF32, ImageError> {
     match img {
         image::DynamicImage::ImageLuma16(b) => {
             let (w, h) = b.dimensions();
-            ImageF32::new(w, h, b.into_raw().into_iter().map(optris_raw_to_celsius).collect())
+            ImageF32::new(
+                w,
+                h,
+                b.into_raw()
+                    .into_iter()
+                    .map(optris_raw_to_celsius)
+                    .collect(),
+            )
         }
         other => Err(fmt(format!(
             "thermal PNG must be 16-bit greyscale (Optris PI raw), got {:?}",
@@ -320,7 +329,11 @@ pub fn ironbow(t: f32) -> [u8; 3] {
         (0.8, [255.0, 190.0, 0.0]),
         (1.0, [255.0, 255.0, 230.0]),
     ];
-    let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 };
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     for w in STOPS.windows(2) {
         let (a, ca) = w[0];
         let (b, cb) = w[1];

@@ -23,6 +23,8 @@ pub mod ply;
 pub mod refine;
 pub mod render;
 pub mod risk;
+#[cfg(test)]
+mod scene_tests;
 pub mod segment;
 
 use serde::{Deserialize, Serialize};

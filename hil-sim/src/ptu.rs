@@ -1,0 +1,448 @@
+//! Firmware in the loop: the real `apache-firmware` [`Controller`] driving the simulated
+//! [`Plant`] through embedded-hal implementations of its hardware traits.
+//!
+//! The simulated peripherals ([`SimPwm`], [`SimPin`], [`SimEncoder`], [`SimSerial`],
+//! [`SimCan`]) share one [`SimIo`] register file (`Rc<RefCell<_>>`). Every millisecond of
+//! simulated time the plant's sensor outputs are latched into it, the controller's `step`
+//! runs (a simulated 1 kHz timer interrupt), and its outputs drive the plant for the next
+//! millisecond (zero-order hold), while the plant integrates at its own fixed rate.
+//!
+//! ```
+//! use apache_hil_sim::ptu::{SimPtu, SimPtuConfig};
+//! let mut ptu = SimPtu::new(SimPtuConfig::default());
+//! ptu.step(0.5);
+//! assert!((ptu.time_s() - 0.5).abs() < 1e-9);
+//! ```
+
+use std::cell::RefCell;
+use std::collections::VecDeque;
+use std::convert::Infallible;
+use std::rc::Rc;
+
+use apache_firmware::{AxisHw, CanBus, Config, ConfigError, Controller, Encoder, Hardware};
+use apache_protocol::can::CanFrame;
+use apache_protocol::ptu::Limits;
+use embedded_hal::digital::{ErrorType as PinErrorType, InputPin, OutputPin};
+use embedded_hal::pwm::{ErrorType as PwmErrorType, SetDutyCycle};
+
+use crate::plant::{Plant, PlantConfig};
+
+/// Firmware control period, seconds.
+const FIRMWARE_DT: f64 = 1e-3;
+/// PWM resolution of the simulated timers.
+const PWM_MAX: u16 = 10_000;
+/// Bytes the simulated UART buffers towards the host before it reports "not ready".
+const SERIAL_TX_CAP: usize = 1 << 16;
+/// Frames the simulated CAN controller queues towards the host.
+const CAN_TX_CAP: usize = 1024;
+
+/// Latched signals between the plant and the firmware.
+#[derive(Debug, Default)]
+pub struct SimIo {
+    /// Per axis: encoder count.
+    pub counts: [i32; 2],
+    /// Per axis: home, negative limit, positive limit switch states.
+    pub switches: [[bool; 3]; 2],
+    /// E-stop pressed (the pin reads low).
+    pub estop_pressed: bool,
+    /// Per axis: PWM compare value.
+    pub pwm: [u16; 2],
+    /// Per axis: direction pin high.
+    pub dir: [bool; 2],
+    /// Per axis: enable pin high.
+    pub enable: [bool; 2],
+    /// Serial bytes from the host, not yet read by the firmware.
+    pub serial_rx: VecDeque<u8>,
+    /// Serial bytes from the firmware, not yet drained by the host.
+    pub serial_tx: VecDeque<u8>,
+    /// CAN frames from the host.
+    pub can_rx: VecDeque<CanFrame>,
+    /// CAN frames from the firmware.
+    pub can_tx: VecDeque<CanFrame>,
+}
+
+/// Shared handle of the register file.
+pub type SharedIo = Rc<RefCell<SimIo>>;
+
+/// A simulated PWM channel.
+#[derive(Debug, Clone)]
+pub struct SimPwm {
+    io: SharedIo,
+    axis: usize,
+}
+
+impl PwmErrorType for SimPwm {
+    type Error = Infallible;
+}
+
+impl SetDutyCycle for SimPwm {
+    fn max_duty_cycle(&self) -> u16 {
+        PWM_MAX
+    }
+    fn set_duty_cycle(&mut self, duty: u16) -> Result<(), Infallible> {
+        if let Some(slot) = self.io.borrow_mut().pwm.get_mut(self.axis) {
+            *slot = duty.min(PWM_MAX);
+        }
+        Ok(())
+    }
+}
+
+/// Which signal a [`SimPin`] is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PinKind {
+    /// Direction output.
+    Dir,
+    /// H-bridge enable output.
+    Enable,
+    /// Home switch input.
+    Home,
+    /// Negative end-of-travel input.
+    LimitNeg,
+    /// Positive end-of-travel input.
+    LimitPos,
+    /// E-stop input (reads low while pressed).
+    EStop,
+}
+
+/// A simulated GPIO pin.
+#[derive(Debug, Clone)]
+pub struct SimPin {
+    io: SharedIo,
+    axis: usize,
+    kind: PinKind,
+}
+
+impl PinErrorType for SimPin {
+    type Error = Infallible;
+}
+
+impl SimPin {
+    fn level(&self) -> bool {
+        let io = self.io.borrow();
+        let sw = io.switches.get(self.axis).copied().unwrap_or([true; 3]);
+        match self.kind {
+            PinKind::Home => sw[0],
+            PinKind::LimitNeg => sw[1],
+            PinKind::LimitPos => sw[2],
+            PinKind::EStop => !io.estop_pressed,
+            PinKind::Dir => io.dir.get(self.axis).copied().unwrap_or(false),
+            PinKind::Enable => io.enable.get(self.axis).copied().unwrap_or(false),
+        }
+    }
+
+    fn set(&mut self, high: bool) {
+        let mut io = self.io.borrow_mut();
+        let slot = match self.kind {
+            PinKind::Dir => io.dir.get_mut(self.axis),
+            PinKind::Enable => io.enable.get_mut(self.axis),
+            _ => None,
+        };
+        if let Some(s) = slot {
+            *s = high;
+        }
+    }
+}
+
+impl InputPin for SimPin {
+    fn is_high(&mut self) -> Result<bool, Infallible> {
+        Ok(self.level())
+    }
+    fn is_low(&mut self) -> Result<bool, Infallible> {
+        Ok(!self.level())
+    }
+}
+
+impl OutputPin for SimPin {
+    fn set_low(&mut self) -> Result<(), Infallible> {
+        self.set(false);
+        Ok(())
+    }
+    fn set_high(&mut self) -> Result<(), Infallible> {
+        self.set(true);
+        Ok(())
+    }
+}
+
+/// A simulated quadrature counter.
+#[derive(Debug, Clone)]
+pub struct SimEncoder {
+    io: SharedIo,
+    axis: usize,
+}
+
+impl Encoder for SimEncoder {
+    fn counts(&mut self) -> i32 {
+        self.io.borrow().counts.get(self.axis).copied().unwrap_or(0)
+    }
+}
+
+/// The simulated UART (non-blocking: the firmware checks readiness first).
+#[derive(Debug, Clone)]
+pub struct SimSerial {
+    io: SharedIo,
+}
+
+impl embedded_io::ErrorType for SimSerial {
+    type Error = Infallible;
+}
+
+impl embedded_io::Read for SimSerial {
+    fn read(&mut self, buf: &mut [u8]) -> Result<usize, Infallible> {
+        let mut io = self.io.borrow_mut();
+        let n = buf.len().min(io.serial_rx.len());
+        for (slot, b) in buf.iter_mut().zip(io.serial_rx.drain(..n)) {
+            *slot = b;
+        }
+        Ok(n)
+    }
+}
+
+impl embedded_io::ReadReady for SimSerial {
+    fn read_ready(&mut self) -> Result<bool, Infallible> {
+        Ok(!self.io.borrow().serial_rx.is_empty())
+    }
+}
+
+impl embedded_io::Write for SimSerial {
+    fn write(&mut self, buf: &[u8]) -> Result<usize, Infallible> {
+        let mut io = self.io.borrow_mut();
+        let n = buf.len().min(SERIAL_TX_CAP.saturating_sub(io.serial_tx.len()));
+        io.serial_tx.extend(buf.iter().take(n));
+        Ok(n)
+    }
+    fn flush(&mut self) -> Result<(), Infallible> {
+        Ok(())
+    }
+}
+
+impl embedded_io::WriteReady for SimSerial {
+    fn write_ready(&mut self) -> Result<bool, Infallible> {
+        Ok(self.io.borrow().serial_tx.len() < SERIAL_TX_CAP)
+    }
+}
+
+/// The simulated CAN controller (frame queues).
+#[derive(Debug, Clone)]
+pub struct SimCan {
+    io: SharedIo,
+}
+
+impl CanBus for SimCan {
+    type Frame = CanFrame;
+    fn receive(&mut self) -> Option<CanFrame> {
+        self.io.borrow_mut().can_rx.pop_front()
+    }
+    fn transmit(&mut self, frame: &CanFrame) -> bool {
+        let mut io = self.io.borrow_mut();
+        if io.can_tx.len() >= CAN_TX_CAP {
+            return false;
+        }
+        io.can_tx.push_back(*frame);
+        true
+    }
+}
+
+/// One simulated axis as the firmware sees it.
+pub type SimAxisHw = AxisHw<SimPwm, SimPin, SimEncoder, SimPin>;
+/// The firmware controller instantiated on the simulated peripherals.
+pub type SimController = Controller<SimAxisHw, SimAxisHw, SimPin, SimSerial, SimCan>;
+
+/// Configuration of a [`SimPtu`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimPtuConfig {
+    /// Seed of the plant's random streams (encoder noise).
+    pub seed: u64,
+    /// Soft and motion limits at power-up (override `firmware.limits`).
+    pub limits: Limits,
+    /// CAN node id (overrides `firmware.node_id`).
+    pub node_id: u8,
+    /// Plant parameters.
+    pub plant: PlantConfig,
+    /// Firmware configuration.
+    pub firmware: Config,
+}
+
+impl Default for SimPtuConfig {
+    fn default() -> Self {
+        let firmware = Config::default();
+        Self { seed: 0, limits: firmware.limits, node_id: firmware.node_id, plant: PlantConfig::default(), firmware }
+    }
+}
+
+/// Why a [`SimPtu`] could not be built.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum SimPtuError {
+    /// The firmware rejected its configuration.
+    #[error("invalid firmware configuration: {0}")]
+    Firmware(ConfigError),
+}
+
+/// The PTU: plant plus firmware, advanced in simulated time.
+pub struct SimPtu {
+    plant: Plant,
+    io: SharedIo,
+    ctl: SimController,
+    /// Plant substeps per firmware step.
+    sub_per_tick: u64,
+    /// Plant substeps done.
+    substeps: u64,
+    /// Simulated time not yet integrated (less than one substep).
+    carry_s: f64,
+}
+
+impl std::fmt::Debug for SimPtu {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimPtu").field("time_s", &self.time_s()).field("pose_deg", &self.pose_deg()).finish()
+    }
+}
+
+impl SimPtu {
+    /// A PTU at power-up (unhomed). Panics if `cfg.firmware` is invalid; see [`Self::try_new`].
+    pub fn new(cfg: SimPtuConfig) -> Self {
+        match Self::try_new(cfg) {
+            Ok(p) => p,
+            Err(e) => panic!("SimPtu::new: {e}"),
+        }
+    }
+
+    /// A PTU at power-up, or why the configuration is invalid.
+    pub fn try_new(cfg: SimPtuConfig) -> Result<Self, SimPtuError> {
+        let mut fw = cfg.firmware;
+        fw.limits = cfg.limits;
+        fw.node_id = cfg.node_id;
+        let mut plant = Plant::new(cfg.plant, cfg.seed);
+        // Round the integration rate to a whole number of substeps per millisecond.
+        let sub = (FIRMWARE_DT / plant.step_s()).round().max(5.0) as u64;
+        plant = Plant::new(PlantConfig { rate_hz: sub as f64 / FIRMWARE_DT, ..cfg.plant }, cfg.seed);
+        let io: SharedIo = Rc::new(RefCell::new(SimIo::default()));
+        latch_inputs(&plant, &mut io.borrow_mut());
+        let axis = |axis: usize| {
+            let pin = |kind| SimPin { io: io.clone(), axis, kind };
+            AxisHw::new(
+                SimPwm { io: io.clone(), axis },
+                pin(PinKind::Dir),
+                pin(PinKind::Enable),
+                SimEncoder { io: io.clone(), axis },
+                pin(PinKind::Home),
+                pin(PinKind::LimitNeg),
+                pin(PinKind::LimitPos),
+            )
+        };
+        let hw = Hardware {
+            pan: axis(0),
+            tilt: axis(1),
+            estop: SimPin { io: io.clone(), axis: 0, kind: PinKind::EStop },
+            serial: SimSerial { io: io.clone() },
+            can: SimCan { io: io.clone() },
+        };
+        let ctl = Controller::new(fw, hw).map_err(SimPtuError::Firmware)?;
+        Ok(Self { plant, io, ctl, sub_per_tick: sub, substeps: 0, carry_s: 0.0 })
+    }
+
+    /// Advances simulated time by `dt_s`: the plant integrates at its fixed rate and the
+    /// firmware steps every millisecond (fractions carry over to the next call).
+    pub fn step(&mut self, dt_s: f64) {
+        if !(dt_s.is_finite() && dt_s > 0.0) {
+            return;
+        }
+        let h = self.plant.step_s();
+        self.carry_s += dt_s;
+        // The small epsilon keeps dt = k·h from losing a substep to rounding.
+        let n = ((self.carry_s + 1e-12) / h).floor() as u64;
+        self.carry_s = (self.carry_s - n as f64 * h).max(0.0);
+        for _ in 0..n {
+            if self.substeps % self.sub_per_tick == 0 {
+                self.tick();
+            }
+            self.plant.step();
+            self.substeps += 1;
+        }
+    }
+
+    /// One firmware period: latch the sensors, run the controller, apply its outputs.
+    fn tick(&mut self) {
+        self.plant.update_encoders();
+        latch_inputs(&self.plant, &mut self.io.borrow_mut());
+        self.ctl.step(FIRMWARE_DT as f32);
+        let io = self.io.borrow();
+        for (i, ax) in self.plant.axes.iter_mut().enumerate() {
+            let mag = f64::from(io.pwm[i]) / f64::from(PWM_MAX);
+            ax.duty = if io.dir[i] { mag } else { -mag };
+            ax.enabled = io.enable[i];
+        }
+    }
+
+    /// Queues serial bytes from the host.
+    pub fn push_rx(&mut self, bytes: &[u8]) {
+        self.io.borrow_mut().serial_rx.extend(bytes.iter().copied());
+    }
+
+    /// Moves the serial bytes the firmware wrote into `out`.
+    pub fn drain_tx(&mut self, out: &mut Vec<u8>) {
+        out.extend(self.io.borrow_mut().serial_tx.drain(..));
+    }
+
+    /// Queues a CAN frame from the host.
+    pub fn push_can_rx(&mut self, frame: CanFrame) {
+        self.io.borrow_mut().can_rx.push_back(frame);
+    }
+
+    /// Moves the CAN frames the firmware sent into `out`.
+    pub fn drain_can_tx(&mut self, out: &mut Vec<CanFrame>) {
+        out.extend(self.io.borrow_mut().can_tx.drain(..));
+    }
+
+    /// Actual mechanical angles `(pan, tilt)`, degrees.
+    pub fn pose_deg(&self) -> (f64, f64) {
+        let [p, t] = &self.plant.axes;
+        (p.angle_deg(), t.angle_deg())
+    }
+
+    /// Actual angular velocities `(pan, tilt)`, degrees per second.
+    pub fn velocity_deg_s(&self) -> (f64, f64) {
+        let [p, t] = &self.plant.axes;
+        (p.omega.to_degrees(), t.omega.to_degrees())
+    }
+
+    /// Simulated time since power-up, seconds.
+    pub fn time_s(&self) -> f64 {
+        self.substeps as f64 * self.plant.step_s()
+    }
+
+    /// Blocks (or frees) an axis mechanically (0 = pan, 1 = tilt; others are ignored).
+    pub fn set_stall(&mut self, axis: usize, on: bool) {
+        if let Some(a) = self.plant.axes.get_mut(axis) {
+            a.stalled = on;
+        }
+    }
+
+    /// Freezes (or restores) an axis's encoder output.
+    pub fn set_encoder_fault(&mut self, axis: usize, on: bool) {
+        if let Some(a) = self.plant.axes.get_mut(axis) {
+            a.encoder_failed = on;
+        }
+    }
+
+    /// Presses or releases the E-stop button.
+    pub fn set_estop(&mut self, pressed: bool) {
+        self.plant.estop_pressed = pressed;
+    }
+
+    /// The firmware controller (ground truth of its internal state, for tests).
+    pub fn controller(&self) -> &SimController {
+        &self.ctl
+    }
+
+    /// The plant (ground truth).
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+}
+
+fn latch_inputs(plant: &Plant, io: &mut SimIo) {
+    for (i, ax) in plant.axes.iter().enumerate() {
+        io.counts[i] = ax.counts();
+        io.switches[i] = [ax.home(), ax.limit_neg(), ax.limit_pos()];
+    }
+    io.estop_pressed = plant.estop_pressed;
+}

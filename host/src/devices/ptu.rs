@@ -1,0 +1,533 @@
+//! PTU driver: commands with sequence numbers, Ack/Nack matching, timeouts and retries,
+//! heartbeats, and time-stamped telemetry.
+//!
+//! The driver task owns a [`PtuTransport`] opened by a [`PtuOpener`] (COBS frames over any
+//! byte stream, or CAN frames); [`Ptu`] is the cheap, cloneable handle the daemon uses.
+//! Firmware Nacks come back as [`PtuError::Nack`], kept apart from link failures
+//! ([`PtuError::Timeout`], [`PtuError::Disconnected`]).
+
+use std::collections::HashMap;
+use std::future::Future;
+use std::io;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use apache_protocol::frame::{self, FrameDecoder, MAX_PTU_FRAME};
+use apache_protocol::ptu::{NackCode, PtuCommand, PtuReply, PtuState};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::sync::{mpsc, oneshot, watch};
+use tokio::time::{Instant, MissedTickBehavior};
+use tracing::Instrument;
+
+use super::telemetry::TelemetryRing;
+use super::{Backoff, BoxStream, Connector, LinkState};
+
+/// Errors of a PTU command.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PtuError {
+    /// The firmware refused the command.
+    #[error("PTU refused the command: {0:?}")]
+    Nack(NackCode),
+    /// No Ack or Nack arrived in time (after the retries of an idempotent command).
+    #[error("PTU did not answer in time")]
+    Timeout,
+    /// The link is down (port lost, reopening).
+    #[error("PTU link is down")]
+    Disconnected,
+    /// The driver task has ended.
+    #[error("PTU driver stopped")]
+    DriverGone,
+}
+
+/// Transport-level failure of a PTU link.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    /// I/O error on the port.
+    #[error("I/O: {0}")]
+    Io(#[from] io::Error),
+    /// The port was closed by the other side.
+    #[error("port closed")]
+    Closed,
+    /// A message could not be encoded.
+    #[error("encode: {0}")]
+    Encode(frame::FrameError),
+}
+
+/// Carries PTU commands out and replies in; one implementation per physical link.
+///
+/// `recv` must be cancel-safe (it is raced against commands and timers).
+pub trait PtuTransport: Send + 'static {
+    /// Sends `cmd` with sequence number `seq`.
+    fn send(
+        &mut self,
+        seq: u16,
+        cmd: &PtuCommand,
+    ) -> impl Future<Output = Result<(), LinkError>> + Send;
+    /// Receives the next well-formed reply (damaged frames are skipped and counted).
+    fn recv(&mut self) -> impl Future<Output = Result<PtuReply, LinkError>> + Send;
+}
+
+/// Opens a [`PtuTransport`]; called again after the link is lost.
+pub trait PtuOpener: Send + Sync + 'static {
+    /// The transport it opens.
+    type Transport: PtuTransport;
+    /// Opens the link once (the driver retries with backoff).
+    fn open(&self) -> impl Future<Output = io::Result<Self::Transport>> + Send;
+    /// A name for logs.
+    fn describe(&self) -> String;
+}
+
+/// The PTU protocol in COBS frames over a byte stream (serial, pty, in-memory duplex).
+pub struct FramedTransport {
+    stream: BoxStream,
+    decoder: Box<FrameDecoder<MAX_PTU_FRAME>>,
+    pending: std::collections::VecDeque<PtuReply>,
+    buf: Box<[u8; 512]>,
+    /// Damaged or undecodable frames seen (byte loss on the line).
+    pub bad_frames: u64,
+}
+
+impl FramedTransport {
+    /// Wraps an open stream.
+    pub fn new(stream: BoxStream) -> Self {
+        Self {
+            stream,
+            decoder: Box::new(FrameDecoder::new()),
+            pending: Default::default(),
+            buf: Box::new([0; 512]),
+            bad_frames: 0,
+        }
+    }
+}
+
+impl PtuTransport for FramedTransport {
+    async fn send(&mut self, seq: u16, cmd: &PtuCommand) -> Result<(), LinkError> {
+        let mut out = [0u8; MAX_PTU_FRAME];
+        let n = frame::encode(seq, cmd, &mut out).map_err(LinkError::Encode)?;
+        self.stream.write_all(&out[..n]).await?;
+        self.stream.flush().await?;
+        Ok(())
+    }
+
+    async fn recv(&mut self) -> Result<PtuReply, LinkError> {
+        loop {
+            if let Some(r) = self.pending.pop_front() {
+                return Ok(r);
+            }
+            // Cancel-safe: bytes are decoded synchronously right after `read` returns.
+            let n = self.stream.read(&mut self.buf[..]).await?;
+            if n == 0 {
+                return Err(LinkError::Closed);
+            }
+            for &b in &self.buf[..n] {
+                match self.decoder.push(b) {
+                    None => {}
+                    Some(Ok(raw)) => match frame::decode::<PtuReply>(raw) {
+                        Ok((_, reply)) => self.pending.push_back(reply),
+                        Err(_) => self.bad_frames += 1,
+                    },
+                    Some(Err(_)) => self.bad_frames += 1,
+                }
+            }
+        }
+    }
+}
+
+/// Opens a [`FramedTransport`] through a [`Connector`].
+pub struct FramedOpener(pub Arc<dyn Connector>);
+
+impl PtuOpener for FramedOpener {
+    type Transport = FramedTransport;
+
+    async fn open(&self) -> io::Result<FramedTransport> {
+        // One attempt: the driver's own loop retries with backoff.
+        Ok(FramedTransport::new(self.0.open().await?))
+    }
+
+    fn describe(&self) -> String {
+        self.0.describe()
+    }
+}
+
+/// PTU driver settings.
+#[derive(Debug, Clone)]
+pub struct PtuConfig {
+    /// Heartbeat period (the firmware watchdog is 250 ms).
+    pub heartbeat: Duration,
+    /// Time to wait for an Ack/Nack.
+    pub command_timeout: Duration,
+    /// Retries of idempotent commands after a timeout.
+    pub retries: u32,
+    /// Telemetry rate asked of the firmware, Hz.
+    pub telemetry_hz: u16,
+    /// Telemetry silence after which the link counts as lost.
+    pub silence: Duration,
+    /// Samples kept in the telemetry ring.
+    pub ring_capacity: usize,
+}
+
+impl Default for PtuConfig {
+    fn default() -> Self {
+        Self {
+            heartbeat: Duration::from_millis(50),
+            command_timeout: Duration::from_millis(200),
+            retries: 3,
+            telemetry_hz: 100,
+            silence: Duration::from_millis(500),
+            ring_capacity: 8192,
+        }
+    }
+}
+
+/// Whether resending `cmd` after a lost Ack is harmless.
+pub fn is_idempotent(cmd: &PtuCommand) -> bool {
+    // A resent Sweep or Home would restart the motion from its beginning.
+    !matches!(cmd, PtuCommand::Sweep { .. } | PtuCommand::Home)
+}
+
+struct CmdRequest {
+    cmd: PtuCommand,
+    reply: oneshot::Sender<Result<(), PtuError>>,
+}
+
+struct Pending {
+    cmd: PtuCommand,
+    reply: oneshot::Sender<Result<(), PtuError>>,
+    deadline: Instant,
+    tries_left: u32,
+}
+
+struct Shared {
+    ring: Mutex<TelemetryRing>,
+}
+
+/// Handle of the PTU driver (cloneable; the driver stops when every handle is dropped).
+#[derive(Clone)]
+pub struct Ptu {
+    tx: mpsc::Sender<CmdRequest>,
+    shared: Arc<Shared>,
+    state: watch::Receiver<Option<(Instant, PtuState)>>,
+    link: watch::Receiver<LinkState>,
+}
+
+impl Ptu {
+    /// Starts a driver speaking COBS frames over the connector's streams.
+    pub fn spawn_framed(connector: Arc<dyn Connector>, cfg: PtuConfig) -> Self {
+        Self::spawn(FramedOpener(connector), cfg)
+    }
+
+    /// Starts a driver over a CAN bus.
+    pub fn spawn_can<B: super::can::CanOpener>(bus: B, cfg: PtuConfig) -> Self {
+        Self::spawn(super::can::CanPtuOpener(bus), cfg)
+    }
+
+    /// Starts a driver over any transport.
+    pub fn spawn<O: PtuOpener>(opener: O, cfg: PtuConfig) -> Self {
+        let (tx, rx) = mpsc::channel(32);
+        let (state_tx, state) = watch::channel(None);
+        let (link_tx, link) = watch::channel(LinkState::Connecting);
+        let shared = Arc::new(Shared {
+            ring: Mutex::new(TelemetryRing::new(cfg.ring_capacity)),
+        });
+        let span = tracing::info_span!("ptu", port = %opener.describe());
+        tokio::spawn(
+            driver(opener, cfg, rx, shared.clone(), state_tx, link_tx).instrument(span),
+        );
+        Self {
+            tx,
+            shared,
+            state,
+            link,
+        }
+    }
+
+    /// Sends a command and waits for its Ack (retrying idempotent ones on timeout).
+    pub async fn command(&self, cmd: PtuCommand) -> Result<(), PtuError> {
+        let (reply, rx) = oneshot::channel();
+        self.tx
+            .send(CmdRequest { cmd, reply })
+            .await
+            .map_err(|_| PtuError::DriverGone)?;
+        rx.await.unwrap_or(Err(PtuError::DriverGone))
+    }
+
+    /// The newest telemetry sample and its arrival time.
+    pub fn latest(&self) -> Option<(Instant, PtuState)> {
+        *self.state.borrow()
+    }
+
+    /// The pose `[pan, tilt]` (degrees) at host time `t`, interpolated from telemetry.
+    pub fn pose_at(&self, t: Instant) -> Option<[f64; 2]> {
+        self.shared.ring.lock().ok()?.pose_at(t)
+    }
+
+    /// The link's state.
+    pub fn link_state(&self) -> LinkState {
+        *self.link.borrow()
+    }
+
+    /// A receiver of link-state changes.
+    pub fn link_watch(&self) -> watch::Receiver<LinkState> {
+        self.link.clone()
+    }
+
+    /// A receiver of every telemetry update.
+    pub fn state_watch(&self) -> watch::Receiver<Option<(Instant, PtuState)>> {
+        self.state.clone()
+    }
+
+    /// Waits until a telemetry sample newer than `after` satisfies `pred`, or `timeout` passes.
+    pub async fn wait_for(
+        &self,
+        after: Instant,
+        timeout: Duration,
+        mut pred: impl FnMut(&PtuState) -> bool,
+    ) -> Result<PtuState, PtuError> {
+        let mut w = self.state.clone();
+        let fut = async {
+            loop {
+                if let Some((t, s)) = *w.borrow_and_update() {
+                    if t >= after && pred(&s) {
+                        return Ok(s);
+                    }
+                }
+                if w.changed().await.is_err() {
+                    return Err(PtuError::DriverGone);
+                }
+            }
+        };
+        tokio::time::timeout(timeout, fut)
+            .await
+            .unwrap_or(Err(PtuError::Timeout))
+    }
+}
+
+async fn driver<O: PtuOpener>(
+    opener: O,
+    cfg: PtuConfig,
+    mut rx: mpsc::Receiver<CmdRequest>,
+    shared: Arc<Shared>,
+    state_tx: watch::Sender<Option<(Instant, PtuState)>>,
+    link_tx: watch::Sender<LinkState>,
+) {
+    let mut backoff = Backoff::default();
+    let mut seq: u16 = 0;
+    loop {
+        let _ = link_tx.send(LinkState::Connecting);
+        // Open with backoff, failing commands that arrive meanwhile so callers never hang.
+        let mut transport = loop {
+            tokio::select! {
+                r = opener.open() => match r {
+                    Ok(t) => { backoff.reset(); break t; }
+                    Err(e) => {
+                        let d = backoff.next_delay();
+                        tracing::warn!(error = %e, retry_in = ?d, "PTU port open failed");
+                        let sleep = tokio::time::sleep(d);
+                        tokio::pin!(sleep);
+                        loop {
+                            tokio::select! {
+                                _ = &mut sleep => break,
+                                req = rx.recv() => match req {
+                                    Some(r) => { let _ = r.reply.send(Err(PtuError::Disconnected)); }
+                                    None => return,
+                                },
+                            }
+                        }
+                    }
+                },
+                req = rx.recv() => match req {
+                    Some(r) => { let _ = r.reply.send(Err(PtuError::Disconnected)); }
+                    None => return,
+                },
+            }
+        };
+        tracing::info!("PTU link open");
+        match session(&mut transport, &cfg, &mut rx, &shared, &state_tx, &link_tx, &mut seq).await
+        {
+            SessionEnd::Lost(e) => tracing::warn!(error = %e, "PTU link lost; reopening"),
+            SessionEnd::HandlesGone => return,
+        }
+        tokio::time::sleep(backoff.next_delay()).await;
+    }
+}
+
+enum SessionEnd {
+    Lost(LinkError),
+    HandlesGone,
+}
+
+async fn session<T: PtuTransport>(
+    t: &mut T,
+    cfg: &PtuConfig,
+    rx: &mut mpsc::Receiver<CmdRequest>,
+    shared: &Shared,
+    state_tx: &watch::Sender<Option<(Instant, PtuState)>>,
+    link_tx: &watch::Sender<LinkState>,
+    seq: &mut u16,
+) -> SessionEnd {
+    let mut pending: HashMap<u16, Pending> = HashMap::new();
+    let mut heartbeat = tokio::time::interval(cfg.heartbeat);
+    heartbeat.set_missed_tick_behavior(MissedTickBehavior::Delay);
+    let mut last_rx = Instant::now();
+    let mut silent = false;
+    let mut rate_sent = false;
+    let end = loop {
+        // Ask for telemetry (again after silence: the firmware may have restarted).
+        if !rate_sent {
+            *seq = seq.wrapping_add(1);
+            let cmd = PtuCommand::SetTelemetryRate {
+                hz: cfg.telemetry_hz,
+            };
+            if let Err(e) = t.send(*seq, &cmd).await {
+                break SessionEnd::Lost(e);
+            }
+            rate_sent = true;
+        }
+        let next_deadline = pending
+            .values()
+            .map(|p| p.deadline)
+            .min()
+            .unwrap_or_else(|| Instant::now() + Duration::from_secs(3600));
+        let silence_at = last_rx + cfg.silence;
+        tokio::select! {
+            r = t.recv() => match r {
+                Ok(reply) => {
+                    last_rx = Instant::now();
+                    if silent {
+                        silent = false;
+                        tracing::info!("PTU telemetry back");
+                    }
+                    if *link_tx.borrow() != LinkState::Up {
+                        let _ = link_tx.send(LinkState::Up);
+                    }
+                    match reply {
+                        PtuReply::Ack { seq: s } => {
+                            if let Some(p) = pending.remove(&s) { let _ = p.reply.send(Ok(())); }
+                        }
+                        PtuReply::Nack { seq: s, code } => {
+                            if let Some(p) = pending.remove(&s) {
+                                tracing::debug!(cmd = ?p.cmd, ?code, "PTU nack");
+                                let _ = p.reply.send(Err(PtuError::Nack(code)));
+                            }
+                        }
+                        PtuReply::State(s) => {
+                            let now = Instant::now();
+                            if let Ok(mut ring) = shared.ring.lock() { ring.push(now, s); }
+                            let _ = state_tx.send(Some((now, s)));
+                        }
+                    }
+                }
+                Err(e) => break SessionEnd::Lost(e),
+            },
+            req = rx.recv() => match req {
+                Some(CmdRequest { cmd, reply }) => {
+                    *seq = seq.wrapping_add(1);
+                    if let Err(e) = t.send(*seq, &cmd).await {
+                        let _ = reply.send(Err(PtuError::Disconnected));
+                        break SessionEnd::Lost(e);
+                    }
+                    let tries_left = if is_idempotent(&cmd) { cfg.retries } else { 0 };
+                    pending.insert(*seq, Pending { cmd, reply, deadline: Instant::now() + cfg.command_timeout, tries_left });
+                }
+                None => break SessionEnd::HandlesGone,
+            },
+            _ = heartbeat.tick() => {
+                *seq = seq.wrapping_add(1);
+                if let Err(e) = t.send(*seq, &PtuCommand::Heartbeat).await {
+                    break SessionEnd::Lost(e);
+                }
+            }
+            _ = tokio::time::sleep_until(next_deadline) => {
+                let now = Instant::now();
+                let expired: Vec<u16> = pending.iter().filter(|(_, p)| p.deadline <= now).map(|(s, _)| *s).collect();
+                for s in expired {
+                    let Some(mut p) = pending.remove(&s) else { continue };
+                    if p.tries_left == 0 {
+                        tracing::debug!(cmd = ?p.cmd, "PTU command timed out");
+                        let _ = p.reply.send(Err(PtuError::Timeout));
+                        continue;
+                    }
+                    p.tries_left -= 1;
+                    *seq = seq.wrapping_add(1);
+                    tracing::debug!(cmd = ?p.cmd, "PTU command retried");
+                    if let Err(e) = t.send(*seq, &p.cmd).await {
+                        let _ = p.reply.send(Err(PtuError::Disconnected));
+                        return SessionEnd::Lost(e);
+                    }
+                    p.deadline = now + cfg.command_timeout;
+                    pending.insert(*seq, p);
+                }
+            }
+            _ = tokio::time::sleep_until(silence_at), if !silent => {
+                silent = true;
+                rate_sent = false;
+                tracing::warn!("PTU silent");
+                let _ = link_tx.send(LinkState::Silent);
+            }
+        }
+    };
+    for (_, p) in pending.drain() {
+        let _ = p.reply.send(Err(PtuError::Disconnected));
+    }
+    end
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use apache_protocol::frame::Decoder;
+    use apache_protocol::ptu::PanTilt;
+
+    /// A tiny firmware stand-in on the far end of a duplex: Acks MoveTo, Nacks Sweep, drops
+    /// the first GetState, and sends telemetry after every heartbeat.
+    async fn far_end(mut s: tokio::io::DuplexStream) {
+        let mut dec: Decoder<PtuCommand, MAX_PTU_FRAME> = Decoder::new();
+        let mut buf = [0u8; 256];
+        let mut dropped = false;
+        let mut t = 0u32;
+        loop {
+            let Ok(n) = s.read(&mut buf).await else { return };
+            if n == 0 {
+                return;
+            }
+            for &b in &buf[..n] {
+                let Some(Ok((seq, cmd))) = dec.push(b) else { continue };
+                let reply = match cmd {
+                    PtuCommand::Sweep { .. } => PtuReply::Nack { seq, code: NackCode::NotHomed },
+                    PtuCommand::GetState if !dropped => {
+                        dropped = true;
+                        continue;
+                    }
+                    PtuCommand::Heartbeat => {
+                        t += 50_000;
+                        PtuReply::State(PtuState { time_us: t, position: PanTilt::new(t as i32 / 50, 0), ..Default::default() })
+                    }
+                    _ => PtuReply::Ack { seq },
+                };
+                let mut out = [0u8; MAX_PTU_FRAME];
+                let n = frame::encode(0, &reply, &mut out).unwrap();
+                if s.write_all(&out[..n]).await.is_err() {
+                    return;
+                }
+            }
+        }
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn acks_nacks_retries_and_telemetry() {
+        let (a, b) = tokio::io::duplex(4096);
+        tokio::spawn(far_end(b));
+        let ptu = Ptu::spawn_framed(Arc::new(super::super::StreamConnector::new(a, "mem")), PtuConfig::default());
+        let mv = PtuCommand::MoveTo { target: PanTilt::new(1000, 0), max_vel: 1000, max_acc: 1000, sync: true };
+        assert_eq!(ptu.command(mv).await, Ok(()));
+        let sw = PtuCommand::Sweep { from: PanTilt::new(0, 0), to: PanTilt::new(1, 0), velocity: 1 };
+        assert_eq!(ptu.command(sw).await, Err(PtuError::Nack(NackCode::NotHomed)));
+        // The first GetState is dropped; the retry is answered.
+        assert_eq!(ptu.command(PtuCommand::GetState).await, Ok(()));
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let (t, s) = ptu.latest().unwrap();
+        assert!(s.position.pan > 0);
+        assert!(ptu.pose_at(t).is_some());
+        assert_eq!(ptu.link_state(), LinkState::Up);
+    }
+}

@@ -1,0 +1,738 @@
+//! Thermal <-> visual registration by edge-based mutual information (EMI), as in the paper:
+//! both images are smoothed with the 9x9 Gaussian (σ = 1.85), Canny edges are taken without a
+//! second blur, and the objective is the product of the *region-separated* MI (grey values
+//! only in a band around the thermal edges) and the MI of the two edge images. Powell's
+//! method with Brent line searches maximises it over a similarity (tx, ty, rotation,
+//! log-scale) or, optionally, a perspective transform (8 parameters).
+//!
+//! The paper found EMI slow and sensitive to the start. Here it runs coarse-to-fine over a
+//! pyramid (edge maps are area-averaged, which widens the basin at coarse levels), starts
+//! from a small grid of translations (and, without `--init`, from both "same pixel scale"
+//! and "same field of view" guesses), and evaluates the MI from 32-bin histograms with linear
+//! Parzen binning on a capped sample of thermal pixels.
+//!
+//! The result maps thermal pixel coordinates (u, v, 1) to visual pixel coordinates, origin at
+//! the centre of the top-left pixel. Nothing here panics on any input image.
+
+use nalgebra::{Matrix3, SMatrix, SVector};
+use thiserror::Error;
+
+use super::filters::{canny, dilate, downsample2, gaussian_9x9, CannyOptions};
+use super::images::{quantile_range, ImageF32};
+use super::mi::JointHistogram;
+use super::powell::{axis_directions, minimize, PowellOptions};
+
+/// Errors of the registration.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum RegisterError {
+    /// An image is too small to register.
+    #[error("{which} image is {width}x{height}; at least 16x16 is needed")]
+    TooSmall {
+        /// "visual" or "thermal".
+        which: &'static str,
+        /// Width.
+        width: u32,
+        /// Height.
+        height: u32,
+    },
+    /// An image has no contrast (or only non-finite values).
+    #[error("{which} image has no contrast")]
+    Flat {
+        /// "visual" or "thermal".
+        which: &'static str,
+    },
+    /// The initial guess is unusable (non-positive scale, NaN).
+    #[error("invalid initial transform: {0}")]
+    BadInit(String),
+}
+
+/// Transform family to estimate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TransformModel {
+    /// Rotation, translation and uniform scale (4 parameters).
+    #[default]
+    Similarity,
+    /// Full homography (8 parameters), refined from the similarity.
+    Perspective,
+}
+
+/// What is maximised.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Objective {
+    /// The paper's EMI: region-separated MI × edge-image MI.
+    #[default]
+    Emi,
+    /// Plain grey-value MI over all pixels (the baseline).
+    Mi,
+}
+
+/// A similarity `u_visual = scale · R(rot_deg) · u_thermal + (tx, ty)` about the pixel origin.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Similarity {
+    /// Translation x (visual px).
+    pub tx: f64,
+    /// Translation y (visual px).
+    pub ty: f64,
+    /// Rotation, degrees (positive turns +u towards +v).
+    pub rot_deg: f64,
+    /// Uniform scale.
+    pub scale: f64,
+}
+
+impl Similarity {
+    /// The identity.
+    pub const IDENTITY: Self = Self {
+        tx: 0.0,
+        ty: 0.0,
+        rot_deg: 0.0,
+        scale: 1.0,
+    };
+
+    /// The 3x3 matrix of this similarity.
+    pub fn homography(&self) -> Matrix3<f64> {
+        let (s, c) = self.rot_deg.to_radians().sin_cos();
+        let k = self.scale;
+        Matrix3::new(k * c, -k * s, self.tx, k * s, k * c, self.ty, 0.0, 0.0, 1.0)
+    }
+
+    fn validate(&self) -> Result<(), RegisterError> {
+        let ok = [self.tx, self.ty, self.rot_deg, self.scale]
+            .iter()
+            .all(|v| v.is_finite())
+            && self.scale > 0.0;
+        if ok {
+            Ok(())
+        } else {
+            Err(RegisterError::BadInit(format!("{self:?}")))
+        }
+    }
+}
+
+/// Settings of [`register`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RegisterOptions {
+    /// Transform family.
+    pub model: TransformModel,
+    /// Objective.
+    pub objective: Objective,
+    /// Initial guess; `None` tries identity and a same-field-of-view guess.
+    pub init: Option<Similarity>,
+    /// Pyramid levels; `None` picks so the coarsest thermal image is about 32 px high.
+    pub levels: Option<usize>,
+    /// Start from a grid of translations around each guess.
+    pub multistart: bool,
+    /// Half-width of the translation grid (full-resolution visual px).
+    pub grid_px: f64,
+    /// Histogram bins for grey values.
+    pub bins: usize,
+    /// Histogram bins for edge images.
+    pub edge_bins: usize,
+    /// Half-width of the band around thermal edges for the region-separated MI (px).
+    pub band_radius: usize,
+    /// At most this many thermal pixels are sampled per level.
+    pub max_samples: usize,
+    /// Canny thresholds.
+    pub canny: CannyOptions,
+}
+
+impl Default for RegisterOptions {
+    fn default() -> Self {
+        Self {
+            model: TransformModel::Similarity,
+            objective: Objective::Emi,
+            init: None,
+            levels: None,
+            multistart: true,
+            grid_px: 16.0,
+            bins: 32,
+            edge_bins: 8,
+            band_radius: 3,
+            max_samples: 12_000,
+            canny: CannyOptions::default(),
+        }
+    }
+}
+
+impl RegisterOptions {
+    /// The baseline: single-level plain MI from the initial guess, no edges, no grid.
+    pub fn plain_mi() -> Self {
+        Self {
+            objective: Objective::Mi,
+            levels: Some(1),
+            multistart: false,
+            max_samples: 40_000,
+            ..Self::default()
+        }
+    }
+}
+
+/// Result of [`register`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Registration {
+    /// Maps thermal (u, v, 1) to visual pixel coordinates; `H[2][2] = 1`.
+    pub homography: Matrix3<f64>,
+    /// The best similarity (before any perspective refinement).
+    pub similarity: Similarity,
+    /// Objective at the result on the full-resolution level (EMI product or plain MI, nats²
+    /// or nats).
+    pub mi: f64,
+    /// Powell iterations over all levels and starts.
+    pub iterations: usize,
+    /// Objective evaluations over all levels and starts.
+    pub evaluations: usize,
+}
+
+/// One image's pyramid level: grey scaled to `[0, bins − 1]` and edges in `[0, 1]`.
+struct ImgLevel {
+    w: usize,
+    h: usize,
+    grey: Vec<f32>,
+    edge: Vec<f32>,
+}
+
+/// Fixed (thermal) samples of one level.
+struct Samples {
+    uv: Vec<[f32; 2]>,
+    grey_bin: Vec<u8>,
+    edge_bin: Vec<u8>,
+    band: Vec<bool>,
+}
+
+struct Level {
+    /// Full-resolution pixels per level pixel.
+    factor: f64,
+    moving: ImgLevel,
+    samples: Samples,
+}
+
+fn prepare(
+    img: &ImageF32,
+    which: &'static str,
+    opts: &RegisterOptions,
+) -> Result<(ImageF32, ImageF32), RegisterError> {
+    if img.width < 16 || img.height < 16 {
+        return Err(RegisterError::TooSmall {
+            which,
+            width: img.width,
+            height: img.height,
+        });
+    }
+    // Non-finite pixels (dead thermal pixels, NaN from TIFFs) become the median so the
+    // filters stay finite.
+    let (_, med) = quantile_range(&img.data, 0.0, 0.5).ok_or(RegisterError::Flat { which })?;
+    let clean = ImageF32 {
+        width: img.width,
+        height: img.height,
+        data: img
+            .data
+            .iter()
+            .map(|&v| if v.is_finite() { v } else { med })
+            .collect(),
+    };
+    let smooth = gaussian_9x9(&clean);
+    let (lo, hi) = quantile_range(&smooth.data, 0.01, 0.99).ok_or(RegisterError::Flat { which })?;
+    let (lo, hi) = if hi - lo > 1e-6 {
+        (lo, hi)
+    } else {
+        let (a, b) = quantile_range(&smooth.data, 0.0, 1.0).ok_or(RegisterError::Flat { which })?;
+        if b - a <= 1e-6 {
+            return Err(RegisterError::Flat { which });
+        }
+        (a, b)
+    };
+    let top = (opts.bins.max(2) - 1) as f32;
+    let grey = ImageF32 {
+        width: img.width,
+        height: img.height,
+        data: smooth
+            .data
+            .iter()
+            .map(|&v| ((v - lo) / (hi - lo) * top).clamp(0.0, top))
+            .collect(),
+    };
+    let edges = canny(&smooth, &opts.canny);
+    Ok((grey, edges))
+}
+
+fn pyramid(base: (ImageF32, ImageF32), levels: usize) -> Vec<(ImageF32, ImageF32)> {
+    let mut out = vec![base];
+    for l in 1..levels {
+        let next = (downsample2(&out[l - 1].0), downsample2(&out[l - 1].1));
+        out.push(next);
+    }
+    out
+}
+
+fn make_samples(grey: &ImageF32, edge: &ImageF32, opts: &RegisterOptions) -> Samples {
+    let (w, h) = (grey.width as usize, grey.height as usize);
+    let band = dilate(edge, opts.band_radius.max(1));
+    let n = w * h;
+    let stride = ((n as f64 / opts.max_samples.max(1) as f64).sqrt().ceil() as usize).max(1);
+    let etop = (opts.edge_bins.max(2) - 1) as f32;
+    let mut s = Samples {
+        uv: Vec::new(),
+        grey_bin: Vec::new(),
+        edge_bin: Vec::new(),
+        band: Vec::new(),
+    };
+    for (row, y) in (0..h).step_by(stride).enumerate() {
+        // Stagger alternate rows so the sample grid does not alias with image structure.
+        let x0 = if row % 2 == 1 { stride / 2 } else { 0 };
+        for x in (x0..w).step_by(stride) {
+            let i = y * w + x;
+            s.uv.push([x as f32, y as f32]);
+            s.grey_bin.push(grey.data[i] as u8);
+            s.edge_bin
+                .push((edge.data[i].clamp(0.0, 1.0) * etop).round() as u8);
+            s.band.push(band[i]);
+        }
+    }
+    s
+}
+
+/// Level-to-full-resolution pixel map for a pyramid factor `f` (pixel-centre origin).
+fn level_to_full(f: f64) -> Matrix3<f64> {
+    let o = (f - 1.0) / 2.0;
+    Matrix3::new(f, 0.0, o, 0.0, f, o, 0.0, 0.0, 1.0)
+}
+
+fn make_evaluator<'a>(lv: &'a Level, opts: &RegisterOptions) -> Evaluator<'a> {
+    Evaluator {
+        level: lv,
+        objective: opts.objective,
+        grey_hist: JointHistogram::new(opts.bins, opts.bins),
+        edge_hist: JointHistogram::new(opts.edge_bins, opts.edge_bins),
+        edge_top: (opts.edge_bins.max(2) - 1) as f32,
+    }
+}
+
+struct Evaluator<'a> {
+    level: &'a Level,
+    objective: Objective,
+    grey_hist: JointHistogram,
+    edge_hist: JointHistogram,
+    edge_top: f32,
+}
+
+impl Evaluator<'_> {
+    /// Objective for a full-resolution homography (higher is better).
+    fn value(&mut self, h_full: &Matrix3<f64>) -> f64 {
+        let lv = self.level;
+        let s = level_to_full(lv.factor);
+        let s_inv = Matrix3::new(
+            1.0 / lv.factor,
+            0.0,
+            -(lv.factor - 1.0) / (2.0 * lv.factor),
+            0.0,
+            1.0 / lv.factor,
+            -(lv.factor - 1.0) / (2.0 * lv.factor),
+            0.0,
+            0.0,
+            1.0,
+        );
+        let h = s_inv * h_full * s;
+        if h.iter().any(|v| !v.is_finite()) {
+            return 0.0;
+        }
+        self.grey_hist.clear();
+        self.edge_hist.clear();
+        let m = &lv.moving;
+        let (umax, vmax) = ((m.w - 1) as f64, (m.h - 1) as f64);
+        let use_edges = self.objective == Objective::Emi;
+        let n = lv.samples.uv.len();
+        let mut valid = 0usize;
+        for k in 0..n {
+            let [u, v] = lv.samples.uv[k];
+            let (u, v) = (f64::from(u), f64::from(v));
+            let wz = h[(2, 0)] * u + h[(2, 1)] * v + h[(2, 2)];
+            if wz <= 1e-9 {
+                continue;
+            }
+            let x = (h[(0, 0)] * u + h[(0, 1)] * v + h[(0, 2)]) / wz;
+            let y = (h[(1, 0)] * u + h[(1, 1)] * v + h[(1, 2)]) / wz;
+            if !(x >= 0.0 && y >= 0.0 && x <= umax && y <= vmax) {
+                continue;
+            }
+            valid += 1;
+            let x0 = (x as usize).min(m.w - 2);
+            let y0 = (y as usize).min(m.h - 2);
+            let fx = (x - x0 as f64) as f32;
+            let fy = (y - y0 as f64) as f32;
+            let i = y0 * m.w + x0;
+            let lerp = |img: &[f32]| {
+                let a = img[i] + (img[i + 1] - img[i]) * fx;
+                let b = img[i + m.w] + (img[i + m.w + 1] - img[i + m.w]) * fx;
+                a + (b - a) * fy
+            };
+            if use_edges {
+                if lv.samples.band[k] {
+                    self.grey_hist
+                        .add(usize::from(lv.samples.grey_bin[k]), lerp(&m.grey));
+                }
+                self.edge_hist.add(
+                    usize::from(lv.samples.edge_bin[k]),
+                    lerp(&m.edge) * self.edge_top,
+                );
+            } else {
+                self.grey_hist
+                    .add(usize::from(lv.samples.grey_bin[k]), lerp(&m.grey));
+            }
+        }
+        let value = if use_edges {
+            self.grey_hist.mutual_information() * self.edge_hist.mutual_information()
+        } else {
+            self.grey_hist.mutual_information()
+        };
+        // Shrinking the overlap to a lucky corner must not pay: below half the samples the
+        // objective fades out.
+        let frac = valid as f64 / n.max(1) as f64;
+        if frac < 0.5 {
+            value * (frac / 0.5).powi(2)
+        } else {
+            value
+        }
+    }
+}
+
+/// Similarity parameters used by the optimiser: translation of the thermal centre (px) and
+/// rotation / log-scale multiplied by the thermal half-diagonal, so one unit of every
+/// parameter moves the thermal corners by about one full-resolution pixel.
+#[derive(Debug, Clone, Copy)]
+struct SimParam {
+    /// Thermal image centre (full-res px).
+    c: [f64; 2],
+    /// Thermal half-diagonal (px).
+    radius: f64,
+}
+
+impl SimParam {
+    fn to_h(&self, p: &[f64]) -> Matrix3<f64> {
+        let th = p[2] / self.radius;
+        let k = (p[3] / self.radius).exp();
+        let (s, c) = th.sin_cos();
+        let (a, b) = (k * c, k * s);
+        // u_v = k R (u − c) + c + t
+        let tx = self.c[0] + p[0] - (a * self.c[0] - b * self.c[1]);
+        let ty = self.c[1] + p[1] - (b * self.c[0] + a * self.c[1]);
+        Matrix3::new(a, -b, tx, b, a, ty, 0.0, 0.0, 1.0)
+    }
+
+    fn from_similarity(&self, s: &Similarity) -> [f64; 4] {
+        let th = s.rot_deg.to_radians();
+        let (sn, cs) = th.sin_cos();
+        let (a, b) = (s.scale * cs, s.scale * sn);
+        // Centre maps to k R c + t; the parameter is its offset from c.
+        let cx = a * self.c[0] - b * self.c[1] + s.tx;
+        let cy = b * self.c[0] + a * self.c[1] + s.ty;
+        [
+            cx - self.c[0],
+            cy - self.c[1],
+            th * self.radius,
+            s.scale.ln() * self.radius,
+        ]
+    }
+
+    fn to_similarity(&self, p: &[f64]) -> Similarity {
+        let h = self.to_h(p);
+        Similarity {
+            tx: h[(0, 2)],
+            ty: h[(1, 2)],
+            rot_deg: (p[2] / self.radius).to_degrees(),
+            scale: (p[3] / self.radius).exp(),
+        }
+    }
+}
+
+/// Homography mapping four source points to four destination points (DLT with h33 = 1).
+pub fn homography_from_points(src: &[[f64; 2]; 4], dst: &[[f64; 2]; 4]) -> Option<Matrix3<f64>> {
+    let mut a = SMatrix::<f64, 8, 8>::zeros();
+    let mut b = SVector::<f64, 8>::zeros();
+    for k in 0..4 {
+        let ([x, y], [u, v]) = (src[k], dst[k]);
+        let r = 2 * k;
+        a.set_row(
+            r,
+            &nalgebra::RowSVector::<f64, 8>::from_row_slice(&[
+                x,
+                y,
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+                -u * x,
+                -u * y,
+            ]),
+        );
+        a.set_row(
+            r + 1,
+            &nalgebra::RowSVector::<f64, 8>::from_row_slice(&[
+                0.0,
+                0.0,
+                0.0,
+                x,
+                y,
+                1.0,
+                -v * x,
+                -v * y,
+            ]),
+        );
+        b[r] = u;
+        b[r + 1] = v;
+    }
+    let h = a.lu().solve(&b)?;
+    let m = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0);
+    m.iter().all(|v| v.is_finite()).then_some(m)
+}
+
+/// Applies a homography to a point.
+pub fn apply_homography(h: &Matrix3<f64>, p: [f64; 2]) -> [f64; 2] {
+    let w = h[(2, 0)] * p[0] + h[(2, 1)] * p[1] + h[(2, 2)];
+    [
+        (h[(0, 0)] * p[0] + h[(0, 1)] * p[1] + h[(0, 2)]) / w,
+        (h[(1, 0)] * p[0] + h[(1, 1)] * p[1] + h[(1, 2)]) / w,
+    ]
+}
+
+/// Registers `thermal` onto `visual`; see the module docs.
+pub fn register(
+    visual: &ImageF32,
+    thermal: &ImageF32,
+    opts: &RegisterOptions,
+) -> Result<Registration, RegisterError> {
+    if let Some(init) = &opts.init {
+        init.validate()?;
+    }
+    let span = tracing::debug_span!("register", model = ?opts.model, objective = ?opts.objective);
+    let _g = span.enter();
+    let vis = prepare(visual, "visual", opts)?;
+    let the = prepare(thermal, "thermal", opts)?;
+    let levels = opts
+        .levels
+        .unwrap_or_else(|| {
+            let mut l = 1;
+            while l < 4
+                && (thermal.height.min(thermal.width) >> l) >= 32
+                && (visual.height.min(visual.width) >> l) >= 32
+            {
+                l += 1;
+            }
+            l
+        })
+        .clamp(1, 6);
+    let vp = pyramid(vis, levels);
+    let tp = pyramid(the, levels);
+    let pyr: Vec<Level> = vp
+        .into_iter()
+        .zip(tp)
+        .enumerate()
+        .filter(|(_, (v, t))| {
+            v.0.width >= 4 && v.0.height >= 4 && t.0.width >= 4 && t.0.height >= 4
+        })
+        .map(|(l, (v, t))| Level {
+            factor: f64::from(1u32 << l),
+            moving: ImgLevel {
+                w: v.0.width as usize,
+                h: v.0.height as usize,
+                grey: v.0.data,
+                edge: v.1.data,
+            },
+            samples: make_samples(&t.0, &t.1, opts),
+        })
+        .collect();
+
+    let (tw, th) = (f64::from(thermal.width), f64::from(thermal.height));
+    let (vw, vh) = (f64::from(visual.width), f64::from(visual.height));
+    let sp = SimParam {
+        c: [(tw - 1.0) / 2.0, (th - 1.0) / 2.0],
+        radius: 0.5 * tw.hypot(th),
+    };
+    // Starting guesses.
+    let mut bases = Vec::new();
+    match opts.init {
+        Some(s) => bases.push(s),
+        None => {
+            bases.push(Similarity::IDENTITY);
+            let ratio = (vw / tw + vh / th) / 2.0;
+            for k in [1.0, ratio] {
+                // Centres aligned: the cameras look the same way.
+                let centred = Similarity {
+                    tx: (vw - 1.0) / 2.0 - k * sp.c[0],
+                    ty: (vh - 1.0) / 2.0 - k * sp.c[1],
+                    rot_deg: 0.0,
+                    scale: k,
+                };
+                if (centred.tx.abs() + centred.ty.abs() > 2.0) || (k - 1.0).abs() > 0.02 {
+                    bases.push(centred);
+                }
+            }
+        }
+    }
+    let mut starts: Vec<[f64; 4]> = Vec::new();
+    for b in &bases {
+        let p = sp.from_similarity(b);
+        if opts.multistart {
+            let g = opts.grid_px * b.scale;
+            for dy in [-g, 0.0, g] {
+                for dx in [-g, 0.0, g] {
+                    starts.push([p[0] + dx, p[1] + dy, p[2], p[3]]);
+                }
+            }
+        } else {
+            starts.push(p);
+        }
+    }
+
+    let mut iterations = 0;
+    let mut evaluations = 0;
+    let coarse = pyr.len() - 1;
+    let powell_at = |lv: &Level, p0: &[f64], iters: usize, evals: &mut usize, its: &mut usize| {
+        let mut ev = make_evaluator(lv, opts);
+        let f = lv.factor;
+        let r = minimize(
+            |p: &[f64]| -ev.value(&sp.to_h(p)),
+            p0,
+            axis_directions(&[f, f, f, f]),
+            &PowellOptions {
+                line_tol: 0.05 * f.max(1.0),
+                max_step: 12.0 * f,
+                max_iterations: iters,
+                max_line_evals: 25,
+                ftol: 1e-5,
+            },
+        );
+        *evals += r.evaluations;
+        *its += r.iterations;
+        r
+    };
+
+    // Coarsest level: score every start, optimise the best few, keep the winner.
+    let mut scored: Vec<(f64, [f64; 4])> = {
+        let mut ev = make_evaluator(&pyr[coarse], opts);
+        starts.iter().map(|p| (ev.value(&sp.to_h(p)), *p)).collect()
+    };
+    evaluations += scored.len();
+    scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let keep = if opts.multistart { 4 } else { 1 };
+    let mut best: Option<(f64, Vec<f64>)> = None;
+    for (_, p) in scored.iter().take(keep) {
+        let r = powell_at(&pyr[coarse], p, 6, &mut evaluations, &mut iterations);
+        if best.as_ref().is_none_or(|(f, _)| r.f < *f) {
+            best = Some((r.f, r.x));
+        }
+    }
+    let mut p = best.map(|b| b.1).unwrap_or_else(|| starts[0].to_vec());
+    for l in (0..coarse).rev() {
+        let r = powell_at(&pyr[l], &p, 8, &mut evaluations, &mut iterations);
+        p = r.x;
+    }
+    let similarity = sp.to_similarity(&p);
+    let mut homography = sp.to_h(&p);
+    let mut value = make_evaluator(&pyr[0], opts).value(&homography);
+
+    if opts.model == TransformModel::Perspective {
+        let corners = [
+            [0.0, 0.0],
+            [tw - 1.0, 0.0],
+            [tw - 1.0, th - 1.0],
+            [0.0, th - 1.0],
+        ];
+        let base: Vec<[f64; 2]> = corners
+            .iter()
+            .map(|c| apply_homography(&homography, *c))
+            .collect();
+        let to_h = |d: &[f64]| {
+            let mut dst = [[0.0; 2]; 4];
+            for k in 0..4 {
+                dst[k] = [base[k][0] + d[2 * k], base[k][1] + d[2 * k + 1]];
+            }
+            homography_from_points(&corners, &dst)
+        };
+        let mut d = vec![0.0; 8];
+        for l in (0..pyr.len().min(2)).rev() {
+            let lv = &pyr[l];
+            let mut ev = make_evaluator(lv, opts);
+            let f = lv.factor;
+            let r = minimize(
+                |x: &[f64]| to_h(x).map_or(0.0, |h| -ev.value(&h)),
+                &d,
+                axis_directions(&[f; 8]),
+                &PowellOptions {
+                    line_tol: 0.05 * f,
+                    max_step: 8.0 * f,
+                    max_iterations: 6,
+                    max_line_evals: 25,
+                    ftol: 1e-5,
+                },
+            );
+            evaluations += r.evaluations;
+            iterations += r.iterations;
+            d = r.x;
+        }
+        if let Some(h) = to_h(&d) {
+            let v = make_evaluator(&pyr[0], opts).value(&h);
+            if v >= value {
+                homography = h;
+                value = v;
+            }
+        }
+    }
+    let h22 = homography[(2, 2)];
+    if h22.abs() > 1e-12 {
+        homography /= h22;
+    }
+    tracing::debug!(value, iterations, evaluations, "registered");
+    Ok(Registration {
+        homography,
+        similarity,
+        mi: value,
+        iterations,
+        evaluations,
+    })
+}
+
+/// Mean distance (thermal px) between the four thermal corners mapped by `estimate` and by
+/// `truth`, measured back in the thermal image through `truth⁻¹`.
+pub fn corner_error(estimate: &Matrix3<f64>, truth: &Matrix3<f64>, width: u32, height: u32) -> f64 {
+    let Some(inv) = truth.try_inverse() else {
+        return f64::INFINITY;
+    };
+    let (w, h) = (f64::from(width) - 1.0, f64::from(height) - 1.0);
+    let corners = [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]];
+    corners
+        .iter()
+        .map(|c| {
+            let back = apply_homography(&inv, apply_homography(estimate, *c));
+            (back[0] - c[0]).hypot(back[1] - c[1])
+        })
+        .sum::<f64>()
+        / 4.0
+}
+
+/// A blended overlay the size of the visual image: visual grey in green/blue, the thermal
+/// image warped by `h` in red, so misregistration shows as colour fringes.
+pub fn overlay_rgb(visual: &ImageF32, thermal: &ImageF32, h: &Matrix3<f64>) -> Vec<u8> {
+    let norm = |img: &ImageF32| quantile_range(&img.data, 0.01, 0.99).unwrap_or((0.0, 1.0));
+    let (vl, vh) = norm(visual);
+    let (tl, th) = norm(thermal);
+    let inv = h.try_inverse().unwrap_or_else(Matrix3::identity);
+    let (w, hh) = (visual.width as usize, visual.height as usize);
+    let mut out = Vec::with_capacity(w * hh * 3);
+    for y in 0..hh {
+        for x in 0..w {
+            let g = ((visual.data[y * w + x] - vl) / (vh - vl).max(1e-6)).clamp(0.0, 1.0);
+            let [u, v] = apply_homography(&inv, [x as f64, y as f64]);
+            let t = thermal
+                .bilinear(u, v)
+                .map(|t| ((t - tl) / (th - tl).max(1e-6)).clamp(0.0, 1.0));
+            match t {
+                Some(t) => out.extend_from_slice(&[
+                    (255.0 * t) as u8,
+                    (255.0 * g) as u8,
+                    (200.0 * g) as u8,
+                ]),
+                None => out.extend_from_slice(&[(90.0 * g) as u8; 3]),
+            }
+        }
+    }
+    out
+}

@@ -1,0 +1,203 @@
+//! Adaptive refinement: an alarm in a coarsely scanned (medium/low) region triggers a local
+//! fine raster at the high-risk spacing, once per location.
+
+use super::{
+    gas::range_at, path, DepthGrid, PlannerConfig, PtuLimits, Reading, Risk, RiskPlan, Segment,
+    Window,
+};
+
+/// Pure online refinement: feed readings, get the segments to insert now.
+#[derive(Debug, Clone)]
+pub struct Refiner {
+    cfg: PlannerConfig,
+    limits: PtuLimits,
+    window: Window,
+    depth: Option<DepthGrid>,
+    recent: Vec<f64>,
+    done: Vec<[f64; 2]>,
+    region_id: usize,
+}
+
+impl Refiner {
+    /// A refiner for the window of `risk_plan` (its depth grid gives the background column
+    /// `ambient × range`; pass `None` to use a running median of the readings instead).
+    pub fn new(
+        cfg: &PlannerConfig,
+        risk_plan: &RiskPlan,
+        depth: Option<&DepthGrid>,
+        limits: &PtuLimits,
+    ) -> Self {
+        let m = &risk_plan.risk_map;
+        let window = Window {
+            pan_deg: [
+                m.pan0_deg,
+                m.pan0_deg + (m.cols.max(1) - 1) as f64 * m.step_deg,
+            ],
+            tilt_deg: [
+                m.tilt0_deg,
+                m.tilt0_deg + (m.rows.max(1) - 1) as f64 * m.step_deg,
+            ],
+        };
+        Self::for_window(cfg, &window, depth, limits, risk_plan.plan.regions.len())
+    }
+
+    /// A refiner for an explicit window; refinement sweeps get region index `region_id`.
+    pub fn for_window(
+        cfg: &PlannerConfig,
+        window: &Window,
+        depth: Option<&DepthGrid>,
+        limits: &PtuLimits,
+        region_id: usize,
+    ) -> Self {
+        Refiner {
+            cfg: cfg.clone(),
+            limits: *limits,
+            window: window.clipped_to(limits).unwrap_or(*window),
+            depth: depth.cloned(),
+            recent: Vec::new(),
+            done: Vec::new(),
+            region_id,
+        }
+    }
+
+    /// Locations already refined, `[pan, tilt]` degrees.
+    pub fn refined(&self) -> &[[f64; 2]] {
+        &self.done
+    }
+
+    fn background(&self, r: &Reading) -> f64 {
+        if let Some(range) = self
+            .depth
+            .as_ref()
+            .and_then(|d| range_at(d, r.pan_deg, r.tilt_deg))
+        {
+            return self.cfg.ambient_ppm * range;
+        }
+        let mut v = self.recent.clone();
+        if v.is_empty() {
+            return 0.0;
+        }
+        let m = v.len() / 2;
+        v.select_nth_unstable_by(m, f64::total_cmp);
+        v[m]
+    }
+
+    /// Handles one reading taken while scanning a region of level `current_risk`; returns the
+    /// fine raster to fly now (ending with a slew back to the reading's position so the
+    /// interrupted sweep can resume), or nothing.
+    pub fn on_reading(&mut self, r: &Reading, current_risk: Risk) -> Vec<Segment> {
+        if !(r.pan_deg.is_finite() && r.tilt_deg.is_finite() && r.ppm_m.is_finite()) {
+            return Vec::new();
+        }
+        let bg = self.background(r);
+        // Running window of readings for the median background (alarm values excluded).
+        let alarm = r.ppm_m - bg > self.cfg.alarm_ppm_m;
+        if !alarm {
+            self.recent.push(r.ppm_m);
+            if self.recent.len() > 256 {
+                self.recent.remove(0);
+            }
+        }
+        if !alarm || !matches!(current_risk, Risk::Medium | Risk::Low) {
+            return Vec::new();
+        }
+        let rad = self.cfg.refine_radius_deg.max(0.0);
+        let here = [r.pan_deg, r.tilt_deg];
+        if self
+            .done
+            .iter()
+            .any(|d| (d[0] - here[0]).hypot(d[1] - here[1]) <= rad)
+        {
+            return Vec::new();
+        }
+        let Some(hi) = self.cfg.level(Risk::High) else {
+            return Vec::new();
+        };
+        let local = Window {
+            pan_deg: [
+                (here[0] - rad).max(self.window.pan_deg[0]),
+                (here[0] + rad).min(self.window.pan_deg[1]),
+            ],
+            tilt_deg: [
+                (here[1] - rad).max(self.window.tilt_deg[0]),
+                (here[1] + rad).min(self.window.tilt_deg[1]),
+            ],
+        };
+        let Ok(plan) = path::plan_raster(&local, &hi, &self.limits) else {
+            return Vec::new();
+        };
+        self.done.push(here);
+        let mut segs: Vec<Segment> = plan
+            .segments
+            .into_iter()
+            .map(|s| match s {
+                Segment::Sweep {
+                    from,
+                    to,
+                    velocity_deg_s,
+                    ..
+                } => Segment::Sweep {
+                    from,
+                    to,
+                    velocity_deg_s,
+                    risk: Risk::High,
+                    region: self.region_id,
+                },
+                other => other,
+            })
+            .collect();
+        segs.push(Segment::Slew {
+            to: self.window.clamp(here),
+        });
+        tracing::info!(pan = here[0], tilt = here[1], ppm_m = r.ppm_m, "refining around alarm");
+        segs
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn alarm_in_low_region_refines_once() {
+        let cfg = PlannerConfig::default();
+        let w = Window {
+            pan_deg: [-20.0, 20.0],
+            tilt_deg: [-10.0, 10.0],
+        };
+        let mut rf = Refiner::for_window(&cfg, &w, None, &PtuLimits::default(), 7);
+        let quiet = Reading {
+            time_s: 0.0,
+            pan_deg: 0.0,
+            tilt_deg: 0.0,
+            ppm_m: 8.0,
+        };
+        assert!(rf.on_reading(&quiet, Risk::Low).is_empty());
+        let hot = Reading {
+            ppm_m: 500.0,
+            pan_deg: 5.0,
+            ..quiet
+        };
+        assert!(rf.on_reading(&hot, Risk::High).is_empty(), "high is already fine");
+        let segs = rf.on_reading(&hot, Risk::Low);
+        let sweeps: Vec<_> = segs
+            .iter()
+            .filter_map(|s| match s {
+                Segment::Sweep { from, to, .. } => Some((*from, *to)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(sweeps.len(), 6, "6° square at 1° spacing");
+        for (a, b) in sweeps {
+            for p in [a, b] {
+                assert!((p[0] - 5.0).abs() <= 3.0 + 1e-9 && p[1].abs() <= 3.0 + 1e-9);
+            }
+        }
+        let again = Reading {
+            pan_deg: 6.0,
+            ..hot
+        };
+        assert!(rf.on_reading(&again, Risk::Low).is_empty(), "once per location");
+        assert_eq!(rf.refined().len(), 1);
+    }
+}

@@ -1,0 +1,275 @@
+//! Planner on synthetic depth scans with known geometry (a small analytic ray caster here, so
+//! these tests do not depend on the simulator's scene code).
+
+use crate::planning::{
+    cloud_from_grid, direction, plan_raster, plan_risk, DepthGrid, PlannerConfig, PtuLimits, Risk,
+    Segment, Window,
+};
+use proptest::prelude::*;
+use rand::{Rng, SeedableRng};
+
+type V = [f64; 3];
+
+fn dot(a: V, b: V) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn sub(a: V, b: V) -> V {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn scale(a: V, s: f64) -> V {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+fn cross(a: V, b: V) -> V {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+fn unit(a: V) -> V {
+    scale(a, 1.0 / dot(a, a).sqrt())
+}
+
+enum Shape {
+    /// centre, unit normal, unit up, [width, height]
+    Rect(V, V, V, [f64; 2]),
+    /// start, end, radius
+    Cyl(V, V, f64),
+}
+
+fn hit(s: &Shape, d: V) -> Option<f64> {
+    match *s {
+        Shape::Rect(c, n, u, size) => {
+            let dn = dot(d, n);
+            if dn.abs() < 1e-9 {
+                return None;
+            }
+            let t = dot(c, n) / dn;
+            if t <= 0.0 {
+                return None;
+            }
+            let q = sub(scale(d, t), c);
+            let right = cross(u, n);
+            (dot(q, right).abs() <= size[0] / 2.0 && dot(q, u).abs() <= size[1] / 2.0).then_some(t)
+        }
+        Shape::Cyl(a, b, r) => {
+            let len = dot(sub(b, a), sub(b, a)).sqrt();
+            let ax = unit(sub(b, a));
+            // |(t d - a) - ((t d - a)·ax) ax|² = r²
+            let dp = sub(d, scale(ax, dot(d, ax)));
+            let ap = sub(scale(a, -1.0), scale(ax, -dot(a, ax)));
+            let (qa, qb, qc) = (dot(dp, dp), 2.0 * dot(dp, ap), dot(ap, ap) - r * r);
+            let disc = qb * qb - 4.0 * qa * qc;
+            if qa < 1e-12 || disc < 0.0 {
+                return None;
+            }
+            let sq = disc.sqrt();
+            [(-qb - sq) / (2.0 * qa), (-qb + sq) / (2.0 * qa)]
+                .into_iter()
+                .find(|&t| {
+                    let h = dot(sub(scale(d, t), a), ax);
+                    t > 0.0 && (0.0..=len).contains(&h)
+                })
+        }
+    }
+}
+
+fn scan(shapes: &[Shape], w: &Window, step: f64, noise_m: f64) -> DepthGrid {
+    let mut g = DepthGrid::for_window(w, step);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    for row in 0..g.rows {
+        for col in 0..g.cols {
+            let (p, t) = g.angles(col, row);
+            let d = direction(p, t);
+            let r = shapes
+                .iter()
+                .filter_map(|s| hit(s, d))
+                .fold(f64::INFINITY, f64::min);
+            if r.is_finite() {
+                let n: f64 = rng.gen_range(-1.0..1.0) * noise_m;
+                g.set(col, row, Some(r + n));
+            }
+        }
+    }
+    g
+}
+
+/// Head at 1 m above the floor: wall 4.5 m ahead, floor, a pipe at 3.5 m and a tank.
+fn paper_lab() -> Vec<Shape> {
+    vec![
+        Shape::Rect([4.5, 0.0, 0.5], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [8.0, 3.0]),
+        Shape::Rect([2.5, 0.0, -1.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [4.0, 8.0]),
+        Shape::Cyl([3.5, -1.5, -0.3], [3.5, 1.5, -0.3], 0.06),
+        Shape::Cyl([3.2, 1.2, -1.0], [3.2, 1.2, 0.2], 0.35),
+    ]
+}
+
+fn lab_window() -> Window {
+    Window {
+        pan_deg: [-25.0, 25.0],
+        tilt_deg: [-25.0, 25.0],
+    }
+}
+
+fn angle_deg(a: V, b: V) -> f64 {
+    dot(unit(a), unit(b)).abs().clamp(0.0, 1.0).acos().to_degrees()
+}
+
+#[test]
+fn planes_found_with_accurate_normals() {
+    let g = scan(&paper_lab(), &lab_window(), 1.0, 0.003);
+    let cfg = PlannerConfig::default();
+    let rp = plan_risk(&g, &cfg, &PtuLimits::default()).unwrap();
+    let planes = &rp.segmentation.planes;
+    for (truth, d) in [([-1.0, 0.0, 0.0], 4.5), ([0.0, 0.0, 1.0], 1.0)] {
+        let best = planes
+            .iter()
+            .min_by(|a, b| angle_deg(a.normal, truth).total_cmp(&angle_deg(b.normal, truth)))
+            .expect("a plane");
+        assert!(angle_deg(best.normal, truth) < 1.0, "{best:?}");
+        assert!((best.d.abs() - d).abs() < 0.05, "{best:?}");
+    }
+}
+
+#[test]
+fn pipe_and_tank_found_at_fine_resolution() {
+    let w = Window {
+        pan_deg: [-30.0, 30.0],
+        tilt_deg: [-20.0, 5.0],
+    };
+    let g = scan(&paper_lab(), &w, 0.25, 0.001);
+    let cfg = PlannerConfig::default();
+    let rp = plan_risk(&g, &cfg, &PtuLimits::default()).unwrap();
+    let cyl = &rp.segmentation.cylinders;
+    for (axis, r) in [([0.0, 1.0, 0.0], 0.06), ([0.0, 0.0, 1.0], 0.35)] {
+        let found = cyl
+            .iter()
+            .any(|c| (c.radius - r).abs() < 0.1 * r && angle_deg(c.axis, axis) < 2.0);
+        assert!(found, "radius {r}: {cyl:#?}");
+    }
+}
+
+#[test]
+fn thin_pipe_at_coarse_resolution_is_high_risk() {
+    let g = scan(&paper_lab(), &lab_window(), 1.0, 0.002);
+    let rp = plan_risk(&g, &PlannerConfig::default(), &PtuLimits::default()).unwrap();
+    // The pipe's centre line at pan 0: direction to (3.5, 0, -0.3).
+    let tilt = (-0.3f64).atan2(3.5).to_degrees();
+    assert_eq!(rp.risk_map.risk_at(0.0, tilt), Risk::High);
+    assert_eq!(rp.risk_map.risk_at(0.0, 10.0), Risk::Low, "wall");
+}
+
+#[test]
+fn risk_plan_is_at_least_half_faster_than_raster() {
+    let g = scan(&paper_lab(), &lab_window(), 1.0, 0.003);
+    let cfg = PlannerConfig::default();
+    let limits = PtuLimits::default();
+    let rp = plan_risk(&g, &cfg, &limits).unwrap();
+    let raster = plan_raster(&g.window(), &cfg.level(Risk::High).unwrap(), &limits).unwrap();
+    let red = 1.0 - rp.plan.estimated_time_s / raster.estimated_time_s;
+    assert!(red >= 0.5, "risk {} s vs raster {} s", rp.plan.estimated_time_s, raster.estimated_time_s);
+    assert!(cloud_from_grid(&g, &cfg).points.len() > 1000);
+}
+
+fn check_plan_invariants(g: &DepthGrid, cfg: &PlannerConfig, limits: &PtuLimits) {
+    let rp = plan_risk(g, cfg, limits).unwrap();
+    let w = g.window();
+    let eps = 1e-6;
+    for s in &rp.plan.segments {
+        match *s {
+            Segment::Sweep { from, to, .. } => {
+                assert!(w.contains(from, eps) && w.contains(to, eps), "{s:?} outside {w:?}");
+            }
+            Segment::Slew { to } => {
+                assert!(to[0] >= limits.pan_deg[0] - eps && to[0] <= limits.pan_deg[1] + eps);
+                assert!(to[1] >= limits.tilt_deg[0] - eps && to[1] <= limits.tilt_deg[1] + eps);
+            }
+        }
+    }
+    // Coverage: every cell of a scanned region within half a spacing of one of its sweeps.
+    let m = &rp.risk_map;
+    for reg in &m.regions {
+        let Some(lp) = cfg.level(reg.risk) else { continue };
+        let sweeps: Vec<([f64; 2], [f64; 2])> = rp
+            .plan
+            .segments
+            .iter()
+            .filter_map(|s| match *s {
+                Segment::Sweep { from, to, risk, .. } if risk == reg.risk => Some((from, to)),
+                _ => None,
+            })
+            .collect();
+        for &c in &reg.cells {
+            let p = m.angles(c);
+            let lim = Window { pan_deg: limits.pan_deg, tilt_deg: limits.tilt_deg };
+            if !lim.contains(p, 0.0) {
+                continue; // beyond the soft limits: cannot be scanned
+            }
+            let d = sweeps
+                .iter()
+                .map(|&(a, b)| seg_dist(p, a, b))
+                .fold(f64::INFINITY, f64::min);
+            assert!(d <= lp.spacing_deg / 2.0 + 1e-6, "cell {p:?} ({:?}) {d}° from its lines", reg.risk);
+        }
+    }
+}
+
+fn seg_dist(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let l2 = dx * dx + dy * dy;
+    let t = if l2 < 1e-18 {
+        0.0
+    } else {
+        (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / l2).clamp(0.0, 1.0)
+    };
+    (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+    #[test]
+    fn plans_stay_inside_and_cover(
+        pan0 in -175.0f64..150.0, width in 2.0f64..40.0,
+        tilt0 in -65.0f64..50.0, height in 2.0f64..30.0,
+        step in prop::sample::select(vec![0.5f64, 1.0, 2.0]),
+        wall in 1.0f64..40.0, pipe_y in -2.0f64..2.0,
+    ) {
+        let w = Window { pan_deg: [pan0, pan0 + width], tilt_deg: [tilt0, tilt0 + height] };
+        // A wall at distance `wall` in the window's central direction and a pipe in front.
+        let mid = direction(pan0 + width / 2.0, tilt0 + height / 2.0);
+        let n = scale(mid, -1.0);
+        let up = if n[2].abs() > 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 0.0, 1.0] };
+        let shapes = vec![
+            Shape::Rect(scale(mid, wall), n, unit(sub(up, scale(n, dot(up, n)))), [wall * 0.6, wall * 0.4]),
+            Shape::Cyl(
+                [mid[0] * 3.0 + pipe_y, mid[1] * 3.0 - 1.0, mid[2] * 3.0],
+                [mid[0] * 3.0 + pipe_y, mid[1] * 3.0 + 1.0, mid[2] * 3.0],
+                0.08,
+            ),
+        ];
+        let g = scan(&shapes, &w, step, 0.002);
+        check_plan_invariants(&g, &PlannerConfig::default(), &PtuLimits::default());
+    }
+}
+
+#[test]
+#[ignore]
+fn debug_pipe() {
+    let w = Window { pan_deg: [-30.0, 30.0], tilt_deg: [-20.0, 5.0] };
+    let g = scan(&paper_lab(), &w, 0.25, 0.001);
+    let cfg = PlannerConfig::default();
+    let rp = plan_risk(&g, &cfg, &PtuLimits::default()).unwrap();
+    let s = &rp.segmentation;
+    eprintln!("points {}", s.points.len());
+    for p in &s.planes { eprintln!("plane {p:?}"); }
+    let mut counts = std::collections::HashMap::new();
+    for l in &s.labels { *counts.entry(format!("{l:?}")).or_insert(0) += 1; }
+    eprintln!("{counts:?}");
+    // Points near the pipe
+    let near: Vec<usize> = (0..s.points.len()).filter(|&i| { let p = s.points[i]; (p[0]-3.5).hypot(p[2]+0.3) < 0.08 }).collect();
+    let mut c2 = std::collections::HashMap::new();
+    for &i in &near { *c2.entry(format!("{:?}", s.labels[i])).or_insert(0) += 1; }
+    eprintln!("pipe pts {} {c2:?}", near.len());
+    for &i in near.iter().step_by(50) { eprintln!("p {:?} n {:?}", s.points[i], s.normals[i]); }
+}

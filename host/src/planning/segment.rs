@@ -1,0 +1,834 @@
+//! Layers 2 and 3: iterative RANSAC planes and cylinders on the raw points.
+//!
+//! Neighbourhoods come from a kd-tree (kiddo) on the points, so irregular, denser recorded
+//! clouds work as well as grid scans; the pan/tilt grid is used only for connectivity
+//! (coplanar patches far apart become separate planes, objects are separated at depth jumps).
+//!
+//! Resolution: a cylinder is fitted from surface normals when it spans at least ~4 points
+//! across (e.g. a 6 cm pipe at 4 m needs a grid step of about 0.2°). Thinner returns (1-3 cells
+//! across, as a 6 cm pipe at 4 m gives at 1°) are accepted as "thin" cylinders when the cluster
+//! is elongated and not planar: the axis is the cluster's principal direction and the radius
+//! comes from the visible width, which is only accurate to about one grid footprint.
+
+use kiddo::immutable::float::kdtree::ImmutableKdTree;
+use kiddo::SquaredEuclidean;
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::{Cloud, DepthGrid, PlannerConfig};
+
+/// A plane `normal · x + d = 0` (Hessian normal form, unit normal towards the sensor).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PlaneModel {
+    /// Unit normal, head frame.
+    pub normal: [f64; 3],
+    /// Offset, m.
+    pub d: f64,
+    /// Supporting points.
+    pub inliers: usize,
+}
+
+/// A cylinder: a point on its axis, a unit axis direction and a radius (metres, head frame).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CylinderModel {
+    /// Point on the axis (closest to the inliers' centroid).
+    pub point: [f64; 3],
+    /// Unit axis direction.
+    pub axis: [f64; 3],
+    /// Radius, m.
+    pub radius: f64,
+    /// Supporting points.
+    pub inliers: usize,
+    /// Fitted from an under-resolved thin, elongated cluster (line + width), not from normals.
+    #[serde(default)]
+    pub thin: bool,
+}
+
+/// What a point was classified as.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Label {
+    /// Inlier of `planes[i]`.
+    Plane(usize),
+    /// Inlier of `cylinders[i]`.
+    Cylinder(usize),
+    /// Neither.
+    None,
+}
+
+/// Result of layers 2 and 3.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Segmentation {
+    /// The points (head frame).
+    pub points: Vec<[f64; 3]>,
+    /// Grid cell of each point.
+    pub cells: Vec<usize>,
+    /// Unit normals (towards the sensor), zero where undefined.
+    pub normals: Vec<[f64; 3]>,
+    /// Label of each point.
+    pub labels: Vec<Label>,
+    /// Planes found, in extraction order.
+    pub planes: Vec<PlaneModel>,
+    /// Cylinders found.
+    pub cylinders: Vec<CylinderModel>,
+}
+
+type V3 = Vector3<f64>;
+
+fn v(p: [f64; 3]) -> V3 {
+    V3::new(p[0], p[1], p[2])
+}
+
+fn arr(p: &V3) -> [f64; 3] {
+    [p.x, p.y, p.z]
+}
+
+/// Centroid and covariance of a set of points.
+fn moments(points: &[[f64; 3]], idx: &[usize]) -> (V3, Matrix3<f64>) {
+    let n = idx.len().max(1) as f64;
+    let mut c = V3::zeros();
+    for &i in idx {
+        c += v(points[i]);
+    }
+    c /= n;
+    let mut m = Matrix3::zeros();
+    for &i in idx {
+        let d = v(points[i]) - c;
+        m += d * d.transpose();
+    }
+    (c, m / n)
+}
+
+/// Eigenvalues ascending with their eigenvectors (columns).
+fn eigen_sorted(m: Matrix3<f64>) -> ([f64; 3], [V3; 3]) {
+    let e = m.symmetric_eigen();
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&a, &b| e.eigenvalues[a].total_cmp(&e.eigenvalues[b]));
+    let vals = order.map(|i| e.eigenvalues[i]);
+    let vecs = order.map(|i| e.eigenvectors.column(i).into_owned());
+    (vals, vecs)
+}
+
+/// Smallest eigenvector of a symmetric 3x3 matrix, fast closed form for the normals stage.
+fn smallest_eigvec(m: &Matrix3<f64>) -> Option<(V3, f64)> {
+    let (a, b, c, d, e, f) = (m[(0, 0)], m[(1, 1)], m[(2, 2)], m[(0, 1)], m[(1, 2)], m[(0, 2)]);
+    let p1 = d * d + e * e + f * f;
+    let q = (a + b + c) / 3.0;
+    let p2 = (a - q).powi(2) + (b - q).powi(2) + (c - q).powi(2) + 2.0 * p1;
+    let p = (p2 / 6.0).sqrt();
+    if !(p > 1e-300) {
+        return None;
+    }
+    let bm = (m - Matrix3::identity() * q) / p;
+    let r = (bm.determinant() / 2.0).clamp(-1.0, 1.0);
+    let phi = r.acos() / 3.0;
+    let l_min = q + 2.0 * p * (phi + 2.0 * std::f64::consts::PI / 3.0).cos();
+    let a_m = m - Matrix3::identity() * l_min;
+    let (r0, r1, r2) = (
+        a_m.row(0).transpose(),
+        a_m.row(1).transpose(),
+        a_m.row(2).transpose(),
+    );
+    let cands = [r0.cross(&r1), r0.cross(&r2), r1.cross(&r2)];
+    let best = cands
+        .iter()
+        .max_by(|x, y| x.norm_squared().total_cmp(&y.norm_squared()))?;
+    let n = best.norm();
+    if n < 1e-300 {
+        return None;
+    }
+    Some((best / n, l_min.max(0.0) / (a + b + c).max(1e-300)))
+}
+
+/// Per-point normals from k nearest neighbours, oriented towards the sensor (origin).
+fn estimate_normals(points: &[[f64; 3]], k: usize) -> (Vec<[f64; 3]>, Vec<f64>) {
+    let mut normals = vec![[0.0; 3]; points.len()];
+    let mut curvature = vec![1.0; points.len()];
+    if points.len() < 3 {
+        return (normals, curvature);
+    }
+    let tree: ImmutableKdTree<f64, u32, 3, 32> = ImmutableKdTree::new_from_slice(points);
+    let k = k.clamp(3, 64).min(points.len());
+    for (i, p) in points.iter().enumerate() {
+        let nn = tree.nearest_n::<SquaredEuclidean>(p, k);
+        let n = nn.len() as f64;
+        let mut c = V3::zeros();
+        for q in &nn {
+            c += v(points[q.item as usize]);
+        }
+        c /= n;
+        let mut m = Matrix3::zeros();
+        for q in &nn {
+            let d = v(points[q.item as usize]) - c;
+            m += d * d.transpose();
+        }
+        if let Some((mut nv, curv)) = smallest_eigvec(&m) {
+            if nv.dot(&v(*p)) > 0.0 {
+                nv = -nv;
+            }
+            normals[i] = arr(&nv);
+            curvature[i] = curv;
+        }
+    }
+    (normals, curvature)
+}
+
+/// 8-connected components on the grid of the given points' cells; points of cells whose
+/// neighbouring ranges jump by more than `jump(range)` are not connected. Returns, per
+/// component, the point indices.
+fn grid_components(
+    grid: &DepthGrid,
+    cells_of_points: &[usize],
+    idx: &[usize],
+    points: &[[f64; 3]],
+    check_jumps: bool,
+) -> Vec<Vec<usize>> {
+    use std::collections::HashMap;
+    let mut cell_points: HashMap<usize, Vec<usize>> = HashMap::new();
+    for &i in idx {
+        cell_points.entry(cells_of_points[i]).or_default().push(i);
+    }
+    let range_of = |cell: usize| -> f64 {
+        let ps = &cell_points[&cell];
+        ps.iter().map(|&i| v(points[i]).norm()).fold(f64::INFINITY, f64::min)
+    };
+    let step_rad = grid.step_deg.to_radians();
+    let mut comp: HashMap<usize, usize> = HashMap::new();
+    let mut keys: Vec<usize> = cell_points.keys().copied().collect();
+    keys.sort_unstable();
+    let mut out = Vec::new();
+    let mut stack = Vec::new();
+    for &start in &keys {
+        if comp.contains_key(&start) {
+            continue;
+        }
+        let id = out.len();
+        comp.insert(start, id);
+        stack.push(start);
+        let mut members = Vec::new();
+        while let Some(cell) = stack.pop() {
+            members.extend_from_slice(&cell_points[&cell]);
+            let (col, row) = ((cell % grid.cols) as i64, (cell / grid.cols) as i64);
+            let r0 = if check_jumps { range_of(cell) } else { 0.0 };
+            for dr in -1..=1i64 {
+                for dc in -1..=1i64 {
+                    let (c2, r2) = (col + dc, row + dr);
+                    if (dr == 0 && dc == 0)
+                        || c2 < 0
+                        || r2 < 0
+                        || c2 >= grid.cols as i64
+                        || r2 >= grid.rows as i64
+                    {
+                        continue;
+                    }
+                    let n = r2 as usize * grid.cols + c2 as usize;
+                    if comp.contains_key(&n) || !cell_points.contains_key(&n) {
+                        continue;
+                    }
+                    if check_jumps {
+                        let r1 = range_of(n);
+                        // A beam step at grazing incidence spans several footprints; beyond
+                        // that (plus 5 cm) the surfaces are different objects.
+                        if (r1 - r0).abs() > 0.05 + 8.0 * step_rad * r0.min(r1) {
+                            continue;
+                        }
+                    }
+                    comp.insert(n, id);
+                    stack.push(n);
+                }
+            }
+        }
+        out.push(members);
+    }
+    out
+}
+
+struct PlaneHyp {
+    n: V3,
+    d: f64,
+}
+
+fn plane_inliers(
+    h: &PlaneHyp,
+    pts: &[[f64; 3]],
+    normals: &[[f64; 3]],
+    idx: &[usize],
+    thr: f64,
+    cos_a: f64,
+) -> Vec<usize> {
+    idx.iter()
+        .copied()
+        .filter(|&i| {
+            let p = v(pts[i]);
+            (h.n.dot(&p) + h.d).abs() < thr && h.n.dot(&v(normals[i])).abs() >= cos_a
+        })
+        .collect()
+}
+
+fn fit_plane(pts: &[[f64; 3]], idx: &[usize]) -> Option<PlaneHyp> {
+    if idx.len() < 3 {
+        return None;
+    }
+    let (c, m) = moments(pts, idx);
+    let (_, vecs) = eigen_sorted(m);
+    let mut n = vecs[0].normalize();
+    if !n.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    // Orient towards the sensor, as the normals are.
+    if n.dot(&c) > 0.0 {
+        n = -n;
+    }
+    Some(PlaneHyp { n, d: -n.dot(&c) })
+}
+
+/// A plane component is accepted only when it is wide (not a strip along a pipe) and not
+/// curved (a quadratic fit in the plane's frame shows no curvature radius below the largest
+/// cylinder radius while explaining the residuals clearly better than the plane).
+fn is_flat_patch(
+    h: &PlaneHyp,
+    pts: &[[f64; 3]],
+    idx: &[usize],
+    grid: &DepthGrid,
+    cfg: &PlannerConfig,
+) -> bool {
+    let (c, m) = moments(pts, idx);
+    let (vals, vecs) = eigen_sorted(m);
+    let width = (12.0 * vals[1].max(0.0)).sqrt();
+    let footprint = grid.step_deg.to_radians() * c.norm();
+    if width < (5.0 * footprint).max(0.15) {
+        return false;
+    }
+    let (e1, e2) = (vecs[2], vecs[1]);
+    let stride = (idx.len() / 2000).max(1);
+    let mut ata = SMatrix::<f64, 6, 6>::zeros();
+    let mut atb = SVector::<f64, 6>::zeros();
+    let mut plane_ss = 0.0;
+    let mut n = 0usize;
+    let mut samples = Vec::new();
+    for &i in idx.iter().step_by(stride) {
+        let d = v(pts[i]) - c;
+        let (u, w, z) = (d.dot(&e1), d.dot(&e2), h.n.dot(&v(pts[i])) + h.d);
+        let row = SVector::<f64, 6>::new(u * u, u * w, w * w, u, w, 1.0);
+        ata += row * row.transpose();
+        atb += row * z;
+        plane_ss += z * z;
+        n += 1;
+        samples.push((row, z));
+    }
+    let Some(q) = ata.lu().solve(&atb) else {
+        return true;
+    };
+    let quad_ss: f64 = samples.iter().map(|(r, z)| (r.dot(&q) - z).powi(2)).sum();
+    let hess = nalgebra::Matrix2::new(2.0 * q[0], q[1], q[1], 2.0 * q[2]);
+    let e = hess.symmetric_eigen();
+    let kappa = e.eigenvalues.iter().fold(0.0f64, |a, b| a.max(b.abs()));
+    let curved = kappa > 1.0 / cfg.cylinder.max_radius_m.max(0.1);
+    let explained = quad_ss < 0.5 * plane_ss && plane_ss / n.max(1) as f64 > 1e-8;
+    !(curved && explained)
+}
+
+fn adaptive_iterations(p: f64, w: f64, n: i32, cap: usize) -> usize {
+    let wn = w.clamp(0.0, 1.0).powi(n);
+    if wn >= 1.0 - 1e-12 {
+        return 1;
+    }
+    if wn <= 1e-12 {
+        return cap;
+    }
+    let k = (1.0 - p.clamp(0.5, 0.999_999)).ln() / (1.0 - wn).ln();
+    (k.ceil() as usize).clamp(1, cap)
+}
+
+/// Runs layers 2 and 3 on the in-range cloud.
+pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Segmentation {
+    let _span = tracing::debug_span!("segment", points = cloud.points.len()).entered();
+    let pts = &cloud.points;
+    let n_pts = pts.len();
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let (normals, curvature) = estimate_normals(pts, cfg.cylinder.k_neighbours);
+    let mut labels = vec![Label::None; n_pts];
+    let mut planes = Vec::new();
+    let mut cylinders = Vec::new();
+
+    // ---- Layer 2: planes.
+    let pp = cfg.plane;
+    let min_support = pp.min_points.max((pp.min_fraction * n_pts as f64) as usize).max(3);
+    let cos_plane = pp.normal_angle_deg.to_radians().cos();
+    let mut remaining: Vec<usize> = (0..n_pts).collect();
+    let mut excluded_mask = vec![false; n_pts];
+    let mut failures = 0;
+    while planes.len() < pp.max_planes && remaining.len() >= min_support && failures < 3 {
+        // Score hypotheses on a subsample: exact counts are only needed for the winner.
+        let sub: Vec<usize> = if remaining.len() > 3000 {
+            (0..3000)
+                .map(|_| remaining[rng.gen_range(0..remaining.len())])
+                .collect()
+        } else {
+            remaining.clone()
+        };
+        // Hypotheses from a point and its (low-curvature) normal: one sample per hypothesis, so
+        // the adaptive count log(1-p)/log(1-w) stays small even for planes of a few percent.
+        let mut best: Option<(usize, PlaneHyp)> = None;
+        let mut iters = pp.max_iterations.max(1);
+        let mut it = 0;
+        while it < iters {
+            it += 1;
+            let i = remaining[rng.gen_range(0..remaining.len())];
+            let hyp = if it % 4 == 0 {
+                // Every fourth hypothesis is a classic 3-point sample (no normal needed).
+                let a = pts[i];
+                let b = pts[sub[rng.gen_range(0..sub.len())]];
+                let c = pts[sub[rng.gen_range(0..sub.len())]];
+                let n = (v(b) - v(a)).cross(&(v(c) - v(a)));
+                if n.norm() < 1e-9 {
+                    continue;
+                }
+                let n = n.normalize();
+                PlaneHyp {
+                    n,
+                    d: -n.dot(&v(a)),
+                }
+            } else {
+                if curvature[i] > 0.05 {
+                    continue;
+                }
+                let n = v(normals[i]);
+                PlaneHyp {
+                    n,
+                    d: -n.dot(&v(pts[i])),
+                }
+            };
+            let score = sub
+                .iter()
+                .filter(|&&j| {
+                    (hyp.n.dot(&v(pts[j])) + hyp.d).abs() < pp.distance_m
+                        && hyp.n.dot(&v(normals[j])).abs() >= cos_plane
+                })
+                .count();
+            if best.as_ref().is_none_or(|b| score > b.0) {
+                iters = adaptive_iterations(
+                    pp.probability,
+                    score as f64 / sub.len() as f64,
+                    1,
+                    pp.max_iterations.max(1),
+                )
+                .max(20);
+                best = Some((score, hyp));
+            }
+        }
+        let Some((_, hyp)) = best else {
+            failures += 1;
+            continue;
+        };
+        // PCA refit twice on all remaining points.
+        let mut h = hyp;
+        let mut inl = plane_inliers(&h, pts, &normals, &remaining, pp.distance_m, cos_plane);
+        for _ in 0..2 {
+            match fit_plane(pts, &inl) {
+                Some(h2) => h = h2,
+                None => break,
+            }
+            inl = plane_inliers(&h, pts, &normals, &remaining, pp.distance_m, cos_plane);
+        }
+        if inl.len() < min_support {
+            failures += 1;
+            continue;
+        }
+        // Coplanar patches far apart are separate planes.
+        let mut accepted = false;
+        let mut excluded = false;
+        for comp in grid_components(grid, &cloud.cells, &inl, pts, false) {
+            if comp.len() < min_support {
+                continue;
+            }
+            let Some(hc) = fit_plane(pts, &comp) else {
+                continue;
+            };
+            if !is_flat_patch(&hc, pts, &comp, grid, cfg) {
+                // A strip of a pipe or a facet of a tank: keep it for the cylinder layer and
+                // never seed planes from it again.
+                for &i in &comp {
+                    excluded_mask[i] = true;
+                }
+                excluded = true;
+                continue;
+            }
+            let id = planes.len();
+            for &i in &comp {
+                labels[i] = Label::Plane(id);
+            }
+            planes.push(PlaneModel {
+                normal: arr(&hc.n),
+                d: hc.d,
+                inliers: comp.len(),
+            });
+            accepted = true;
+        }
+        if accepted || excluded {
+            remaining.retain(|&i| labels[i] == Label::None && !excluded_mask[i]);
+            failures = 0;
+        } else {
+            failures += 1;
+        }
+    }
+
+    // ---- Layer 3: cylinders, per connected object of the non-planar points.
+    let cp = cfg.cylinder;
+    let rest: Vec<usize> = (0..n_pts).filter(|&i| labels[i] == Label::None).collect();
+    let comps = grid_components(grid, &cloud.cells, &rest, pts, true);
+    for comp in comps {
+        let mut left = comp;
+        while cylinders.len() < cp.max_cylinders && left.len() >= cp.min_points {
+            let Some(cyl) = ransac_cylinder(pts, &normals, &left, cfg, &mut rng) else {
+                break;
+            };
+            let id = cylinders.len();
+            let inl = cylinder_inliers(&cyl, pts, &normals, &left, &cp, false);
+            if inl.len() < cp.min_points {
+                break;
+            }
+            for &i in &inl {
+                labels[i] = Label::Cylinder(id);
+            }
+            cylinders.push(CylinderModel {
+                inliers: inl.len(),
+                ..cyl
+            });
+            left.retain(|&i| labels[i] == Label::None);
+        }
+        // Under-resolved pipes: thin, elongated, non-planar clusters.
+        if cylinders.len() < cp.max_cylinders && left.len() >= 5 {
+            for sub in grid_components(grid, &cloud.cells, &left, pts, true) {
+                if let Some(c) = thin_cylinder(pts, &sub, grid, cfg) {
+                    let id = cylinders.len();
+                    for &i in &sub {
+                        labels[i] = Label::Cylinder(id);
+                    }
+                    cylinders.push(c);
+                    if cylinders.len() >= cp.max_cylinders {
+                        break;
+                    }
+                }
+            }
+        }
+    }
+    tracing::debug!(
+        planes = planes.len(),
+        cylinders = cylinders.len(),
+        "segmentation done"
+    );
+    Segmentation {
+        points: cloud.points.clone(),
+        cells: cloud.cells.clone(),
+        normals,
+        labels,
+        planes,
+        cylinders,
+    }
+}
+
+/// Distance of `p` from the axis line and the radial unit vector.
+fn radial(c: &CylinderModel, p: V3) -> (f64, V3) {
+    let a = v(c.axis);
+    let d = p - v(c.point);
+    let r = d - a * d.dot(&a);
+    let n = r.norm();
+    (n, if n > 1e-12 { r / n } else { V3::zeros() })
+}
+
+fn cylinder_inliers(
+    c: &CylinderModel,
+    pts: &[[f64; 3]],
+    normals: &[[f64; 3]],
+    idx: &[usize],
+    cp: &super::CylinderParams,
+    strict_normals: bool,
+) -> Vec<usize> {
+    let cos_a = cp.normal_angle_deg.to_radians().cos();
+    idx.iter()
+        .copied()
+        .filter(|&i| {
+            let (rho, u) = radial(c, v(pts[i]));
+            let nv = v(normals[i]);
+            (rho - c.radius).abs() < cp.distance_m
+                && (!strict_normals || nv.norm() < 0.5 || nv.dot(&u).abs() >= cos_a)
+        })
+        .collect()
+}
+
+fn ransac_cylinder(
+    pts: &[[f64; 3]],
+    normals: &[[f64; 3]],
+    idx: &[usize],
+    cfg: &PlannerConfig,
+    rng: &mut ChaCha8Rng,
+) -> Option<CylinderModel> {
+    let cp = cfg.cylinder;
+    let cos_a = cp.normal_angle_deg.to_radians().cos();
+    let sub: Vec<usize> = if idx.len() > 1500 {
+        (0..1500).map(|_| idx[rng.gen_range(0..idx.len())]).collect()
+    } else {
+        idx.to_vec()
+    };
+    let mut best: Option<(f64, usize, CylinderModel)> = None;
+    let mut iters = cp.max_iterations.max(1);
+    let mut it = 0;
+    while it < iters {
+        it += 1;
+        let i = idx[rng.gen_range(0..idx.len())];
+        let j = idx[rng.gen_range(0..idx.len())];
+        let (ni, nj) = (v(normals[i]), v(normals[j]));
+        let ax = ni.cross(&nj);
+        if ax.norm() < 0.1 {
+            continue;
+        }
+        let a = ax.normalize();
+        // Closest points of the two normal lines: both pass through the axis.
+        let (pi, pj) = (v(pts[i]), v(pts[j]));
+        let w0 = pi - pj;
+        let (b, d, e) = (ni.dot(&nj), ni.dot(&w0), nj.dot(&w0));
+        let den = 1.0 - b * b;
+        if den < 1e-9 {
+            continue;
+        }
+        let s = (b * e - d) / den;
+        let t = (e - b * d) / den;
+        let centre = (pi + ni * s + pj + nj * t) / 2.0;
+        let model = CylinderModel {
+            point: arr(&centre),
+            axis: arr(&a),
+            radius: 0.0,
+            inliers: 0,
+            thin: false,
+        };
+        let r = (radial(&model, pi).0 + radial(&model, pj).0) / 2.0;
+        if !(r >= cp.min_radius_m && r <= cp.max_radius_m) || s > 0.0 || t > 0.0 {
+            continue;
+        }
+        let model = CylinderModel { radius: r, ..model };
+        let mut score = 0.0;
+        let mut count = 0;
+        for &k in &sub {
+            let (rho, u) = radial(&model, v(pts[k]));
+            let dist = (rho - r).abs();
+            if dist < cp.distance_m {
+                let cn = v(normals[k]).dot(&u).abs();
+                if cn >= cos_a {
+                    score += (1.0 - cp.normal_weight) * (1.0 - dist / cp.distance_m)
+                        + cp.normal_weight * cn;
+                    count += 1;
+                }
+            }
+        }
+        if best.as_ref().is_none_or(|b| score > b.0) {
+            iters = adaptive_iterations(0.999, count as f64 / sub.len() as f64, 2, iters)
+                .max(30)
+                .min(cp.max_iterations.max(1));
+            best = Some((score, count, model));
+        }
+    }
+    let (_, count, mut model) = best?;
+    if count < cp.min_points.min(sub.len()) / 2 {
+        return None;
+    }
+    for _ in 0..2 {
+        let inl = cylinder_inliers(&model, pts, normals, idx, &cp, true);
+        if inl.len() < cp.min_points {
+            return None;
+        }
+        model = refine_cylinder(&model, pts, &inl);
+    }
+    let inl = cylinder_inliers(&model, pts, normals, idx, &cp, true);
+    if !(model.radius >= cp.min_radius_m && model.radius <= cp.max_radius_m)
+        || inl.len() < cp.min_points
+    {
+        return None;
+    }
+    // A flat patch fits a large cylinder too: reject when a plane explains it as well.
+    if let Some(h) = fit_plane(pts, &inl) {
+        let plane_rms = (inl
+            .iter()
+            .map(|&i| (h.n.dot(&v(pts[i])) + h.d).powi(2))
+            .sum::<f64>()
+            / inl.len() as f64)
+            .sqrt();
+        let cyl_rms = (inl
+            .iter()
+            .map(|&i| (radial(&model, v(pts[i])).0 - model.radius).powi(2))
+            .sum::<f64>()
+            / inl.len() as f64)
+            .sqrt();
+        if plane_rms < 1.5 * cyl_rms + 0.2 * cp.distance_m {
+            return None;
+        }
+    }
+    Some(CylinderModel {
+        inliers: inl.len(),
+        ..model
+    })
+}
+
+/// Geometric least squares (Levenberg-Marquardt) over axis direction, axis point and radius.
+fn refine_cylinder(init: &CylinderModel, pts: &[[f64; 3]], idx: &[usize]) -> CylinderModel {
+    let a0 = v(init.axis).normalize();
+    // Tangent basis of the axis direction.
+    let helper = if a0.x.abs() < 0.9 { V3::x() } else { V3::y() };
+    let u = a0.cross(&helper).normalize();
+    let w = a0.cross(&u);
+    let (mut c, _) = moments(pts, idx);
+    // Move the reference point to the axis foot nearest the centroid.
+    let d = c - v(init.point);
+    c = v(init.point) + a0 * d.dot(&a0);
+    let base = c;
+    // Parameters: axis tilt (alpha, beta), point offset (x, y) in the u/w plane, radius.
+    let mut x = SVector::<f64, 5>::new(0.0, 0.0, 0.0, 0.0, init.radius);
+    let model_of = |x: &SVector<f64, 5>| {
+        let a = (a0 + u * x[0] + w * x[1]).normalize();
+        let p = base + u * x[2] + w * x[3];
+        (a, p, x[4])
+    };
+    let residuals = |x: &SVector<f64, 5>| -> Vec<f64> {
+        let (a, p, r) = model_of(x);
+        idx.iter()
+            .map(|&i| {
+                let d = v(pts[i]) - p;
+                (d - a * d.dot(&a)).norm() - r
+            })
+            .collect()
+    };
+    let mut lambda = 1e-3;
+    let mut res = residuals(&x);
+    let mut cost: f64 = res.iter().map(|r| r * r).sum();
+    for _ in 0..15 {
+        let mut jtj = SMatrix::<f64, 5, 5>::zeros();
+        let mut jtr = SVector::<f64, 5>::zeros();
+        let h = 1e-6;
+        let mut cols: Vec<Vec<f64>> = Vec::with_capacity(5);
+        for k in 0..5 {
+            let mut xp = x;
+            xp[k] += h;
+            let rp = residuals(&xp);
+            cols.push(rp.iter().zip(&res).map(|(a, b)| (a - b) / h).collect());
+        }
+        for (n, r) in res.iter().enumerate() {
+            let jrow = SVector::<f64, 5>::from_fn(|k, _| cols[k][n]);
+            jtj += jrow * jrow.transpose();
+            jtr += jrow * *r;
+        }
+        let mut improved = false;
+        for _ in 0..5 {
+            let mut a = jtj;
+            for k in 0..5 {
+                a[(k, k)] *= 1.0 + lambda;
+                a[(k, k)] += 1e-12;
+            }
+            let Some(step) = a.lu().solve(&(-jtr)) else {
+                break;
+            };
+            let xn = x + step;
+            let rn = residuals(&xn);
+            let cn: f64 = rn.iter().map(|r| r * r).sum();
+            if cn.is_finite() && cn < cost {
+                x = xn;
+                res = rn;
+                let done = cost - cn < 1e-12 * cost.max(1e-30);
+                cost = cn;
+                lambda = (lambda * 0.3).max(1e-9);
+                improved = !done;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    let (a, p, r) = model_of(&x);
+    if !(a.iter().all(|q| q.is_finite()) && p.iter().all(|q| q.is_finite()) && r.is_finite()) {
+        return *init;
+    }
+    CylinderModel {
+        point: arr(&p),
+        axis: arr(&a),
+        radius: r.abs(),
+        inliers: idx.len(),
+        thin: false,
+    }
+}
+
+/// A thin, elongated, non-planar cluster as a cylinder: principal direction + visible width.
+fn thin_cylinder(
+    pts: &[[f64; 3]],
+    idx: &[usize],
+    grid: &DepthGrid,
+    cfg: &PlannerConfig,
+) -> Option<CylinderModel> {
+    if idx.len() < 5 {
+        return None;
+    }
+    let (c, m) = moments(pts, idx);
+    let (vals, vecs) = eigen_sorted(m);
+    let (l0, l1, l2) = (vals[0].max(0.0), vals[1].max(0.0), vals[2].max(0.0));
+    let length = (12.0 * l2).sqrt();
+    let a = vecs[2].normalize();
+    let range = c.norm();
+    let footprint = grid.step_deg.to_radians() * range;
+    // Elongated: at least 6 footprints long and 4x longer than wide.
+    if length < 6.0 * footprint || l1.sqrt() * 4.0 > l2.sqrt() {
+        return None;
+    }
+    let view = c / range.max(1e-9);
+    let lateral = a.cross(&view);
+    if lateral.norm() < 0.2 {
+        return None; // pointing at the sensor: width is not observable
+    }
+    let lateral = lateral.normalize();
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for &i in idx {
+        let s = (v(pts[i]) - c).dot(&lateral);
+        lo = lo.min(s);
+        hi = hi.max(s);
+    }
+    let width = hi - lo + footprint;
+    let radius = width / 2.0;
+    let _ = l0;
+    if !(radius >= cfg.cylinder.min_radius_m && radius <= cfg.cylinder.max_radius_m) {
+        return None;
+    }
+    // Reject a narrow planar strip (e.g. a board seen edge-on is flat in depth): a pipe's
+    // surface curves away from the sensor, a strip does not, but at 1-3 points across this is
+    // not measurable, so only strips much wider than deep are rejected.
+    if width > 10.0 * footprint {
+        return None;
+    }
+    let axis_point = c + view * radius;
+    Some(CylinderModel {
+        point: arr(&axis_point),
+        axis: arr(&a),
+        radius,
+        inliers: idx.len(),
+        thin: true,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn adaptive_iterations_follow_formula() {
+        assert_eq!(adaptive_iterations(0.99, 0.5, 3, 10_000), 35);
+        assert_eq!(adaptive_iterations(0.99, 0.0, 3, 77), 77);
+        assert_eq!(adaptive_iterations(0.99, 1.0, 3, 77), 1);
+    }
+
+    #[test]
+    fn closed_form_normal_matches_nalgebra() {
+        let m = Matrix3::new(2.0, 0.3, 0.1, 0.3, 1.0, 0.2, 0.1, 0.2, 0.05);
+        let (n, _) = smallest_eigvec(&m).unwrap();
+        let (_, vecs) = eigen_sorted(m);
+        assert!(n.dot(&vecs[0]).abs() > 0.999_999);
+    }
+}

@@ -1,0 +1,329 @@
+//! Shared harness of the end-to-end tests: finding (or building) the workspace binaries,
+//! child processes that are killed when a test ends, their JSON output lines and logs.
+#![allow(dead_code)] // each test file uses a different part of the harness
+
+use std::collections::HashSet;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::{Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context};
+use serde_json::Value;
+
+/// The directory holding this test's binaries' siblings: `target/<profile>/`.
+fn profile_dir() -> PathBuf {
+    // target/<profile>/deps/<test>-<hash>  ->  target/<profile>
+    let exe = std::env::current_exe().expect("the test knows its own path");
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("test binaries live in target/<profile>/deps")
+        .to_path_buf()
+}
+
+/// The package providing a binary.
+fn package_of(bin: &str) -> &'static str {
+    match bin {
+        "hil-sim" => "apache-hil-sim",
+        "apache-head" | "apache-ctl" => "apache-host",
+        other => panic!("unknown workspace binary {other}"),
+    }
+}
+
+/// Path of a workspace binary built with this test's profile; builds it with cargo first if
+/// it is missing (a plain `cargo test -p apache-tests` does not build other packages' bins).
+pub fn bin(name: &str) -> PathBuf {
+    static BUILT: OnceLock<Mutex<HashSet<String>>> = OnceLock::new();
+    let dir = profile_dir();
+    let path = dir.join(name);
+    let built = BUILT.get_or_init(Default::default);
+    let mut built = built.lock().unwrap_or_else(|e| e.into_inner());
+    if path.exists() || built.contains(name) {
+        return path;
+    }
+    let profile = dir
+        .file_name()
+        .and_then(|s| s.to_str())
+        .unwrap_or("debug")
+        .to_owned();
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(&cargo);
+    cmd.args(["build", "-p", package_of(name), "--bin", name]);
+    match profile.as_str() {
+        "debug" => {}
+        "release" => {
+            cmd.arg("--release");
+        }
+        other => {
+            cmd.args(["--profile", other]);
+        }
+    }
+    eprintln!("building {name}: {cmd:?}");
+    let status = cmd
+        .status()
+        .unwrap_or_else(|e| panic!("cannot run {cargo} to build {name}: {e}"));
+    assert!(
+        status.success() && path.exists(),
+        "building {name} with `{cmd:?}` failed ({status}); build it by hand and rerun"
+    );
+    built.insert(name.to_owned());
+    path
+}
+
+/// A scene shipped with these tests.
+pub fn scene(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenes")
+        .join(name)
+}
+
+/// A fresh scratch directory for one test.
+pub fn scratch(test: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join("e2e")
+        .join(format!("{test}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch directory");
+    dir
+}
+
+/// A child process that is killed (SIGKILL) and reaped when dropped; its stdout is read
+/// line by line in a thread, its stderr goes to a log file.
+pub struct Proc {
+    /// Short name for messages.
+    pub name: String,
+    child: Child,
+    lines: Receiver<String>,
+    /// Every stdout line so far.
+    pub stdout: Vec<String>,
+    /// The stderr log file.
+    pub log: PathBuf,
+}
+
+impl Proc {
+    /// Spawns `cmd` (stdin closed, stdout piped, stderr to `<dir>/<name>.log`).
+    pub fn spawn(name: &str, mut cmd: Command, dir: &Path) -> anyhow::Result<Proc> {
+        let log = dir.join(format!("{name}.log"));
+        let err = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log)
+            .with_context(|| format!("cannot create {}", log.display()))?;
+        cmd.stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::from(err));
+        if std::env::var_os("RUST_LOG").is_none() {
+            cmd.env("RUST_LOG", "info");
+        }
+        let mut child = cmd
+            .spawn()
+            .with_context(|| format!("cannot start {name}: {cmd:?}"))?;
+        let out = child.stdout.take().context("stdout is piped")?;
+        let (tx, lines) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines() {
+                let Ok(line) = line else { break };
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        Ok(Proc {
+            name: name.to_owned(),
+            child,
+            lines,
+            stdout: Vec::new(),
+            log,
+        })
+    }
+
+    /// The next stdout line that is a JSON object, within `timeout`.
+    pub fn json_line(&mut self, timeout: Duration) -> anyhow::Result<Value> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) => {
+                    self.stdout.push(line.clone());
+                    if let Ok(v @ Value::Object(_)) = serde_json::from_str::<Value>(&line) {
+                        return Ok(v);
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) => {
+                    bail!(
+                        "{} printed no JSON line within {timeout:?}\n{}",
+                        self.name,
+                        self.log_tail()
+                    )
+                }
+                Err(RecvTimeoutError::Disconnected) => {
+                    let status = self.child.wait().ok();
+                    bail!(
+                        "{} exited ({status:?}) before printing a JSON line\n{}",
+                        self.name,
+                        self.log_tail()
+                    )
+                }
+            }
+        }
+    }
+
+    /// Waits for the process to exit within `timeout`; returns its status and all of stdout.
+    pub fn wait(&mut self, timeout: Duration) -> anyhow::Result<(ExitStatus, String)> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(status) = self.child.try_wait()? {
+                // The reader thread ends at EOF; collect what is left.
+                while let Ok(line) = self.lines.recv_timeout(Duration::from_secs(2)) {
+                    self.stdout.push(line);
+                }
+                return Ok((status, self.stdout.join("\n")));
+            }
+            while let Ok(line) = self.lines.try_recv() {
+                self.stdout.push(line);
+            }
+            if Instant::now() > deadline {
+                let _ = self.child.kill();
+                bail!(
+                    "{} did not finish within {timeout:?}\nstdout:\n{}\n{}",
+                    self.name,
+                    self.stdout.join("\n"),
+                    self.log_tail()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// `kill -9` and reap.
+    pub fn kill9(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// Whether the process is still running.
+    pub fn running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
+    /// The last lines of the stderr log, for failure messages.
+    pub fn log_tail(&self) -> String {
+        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
+        let from = lines.len().saturating_sub(40);
+        format!(
+            "--- last lines of {} ---\n{}",
+            self.log.display(),
+            lines[from..].join("\n")
+        )
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.kill9();
+    }
+}
+
+/// The simulator on real pseudo-terminals, and its three device paths.
+pub struct Sim {
+    /// The process.
+    pub proc: Proc,
+    /// PTU serial path.
+    pub ptu: String,
+    /// LRF serial path.
+    pub lrf: String,
+    /// RMLD serial path.
+    pub rmld: String,
+}
+
+/// Starts `hil-sim --scene SCENE --realtime [extra...]` and reads its port line.
+pub fn start_sim(scene: &Path, extra: &[&str], dir: &Path) -> anyhow::Result<Sim> {
+    let mut cmd = Command::new(bin("hil-sim"));
+    cmd.arg("--scene").arg(scene).arg("--realtime").args(extra);
+    let mut proc = Proc::spawn("hil-sim", cmd, dir)?;
+    let v = proc.json_line(Duration::from_secs(20))?;
+    let get = |k: &str| {
+        v.get(k)
+            .and_then(Value::as_str)
+            .map(str::to_owned)
+            .ok_or_else(|| anyhow!("hil-sim's port line lacks {k}: {v}"))
+    };
+    Ok(Sim {
+        ptu: get("ptu_serial")?,
+        lrf: get("lrf_serial")?,
+        rmld: get("rmld_serial")?,
+        proc,
+    })
+}
+
+/// The daemon on the simulator's ports with a PTY planner link, and the link's path.
+pub struct Head {
+    /// The process.
+    pub proc: Proc,
+    /// Planner link PTY path.
+    pub planner: String,
+}
+
+/// Starts `apache-head run` against `sim` with its data dir `data` and reads its link line.
+pub fn start_head(sim: &Sim, data: &Path, extra: &[&str], dir: &Path) -> anyhow::Result<Head> {
+    let mut cmd = Command::new(bin("apache-head"));
+    cmd.arg("run")
+        .args(["--ptu-serial", &sim.ptu])
+        .args(["--lrf-serial", &sim.lrf])
+        .args(["--rmld-serial", &sim.rmld])
+        .args(["--planner-serial", "pty"])
+        .arg("--data-dir")
+        .arg(data)
+        .args(extra);
+    let mut proc = Proc::spawn("apache-head", cmd, dir)?;
+    let v = proc.json_line(Duration::from_secs(30))?;
+    let planner = v
+        .get("planner_serial")
+        .and_then(Value::as_str)
+        .map(str::to_owned)
+        .ok_or_else(|| anyhow!("apache-head's link line lacks planner_serial: {v}"))?;
+    Ok(Head { proc, planner })
+}
+
+/// Runs `apache-ctl --port PORT --json ARGS...` to completion within `timeout`; returns its
+/// exit code and the single JSON object it printed.
+pub fn ctl_json(
+    port: &str,
+    args: &[&str],
+    timeout: Duration,
+    dir: &Path,
+) -> anyhow::Result<(i32, Value)> {
+    let mut cmd = Command::new(bin("apache-ctl"));
+    cmd.args(["--port", port, "--json"]).args(args);
+    let mut proc = Proc::spawn("apache-ctl", cmd, dir)?;
+    let (status, out) = proc.wait(timeout)?;
+    let v: Value = serde_json::from_str(out.trim()).with_context(|| {
+        format!(
+            "apache-ctl {args:?} ({status}) printed no single JSON object:\n{out}\n{}",
+            proc.log_tail()
+        )
+    })?;
+    Ok((status.code().unwrap_or(-1), v))
+}
+
+/// Pan and tilt (degrees) from the head at `head` to the world point `p` (head yaw 0).
+pub fn angles_to(head: [f64; 3], p: [f64; 3]) -> (f64, f64) {
+    let d = [p[0] - head[0], p[1] - head[1], p[2] - head[2]];
+    let pan = d[1].atan2(d[0]).to_degrees();
+    let tilt = d[2].atan2((d[0] * d[0] + d[1] * d[1]).sqrt()).to_degrees();
+    (pan, tilt)
+}
+
+/// Whether a report's leak list has one within `tol_deg` of (`pan`, `tilt`).
+pub fn has_leak_near(leaks: &Value, pan: f64, tilt: f64, tol_deg: f64) -> bool {
+    leaks.as_array().is_some_and(|ls| {
+        ls.iter().any(|l| {
+            let p = l["pan_deg"].as_f64().unwrap_or(f64::NAN);
+            let t = l["tilt_deg"].as_f64().unwrap_or(f64::NAN);
+            (p - pan).abs() <= tol_deg && (t - tilt).abs() <= tol_deg
+        })
+    })
+}

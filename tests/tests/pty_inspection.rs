@@ -1,0 +1,53 @@
+//! `hil-sim` + `apache-head run` + `apache-ctl inspect` over real pseudo-terminals, in real
+//! time: a risk-based inspection of a small scene completes and its report names the leak.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::{angles_to, ctl_json, has_leak_near, scene, scratch, start_head, start_sim};
+
+/// The sample cell of `small-lab.toml` and the head it is seen from.
+const CELL: [f64; 3] = [4.1, 0.4, 0.815];
+const HEAD: [f64; 3] = [0.0, 0.0, 1.0];
+
+#[test]
+fn risk_inspection_over_ptys_finds_the_cell() {
+    let dir = scratch("pty_inspection");
+    let sim = start_sim(&scene("small-lab.toml"), &[], &dir).unwrap();
+    let mut head = start_head(&sim, &dir.join("data"), &[], &dir).unwrap();
+    let t0 = Instant::now();
+    let (code, v) = ctl_json(
+        &head.planner,
+        &[
+            "inspect",
+            "--strategy",
+            "risk",
+            "--window",
+            "0,12,-8,3",
+            "--job",
+            "1",
+        ],
+        Duration::from_secs(90),
+        &dir,
+    )
+    .unwrap_or_else(|e| panic!("{e}\n{}", head.proc.log_tail()));
+    let wall = t0.elapsed();
+    eprintln!("risk inspection over PTYs: {wall:?} wall\n{v:#}");
+    assert_eq!(code, 0, "apache-ctl failed: {v}");
+    assert_eq!(v["state"], "done", "{v}");
+    let report = &v["report"];
+    assert_eq!(report["strategy"], "risk", "{report}");
+    assert!(report["samples"].as_u64().unwrap_or(0) > 0, "{report}");
+    let (pan, tilt) = angles_to(HEAD, CELL);
+    assert!(
+        has_leak_near(&report["leaks"], pan, tilt, 1.5),
+        "no leak within 1.5° of the cell at pan {pan:.2}° tilt {tilt:.2}°: {}",
+        report["leaks"]
+    );
+    assert!(
+        head.proc.running(),
+        "the daemon died\n{}",
+        head.proc.log_tail()
+    );
+}
