@@ -34,9 +34,10 @@ impl Default for Gains {
             kp: 0.9,
             ki: 12.0,
             kd: 0.0,
-            kff_vel: 0.7 / 60.0,
-            kff_acc: 2.2e-5,
-            kff_friction: 0.0,
+            // Inverse plant: duty = (ω·(N²·Kt·Ke/R + b) + Tc) / (N·Kt·V/R) per axis.
+            kff_vel: 0.0111,
+            kff_acc: 4.6e-5,
+            kff_friction: 0.033,
             i_limit: 0.2,
             duty_limit: 0.95,
         }
@@ -113,7 +114,10 @@ impl AxisConfig {
 
     /// The default tilt axis: ±65° mechanical range.
     pub fn tilt() -> Self {
-        Self { mech_min_deg: -65.0, mech_max_deg: 65.0, ..Self::pan() }
+        let pan = Self::pan();
+        // Lighter than pan: less acceleration feedforward.
+        let gains = Gains { kff_acc: 3.2e-5, ..pan.gains };
+        Self { mech_min_deg: -65.0, mech_max_deg: 65.0, gains, ..pan }
     }
 }
 

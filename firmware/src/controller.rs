@@ -170,6 +170,8 @@ pub struct Controller<PAN, TILT, ESTOP, SER, CAN> {
     watchdog_tripped: bool,
     since_command_us: u32,
     time_us: u64,
+    /// Time of the last input sample (telemetry timestamps).
+    sample_us: u64,
     /// Elapsed time of the current plan (for the sweep segment window).
     plan_us: u32,
     segment: Option<(f32, f32)>,
@@ -213,6 +215,7 @@ where
             watchdog_tripped: false,
             since_command_us: 0,
             time_us: 0,
+            sample_us: 0,
             plan_us: 0,
             segment: None,
             next: None,
@@ -226,6 +229,8 @@ where
             first_step: true,
         };
         c.sample_inputs();
+        // The first sample only sets the position (no velocity from an unknown past).
+        c.estimate(0.0);
         for ax in &mut c.axes {
             ax.reset_to_measured();
             ax.prev_inputs = ax.inputs;
@@ -238,6 +243,17 @@ where
         self.hw.pan.drive(0.0, false);
         self.hw.tilt.drive(0.0, false);
         self.hw
+    }
+
+    /// The peripherals, for diagnostics (e.g. [`crate::AxisHw::output_errors`]).
+    pub fn hardware(&self) -> &Hardware<PAN, TILT, ESTOP, SER, CAN> {
+        &self.hw
+    }
+
+    /// The peripherals, mutably: for simulations that integrate a plant between steps.
+    /// Driving the outputs from here fights the controller; don't, on a real board.
+    pub fn hardware_mut(&mut self) -> &mut Hardware<PAN, TILT, ESTOP, SER, CAN> {
+        &mut self.hw
     }
 
     /// The configuration the controller runs with.
@@ -271,6 +287,12 @@ where
         [p.reference.pos, t.reference.pos]
     }
 
+    /// Full reference (position, velocity, acceleration) per axis.
+    pub fn reference(&self) -> [Reference; AXES] {
+        let [p, t] = &self.axes;
+        [p.reference, t.reference]
+    }
+
     /// Measured position per axis, degrees.
     pub fn position_deg(&self) -> [f32; AXES] {
         let [p, t] = &self.axes;
@@ -283,7 +305,8 @@ where
         [p.duty, t.duty]
     }
 
-    /// Firmware time, microseconds since start (the sum of every `dt`).
+    /// Firmware time, microseconds since start (the sum of every `dt`); the references of
+    /// [`Self::reference`] are for this instant, the next input sample.
     pub fn time_us(&self) -> u64 {
         self.time_us
     }
@@ -292,7 +315,7 @@ where
     pub fn state(&self) -> PtuState {
         let [p, t] = &self.axes;
         PtuState {
-            time_us: self.time_us as u32,
+            time_us: self.sample_us as u32,
             position: pan_tilt([p.pos, t.pos]),
             velocity: pan_tilt([p.vel, t.vel]),
             flags: self.flags(),
@@ -332,7 +355,9 @@ where
     pub fn step(&mut self, dt_s: f32) {
         let dt = if dt_s.is_finite() { dt_s.clamp(0.0, 0.1) } else { 0.0 };
         let dt_us = (dt * 1e6 + 0.5) as u32;
-        self.time_us = self.time_us.wrapping_add(u64::from(dt_us));
+        // Inputs are sampled at `time_us`; the references computed below are for the next
+        // sample instant, `time_us + dt`, where the servo compares them with the encoders.
+        self.sample_us = self.time_us;
         self.since_command_us = self.since_command_us.saturating_add(dt_us);
         self.plan_us = self.plan_us.saturating_add(dt_us);
 
@@ -342,8 +367,8 @@ where
         self.poll_can();
         self.supervise(dt_us);
         if self.fault == FaultCode::None {
-            self.advance(dt, dt_us);
             self.servo(dt);
+            self.advance(dt, dt_us);
         } else {
             for ax in &mut self.axes {
                 ax.reset_to_measured();
@@ -355,6 +380,7 @@ where
         for ax in &mut self.axes {
             ax.prev_inputs = ax.inputs;
         }
+        self.time_us = self.time_us.wrapping_add(u64::from(dt_us));
     }
 
     /// Handles one command as if it came from a link, without sending a reply.

@@ -11,3 +11,6 @@ pub mod lrf;
 pub mod rmld;
 pub mod plant;
 pub mod ptu;
+pub mod faults;
+pub mod world;
+pub mod ports;

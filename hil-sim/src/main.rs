@@ -1,6 +1,129 @@
-//! `hil-sim`: the simulated devices behind real pseudo-terminals (being written).
+//! `hil-sim`: the simulated head (PTU with the real firmware, LRF, RMLD) behind real
+//! pseudo-terminals, or a probe of a scene's physics.
+//!
+//! ```text
+//! hil-sim --scene FILE [--realtime] [--faults FILE] [--seed N]
+//!     prints {"ptu_serial": "...", "lrf_serial": "...", "rmld_serial": "..."} and runs
+//!     until killed (the PTYs always run against the wall clock; --realtime additionally
+//!     warns whenever the loop falls more than 5 ms behind it)
+//! hil-sim --scene FILE --probe PAN TILT [--json]
+//!     the noise-free centre ray at that pose: {"range_m": f|null, "hit": "...",
+//!     "column_ppm_m": f}; the column runs to the first hit within 30 m, or to 30 m when
+//!     nothing is hit, and includes the ambient background over that length
+//! ```
+//! `--scene paper-lab` is the built-in reference scene. Logs go to stderr (`RUST_LOG`).
 
-fn main() {
-    eprintln!("hil-sim: not yet implemented in this build");
-    std::process::exit(2);
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use apache_hil_sim::faults::FaultConfig;
+use apache_hil_sim::ports::{self, PtyConfig};
+use apache_hil_sim::scene::{Scene, DEFAULT_MAX_RANGE_M};
+use apache_hil_sim::world::{World, WorldConfig};
+use clap::Parser;
+
+/// Command line of `hil-sim`.
+#[derive(Debug, Parser)]
+#[command(name = "hil-sim", version, about = "Hardware-in-the-loop simulator of the Apache head")]
+struct Cli {
+    /// Scene file (TOML), or `paper-lab` for the built-in reference scene.
+    #[arg(long)]
+    scene: String,
+    /// Warn whenever the simulation falls more than 5 ms behind the wall clock.
+    #[arg(long)]
+    realtime: bool,
+    /// Fault configuration (TOML, or JSON if the name ends in .json).
+    #[arg(long)]
+    faults: Option<PathBuf>,
+    /// Master seed of every random stream (noise, plant, faults).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Probe the noise-free centre ray at PAN TILT (degrees) and exit.
+    #[arg(long, num_args = 2, value_names = ["PAN", "TILT"], allow_negative_numbers = true)]
+    probe: Option<Vec<f64>>,
+    /// Print the probe as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+fn load_scene(arg: &str) -> Result<Scene> {
+    if arg == "paper-lab" {
+        return Ok(Scene::paper_lab());
+    }
+    Scene::load(arg).with_context(|| format!("loading scene {arg}"))
+}
+
+fn probe(scene: &Scene, pan: f64, tilt: f64, json: bool) -> Result<()> {
+    if !(pan.is_finite() && tilt.is_finite()) {
+        bail!("--probe needs finite angles");
+    }
+    let p = scene.probe(pan, tilt, DEFAULT_MAX_RANGE_M);
+    let hit = p.hit.map_or("none", |h| h.kind.name());
+    let mut out = std::io::stdout().lock();
+    if json {
+        let v = serde_json::json!({
+            "range_m": p.hit.map(|h| h.range_m),
+            "hit": hit,
+            "column_ppm_m": p.column_ppm_m,
+        });
+        writeln!(out, "{v}")?;
+    } else {
+        match p.hit {
+            Some(h) => writeln!(
+                out,
+                "pan {pan}° tilt {tilt}°: {hit} #{} at {:.4} m, column {:.2} ppm·m",
+                h.object, h.range_m, p.column_ppm_m
+            )?,
+            None => writeln!(
+                out,
+                "pan {pan}° tilt {tilt}°: no surface within {DEFAULT_MAX_RANGE_M} m, column {:.2} ppm·m",
+                p.column_ppm_m
+            )?,
+        }
+    }
+    out.flush()?;
+    Ok(())
+}
+
+fn run(scene: Scene, cli: &Cli) -> Result<()> {
+    let faults = match &cli.faults {
+        Some(path) => FaultConfig::load(path).context("loading the fault configuration")?,
+        None => FaultConfig::default(),
+    };
+    let world = World::new(scene, WorldConfig { seed: cli.seed, faults, ..WorldConfig::default() });
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().context("starting tokio")?;
+    let local = tokio::task::LocalSet::new();
+    let warn_lag = cli.realtime.then(|| Duration::from_millis(5));
+    local.block_on(&rt, async move {
+        let sim = ports::spawn_pty(world, PtyConfig { warn_lag, ..PtyConfig::default() })
+            .context("creating the pseudo-terminals")?;
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "{}", serde_json::to_string(&sim.paths)?)?;
+        out.flush()?;
+        drop(out);
+        tracing::info!(paths = ?sim.paths, "simulator running");
+        // Keep the CAN bus ends alive; nothing outside the process uses them.
+        let _can = sim.can;
+        tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?;
+        tracing::info!(sim_s = sim.control.time_s(), "stopping");
+        Ok(())
+    })
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .init();
+    let cli = Cli::parse();
+    let scene = load_scene(&cli.scene)?;
+    match &cli.probe {
+        Some(v) => match v.as_slice() {
+            [pan, tilt] => probe(&scene, *pan, *tilt, cli.json),
+            _ => bail!("--probe takes PAN and TILT"),
+        },
+        None => run(scene, &cli),
+    }
 }

@@ -19,6 +19,8 @@ struct Host {
     heartbeat: bool,
     since_hb: f64,
     rx: Vec<u8>,
+    /// Simulated time of the last command sent (the watchdog's reference).
+    last_sent_s: f64,
 }
 
 impl Host {
@@ -32,6 +34,7 @@ impl Host {
             heartbeat: true,
             since_hb: 0.0,
             rx: Vec::new(),
+            last_sent_s: 0.0,
         }
     }
 
@@ -40,6 +43,7 @@ impl Host {
         let mut buf = [0u8; MAX_PTU_FRAME];
         let n = encode(self.seq, &cmd, &mut buf).unwrap();
         self.ptu.push_rx(&buf[..n]);
+        self.last_sent_s = self.ptu.time_s();
         self.seq
     }
 
@@ -203,9 +207,15 @@ fn sweep_tracking(vel_deg_s: f64) -> f64 {
         // compare the speed and the tilt line, and the position against the reference.
         if p >= -20.0 && p <= 25.0 && s.flags.has(StateFlags::IN_SEGMENT) {
             in_segment_ms += 1;
-            let r = h.ptu.controller().reference_deg();
-            let err = (p - f64::from(r[0])).abs().max((t - f64::from(r[1])).abs());
+            // The firmware's reference is from its last tick; the plant is `lag` ahead.
+            let lag = h.ptu.time_s() - h.ptu.controller().time_us() as f64 * 1e-6;
+            let r = h.ptu.controller().reference();
+            let ideal = |i: usize| f64::from(r[i].pos) + f64::from(r[i].vel) * lag;
+            let err = (p - ideal(0)).abs().max((t - ideal(1)).abs());
             worst = worst.max(err);
+            if std::env::var("DBG").is_ok() && in_segment_ms % 25 == 1 {
+                eprintln!("{in_segment_ms} {p:.4} err {:.4} {:.4}", p - ideal(0), t - ideal(1));
+            }
             let (v, _) = h.ptu.velocity_deg_s();
             assert!((v - vel_deg_s).abs() < 0.05 * vel_deg_s + 0.5, "speed {v} at {p}");
         }
@@ -227,4 +237,219 @@ fn sweeps_track_within_five_hundredths() {
         eprintln!("sweep {v}°/s: worst tracking error {worst:.4}°");
         assert!(worst < 0.05, "sweep {v}: {worst}");
     }
+}
+
+#[test]
+fn heartbeat_loss_stops_the_axes_within_100_ms_of_the_deadline() {
+    let mut h = homed_host();
+    assert_eq!(h.call(PtuCommand::Velocity { pan: 60_000, tilt: -30_000 }), Ok(()));
+    h.run_ms(1200);
+    assert!(h.ptu.velocity_deg_s().0 > 59.0, "at speed");
+    h.heartbeat = false;
+    let deadline = h.last_sent_s + 0.250;
+    let mut stopped_at = None;
+    for _ in 0..1500 {
+        h.tick(|_| {});
+        let (vp, vt) = h.ptu.velocity_deg_s();
+        // "Stopped": below 0.2°/s from then on (the integrator may later creep the axis by
+        // a count or two against stiction, which is position holding, not motion).
+        if vp.abs() < 0.2 && vt.abs() < 0.2 {
+            stopped_at.get_or_insert(h.ptu.time_s());
+        } else {
+            stopped_at = None;
+        }
+    }
+    let stopped = stopped_at.expect("stopped");
+    eprintln!("watchdog: stopped {:.1} ms after the deadline", (stopped - deadline) * 1e3);
+    assert!(stopped > deadline, "stopped before the deadline");
+    assert!(stopped - deadline < 0.100, "stopped {} s after the deadline", stopped - deadline);
+    let s = h.last_state();
+    assert!(s.flags.has(StateFlags::WATCHDOG) && s.fault == FaultCode::None);
+    h.heartbeat = true;
+    h.run_ms(100);
+    assert!(!h.last_state().flags.has(StateFlags::WATCHDOG));
+    // Still homed and able to move: the stop was controlled, not a fault.
+    assert_eq!(h.move_to(0.0, 0.0), Ok(()));
+}
+
+#[test]
+fn estop_is_latched_until_cleared_after_release() {
+    let mut h = homed_host();
+    assert_eq!(h.move_to(90.0, 0.0), Ok(()));
+    h.run_ms(700);
+    h.ptu.set_estop(true);
+    h.run_ms(20);
+    let s = h.last_state();
+    assert!(s.flags.has(StateFlags::ESTOP) && s.flags.has(StateFlags::FAULT));
+    assert_eq!(s.fault, FaultCode::EStop);
+    assert!(h.ptu.plant().axes.iter().all(|a| !a.enabled), "bridges off");
+    h.run_ms(1000);
+    assert_eq!(h.ptu.velocity_deg_s(), (0.0, 0.0), "coasted to rest");
+    assert_eq!(h.move_to(0.0, 0.0), Err(NackCode::FaultActive));
+    assert_eq!(h.call(PtuCommand::ClearFault), Err(NackCode::FaultActive), "still pressed");
+    h.ptu.set_estop(false);
+    h.run_ms(20);
+    assert!(h.last_state().flags.has(StateFlags::ESTOP), "latched after release");
+    assert_eq!(h.call(PtuCommand::ClearFault), Ok(()));
+    h.run_ms(20);
+    let s = h.last_state();
+    assert!(!s.flags.has(StateFlags::ESTOP) && !s.flags.has(StateFlags::FAULT));
+    assert!(s.flags.has(StateFlags::HOMED));
+    assert_eq!(h.move_to(0.0, 0.0), Ok(()));
+    h.wait_idle(4.0);
+    assert!(h.ptu.pose_deg().0.abs() < 0.01);
+}
+
+#[test]
+fn end_of_travel_switch_stops_the_axis() {
+    // Soft limits deliberately beyond the plant's 175° switch (mechanical range widened).
+    let mut cfg = SimPtuConfig::default();
+    cfg.firmware.axes[0].mech_min_deg = -180.0;
+    cfg.firmware.axes[0].mech_max_deg = 180.0;
+    cfg.limits.max.pan = 177_500;
+    let mut h = Host::new(cfg);
+    h.home();
+    assert_eq!(h.move_to(177.0, 0.0), Ok(()));
+    h.run_ms(4000);
+    let s = h.last_state();
+    assert_eq!(s.fault, FaultCode::LimitSwitchPan);
+    assert!(s.flags.has(StateFlags::LIMIT));
+    let (p, _) = h.ptu.pose_deg();
+    assert!(p >= 175.0 && p < 178.0, "stopped past the switch, before the hard stop: {p}");
+    assert_eq!(h.call(PtuCommand::ClearFault), Ok(()));
+    // Driving further into the switch trips again; driving out of it works.
+    assert_eq!(h.call(PtuCommand::Velocity { pan: 5_000, tilt: 0 }), Ok(()));
+    h.run_ms(50);
+    assert_eq!(h.last_state().fault, FaultCode::LimitSwitchPan);
+    assert_eq!(h.call(PtuCommand::ClearFault), Ok(()));
+    assert_eq!(h.move_to(170.0, 0.0), Ok(()));
+    h.wait_idle(3.0);
+    assert!((h.ptu.pose_deg().0 - 170.0).abs() < 0.01);
+    assert_eq!(h.last_state().fault, FaultCode::None);
+}
+
+#[test]
+fn stall_and_encoder_failure_fault_and_disable_the_motor() {
+    // Following-error threshold raised so the stall detector itself must catch it.
+    let mut cfg = SimPtuConfig::default();
+    cfg.firmware.following_error_deg = 30.0;
+    let mut h = Host::new(cfg);
+    h.home();
+    h.ptu.set_stall(0, true);
+    assert_eq!(h.move_to(30.0, 0.0), Ok(()));
+    h.run_ms(600);
+    assert_eq!(h.last_state().fault, FaultCode::StallPan);
+    assert!(!h.ptu.plant().axes[0].enabled);
+    assert!(!h.last_state().flags.has(StateFlags::HOMED), "position no longer trusted");
+    h.ptu.set_stall(0, false);
+    assert_eq!(h.call(PtuCommand::ClearFault), Ok(()));
+    assert_eq!(h.move_to(0.0, 0.0), Err(NackCode::NotHomed));
+    h.home();
+
+    // Frozen encoder on tilt with the default thresholds: the axis runs away from what the
+    // firmware sees, and it must fault within a fraction of a second, well inside the range.
+    let mut h = homed_host();
+    h.ptu.set_encoder_fault(1, true);
+    assert_eq!(h.move_to(0.0, 20.0), Ok(()));
+    h.run_ms(1000);
+    let s = h.last_state();
+    assert!(matches!(s.fault, FaultCode::StallTilt | FaultCode::FollowingErrorTilt), "{:?}", s.fault);
+    assert!(!h.ptu.plant().axes[1].enabled);
+    let (_, t) = h.ptu.pose_deg();
+    assert!(t.abs() < 10.0, "tilt ran to {t}");
+}
+
+#[test]
+fn bad_frames_are_nacked_or_dropped_and_counted() {
+    let mut h = homed_host();
+    // An intact frame whose payload is not a command: Nack(BadFrame) with its seq.
+    let mut buf = [0u8; 64];
+    let n = encode(4242, &[0xFFu8, 0xFF, 0xFF], &mut buf).unwrap();
+    h.ptu.push_rx(&buf[..n]);
+    h.run_ms(5);
+    assert!(h.replies.contains(&PtuReply::Nack { seq: 4242, code: NackCode::BadFrame }));
+    // A frame with a flipped bit: dropped silently, counted.
+    let n = encode(4343, &PtuCommand::Stop, &mut buf).unwrap();
+    buf[2] ^= 0x10;
+    h.ptu.push_rx(&buf[..n]);
+    h.run_ms(5);
+    assert!(!h.replies.iter().any(|r| matches!(r, PtuReply::Ack { seq: 4343 } | PtuReply::Nack { seq: 4343, .. })));
+    assert_eq!(h.ptu.controller().stats().serial_dropped, 1);
+    assert_eq!(h.ptu.controller().stats().serial_bad_payload, 1);
+    // Typed Nacks for refused commands.
+    assert_eq!(h.move_to(171.0, 0.0), Err(NackCode::OutOfLimits));
+    let sweep = PtuCommand::Sweep { from: PanTilt::from_deg(150.0, 0.0), to: PanTilt::from_deg(169.0, 0.0), velocity: 40_000 };
+    assert_eq!(h.call(sweep), Err(NackCode::OutOfLimits), "ramp-out would pass 170°");
+    let zero = PtuCommand::Sweep { from: PanTilt::from_deg(0.0, 0.0), to: PanTilt::from_deg(10.0, 0.0), velocity: 0 };
+    assert_eq!(h.call(zero), Err(NackCode::InvalidArgument));
+    assert_eq!(h.call(PtuCommand::Home), Ok(()));
+    assert_eq!(h.call(PtuCommand::Home), Err(NackCode::Busy));
+}
+
+#[test]
+fn can_link_carries_the_same_commands() {
+    let mut ptu = SimPtu::new(SimPtuConfig::default());
+    let node = 1;
+    let mut rx: Reassembler<1> = Reassembler::new();
+    let mut replies = Vec::new();
+    let mut states = Vec::new();
+    let mut seq = 0u16;
+    let mut out = Vec::new();
+    let mut send = |ptu: &mut SimPtu, cmd: PtuCommand| {
+        seq += 1;
+        for f in encode_command(node, seq, &cmd).unwrap() {
+            ptu.push_can_rx(f);
+        }
+        seq
+    };
+    let mut run = |ptu: &mut SimPtu, ms: u32, replies: &mut Vec<PtuReply>, states: &mut Vec<PtuState>| {
+        for _ in 0..ms {
+            ptu.step(1e-3);
+            out.clear();
+            ptu.drain_can_tx(&mut out);
+            for f in &out {
+                if let Ok(Some(CanMessage::Reply { reply, .. })) = rx.push(f) {
+                    match reply {
+                        PtuReply::State(s) => states.push(s),
+                        r => replies.push(r),
+                    }
+                }
+            }
+        }
+    };
+    let s_home = send(&mut ptu, PtuCommand::Home);
+    run(&mut ptu, 10, &mut replies, &mut states);
+    assert!(replies.contains(&PtuReply::Ack { seq: s_home }));
+    for _ in 0..60 {
+        send(&mut ptu, PtuCommand::Heartbeat);
+        run(&mut ptu, 50, &mut replies, &mut states);
+    }
+    let last = *states.last().unwrap();
+    assert!(last.flags.has(StateFlags::HOMED), "{last:?}");
+    // Telemetry at 100 Hz on CAN.
+    assert!((states.len() as i64 - 300).abs() < 5, "{} states", states.len());
+    let s_move = send(&mut ptu, PtuCommand::MoveTo { target: PanTilt::from_deg(-20.0, 10.0), max_vel: 60_000, max_acc: 120_000, sync: true });
+    for _ in 0..40 {
+        send(&mut ptu, PtuCommand::Heartbeat);
+        run(&mut ptu, 50, &mut replies, &mut states);
+    }
+    assert!(replies.contains(&PtuReply::Ack { seq: s_move }));
+    let (p, t) = ptu.pose_deg();
+    assert!((p + 20.0).abs() < 0.01 && (t - 10.0).abs() < 0.01, "{p} {t}");
+    // Nothing went out on the serial link, which the host never used.
+    let mut serial = Vec::new();
+    ptu.drain_tx(&mut serial);
+    assert!(serial.is_empty());
+}
+
+#[test]
+fn identical_seeds_give_identical_runs() {
+    let run = || {
+        let mut h = homed_host();
+        let cmd = PtuCommand::Sweep { from: PanTilt::from_deg(-10.0, 3.0), to: PanTilt::from_deg(10.0, -3.0), velocity: 20_000 };
+        assert_eq!(h.call(cmd), Ok(()));
+        h.run_ms(2000);
+        (h.ptu.pose_deg(), h.ptu.velocity_deg_s(), h.states.len())
+    };
+    assert_eq!(run(), run());
 }

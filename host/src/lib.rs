@@ -4,6 +4,7 @@
 //! Pure computation (`planning`, `fusion`) is kept apart from I/O (`devices`, `daemon`) so it
 //! can be tested and benchmarked alone.
 pub mod client;
+pub mod daemon;
 pub mod devices;
 pub mod planning;
 pub mod fusion;

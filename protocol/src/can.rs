@@ -585,8 +585,11 @@ impl<const N: usize> Reassembler<N> {
     /// an error. Frames of unknown function codes come back as [`CanMessage::Unknown`].
     pub fn push(&mut self, frame: &CanFrame) -> Result<Option<CanMessage>, CanError> {
         let node = frame.node();
-        if frame.id > StandardId::MAX.as_raw() || frame.len > 8 {
+        if frame.id > StandardId::MAX.as_raw() {
             return Err(CanError::NotStandardData);
+        }
+        if frame.len > 8 {
+            return Err(CanError::BadLength);
         }
         match decode_alone(frame)? {
             Step::Done(msg) => Ok(Some(msg)),

@@ -122,6 +122,9 @@ impl core::error::Error for FrameError {}
 
 /// Streaming COBS encoder and CRC-32 over the caller's buffer; doubles as a postcard flavor
 /// so a message is serialised, checksummed and stuffed in one pass without scratch space.
+///
+/// Every write goes through `put`, which records a too-small buffer instead of indexing out
+/// of bounds; the failure surfaces once, in `finish`.
 struct CobsWriter<'a> {
     out: &'a mut [u8],
     /// Where the next data byte goes.
@@ -136,67 +139,48 @@ struct CobsWriter<'a> {
 
 impl<'a> CobsWriter<'a> {
     fn new(out: &'a mut [u8]) -> Self {
-        let full = out.is_empty();
         CobsWriter {
             out,
             pos: 1,
             code_idx: 0,
             code: 1,
             crc: FRAME_CRC.digest(),
-            full,
+            full: false,
         }
     }
 
-    fn put(&mut self, idx: usize, b: u8) -> bool {
+    fn put(&mut self, idx: usize, b: u8) {
         match self.out.get_mut(idx) {
-            Some(slot) => {
-                *slot = b;
-                true
-            }
-            None => {
-                self.full = true;
-                false
-            }
+            Some(slot) => *slot = b,
+            None => self.full = true,
         }
     }
 
-    /// Stuffs one raw byte (no CRC update).
+    /// Writes the pending code byte and opens a new block after it.
+    fn close_block(&mut self) {
+        self.put(self.code_idx, self.code);
+        self.code_idx = self.pos;
+        self.pos += 1;
+        self.code = 1;
+    }
+
+    /// Stuffs one raw byte (no CRC update); returns false once the buffer is known full.
     fn stuff(&mut self, b: u8) -> bool {
         if self.full {
             return false;
         }
         if b == 0 {
-            if !self.put(self.code_idx, self.code) {
-                return false;
-            }
-            self.code_idx = self.pos;
-            self.pos += 1;
-            self.code = 1;
-            // The reserved code slot must exist too.
-            self.pos <= self.out.len() || {
-                self.full = true;
-                false
-            }
+            self.close_block();
         } else {
-            if !self.put(self.pos, b) {
-                return false;
-            }
+            self.put(self.pos, b);
             self.pos += 1;
             self.code += 1;
+            // A full block (254 data bytes) carries no implied zero.
             if self.code == 0xFF {
-                if !self.put(self.code_idx, self.code) {
-                    return false;
-                }
-                self.code_idx = self.pos;
-                self.pos += 1;
-                self.code = 1;
-                if self.pos > self.out.len() {
-                    self.full = true;
-                    return false;
-                }
+                self.close_block();
             }
-            true
         }
+        !self.full
     }
 
     fn push_raw(&mut self, b: u8) -> bool {
@@ -206,20 +190,17 @@ impl<'a> CobsWriter<'a> {
 
     /// Appends the CRC, closes the last COBS block and writes the delimiter.
     fn finish(mut self) -> Result<usize, FrameError> {
+        let crc = core::mem::replace(&mut self.crc, FRAME_CRC.digest()).finalize();
+        for b in crc.to_le_bytes() {
+            self.stuff(b);
+        }
+        self.put(self.code_idx, self.code);
+        self.put(self.pos, 0);
         if self.full {
-            return Err(FrameError::BufferTooSmall);
+            Err(FrameError::BufferTooSmall)
+        } else {
+            Ok(self.pos + 1)
         }
-        let crc = core::mem::replace(&mut self.crc, FRAME_CRC.digest())
-            .finalize()
-            .to_le_bytes();
-        let mut ok = true;
-        for b in crc {
-            ok &= self.stuff(b);
-        }
-        if !ok || !self.put(self.code_idx, self.code) || !self.put(self.pos, 0) {
-            return Err(FrameError::BufferTooSmall);
-        }
-        Ok(self.pos + 1)
     }
 }
 
@@ -414,8 +395,8 @@ impl<const N: usize> FrameDecoder<N> {
     /// style); call again with `remaining` to continue.
     pub fn feed<'a, 'b>(&'a mut self, bytes: &'b [u8]) -> FeedResult<'a, 'b> {
         for (i, &b) in bytes.iter().enumerate() {
-            // Decide without holding the borrow, then re-run the frame check for the result:
-            // the borrow checker cannot yet return a borrow from one loop iteration.
+            // A completed frame is handled here rather than through `push`: returning a
+            // borrow of `self` from inside the loop is only accepted when it is made here.
             if b == 0 && self.len > 0 && !self.discarding {
                 let len = core::mem::replace(&mut self.len, 0);
                 let remaining = &bytes[i + 1..];
@@ -537,5 +518,23 @@ mod tests {
         out[code_idx] = code;
         let n = cobs_decode_in_place(&mut out[..pos]).unwrap();
         assert_eq!(&out[..n], &data[..]);
+    }
+
+    #[test]
+    fn long_frames_round_trip() {
+        // Frames beyond 254 bytes cross COBS block boundaries, with and without zeros.
+        for zero_every in [0usize, 1, 7, 254, 255] {
+            let mut v = heapless::Vec::<u8, 600>::new();
+            for i in 0..600 {
+                let z = zero_every != 0 && i % zero_every == 0;
+                v.push(if z { 0 } else { (i % 251) as u8 + 1 }).unwrap();
+            }
+            let mut buf = [0u8; max_encoded_len(603)];
+            let n = encode(9, &v, &mut buf).unwrap();
+            assert!(!buf[..n - 1].contains(&0));
+            let mut dec: Decoder<heapless::Vec<u8, 600>, 700> = Decoder::new();
+            let got: heapless::Vec<_, 2> = buf[..n].iter().filter_map(|b| dec.push(*b)).collect();
+            assert_eq!(got.as_slice(), &[Ok((9, v))]);
+        }
     }
 }

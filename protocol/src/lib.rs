@@ -15,8 +15,8 @@
 
 pub mod can;
 pub mod frame;
-pub mod lrf;
 pub mod line;
+pub mod lrf;
 pub mod planner;
 pub mod ptu;
 pub mod rmld;

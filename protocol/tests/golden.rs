@@ -762,3 +762,12 @@ fn rmld_golden() {
         assert_eq!(RmldSentence::parse(want.as_bytes()), Ok(s.clone()));
     }
 }
+
+/// The size bounds are part of the wire contract (buffers on both sides are sized by them).
+#[test]
+fn max_sizes_golden() {
+    assert_eq!(frame::MAX_PTU_FRAME, 40);
+    assert_eq!(frame::MAX_PLANNER_FRAME, 226);
+    assert_eq!(apache_protocol::lrf::MAX_LINE, 38);
+    assert_eq!(apache_protocol::rmld::MAX_LINE, 158);
+}

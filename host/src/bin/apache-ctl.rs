@@ -22,7 +22,7 @@ use serde_json::{json, Value};
 
 /// Client of the Apache head daemon's planner link.
 #[derive(Parser, Debug)]
-#[command(name = "apache-ctl", version, about)]
+#[command(name = "apache-ctl", version)]
 struct Cli {
     /// Serial port of the planner link (e.g. the PTY printed by `apache-head run`).
     #[arg(long, required_unless_present = "tcp", conflicts_with = "tcp")]
@@ -192,16 +192,22 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
     };
+    let json = cli.json;
     match rt.block_on(run(cli)) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
-            let msg = match e.downcast_ref::<ClientError>() {
-                Some(ClientError::Nack { code, detail }) => {
-                    format!("the daemon refused: {code:?}: {detail}")
-                }
-                _ => format!("{e:#}"),
+            let (msg, nack) = match e.downcast_ref::<ClientError>() {
+                Some(ClientError::Nack { code, detail }) => (
+                    format!("the daemon refused: {code:?}: {detail}"),
+                    Some(format!("{code:?}")),
+                ),
+                _ => (format!("{e:#}"), None),
             };
             eprintln!("apache-ctl: {msg}");
+            if json {
+                // Scripts get the failure on stdout too, as the one JSON object.
+                print_json(&json!({ "error": msg, "nack": nack, "exit_code": exit_code(&e) }));
+            }
             ExitCode::from(exit_code(&e))
         }
     }

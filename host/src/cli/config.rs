@@ -1,10 +1,27 @@
-//! `apache-head config` (being written).
+//! `apache-head config`: print the default configuration, or check a file.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use apache_host::daemon::DaemonConfig;
 
 /// Arguments of `apache-head config`.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// Print the default configuration (TOML).
+    #[arg(long)]
+    pub default: bool,
+    /// Check this configuration file and print it with every default filled in.
+    #[arg(long, value_name = "FILE")]
+    pub check: Option<PathBuf>,
+}
 
 /// Runs `apache-head config`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("apache-head config: not yet implemented in this build")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let cfg = match (&args.check, args.default) {
+        (Some(path), _) => DaemonConfig::load(path).with_context(|| format!("checking {}", path.display()))?,
+        (None, _) => DaemonConfig::default(),
+    };
+    print!("{}", cfg.to_toml());
+    Ok(())
 }

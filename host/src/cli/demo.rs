@@ -27,6 +27,7 @@ use apache_protocol::planner::{
 use apache_protocol::units::deg_to_umdeg;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
+use tracing::Instrument;
 
 /// Arguments of `apache-head demo`.
 #[derive(clap::Args, Debug)]
@@ -118,14 +119,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .start_paused(true)
-        .build()
-        .context("cannot start the tokio runtime")?;
     let wall = Instant::now();
-    let raster = rt.block_on(run_job(&scene, Kind::Raster, &args))?;
-    let risk = rt.block_on(run_job(&scene, Kind::Risk, &args))?;
+    let raster = run_on_fresh_runtime(&scene, Kind::Raster, &args)?;
+    let risk = run_on_fresh_runtime(&scene, Kind::Risk, &args)?;
     let wall_s = wall.elapsed().as_secs_f64();
 
     let doc = demo_json(&scene, &raster, &risk, args.seed, wall_s);
@@ -135,7 +131,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.json {
         println!("{doc}");
     } else {
-        print!("{}", table(&scene, &raster, &risk, args.seed, wall_s, &args.out));
+        print!(
+            "{}",
+            table(&scene, &raster, &risk, args.seed, wall_s, &args.out)
+        );
     }
     Ok(())
 }
@@ -156,11 +155,22 @@ impl Kind {
     }
 }
 
+/// Runs one job on its own current-thread runtime with the clock paused. Dropping the
+/// runtime afterwards cancels whatever the daemon left running (device tasks reopening the
+/// closed in-memory ports), so nothing of one run leaks into the next.
+fn run_on_fresh_runtime(scene: &Scene, kind: Kind, args: &Args) -> anyhow::Result<Report> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .start_paused(true)
+        .build()
+        .context("cannot start the tokio runtime")?;
+    let span = tracing::info_span!("demo", strategy = kind.name());
+    rt.block_on(run_job(scene, kind, args).instrument(span))
+}
+
 /// One inspection against a fresh simulated world; returns the job's report.
 async fn run_job(scene: &Scene, kind: Kind, args: &Args) -> anyhow::Result<Report> {
     let name = kind.name();
-    let span = tracing::info_span!("demo", strategy = name);
-    let _enter = span.enter();
     let data_dir = args.out.join("daemon").join(name);
     if data_dir.exists() {
         // A previous run's journal would make the daemon resume old jobs and refuse job id 1.
@@ -169,10 +179,41 @@ async fn run_job(scene: &Scene, kind: Kind, args: &Args) -> anyhow::Result<Repor
     }
     let cfg = daemon_config(scene, data_dir.clone());
 
-    let world = apache_hil_sim::world::World::new(scene.clone(), args.seed)
-        .context("cannot build the simulated world")?;
-    let sim = apache_hil_sim::ports::spawn_in_memory(world, Default::default());
-    let devices = Devices::from_streams(sim.ptu, sim.lrf, sim.rmld, &cfg);
+    let world_cfg = apache_hil_sim::world::WorldConfig {
+        seed: args.seed,
+        ..Default::default()
+    };
+    let world = apache_hil_sim::world::World::new(scene.clone(), world_cfg);
+    // The world is not `Send` (the firmware's simulated peripherals share `Rc` state), so
+    // its loop runs on this thread, polled alongside the job; the daemon's tasks are spawned.
+    let (sim, runner) = apache_hil_sim::ports::in_memory(world, Default::default());
+    let job = inspect(scene, kind, cfg, sim.ptu, sim.lrf, sim.rmld);
+    let (report, bytes, job_id) = tokio::select! {
+        r = job => r?,
+        _ = runner.run() => bail!("the simulation stopped during the {name} run"),
+    };
+    drop(sim.control);
+
+    let dest = args.out.join(name);
+    copy_products(&data_dir.join("jobs").join(job_id.to_string()), &dest)?;
+    // The report fetched over the link is authoritative even if the job dir lacks one.
+    std::fs::write(dest.join("report.json"), &bytes)
+        .with_context(|| format!("cannot write {}", dest.join("report.json").display()))?;
+    Ok(report)
+}
+
+/// Starts the daemon on the simulator's streams, runs one job through a planner client and
+/// returns its parsed report, the report's bytes and the job id.
+async fn inspect(
+    scene: &Scene,
+    kind: Kind,
+    cfg: DaemonConfig,
+    ptu: tokio::io::DuplexStream,
+    lrf: tokio::io::DuplexStream,
+    rmld: tokio::io::DuplexStream,
+) -> anyhow::Result<(Report, Vec<u8>, u32)> {
+    let name = kind.name();
+    let devices = Devices::from_streams(ptu, lrf, rmld, &cfg);
     let high = cfg
         .planner
         .level(Risk::High)
@@ -211,13 +252,13 @@ async fn run_job(scene: &Scene, kind: Kind, args: &Args) -> anyhow::Result<Repor
         .await
         .with_context(|| format!("the daemon did not start the {name} job"))?;
     tracing::info!(job, "{name} job started");
-    let summary = tokio::time::timeout(
-        JOB_LIMIT,
-        client.wait_job_done(job, Duration::from_secs(1)),
-    )
-    .await
-    .with_context(|| format!("the {name} job did not finish within {JOB_LIMIT:?} simulated"))?
-    .with_context(|| format!("lost the {name} job"))?;
+    let summary =
+        tokio::time::timeout(JOB_LIMIT, client.wait_job_done(job, Duration::from_secs(1)))
+            .await
+            .with_context(|| {
+                format!("the {name} job did not finish within {JOB_LIMIT:?} simulated")
+            })?
+            .with_context(|| format!("lost the {name} job"))?;
     let bytes = client
         .fetch_report(job, ReportPart::Json)
         .await
@@ -231,18 +272,17 @@ async fn run_job(scene: &Scene, kind: Kind, args: &Args) -> anyhow::Result<Repor
     }
     let report: Report = serde_json::from_slice(&bytes)
         .with_context(|| format!("the {name} report is not the expected JSON"))?;
-
-    let dest = args.out.join(name);
-    copy_products(&data_dir.join("jobs").join(job.to_string()), &dest)?;
-    // The report fetched over the link is authoritative even if the job dir lacks one.
-    std::fs::write(dest.join("report.json"), &bytes)
-        .with_context(|| format!("cannot write {}", dest.join("report.json").display()))?;
-
+    if report.job_id != job || report.state != "done" {
+        bail!(
+            "the {name} report is of job {} in state {:?}, expected job {job} done",
+            report.job_id,
+            report.state
+        );
+    }
     drop(client);
     link.abort();
     daemon.shutdown().await;
-    drop(sim.world);
-    Ok(report)
+    Ok((report, bytes, job))
 }
 
 /// The daemon's configuration for a scene: the head where the scene has it, the scene's
@@ -256,6 +296,9 @@ fn daemon_config(scene: &Scene, data_dir: PathBuf) -> DaemonConfig {
     cfg.head.position_m = [p.x, p.y, p.z];
     cfg.head.yaw_deg = scene.head.yaw_deg;
     cfg.planner.ambient_ppm = scene.inspection.ambient_ppm;
+    // Crash durability is not under test here, and each fsync costs real milliseconds that
+    // the paused clock cannot skip: sync the journal rarely.
+    cfg.journal_batch = 1000;
     cfg
 }
 
@@ -426,7 +469,10 @@ fn table(
         s,
         "\nscan time reduction: {:.1} % (gas scan), {:.1} % including the depth scan",
         reduction_pct(risk.scan_time_s, raster.scan_time_s),
-        reduction_pct(risk.scan_time_s + risk.depth_scan_time_s, raster.scan_time_s)
+        reduction_pct(
+            risk.scan_time_s + risk.depth_scan_time_s,
+            raster.scan_time_s
+        )
     );
     let _ = writeln!(
         s,
@@ -460,11 +506,19 @@ mod tests {
         assert!(r.leaks[0].position_m.is_none());
         let scene = Scene::paper_lab();
         let v = demo_json(&scene, &r, &r, 1, 0.0);
-        for key in ["scene", "raster", "risk", "reduction_pct", "reduction_incl_depth_pct"] {
+        for key in [
+            "scene",
+            "raster",
+            "risk",
+            "reduction_pct",
+            "reduction_incl_depth_pct",
+        ] {
             assert!(v.get(key).is_some(), "{key}");
         }
         assert!(v["risk"]["leaks"][0]["position_m"].is_null());
         assert_eq!(v["risk"]["regions"][0]["risk"], "high");
-        assert!((v["reduction_incl_depth_pct"].as_f64().unwrap() + 100.0 * 2.0 / 10.5).abs() < 1e-9);
+        assert!(
+            (v["reduction_incl_depth_pct"].as_f64().unwrap() + 100.0 * 2.0 / 10.5).abs() < 1e-9
+        );
     }
 }

@@ -208,7 +208,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             summary.plan.estimated_time_s,
             summary.raster.lines,
             summary.raster.estimated_time_s,
-            100.0 * (1.0 - summary.plan.estimated_time_s / summary.raster.estimated_time_s.max(1e-9))
+            100.0
+                * (1.0 - summary.plan.estimated_time_s / summary.raster.estimated_time_s.max(1e-9))
         );
     }
     Ok(())

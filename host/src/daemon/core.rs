@@ -403,7 +403,7 @@ impl Inner {
         };
         let vel = if speed == 0 { max } else { speed };
         let acc = deg_to_umdeg(self.cfg.limits.max_acc_deg_s2);
-        let mv = |p: [f64; 2]| PtuCommand::MoveTo {
+        let mv = move |p: [f64; 2]| PtuCommand::MoveTo {
             target: PanTilt::from_deg(p[0], p[1]),
             max_vel: vel,
             max_acc: acc,
@@ -830,7 +830,7 @@ fn load_jobs(dir: &std::path::Path) -> (BTreeMap<u32, JobInfo>, Vec<u32>) {
     let mut jobs = BTreeMap::new();
     let mut order = Vec::new();
     let Ok(rd) = std::fs::read_dir(dir) else {
-        return (jobs, order);
+        return (jobs, Vec::new());
     };
     for e in rd.flatten() {
         let Some(id) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {

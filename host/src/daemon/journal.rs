@@ -174,13 +174,16 @@ impl Journal {
             .map_err(io)?;
         // A torn last line from a crash must not swallow the next record.
         let len = file.metadata().map_err(io)?.len();
+        let torn = len > 0 && !ends_with_newline(&path);
         let mut j = Self {
             path,
             file,
             unsynced: 0,
         };
-        if len > 0 && !ends_with_newline(&j.path) {
-            j.file.write_all(b"\n").map_err(io)?;
+        if torn {
+            if let Err(source) = j.file.write_all(b"\n") {
+                return Err(JournalError::Io { path: j.path, source });
+            }
         }
         Ok(j)
     }

@@ -103,10 +103,18 @@ impl Default for CannyOptions {
 /// Canny edge detector on an already smoothed image: Sobel, non-maximum suppression along
 /// the quantised gradient direction, hysteresis. Returns a 0/1 edge map.
 pub fn canny(smoothed: &ImageF32, opts: &CannyOptions) -> ImageF32 {
+    canny_with_strength(smoothed, opts).0
+}
+
+/// Canny edges plus a soft edge image: the gradient magnitude relative to the high
+/// threshold (clamped to 1) on pixels within one pixel of a Canny edge, 0 elsewhere. The soft
+/// image keeps the edges Canny selected but places them to sub-pixel precision, which a
+/// 0/1 map (quantised to whole pixels in each camera) cannot.
+pub fn canny_with_strength(smoothed: &ImageF32, opts: &CannyOptions) -> (ImageF32, ImageF32) {
     let (w, h) = (smoothed.width as usize, smoothed.height as usize);
     let mut edges = ImageF32::filled(smoothed.width, smoothed.height, 0.0);
     if w < 3 || h < 3 {
-        return edges;
+        return (edges.clone(), edges);
     }
     let (gx, gy) = sobel(smoothed);
     let mag: Vec<f32> = gx.iter().zip(&gy).map(|(a, b)| a.hypot(*b)).collect();
@@ -116,7 +124,7 @@ pub fn canny(smoothed: &ImageF32, opts: &CannyOptions) -> ImageF32 {
     let active: Vec<f32> = mag.iter().copied().filter(|&m| m > 1e-3 * peak).collect();
     let high = match quantile_range(&active, 0.0, opts.high_quantile) {
         Some((_, hi)) if hi > 0.0 => hi,
-        _ => return edges,
+        _ => return (edges.clone(), edges),
     };
     let low = high * opts.low_ratio;
     // 0 = none, 1 = weak, 2 = strong.
@@ -165,7 +173,17 @@ pub fn canny(smoothed: &ImageF32, opts: &CannyOptions) -> ImageF32 {
             }
         }
     }
-    edges
+    let near = dilate(&edges, 1);
+    let soft = ImageF32 {
+        width: smoothed.width,
+        height: smoothed.height,
+        data: mag
+            .iter()
+            .zip(&near)
+            .map(|(&m, &n)| if n { (m / high).min(1.0) } else { 0.0 })
+            .collect(),
+    };
+    (edges, soft)
 }
 
 /// Halves an image by averaging 2x2 blocks; coarse pixel `(i, j)` is centred on fine

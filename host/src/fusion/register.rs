@@ -17,7 +17,7 @@
 use nalgebra::{Matrix3, SMatrix, SVector};
 use thiserror::Error;
 
-use super::filters::{canny, dilate, downsample2, gaussian_9x9, CannyOptions};
+use super::filters::{canny, canny_with_strength, dilate, downsample2, gaussian_9x9, CannyOptions};
 use super::images::{quantile_range, ImageF32};
 use super::mi::JointHistogram;
 use super::powell::{axis_directions, minimize, PowellOptions};
@@ -133,6 +133,13 @@ pub struct RegisterOptions {
     pub max_samples: usize,
     /// Canny thresholds.
     pub canny: CannyOptions,
+    /// Edge images carry the gradient strength near Canny edges instead of 0/1 (sub-pixel
+    /// precision; see [`canny_with_strength`]).
+    pub soft_edges: bool,
+    /// Also start from rotations ±`grid_rot_deg` and scales ×(1 ± `grid_scale`).
+    pub grid_rot_deg: f64,
+    /// Relative scale step of the start grid.
+    pub grid_scale: f64,
 }
 
 impl Default for RegisterOptions {
@@ -149,6 +156,9 @@ impl Default for RegisterOptions {
             band_radius: 3,
             max_samples: 12_000,
             canny: CannyOptions::default(),
+            soft_edges: true,
+            grid_rot_deg: 3.0,
+            grid_scale: 0.06,
         }
     }
 }
@@ -250,7 +260,11 @@ fn prepare(
             .map(|&v| ((v - lo) / (hi - lo) * top).clamp(0.0, top))
             .collect(),
     };
-    let edges = canny(&smooth, &opts.canny);
+    let edges = if opts.soft_edges {
+        canny_with_strength(&smooth, &opts.canny).1
+    } else {
+        canny(&smooth, &opts.canny)
+    };
     Ok((grey, edges))
 }
 
@@ -300,9 +314,12 @@ fn make_evaluator<'a>(lv: &'a Level, opts: &RegisterOptions) -> Evaluator<'a> {
     Evaluator {
         level: lv,
         objective: opts.objective,
-        grey_hist: JointHistogram::new(opts.bins, opts.bins),
-        edge_hist: JointHistogram::new(opts.edge_bins, opts.edge_bins),
+        // One extra moving bin each for samples that fall outside the visual image.
+        grey_hist: JointHistogram::new(opts.bins, opts.bins.max(2) + 1),
+        edge_hist: JointHistogram::new(opts.edge_bins, opts.edge_bins.max(2) + 1),
         edge_top: (opts.edge_bins.max(2) - 1) as f32,
+        grey_out: opts.bins.max(2),
+        edge_out: opts.edge_bins.max(2),
     }
 }
 
@@ -312,6 +329,8 @@ struct Evaluator<'a> {
     grey_hist: JointHistogram,
     edge_hist: JointHistogram,
     edge_top: f32,
+    grey_out: usize,
+    edge_out: usize,
 }
 
 impl Evaluator<'_> {
@@ -351,6 +370,16 @@ impl Evaluator<'_> {
             let x = (h[(0, 0)] * u + h[(0, 1)] * v + h[(0, 2)]) / wz;
             let y = (h[(1, 0)] * u + h[(1, 1)] * v + h[(1, 2)]) / wz;
             if !(x >= 0.0 && y >= 0.0 && x <= umax && y <= vmax) {
+                let f = usize::from(lv.samples.grey_bin[k]);
+                if use_edges {
+                    if lv.samples.band[k] {
+                        self.grey_hist.add_exact(f, self.grey_out);
+                    }
+                    self.edge_hist
+                        .add_exact(usize::from(lv.samples.edge_bin[k]), self.edge_out);
+                } else {
+                    self.grey_hist.add_exact(f, self.grey_out);
+                }
                 continue;
             }
             valid += 1;
@@ -572,9 +601,15 @@ pub fn register(
         let p = sp.from_similarity(b);
         if opts.multistart {
             let g = opts.grid_px * b.scale;
+            let dr = opts.grid_rot_deg.to_radians() * sp.radius;
+            let ds = (1.0 + opts.grid_scale).ln() * sp.radius;
             for dy in [-g, 0.0, g] {
                 for dx in [-g, 0.0, g] {
-                    starts.push([p[0] + dx, p[1] + dy, p[2], p[3]]);
+                    for da in [-dr, 0.0, dr] {
+                        for dk in [-ds, 0.0, ds] {
+                            starts.push([p[0] + dx, p[1] + dy, p[2] + da, p[3] + dk]);
+                        }
+                    }
                 }
             }
         } else {
@@ -613,18 +648,30 @@ pub fn register(
     evaluations += scored.len();
     scored.sort_by(|a, b| b.0.total_cmp(&a.0));
     let keep = if opts.multistart { 4 } else { 1 };
-    let mut best: Option<(f64, Vec<f64>)> = None;
-    for (_, p) in scored.iter().take(keep) {
-        let r = powell_at(&pyr[coarse], p, 6, &mut evaluations, &mut iterations);
-        if best.as_ref().is_none_or(|(f, _)| r.f < *f) {
-            best = Some((r.f, r.x));
+    let mut cands: Vec<(f64, Vec<f64>)> = scored
+        .iter()
+        .take(keep)
+        .map(|(_, p)| {
+            let r = powell_at(&pyr[coarse], p, 6, &mut evaluations, &mut iterations);
+            (r.f, r.x)
+        })
+        .collect();
+    // The two best coarse results both go one level finer before one is chosen: at the
+    // coarsest level near-equal optima are common and the next level tells them apart.
+    for l in (0..coarse).rev() {
+        cands.sort_by(|a, b| a.0.total_cmp(&b.0));
+        cands.truncate(if l + 1 == coarse { 2 } else { 1 });
+        for c in cands.iter_mut() {
+            let r = powell_at(&pyr[l], &c.1, 8, &mut evaluations, &mut iterations);
+            *c = (r.f, r.x);
         }
     }
-    let mut p = best.map(|b| b.1).unwrap_or_else(|| starts[0].to_vec());
-    for l in (0..coarse).rev() {
-        let r = powell_at(&pyr[l], &p, 8, &mut evaluations, &mut iterations);
-        p = r.x;
-    }
+    cands.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let p = cands
+        .into_iter()
+        .next()
+        .map(|c| c.1)
+        .unwrap_or_else(|| starts[0].to_vec());
     let similarity = sp.to_similarity(&p);
     let mut homography = sp.to_h(&p);
     let mut value = make_evaluator(&pyr[0], opts).value(&homography);

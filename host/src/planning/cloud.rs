@@ -39,7 +39,7 @@ pub fn cloud_from_grid(grid: &DepthGrid, cfg: &PlannerConfig) -> Cloud {
     cloud
 }
 
-/// Median angular nearest-neighbour distance of (a sample of) the points, degrees.
+/// Grid step from the angular nearest-neighbour distances of (a sample of) the points, degrees.
 fn median_angular_spacing(angles: &[[f64; 2]]) -> Option<f64> {
     if angles.len() < 2 {
         return None;
@@ -59,15 +59,19 @@ fn median_angular_spacing(angles: &[[f64; 2]]) -> Option<f64> {
     if d.is_empty() {
         return None;
     }
-    let mid = d.len() / 2;
-    d.select_nth_unstable_by(mid, f64::total_cmp);
-    Some(d[mid])
+    d.sort_by(f64::total_cmp);
+    let q = |f: f64| d[((d.len() - 1) as f64 * f) as usize];
+    let (q1, med, q3) = (q(0.25), q(0.5), q(0.75));
+    // A scan grid has nearly equal neighbour distances; an irregular (resampled, merged) cloud
+    // does not, and cells one spacing wide would then be mostly empty: use twice the spacing.
+    let regular = q3 - q1 < 0.1 * med;
+    Some(if regular { med } else { 2.0 * med })
 }
 
 /// Bins a recorded cloud (head frame) into a pan/tilt depth grid and the in-range cloud.
 ///
 /// `window` defaults to the angular bounding box of the points, `step_deg` to the median
-/// angular spacing of the points (clamped to 0.1..2°, grown until the grid has at most 250k
+/// angular spacing of the points (twice that for irregular clouds) (clamped to 0.1..2°, grown until the grid has at most 250k
 /// cells). A cell's range is the nearest point in it (what the LRF would see). Points outside
 /// the window or not finite are dropped.
 pub fn grid_from_points(
@@ -111,7 +115,9 @@ pub fn grid_from_points(
         }
         None => {
             let angles: Vec<[f64; 2]> = pts.iter().map(|x| x.1).collect();
-            let mut s = median_angular_spacing(&angles).unwrap_or(1.0).clamp(0.1, 2.0);
+            let mut s = median_angular_spacing(&angles)
+                .unwrap_or(1.0)
+                .clamp(0.1, 2.0);
             s = (s * 100.0).round() / 100.0;
             let area = (window.pan_deg[1] - window.pan_deg[0] + s)
                 * (window.tilt_deg[1] - window.tilt_deg[0] + s);
@@ -194,6 +200,8 @@ mod tests {
             PlanError::EmptyCloud
         );
         assert!(grid_from_points(&[[1.0, 0.0, 0.0]], None, Some(-1.0), &cfg).is_err());
-        assert!(grid_from_points(&[[1.0, 0.0, 0.0], [1.0, 1.0, 0.0]], None, Some(1e-6), &cfg).is_err());
+        assert!(
+            grid_from_points(&[[1.0, 0.0, 0.0], [1.0, 1.0, 0.0]], None, Some(1e-6), &cfg).is_err()
+        );
     }
 }

@@ -187,7 +187,12 @@ impl GasImage {
         img
     }
 
-    fn find_leaks(&self, readings: &[&Reading], excess: &[f64], depth: Option<&DepthGrid>) -> Vec<Leak> {
+    fn find_leaks(
+        &self,
+        readings: &[&Reading],
+        excess: &[f64],
+        depth: Option<&DepthGrid>,
+    ) -> Vec<Leak> {
         let n = self.cols * self.rows;
         let hot: Vec<bool> = self
             .excess_ppm_m
@@ -313,17 +318,17 @@ mod tests {
         let img = GasImage::build(&readings, &w, &cfg, Some(&depth));
         assert_eq!(img.leaks().len(), 1);
         let l = img.leaks()[0];
-        assert!((l.pan_deg - 3.0).abs() < 0.3 && (l.tilt_deg - 1.0).abs() < 0.3, "{l:?}");
+        assert!(
+            (l.pan_deg - 3.0).abs() < 0.3 && (l.tilt_deg - 1.0).abs() < 0.3,
+            "{l:?}"
+        );
         assert!((l.peak_ppm_m - 800.0).abs() < 20.0);
         let p = l.position_m.unwrap();
         assert!(((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - 4.0).abs() < 1e-9);
         // Background only: nothing.
         let quiet: Vec<Reading> = readings
             .iter()
-            .map(|r| Reading {
-                ppm_m: 7.6,
-                ..*r
-            })
+            .map(|r| Reading { ppm_m: 7.6, ..*r })
             .collect();
         assert!(GasImage::build(&quiet, &w, &cfg, None).leaks().is_empty());
     }

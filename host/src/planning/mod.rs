@@ -26,6 +26,7 @@ pub mod risk;
 #[cfg(test)]
 mod scene_tests;
 pub mod segment;
+pub mod synthetic;
 
 use serde::{Deserialize, Serialize};
 

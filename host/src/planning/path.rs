@@ -211,7 +211,10 @@ fn variants(
                         *s = (s.1, s.0);
                     }
                 }
-                sweeps.extend(segs.into_iter().map(|(a, b)| (bounds.clamp(a), bounds.clamp(b))));
+                sweeps.extend(
+                    segs.into_iter()
+                        .map(|(a, b)| (bounds.clamp(a), bounds.clamp(b))),
+                );
             }
             let Some(first) = sweeps.first() else {
                 continue;
@@ -243,7 +246,12 @@ fn variants(
 
 /// Rows (across coordinate, spans along) of a set of grid cells, for one sweep orientation;
 /// spans reach the cell edges (clamped to `bounds`), so a single cell still gets a sweep.
-fn rows_of_cells(map: &RiskMap, cells: &[usize], horizontal: bool, bounds: &Window) -> Vec<(f64, Vec<[f64; 2]>)> {
+fn rows_of_cells(
+    map: &RiskMap,
+    cells: &[usize],
+    horizontal: bool,
+    bounds: &Window,
+) -> Vec<(f64, Vec<[f64; 2]>)> {
     use std::collections::BTreeMap;
     let g = map.step_deg;
     let mut by_row: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
@@ -290,7 +298,11 @@ fn fit_ramps(from: [f64; 2], to: [f64; 2], v: f64, limits: &PtuLimits) -> f64 {
         let mut r = f64::INFINITY;
         for ax in 0..2 {
             let d = dir[ax] * sign;
-            let lim = if ax == 0 { limits.pan_deg } else { limits.tilt_deg };
+            let lim = if ax == 0 {
+                limits.pan_deg
+            } else {
+                limits.tilt_deg
+            };
             if d > 1e-12 {
                 r = r.min((lim[1] - p[ax]) / d);
             } else if d < -1e-12 {
@@ -348,7 +360,12 @@ fn plan_one_region(
 }
 
 /// Tour cost of a region order with the best variant per region (Viterbi over 4 variants).
-fn tour_cost(order: &[usize], regs: &[RegionPlan], start: [f64; 2], limits: &PtuLimits) -> (f64, Vec<usize>) {
+fn tour_cost(
+    order: &[usize],
+    regs: &[RegionPlan],
+    start: [f64; 2],
+    limits: &PtuLimits,
+) -> (f64, Vec<usize>) {
     if order.is_empty() {
         return (0.0, Vec::new());
     }
@@ -377,10 +394,11 @@ fn tour_cost(order: &[usize], regs: &[RegionPlan], start: [f64; 2], limits: &Ptu
         cost = nc;
         back.push(nb);
     }
-    let (mut vi, total) = cost
-        .iter()
-        .enumerate()
-        .fold((0, f64::INFINITY), |acc, (i, &c)| if c < acc.1 { (i, c) } else { acc });
+    let (mut vi, total) =
+        cost.iter().enumerate().fold(
+            (0, f64::INFINITY),
+            |acc, (i, &c)| if c < acc.1 { (i, c) } else { acc },
+        );
     let mut choice = vec![0; order.len()];
     for k in (0..order.len()).rev() {
         choice[k] = vi;
@@ -390,7 +408,11 @@ fn tour_cost(order: &[usize], regs: &[RegionPlan], start: [f64; 2], limits: &Ptu
 }
 
 /// Orders regions: nearest neighbour, then 2-opt and Or-opt on the Viterbi tour cost.
-fn order_regions(regs: &[RegionPlan], start: [f64; 2], limits: &PtuLimits) -> (Vec<usize>, Vec<usize>) {
+fn order_regions(
+    regs: &[RegionPlan],
+    start: [f64; 2],
+    limits: &PtuLimits,
+) -> (Vec<usize>, Vec<usize>) {
     let n = regs.len();
     let mut order = Vec::with_capacity(n);
     let mut used = vec![false; n];
@@ -499,7 +521,11 @@ fn assemble(regs: Vec<RegionPlan>, start: [f64; 2], limits: &PtuLimits) -> Plan 
 
 /// Plans the regional rasters of a risk map (levels from `cfg`, `Out` skipped), ordered by the
 /// TSP heuristic, starting at the window's (min pan, min tilt) corner.
-pub fn plan_regions(map: &RiskMap, cfg: &PlannerConfig, limits: &PtuLimits) -> Result<Plan, PlanError> {
+pub fn plan_regions(
+    map: &RiskMap,
+    cfg: &PlannerConfig,
+    limits: &PtuLimits,
+) -> Result<Plan, PlanError> {
     cfg.validate()?;
     limits.validate()?;
     let window = Window {
@@ -538,7 +564,11 @@ pub fn plan_regions(map: &RiskMap, cfg: &PlannerConfig, limits: &PtuLimits) -> R
 
 /// The plain raster baseline over the whole window with one level's spacing and velocity,
 /// planned and timed with the same machinery as the risk plan.
-pub fn plan_raster(window: &Window, params: &LevelParams, limits: &PtuLimits) -> Result<Plan, PlanError> {
+pub fn plan_raster(
+    window: &Window,
+    params: &LevelParams,
+    limits: &PtuLimits,
+) -> Result<Plan, PlanError> {
     limits.validate()?;
     check_positive("spacing_deg", params.spacing_deg)?;
     check_positive("velocity_deg_s", params.velocity_deg_s)?;
@@ -582,7 +612,11 @@ pub fn plan_raster(window: &Window, params: &LevelParams, limits: &PtuLimits) ->
         risk: Risk::High,
     };
     let start = [bounds.pan_deg[0], bounds.tilt_deg[0]];
-    let regs = if reg.variants.is_empty() { vec![] } else { vec![reg] };
+    let regs = if reg.variants.is_empty() {
+        vec![]
+    } else {
+        vec![reg]
+    };
     Ok(assemble(regs, start, limits))
 }
 

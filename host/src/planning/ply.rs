@@ -329,8 +329,15 @@ pub fn parse_ply(data: &[u8]) -> Result<Vec<[f64; 3]>, PlyError> {
 pub fn write_labelled_ply(path: &Path, rp: &RiskPlan) -> std::io::Result<()> {
     let seg = &rp.segmentation;
     let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(f, "ply\nformat ascii 1.0\ncomment apache-head plan: labelled cloud")?;
-    writeln!(f, "comment label: plane i = i, cylinder j = {} + j, none = -1", seg.planes.len())?;
+    writeln!(
+        f,
+        "ply\nformat ascii 1.0\ncomment apache-head plan: labelled cloud"
+    )?;
+    writeln!(
+        f,
+        "comment label: plane i = i, cylinder j = {} + j, none = -1",
+        seg.planes.len()
+    )?;
     writeln!(f, "element vertex {}", seg.points.len())?;
     writeln!(f, "property float x\nproperty float y\nproperty float z")?;
     writeln!(f, "property int label\nproperty uchar risk\nend_header")?;
@@ -345,7 +352,11 @@ pub fn write_labelled_ply(path: &Path, rp: &RiskPlan) -> std::io::Result<()> {
             .get(i)
             .and_then(|&c| rp.risk_map.cells.get(c))
             .map_or(0, |r| r.code());
-        writeln!(f, "{} {} {} {} {}", p[0] as f32, p[1] as f32, p[2] as f32, label, risk)?;
+        writeln!(
+            f,
+            "{} {} {} {} {}",
+            p[0] as f32, p[1] as f32, p[2] as f32, label, risk
+        )?;
     }
     f.flush()
 }
@@ -379,7 +390,9 @@ mod tests {
             Err(PlyError::UnsupportedFormat(_))
         ));
         assert!(matches!(
-            parse_ply(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n"),
+            parse_ply(
+                b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n"
+            ),
             Err(PlyError::NoVertices)
         ));
         assert!(matches!(

@@ -149,7 +149,12 @@ impl Refiner {
         segs.push(Segment::Slew {
             to: self.window.clamp(here),
         });
-        tracing::info!(pan = here[0], tilt = here[1], ppm_m = r.ppm_m, "refining around alarm");
+        tracing::info!(
+            pan = here[0],
+            tilt = here[1],
+            ppm_m = r.ppm_m,
+            "refining around alarm"
+        );
         segs
     }
 }
@@ -178,7 +183,10 @@ mod tests {
             pan_deg: 5.0,
             ..quiet
         };
-        assert!(rf.on_reading(&hot, Risk::High).is_empty(), "high is already fine");
+        assert!(
+            rf.on_reading(&hot, Risk::High).is_empty(),
+            "high is already fine"
+        );
         let segs = rf.on_reading(&hot, Risk::Low);
         let sweeps: Vec<_> = segs
             .iter()
@@ -197,7 +205,10 @@ mod tests {
             pan_deg: 6.0,
             ..hot
         };
-        assert!(rf.on_reading(&again, Risk::Low).is_empty(), "once per location");
+        assert!(
+            rf.on_reading(&again, Risk::Low).is_empty(),
+            "once per location"
+        );
         assert_eq!(rf.refined().len(), 1);
     }
 }

@@ -155,7 +155,14 @@ pub fn write_risk_map_png(path: &Path, rp: &RiskPlan) -> Result<(), RenderError>
         for col in 0..m.cols {
             let c = row * m.cols + col;
             let (x, y) = view.cell_origin(col, row);
-            rect(&mut img, x, y, x + p - 1, y + p - 1, risk_colour(m.cells[c]));
+            rect(
+                &mut img,
+                x,
+                y,
+                x + p - 1,
+                y + p - 1,
+                risk_colour(m.cells[c]),
+            );
             // Outline where the region changes.
             let me = m.region_of[c];
             let dark = Rgb([30, 30, 30]);
@@ -215,7 +222,11 @@ pub fn viridis(t: f64) -> Rgb<u8> {
         [170.0, 220.0, 50.0],
         [253.0, 231.0, 37.0],
     ];
-    let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 } * 8.0;
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    } * 8.0;
     let i = (t.floor() as usize).min(7);
     let f = t - i as f64;
     let c = |k: usize| (S[i][k] + (S[i + 1][k] - S[i][k]) * f).round() as u8;

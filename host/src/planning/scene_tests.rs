@@ -6,102 +6,11 @@ use crate::planning::{
     Segment, Window,
 };
 use proptest::prelude::*;
-use rand::{Rng, SeedableRng};
 
-type V = [f64; 3];
-
-fn dot(a: V, b: V) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn sub(a: V, b: V) -> V {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn scale(a: V, s: f64) -> V {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-fn cross(a: V, b: V) -> V {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-fn unit(a: V) -> V {
-    scale(a, 1.0 / dot(a, a).sqrt())
-}
-
-enum Shape {
-    /// centre, unit normal, unit up, [width, height]
-    Rect(V, V, V, [f64; 2]),
-    /// start, end, radius
-    Cyl(V, V, f64),
-}
-
-fn hit(s: &Shape, d: V) -> Option<f64> {
-    match *s {
-        Shape::Rect(c, n, u, size) => {
-            let dn = dot(d, n);
-            if dn.abs() < 1e-9 {
-                return None;
-            }
-            let t = dot(c, n) / dn;
-            if t <= 0.0 {
-                return None;
-            }
-            let q = sub(scale(d, t), c);
-            let right = cross(u, n);
-            (dot(q, right).abs() <= size[0] / 2.0 && dot(q, u).abs() <= size[1] / 2.0).then_some(t)
-        }
-        Shape::Cyl(a, b, r) => {
-            let len = dot(sub(b, a), sub(b, a)).sqrt();
-            let ax = unit(sub(b, a));
-            // |(t d - a) - ((t d - a)·ax) ax|² = r²
-            let dp = sub(d, scale(ax, dot(d, ax)));
-            let ap = sub(scale(a, -1.0), scale(ax, -dot(a, ax)));
-            let (qa, qb, qc) = (dot(dp, dp), 2.0 * dot(dp, ap), dot(ap, ap) - r * r);
-            let disc = qb * qb - 4.0 * qa * qc;
-            if qa < 1e-12 || disc < 0.0 {
-                return None;
-            }
-            let sq = disc.sqrt();
-            [(-qb - sq) / (2.0 * qa), (-qb + sq) / (2.0 * qa)]
-                .into_iter()
-                .find(|&t| {
-                    let h = dot(sub(scale(d, t), a), ax);
-                    t > 0.0 && (0.0..=len).contains(&h)
-                })
-        }
-    }
-}
+use crate::planning::synthetic::{dot, paper_lab, scale, scan as scan_seeded, sub, unit, Shape, V};
 
 fn scan(shapes: &[Shape], w: &Window, step: f64, noise_m: f64) -> DepthGrid {
-    let mut g = DepthGrid::for_window(w, step);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-    for row in 0..g.rows {
-        for col in 0..g.cols {
-            let (p, t) = g.angles(col, row);
-            let d = direction(p, t);
-            let r = shapes
-                .iter()
-                .filter_map(|s| hit(s, d))
-                .fold(f64::INFINITY, f64::min);
-            if r.is_finite() {
-                let n: f64 = rng.gen_range(-1.0..1.0) * noise_m;
-                g.set(col, row, Some(r + n));
-            }
-        }
-    }
-    g
-}
-
-/// Head at 1 m above the floor: wall 4.5 m ahead, floor, a pipe at 3.5 m and a tank.
-fn paper_lab() -> Vec<Shape> {
-    vec![
-        Shape::Rect([4.5, 0.0, 0.5], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [8.0, 3.0]),
-        Shape::Rect([2.5, 0.0, -1.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [4.0, 8.0]),
-        Shape::Cyl([3.5, -1.5, -0.3], [3.5, 1.5, -0.3], 0.06),
-        Shape::Cyl([3.2, 1.2, -1.0], [3.2, 1.2, 0.2], 0.35),
-    ]
+    scan_seeded(shapes, w, step, noise_m, 7)
 }
 
 fn lab_window() -> Window {
@@ -112,7 +21,11 @@ fn lab_window() -> Window {
 }
 
 fn angle_deg(a: V, b: V) -> f64 {
-    dot(unit(a), unit(b)).abs().clamp(0.0, 1.0).acos().to_degrees()
+    dot(unit(a), unit(b))
+        .abs()
+        .clamp(0.0, 1.0)
+        .acos()
+        .to_degrees()
 }
 
 #[test]
@@ -167,7 +80,12 @@ fn risk_plan_is_at_least_half_faster_than_raster() {
     let rp = plan_risk(&g, &cfg, &limits).unwrap();
     let raster = plan_raster(&g.window(), &cfg.level(Risk::High).unwrap(), &limits).unwrap();
     let red = 1.0 - rp.plan.estimated_time_s / raster.estimated_time_s;
-    assert!(red >= 0.5, "risk {} s vs raster {} s", rp.plan.estimated_time_s, raster.estimated_time_s);
+    assert!(
+        red >= 0.5,
+        "risk {} s vs raster {} s",
+        rp.plan.estimated_time_s,
+        raster.estimated_time_s
+    );
     assert!(cloud_from_grid(&g, &cfg).points.len() > 1000);
 }
 
@@ -178,7 +96,10 @@ fn check_plan_invariants(g: &DepthGrid, cfg: &PlannerConfig, limits: &PtuLimits)
     for s in &rp.plan.segments {
         match *s {
             Segment::Sweep { from, to, .. } => {
-                assert!(w.contains(from, eps) && w.contains(to, eps), "{s:?} outside {w:?}");
+                assert!(
+                    w.contains(from, eps) && w.contains(to, eps),
+                    "{s:?} outside {w:?}"
+                );
             }
             Segment::Slew { to } => {
                 assert!(to[0] >= limits.pan_deg[0] - eps && to[0] <= limits.pan_deg[1] + eps);
@@ -189,7 +110,9 @@ fn check_plan_invariants(g: &DepthGrid, cfg: &PlannerConfig, limits: &PtuLimits)
     // Coverage: every cell of a scanned region within half a spacing of one of its sweeps.
     let m = &rp.risk_map;
     for reg in &m.regions {
-        let Some(lp) = cfg.level(reg.risk) else { continue };
+        let Some(lp) = cfg.level(reg.risk) else {
+            continue;
+        };
         let sweeps: Vec<([f64; 2], [f64; 2])> = rp
             .plan
             .segments
@@ -201,7 +124,10 @@ fn check_plan_invariants(g: &DepthGrid, cfg: &PlannerConfig, limits: &PtuLimits)
             .collect();
         for &c in &reg.cells {
             let p = m.angles(c);
-            let lim = Window { pan_deg: limits.pan_deg, tilt_deg: limits.tilt_deg };
+            let lim = Window {
+                pan_deg: limits.pan_deg,
+                tilt_deg: limits.tilt_deg,
+            };
             if !lim.contains(p, 0.0) {
                 continue; // beyond the soft limits: cannot be scanned
             }
@@ -209,7 +135,11 @@ fn check_plan_invariants(g: &DepthGrid, cfg: &PlannerConfig, limits: &PtuLimits)
                 .iter()
                 .map(|&(a, b)| seg_dist(p, a, b))
                 .fold(f64::INFINITY, f64::min);
-            assert!(d <= lp.spacing_deg / 2.0 + 1e-6, "cell {p:?} ({:?}) {d}° from its lines", reg.risk);
+            assert!(
+                d <= lp.spacing_deg / 2.0 + 1e-6,
+                "cell {p:?} ({:?}) {d}° from its lines",
+                reg.risk
+            );
         }
     }
 }
@@ -256,20 +186,132 @@ proptest! {
 #[test]
 #[ignore]
 fn debug_pipe() {
-    let w = Window { pan_deg: [-30.0, 30.0], tilt_deg: [-20.0, 5.0] };
+    let w = Window {
+        pan_deg: [-30.0, 30.0],
+        tilt_deg: [-20.0, 5.0],
+    };
     let g = scan(&paper_lab(), &w, 0.25, 0.001);
     let cfg = PlannerConfig::default();
     let rp = plan_risk(&g, &cfg, &PtuLimits::default()).unwrap();
     let s = &rp.segmentation;
     eprintln!("points {}", s.points.len());
-    for p in &s.planes { eprintln!("plane {p:?}"); }
+    for p in &s.planes {
+        eprintln!("plane {p:?}");
+    }
     let mut counts = std::collections::HashMap::new();
-    for l in &s.labels { *counts.entry(format!("{l:?}")).or_insert(0) += 1; }
+    for l in &s.labels {
+        *counts.entry(format!("{l:?}")).or_insert(0) += 1;
+    }
     eprintln!("{counts:?}");
     // Points near the pipe
-    let near: Vec<usize> = (0..s.points.len()).filter(|&i| { let p = s.points[i]; (p[0]-3.5).hypot(p[2]+0.3) < 0.08 }).collect();
+    let near: Vec<usize> = (0..s.points.len())
+        .filter(|&i| {
+            let p = s.points[i];
+            (p[0] - 3.5).hypot(p[2] + 0.3) < 0.08
+        })
+        .collect();
     let mut c2 = std::collections::HashMap::new();
-    for &i in &near { *c2.entry(format!("{:?}", s.labels[i])).or_insert(0) += 1; }
+    for &i in &near {
+        *c2.entry(format!("{:?}", s.labels[i])).or_insert(0) += 1;
+    }
     eprintln!("pipe pts {} {c2:?}", near.len());
-    for &i in near.iter().step_by(50) { eprintln!("p {:?} n {:?}", s.points[i], s.normals[i]); }
+    for &i in near.iter().step_by(50) {
+        eprintln!("p {:?} n {:?}", s.points[i], s.normals[i]);
+    }
+}
+
+#[test]
+#[ignore]
+fn debug_summary() {
+    for (step, w) in [
+        (
+            0.25,
+            Window {
+                pan_deg: [-30.0, 30.0],
+                tilt_deg: [-20.0, 5.0],
+            },
+        ),
+        (1.0, lab_window()),
+    ] {
+        let g = scan(&paper_lab(), &w, step, 0.002);
+        let cfg = PlannerConfig::default();
+        let limits = PtuLimits::default();
+        let rp = plan_risk(&g, &cfg, &limits).unwrap();
+        let s = &rp.segmentation;
+        eprintln!(
+            "step {step}: points {} planes {} ",
+            s.points.len(),
+            s.planes.len()
+        );
+        for c in &s.cylinders {
+            eprintln!(
+                "  cyl r {:.4} axis {:.3?} pt {:.3?} n {} thin {}",
+                c.radius, c.axis, c.point, c.inliers, c.thin
+            );
+        }
+        let raster = plan_raster(&g.window(), &cfg.level(Risk::High).unwrap(), &limits).unwrap();
+        eprintln!(
+            "  regions {} lines {} time {:.1} raster lines {} {:.1}",
+            rp.plan.regions.len(),
+            rp.plan.lines,
+            rp.plan.estimated_time_s,
+            raster.lines,
+            raster.estimated_time_s
+        );
+        for r in &rp.plan.regions {
+            eprintln!("   {:?} {} ", r.risk, r.cells);
+        }
+    }
+}
+
+/// Irregular, dense cloud (random surface samples, as a recorded or resampled cloud is), not
+/// from a grid: segmentation must work on the raw points.
+#[test]
+fn irregular_cloud_planes_and_pipe() {
+    use crate::planning::{grid_from_points, segment_cloud};
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let mut pts = Vec::new();
+    let noise = 0.003;
+    let jitter = |rng: &mut rand_chacha::ChaCha8Rng| rng.gen_range(-noise..noise);
+    // Wall x = 4.5 (y -3..3, z -1..1.5) and floor z = -1 (x 1..4.5, y -2..2).
+    for _ in 0..30_000 {
+        let (y, z) = (rng.gen_range(-3.0..3.0), rng.gen_range(-1.0..1.5));
+        let j = jitter(&mut rng);
+        pts.push([4.5 + j, y, z]);
+    }
+    for _ in 0..20_000 {
+        let (x, y) = (rng.gen_range(1.0..4.5), rng.gen_range(-2.0..2.0));
+        let j = jitter(&mut rng);
+        pts.push([x, y, -1.0 + j]);
+    }
+    // Pipe along y at (3.5, ·, -0.3), r = 5 cm: the half facing the sensor.
+    let r = 0.05;
+    while pts.len() < 56_000 {
+        let (y, a) = (rng.gen_range(-1.5..1.5), rng.gen_range(0.0..std::f64::consts::TAU));
+        let n = [a.cos(), 0.0, a.sin()];
+        let p = [3.5 + r * n[0], y, -0.3 + r * n[2]];
+        if dot(n, p) < 0.0 {
+            let j = jitter(&mut rng) / 3.0;
+            pts.push([p[0] + n[0] * j, p[1], p[2] + n[2] * j]);
+        }
+    }
+    let cfg = PlannerConfig::default();
+    let (g, cloud) = grid_from_points(&pts, None, None, &cfg).unwrap();
+    let seg = segment_cloud(&cloud, &g, &cfg);
+    for truth in [[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]] {
+        assert!(
+            seg.planes.iter().any(|p| angle_deg(p.normal, truth) < 1.0),
+            "plane {truth:?} in {:#?}",
+            seg.planes
+        );
+    }
+    assert!(
+        seg.cylinders
+            .iter()
+            .any(|c| (c.radius - r).abs() < 0.1 * r && angle_deg(c.axis, [0.0, 1.0, 0.0]) < 2.0),
+        "pipe in {:#?} (grid step {})",
+        seg.cylinders,
+        g.step_deg
+    );
 }

@@ -1,8 +1,9 @@
 //! Layers 2 and 3: iterative RANSAC planes and cylinders on the raw points.
 //!
-//! Neighbourhoods come from a kd-tree (kiddo) on the points, so irregular, denser recorded
-//! clouds work as well as grid scans; the pan/tilt grid is used only for connectivity
-//! (coplanar patches far apart become separate planes, objects are separated at depth jumps).
+//! Neighbourhoods are 3-D nearest neighbours among the points of nearby pan/tilt bins (an
+//! organised neighbour search; several points per bin are fine), so irregular, denser recorded
+//! clouds work as well as grid scans; the grid also gives connectivity (coplanar patches far
+//! apart become separate planes, objects are separated at depth jumps).
 //!
 //! Resolution: a cylinder is fitted from surface normals when it spans at least ~4 points
 //! across (e.g. a 6 cm pipe at 4 m needs a grid step of about 0.2°). Thinner returns (1-3 cells
@@ -10,8 +11,6 @@
 //! is elongated and not planar: the axis is the cluster's principal direction and the radius
 //! comes from the visible width, which is only accurate to about one grid footprint.
 
-use kiddo::immutable::float::kdtree::ImmutableKdTree;
-use kiddo::SquaredEuclidean;
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -112,7 +111,14 @@ fn eigen_sorted(m: Matrix3<f64>) -> ([f64; 3], [V3; 3]) {
 
 /// Smallest eigenvector of a symmetric 3x3 matrix, fast closed form for the normals stage.
 fn smallest_eigvec(m: &Matrix3<f64>) -> Option<(V3, f64)> {
-    let (a, b, c, d, e, f) = (m[(0, 0)], m[(1, 1)], m[(2, 2)], m[(0, 1)], m[(1, 2)], m[(0, 2)]);
+    let (a, b, c, d, e, f) = (
+        m[(0, 0)],
+        m[(1, 1)],
+        m[(2, 2)],
+        m[(0, 1)],
+        m[(1, 2)],
+        m[(0, 2)],
+    );
     let p1 = d * d + e * e + f * f;
     let q = (a + b + c) / 3.0;
     let p2 = (a - q).powi(2) + (b - q).powi(2) + (c - q).powi(2) + 2.0 * p1;
@@ -141,26 +147,112 @@ fn smallest_eigvec(m: &Matrix3<f64>) -> Option<(V3, f64)> {
     Some((best / n, l_min.max(0.0) / (a + b + c).max(1e-300)))
 }
 
-/// Per-point normals from k nearest neighbours, oriented towards the sensor (origin).
-fn estimate_normals(points: &[[f64; 3]], k: usize) -> (Vec<[f64; 3]>, Vec<f64>) {
+/// Points bucketed by pan/tilt cell (CSR layout) plus scratch space for connected components,
+/// allocated once per segmentation so the many component passes stay cheap.
+struct CellIndex {
+    cols: usize,
+    rows: usize,
+    /// Start of each cell's points in `items` (len = cells + 1).
+    start: Vec<u32>,
+    items: Vec<u32>,
+    /// Generation stamps and component ids for `grid_components`.
+    stamp: Vec<u32>,
+    comp: Vec<u32>,
+    generation: u32,
+}
+
+impl CellIndex {
+    fn new(grid: &DepthGrid, cells: &[usize]) -> Self {
+        let n = grid.cols * grid.rows;
+        let mut count = vec![0u32; n + 1];
+        for &c in cells {
+            if c < n {
+                count[c + 1] += 1;
+            }
+        }
+        for i in 0..n {
+            count[i + 1] += count[i];
+        }
+        let mut fill = count.clone();
+        let mut items = vec![0u32; count[n] as usize];
+        for (i, &c) in cells.iter().enumerate() {
+            if c < n {
+                items[fill[c] as usize] = i as u32;
+                fill[c] += 1;
+            }
+        }
+        CellIndex {
+            cols: grid.cols,
+            rows: grid.rows,
+            start: count,
+            items,
+            stamp: vec![0; n],
+            comp: vec![0; n],
+            generation: 0,
+        }
+    }
+
+    fn points_in(&self, cell: usize) -> &[u32] {
+        &self.items[self.start[cell] as usize..self.start[cell + 1] as usize]
+    }
+}
+
+/// Per-point normals from the k nearest neighbours among the points of the surrounding pan/tilt
+/// cells (an organised neighbour search, as PCL does for organised clouds: 3-D neighbours of a
+/// point seen from the head lie in nearby beams), oriented towards the sensor (origin).
+/// Returns normals and the surface variation `λ0 / (λ0 + λ1 + λ2)`.
+fn estimate_normals(points: &[[f64; 3]], ci: &CellIndex, cells: &[usize], k: usize) -> (Vec<[f64; 3]>, Vec<f64>) {
     let mut normals = vec![[0.0; 3]; points.len()];
     let mut curvature = vec![1.0; points.len()];
     if points.len() < 3 {
         return (normals, curvature);
     }
-    let tree: ImmutableKdTree<f64, u32, 3, 32> = ImmutableKdTree::new_from_slice(points);
-    let k = k.clamp(3, 64).min(points.len());
+    let k = k.clamp(3, 64);
+    let occupied = (0..ci.cols * ci.rows)
+        .filter(|&c| ci.start[c + 1] > ci.start[c])
+        .count()
+        .max(1);
+    let per_cell = points.len() as f64 / occupied as f64;
+    // Search radius in cells: enough candidates for k neighbours (at least 2 rings).
+    let reach = if per_cell * 9.0 >= 2.0 * k as f64 { 1i64 } else { 2 };
+    let mut cand: Vec<(f64, u32)> = Vec::with_capacity(64);
     for (i, p) in points.iter().enumerate() {
-        let nn = tree.nearest_n::<SquaredEuclidean>(p, k);
-        let n = nn.len() as f64;
+        let c = cells[i];
+        let (col, row) = ((c % ci.cols) as i64, (c / ci.cols) as i64);
+        cand.clear();
+        for dr in -reach..=reach {
+            let r2 = row + dr;
+            if r2 < 0 || r2 >= ci.rows as i64 {
+                continue;
+            }
+            for dc in -reach..=reach {
+                let c2 = col + dc;
+                if c2 < 0 || c2 >= ci.cols as i64 {
+                    continue;
+                }
+                for &j in ci.points_in(r2 as usize * ci.cols + c2 as usize) {
+                    let q = points[j as usize];
+                    let d = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
+                    cand.push((d, j));
+                }
+            }
+        }
+        if cand.len() < 3 {
+            continue;
+        }
+        if cand.len() > k {
+            cand.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
+            cand.truncate(k);
+        }
+        let n = cand.len() as f64;
         let mut c = V3::zeros();
-        for q in &nn {
-            c += v(points[q.item as usize]);
+        for &(_, j) in &cand {
+            c += v(points[j as usize]);
         }
         c /= n;
         let mut m = Matrix3::zeros();
-        for q in &nn {
-            let d = v(points[q.item as usize]) - c;
+        for &(_, j) in &cand {
+            let d = v(points[j as usize]) - c;
             m += d * d.transpose();
         }
         if let Some((mut nv, curv)) = smallest_eigvec(&m) {
@@ -174,68 +266,97 @@ fn estimate_normals(points: &[[f64; 3]], k: usize) -> (Vec<[f64; 3]>, Vec<f64>) 
     (normals, curvature)
 }
 
-/// 8-connected components on the grid of the given points' cells; points of cells whose
-/// neighbouring ranges jump by more than `jump(range)` are not connected. Returns, per
-/// component, the point indices.
+/// Connected components on the grid of the given points' cells (neighbours up to `reach`
+/// cells away, so sparse irregular clouds with empty cells stay connected); with `check_jumps`
+/// neighbouring cells whose nearest ranges jump by more than a few footprints (plus 5 cm) are
+/// different objects. Returns, per component, the point indices.
 fn grid_components(
-    grid: &DepthGrid,
+    ci: &mut CellIndex,
+    step_deg: f64,
     cells_of_points: &[usize],
     idx: &[usize],
     points: &[[f64; 3]],
     check_jumps: bool,
+    reach: i64,
 ) -> Vec<Vec<usize>> {
-    use std::collections::HashMap;
-    let mut cell_points: HashMap<usize, Vec<usize>> = HashMap::new();
-    for &i in idx {
-        cell_points.entry(cells_of_points[i]).or_default().push(i);
+    ci.generation = ci.generation.wrapping_add(1);
+    if ci.generation == 0 {
+        ci.stamp.iter_mut().for_each(|s| *s = 0);
+        ci.generation = 1;
     }
-    let range_of = |cell: usize| -> f64 {
-        let ps = &cell_points[&cell];
-        ps.iter().map(|&i| v(points[i]).norm()).fold(f64::INFINITY, f64::min)
-    };
-    let step_rad = grid.step_deg.to_radians();
-    let mut comp: HashMap<usize, usize> = HashMap::new();
-    let mut keys: Vec<usize> = cell_points.keys().copied().collect();
-    keys.sort_unstable();
-    let mut out = Vec::new();
+    let generation = ci.generation;
+    const UNSEEN: u32 = u32::MAX;
+    // Mark the cells holding selected points; per occupied cell keep its selected points.
+    let mut occupied: Vec<usize> = Vec::new();
+    for &i in idx {
+        let c = cells_of_points[i];
+        if ci.stamp[c] != generation {
+            ci.stamp[c] = generation;
+            ci.comp[c] = UNSEEN;
+            occupied.push(c);
+        }
+    }
+    occupied.sort_unstable();
+    let slot_of = |c: usize| occupied.binary_search(&c).unwrap_or(0);
+    let mut slot_start = vec![0u32; occupied.len() + 1];
+    let mut slot_of_point = Vec::with_capacity(idx.len());
+    for &i in idx {
+        let s = slot_of(cells_of_points[i]);
+        slot_of_point.push(s);
+        slot_start[s + 1] += 1;
+    }
+    for s in 0..occupied.len() {
+        slot_start[s + 1] += slot_start[s];
+    }
+    let mut fill = slot_start.clone();
+    let mut members_of = vec![0usize; idx.len()];
+    let mut range = vec![f64::INFINITY; occupied.len()];
+    for (k, &i) in idx.iter().enumerate() {
+        let s = slot_of_point[k];
+        members_of[fill[s] as usize] = i;
+        fill[s] += 1;
+        range[s] = range[s].min(v(points[i]).norm());
+    }
+    let step_rad = step_deg.to_radians();
+    let mut out: Vec<Vec<usize>> = Vec::new();
     let mut stack = Vec::new();
-    for &start in &keys {
-        if comp.contains_key(&start) {
+    for (s0, &start) in occupied.iter().enumerate() {
+        if ci.comp[start] != UNSEEN {
             continue;
         }
-        let id = out.len();
-        comp.insert(start, id);
-        stack.push(start);
+        let id = out.len() as u32;
+        ci.comp[start] = id;
+        stack.push((start, s0));
         let mut members = Vec::new();
-        while let Some(cell) = stack.pop() {
-            members.extend_from_slice(&cell_points[&cell]);
-            let (col, row) = ((cell % grid.cols) as i64, (cell / grid.cols) as i64);
-            let r0 = if check_jumps { range_of(cell) } else { 0.0 };
-            for dr in -1..=1i64 {
-                for dc in -1..=1i64 {
+        while let Some((cell, s)) = stack.pop() {
+            members.extend_from_slice(&members_of[slot_start[s] as usize..slot_start[s + 1] as usize]);
+            let (col, row) = ((cell % ci.cols) as i64, (cell / ci.cols) as i64);
+            for dr in -reach..=reach {
+                for dc in -reach..=reach {
                     let (c2, r2) = (col + dc, row + dr);
                     if (dr == 0 && dc == 0)
                         || c2 < 0
                         || r2 < 0
-                        || c2 >= grid.cols as i64
-                        || r2 >= grid.rows as i64
+                        || c2 >= ci.cols as i64
+                        || r2 >= ci.rows as i64
                     {
                         continue;
                     }
-                    let n = r2 as usize * grid.cols + c2 as usize;
-                    if comp.contains_key(&n) || !cell_points.contains_key(&n) {
+                    let n = r2 as usize * ci.cols + c2 as usize;
+                    if ci.stamp[n] != generation || ci.comp[n] != UNSEEN {
                         continue;
                     }
+                    let sn = slot_of(n);
                     if check_jumps {
-                        let r1 = range_of(n);
+                        let (r0, r1) = (range[s], range[sn]);
                         // A beam step at grazing incidence spans several footprints; beyond
                         // that (plus 5 cm) the surfaces are different objects.
                         if (r1 - r0).abs() > 0.05 + 8.0 * step_rad * r0.min(r1) {
                             continue;
                         }
                     }
-                    comp.insert(n, id);
-                    stack.push(n);
+                    ci.comp[n] = id;
+                    stack.push((n, sn));
                 }
             }
         }
@@ -347,14 +468,18 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
     let pts = &cloud.points;
     let n_pts = pts.len();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let (normals, curvature) = estimate_normals(pts, cfg.cylinder.k_neighbours);
+    let mut ci = CellIndex::new(grid, &cloud.cells);
+    let (normals, curvature) = estimate_normals(pts, &ci, &cloud.cells, cfg.cylinder.k_neighbours);
     let mut labels = vec![Label::None; n_pts];
     let mut planes = Vec::new();
     let mut cylinders = Vec::new();
 
     // ---- Layer 2: planes.
     let pp = cfg.plane;
-    let min_support = pp.min_points.max((pp.min_fraction * n_pts as f64) as usize).max(3);
+    let min_support = pp
+        .min_points
+        .max((pp.min_fraction * n_pts as f64) as usize)
+        .max(3);
     let cos_plane = pp.normal_angle_deg.to_radians().cos();
     let mut remaining: Vec<usize> = (0..n_pts).collect();
     let mut excluded_mask = vec![false; n_pts];
@@ -439,7 +564,7 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
         // Coplanar patches far apart are separate planes.
         let mut accepted = false;
         let mut excluded = false;
-        for comp in grid_components(grid, &cloud.cells, &inl, pts, false) {
+        for comp in grid_components(&mut ci, grid.step_deg, &cloud.cells, &inl, pts, false, 2) {
             if comp.len() < min_support {
                 continue;
             }
@@ -477,7 +602,7 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
     // ---- Layer 3: cylinders, per connected object of the non-planar points.
     let cp = cfg.cylinder;
     let rest: Vec<usize> = (0..n_pts).filter(|&i| labels[i] == Label::None).collect();
-    let comps = grid_components(grid, &cloud.cells, &rest, pts, true);
+    let comps = grid_components(&mut ci, grid.step_deg, &cloud.cells, &rest, pts, true, 1);
     for comp in comps {
         let mut left = comp;
         while cylinders.len() < cp.max_cylinders && left.len() >= cp.min_points {
@@ -500,7 +625,7 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
         }
         // Under-resolved pipes: thin, elongated, non-planar clusters.
         if cylinders.len() < cp.max_cylinders && left.len() >= 5 {
-            for sub in grid_components(grid, &cloud.cells, &left, pts, true) {
+            for sub in grid_components(&mut ci, grid.step_deg, &cloud.cells, &left, pts, true, 1) {
                 if let Some(c) = thin_cylinder(pts, &sub, grid, cfg) {
                     let id = cylinders.len();
                     for &i in &sub {
@@ -568,7 +693,9 @@ fn ransac_cylinder(
     let cp = cfg.cylinder;
     let cos_a = cp.normal_angle_deg.to_radians().cos();
     let sub: Vec<usize> = if idx.len() > 1500 {
-        (0..1500).map(|_| idx[rng.gen_range(0..idx.len())]).collect()
+        (0..1500)
+            .map(|_| idx[rng.gen_range(0..idx.len())])
+            .collect()
     } else {
         idx.to_vec()
     };

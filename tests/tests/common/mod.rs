@@ -32,15 +32,20 @@ fn package_of(bin: &str) -> &'static str {
     }
 }
 
-/// Path of a workspace binary built with this test's profile; builds it with cargo first if
-/// it is missing (a plain `cargo test -p apache-tests` does not build other packages' bins).
+/// Path of a workspace binary built with this test's profile.
+///
+/// A plain `cargo test -p apache-tests` does not build other packages' binaries, and an old
+/// binary would test old code, so each test process runs `cargo build -p <pkg> --bin <name>`
+/// once per binary (a no-op when it is fresh, as after `cargo test --workspace`). Set
+/// `APACHE_TESTS_NO_BUILD=1` to use whatever is in `target/<profile>/`.
 pub fn bin(name: &str) -> PathBuf {
     static BUILT: OnceLock<Mutex<HashSet<String>>> = OnceLock::new();
     let dir = profile_dir();
     let path = dir.join(name);
     let built = BUILT.get_or_init(Default::default);
     let mut built = built.lock().unwrap_or_else(|e| e.into_inner());
-    if path.exists() || built.contains(name) {
+    let skip = std::env::var_os("APACHE_TESTS_NO_BUILD").is_some_and(|v| v != "0");
+    if built.contains(name) || (skip && path.exists()) {
         return path;
     }
     let profile = dir
@@ -60,7 +65,6 @@ pub fn bin(name: &str) -> PathBuf {
             cmd.args(["--profile", other]);
         }
     }
-    eprintln!("building {name}: {cmd:?}");
     let status = cmd
         .status()
         .unwrap_or_else(|e| panic!("cannot run {cargo} to build {name}: {e}"));

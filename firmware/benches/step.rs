@@ -1,0 +1,52 @@
+//! Cost of one control step: both axes (trajectory + feedback + supervision), link polling
+//! of serial and CAN, and the amortised 100 Hz telemetry, on fake hardware.
+#![allow(missing_docs, clippy::unwrap_used, clippy::expect_used)]
+
+#[path = "../tests/fake/mod.rs"]
+mod fake;
+
+use apache_protocol::ptu::{PanTilt, PtuCommand};
+use criterion::{criterion_group, criterion_main, Criterion};
+use std::hint::black_box;
+
+fn step(c: &mut Criterion) {
+    let (mut ctl, _) = fake::controller(3.0, -2.0);
+    ctl.command(PtuCommand::Home).unwrap();
+    for _ in 0..10_000 {
+        fake::tick(&mut ctl);
+        ctl.command(PtuCommand::Heartbeat).unwrap();
+        if ctl.homed() {
+            break;
+        }
+    }
+    assert!(ctl.homed());
+    // Make the serial link active so telemetry is encoded at 100 Hz during the benchmark.
+    ctl.hardware_mut().serial.rx.extend([0u8]);
+    let sweep = PtuCommand::Sweep { from: PanTilt::from_deg(-150.0, -20.0), to: PanTilt::from_deg(150.0, 20.0), velocity: 5_000 };
+    ctl.command(sweep).unwrap();
+    ctl.command(PtuCommand::SetTelemetryRate { hz: 100 }).unwrap();
+    push_heartbeat(&mut ctl);
+    for _ in 0..2000 {
+        fake::tick(&mut ctl);
+    }
+    let mut n = 0u32;
+    c.bench_function("controller_step_sweep_with_telemetry", |b| {
+        b.iter(|| {
+            n = n.wrapping_add(1);
+            if n % 100 == 0 {
+                ctl.command(PtuCommand::Heartbeat).unwrap();
+                ctl.hardware_mut().serial.tx.clear();
+            }
+            ctl.step(black_box(1e-3));
+        })
+    });
+}
+
+fn push_heartbeat(ctl: &mut fake::FakeController) {
+    let mut buf = [0u8; apache_protocol::frame::MAX_PTU_FRAME];
+    let k = apache_protocol::frame::encode(1, &PtuCommand::Heartbeat, &mut buf).unwrap();
+    ctl.hardware_mut().serial.rx.extend(&buf[..k]);
+}
+
+criterion_group!(benches, step);
+criterion_main!(benches);

@@ -1,0 +1,152 @@
+//! Shared fake hardware for the firmware's own tests and benchmark: an ideal velocity-source
+//! axis (duty × 86 °/s, like the real plant's steady state), switches derived from its angle.
+#![allow(dead_code, missing_docs, clippy::unwrap_used, clippy::expect_used)]
+
+use core::cell::Cell;
+use core::convert::Infallible;
+use std::collections::VecDeque;
+use std::rc::Rc;
+
+use apache_firmware::{AxisInputs, AxisIo, CanBus, Config, Controller, Hardware};
+use apache_protocol::can::CanFrame;
+
+/// Degrees per second at full duty.
+pub const SPEED_AT_FULL_DUTY: f64 = 86.0;
+
+#[derive(Debug, Default)]
+pub struct FakeAxis {
+    pub angle: f64,
+    pub duty: f64,
+    pub enabled: bool,
+    pub frozen: Option<i32>,
+}
+
+impl FakeAxis {
+    pub fn integrate(&mut self, dt: f64) {
+        if self.enabled {
+            self.angle += self.duty * SPEED_AT_FULL_DUTY * dt;
+        }
+    }
+}
+
+impl AxisIo for FakeAxis {
+    fn read(&mut self) -> AxisInputs {
+        AxisInputs {
+            counts: self.frozen.unwrap_or((self.angle * 1000.0).floor() as i32),
+            home: self.angle >= 0.0,
+            limit_neg: self.angle <= -175.0,
+            limit_pos: self.angle >= 175.0,
+        }
+    }
+    fn drive(&mut self, duty: f32, enabled: bool) {
+        self.duty = f64::from(duty);
+        self.enabled = enabled;
+    }
+}
+
+/// E-stop pin: low (pressed) while the cell is true.
+#[derive(Debug, Clone, Default)]
+pub struct FakeEstop(pub Rc<Cell<bool>>);
+
+impl embedded_hal::digital::ErrorType for FakeEstop {
+    type Error = Infallible;
+}
+
+impl embedded_hal::digital::InputPin for FakeEstop {
+    fn is_high(&mut self) -> Result<bool, Infallible> {
+        Ok(!self.0.get())
+    }
+    fn is_low(&mut self) -> Result<bool, Infallible> {
+        Ok(self.0.get())
+    }
+}
+
+#[derive(Debug, Default)]
+pub struct FakeSerial {
+    pub rx: VecDeque<u8>,
+    pub tx: Vec<u8>,
+}
+
+impl embedded_io::ErrorType for FakeSerial {
+    type Error = Infallible;
+}
+
+impl embedded_io::Read for FakeSerial {
+    fn read(&mut self, buf: &mut [u8]) -> Result<usize, Infallible> {
+        let n = buf.len().min(self.rx.len());
+        for (d, s) in buf.iter_mut().zip(self.rx.drain(..n)) {
+            *d = s;
+        }
+        Ok(n)
+    }
+}
+
+impl embedded_io::ReadReady for FakeSerial {
+    fn read_ready(&mut self) -> Result<bool, Infallible> {
+        Ok(!self.rx.is_empty())
+    }
+}
+
+impl embedded_io::Write for FakeSerial {
+    fn write(&mut self, buf: &[u8]) -> Result<usize, Infallible> {
+        self.tx.extend_from_slice(buf);
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> Result<(), Infallible> {
+        Ok(())
+    }
+}
+
+impl embedded_io::WriteReady for FakeSerial {
+    fn write_ready(&mut self) -> Result<bool, Infallible> {
+        Ok(true)
+    }
+}
+
+#[derive(Debug, Default)]
+pub struct FakeCan {
+    pub rx: VecDeque<CanFrame>,
+    pub tx: Vec<CanFrame>,
+}
+
+impl CanBus for FakeCan {
+    type Frame = CanFrame;
+    fn receive(&mut self) -> Option<CanFrame> {
+        self.rx.pop_front()
+    }
+    fn transmit(&mut self, frame: &CanFrame) -> bool {
+        self.tx.push(*frame);
+        true
+    }
+}
+
+pub type FakeController = Controller<FakeAxis, FakeAxis, FakeEstop, FakeSerial, FakeCan>;
+
+/// A controller on fake hardware; pan starts at `pan0`, tilt at `tilt0` (degrees).
+pub fn controller(pan0: f64, tilt0: f64) -> (FakeController, Rc<Cell<bool>>) {
+    let estop = Rc::new(Cell::new(false));
+    let hw = Hardware {
+        pan: FakeAxis { angle: pan0, ..FakeAxis::default() },
+        tilt: FakeAxis { angle: tilt0, ..FakeAxis::default() },
+        estop: FakeEstop(estop.clone()),
+        serial: FakeSerial::default(),
+        can: FakeCan::default(),
+    };
+    // The fake axis is a pure velocity source: velocity feedforward 1/86 per °/s, no
+    // friction, no inertia.
+    let mut cfg = Config::default();
+    for ax in &mut cfg.axes {
+        ax.gains.kff_vel = (1.0 / SPEED_AT_FULL_DUTY) as f32;
+        ax.gains.kff_friction = 0.0;
+        ax.gains.kff_acc = 0.0;
+    }
+    (Controller::new(cfg, hw).expect("valid config"), estop)
+}
+
+/// One 1 ms period: controller step, then the fake axes integrate its outputs.
+pub fn tick(c: &mut FakeController) {
+    c.step(1e-3);
+    let hw = c.hardware_mut();
+    hw.pan.integrate(1e-3);
+    hw.tilt.integrate(1e-3);
+}

@@ -1,0 +1,371 @@
+//! Running a [`World`] behind byte streams: real pseudo-terminals (the daemon opens them with
+//! tokio-serial exactly like `/dev/ttyUSB0`) or in-memory `tokio::io::duplex` streams driven
+//! by tokio time, so a whole system runs in simulated time under `tokio::time::pause()`.
+//! The PTU is also reachable over an in-process virtual CAN bus ([`SimCan`]).
+//!
+//! Both kinds run the same loop: every tick (default 1 ms of tokio time) it reads what the
+//! host wrote, advances the world by the tick, and writes the devices' output. Output the
+//! host does not read is buffered up to [`MAX_PENDING`] bytes per port and dropped beyond,
+//! like a UART overrun.
+//!
+//! The simulated PTU runs the real firmware, whose simulated peripherals share state through
+//! `Rc<RefCell<_>>`, so a `World` is not `Send`: the simulation runs as a local task. Call
+//! [`spawn_in_memory`] / [`spawn_pty`] inside a [`tokio::task::LocalSet`], or take the
+//! runner future from [`in_memory`] and drive it yourself (`tokio::select!`/`join!` in a
+//! `#[tokio::test]` body works: it is polled on the test's own thread). The host side (the
+//! streams, the CAN channels) is `Send` and may be moved into any task.
+//!
+//! ```
+//! use apache_hil_sim::{ports, scene::Scene, world::{World, WorldConfig}};
+//! use tokio::io::{AsyncReadExt, AsyncWriteExt};
+//!
+//! # #[tokio::main(flavor = "current_thread", start_paused = true)]
+//! # async fn main() {
+//! let world = World::new(Scene::paper_lab(), WorldConfig::default());
+//! let (mut sim, runner) = ports::in_memory(world, ports::InMemoryConfig::default());
+//! let host = async {
+//!     sim.lrf.write_all(b"$LRF,D*30\r\n").await.unwrap();
+//!     let mut buf = [0u8; 64];
+//!     let n = sim.lrf.read(&mut buf).await.unwrap();
+//!     assert!(buf[..n].starts_with(b"$LRF,0,"));
+//! };
+//! tokio::select! { _ = runner.run() => unreachable!(), _ = host => {} }
+//! # }
+//! ```
+
+use std::cell::RefCell;
+use std::future::poll_fn;
+use std::pin::Pin;
+use std::rc::Rc;
+use std::task::Poll;
+use std::time::Duration;
+
+use apache_protocol::can::CanFrame;
+use tokio::io::{AsyncRead, AsyncWrite, DuplexStream, ReadBuf};
+use tokio::sync::mpsc;
+use tokio::time::MissedTickBehavior;
+
+use crate::world::{Port, World, STEP_S};
+
+/// Device output bytes buffered per port while the host does not read, before dropping.
+pub const MAX_PENDING: usize = 64 * 1024;
+
+/// Frames buffered each way on the virtual CAN bus.
+const CAN_QUEUE: usize = 1024;
+
+/// Why the ports could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum PortsError {
+    /// A pseudo-terminal could not be created.
+    #[error("cannot create a pseudo-terminal for the {port} port: {source}")]
+    Pty {
+        /// Which port.
+        port: &'static str,
+        /// The underlying error.
+        source: tokio_serial::Error,
+    },
+    /// The pseudo-terminal has no path name.
+    #[error("the {0} pseudo-terminal has no path")]
+    NoPath(&'static str),
+}
+
+/// A handle on the running world, for fault injection and ground truth.
+///
+/// `with` gives exclusive access between two ticks; do not hold it across an `.await` (it
+/// cannot be: the closure is synchronous).
+#[derive(Clone)]
+pub struct SimControl {
+    world: Rc<RefCell<World>>,
+}
+
+impl std::fmt::Debug for SimControl {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.world.try_borrow() {
+            Ok(w) => w.fmt(f),
+            Err(_) => f.write_str("SimControl(<busy>)"),
+        }
+    }
+}
+
+impl SimControl {
+    /// Runs `f` on the world (e.g. `|w| w.ptu.set_estop(true)`).
+    pub fn with<R>(&self, f: impl FnOnce(&mut World) -> R) -> R {
+        f(&mut self.world.borrow_mut())
+    }
+
+    /// Simulated time, s.
+    pub fn time_s(&self) -> f64 {
+        self.world.borrow().time_s()
+    }
+
+    /// The PTU's actual pose `(pan, tilt)`, degrees.
+    pub fn pose_deg(&self) -> (f64, f64) {
+        self.world.borrow().pose_deg()
+    }
+}
+
+/// The host's end of the in-process virtual CAN bus to the PTU.
+#[derive(Debug)]
+pub struct SimCan {
+    /// Frames to the PTU (dropped if the bus queue is full).
+    pub tx: mpsc::Sender<CanFrame>,
+    /// Frames from the PTU.
+    pub rx: mpsc::Receiver<CanFrame>,
+}
+
+struct CanEnds {
+    from_host: mpsc::Receiver<CanFrame>,
+    to_host: mpsc::Sender<CanFrame>,
+}
+
+fn can_bus() -> (SimCan, CanEnds) {
+    let (tx, from_host) = mpsc::channel(CAN_QUEUE);
+    let (to_host, rx) = mpsc::channel(CAN_QUEUE);
+    (SimCan { tx, rx }, CanEnds { from_host, to_host })
+}
+
+/// Configuration of the in-memory ports.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InMemoryConfig {
+    /// Simulated time advanced per loop iteration (a multiple of 1 ms).
+    pub tick: Duration,
+    /// Capacity of each duplex stream, bytes.
+    pub buffer: usize,
+}
+
+impl Default for InMemoryConfig {
+    fn default() -> Self {
+        InMemoryConfig { tick: Duration::from_millis(1), buffer: 64 * 1024 }
+    }
+}
+
+/// The host's side of an in-memory simulation.
+#[derive(Debug)]
+pub struct SimHandles {
+    /// The PTU's serial link.
+    pub ptu: DuplexStream,
+    /// The LRF's serial link.
+    pub lrf: DuplexStream,
+    /// The RMLD's serial link.
+    pub rmld: DuplexStream,
+    /// The PTU's virtual CAN bus.
+    pub can: SimCan,
+    /// Fault injection and ground truth.
+    pub control: SimControl,
+}
+
+/// The simulation loop, to be polled on the thread that owns the world.
+pub struct SimRunner<S> {
+    world: Rc<RefCell<World>>,
+    ports: [S; 3],
+    can: CanEnds,
+    tick: Duration,
+    warn_lag: Option<Duration>,
+    /// Kept open so the PTY masters never see a hang-up while no host has the port open.
+    _keep: Vec<tokio_serial::SerialStream>,
+}
+
+/// Builds in-memory ports for `world`; the runner must be polled for anything to happen.
+pub fn in_memory(world: World, cfg: InMemoryConfig) -> (SimHandles, SimRunner<DuplexStream>) {
+    let world = Rc::new(RefCell::new(world));
+    let (ptu_h, ptu_s) = tokio::io::duplex(cfg.buffer);
+    let (lrf_h, lrf_s) = tokio::io::duplex(cfg.buffer);
+    let (rmld_h, rmld_s) = tokio::io::duplex(cfg.buffer);
+    let (can, ends) = can_bus();
+    let handles = SimHandles { ptu: ptu_h, lrf: lrf_h, rmld: rmld_h, can, control: SimControl { world: world.clone() } };
+    let runner =
+        SimRunner { world, ports: [ptu_s, lrf_s, rmld_s], can: ends, tick: cfg.tick, warn_lag: None, _keep: Vec::new() };
+    (handles, runner)
+}
+
+/// Builds in-memory ports and spawns the runner with `tokio::task::spawn_local`.
+///
+/// # Panics
+///
+/// Outside a [`tokio::task::LocalSet`] (tokio's rule for local tasks); use [`in_memory`] to
+/// drive the runner yourself instead.
+pub fn spawn_in_memory(world: World, cfg: InMemoryConfig) -> SimHandles {
+    let (handles, runner) = in_memory(world, cfg);
+    tokio::task::spawn_local(runner.run());
+    handles
+}
+
+/// Paths of the simulator's pseudo-terminals, as printed by the `hil-sim` binary.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct PtyPaths {
+    /// The PTU's serial port.
+    pub ptu_serial: String,
+    /// The LRF's serial port.
+    pub lrf_serial: String,
+    /// The RMLD's serial port.
+    pub rmld_serial: String,
+}
+
+/// Configuration of the pseudo-terminal ports.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PtyConfig {
+    /// Wall-clock time advanced per loop iteration (a multiple of 1 ms).
+    pub tick: Duration,
+    /// Log a warning when the loop falls further behind the wall clock than this.
+    pub warn_lag: Option<Duration>,
+}
+
+impl Default for PtyConfig {
+    fn default() -> Self {
+        PtyConfig { tick: Duration::from_millis(1), warn_lag: None }
+    }
+}
+
+/// The host's side of a pseudo-terminal simulation.
+#[derive(Debug)]
+pub struct PtyHandles {
+    /// The slave paths to open.
+    pub paths: PtyPaths,
+    /// The PTU's virtual CAN bus.
+    pub can: SimCan,
+    /// Fault injection and ground truth.
+    pub control: SimControl,
+}
+
+/// Creates one pseudo-terminal per port and the runner moving bytes between them and `world`.
+pub fn pty(world: World, cfg: PtyConfig) -> Result<(PtyHandles, SimRunner<tokio_serial::SerialStream>), PortsError> {
+    use tokio_serial::SerialPort;
+    let open = |port: Port| -> Result<(tokio_serial::SerialStream, tokio_serial::SerialStream, String), PortsError> {
+        let (master, slave) =
+            tokio_serial::SerialStream::pair().map_err(|source| PortsError::Pty { port: port.name(), source })?;
+        let name = slave.name().ok_or(PortsError::NoPath(port.name()))?;
+        Ok((master, slave, name))
+    };
+    let (m0, s0, ptu_serial) = open(Port::Ptu)?;
+    let (m1, s1, lrf_serial) = open(Port::Lrf)?;
+    let (m2, s2, rmld_serial) = open(Port::Rmld)?;
+    let slaves = vec![s0, s1, s2];
+    let paths = PtyPaths { ptu_serial, lrf_serial, rmld_serial };
+    let world = Rc::new(RefCell::new(world));
+    let (can, ends) = can_bus();
+    let handles = PtyHandles { paths, can, control: SimControl { world: world.clone() } };
+    let runner =
+        SimRunner { world, ports: [m0, m1, m2], can: ends, tick: cfg.tick, warn_lag: cfg.warn_lag, _keep: slaves };
+    Ok((handles, runner))
+}
+
+/// Creates the pseudo-terminals and spawns the runner with `tokio::task::spawn_local`.
+///
+/// # Panics
+///
+/// Outside a [`tokio::task::LocalSet`]; see [`pty`].
+pub fn spawn_pty(world: World, cfg: PtyConfig) -> Result<PtyHandles, PortsError> {
+    let (handles, runner) = pty(world, cfg)?;
+    tokio::task::spawn_local(runner.run());
+    Ok(handles)
+}
+
+impl<S: AsyncRead + AsyncWrite + Unpin> SimRunner<S> {
+    /// Fault injection and ground truth of the world this runner drives.
+    pub fn control(&self) -> SimControl {
+        SimControl { world: self.world.clone() }
+    }
+
+    /// Runs until every serial stream's host end is closed (never, for pseudo-terminals).
+    pub async fn run(mut self) {
+        let steps = ((self.tick.as_secs_f64() / STEP_S).round() as u64).max(1);
+        let mut interval = tokio::time::interval(Duration::from_secs_f64(steps as f64 * STEP_S));
+        interval.set_missed_tick_behavior(MissedTickBehavior::Burst);
+        let start = tokio::time::Instant::now();
+        let mut rbuf = vec![0u8; 4096];
+        let mut inbound: [Vec<u8>; 3] = Default::default();
+        let mut outbound: [Vec<u8>; 3] = Default::default();
+        let mut can_out = Vec::new();
+        let mut closed = [false; 3];
+        let mut dropped = [0u64; 3];
+        let mut ticks: u64 = 0;
+        loop {
+            let due = interval.tick().await;
+            ticks += 1;
+            if let Some(max) = self.warn_lag {
+                let lag = tokio::time::Instant::now().saturating_duration_since(due);
+                if lag > max && ticks % 1000 == 0 {
+                    tracing::warn!(lag_ms = lag.as_secs_f64() * 1e3, "simulation behind the wall clock");
+                }
+            }
+            // Host -> world: everything readable now, without waiting.
+            poll_fn(|cx| {
+                for (i, s) in self.ports.iter_mut().enumerate() {
+                    while !closed[i] {
+                        let mut rb = ReadBuf::new(&mut rbuf);
+                        match Pin::new(&mut *s).poll_read(cx, &mut rb) {
+                            Poll::Ready(Ok(())) if rb.filled().is_empty() => closed[i] = true,
+                            Poll::Ready(Ok(())) => inbound[i].extend_from_slice(rb.filled()),
+                            Poll::Ready(Err(e)) => {
+                                tracing::debug!(port = Port::ALL[i].name(), error = %e, "read failed");
+                                break;
+                            }
+                            Poll::Pending => break,
+                        }
+                    }
+                }
+                Poll::Ready(())
+            })
+            .await;
+            {
+                let mut w = self.world.borrow_mut();
+                for port in Port::ALL {
+                    let i = port.index();
+                    if !inbound[i].is_empty() {
+                        w.host_write(port, &inbound[i]);
+                        inbound[i].clear();
+                    }
+                }
+                while let Ok(f) = self.can.from_host.try_recv() {
+                    w.can_send(f);
+                }
+                w.step_n(steps);
+                for port in Port::ALL {
+                    w.host_read(port, &mut outbound[port.index()]);
+                }
+                w.can_recv(&mut can_out);
+            }
+            for f in can_out.drain(..) {
+                // A full queue drops the frame, as a CAN controller's mailbox would.
+                let _ = self.can.to_host.try_send(f);
+            }
+            // World -> host: as much as the streams take now; the rest waits, up to a cap.
+            poll_fn(|cx| {
+                for (i, s) in self.ports.iter_mut().enumerate() {
+                    while !outbound[i].is_empty() && !closed[i] {
+                        match Pin::new(&mut *s).poll_write(cx, &outbound[i]) {
+                            Poll::Ready(Ok(0)) => break,
+                            Poll::Ready(Ok(n)) => {
+                                outbound[i].drain(..n);
+                            }
+                            Poll::Ready(Err(e)) => {
+                                tracing::debug!(port = Port::ALL[i].name(), error = %e, "write failed");
+                                break;
+                            }
+                            Poll::Pending => break,
+                        }
+                    }
+                    if closed[i] {
+                        outbound[i].clear();
+                    }
+                    if outbound[i].len() > MAX_PENDING {
+                        let excess = outbound[i].len() - MAX_PENDING;
+                        outbound[i].drain(..excess);
+                        dropped[i] += excess as u64;
+                    }
+                }
+                Poll::Ready(())
+            })
+            .await;
+            if closed.iter().all(|&c| c) {
+                tracing::debug!(
+                    sim_s = self.world.borrow().time_s(),
+                    wall_s = start.elapsed().as_secs_f64(),
+                    ?dropped,
+                    "all hosts closed their ports; simulation ends"
+                );
+                return;
+            }
+        }
+    }
+}
