@@ -22,14 +22,20 @@ fn step(c: &mut Criterion) {
     assert!(ctl.homed());
     // Make the serial link active so telemetry is encoded at 100 Hz during the benchmark.
     ctl.hardware_mut().serial.rx.extend([0u8]);
-    let sweep = PtuCommand::Sweep { from: PanTilt::from_deg(-150.0, -20.0), to: PanTilt::from_deg(150.0, 20.0), velocity: 5_000 };
+    let sweep = PtuCommand::Sweep {
+        from: PanTilt::from_deg(-150.0, -20.0),
+        to: PanTilt::from_deg(150.0, 20.0),
+        velocity: 5_000,
+    };
     ctl.command(sweep).unwrap();
-    ctl.command(PtuCommand::SetTelemetryRate { hz: 100 }).unwrap();
+    ctl.command(PtuCommand::SetTelemetryRate { hz: 100 })
+        .unwrap();
     push_heartbeat(&mut ctl);
     for _ in 0..2000 {
         fake::tick(&mut ctl);
     }
     let mut n = 0u32;
+    let mut forward = false;
     c.bench_function("controller_step_sweep_with_telemetry", |b| {
         b.iter(|| {
             n = n.wrapping_add(1);
@@ -37,9 +43,33 @@ fn step(c: &mut Criterion) {
                 ctl.command(PtuCommand::Heartbeat).unwrap();
                 ctl.hardware_mut().serial.tx.clear();
             }
+            if n % 50_000 == 0 {
+                // Keep the axes moving: sweep back and forth (a sweep takes ~60 s).
+                forward = !forward;
+                let (a, b) = (
+                    PanTilt::from_deg(-150.0, -20.0),
+                    PanTilt::from_deg(150.0, 20.0),
+                );
+                let (from, to) = if forward { (a, b) } else { (b, a) };
+                ctl.command(PtuCommand::Sweep {
+                    from,
+                    to,
+                    velocity: 5_000,
+                })
+                .unwrap();
+            }
             ctl.step(black_box(1e-3));
+            // The fake plant: two multiply-adds, negligible next to the step.
+            let hw = ctl.hardware_mut();
+            hw.pan.integrate(1e-3);
+            hw.tilt.integrate(1e-3);
         })
     });
+    assert_eq!(
+        ctl.fault(),
+        apache_protocol::ptu::FaultCode::None,
+        "benchmark ran faulted"
+    );
 }
 
 fn push_heartbeat(ctl: &mut fake::FakeController) {

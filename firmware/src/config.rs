@@ -116,8 +116,16 @@ impl AxisConfig {
     pub fn tilt() -> Self {
         let pan = Self::pan();
         // Lighter than pan: less acceleration feedforward.
-        let gains = Gains { kff_acc: 3.2e-5, ..pan.gains };
-        Self { mech_min_deg: -65.0, mech_max_deg: 65.0, gains, ..pan }
+        let gains = Gains {
+            kff_acc: 3.2e-5,
+            ..pan.gains
+        };
+        Self {
+            mech_min_deg: -65.0,
+            mech_max_deg: 65.0,
+            gains,
+            ..pan
+        }
     }
 }
 
@@ -207,12 +215,22 @@ impl Config {
             }
             let g = &ax.gains;
             let h = &ax.homing;
-            let ok = [g.kp, g.ki, g.kd, g.kff_vel, g.kff_acc, g.kff_friction, g.i_limit]
-                .into_iter()
-                .all(finite_nonneg)
+            let ok = [
+                g.kp,
+                g.ki,
+                g.kd,
+                g.kff_vel,
+                g.kff_acc,
+                g.kff_friction,
+                g.i_limit,
+            ]
+            .into_iter()
+            .all(finite_nonneg)
                 && finite_pos(g.duty_limit)
                 && g.duty_limit <= 1.0
-                && [h.seek_vel, h.approach_vel, h.acc, h.max_travel_deg].into_iter().all(finite_pos)
+                && [h.seek_vel, h.approach_vel, h.acc, h.max_travel_deg]
+                    .into_iter()
+                    .all(finite_pos)
                 && finite_nonneg(h.back_off_deg)
                 && h.home_position_deg.is_finite()
                 && ax.mech_min_deg.is_finite()

@@ -121,7 +121,11 @@ impl AxisState {
 
     /// Snaps the reference onto the measurement (after a fault, before re-enabling).
     fn reset_to_measured(&mut self) {
-        self.reference = Reference { pos: self.pos, vel: 0.0, acc: 0.0 };
+        self.reference = Reference {
+            pos: self.pos,
+            vel: 0.0,
+            acc: 0.0,
+        };
         self.motion = AxisMotion::Hold;
         self.integral = 0.0;
         self.duty = 0.0;
@@ -198,7 +202,10 @@ where
 {
     /// A controller with a validated `config` driving `hw`; the motors start enabled and
     /// holding, unhomed.
-    pub fn new(config: Config, hw: Hardware<PAN, TILT, ESTOP, SER, CAN>) -> Result<Self, ConfigError> {
+    pub fn new(
+        config: Config,
+        hw: Hardware<PAN, TILT, ESTOP, SER, CAN>,
+    ) -> Result<Self, ConfigError> {
         config.validate()?;
         let [pan, tilt] = config.axes;
         let mut c = Self {
@@ -222,7 +229,12 @@ where
             pending: None,
             telemetry_hz: config.telemetry_hz.min(MAX_TELEMETRY_HZ),
             telemetry_acc_us: 0,
-            serial: SerialState { decoder: FrameDecoder::new(), tx: TxRing::new(), active: false, tx_seq: 0 },
+            serial: SerialState {
+                decoder: FrameDecoder::new(),
+                tx: TxRing::new(),
+                active: false,
+                tx_seq: 0,
+            },
             can_rx: Reassembler::new(),
             can_active: false,
             stats: LinkStats::default(),
@@ -324,13 +336,20 @@ where
     }
 
     fn flags(&self) -> StateFlags {
-        let moving = self.axes.iter().any(|a| !a.idle()) || self.pending.is_some() || self.next.is_some();
+        let moving =
+            self.axes.iter().any(|a| !a.idle()) || self.pending.is_some() || self.next.is_some();
         let homing = matches!(self.mode, Mode::Homing(_));
         let at_target = !moving
             && !homing
             && self.fault == FaultCode::None
-            && self.axes.iter().all(|a| fabsf(a.reference.pos - a.pos) < self.cfg.at_target_deg);
-        let limit = self.axes.iter().any(|a| a.at_soft_limit || a.inputs.limit_neg || a.inputs.limit_pos);
+            && self
+                .axes
+                .iter()
+                .all(|a| fabsf(a.reference.pos - a.pos) < self.cfg.at_target_deg);
+        let limit = self
+            .axes
+            .iter()
+            .any(|a| a.at_soft_limit || a.inputs.limit_neg || a.inputs.limit_pos);
         let in_segment = match self.segment {
             Some((a, b)) => {
                 let t = self.plan_us as f32 * 1e-6;
@@ -353,7 +372,11 @@ where
     /// One control period of `dt_s` seconds: sample inputs, poll the links, supervise,
     /// advance the references, run the servo loops, drive the outputs, send telemetry.
     pub fn step(&mut self, dt_s: f32) {
-        let dt = if dt_s.is_finite() { dt_s.clamp(0.0, 0.1) } else { 0.0 };
+        let dt = if dt_s.is_finite() {
+            dt_s.clamp(0.0, 0.1)
+        } else {
+            0.0
+        };
         let dt_us = (dt * 1e6 + 0.5) as u32;
         // Inputs are sampled at `time_us`; the references computed below are for the next
         // sample instant, `time_us + dt`, where the servo compares them with the encoders.
@@ -453,8 +476,15 @@ where
                     Ok((seq, Err(_))) => {
                         // Intact frame, but not a command we understand.
                         self.serial.active = true;
-                        self.stats.serial_bad_payload = self.stats.serial_bad_payload.saturating_add(1);
-                        self.send(Link::Serial, PtuReply::Nack { seq, code: NackCode::BadFrame });
+                        self.stats.serial_bad_payload =
+                            self.stats.serial_bad_payload.saturating_add(1);
+                        self.send(
+                            Link::Serial,
+                            PtuReply::Nack {
+                                seq,
+                                code: NackCode::BadFrame,
+                            },
+                        );
                     }
                     Err(_) => {
                         self.stats.serial_dropped = self.stats.serial_dropped.saturating_add(1);
@@ -466,13 +496,17 @@ where
 
     fn poll_can(&mut self) {
         for _ in 0..CAN_BUDGET {
-            let Some(f) = self.hw.can.receive() else { break };
+            let Some(f) = self.hw.can.receive() else {
+                break;
+            };
             if f.node() != self.cfg.node_id {
                 continue;
             }
             match self.can_rx.push(&f) {
                 Ok(None) => {}
-                Ok(Some(CanMessage::Command { node, seq, command })) if node == self.cfg.node_id => {
+                Ok(Some(CanMessage::Command { node, seq, command }))
+                    if node == self.cfg.node_id =>
+                {
                     self.can_active = true;
                     let r = self.handle(Link::Can, seq, command);
                     self.answer(Link::Can, seq, r);
@@ -487,7 +521,13 @@ where
                     self.stats.can_errors = self.stats.can_errors.saturating_add(1);
                     if let Some(seq) = can_first_frame_seq(&f) {
                         self.can_active = true;
-                        self.send(Link::Can, PtuReply::Nack { seq, code: NackCode::BadFrame });
+                        self.send(
+                            Link::Can,
+                            PtuReply::Nack {
+                                seq,
+                                code: NackCode::BadFrame,
+                            },
+                        );
                     }
                 }
             }
@@ -520,7 +560,8 @@ where
                 Ok(frames) => {
                     for f in &frames {
                         if !self.hw.can.transmit(f) {
-                            self.stats.can_tx_overruns = self.stats.can_tx_overruns.saturating_add(1);
+                            self.stats.can_tx_overruns =
+                                self.stats.can_tx_overruns.saturating_add(1);
                             break;
                         }
                     }
@@ -560,7 +601,9 @@ where
             self.telemetry_acc_us = 0;
             return;
         }
-        let period = 1_000_000u32.checked_div(u32::from(self.telemetry_hz)).unwrap_or(u32::MAX);
+        let period = 1_000_000u32
+            .checked_div(u32::from(self.telemetry_hz))
+            .unwrap_or(u32::MAX);
         self.telemetry_acc_us = self.telemetry_acc_us.saturating_add(dt_us);
         if self.telemetry_acc_us < period {
             return;
@@ -617,7 +660,9 @@ where
                 Ok(())
             }
             PtuCommand::SetLimits(l) => {
-                self.cfg.check_limits(&l).map_err(|_| NackCode::InvalidArgument)?;
+                self.cfg
+                    .check_limits(&l)
+                    .map_err(|_| NackCode::InvalidArgument)?;
                 if self.axes.iter().any(|a| !a.idle()) || self.pending.is_some() {
                     return Err(NackCode::Busy);
                 }
@@ -643,11 +688,19 @@ where
                 self.next = None;
                 self.segment = None;
                 for (ax, rate) in self.axes.iter_mut().zip([pan, tilt]) {
-                    ax.motion = AxisMotion::Ramp { target: mdeg(rate).clamp(-v, v), acc };
+                    ax.motion = AxisMotion::Ramp {
+                        target: mdeg(rate).clamp(-v, v),
+                        acc,
+                    };
                 }
                 Ok(())
             }
-            PtuCommand::MoveTo { target, max_vel, max_acc, .. } => {
+            PtuCommand::MoveTo {
+                target,
+                max_vel,
+                max_acc,
+                ..
+            } => {
                 self.motion_allowed(true)?;
                 if max_vel == 0 || max_acc == 0 {
                     return Err(NackCode::InvalidArgument);
@@ -706,7 +759,12 @@ where
     fn start(&mut self, cmd: PtuCommand) {
         let from = self.reference_deg();
         let plan = match cmd {
-            PtuCommand::MoveTo { target, max_vel, max_acc, sync } => {
+            PtuCommand::MoveTo {
+                target,
+                max_vel,
+                max_acc,
+                sync,
+            } => {
                 let v = umdeg(max_vel).min(self.max_vel);
                 let a = umdeg(max_acc).min(self.max_acc);
                 let to = [mdeg(target.pan), mdeg(target.tilt)];
@@ -743,7 +801,12 @@ where
 
     /// Validates a sweep and plans its approach (from `from`) and its pass.
     fn plan_sweep(&self, cmd: PtuCommand, from: [f32; AXES]) -> Result<(Plan, Plan), NackCode> {
-        let PtuCommand::Sweep { from: a, to: b, velocity } = cmd else {
+        let PtuCommand::Sweep {
+            from: a,
+            to: b,
+            velocity,
+        } = cmd
+        else {
             return Err(NackCode::InvalidArgument);
         };
         if velocity == 0 {
@@ -781,14 +844,24 @@ where
         if !inside(p0) || !inside(p3) {
             return Err(NackCode::OutOfLimits);
         }
-        let approach = plan_move(from, p0, self.max_vel, self.max_acc, true)
-            .unwrap_or(Plan { axes: [None, None], segment: None });
+        let approach = plan_move(from, p0, self.max_vel, self.max_acc, true).unwrap_or(Plan {
+            axes: [None, None],
+            segment: None,
+        });
         let prof = Trapezoid::new(len + 2.0 * ramp, v, acc).ok_or(NackCode::InvalidArgument)?;
         let window = (prof.cruise_start(), prof.cruise_end());
         let pass = Plan {
             axes: [
-                Some(ScaledProfile { start: p0[0], scale: u[0], profile: prof }),
-                Some(ScaledProfile { start: p0[1], scale: u[1], profile: prof }),
+                Some(ScaledProfile {
+                    start: p0[0],
+                    scale: u[0],
+                    profile: prof,
+                }),
+                Some(ScaledProfile {
+                    start: p0[1],
+                    scale: u[1],
+                    profile: prof,
+                }),
             ],
             segment: Some(window),
         };
@@ -820,9 +893,16 @@ where
             let on = ax.inputs.home;
             // Half-moon flag: active on the positive side, so seek negative when active.
             let dir = if on { -1.0 } else { 1.0 };
-            *ph = HomePhase::Seek { dir, start: ax.pos, initial: on };
+            *ph = HomePhase::Seek {
+                dir,
+                start: ax.pos,
+                initial: on,
+            };
             let h = ax.cfg.homing;
-            ax.motion = AxisMotion::Ramp { target: dir * h.seek_vel, acc: h.acc };
+            ax.motion = AxisMotion::Ramp {
+                target: dir * h.seek_vel,
+                acc: h.acc,
+            };
         }
         self.mode = Mode::Homing(phases);
     }
@@ -865,11 +945,23 @@ where
             let rising_pos = i_in.limit_pos && !ax.prev_inputs.limit_pos;
             let rising_neg = i_in.limit_neg && !ax.prev_inputs.limit_neg;
             // A switch trips on its edge, and again on any motion into it while active.
-            if rising_pos || rising_neg || (i_in.limit_pos && ax.reference.vel > 0.0) || (i_in.limit_neg && ax.reference.vel < 0.0) {
-                fault.get_or_insert(if pan { FaultCode::LimitSwitchPan } else { FaultCode::LimitSwitchTilt });
+            if rising_pos
+                || rising_neg
+                || (i_in.limit_pos && ax.reference.vel > 0.0)
+                || (i_in.limit_neg && ax.reference.vel < 0.0)
+            {
+                fault.get_or_insert(if pan {
+                    FaultCode::LimitSwitchPan
+                } else {
+                    FaultCode::LimitSwitchTilt
+                });
             }
             if self.fault == FaultCode::None && fabsf(ax.reference.pos - ax.pos) > fe {
-                fault.get_or_insert(if pan { FaultCode::FollowingErrorPan } else { FaultCode::FollowingErrorTilt });
+                fault.get_or_insert(if pan {
+                    FaultCode::FollowingErrorPan
+                } else {
+                    FaultCode::FollowingErrorTilt
+                });
             }
             if fabsf(ax.duty) >= stall_duty {
                 if ax.counts.wrapping_sub(ax.stall_anchor).unsigned_abs() >= stall_counts {
@@ -878,7 +970,11 @@ where
                 } else {
                     ax.stall_us = ax.stall_us.saturating_add(dt_us);
                     if ax.stall_us > stall_us {
-                        fault.get_or_insert(if pan { FaultCode::StallPan } else { FaultCode::StallTilt });
+                        fault.get_or_insert(if pan {
+                            FaultCode::StallPan
+                        } else {
+                            FaultCode::StallTilt
+                        });
                     }
                 }
             } else {
@@ -908,7 +1004,11 @@ where
         let mut all_done = true;
         for (i, ax) in self.axes.iter_mut().enumerate() {
             // Soft limits apply once the position means something.
-            let (lo, hi) = if self.homed && !homing { axis_limits(&self.limits, i) } else { (f32::MIN, f32::MAX) };
+            let (lo, hi) = if self.homed && !homing {
+                axis_limits(&self.limits, i)
+            } else {
+                (f32::MIN, f32::MAX)
+            };
             ax.at_soft_limit = false;
             match ax.motion {
                 AxisMotion::Hold => {
@@ -953,11 +1053,21 @@ where
         for (ax, ph) in self.axes.iter_mut().zip(phases.iter_mut()) {
             let h = ax.cfg.homing;
             match *ph {
-                HomePhase::Seek { dir, start, initial } => {
+                HomePhase::Seek {
+                    dir,
+                    start,
+                    initial,
+                } => {
                     if ax.inputs.home != initial {
                         *ph = HomePhase::Brake { edge: ax.pos };
-                        ax.motion = AxisMotion::Ramp { target: 0.0, acc: h.acc };
-                    } else if fabsf(ax.pos - start) > h.max_travel_deg || (dir > 0.0 && ax.inputs.limit_pos) || (dir < 0.0 && ax.inputs.limit_neg) {
+                        ax.motion = AxisMotion::Ramp {
+                            target: 0.0,
+                            acc: h.acc,
+                        };
+                    } else if fabsf(ax.pos - start) > h.max_travel_deg
+                        || (dir > 0.0 && ax.inputs.limit_pos)
+                        || (dir < 0.0 && ax.inputs.limit_neg)
+                    {
                         failed = true;
                     }
                 }
@@ -967,7 +1077,11 @@ where
                         let d = target - ax.reference.pos;
                         match Trapezoid::new(fabsf(d), h.seek_vel, h.acc) {
                             Some(profile) => {
-                                let p = ScaledProfile { start: ax.reference.pos, scale: if d >= 0.0 { 1.0 } else { -1.0 }, profile };
+                                let p = ScaledProfile {
+                                    start: ax.reference.pos,
+                                    scale: if d >= 0.0 { 1.0 } else { -1.0 },
+                                    profile,
+                                };
                                 ax.motion = AxisMotion::Profile { p, t_us: 0 };
                                 *ph = HomePhase::BackOff;
                             }
@@ -981,7 +1095,10 @@ where
                             failed = true;
                         } else {
                             *ph = HomePhase::Approach { start: ax.pos };
-                            ax.motion = AxisMotion::Ramp { target: h.approach_vel, acc: h.acc };
+                            ax.motion = AxisMotion::Ramp {
+                                target: h.approach_vel,
+                                acc: h.acc,
+                            };
                         }
                     }
                 }
@@ -991,11 +1108,15 @@ where
                         // the frame so the servo sees no jump.
                         let home_counts = (h.home_position_deg * ax.cfg.counts_per_deg) as i32;
                         let new_zero = ax.counts.wrapping_sub(home_counts);
-                        let shift = new_zero.wrapping_sub(ax.zero_counts) as f32 / ax.cfg.counts_per_deg;
+                        let shift =
+                            new_zero.wrapping_sub(ax.zero_counts) as f32 / ax.cfg.counts_per_deg;
                         ax.zero_counts = new_zero;
                         ax.pos -= shift;
                         ax.reference.pos -= shift;
-                        ax.motion = AxisMotion::Ramp { target: 0.0, acc: h.acc };
+                        ax.motion = AxisMotion::Ramp {
+                            target: 0.0,
+                            acc: h.acc,
+                        };
                         *ph = HomePhase::Latched;
                     } else if fabsf(ax.pos - start) > 4.0 * h.back_off_deg + 1.0 {
                         failed = true;
@@ -1053,8 +1174,12 @@ where
         let enabled = self.fault == FaultCode::None;
         let [p, t] = &self.axes;
         let sign = |a: &AxisState| if a.cfg.invert_motor { -a.duty } else { a.duty };
-        self.hw.pan.drive(if enabled { sign(p) } else { 0.0 }, enabled);
-        self.hw.tilt.drive(if enabled { sign(t) } else { 0.0 }, enabled);
+        self.hw
+            .pan
+            .drive(if enabled { sign(p) } else { 0.0 }, enabled);
+        self.hw
+            .tilt
+            .drive(if enabled { sign(t) } else { 0.0 }, enabled);
     }
 }
 
@@ -1064,31 +1189,48 @@ fn plan_move(from: [f32; AXES], to: [f32; AXES], v: f32, a: f32, sync: bool) -> 
     let d = [to[0] - from[0], to[1] - from[1]];
     let dmax = fabsf(d[0]).max(fabsf(d[1]));
     if dmax <= 0.0 {
-        return Some(Plan { axes: [None, None], segment: None });
+        return Some(Plan {
+            axes: [None, None],
+            segment: None,
+        });
     }
     let mut axes = [None, None];
     if sync {
         let profile = Trapezoid::new(dmax, v, a)?;
         for (slot, (&di, &f)) in axes.iter_mut().zip(d.iter().zip(from.iter())) {
             if di != 0.0 {
-                *slot = Some(ScaledProfile { start: f, scale: di / dmax, profile });
+                *slot = Some(ScaledProfile {
+                    start: f,
+                    scale: di / dmax,
+                    profile,
+                });
             }
         }
     } else {
         for (slot, (&di, &f)) in axes.iter_mut().zip(d.iter().zip(from.iter())) {
             if di != 0.0 {
                 let profile = Trapezoid::new(fabsf(di), v, a)?;
-                *slot = Some(ScaledProfile { start: f, scale: if di > 0.0 { 1.0 } else { -1.0 }, profile });
+                *slot = Some(ScaledProfile {
+                    start: f,
+                    scale: if di > 0.0 { 1.0 } else { -1.0 },
+                    profile,
+                });
             }
         }
     }
-    Some(Plan { axes, segment: None })
+    Some(Plan {
+        axes,
+        segment: None,
+    })
 }
 
 /// The sequence number of a command's first CAN frame, so a malformed one can be Nacked.
 fn can_first_frame_seq(f: &CanFrame) -> Option<u16> {
     use apache_protocol::can::function as fc;
-    let first = matches!(f.function(), fc::STOP | fc::MOVE_A | fc::SWEEP_A | fc::VELOCITY | fc::LIMITS_A | fc::CONTROL);
+    let first = matches!(
+        f.function(),
+        fc::STOP | fc::MOVE_A | fc::SWEEP_A | fc::VELOCITY | fc::LIMITS_A | fc::CONTROL
+    );
     match f.payload() {
         [lo, hi, ..] if first => Some(u16::from_le_bytes([*lo, *hi])),
         _ => None,

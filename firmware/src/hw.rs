@@ -80,8 +80,25 @@ pub struct AxisHw<PWM, OUT, ENC, IN> {
 
 impl<PWM, OUT, ENC, IN> AxisHw<PWM, OUT, ENC, IN> {
     /// Bundles the peripherals of one axis.
-    pub fn new(pwm: PWM, dir: OUT, enable: OUT, encoder: ENC, home: IN, limit_neg: IN, limit_pos: IN) -> Self {
-        Self { pwm, dir, enable, encoder, home, limit_neg, limit_pos, output_errors: 0 }
+    pub fn new(
+        pwm: PWM,
+        dir: OUT,
+        enable: OUT,
+        encoder: ENC,
+        home: IN,
+        limit_neg: IN,
+        limit_pos: IN,
+    ) -> Self {
+        Self {
+            pwm,
+            dir,
+            enable,
+            encoder,
+            home,
+            limit_neg,
+            limit_pos,
+            output_errors: 0,
+        }
     }
 }
 
@@ -108,12 +125,24 @@ where
 
     fn drive(&mut self, duty: f32, enabled: bool) {
         let max = self.pwm.max_duty_cycle();
-        let mag = if enabled { libm::fabsf(duty).min(1.0) } else { 0.0 };
+        let mag = if enabled {
+            libm::fabsf(duty).min(1.0)
+        } else {
+            0.0
+        };
         // `as` saturates, and mag <= 1 keeps the product within u16.
         let raw = (mag * f32::from(max) + 0.5) as u16;
         let mut ok = self.pwm.set_duty_cycle(raw.min(max)).is_ok();
-        ok &= if duty >= 0.0 { self.dir.set_high().is_ok() } else { self.dir.set_low().is_ok() };
-        ok &= if enabled { self.enable.set_high().is_ok() } else { self.enable.set_low().is_ok() };
+        ok &= if duty >= 0.0 {
+            self.dir.set_high().is_ok()
+        } else {
+            self.dir.set_low().is_ok()
+        };
+        ok &= if enabled {
+            self.enable.set_high().is_ok()
+        } else {
+            self.enable.set_low().is_ok()
+        };
         if !ok {
             self.output_errors = self.output_errors.saturating_add(1);
         }

@@ -27,6 +27,33 @@
 //! ctl.step(0.001);
 //! ```
 //!
+//! The same wiring with stand-in peripherals, runnable on the host:
+//!
+//! ```
+//! use apache_firmware::{AxisInputs, AxisIo, Config, Controller, Hardware, NoCan, NoSerial};
+//! use apache_protocol::ptu::{NackCode, PtuCommand};
+//!
+//! /// An axis that never moves (a board would read its timers and pins here).
+//! struct Still;
+//! impl AxisIo for Still {
+//!     fn read(&mut self) -> AxisInputs { AxisInputs::default() }
+//!     fn drive(&mut self, _duty: f32, _enabled: bool) {}
+//! }
+//! /// E-stop released: the pin reads high.
+//! struct Released;
+//! impl embedded_hal::digital::ErrorType for Released { type Error = core::convert::Infallible; }
+//! impl embedded_hal::digital::InputPin for Released {
+//!     fn is_high(&mut self) -> Result<bool, Self::Error> { Ok(true) }
+//!     fn is_low(&mut self) -> Result<bool, Self::Error> { Ok(false) }
+//! }
+//!
+//! let hw = Hardware { pan: Still, tilt: Still, estop: Released, serial: NoSerial, can: NoCan };
+//! let mut ctl = Controller::new(Config::default(), hw).unwrap();
+//! ctl.step(0.001);
+//! assert_eq!(ctl.command(PtuCommand::Velocity { pan: 1000, tilt: 0 }), Err(NackCode::NotHomed));
+//! let _hw = ctl.release();
+//! ```
+//!
 //! Switch inputs of [`AxisHw`] are active high and the E-stop active low; a board with
 //! other polarities wraps its pins or implements [`AxisIo`] directly. `embedded_io`'s
 //! `Read`/`Write` are blocking by contract, so the controller only calls them after
@@ -42,14 +69,35 @@
 //!   it expires the axes make a controlled stop at [`Config::stop_decel`] and `WATCHDOG` is
 //!   set.
 //! - `State` telemetry goes out at the configured rate (default 100 Hz) on each link that
-//!   has received at least one valid frame.
+//!   has received at least one valid frame; its `time_us` is the instant the inputs were
+//!   sampled.
+//! - The watchdog also runs during homing: a host that stops talking mid-homing gets a
+//!   controlled stop and unhomed axes.
 //!
 //! # Homing
 //!
 //! The home switch is a half-moon flag (active on the positive side). `Home` seeks its edge
 //! at `seek_vel`, backs off to the negative side, re-approaches at `approach_vel` and latches
-//! the encoder at the edge as the home position. Motion other than homing is refused with
-//! `NotHomed` until then.
+//! the encoder at the edge as the home position (the flag edge plays the role of the index
+//! pulse; an encoder index channel, where fitted, would refine it). Motion other than
+//! homing is refused with `NotHomed` until then. A stall fault unhomes the axes (counts may
+//! have been lost); the other faults keep the position.
+//!
+//! # Commands in detail
+//!
+//! - `MoveTo` with `sync` moves on a straight line in joint space (one trapezoid scaled
+//!   per axis); without it each axis runs its own trapezoid. Speed and acceleration are
+//!   clamped to the limits; zero is `InvalidArgument`; a target outside the soft limits is
+//!   `OutOfLimits`.
+//! - `Sweep` approaches the start of its ramp-in, then flies one trapezoid whose cruise
+//!   phase is exactly `from`..`to` (`IN_SEGMENT` is set during it). `velocity` is the speed
+//!   along the segment (Euclidean in pan/tilt); the ramps use the largest acceleration that
+//!   keeps every axis within `max_acc`. Ramps leaving the soft limits are `OutOfLimits`; a
+//!   speed above what the axes allow, zero speed or `from == to` are `InvalidArgument`.
+//! - A motion command that arrives while moving is acknowledged at once, then the axes
+//!   brake at `stop_decel` and the new motion starts from rest; `Velocity` blends directly.
+//! - `SetLimits` is `Busy` while moving and `OutOfLimits` if the axes would end up outside
+//!   the new limits.
 #![no_std]
 #![deny(missing_docs)]
 #![cfg_attr(

@@ -50,7 +50,11 @@ impl Default for TxRing {
 impl TxRing {
     /// An empty ring.
     pub const fn new() -> Self {
-        Self { buf: [0; TX_RING], head: 0, len: 0 }
+        Self {
+            buf: [0; TX_RING],
+            head: 0,
+            len: 0,
+        }
     }
 
     /// Bytes queued.

@@ -44,12 +44,27 @@ impl Trapezoid {
             return None;
         }
         // Below v²/a there is no room to reach `vel`: the profile is a triangle.
-        let v_peak = if distance * acc < vel * vel { sqrtf(distance * acc) } else { vel };
+        let v_peak = if distance * acc < vel * vel {
+            sqrtf(distance * acc)
+        } else {
+            vel
+        };
         let t_acc = v_peak / acc;
         let d_acc = 0.5 * v_peak * t_acc;
-        let t_cruise = if v_peak > 0.0 { (distance - 2.0 * d_acc).max(0.0) / v_peak } else { 0.0 };
+        let t_cruise = if v_peak > 0.0 {
+            (distance - 2.0 * d_acc).max(0.0) / v_peak
+        } else {
+            0.0
+        };
         let t_cruise_end = t_acc + t_cruise;
-        Some(Self { distance, v_peak, acc, t_acc, t_cruise_end, t_total: t_cruise_end + t_acc })
+        Some(Self {
+            distance,
+            v_peak,
+            acc,
+            t_acc,
+            t_cruise_end,
+            t_total: t_cruise_end + t_acc,
+        })
     }
 
     /// Total duration, seconds.
@@ -73,14 +88,26 @@ impl Trapezoid {
             return Reference::default();
         }
         if t >= self.t_total {
-            return Reference { pos: self.distance, vel: 0.0, acc: 0.0 };
+            return Reference {
+                pos: self.distance,
+                vel: 0.0,
+                acc: 0.0,
+            };
         }
         if t < self.t_acc {
-            return Reference { pos: 0.5 * self.acc * t * t, vel: self.acc * t, acc: self.acc };
+            return Reference {
+                pos: 0.5 * self.acc * t * t,
+                vel: self.acc * t,
+                acc: self.acc,
+            };
         }
         let d_acc = 0.5 * self.v_peak * self.t_acc;
         if t < self.t_cruise_end {
-            return Reference { pos: d_acc + self.v_peak * (t - self.t_acc), vel: self.v_peak, acc: 0.0 };
+            return Reference {
+                pos: d_acc + self.v_peak * (t - self.t_acc),
+                vel: self.v_peak,
+                acc: 0.0,
+            };
         }
         let r = self.t_total - t;
         Reference {
@@ -106,7 +133,11 @@ impl ScaledProfile {
     /// The axis reference at time `t`.
     pub fn sample(&self, t: f32) -> Reference {
         let s = self.profile.sample(t);
-        Reference { pos: self.start + self.scale * s.pos, vel: self.scale * s.vel, acc: self.scale * s.acc }
+        Reference {
+            pos: self.start + self.scale * s.pos,
+            vel: self.scale * s.vel,
+            acc: self.scale * s.acc,
+        }
     }
 }
 
@@ -115,7 +146,14 @@ impl ScaledProfile {
 /// at `sqrt(2 · acc · distance)`, and the position is clamped onto the limit.
 ///
 /// Returns whether a limit is constraining the motion.
-pub fn ramp_step(r: &mut Reference, target_vel: f32, acc: f32, min: f32, max: f32, dt: f32) -> bool {
+pub fn ramp_step(
+    r: &mut Reference,
+    target_vel: f32,
+    acc: f32,
+    min: f32,
+    max: f32,
+    dt: f32,
+) -> bool {
     let mut target = target_vel;
     let mut limited = false;
     // The braking cap uses the deceleration available in one more step, so the discrete
@@ -174,7 +212,11 @@ mod tests {
 
     #[test]
     fn trapezoid_reaches_distance_and_respects_limits() {
-        for &(d, v, a) in &[(30.0f32, 60.0, 120.0), (0.5, 60.0, 120.0), (340.0, 10.0, 120.0)] {
+        for &(d, v, a) in &[
+            (30.0f32, 60.0, 120.0),
+            (0.5, 60.0, 120.0),
+            (340.0, 10.0, 120.0),
+        ] {
             let p = Trapezoid::new(d, v, a).unwrap();
             let mut prev = 0.0;
             let n = 10_000;

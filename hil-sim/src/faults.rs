@@ -105,7 +105,10 @@ pub struct LinkFaults {
 impl LinkFaults {
     /// Whether the link passes bytes unchanged and immediately.
     pub fn is_clean(&self) -> bool {
-        self.loss_rate <= 0.0 && self.bit_flip_rate <= 0.0 && self.latency_ms <= 0.0 && self.disconnect.is_empty()
+        self.loss_rate <= 0.0
+            && self.bit_flip_rate <= 0.0
+            && self.latency_ms <= 0.0
+            && self.disconnect.is_empty()
     }
 
     /// Whether the link is cut at `t_s`.
@@ -163,16 +166,20 @@ pub struct FaultConfig {
 impl FaultConfig {
     /// Parses and validates a TOML configuration; `file` appears in errors.
     pub fn from_toml_str(text: &str, file: &str) -> Result<Self, FaultConfigError> {
-        let cfg: FaultConfig = toml::from_str(text)
-            .map_err(|e| FaultConfigError::Parse { file: file.to_string(), message: e.to_string() })?;
+        let cfg: FaultConfig = toml::from_str(text).map_err(|e| FaultConfigError::Parse {
+            file: file.to_string(),
+            message: e.to_string(),
+        })?;
         cfg.validate(file)?;
         Ok(cfg)
     }
 
     /// Parses and validates a JSON configuration; `file` appears in errors.
     pub fn from_json_str(text: &str, file: &str) -> Result<Self, FaultConfigError> {
-        let cfg: FaultConfig = serde_json::from_str(text)
-            .map_err(|e| FaultConfigError::Parse { file: file.to_string(), message: e.to_string() })?;
+        let cfg: FaultConfig = serde_json::from_str(text).map_err(|e| FaultConfigError::Parse {
+            file: file.to_string(),
+            message: e.to_string(),
+        })?;
         cfg.validate(file)?;
         Ok(cfg)
     }
@@ -181,8 +188,14 @@ impl FaultConfig {
     pub fn load(path: impl AsRef<Path>) -> Result<Self, FaultConfigError> {
         let path = path.as_ref();
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| FaultConfigError::Io { file: file.clone(), source })?;
-        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) {
+        let text = std::fs::read_to_string(path).map_err(|source| FaultConfigError::Io {
+            file: file.clone(),
+            source,
+        })?;
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("json"))
+        {
             Self::from_json_str(&text, &file)
         } else {
             Self::from_toml_str(&text, &file)
@@ -191,31 +204,52 @@ impl FaultConfig {
 
     fn validate(&self, file: &str) -> Result<(), FaultConfigError> {
         let bad = |key: String, message: &str| {
-            Err(FaultConfigError::Invalid { file: file.to_string(), key, message: message.to_string() })
+            Err(FaultConfigError::Invalid {
+                file: file.to_string(),
+                key,
+                message: message.to_string(),
+            })
         };
-        let window_ok = |w: &Window| w.from_s.is_finite() && w.from_s >= 0.0 && !(w.to_s < w.from_s);
+        let window_ok = |w: &Window| {
+            w.from_s.is_finite() && w.from_s >= 0.0 && !w.to_s.is_nan() && w.to_s >= w.from_s
+        };
         for (name, l) in [("ptu", &self.ptu), ("lrf", &self.lrf), ("rmld", &self.rmld)] {
-            for (k, v) in [("loss_rate", l.loss_rate), ("bit_flip_rate", l.bit_flip_rate)] {
+            for (k, v) in [
+                ("loss_rate", l.loss_rate),
+                ("bit_flip_rate", l.bit_flip_rate),
+            ] {
                 if !(0.0..=1.0).contains(&v) {
                     return bad(format!("{name}.{k}"), "must be a probability in 0..=1");
                 }
             }
             if !(l.latency_ms.is_finite() && l.latency_ms >= 0.0) {
-                return bad(format!("{name}.latency_ms"), "must be a non-negative number");
+                return bad(
+                    format!("{name}.latency_ms"),
+                    "must be a non-negative number",
+                );
             }
             if let Some(i) = l.disconnect.iter().position(|w| !window_ok(w)) {
-                return bad(format!("{name}.disconnect[{i}]"), "needs 0 <= from_s <= to_s");
+                return bad(
+                    format!("{name}.disconnect[{i}]"),
+                    "needs 0 <= from_s <= to_s",
+                );
             }
         }
         if let Some(i) = self.rmld_silent.iter().position(|w| !window_ok(w)) {
             return bad(format!("rmld_silent[{i}]"), "needs 0 <= from_s <= to_s");
         }
         for (i, e) in self.ptu_events.iter().enumerate() {
-            if !window_ok(&Window { from_s: e.from_s, to_s: e.to_s }) {
+            if !window_ok(&Window {
+                from_s: e.from_s,
+                to_s: e.to_s,
+            }) {
                 return bad(format!("ptu_events[{i}]"), "needs 0 <= from_s <= to_s");
             }
             if e.kind != PtuFaultKind::Estop && e.axis > 1 {
-                return bad(format!("ptu_events[{i}].axis"), "must be 0 (pan) or 1 (tilt)");
+                return bad(
+                    format!("ptu_events[{i}].axis"),
+                    "must be 0 (pan) or 1 (tilt)",
+                );
             }
         }
         Ok(())
@@ -237,7 +271,13 @@ pub struct LinkInjector {
 impl LinkInjector {
     /// An injector with the given faults and seed.
     pub fn new(cfg: LinkFaults, seed: u64) -> Self {
-        LinkInjector { cfg, rng: ChaCha8Rng::seed_from_u64(seed), delayed: VecDeque::new(), dropped: 0, flipped: 0 }
+        LinkInjector {
+            cfg,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            delayed: VecDeque::new(),
+            dropped: 0,
+            flipped: 0,
+        }
     }
 
     /// The faults applied.
@@ -365,7 +405,11 @@ mod tests {
         assert!(FaultConfig::from_toml_str("[lrf]\nloss = 0.1\n", "f").is_err());
         let e = FaultConfig::from_toml_str("[lrf]\nloss_rate = 1.5\n", "f").unwrap_err();
         assert!(e.to_string().contains("lrf.loss_rate"), "{e}");
-        let e = FaultConfig::from_toml_str("[[ptu_events]]\nkind = \"stall\"\naxis = 2\nfrom_s = 1.0\n", "f").unwrap_err();
+        let e = FaultConfig::from_toml_str(
+            "[[ptu_events]]\nkind = \"stall\"\naxis = 2\nfrom_s = 1.0\n",
+            "f",
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("axis"), "{e}");
     }
 
@@ -377,7 +421,14 @@ mod tests {
         assert_eq!(out, b"abc");
 
         let data = vec![0x55u8; 100_000];
-        let mut lossy = LinkInjector::new(LinkFaults { loss_rate: 0.1, bit_flip_rate: 0.01, ..Default::default() }, 2);
+        let mut lossy = LinkInjector::new(
+            LinkFaults {
+                loss_rate: 0.1,
+                bit_flip_rate: 0.01,
+                ..Default::default()
+            },
+            2,
+        );
         let mut out = Vec::new();
         lossy.pass(0.0, &data, &mut out);
         let lost = data.len() - out.len();
@@ -386,7 +437,13 @@ mod tests {
         assert!((700..1100).contains(&flipped), "{flipped}");
         assert!(out.iter().all(|b| (b ^ 0x55).count_ones() <= 1));
 
-        let mut slow = LinkInjector::new(LinkFaults { latency_ms: 5.0, ..Default::default() }, 3);
+        let mut slow = LinkInjector::new(
+            LinkFaults {
+                latency_ms: 5.0,
+                ..Default::default()
+            },
+            3,
+        );
         let mut out = Vec::new();
         slow.pass(1.0, b"xy", &mut out);
         assert!(out.is_empty());
@@ -395,7 +452,13 @@ mod tests {
         slow.pass(1.005, b"z", &mut out);
         assert_eq!(out, b"xy");
 
-        let cut = LinkFaults { disconnect: vec![Window { from_s: 1.0, to_s: 2.0 }], ..Default::default() };
+        let cut = LinkFaults {
+            disconnect: vec![Window {
+                from_s: 1.0,
+                to_s: 2.0,
+            }],
+            ..Default::default()
+        };
         let mut link = LinkInjector::new(cut, 4);
         let mut out = Vec::new();
         link.pass(0.5, b"a", &mut out);
@@ -408,8 +471,16 @@ mod tests {
     #[test]
     fn schedule_fires_on_transitions() {
         let cfg = FaultConfig {
-            rmld_silent: vec![Window { from_s: 1.0, to_s: 2.0 }],
-            ptu_events: vec![PtuEvent { kind: PtuFaultKind::Stall, axis: 1, from_s: 1.5, to_s: f64::INFINITY }],
+            rmld_silent: vec![Window {
+                from_s: 1.0,
+                to_s: 2.0,
+            }],
+            ptu_events: vec![PtuEvent {
+                kind: PtuFaultKind::Stall,
+                axis: 1,
+                from_s: 1.5,
+                to_s: f64::INFINITY,
+            }],
             ..Default::default()
         };
         let mut s = DeviceFaultSchedule::new(&cfg);

@@ -45,16 +45,20 @@ impl GasVolume {
     ///
     /// `dir` must have unit length; a non-positive or non-finite `length` gives 0.
     pub fn column_ppm_m(&self, origin: &Vector3<f64>, dir: &Vector3<f64>, length: f64) -> f64 {
-        if !(length > 0.0) || !length.is_finite() {
+        if !(length.is_finite() && length > 0.0) {
             return 0.0;
         }
         match self {
-            GasVolume::Sphere { center, radius, ppm } => {
-                sphere_chord(origin, dir, center, *radius, length) * ppm
-            }
-            GasVolume::Gaussian { center, sigma, peak_ppm } => {
-                gaussian_line_integral(origin, dir, center, sigma, length) * peak_ppm
-            }
+            GasVolume::Sphere {
+                center,
+                radius,
+                ppm,
+            } => sphere_chord(origin, dir, center, *radius, length) * ppm,
+            GasVolume::Gaussian {
+                center,
+                sigma,
+                peak_ppm,
+            } => gaussian_line_integral(origin, dir, center, sigma, length) * peak_ppm,
         }
     }
 }
@@ -126,7 +130,11 @@ mod tests {
 
     #[test]
     fn sphere_chord_through_centre_and_offset() {
-        let g = GasVolume::Sphere { center: v(3.0, 0.0, 0.0), radius: 0.05, ppm: 15000.0 };
+        let g = GasVolume::Sphere {
+            center: v(3.0, 0.0, 0.0),
+            radius: 0.05,
+            ppm: 15000.0,
+        };
         let c = g.column_ppm_m(&v(0.0, 0.0, 0.0), &v(1.0, 0.0, 0.0), 10.0);
         assert!((c - 1500.0).abs() < 1e-9, "{c}");
         // Offset by half the radius: chord = 2·sqrt(r² - (r/2)²) = r·sqrt(3).
@@ -143,9 +151,17 @@ mod tests {
     #[test]
     fn gaussian_through_centre_along_each_axis() {
         let sigma = v(0.15, 0.2, 0.1);
-        let g = GasVolume::Gaussian { center: v(0.0, 0.0, 0.0), sigma, peak_ppm: 3000.0 };
+        let g = GasVolume::Gaussian {
+            center: v(0.0, 0.0, 0.0),
+            sigma,
+            peak_ppm: 3000.0,
+        };
         let root_2pi = (2.0 * std::f64::consts::PI).sqrt();
-        for (axis, s) in [(v(1.0, 0.0, 0.0), 0.15), (v(0.0, 1.0, 0.0), 0.2), (v(0.0, 0.0, 1.0), 0.1)] {
+        for (axis, s) in [
+            (v(1.0, 0.0, 0.0), 0.15),
+            (v(0.0, 1.0, 0.0), 0.2),
+            (v(0.0, 0.0, 1.0), 0.1),
+        ] {
             let o = -axis * 5.0;
             let c = g.column_ppm_m(&o, &axis, 10.0);
             let want = 3000.0 * s * root_2pi;

@@ -1,16 +1,30 @@
 //! Hardware-in-the-loop simulator of the Apache head: scenes, ray casting, gas, the PTU plant
 //! (with the real firmware in the loop), the LRF, the RMLD and the cameras.
 //!
-//! - [`scene`]: the TOML scene format, validation, ray casting, gas columns; [`gas`]: the
-//!   exact path integrals of the gas volumes.
+//! - [`scene`]: the TOML scene format of `CONTRACTS.md`, validation with file/key/line
+//!   errors, ray casting (planes with holes, open cylinders, yawed boxes), gas columns, the
+//!   built-in reference scene [`scene::Scene::paper_lab`]; [`gas`]: the exact path integrals
+//!   of the gas volumes.
+//! - [`plant`], [`ptu`]: the PTU's motors and mechanics, and [`ptu::SimPtu`], the real
+//!   `apache-firmware` controller running on them.
+//! - [`lrf`], [`rmld`]: the range finder and the methane detector, speaking the line
+//!   protocols of `apache_protocol::{lrf, rmld}`.
+//! - [`faults`]: seeded fault injection per port and device.
+//! - [`world`]: all of it advanced together in simulated time, with a byte queue per port.
+//! - [`ports`]: a world behind real pseudo-terminals or in-memory streams driven by tokio
+//!   time (works under `tokio::time::pause()`), plus a virtual CAN bus to the PTU.
+//!
+//! Vectors are `nalgebra::Vector3<f64>` in the world frame (m; x forward, y left, z up);
+//! angles are degrees at every public interface.
 #![warn(missing_docs)]
 
-pub mod gas;
-pub mod scene;
-pub mod lrf;
-pub mod rmld;
-pub mod plant;
-pub mod ptu;
 pub mod faults;
-pub mod world;
+pub mod gas;
+pub mod lrf;
+pub mod plant;
 pub mod ports;
+pub mod ptu;
+pub mod rmld;
+pub mod scene;
+pub mod world;
+pub mod render;

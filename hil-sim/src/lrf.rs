@@ -64,7 +64,9 @@ impl PoseTrack {
     /// The pose at `t_s`, interpolated between the last two samples (held outside them).
     pub fn at(&self, t_s: f64) -> Option<(f64, f64)> {
         let (t1, p1, q1) = self.last?;
-        let Some((t0, p0, q0)) = self.prev else { return Some((p1, q1)) };
+        let Some((t0, p0, q0)) = self.prev else {
+            return Some((p1, q1));
+        };
         if t1 <= t0 || t_s >= t1 {
             return Some((p1, q1));
         }
@@ -138,7 +140,9 @@ impl Lrf {
                             LrfCommand::Single => self.single_pending = true,
                         }
                     }
-                    Ok(LrfSentence::Reading(_)) => tracing::debug!("lrf: ignoring a reading sent to the device"),
+                    Ok(LrfSentence::Reading(_)) => {
+                        tracing::debug!("lrf: ignoring a reading sent to the device")
+                    }
                     Err(e) => tracing::debug!(error = %e, "lrf: bad command line"),
                 },
                 Some(Err(e)) => tracing::debug!(error = %e, "lrf: bad command line"),
@@ -178,20 +182,42 @@ impl Lrf {
         let seq = self.seq;
         self.seq = self.seq.wrapping_add(1);
         if self.fault {
-            return LrfReading { seq, range_mm: None, signal: 0, status: LrfStatus(LrfStatus::FAULT) };
+            return LrfReading {
+                seq,
+                range_mm: None,
+                signal: 0,
+                status: LrfStatus(LrfStatus::FAULT),
+            };
         }
         let dir = scene.beam_dir(pan_deg, tilt_deg);
-        let hit = scene.cast(scene.head.position, dir).filter(|h| h.range_m <= self.cfg.max_range_m);
+        let hit = scene
+            .cast(scene.head.position, dir)
+            .filter(|h| h.range_m <= self.cfg.max_range_m);
         let Some(hit) = hit else {
-            return LrfReading { seq, range_mm: None, signal: 0, status: LrfStatus(LrfStatus::NO_RETURN) };
+            return LrfReading {
+                seq,
+                range_mm: None,
+                signal: 0,
+                status: LrfStatus(LrfStatus::NO_RETURN),
+            };
         };
         let noise: f64 = StandardNormal.sample(&mut self.rng);
         let range = (hit.range_m + noise * self.cfg.noise_sigma_m).max(0.0);
         // Lambertian-ish return: weaker at grazing incidence and towards the range limit.
-        let strength = hit.cos_incidence(&dir).sqrt() * (1.0 - hit.range_m / self.cfg.max_range_m).max(0.0).sqrt();
+        let strength = hit.cos_incidence(&dir).sqrt()
+            * (1.0 - hit.range_m / self.cfg.max_range_m).max(0.0).sqrt();
         let signal = (strength * 999.0).round().clamp(0.0, 999.0) as u16;
-        let status = if signal < self.cfg.weak_signal { LrfStatus::WEAK } else { 0 };
-        LrfReading { seq, range_mm: Some((range * 1000.0).round() as u32), signal, status: LrfStatus(status) }
+        let status = if signal < self.cfg.weak_signal {
+            LrfStatus::WEAK
+        } else {
+            0
+        };
+        LrfReading {
+            seq,
+            range_mm: Some((range * 1000.0).round() as u32),
+            signal,
+            status: LrfStatus(status),
+        }
     }
 }
 
@@ -272,7 +298,13 @@ mod tests {
     fn same_seed_same_readings() {
         let scene = wall_scene();
         let run = |seed| {
-            let mut l = Lrf::new(LrfConfig { autostart: true, ..LrfConfig::default() }, seed);
+            let mut l = Lrf::new(
+                LrfConfig {
+                    autostart: true,
+                    ..LrfConfig::default()
+                },
+                seed,
+            );
             l.step(0.3, 1.0, 1.0, &scene);
             lines(&mut l)
         };

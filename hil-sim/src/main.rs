@@ -2,7 +2,7 @@
 //! pseudo-terminals, or a probe of a scene's physics.
 //!
 //! ```text
-//! hil-sim --scene FILE [--realtime] [--faults FILE] [--seed N]
+//! hil-sim --scene FILE [--realtime] [--faults FILE] [--seed N] [--vcan IFACE]
 //!     prints {"ptu_serial": "...", "lrf_serial": "...", "rmld_serial": "..."} and runs
 //!     until killed (the PTYs always run against the wall clock; --realtime additionally
 //!     warns whenever the loop falls more than 5 ms behind it)
@@ -26,7 +26,11 @@ use clap::Parser;
 
 /// Command line of `hil-sim`.
 #[derive(Debug, Parser)]
-#[command(name = "hil-sim", version, about = "Hardware-in-the-loop simulator of the Apache head")]
+#[command(
+    name = "hil-sim",
+    version,
+    about = "Hardware-in-the-loop simulator of the Apache head"
+)]
 struct Cli {
     /// Scene file (TOML), or `paper-lab` for the built-in reference scene.
     #[arg(long)]
@@ -46,6 +50,9 @@ struct Cli {
     /// Print the probe as one JSON object.
     #[arg(long)]
     json: bool,
+    /// Also bridge the PTU's CAN bus to this SocketCAN interface (e.g. vcan0; Linux only).
+    #[arg(long, value_name = "IFACE")]
+    vcan: Option<String>,
 }
 
 fn load_scene(arg: &str) -> Result<Scene> {
@@ -92,21 +99,48 @@ fn run(scene: Scene, cli: &Cli) -> Result<()> {
         Some(path) => FaultConfig::load(path).context("loading the fault configuration")?,
         None => FaultConfig::default(),
     };
-    let world = World::new(scene, WorldConfig { seed: cli.seed, faults, ..WorldConfig::default() });
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().context("starting tokio")?;
+    let world = World::new(
+        scene,
+        WorldConfig {
+            seed: cli.seed,
+            faults,
+            ..WorldConfig::default()
+        },
+    );
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting tokio")?;
     let local = tokio::task::LocalSet::new();
     let warn_lag = cli.realtime.then(|| Duration::from_millis(5));
+    let vcan = cli.vcan.clone();
     local.block_on(&rt, async move {
-        let sim = ports::spawn_pty(world, PtyConfig { warn_lag, ..PtyConfig::default() })
-            .context("creating the pseudo-terminals")?;
+        let sim = ports::spawn_pty(
+            world,
+            PtyConfig {
+                warn_lag,
+                ..PtyConfig::default()
+            },
+        )
+        .context("creating the pseudo-terminals")?;
         let mut out = std::io::stdout().lock();
         writeln!(out, "{}", serde_json::to_string(&sim.paths)?)?;
         out.flush()?;
         drop(out);
         tracing::info!(paths = ?sim.paths, "simulator running");
-        // Keep the CAN bus ends alive; nothing outside the process uses them.
-        let _can = sim.can;
-        tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?;
+        let bridge = async {
+            match &vcan {
+                Some(iface) => ports::bridge_socketcan(sim.can, iface)
+                    .await
+                    .map_err(anyhow::Error::from),
+                // Keep the bus ends alive; nothing outside the process uses them.
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            r = tokio::signal::ctrl_c() => r.context("waiting for Ctrl-C")?,
+            r = bridge => r.context("CAN bridge")?,
+        }
         tracing::info!(sim_s = sim.control.time_s(), "stopping");
         Ok(())
     })

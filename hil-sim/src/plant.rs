@@ -82,7 +82,8 @@ impl AxisParams {
     pub fn steady_speed_deg_s(&self, duty: f64) -> f64 {
         // N·Kt·(V − N·Ke·ω)/R = Tc + b·ω  →  ω = (N·Kt·V/R − Tc) / (N²·Kt·Ke/R + b)
         let nk = self.gear * self.kt / self.r_ohm;
-        let w = (nk * duty * self.supply_v - self.coulomb) / (nk * self.gear * self.ke + self.viscous);
+        let w =
+            (nk * duty * self.supply_v - self.coulomb) / (nk * self.gear * self.ke + self.viscous);
         w.max(0.0).to_degrees()
     }
 }
@@ -100,7 +101,11 @@ pub struct PlantConfig {
 
 impl Default for PlantConfig {
     fn default() -> Self {
-        Self { axes: [AxisParams::pan(), AxisParams::tilt()], rate_hz: 10_000.0, encoder_noise_counts: 0.0 }
+        Self {
+            axes: [AxisParams::pan(), AxisParams::tilt()],
+            rate_hz: 10_000.0,
+            encoder_noise_counts: 0.0,
+        }
     }
 }
 
@@ -181,7 +186,10 @@ impl AxisSim {
         // Implicit back-EMF damping: torque = drive − damping·ω.
         let (drive, damping) = if self.enabled {
             let v = self.duty.clamp(-1.0, 1.0) * p.supply_v;
-            (n * p.kt * v / p.r_ohm + ext, n * n * p.kt * p.ke / p.r_ohm + p.viscous)
+            (
+                n * p.kt * v / p.r_ohm + ext,
+                n * n * p.kt * p.ke / p.r_ohm + p.viscous,
+            )
         } else {
             // Bridge off: the winding is open, no current, the axis coasts.
             (ext, p.viscous)
@@ -210,7 +218,10 @@ impl AxisSim {
             0.0
         };
         self.angle += w * h;
-        let (lo, hi) = (p.hard_stop_deg.0.to_radians(), p.hard_stop_deg.1.to_radians());
+        let (lo, hi) = (
+            p.hard_stop_deg.0.to_radians(),
+            p.hard_stop_deg.1.to_radians(),
+        );
         if self.angle > hi {
             self.angle = hi;
             self.omega = self.omega.min(0.0);
@@ -225,7 +236,9 @@ impl AxisSim {
             self.counts = self.frozen_counts;
             return;
         }
-        let c = ((self.angle - self.encoder_origin).to_degrees() * self.params.counts_per_deg + noise).floor();
+        let c = ((self.angle - self.encoder_origin).to_degrees() * self.params.counts_per_deg
+            + noise)
+            .floor();
         // `as` saturates: no angle can wrap the counter here.
         self.counts = c as i32;
         self.frozen_counts = self.counts;
@@ -247,7 +260,11 @@ pub struct Plant {
 impl Plant {
     /// A plant at rest at the configured initial angles; `seed` drives the encoder noise.
     pub fn new(cfg: PlantConfig, seed: u64) -> Self {
-        let rate = if cfg.rate_hz.is_finite() { cfg.rate_hz.max(5_000.0) } else { 10_000.0 };
+        let rate = if cfg.rate_hz.is_finite() {
+            cfg.rate_hz.max(5_000.0)
+        } else {
+            10_000.0
+        };
         let mut p = Self {
             cfg,
             axes: [AxisSim::new(cfg.axes[0]), AxisSim::new(cfg.axes[1])],

@@ -67,6 +67,14 @@ pub enum PortsError {
     /// The pseudo-terminal has no path name.
     #[error("the {0} pseudo-terminal has no path")]
     NoPath(&'static str),
+    /// The SocketCAN interface could not be opened or used.
+    #[error("SocketCAN interface {iface}: {source}")]
+    Vcan {
+        /// The interface name, e.g. `vcan0`.
+        iface: String,
+        /// The underlying error.
+        source: std::io::Error,
+    },
 }
 
 /// A handle on the running world, for fault injection and ground truth.
@@ -135,7 +143,10 @@ pub struct InMemoryConfig {
 
 impl Default for InMemoryConfig {
     fn default() -> Self {
-        InMemoryConfig { tick: Duration::from_millis(1), buffer: 64 * 1024 }
+        InMemoryConfig {
+            tick: Duration::from_millis(1),
+            buffer: 64 * 1024,
+        }
     }
 }
 
@@ -172,9 +183,23 @@ pub fn in_memory(world: World, cfg: InMemoryConfig) -> (SimHandles, SimRunner<Du
     let (lrf_h, lrf_s) = tokio::io::duplex(cfg.buffer);
     let (rmld_h, rmld_s) = tokio::io::duplex(cfg.buffer);
     let (can, ends) = can_bus();
-    let handles = SimHandles { ptu: ptu_h, lrf: lrf_h, rmld: rmld_h, can, control: SimControl { world: world.clone() } };
-    let runner =
-        SimRunner { world, ports: [ptu_s, lrf_s, rmld_s], can: ends, tick: cfg.tick, warn_lag: None, _keep: Vec::new() };
+    let handles = SimHandles {
+        ptu: ptu_h,
+        lrf: lrf_h,
+        rmld: rmld_h,
+        can,
+        control: SimControl {
+            world: world.clone(),
+        },
+    };
+    let runner = SimRunner {
+        world,
+        ports: [ptu_s, lrf_s, rmld_s],
+        can: ends,
+        tick: cfg.tick,
+        warn_lag: None,
+        _keep: Vec::new(),
+    };
     (handles, runner)
 }
 
@@ -212,7 +237,10 @@ pub struct PtyConfig {
 
 impl Default for PtyConfig {
     fn default() -> Self {
-        PtyConfig { tick: Duration::from_millis(1), warn_lag: None }
+        PtyConfig {
+            tick: Duration::from_millis(1),
+            warn_lag: None,
+        }
     }
 }
 
@@ -228,11 +256,24 @@ pub struct PtyHandles {
 }
 
 /// Creates one pseudo-terminal per port and the runner moving bytes between them and `world`.
-pub fn pty(world: World, cfg: PtyConfig) -> Result<(PtyHandles, SimRunner<tokio_serial::SerialStream>), PortsError> {
+pub fn pty(
+    world: World,
+    cfg: PtyConfig,
+) -> Result<(PtyHandles, SimRunner<tokio_serial::SerialStream>), PortsError> {
     use tokio_serial::SerialPort;
-    let open = |port: Port| -> Result<(tokio_serial::SerialStream, tokio_serial::SerialStream, String), PortsError> {
+    let open = |port: Port| -> Result<
+        (
+            tokio_serial::SerialStream,
+            tokio_serial::SerialStream,
+            String,
+        ),
+        PortsError,
+    > {
         let (master, slave) =
-            tokio_serial::SerialStream::pair().map_err(|source| PortsError::Pty { port: port.name(), source })?;
+            tokio_serial::SerialStream::pair().map_err(|source| PortsError::Pty {
+                port: port.name(),
+                source,
+            })?;
         let name = slave.name().ok_or(PortsError::NoPath(port.name()))?;
         Ok((master, slave, name))
     };
@@ -240,12 +281,28 @@ pub fn pty(world: World, cfg: PtyConfig) -> Result<(PtyHandles, SimRunner<tokio_
     let (m1, s1, lrf_serial) = open(Port::Lrf)?;
     let (m2, s2, rmld_serial) = open(Port::Rmld)?;
     let slaves = vec![s0, s1, s2];
-    let paths = PtyPaths { ptu_serial, lrf_serial, rmld_serial };
+    let paths = PtyPaths {
+        ptu_serial,
+        lrf_serial,
+        rmld_serial,
+    };
     let world = Rc::new(RefCell::new(world));
     let (can, ends) = can_bus();
-    let handles = PtyHandles { paths, can, control: SimControl { world: world.clone() } };
-    let runner =
-        SimRunner { world, ports: [m0, m1, m2], can: ends, tick: cfg.tick, warn_lag: cfg.warn_lag, _keep: slaves };
+    let handles = PtyHandles {
+        paths,
+        can,
+        control: SimControl {
+            world: world.clone(),
+        },
+    };
+    let runner = SimRunner {
+        world,
+        ports: [m0, m1, m2],
+        can: ends,
+        tick: cfg.tick,
+        warn_lag: cfg.warn_lag,
+        _keep: slaves,
+    };
     Ok((handles, runner))
 }
 
@@ -263,7 +320,9 @@ pub fn spawn_pty(world: World, cfg: PtyConfig) -> Result<PtyHandles, PortsError>
 impl<S: AsyncRead + AsyncWrite + Unpin> SimRunner<S> {
     /// Fault injection and ground truth of the world this runner drives.
     pub fn control(&self) -> SimControl {
-        SimControl { world: self.world.clone() }
+        SimControl {
+            world: self.world.clone(),
+        }
     }
 
     /// Runs until every serial stream's host end is closed (never, for pseudo-terminals).
@@ -285,7 +344,10 @@ impl<S: AsyncRead + AsyncWrite + Unpin> SimRunner<S> {
             if let Some(max) = self.warn_lag {
                 let lag = tokio::time::Instant::now().saturating_duration_since(due);
                 if lag > max && ticks % 1000 == 0 {
-                    tracing::warn!(lag_ms = lag.as_secs_f64() * 1e3, "simulation behind the wall clock");
+                    tracing::warn!(
+                        lag_ms = lag.as_secs_f64() * 1e3,
+                        "simulation behind the wall clock"
+                    );
                 }
             }
             // Host -> world: everything readable now, without waiting.
@@ -365,6 +427,37 @@ impl<S: AsyncRead + AsyncWrite + Unpin> SimRunner<S> {
                     "all hosts closed their ports; simulation ends"
                 );
                 return;
+            }
+        }
+    }
+}
+
+/// Bridges the virtual CAN bus of a simulation to a Linux SocketCAN interface (e.g. `vcan0`,
+/// created with `ip link add dev vcan0 type vcan && ip link set up vcan0`), so a host
+/// process can talk to the simulated PTU over real CAN sockets. Runs until the simulation's
+/// bus closes; frames the protocol cannot carry (extended ids, remote frames) are skipped.
+#[cfg(target_os = "linux")]
+pub async fn bridge_socketcan(mut can: SimCan, iface: &str) -> Result<(), PortsError> {
+    let err = |source| PortsError::Vcan {
+        iface: iface.to_string(),
+        source,
+    };
+    let sock = socketcan::tokio::CanSocket::open(iface).map_err(err)?;
+    loop {
+        tokio::select! {
+            frame = sock.read_frame() => {
+                let frame = frame.map_err(err)?;
+                match CanFrame::from_frame(&frame) {
+                    // A full queue drops the frame, as a controller's mailbox would.
+                    Ok(f) => { let _ = can.tx.try_send(f); }
+                    Err(e) => tracing::debug!(error = ?e, "socketcan: skipping a frame"),
+                }
+            }
+            frame = can.rx.recv() => {
+                let Some(frame) = frame else { return Ok(()) };
+                if let Some(f) = frame.to_frame::<socketcan::CanFrame>() {
+                    sock.write_frame(f).await.map_err(err)?;
+                }
             }
         }
     }

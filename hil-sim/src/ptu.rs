@@ -206,7 +206,9 @@ impl embedded_io::ReadReady for SimSerial {
 impl embedded_io::Write for SimSerial {
     fn write(&mut self, buf: &[u8]) -> Result<usize, Infallible> {
         let mut io = self.io.borrow_mut();
-        let n = buf.len().min(SERIAL_TX_CAP.saturating_sub(io.serial_tx.len()));
+        let n = buf
+            .len()
+            .min(SERIAL_TX_CAP.saturating_sub(io.serial_tx.len()));
         io.serial_tx.extend(buf.iter().take(n));
         Ok(n)
     }
@@ -265,7 +267,13 @@ pub struct SimPtuConfig {
 impl Default for SimPtuConfig {
     fn default() -> Self {
         let firmware = Config::default();
-        Self { seed: 0, limits: firmware.limits, node_id: firmware.node_id, plant: PlantConfig::default(), firmware }
+        Self {
+            seed: 0,
+            limits: firmware.limits,
+            node_id: firmware.node_id,
+            plant: PlantConfig::default(),
+            firmware,
+        }
     }
 }
 
@@ -292,7 +300,10 @@ pub struct SimPtu {
 
 impl std::fmt::Debug for SimPtu {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("SimPtu").field("time_s", &self.time_s()).field("pose_deg", &self.pose_deg()).finish()
+        f.debug_struct("SimPtu")
+            .field("time_s", &self.time_s())
+            .field("pose_deg", &self.pose_deg())
+            .finish()
     }
 }
 
@@ -313,16 +324,32 @@ impl SimPtu {
         let mut plant = Plant::new(cfg.plant, cfg.seed);
         // Round the integration rate to a whole number of substeps per millisecond.
         let sub = (FIRMWARE_DT / plant.step_s()).round().max(5.0) as u64;
-        plant = Plant::new(PlantConfig { rate_hz: sub as f64 / FIRMWARE_DT, ..cfg.plant }, cfg.seed);
+        plant = Plant::new(
+            PlantConfig {
+                rate_hz: sub as f64 / FIRMWARE_DT,
+                ..cfg.plant
+            },
+            cfg.seed,
+        );
         let io: SharedIo = Rc::new(RefCell::new(SimIo::default()));
         latch_inputs(&plant, &mut io.borrow_mut());
         let axis = |axis: usize| {
-            let pin = |kind| SimPin { io: io.clone(), axis, kind };
+            let pin = |kind| SimPin {
+                io: io.clone(),
+                axis,
+                kind,
+            };
             AxisHw::new(
-                SimPwm { io: io.clone(), axis },
+                SimPwm {
+                    io: io.clone(),
+                    axis,
+                },
                 pin(PinKind::Dir),
                 pin(PinKind::Enable),
-                SimEncoder { io: io.clone(), axis },
+                SimEncoder {
+                    io: io.clone(),
+                    axis,
+                },
                 pin(PinKind::Home),
                 pin(PinKind::LimitNeg),
                 pin(PinKind::LimitPos),
@@ -331,12 +358,23 @@ impl SimPtu {
         let hw = Hardware {
             pan: axis(0),
             tilt: axis(1),
-            estop: SimPin { io: io.clone(), axis: 0, kind: PinKind::EStop },
+            estop: SimPin {
+                io: io.clone(),
+                axis: 0,
+                kind: PinKind::EStop,
+            },
             serial: SimSerial { io: io.clone() },
             can: SimCan { io: io.clone() },
         };
         let ctl = Controller::new(fw, hw).map_err(SimPtuError::Firmware)?;
-        Ok(Self { plant, io, ctl, sub_per_tick: sub, substeps: 0, carry_s: 0.0 })
+        Ok(Self {
+            plant,
+            io,
+            ctl,
+            sub_per_tick: sub,
+            substeps: 0,
+            carry_s: 0.0,
+        })
     }
 
     /// Advances simulated time by `dt_s`: the plant integrates at its fixed rate and the

@@ -129,7 +129,7 @@ impl Rmld {
     pub fn new(mut cfg: RmldConfig, seed: u64) -> Self {
         cfg.sub_readings = cfg.sub_readings.clamp(1, MAX_SUB_READINGS);
         cfg.blur_samples = cfg.blur_samples.max(1);
-        if !(cfg.rate_hz > 0.0) || !cfg.rate_hz.is_finite() {
+        if !(cfg.rate_hz.is_finite() && cfg.rate_hz > 0.0) {
             cfg.rate_hz = RmldConfig::default().rate_hz;
         }
         let cone = cone_rays(cfg.cone_full_angle_deg.to_radians() / 2.0, cfg.cone_rings);
@@ -186,7 +186,9 @@ impl Rmld {
                             RmldCommand::Read => self.read_pending = true,
                         }
                     }
-                    Ok(RmldSentence::Reading(_)) => tracing::debug!("rmld: ignoring a reading sent to the device"),
+                    Ok(RmldSentence::Reading(_)) => {
+                        tracing::debug!("rmld: ignoring a reading sent to the device")
+                    }
                     Err(e) => tracing::debug!(error = %e, "rmld: bad command line"),
                 },
                 Some(Err(e)) => tracing::debug!(error = %e, "rmld: bad command line"),
@@ -236,8 +238,13 @@ impl Rmld {
 
     fn finish_sub(&mut self, t_s: f64) {
         let acc = std::mem::take(&mut self.acc);
-        self.subs.push((acc.n_valid > 0).then(|| acc.sum / f64::from(acc.n_valid)));
-        self.refl.push(if acc.n > 0 { acc.refl / f64::from(acc.n) } else { 0.0 });
+        self.subs
+            .push((acc.n_valid > 0).then(|| acc.sum / f64::from(acc.n_valid)));
+        self.refl.push(if acc.n > 0 {
+            acc.refl / f64::from(acc.n)
+        } else {
+            0.0
+        });
         if self.subs.len() < self.cfg.sub_readings {
             return;
         }
@@ -257,7 +264,10 @@ impl Rmld {
     fn reading(&mut self, t_s: f64) -> RmldReading {
         let seq = self.seq;
         self.seq = self.seq.wrapping_add(1);
-        let mut r = RmldReading { seq, ..RmldReading::default() };
+        let mut r = RmldReading {
+            seq,
+            ..RmldReading::default()
+        };
         if self.fault {
             r.status = RmldStatus(RmldStatus::FAULT);
             return r;
@@ -302,7 +312,10 @@ impl Rmld {
         let d = scene.beam_dir(pan_deg, tilt_deg);
         // Orthonormal frame around the beam; the world z axis fixes the roll (any is fine for
         // a circular footprint, but it must not depend on the pose history).
-        let e1 = d.cross(&Vector3::z()).try_normalize(1e-9).unwrap_or_else(Vector3::y);
+        let e1 = d
+            .cross(&Vector3::z())
+            .try_normalize(1e-9)
+            .unwrap_or_else(Vector3::y);
         let e2 = d.cross(&e1);
         let origin = scene.head.position;
         let (mut w_all, mut w_hit, mut col, mut refl) = (0.0, 0.0, 0.0, 0.0);
@@ -311,24 +324,36 @@ impl Rmld {
             let (sa, ca) = ray.az.sin_cos();
             let dir = d * co + (e1 * ca + e2 * sa) * so;
             w_all += ray.weight;
-            let Some(hit) = scene.cast(origin, dir).filter(|h| h.range_m <= self.cfg.max_range_m) else {
+            let Some(hit) = scene
+                .cast(origin, dir)
+                .filter(|h| h.range_m <= self.cfg.max_range_m)
+            else {
                 continue;
             };
             w_hit += ray.weight;
             col += ray.weight * scene.column_ppm_m(origin, dir, hit.range_m);
-            let strength = hit.cos_incidence(&dir).sqrt() * (1.0 - hit.range_m / self.cfg.max_range_m).max(0.0);
+            let strength = hit.cos_incidence(&dir).sqrt()
+                * (1.0 - hit.range_m / self.cfg.max_range_m).max(0.0);
             refl += ray.weight * 100.0 * strength;
         }
         let reflection = if w_all > 0.0 { refl / w_all } else { 0.0 };
-        let valid = w_hit >= 0.5 * w_all && w_hit > 0.0 && reflection >= f64::from(self.cfg.min_reflection);
-        Footprint { column_ppm_m: valid.then(|| col / w_hit), reflection }
+        let valid =
+            w_hit >= 0.5 * w_all && w_hit > 0.0 && reflection >= f64::from(self.cfg.min_reflection);
+        Footprint {
+            column_ppm_m: valid.then(|| col / w_hit),
+            reflection,
+        }
     }
 }
 
 /// Centre ray plus `rings` rings (ring k at k/rings of the half angle, 6k rays), weighted by
 /// a Gaussian beam profile with its 1/e² radius at the cone's edge and by the ring's area.
 fn cone_rays(half_angle: f64, rings: usize) -> Vec<ConeRay> {
-    let mut rays = vec![ConeRay { off: 0.0, az: 0.0, weight: 1.0 }];
+    let mut rays = vec![ConeRay {
+        off: 0.0,
+        az: 0.0,
+        weight: 1.0,
+    }];
     for k in 1..=rings {
         let frac = k as f64 / rings as f64;
         let n = 6 * k;
@@ -336,7 +361,11 @@ fn cone_rays(half_angle: f64, rings: usize) -> Vec<ConeRay> {
         let w = (-2.0 * frac * frac).exp() * 4.0 * k as f64 / n as f64;
         for j in 0..n {
             let az = (j as f64 + 0.5 * (k % 2) as f64) * std::f64::consts::TAU / n as f64;
-            rays.push(ConeRay { off: frac * half_angle, az, weight: w });
+            rays.push(ConeRay {
+                off: frac * half_angle,
+                az,
+                weight: w,
+            });
         }
     }
     rays
@@ -360,7 +389,10 @@ mod tests {
     fn lines(r: &mut Rmld) -> Vec<RmldReading> {
         let mut out = Vec::new();
         r.drain_tx(&mut out);
-        out.split(|&b| b == b'\n').filter(|l| !l.is_empty()).map(|l| RmldReading::parse(l).unwrap()).collect()
+        out.split(|&b| b == b'\n')
+            .filter(|l| !l.is_empty())
+            .map(|l| RmldReading::parse(l).unwrap())
+            .collect()
     }
 
     fn run(r: &mut Rmld, s: &Scene, from_ms: u32, to_ms: u32, pose: impl Fn(f64) -> (f64, f64)) {
@@ -374,7 +406,13 @@ mod tests {
     #[test]
     fn ambient_only_reading_at_native_rate() {
         let s = scene("");
-        let mut r = Rmld::new(RmldConfig { autostart: true, ..RmldConfig::default() }, 3);
+        let mut r = Rmld::new(
+            RmldConfig {
+                autostart: true,
+                ..RmldConfig::default()
+            },
+            3,
+        );
         run(&mut r, &s, 1, 10_000, |_| (0.0, 0.0));
         let l = lines(&mut r);
         assert_eq!(l.len(), 100);
@@ -401,8 +439,15 @@ mod tests {
 
     #[test]
     fn sweeping_fast_smears_a_small_cell() {
-        let s = scene("[[gas]]\nkind = \"sphere\"\ncenter = [3.0, 0.0, 0.0]\nradius = 0.05\nppm = 10000.0\n");
-        let quiet = RmldConfig { noise_abs_ppm_m: 0.0, noise_rel: 0.0, autostart: true, ..RmldConfig::default() };
+        let s = scene(
+            "[[gas]]\nkind = \"sphere\"\ncenter = [3.0, 0.0, 0.0]\nradius = 0.05\nppm = 10000.0\n",
+        );
+        let quiet = RmldConfig {
+            noise_abs_ppm_m: 0.0,
+            noise_rel: 0.0,
+            autostart: true,
+            ..RmldConfig::default()
+        };
         // Parked on the cell: the footprint (radius 2.7 cm at 3 m) lies inside the cell.
         let mut r = Rmld::new(quiet.clone(), 1);
         run(&mut r, &s, 1, 1000, |_| (0.0, 0.0));
@@ -411,7 +456,10 @@ mod tests {
         // Sweeping at 40°/s through the cell, centred on a sample interval: peak much lower.
         let mut r = Rmld::new(quiet, 1);
         run(&mut r, &s, 1, 2000, |t| (40.0 * (t - 1.05), 0.0));
-        let peak = lines(&mut r).iter().filter_map(|x| x.values_ppm_m().next()).fold(0.0, f64::max);
+        let peak = lines(&mut r)
+            .iter()
+            .filter_map(|x| x.values_ppm_m().next())
+            .fold(0.0, f64::max);
         assert!(peak < 0.5 * parked, "{peak} vs {parked}");
         assert!(peak > 50.0, "{peak}");
     }
@@ -419,7 +467,11 @@ mod tests {
     #[test]
     fn sub_readings_mode_and_determinism() {
         let s = scene("");
-        let cfg = RmldConfig { rate_hz: 2.0, sub_readings: 5, ..RmldConfig::default() };
+        let cfg = RmldConfig {
+            rate_hz: 2.0,
+            sub_readings: 5,
+            ..RmldConfig::default()
+        };
         let go = |seed| {
             let mut r = Rmld::new(cfg.clone(), seed);
             r.push_rx(b"garbage\r\n$RMLD,START*00\r\n");
@@ -437,7 +489,13 @@ mod tests {
     #[test]
     fn silent_and_fault() {
         let s = scene("");
-        let mut r = Rmld::new(RmldConfig { autostart: true, ..RmldConfig::default() }, 1);
+        let mut r = Rmld::new(
+            RmldConfig {
+                autostart: true,
+                ..RmldConfig::default()
+            },
+            1,
+        );
         r.set_silent(true);
         run(&mut r, &s, 1, 500, |_| (0.0, 0.0));
         assert!(lines(&mut r).is_empty());

@@ -82,7 +82,9 @@ pub enum SceneError {
 }
 
 fn key_prefix(key: &Option<String>) -> String {
-    key.as_ref().map(|k| format!("key `{k}`: ")).unwrap_or_default()
+    key.as_ref()
+        .map(|k| format!("key `{k}`: "))
+        .unwrap_or_default()
 }
 
 /// Where the head (the PTU's axes, the beams' origin) is in the world.
@@ -236,7 +238,11 @@ impl Scene {
     /// Parses and validates a scene; `file_name` appears in errors.
     pub fn from_toml_str(text: &str, file_name: &str) -> Result<Scene, SceneError> {
         let raw: RawScene = toml::from_str(text).map_err(|e| parse_error(text, file_name, &e))?;
-        Validator { text, file: file_name }.scene(raw)
+        Validator {
+            text,
+            file: file_name,
+        }
+        .scene(raw)
     }
 
     /// Reads a scene file; the name `paper-lab` (no such file) means [`Scene::paper_lab`].
@@ -246,7 +252,10 @@ impl Scene {
         if file == "paper-lab" && !path.exists() {
             return Ok(Scene::paper_lab());
         }
-        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io { file: file.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
+            file: file.clone(),
+            source,
+        })?;
         Scene::from_toml_str(&text, &file)
     }
 
@@ -254,7 +263,8 @@ impl Scene {
     pub fn paper_lab() -> Scene {
         // The file is part of the crate and covered by a unit test, so this cannot fail.
         #[allow(clippy::expect_used)]
-        Scene::from_toml_str(PAPER_LAB_TOML, "paper-lab.toml").expect("built-in paper-lab scene is valid")
+        Scene::from_toml_str(PAPER_LAB_TOML, "paper-lab.toml")
+            .expect("built-in paper-lab scene is valid")
     }
 
     /// World-frame beam direction for a PTU pose, including the head's yaw.
@@ -265,7 +275,11 @@ impl Scene {
     /// The first opaque surface along the ray, at any distance (callers apply a max range).
     ///
     /// `dir` need not be normalised; a zero or non-finite direction hits nothing.
-    pub fn cast(&self, origin: impl Into<Vector3<f64>>, dir: impl Into<Vector3<f64>>) -> Option<Hit> {
+    pub fn cast(
+        &self,
+        origin: impl Into<Vector3<f64>>,
+        dir: impl Into<Vector3<f64>>,
+    ) -> Option<Hit> {
         let o = origin.into();
         let d = dir.into().try_normalize(0.0)?;
         if !o.iter().chain(d.iter()).all(|v| v.is_finite()) {
@@ -300,11 +314,17 @@ impl Scene {
         length_m: f64,
     ) -> f64 {
         let o = origin.into();
-        let Some(d) = dir.into().try_normalize(0.0) else { return 0.0 };
-        if !(length_m > 0.0) || !length_m.is_finite() {
+        let Some(d) = dir.into().try_normalize(0.0) else {
+            return 0.0;
+        };
+        if !(length_m.is_finite() && length_m > 0.0) {
             return 0.0;
         }
-        let gas: f64 = self.gas.iter().map(|g| g.column_ppm_m(&o, &d, length_m)).sum();
+        let gas: f64 = self
+            .gas
+            .iter()
+            .map(|g| g.column_ppm_m(&o, &d, length_m))
+            .sum();
         gas + self.inspection.ambient_ppm * length_m
     }
 
@@ -312,9 +332,14 @@ impl Scene {
     /// and the column up to that hit (or up to `max_range_m` when nothing is hit).
     pub fn probe(&self, pan_deg: f64, tilt_deg: f64, max_range_m: f64) -> Probe {
         let d = self.beam_dir(pan_deg, tilt_deg);
-        let hit = self.cast(self.head.position, d).filter(|h| h.range_m <= max_range_m);
+        let hit = self
+            .cast(self.head.position, d)
+            .filter(|h| h.range_m <= max_range_m);
         let length = hit.map_or(max_range_m, |h| h.range_m);
-        Probe { hit, column_ppm_m: self.column_ppm_m(self.head.position, d, length) }
+        Probe {
+            hit,
+            column_ppm_m: self.column_ppm_m(self.head.position, d, length),
+        }
     }
 }
 
@@ -334,7 +359,7 @@ impl Plane {
             return None;
         }
         let t = (self.center - o).dot(&self.normal) / denom;
-        if !(t > MIN_T) {
+        if t.is_nan() || t <= MIN_T {
             return None;
         }
         let p = o + d * t;
@@ -349,8 +374,18 @@ impl Plane {
         if in_hole {
             return None;
         }
-        let normal = if denom > 0.0 { -self.normal } else { self.normal };
-        Some(Hit { range_m: t, point: p, normal, kind: HitKind::Plane, object })
+        let normal = if denom > 0.0 {
+            -self.normal
+        } else {
+            self.normal
+        };
+        Some(Hit {
+            range_m: t,
+            point: p,
+            normal,
+            kind: HitKind::Plane,
+            object,
+        })
     }
 }
 
@@ -376,7 +411,7 @@ impl Cylinder {
         let s = disc.sqrt();
         // Nearer root first; the far root is the inside wall seen through an open end.
         for t in [(-b - s) / a, (-b + s) / a] {
-            if !(t > MIN_T) {
+            if t.is_nan() || t <= MIN_T {
                 continue;
             }
             let along = (w + d * t).dot(&u);
@@ -387,7 +422,13 @@ impl Cylinder {
                 if normal.dot(d) > 0.0 {
                     normal = -normal;
                 }
-                return Some(Hit { range_m: t, point: p, normal, kind: HitKind::Cylinder, object });
+                return Some(Hit {
+                    range_m: t,
+                    point: p,
+                    normal,
+                    kind: HitKind::Cylinder,
+                    object,
+                });
             }
         }
         None
@@ -437,7 +478,13 @@ impl BoxObj {
         ln[axis] = -ld[axis].signum();
         // Box frame -> world: rotate by +yaw.
         let normal = Vector3::new(c * ln.x - s * ln.y, s * ln.x + c * ln.y, ln.z);
-        Some(Hit { range_m: t, point: o + d * t, normal, kind: HitKind::Box, object })
+        Some(Hit {
+            range_m: t,
+            point: o + d * t,
+            normal,
+            kind: HitKind::Box,
+            object,
+        })
     }
 }
 
@@ -536,13 +583,23 @@ fn parse_error(text: &str, file: &str, e: &toml::de::Error) -> SceneError {
     let (line, column) = line_col(text, span.start);
     let message = e.message().trim().to_string();
     // The key: the one serde names (unknown/missing field), else the key on the error's line.
-    let named = message.split('`').nth(1).filter(|_| message.contains("field `")).map(str::to_string);
+    let named = message
+        .split('`')
+        .nth(1)
+        .filter(|_| message.contains("field `"))
+        .map(str::to_string);
     let on_line = text.lines().nth(line - 1).and_then(|l| {
         let (k, _) = l.split_once('=')?;
         let k = k.trim();
         (!k.is_empty() && !k.starts_with('#')).then(|| k.to_string())
     });
-    SceneError::Parse { file: file.to_string(), line, column, key: named.or(on_line), message }
+    SceneError::Parse {
+        file: file.to_string(),
+        line,
+        column,
+        key: named.or(on_line),
+        message,
+    }
 }
 
 struct Validator<'a> {
@@ -551,7 +608,12 @@ struct Validator<'a> {
 }
 
 impl Validator<'_> {
-    fn err(&self, span: Range<usize>, key: impl Into<String>, message: impl Into<String>) -> SceneError {
+    fn err(
+        &self,
+        span: Range<usize>,
+        key: impl Into<String>,
+        message: impl Into<String>,
+    ) -> SceneError {
         SceneError::Invalid {
             file: self.file.to_string(),
             line: line_col(self.text, span.start).0,
@@ -586,7 +648,11 @@ impl Validator<'_> {
         if x.is_finite() && x > 0.0 {
             Ok(x)
         } else {
-            Err(self.err(v.span(), key, format!("must be positive and finite, got {x}")))
+            Err(self.err(
+                v.span(),
+                key,
+                format!("must be positive and finite, got {x}"),
+            ))
         }
     }
 
@@ -595,16 +661,28 @@ impl Validator<'_> {
         if x.is_finite() && x >= 0.0 {
             Ok(x)
         } else {
-            Err(self.err(v.span(), key, format!("must be non-negative and finite, got {x}")))
+            Err(self.err(
+                v.span(),
+                key,
+                format!("must be non-negative and finite, got {x}"),
+            ))
         }
     }
 
-    fn positive_n<const N: usize>(&self, v: &S<[f64; N]>, key: &str) -> Result<[f64; N], SceneError> {
+    fn positive_n<const N: usize>(
+        &self,
+        v: &S<[f64; N]>,
+        key: &str,
+    ) -> Result<[f64; N], SceneError> {
         let a = self.finite(v, key)?;
         if a.iter().all(|&x| x > 0.0) {
             Ok(a)
         } else {
-            Err(self.err(v.span(), key, format!("every component must be positive, got {a:?}")))
+            Err(self.err(
+                v.span(),
+                key,
+                format!("every component must be positive, got {a:?}"),
+            ))
         }
     }
 
@@ -613,7 +691,11 @@ impl Validator<'_> {
         if lo < hi && lo >= -limit && hi <= limit {
             Ok([lo, hi])
         } else {
-            Err(self.err(v.span(), key, format!("must be [min, max] with min < max within ±{limit}°")))
+            Err(self.err(
+                v.span(),
+                key,
+                format!("must be [min, max] with min < max within ±{limit}°"),
+            ))
         }
     }
 
@@ -624,7 +706,10 @@ impl Validator<'_> {
         }
         let head = raw.head.get_ref();
         let yaw = self.finite_opt(&head.yaw_deg, "head.yaw_deg")?;
-        let head = Head { position: self.vec3(&head.position, "head.position")?, yaw_deg: yaw };
+        let head = Head {
+            position: self.vec3(&head.position, "head.position")?,
+            yaw_deg: yaw,
+        };
         let ins = raw.inspection.get_ref();
         let inspection = Inspection {
             pan_deg: self.range(&ins.pan_deg, "inspection.pan_deg", 360.0)?,
@@ -634,12 +719,40 @@ impl Validator<'_> {
                 None => DEFAULT_AMBIENT_PPM,
             },
         };
-        let planes = raw.plane.iter().enumerate().map(|(i, p)| self.plane(i, p)).collect::<Result<_, _>>()?;
-        let cylinders =
-            raw.cylinder.iter().enumerate().map(|(i, c)| self.cylinder(i, c)).collect::<Result<_, _>>()?;
-        let boxes = raw.boxes.iter().enumerate().map(|(i, b)| self.boxed(i, b)).collect::<Result<_, _>>()?;
-        let gas = raw.gas.iter().enumerate().map(|(i, g)| self.gas(i, g)).collect::<Result<_, _>>()?;
-        Ok(Scene { name, description: raw.description, head, inspection, planes, cylinders, boxes, gas })
+        let planes = raw
+            .plane
+            .iter()
+            .enumerate()
+            .map(|(i, p)| self.plane(i, p))
+            .collect::<Result<_, _>>()?;
+        let cylinders = raw
+            .cylinder
+            .iter()
+            .enumerate()
+            .map(|(i, c)| self.cylinder(i, c))
+            .collect::<Result<_, _>>()?;
+        let boxes = raw
+            .boxes
+            .iter()
+            .enumerate()
+            .map(|(i, b)| self.boxed(i, b))
+            .collect::<Result<_, _>>()?;
+        let gas = raw
+            .gas
+            .iter()
+            .enumerate()
+            .map(|(i, g)| self.gas(i, g))
+            .collect::<Result<_, _>>()?;
+        Ok(Scene {
+            name,
+            description: raw.description,
+            head,
+            inspection,
+            planes,
+            cylinders,
+            boxes,
+            gas,
+        })
     }
 
     fn plane(&self, i: usize, p: &RawPlane) -> Result<Plane, SceneError> {
@@ -653,7 +766,13 @@ impl Validator<'_> {
         // Gram-Schmidt: keep only the part of `up` orthogonal to the normal.
         let up = (up_raw - normal * up_raw.dot(&normal))
             .try_normalize(1e-9 * up_raw.norm().max(1e-300))
-            .ok_or_else(|| self.err(p.up.span(), k("up"), "must be non-zero and not parallel to the normal"))?;
+            .ok_or_else(|| {
+                self.err(
+                    p.up.span(),
+                    k("up"),
+                    "must be non-zero and not parallel to the normal",
+                )
+            })?;
         let right = up.cross(&normal);
         let size = self.positive_n(&p.size, &k("size"))?;
         let mut holes = Vec::with_capacity(p.holes.len());
@@ -664,13 +783,24 @@ impl Validator<'_> {
             if !ok || raw.size.iter().any(|&s| s <= 0.0) {
                 return Err(self.err(h.span(), key, "offset must be finite and size positive"));
             }
-            let inside = (0..2).all(|a| raw.offset[a].abs() + raw.size[a] / 2.0 <= size[a] / 2.0 + 1e-9);
+            let inside =
+                (0..2).all(|a| raw.offset[a].abs() + raw.size[a] / 2.0 <= size[a] / 2.0 + 1e-9);
             if !inside {
                 return Err(self.err(h.span(), key, "the hole must lie inside the plane"));
             }
-            holes.push(Hole { offset: raw.offset, size: raw.size });
+            holes.push(Hole {
+                offset: raw.offset,
+                size: raw.size,
+            });
         }
-        Ok(Plane { center, normal, up, right, size, holes })
+        Ok(Plane {
+            center,
+            normal,
+            up,
+            right,
+            size,
+            holes,
+        })
     }
 
     fn cylinder(&self, i: usize, c: &RawCylinder) -> Result<Cylinder, SceneError> {
@@ -689,7 +819,11 @@ impl Validator<'_> {
         let center = self.vec3(&b.center, &k("center"))?;
         let size = Vector3::from(self.positive_n(&b.size, &k("size"))?);
         let yaw_deg = self.finite_opt(&b.yaw_deg, &k("yaw_deg"))?;
-        Ok(BoxObj { center, size, yaw_deg })
+        Ok(BoxObj {
+            center,
+            size,
+            yaw_deg,
+        })
     }
 
     fn gas(&self, i: usize, g: &RawGas) -> Result<GasVolume, SceneError> {
@@ -699,14 +833,28 @@ impl Validator<'_> {
             Some(span) => Err(self.err(span, k(f), format!("not a key of kind \"{kind}\""))),
             None => Ok(()),
         };
-        let require = |f: &str| self.err(g.kind.span(), k(f), format!("required for kind \"{}\"", g.kind.get_ref()));
+        let require = |f: &str| {
+            self.err(
+                g.kind.span(),
+                k(f),
+                format!("required for kind \"{}\"", g.kind.get_ref()),
+            )
+        };
         match g.kind.get_ref().as_str() {
             "sphere" => {
                 forbid(g.sigma.as_ref().map(S::span), "sigma", "sphere")?;
                 forbid(g.peak_ppm.as_ref().map(S::span), "peak_ppm", "sphere")?;
-                let radius = self.positive(g.radius.as_ref().ok_or_else(|| require("radius"))?, &k("radius"))?;
-                let ppm = self.non_negative(g.ppm.as_ref().ok_or_else(|| require("ppm"))?, &k("ppm"))?;
-                Ok(GasVolume::Sphere { center, radius, ppm })
+                let radius = self.positive(
+                    g.radius.as_ref().ok_or_else(|| require("radius"))?,
+                    &k("radius"),
+                )?;
+                let ppm =
+                    self.non_negative(g.ppm.as_ref().ok_or_else(|| require("ppm"))?, &k("ppm"))?;
+                Ok(GasVolume::Sphere {
+                    center,
+                    radius,
+                    ppm,
+                })
             }
             "gaussian" => {
                 forbid(g.radius.as_ref().map(S::span), "radius", "gaussian")?;
@@ -715,7 +863,11 @@ impl Validator<'_> {
                 let sigma = Vector3::from(self.positive_n(sigma, &k("sigma"))?);
                 let peak = g.peak_ppm.as_ref().ok_or_else(|| require("peak_ppm"))?;
                 let peak_ppm = self.non_negative(peak, &k("peak_ppm"))?;
-                Ok(GasVolume::Gaussian { center, sigma, peak_ppm })
+                Ok(GasVolume::Gaussian {
+                    center,
+                    sigma,
+                    peak_ppm,
+                })
             }
             other => Err(self.err(
                 g.kind.span(),

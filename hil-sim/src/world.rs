@@ -65,7 +65,7 @@ impl Port {
 }
 
 /// Configuration of a [`World`].
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct WorldConfig {
     /// Master seed: the PTU plant, device noise and faults are all derived from it.
     pub seed: u64,
@@ -77,18 +77,6 @@ pub struct WorldConfig {
     pub rmld: RmldConfig,
     /// Injected faults.
     pub faults: FaultConfig,
-}
-
-impl Default for WorldConfig {
-    fn default() -> Self {
-        WorldConfig {
-            seed: 0,
-            ptu: SimPtuConfig::default(),
-            lrf: LrfConfig::default(),
-            rmld: RmldConfig::default(),
-            faults: FaultConfig::default(),
-        }
-    }
 }
 
 /// SplitMix64: independent-looking seeds for each random stream from one master seed.
@@ -117,7 +105,9 @@ impl Faults {
         let seed = cfg.seed.unwrap_or_else(|| derive_seed(world_seed, 4));
         let links = [&cfg.ptu, &cfg.lrf, &cfg.rmld];
         let inj = |dir: u64| {
-            std::array::from_fn(|i| LinkInjector::new(links[i].clone(), derive_seed(seed, 16 + 2 * i as u64 + dir)))
+            std::array::from_fn(|i| {
+                LinkInjector::new(links[i].clone(), derive_seed(seed, 16 + 2 * i as u64 + dir))
+            })
         };
         Faults {
             to_device: inj(0),
@@ -176,7 +166,10 @@ impl std::fmt::Debug for World {
 impl World {
     /// A world at time 0 with the PTU at power-up (unhomed) and the devices idle.
     pub fn new(scene: Scene, cfg: WorldConfig) -> Self {
-        let ptu = SimPtu::new(SimPtuConfig { seed: derive_seed(cfg.seed, 3), ..cfg.ptu });
+        let ptu = SimPtu::new(SimPtuConfig {
+            seed: derive_seed(cfg.seed, 3),
+            ..cfg.ptu
+        });
         World {
             lrf: Lrf::new(cfg.lrf, derive_seed(cfg.seed, 1)),
             rmld: Rmld::new(cfg.rmld, derive_seed(cfg.seed, 2)),

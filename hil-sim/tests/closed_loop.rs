@@ -144,7 +144,10 @@ fn homed_host() -> Host {
 fn motion_is_refused_until_homed_and_homing_takes_a_few_seconds() {
     let mut h = Host::new(SimPtuConfig::default());
     assert_eq!(h.move_to(10.0, 0.0), Err(NackCode::NotHomed));
-    assert_eq!(h.call(PtuCommand::Velocity { pan: 1000, tilt: 0 }), Err(NackCode::NotHomed));
+    assert_eq!(
+        h.call(PtuCommand::Velocity { pan: 1000, tilt: 0 }),
+        Err(NackCode::NotHomed)
+    );
     let t = h.home();
     eprintln!("homing took {t:.2} s");
     assert!(t < 5.0, "homing took {t} s");
@@ -152,7 +155,10 @@ fn motion_is_refused_until_homed_and_homing_takes_a_few_seconds() {
     let (p, t) = h.ptu.pose_deg();
     let s = h.last_state();
     let fw = s.position.to_deg();
-    assert!((p - fw.0).abs() < 0.01 && (t - fw.1).abs() < 0.01, "{p} {t} vs {fw:?}");
+    assert!(
+        (p - fw.0).abs() < 0.01 && (t - fw.1).abs() < 0.01,
+        "{p} {t} vs {fw:?}"
+    );
     assert!(p.abs() < 0.05 && t.abs() < 0.05, "{p} {t}");
     assert_eq!(h.move_to(10.0, 5.0), Ok(()));
     h.wait_idle(3.0);
@@ -194,7 +200,11 @@ fn thirty_degree_move_settles_without_overshoot() {
 fn sweep_tracking(vel_deg_s: f64) -> f64 {
     let mut h = homed_host();
     let (from, to) = (PanTilt::from_deg(-20.0, 5.0), PanTilt::from_deg(25.0, 5.0));
-    let cmd = PtuCommand::Sweep { from, to, velocity: (vel_deg_s * 1000.0) as u32 };
+    let cmd = PtuCommand::Sweep {
+        from,
+        to,
+        velocity: (vel_deg_s * 1000.0) as u32,
+    };
     assert_eq!(h.call(cmd), Ok(()));
     let mut worst: f64 = 0.0;
     let mut in_segment_ms = 0;
@@ -205,7 +215,7 @@ fn sweep_tracking(vel_deg_s: f64) -> f64 {
         let (p, t) = h.ptu.pose_deg();
         // Over the segment the actual pan must be on the line at the commanded velocity:
         // compare the speed and the tilt line, and the position against the reference.
-        if p >= -20.0 && p <= 25.0 && s.flags.has(StateFlags::IN_SEGMENT) {
+        if (-20.0..=25.0).contains(&p) && s.flags.has(StateFlags::IN_SEGMENT) {
             in_segment_ms += 1;
             // The firmware's reference is from its last tick; the plant is `lag` ahead.
             let lag = h.ptu.time_s() - h.ptu.controller().time_us() as f64 * 1e-6;
@@ -214,10 +224,17 @@ fn sweep_tracking(vel_deg_s: f64) -> f64 {
             let err = (p - ideal(0)).abs().max((t - ideal(1)).abs());
             worst = worst.max(err);
             if std::env::var("DBG").is_ok() && in_segment_ms % 25 == 1 {
-                eprintln!("{in_segment_ms} {p:.4} err {:.4} {:.4}", p - ideal(0), t - ideal(1));
+                eprintln!(
+                    "{in_segment_ms} {p:.4} err {:.4} {:.4}",
+                    p - ideal(0),
+                    t - ideal(1)
+                );
             }
             let (v, _) = h.ptu.velocity_deg_s();
-            assert!((v - vel_deg_s).abs() < 0.05 * vel_deg_s + 0.5, "speed {v} at {p}");
+            assert!(
+                (v - vel_deg_s).abs() < 0.05 * vel_deg_s + 0.5,
+                "speed {v} at {p}"
+            );
         }
         if in_segment_ms > 0 && !s.flags.has(StateFlags::MOVING) {
             done = true;
@@ -226,7 +243,10 @@ fn sweep_tracking(vel_deg_s: f64) -> f64 {
     }
     assert!(done, "sweep finished");
     let expect_ms = 45.0 / vel_deg_s * 1000.0;
-    assert!((f64::from(in_segment_ms) - expect_ms).abs() < 0.05 * expect_ms + 20.0, "{in_segment_ms} ms in segment");
+    assert!(
+        (f64::from(in_segment_ms) - expect_ms).abs() < 0.05 * expect_ms + 20.0,
+        "{in_segment_ms} ms in segment"
+    );
     worst
 }
 
@@ -242,7 +262,13 @@ fn sweeps_track_within_five_hundredths() {
 #[test]
 fn heartbeat_loss_stops_the_axes_within_100_ms_of_the_deadline() {
     let mut h = homed_host();
-    assert_eq!(h.call(PtuCommand::Velocity { pan: 60_000, tilt: -30_000 }), Ok(()));
+    assert_eq!(
+        h.call(PtuCommand::Velocity {
+            pan: 60_000,
+            tilt: -30_000
+        }),
+        Ok(())
+    );
     h.run_ms(1200);
     assert!(h.ptu.velocity_deg_s().0 > 59.0, "at speed");
     h.heartbeat = false;
@@ -260,9 +286,16 @@ fn heartbeat_loss_stops_the_axes_within_100_ms_of_the_deadline() {
         }
     }
     let stopped = stopped_at.expect("stopped");
-    eprintln!("watchdog: stopped {:.1} ms after the deadline", (stopped - deadline) * 1e3);
+    eprintln!(
+        "watchdog: stopped {:.1} ms after the deadline",
+        (stopped - deadline) * 1e3
+    );
     assert!(stopped > deadline, "stopped before the deadline");
-    assert!(stopped - deadline < 0.100, "stopped {} s after the deadline", stopped - deadline);
+    assert!(
+        stopped - deadline < 0.100,
+        "stopped {} s after the deadline",
+        stopped - deadline
+    );
     let s = h.last_state();
     assert!(s.flags.has(StateFlags::WATCHDOG) && s.fault == FaultCode::None);
     h.heartbeat = true;
@@ -286,10 +319,17 @@ fn estop_is_latched_until_cleared_after_release() {
     h.run_ms(1000);
     assert_eq!(h.ptu.velocity_deg_s(), (0.0, 0.0), "coasted to rest");
     assert_eq!(h.move_to(0.0, 0.0), Err(NackCode::FaultActive));
-    assert_eq!(h.call(PtuCommand::ClearFault), Err(NackCode::FaultActive), "still pressed");
+    assert_eq!(
+        h.call(PtuCommand::ClearFault),
+        Err(NackCode::FaultActive),
+        "still pressed"
+    );
     h.ptu.set_estop(false);
     h.run_ms(20);
-    assert!(h.last_state().flags.has(StateFlags::ESTOP), "latched after release");
+    assert!(
+        h.last_state().flags.has(StateFlags::ESTOP),
+        "latched after release"
+    );
     assert_eq!(h.call(PtuCommand::ClearFault), Ok(()));
     h.run_ms(20);
     let s = h.last_state();
@@ -315,10 +355,19 @@ fn end_of_travel_switch_stops_the_axis() {
     assert_eq!(s.fault, FaultCode::LimitSwitchPan);
     assert!(s.flags.has(StateFlags::LIMIT));
     let (p, _) = h.ptu.pose_deg();
-    assert!(p >= 175.0 && p < 178.0, "stopped past the switch, before the hard stop: {p}");
+    assert!(
+        (175.0..178.0).contains(&p),
+        "stopped past the switch, before the hard stop: {p}"
+    );
     assert_eq!(h.call(PtuCommand::ClearFault), Ok(()));
     // Driving further into the switch trips again; driving out of it works.
-    assert_eq!(h.call(PtuCommand::Velocity { pan: 5_000, tilt: 0 }), Ok(()));
+    assert_eq!(
+        h.call(PtuCommand::Velocity {
+            pan: 5_000,
+            tilt: 0
+        }),
+        Ok(())
+    );
     h.run_ms(50);
     assert_eq!(h.last_state().fault, FaultCode::LimitSwitchPan);
     assert_eq!(h.call(PtuCommand::ClearFault), Ok(()));
@@ -340,7 +389,10 @@ fn stall_and_encoder_failure_fault_and_disable_the_motor() {
     h.run_ms(600);
     assert_eq!(h.last_state().fault, FaultCode::StallPan);
     assert!(!h.ptu.plant().axes[0].enabled);
-    assert!(!h.last_state().flags.has(StateFlags::HOMED), "position no longer trusted");
+    assert!(
+        !h.last_state().flags.has(StateFlags::HOMED),
+        "position no longer trusted"
+    );
     h.ptu.set_stall(0, false);
     assert_eq!(h.call(PtuCommand::ClearFault), Ok(()));
     assert_eq!(h.move_to(0.0, 0.0), Err(NackCode::NotHomed));
@@ -353,7 +405,14 @@ fn stall_and_encoder_failure_fault_and_disable_the_motor() {
     assert_eq!(h.move_to(0.0, 20.0), Ok(()));
     h.run_ms(1000);
     let s = h.last_state();
-    assert!(matches!(s.fault, FaultCode::StallTilt | FaultCode::FollowingErrorTilt), "{:?}", s.fault);
+    assert!(
+        matches!(
+            s.fault,
+            FaultCode::StallTilt | FaultCode::FollowingErrorTilt
+        ),
+        "{:?}",
+        s.fault
+    );
     assert!(!h.ptu.plant().axes[1].enabled);
     let (_, t) = h.ptu.pose_deg();
     assert!(t.abs() < 10.0, "tilt ran to {t}");
@@ -367,20 +426,38 @@ fn bad_frames_are_nacked_or_dropped_and_counted() {
     let n = encode(4242, &[0xFFu8, 0xFF, 0xFF], &mut buf).unwrap();
     h.ptu.push_rx(&buf[..n]);
     h.run_ms(5);
-    assert!(h.replies.contains(&PtuReply::Nack { seq: 4242, code: NackCode::BadFrame }));
+    assert!(h.replies.contains(&PtuReply::Nack {
+        seq: 4242,
+        code: NackCode::BadFrame
+    }));
     // A frame with a flipped bit: dropped silently, counted.
     let n = encode(4343, &PtuCommand::Stop, &mut buf).unwrap();
     buf[2] ^= 0x10;
     h.ptu.push_rx(&buf[..n]);
     h.run_ms(5);
-    assert!(!h.replies.iter().any(|r| matches!(r, PtuReply::Ack { seq: 4343 } | PtuReply::Nack { seq: 4343, .. })));
+    assert!(!h.replies.iter().any(|r| matches!(
+        r,
+        PtuReply::Ack { seq: 4343 } | PtuReply::Nack { seq: 4343, .. }
+    )));
     assert_eq!(h.ptu.controller().stats().serial_dropped, 1);
     assert_eq!(h.ptu.controller().stats().serial_bad_payload, 1);
     // Typed Nacks for refused commands.
     assert_eq!(h.move_to(171.0, 0.0), Err(NackCode::OutOfLimits));
-    let sweep = PtuCommand::Sweep { from: PanTilt::from_deg(150.0, 0.0), to: PanTilt::from_deg(169.0, 0.0), velocity: 40_000 };
-    assert_eq!(h.call(sweep), Err(NackCode::OutOfLimits), "ramp-out would pass 170°");
-    let zero = PtuCommand::Sweep { from: PanTilt::from_deg(0.0, 0.0), to: PanTilt::from_deg(10.0, 0.0), velocity: 0 };
+    let sweep = PtuCommand::Sweep {
+        from: PanTilt::from_deg(150.0, 0.0),
+        to: PanTilt::from_deg(169.0, 0.0),
+        velocity: 40_000,
+    };
+    assert_eq!(
+        h.call(sweep),
+        Err(NackCode::OutOfLimits),
+        "ramp-out would pass 170°"
+    );
+    let zero = PtuCommand::Sweep {
+        from: PanTilt::from_deg(0.0, 0.0),
+        to: PanTilt::from_deg(10.0, 0.0),
+        velocity: 0,
+    };
     assert_eq!(h.call(zero), Err(NackCode::InvalidArgument));
     assert_eq!(h.call(PtuCommand::Home), Ok(()));
     assert_eq!(h.call(PtuCommand::Home), Err(NackCode::Busy));
@@ -402,21 +479,22 @@ fn can_link_carries_the_same_commands() {
         }
         seq
     };
-    let mut run = |ptu: &mut SimPtu, ms: u32, replies: &mut Vec<PtuReply>, states: &mut Vec<PtuState>| {
-        for _ in 0..ms {
-            ptu.step(1e-3);
-            out.clear();
-            ptu.drain_can_tx(&mut out);
-            for f in &out {
-                if let Ok(Some(CanMessage::Reply { reply, .. })) = rx.push(f) {
-                    match reply {
-                        PtuReply::State(s) => states.push(s),
-                        r => replies.push(r),
+    let mut run =
+        |ptu: &mut SimPtu, ms: u32, replies: &mut Vec<PtuReply>, states: &mut Vec<PtuState>| {
+            for _ in 0..ms {
+                ptu.step(1e-3);
+                out.clear();
+                ptu.drain_can_tx(&mut out);
+                for f in &out {
+                    if let Ok(Some(CanMessage::Reply { reply, .. })) = rx.push(f) {
+                        match reply {
+                            PtuReply::State(s) => states.push(s),
+                            r => replies.push(r),
+                        }
                     }
                 }
             }
-        }
-    };
+        };
     let s_home = send(&mut ptu, PtuCommand::Home);
     run(&mut ptu, 10, &mut replies, &mut states);
     assert!(replies.contains(&PtuReply::Ack { seq: s_home }));
@@ -427,15 +505,30 @@ fn can_link_carries_the_same_commands() {
     let last = *states.last().unwrap();
     assert!(last.flags.has(StateFlags::HOMED), "{last:?}");
     // Telemetry at 100 Hz on CAN.
-    assert!((states.len() as i64 - 300).abs() < 5, "{} states", states.len());
-    let s_move = send(&mut ptu, PtuCommand::MoveTo { target: PanTilt::from_deg(-20.0, 10.0), max_vel: 60_000, max_acc: 120_000, sync: true });
+    assert!(
+        (states.len() as i64 - 300).abs() < 5,
+        "{} states",
+        states.len()
+    );
+    let s_move = send(
+        &mut ptu,
+        PtuCommand::MoveTo {
+            target: PanTilt::from_deg(-20.0, 10.0),
+            max_vel: 60_000,
+            max_acc: 120_000,
+            sync: true,
+        },
+    );
     for _ in 0..40 {
         send(&mut ptu, PtuCommand::Heartbeat);
         run(&mut ptu, 50, &mut replies, &mut states);
     }
     assert!(replies.contains(&PtuReply::Ack { seq: s_move }));
     let (p, t) = ptu.pose_deg();
-    assert!((p + 20.0).abs() < 0.01 && (t - 10.0).abs() < 0.01, "{p} {t}");
+    assert!(
+        (p + 20.0).abs() < 0.01 && (t - 10.0).abs() < 0.01,
+        "{p} {t}"
+    );
     // Nothing went out on the serial link, which the host never used.
     let mut serial = Vec::new();
     ptu.drain_tx(&mut serial);
@@ -446,10 +539,86 @@ fn can_link_carries_the_same_commands() {
 fn identical_seeds_give_identical_runs() {
     let run = || {
         let mut h = homed_host();
-        let cmd = PtuCommand::Sweep { from: PanTilt::from_deg(-10.0, 3.0), to: PanTilt::from_deg(10.0, -3.0), velocity: 20_000 };
+        let cmd = PtuCommand::Sweep {
+            from: PanTilt::from_deg(-10.0, 3.0),
+            to: PanTilt::from_deg(10.0, -3.0),
+            velocity: 20_000,
+        };
         assert_eq!(h.call(cmd), Ok(()));
         h.run_ms(2000);
         (h.ptu.pose_deg(), h.ptu.velocity_deg_s(), h.states.len())
     };
     assert_eq!(run(), run());
+}
+
+/// Indicative speed of the firmware-in-the-loop PTU (run with `--release --ignored`; the
+/// benchmark of record for the firmware step is `cargo bench -p apache-firmware`).
+#[test]
+#[ignore]
+fn soak_fifteen_minutes_of_scanning() {
+    let mut h = homed_host();
+    let t0 = std::time::Instant::now();
+    let sim0 = h.ptu.time_s();
+    let mut forward = true;
+    while h.ptu.time_s() - sim0 < 900.0 {
+        let (a, b) = (
+            PanTilt::from_deg(-25.0, -20.0),
+            PanTilt::from_deg(25.0, 20.0),
+        );
+        let (from, to) = if forward { (a, b) } else { (b, a) };
+        forward = !forward;
+        assert_eq!(
+            h.call(PtuCommand::Sweep {
+                from,
+                to,
+                velocity: 20_000
+            }),
+            Ok(())
+        );
+        h.wait_idle(10.0);
+        assert_eq!(h.last_state().fault, FaultCode::None);
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    let sim = h.ptu.time_s() - sim0;
+    let substeps = sim * 10_000.0;
+    eprintln!("{sim:.0} s simulated in {wall:.2} s wall: {:.0} ns per plant substep (incl. firmware and host framing)", wall / substeps * 1e9);
+}
+
+#[test]
+fn jog_stops_at_the_soft_limit() {
+    let mut h = homed_host();
+    assert_eq!(
+        h.call(PtuCommand::Velocity {
+            pan: 90_000,
+            tilt: -60_000
+        }),
+        Ok(())
+    );
+    let mut max_pan: f64 = 0.0;
+    let mut min_tilt: f64 = 0.0;
+    for _ in 0..4500 {
+        h.tick(|_| {});
+        let (p, t) = h.ptu.pose_deg();
+        max_pan = max_pan.max(p);
+        min_tilt = min_tilt.min(t);
+    }
+    eprintln!("jog: pan peaked at {max_pan:.4}°, tilt at {min_tilt:.4}°");
+    assert!(max_pan <= 170.0 + 0.02 && min_tilt >= -60.0 - 0.02);
+    let (p, t) = h.ptu.pose_deg();
+    assert!(
+        (p - 170.0).abs() < 0.02 && (t + 60.0).abs() < 0.02,
+        "{p} {t}"
+    );
+    let s = h.last_state();
+    assert!(s.flags.has(StateFlags::LIMIT) && s.fault == FaultCode::None);
+    // Jogging back out works.
+    assert_eq!(
+        h.call(PtuCommand::Velocity {
+            pan: -10_000,
+            tilt: 0
+        }),
+        Ok(())
+    );
+    h.run_ms(500);
+    assert!(h.ptu.pose_deg().0 < 168.0);
 }

@@ -26,16 +26,33 @@ fn pan_tilt() -> impl Strategy<Value = PanTilt> {
 
 fn command() -> impl Strategy<Value = PtuCommand> {
     prop_oneof![
-        (pan_tilt(), 0u32..100_000, 0u32..300_000, any::<bool>())
-            .prop_map(|(target, max_vel, max_acc, sync)| PtuCommand::MoveTo { target, max_vel, max_acc, sync }),
-        (pan_tilt(), pan_tilt(), 0u32..70_000).prop_map(|(from, to, velocity)| PtuCommand::Sweep { from, to, velocity }),
-        (-100_000i32..100_000, -100_000i32..100_000).prop_map(|(pan, tilt)| PtuCommand::Velocity { pan, tilt }),
+        (pan_tilt(), 0u32..100_000, 0u32..300_000, any::<bool>()).prop_map(
+            |(target, max_vel, max_acc, sync)| PtuCommand::MoveTo {
+                target,
+                max_vel,
+                max_acc,
+                sync
+            }
+        ),
+        (pan_tilt(), pan_tilt(), 0u32..70_000).prop_map(|(from, to, velocity)| PtuCommand::Sweep {
+            from,
+            to,
+            velocity
+        }),
+        (-100_000i32..100_000, -100_000i32..100_000)
+            .prop_map(|(pan, tilt)| PtuCommand::Velocity { pan, tilt }),
         Just(PtuCommand::Stop),
         Just(PtuCommand::ClearFault),
         Just(PtuCommand::GetState),
         (0u16..2000).prop_map(|hz| PtuCommand::SetTelemetryRate { hz }),
-        (pan_tilt(), pan_tilt(), 0u32..100_000, 0u32..300_000)
-            .prop_map(|(min, max, max_vel, max_acc)| PtuCommand::SetLimits(Limits { min, max, max_vel, max_acc })),
+        (pan_tilt(), pan_tilt(), 0u32..100_000, 0u32..300_000).prop_map(
+            |(min, max, max_vel, max_acc)| PtuCommand::SetLimits(Limits {
+                min,
+                max,
+                max_vel,
+                max_acc
+            })
+        ),
     ]
 }
 
@@ -49,7 +66,7 @@ fn op() -> impl Strategy<Value = Op> {
 }
 
 /// Tracking tolerance of the actual axis around a soft limit it is commanded onto, degrees.
-const TOL: f64 = 0.05;
+const TOL: f64 = 0.01;
 
 fn check(ptu: &SimPtu) -> Result<(), TestCaseError> {
     let ctl = ptu.controller();
@@ -59,14 +76,29 @@ fn check(ptu: &SimPtu) -> Result<(), TestCaseError> {
     let l = *ctl.limits();
     let (p, t) = ptu.pose_deg();
     let r = ctl.reference_deg();
-    let lim = |i: usize| (f64::from(l.min.axis(i)) / 1000.0, f64::from(l.max.axis(i)) / 1000.0);
+    let lim = |i: usize| {
+        (
+            f64::from(l.min.axis(i)) / 1000.0,
+            f64::from(l.max.axis(i)) / 1000.0,
+        )
+    };
     for (i, (actual, reference)) in [(p, r[0]), (t, r[1])].into_iter().enumerate() {
         let (lo, hi) = lim(i);
         let reference = f64::from(reference);
-        prop_assert!(reference >= lo - 1e-3 && reference <= hi + 1e-3, "axis {i} reference {reference} outside {lo}..{hi}");
-        prop_assert!(actual >= lo - TOL && actual <= hi + TOL, "axis {i} actual {actual} outside {lo}..{hi}");
+        prop_assert!(
+            reference >= lo - 1e-3 && reference <= hi + 1e-3,
+            "axis {i} reference {reference} outside {lo}..{hi}"
+        );
+        prop_assert!(
+            actual >= lo - TOL && actual <= hi + TOL,
+            "axis {i} actual {actual} outside {lo}..{hi}"
+        );
     }
-    prop_assert_eq!(ctl.fault(), FaultCode::None, "commands alone must not fault the PTU");
+    prop_assert_eq!(
+        ctl.fault(),
+        FaultCode::None,
+        "commands alone must not fault the PTU"
+    );
     Ok(())
 }
 

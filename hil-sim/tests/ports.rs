@@ -15,7 +15,13 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::time::timeout;
 
 fn world(seed: u64) -> World {
-    World::new(Scene::paper_lab(), WorldConfig { seed, ..WorldConfig::default() })
+    World::new(
+        Scene::paper_lab(),
+        WorldConfig {
+            seed,
+            ..WorldConfig::default()
+        },
+    )
 }
 
 /// Reads until a complete `\n`-terminated line starting with `prefix` arrives.
@@ -55,17 +61,30 @@ async fn ptu_state<S: AsyncRead + AsyncWrite + Unpin>(s: &mut S) -> apache_proto
 
 /// The noise-free range at the PTU's power-up pose (it does not move unless commanded).
 fn expected_range(pose: (f64, f64)) -> f64 {
-    Scene::paper_lab().probe(pose.0, pose.1, 30.0).hit.expect("a surface at the power-up pose").range_m
+    Scene::paper_lab()
+        .probe(pose.0, pose.1, 30.0)
+        .hit
+        .expect("a surface at the power-up pose")
+        .range_m
 }
 
-async fn talk_to_every_device<S: AsyncRead + AsyncWrite + Unpin>(ptu: &mut S, lrf: &mut S, rmld: &mut S, want_m: f64) {
-    lrf.write_all(LrfCommand::Single.format::<64>().unwrap().as_bytes()).await.unwrap();
+async fn talk_to_every_device<S: AsyncRead + AsyncWrite + Unpin>(
+    ptu: &mut S,
+    lrf: &mut S,
+    rmld: &mut S,
+    want_m: f64,
+) {
+    lrf.write_all(LrfCommand::Single.format::<64>().unwrap().as_bytes())
+        .await
+        .unwrap();
     let line = read_line(lrf, b"$LRF,").await;
     let r = LrfReading::parse(&line).expect("valid LRF line");
     let range = r.valid_range_m().expect("range");
     assert!((range - want_m).abs() < 0.03, "{range} vs {want_m}");
 
-    rmld.write_all(RmldCommand::Read.format::<64>().unwrap().as_bytes()).await.unwrap();
+    rmld.write_all(RmldCommand::Read.format::<64>().unwrap().as_bytes())
+        .await
+        .unwrap();
     let line = read_line(rmld, b"$RMLD,").await;
     let r = RmldReading::parse(&line).expect("valid RMLD line");
     assert!(r.status.is_valid(), "{r:?}");
@@ -82,16 +101,22 @@ async fn in_memory_devices_answer_under_paused_time() {
     let control = sim.control.clone();
     let want = expected_range(control.pose_deg());
     let host = async {
-        timeout(Duration::from_secs(5), talk_to_every_device(&mut sim.ptu, &mut sim.lrf, &mut sim.rmld, want))
-            .await
-            .expect("every device answers within 5 s of simulated time");
+        timeout(
+            Duration::from_secs(5),
+            talk_to_every_device(&mut sim.ptu, &mut sim.lrf, &mut sim.rmld, want),
+        )
+        .await
+        .expect("every device answers within 5 s of simulated time");
     };
     tokio::select! {
         _ = runner.run() => panic!("runner ended early"),
         _ = host => {}
     }
     let t = control.time_s();
-    assert!(t > 0.0 && t < 1.0, "simulated time advanced with tokio's clock: {t}");
+    assert!(
+        t > 0.0 && t < 1.0,
+        "simulated time advanced with tokio's clock: {t}"
+    );
 }
 
 #[tokio::test(start_paused = true)]
@@ -108,14 +133,21 @@ async fn spawn_in_memory_in_a_local_set_and_can_bus() {
             let got = timeout(Duration::from_secs(1), async {
                 loop {
                     let f = sim.can.rx.recv().await.expect("bus open");
-                    if let Ok(Some(CanMessage::Reply { reply: PtuReply::State(st), .. })) = rx.push(&f) {
+                    if let Ok(Some(CanMessage::Reply {
+                        reply: PtuReply::State(st),
+                        ..
+                    })) = rx.push(&f)
+                    {
                         return st;
                     }
                 }
             })
             .await
             .expect("a State reply over CAN");
-            assert!(!got.flags.has(apache_protocol::ptu::StateFlags::FAULT), "{got:?}");
+            assert!(
+                !got.flags.has(apache_protocol::ptu::StateFlags::FAULT),
+                "{got:?}"
+            );
             // Ground truth through the control handle.
             sim.control.with(|w| assert!(w.time_s() < 1.0));
         })
@@ -135,14 +167,60 @@ async fn ptys_open_with_tokio_serial_and_every_device_answers() {
                 }
             };
             let open = |path: &str| {
-                tokio_serial::SerialStream::open(&tokio_serial::new(path, 115_200)).expect("open the slave side")
+                tokio_serial::SerialStream::open(&tokio_serial::new(path, 115_200))
+                    .expect("open the slave side")
             };
-            let (mut ptu, mut lrf, mut rmld) =
-                (open(&sim.paths.ptu_serial), open(&sim.paths.lrf_serial), open(&sim.paths.rmld_serial));
+            let (mut ptu, mut lrf, mut rmld) = (
+                open(&sim.paths.ptu_serial),
+                open(&sim.paths.lrf_serial),
+                open(&sim.paths.rmld_serial),
+            );
             let want = expected_range(sim.control.pose_deg());
-            timeout(Duration::from_secs(5), talk_to_every_device(&mut ptu, &mut lrf, &mut rmld, want))
-                .await
-                .expect("every device answers within 5 s");
+            timeout(
+                Duration::from_secs(5),
+                talk_to_every_device(&mut ptu, &mut lrf, &mut rmld, want),
+            )
+            .await
+            .expect("every device answers within 5 s");
+        })
+        .await;
+}
+
+#[tokio::test]
+async fn socketcan_bridge_when_vcan0_exists() {
+    if !std::path::Path::new("/sys/class/net/vcan0").exists() {
+        eprintln!(
+            "skipping: no vcan0 interface (ip link add dev vcan0 type vcan; ip link set up vcan0)"
+        );
+        return;
+    }
+    let local = tokio::task::LocalSet::new();
+    local
+        .run_until(async {
+            let sim = ports::spawn_in_memory(world(4), InMemoryConfig::default());
+            tokio::spawn(ports::bridge_socketcan(sim.can, "vcan0"));
+            let sock = socketcan::tokio::CanSocket::open("vcan0").expect("open vcan0");
+            for f in encode_command(1, 5, &PtuCommand::GetState).unwrap() {
+                sock.write_frame(f.to_frame::<socketcan::CanFrame>().unwrap())
+                    .await
+                    .unwrap();
+            }
+            let mut rx: Reassembler<4> = Reassembler::new();
+            timeout(Duration::from_secs(2), async {
+                loop {
+                    let f = sock.read_frame().await.unwrap();
+                    let f = apache_protocol::can::CanFrame::from_frame(&f).unwrap();
+                    if let Ok(Some(CanMessage::Reply {
+                        reply: PtuReply::State(_),
+                        ..
+                    })) = rx.push(&f)
+                    {
+                        return;
+                    }
+                }
+            })
+            .await
+            .expect("State over vcan0");
         })
         .await;
 }

@@ -5,7 +5,10 @@ use apache_hil_sim::scene::{HitKind, Scene, SceneError, DEFAULT_MAX_RANGE_M};
 const ROOT_2PI: f64 = 2.506_628_274_631_000_2;
 
 fn close(got: f64, want: f64, rel: f64) {
-    assert!((got - want).abs() <= rel * want.abs().max(1e-12), "got {got}, want {want}");
+    assert!(
+        (got - want).abs() <= rel * want.abs().max(1e-12),
+        "got {got}, want {want}"
+    );
 }
 
 fn scene(body: &str) -> Scene {
@@ -33,7 +36,11 @@ fn sphere_cell_column_through_centre() {
     let tilt = (0.05f64 / 3.0).asin().to_degrees();
     let p = s.probe(0.0, tilt, DEFAULT_MAX_RANGE_M);
     let range = 5.0 / tilt.to_radians().cos();
-    close(p.column_ppm_m, 0.1 * 3f64.sqrt() * 10000.0 + 2.0 * range, 1e-9);
+    close(
+        p.column_ppm_m,
+        0.1 * 3f64.sqrt() * 10000.0 + 2.0 * range,
+        1e-9,
+    );
 }
 
 #[test]
@@ -48,7 +55,8 @@ fn gaussian_through_centre_and_off_axis() {
     let pan: f64 = 5.0;
     let rho = 2.0 * pan.to_radians().sin();
     let p = s.probe(pan, 0.0, DEFAULT_MAX_RANGE_M);
-    let want = 1000.0 * (-rho * rho / (2.0 * 0.04)).exp() * 0.2 * ROOT_2PI + 2.0 * 5.0 / pan.to_radians().cos();
+    let want = 1000.0 * (-rho * rho / (2.0 * 0.04)).exp() * 0.2 * ROOT_2PI
+        + 2.0 * 5.0 / pan.to_radians().cos();
     close(p.column_ppm_m, want, 1e-6);
 }
 
@@ -57,7 +65,11 @@ fn anisotropic_gaussian_along_each_axis() {
     let s = scene(
         "[[gas]]\nkind = \"gaussian\"\ncenter = [0.0, 0.0, 0.0]\nsigma = [0.1, 0.3, 0.5]\npeak_ppm = 500.0\n",
     );
-    for (dir, sigma) in [([1.0, 0.0, 0.0], 0.1), ([0.0, 1.0, 0.0], 0.3), ([0.0, 0.0, 1.0], 0.5)] {
+    for (dir, sigma) in [
+        ([1.0, 0.0, 0.0], 0.1),
+        ([0.0, 1.0, 0.0], 0.3),
+        ([0.0, 0.0, 1.0], 0.5),
+    ] {
         let origin = [-dir[0] * 10.0, -dir[1] * 10.0, -dir[2] * 10.0];
         let col = s.column_ppm_m(origin, dir, 20.0);
         close(col, 500.0 * sigma * ROOT_2PI + 2.0 * 20.0, 1e-9);
@@ -74,7 +86,10 @@ fn window_shows_nothing_in_range() {
     close(p.column_ppm_m, 2.0 * 30.0, 1e-12);
     // Just outside the hole (0.5 m right of centre is -y): the wall.
     let pan = -(0.6f64 / 5.0).atan().to_degrees();
-    let h = s.probe(pan, 0.0, DEFAULT_MAX_RANGE_M).hit.expect("wall beside the hole");
+    let h = s
+        .probe(pan, 0.0, DEFAULT_MAX_RANGE_M)
+        .hit
+        .expect("wall beside the hole");
     close(h.range_m, (25.0f64 + 0.36).sqrt(), 1e-12);
     close(h.normal.x, -1.0, 1e-12);
 }
@@ -106,7 +121,7 @@ fn pipe_outside_and_tube_inside_through_open_end() {
     assert_eq!((h.kind, h.object), (HitKind::Cylinder, 1));
     close(h.range_m, 0.5 / t.tan() / t.cos(), 1e-9);
     close(h.normal.z, -1.0, 1e-9); // inner wall faces the axis, i.e. the ray
-    // Parallel to the axis, straight through the open tube: nothing.
+                                   // Parallel to the axis, straight through the open tube: nothing.
     assert!(s.probe(180.0, 0.0, 30.0).hit.is_none());
 }
 
@@ -149,7 +164,11 @@ fn paper_lab_is_a_lab_test() {
     let s = Scene::paper_lab();
     assert_eq!(s.name, "paper-lab");
     assert_eq!(s.inspection.pan_deg, [-25.0, 25.0]);
-    let file = Scene::load(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/paper-lab.toml")).unwrap();
+    let file = Scene::load(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/scenes/paper-lab.toml"
+    ))
+    .unwrap();
     assert_eq!(file, s);
     // The sample cell gives > 1000 ppm m through its centre.
     let cell = s.gas[0].center();
@@ -161,7 +180,9 @@ fn paper_lab_is_a_lab_test() {
     assert!(p.hit.is_some());
     // Through the window (y 0.7..1.9, z 1.8..2.8 at x = 4.5): nothing within 30 m.
     let pan = (1.3f64 / 4.5).atan().to_degrees();
-    let tilt = (1.3f64 / (4.5f64.powi(2) + 1.3f64.powi(2)).sqrt()).atan().to_degrees();
+    let tilt = (1.3f64 / (4.5f64.powi(2) + 1.3f64.powi(2)).sqrt())
+        .atan()
+        .to_degrees();
     let p = s.probe(pan, tilt, DEFAULT_MAX_RANGE_M);
     assert!(p.hit.is_none(), "{:?}", p.hit);
     // Pipes, boxes and planes are all visible inside the aperture.
@@ -198,35 +219,76 @@ const HEADER: &str = "name = \"b\"\n[head]\nposition = [0.0, 0.0, 1.0]\n[inspect
 
 #[test]
 fn errors_name_file_key_and_line() {
-    let e = load_err(&format!("{HEADER}[[cylinder]]\nstart = [0.0, 0.0, 0.0]\nend = [1.0, 0.0, 0.0]\nradius = -0.1\n"));
+    let e = load_err(&format!(
+        "{HEADER}[[cylinder]]\nstart = [0.0, 0.0, 0.0]\nend = [1.0, 0.0, 0.0]\nradius = -0.1\n"
+    ));
     match &e {
-        SceneError::Invalid { file, line, key, .. } => {
-            assert_eq!((file.as_str(), *line, key.as_str()), ("bad.toml", 10, "cylinder[0].radius"));
+        SceneError::Invalid {
+            file, line, key, ..
+        } => {
+            assert_eq!(
+                (file.as_str(), *line, key.as_str()),
+                ("bad.toml", 10, "cylinder[0].radius")
+            );
         }
         other => panic!("{other:?}"),
     }
-    assert!(e.to_string().starts_with("bad.toml:10: key `cylinder[0].radius`"), "{e}");
+    assert!(
+        e.to_string()
+            .starts_with("bad.toml:10: key `cylinder[0].radius`"),
+        "{e}"
+    );
 
     let e = load_err(&format!("{HEADER}[[box]]\ncentre = [0.0, 0.0, 0.0]\n"));
     match &e {
-        SceneError::Parse { line, key, .. } => assert_eq!((*line, key.as_deref()), (8, Some("centre"))),
+        SceneError::Parse { line, key, .. } => {
+            assert_eq!((*line, key.as_deref()), (8, Some("centre")))
+        }
         other => panic!("{other:?}"),
     }
     let e = load_err(&format!("{HEADER}[[plane]]\ncenter = [0.0, 0.0, 0.0]\nnormal = [0.0, 0.0, 0.0]\nup = [0.0, 0.0, 1.0]\nsize = [1.0, 1.0]\n"));
-    assert!(matches!(&e, SceneError::Invalid { line: 9, key, .. } if key == "plane[0].normal"), "{e:?}");
+    assert!(
+        matches!(&e, SceneError::Invalid { line: 9, key, .. } if key == "plane[0].normal"),
+        "{e:?}"
+    );
     let e = load_err(&format!("{HEADER}[[plane]]\ncenter = [0.0, 0.0, 0.0]\nnormal = [1.0, 0.0, 0.0]\nup = [2.0, 0.0, 0.0]\nsize = [1.0, 1.0]\n"));
-    assert!(matches!(&e, SceneError::Invalid { line: 10, key, .. } if key == "plane[0].up"), "{e:?}");
+    assert!(
+        matches!(&e, SceneError::Invalid { line: 10, key, .. } if key == "plane[0].up"),
+        "{e:?}"
+    );
     let e = load_err(&format!("{HEADER}[[plane]]\ncenter = [0.0, 0.0, 0.0]\nnormal = [1.0, 0.0, 0.0]\nup = [0.0, 0.0, 1.0]\nsize = [1.0, 1.0]\nholes = [{{ offset = [0.4, 0.0], size = [0.4, 0.4] }}]\n"));
-    assert!(matches!(&e, SceneError::Invalid { line: 12, key, .. } if key == "plane[0].holes[0]"), "{e:?}");
+    assert!(
+        matches!(&e, SceneError::Invalid { line: 12, key, .. } if key == "plane[0].holes[0]"),
+        "{e:?}"
+    );
     let e = load_err(&format!("{HEADER}[[gas]]\nkind = \"gaussian\"\ncenter = [0.0, 0.0, 0.0]\nsigma = [0.1, 0.0, 0.1]\npeak_ppm = 1.0\n"));
-    assert!(matches!(&e, SceneError::Invalid { line: 10, key, .. } if key == "gas[0].sigma"), "{e:?}");
-    let e = load_err(&format!("{HEADER}[[gas]]\nkind = \"cloud\"\ncenter = [0.0, 0.0, 0.0]\n"));
-    assert!(matches!(&e, SceneError::Invalid { line: 8, key, .. } if key == "gas[0].kind"), "{e:?}");
-    let e = load_err(&format!("{HEADER}[[gas]]\nkind = \"sphere\"\ncenter = [0.0, 0.0, 0.0]\nradius = 0.1\n"));
-    assert!(matches!(&e, SceneError::Invalid { key, .. } if key == "gas[0].ppm"), "{e:?}");
+    assert!(
+        matches!(&e, SceneError::Invalid { line: 10, key, .. } if key == "gas[0].sigma"),
+        "{e:?}"
+    );
+    let e = load_err(&format!(
+        "{HEADER}[[gas]]\nkind = \"cloud\"\ncenter = [0.0, 0.0, 0.0]\n"
+    ));
+    assert!(
+        matches!(&e, SceneError::Invalid { line: 8, key, .. } if key == "gas[0].kind"),
+        "{e:?}"
+    );
+    let e = load_err(&format!(
+        "{HEADER}[[gas]]\nkind = \"sphere\"\ncenter = [0.0, 0.0, 0.0]\nradius = 0.1\n"
+    ));
+    assert!(
+        matches!(&e, SceneError::Invalid { key, .. } if key == "gas[0].ppm"),
+        "{e:?}"
+    );
     let e = load_err("name = \"b\"\n[head]\nposition = [0.0, \"x\", 1.0]\n");
     assert!(matches!(&e, SceneError::Parse { line: 3, .. }), "{e:?}");
     let e = load_err(&HEADER.replace("pan_deg = [-1.0, 1.0]", "pan_deg = [1.0, -1.0]"));
-    assert!(matches!(&e, SceneError::Invalid { line: 5, key, .. } if key == "inspection.pan_deg"), "{e:?}");
-    assert!(matches!(Scene::load("/nonexistent/x.toml"), Err(SceneError::Io { .. })));
+    assert!(
+        matches!(&e, SceneError::Invalid { line: 5, key, .. } if key == "inspection.pan_deg"),
+        "{e:?}"
+    );
+    assert!(matches!(
+        Scene::load("/nonexistent/x.toml"),
+        Err(SceneError::Io { .. })
+    ));
 }

@@ -77,7 +77,9 @@ fn bench_mapping(c: &mut Criterion) {
     let thermal = ImageF32::new(
         382,
         288,
-        (0..382 * 288).map(|i| 20.0 + (i % 382) as f32 * 0.05).collect(),
+        (0..382 * 288)
+            .map(|i| 20.0 + (i % 382) as f32 * 0.05)
+            .collect(),
     )
     .expect("thermal");
     let mut out = ThermalMapping::default();
@@ -114,7 +116,11 @@ fn evaluate(name: &str, pairs: usize, opts: &RegisterOptions) {
             corner_error(&r.homography, &p.truth.homography(), 382, 288)
         });
         if std::env::var_os("FUSION_EVAL_VERBOSE").is_some() {
-            println!("  {name} seed {seed}: corner error {e:.3} px, {:.1} ms, truth {:?}", times[times.len() - 1], p.truth);
+            println!(
+                "  {name} seed {seed}: corner error {e:.3} px, {:.1} ms, truth {:?}",
+                times[times.len() - 1],
+                p.truth
+            );
         }
         errs.push(e);
     }
@@ -133,7 +139,10 @@ fn evaluate(name: &str, pairs: usize, opts: &RegisterOptions) {
 }
 
 fn main() {
-    let filter: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
+    let filter: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
     let wants = |s: &str| filter.is_empty() || filter.iter().any(|f| s.contains(f.as_str()));
     if wants("mapping") || wants("register") {
         benches();
@@ -144,7 +153,15 @@ fn main() {
             .ok()
             .and_then(|v| v.parse().ok())
             .unwrap_or(50);
-        evaluate("EMI (pyramid, multi-start)", pairs, &RegisterOptions::default());
-        evaluate("plain MI (single level, no edges)", pairs, &RegisterOptions::plain_mi());
+        evaluate(
+            "EMI (pyramid, multi-start)",
+            pairs,
+            &RegisterOptions::default(),
+        );
+        evaluate(
+            "plain MI (single level, no edges)",
+            pairs,
+            &RegisterOptions::plain_mi(),
+        );
     }
 }

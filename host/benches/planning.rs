@@ -16,7 +16,7 @@ fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("planning");
     group.sample_size(20);
     // Steps chosen so the in-range cloud has about 10k and 100k points.
-    for (label, step) in [("10k", 0.39), ("100k", 0.123)] {
+    for (label, step) in [("10k", 0.49), ("100k", 0.155)] {
         let w = Window {
             pan_deg: [-25.0, 25.0],
             tilt_deg: [-25.0, 25.0],

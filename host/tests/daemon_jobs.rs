@@ -19,8 +19,15 @@ async fn raster_job_finds_the_cell() {
         let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, &cfg);
         let d = Daemon::start(cfg.clone(), devices).await.unwrap();
         let mut c = Client::connect(&d);
-        assert_eq!(c.request(raster(1)).await, ResponseBody::JobStarted { job_id: 1 });
-        assert!(c.wait_job(1, JobState::Done, Duration::from_secs(300)).await, "job done");
+        assert_eq!(
+            c.request(raster(1)).await,
+            ResponseBody::JobStarted { job_id: 1 }
+        );
+        assert!(
+            c.wait_job(1, JobState::Done, Duration::from_secs(300))
+                .await,
+            "job done"
+        );
         let r = report(&dir, 1);
         eprintln!("{r}");
         assert_eq!(r["strategy"], "raster");
@@ -30,8 +37,95 @@ async fn raster_job_finds_the_cell() {
         let idx = c.gas_indices(1);
         assert_eq!(idx.len() as u64, r["samples"].as_u64().unwrap());
         assert!(idx.windows(2).all(|w| w[1] == w[0] + 1));
-        assert!(c.events.iter().any(|e| matches!(e, Event::StateChanged { to: HeadState::GasScan, .. })));
-        assert!(c.events.iter().any(|e| matches!(e, Event::LeakFound { job_id: 1, .. })));
+        assert!(c.events.iter().any(|e| matches!(
+            e,
+            Event::StateChanged {
+                to: HeadState::GasScan,
+                ..
+            }
+        )));
+        assert!(c
+            .events
+            .iter()
+            .any(|e| matches!(e, Event::LeakFound { job_id: 1, .. })));
+        d.shutdown().await;
+    };
+    tokio::select! { _ = runner.run() => unreachable!(), _ = test => {} }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test(start_paused = true)]
+async fn risk_job_finds_the_cell_and_confirm_confirms_it() {
+    let dir = data_dir("risk");
+    let (h, runner) = sim(world(WorldConfig::default()));
+    let cfg = config(&dir);
+    let test = async {
+        let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, &cfg);
+        let d = Daemon::start(cfg.clone(), devices).await.unwrap();
+        let mut c = Client::connect(&d);
+        assert_eq!(
+            c.request(risk(2)).await,
+            ResponseBody::JobStarted { job_id: 2 }
+        );
+        assert!(
+            c.wait_job(2, JobState::Done, Duration::from_secs(600))
+                .await,
+            "job done"
+        );
+        let r = report(&dir, 2);
+        eprintln!("{r}");
+        assert_eq!(r["strategy"], "risk");
+        assert!(r["depth_scan_time_s"].as_f64().unwrap() > 0.0);
+        assert!(!r["regions"].as_array().unwrap().is_empty());
+        assert!(finds_cell(&r, 1.5), "{r}");
+        let leak = &r["leaks"][0];
+        let pos = leak["position_m"]
+            .as_array()
+            .expect("risk jobs know the depth");
+        let truth = [4.1, 0.4, 0.815];
+        let err: f64 = (0..3)
+            .map(|i| (pos[i].as_f64().unwrap() - truth[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(err < 0.5, "leak at {pos:?}");
+        for f in [
+            "report.json",
+            "gas.png",
+            "risk.png",
+            "cloud.ply",
+            "plan.json",
+            "readings.jsonl",
+        ] {
+            assert!(dir.join("jobs/2").join(f).exists(), "{f}");
+        }
+        // A confirm job around the found leak.
+        let (p, t) = (
+            leak["pan_deg"].as_f64().unwrap(),
+            leak["tilt_deg"].as_f64().unwrap(),
+        );
+        let req = apache_protocol::planner::RequestBody::StartConfirm(
+            apache_protocol::planner::ConfirmRequest {
+                job_id: 3,
+                center: apache_protocol::ptu::PanTilt::from_deg(p, t),
+                radius: 2_000,
+            },
+        );
+        assert_eq!(c.request(req).await, ResponseBody::JobStarted { job_id: 3 });
+        assert!(
+            c.wait_job(3, JobState::Done, Duration::from_secs(300))
+                .await
+        );
+        let r = report(&dir, 3);
+        assert_eq!(r["strategy"], "confirm");
+        assert_eq!(r["confirmed"], true, "{r}");
+        assert!(r["peak_ppm_m"].as_f64().unwrap() > 500.0);
+        assert!(c.events.iter().any(|e| matches!(
+            e,
+            Event::StateChanged {
+                to: HeadState::DepthScan,
+                ..
+            }
+        )));
         d.shutdown().await;
     };
     tokio::select! { _ = runner.run() => unreachable!(), _ = test => {} }

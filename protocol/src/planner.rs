@@ -493,7 +493,10 @@ pub enum HeadToPlanner {
 
 /// A Nack response body with `detail` truncated to fit (at a character boundary).
 pub fn nack(code: NackCode, detail: &str) -> ResponseBody {
-    ResponseBody::Nack { code, detail: truncated(detail) }
+    ResponseBody::Nack {
+        code,
+        detail: truncated(detail),
+    }
 }
 
 /// `s` truncated to at most `N` bytes at a character boundary.

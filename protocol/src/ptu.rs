@@ -43,7 +43,10 @@ impl PanTilt {
 
     /// The pair in degrees, `(pan, tilt)`.
     pub fn to_deg(self) -> (f64, f64) {
-        (crate::units::mdeg_to_deg(self.pan), crate::units::mdeg_to_deg(self.tilt))
+        (
+            crate::units::mdeg_to_deg(self.pan),
+            crate::units::mdeg_to_deg(self.tilt),
+        )
     }
 
     /// The value of axis `i` (0 = pan, anything else = tilt).

@@ -9,22 +9,31 @@ use std::time::{Duration, Instant};
 use common::{bin, scratch, Proc};
 use serde_json::Value;
 
-/// The sample cell of `paper-lab`.
+/// The sample cell of `paper-lab`, and where the head sees it from.
 const CELL: [f64; 3] = [4.1, 0.4, 0.815];
+const HEAD: [f64; 3] = [0.0, 0.0, 1.0];
 
+/// Whether a run reports a leak in the cell's direction (within 1°), and, where it knows the
+/// leak's position, within 0.6 m of the cell. (The position is the surface the beam hit
+/// behind the gas: the cell sits in front of the wall, 0.4 m nearer than the wall itself.)
 fn finds_cell(run: &Value) -> bool {
+    let (pan, tilt) = common::angles_to(HEAD, CELL);
     run["leaks"].as_array().is_some_and(|ls| {
         ls.iter().any(|l| {
-            let Some(p) = l["position_m"].as_array() else {
-                return false;
+            let near = |k: &str, x: f64| (l[k].as_f64().unwrap_or(f64::NAN) - x).abs() <= 1.0;
+            let close = match l["position_m"].as_array() {
+                None => true,
+                Some(p) => {
+                    let d: f64 = p
+                        .iter()
+                        .zip(CELL)
+                        .map(|(a, b)| (a.as_f64().unwrap_or(f64::NAN) - b).powi(2))
+                        .sum::<f64>()
+                        .sqrt();
+                    d < 0.6
+                }
             };
-            let d: f64 = p
-                .iter()
-                .zip(CELL)
-                .map(|(a, b)| (a.as_f64().unwrap_or(f64::NAN) - b).powi(2))
-                .sum::<f64>()
-                .sqrt();
-            d < 0.3
+            near("pan_deg", pan) && near("tilt_deg", tilt) && close
         })
     })
 }

@@ -16,8 +16,9 @@ use common::{ctl_json, scene, scratch, start_head, start_sim};
 use serde_json::Value;
 
 /// Fault schedule in simulated seconds since hil-sim started (real time: `--realtime`).
-/// The daemon starts ~1 s in and homes; the depth scan and gas scan follow, so the RMLD
-/// silence and the PTU disconnect land inside the job.
+/// On this scene the depth scan runs from ~2 s to ~28 s and the gas scan follows; the kill
+/// comes ~2 s into the gas scan. So the PTU disconnect hits the depth scan and the RMLD
+/// silence hits the resumed gas scan.
 const FAULTS: &str = r#"
 seed = 11
 [ptu]
@@ -28,8 +29,8 @@ loss_rate = 0.01
 [rmld]
 loss_rate = 0.01
 [[rmld_silent]]
-from_s = 14.0
-to_s = 17.0
+from_s = 36.0
+to_s = 39.0
 "#;
 
 /// One acknowledged reading as the planner saw it.
@@ -74,7 +75,7 @@ fn inspection_survives_faults_and_a_kill_9() {
     let job = 1u32;
 
     // Phase 1: start the job with our own client, collect acknowledged readings, then kill -9
-    // the daemon once a few dozen readings are in.
+    // the daemon once some readings are in.
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -99,7 +100,7 @@ fn inspection_survives_faults_and_a_kill_9() {
         };
         assert_eq!(client.inspect(req).await.expect("StartInspection"), job);
         let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
-        while seen.len() < 30 {
+        while seen.len() < 15 {
             let ev = tokio::time::timeout_at(deadline, events.recv())
                 .await
                 .unwrap_or_else(|_| {

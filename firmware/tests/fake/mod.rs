@@ -126,8 +126,14 @@ pub type FakeController = Controller<FakeAxis, FakeAxis, FakeEstop, FakeSerial, 
 pub fn controller(pan0: f64, tilt0: f64) -> (FakeController, Rc<Cell<bool>>) {
     let estop = Rc::new(Cell::new(false));
     let hw = Hardware {
-        pan: FakeAxis { angle: pan0, ..FakeAxis::default() },
-        tilt: FakeAxis { angle: tilt0, ..FakeAxis::default() },
+        pan: FakeAxis {
+            angle: pan0,
+            ..FakeAxis::default()
+        },
+        tilt: FakeAxis {
+            angle: tilt0,
+            ..FakeAxis::default()
+        },
         estop: FakeEstop(estop.clone()),
         serial: FakeSerial::default(),
         can: FakeCan::default(),

@@ -19,7 +19,9 @@ pub struct Args {
 /// Runs `apache-head config`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = match (&args.check, args.default) {
-        (Some(path), _) => DaemonConfig::load(path).with_context(|| format!("checking {}", path.display()))?,
+        (Some(path), _) => {
+            DaemonConfig::load(path).with_context(|| format!("checking {}", path.display()))?
+        }
         (None, _) => DaemonConfig::default(),
     };
     print!("{}", cfg.to_toml());

@@ -44,6 +44,10 @@ pub struct Args {
     /// Seed of the simulated world (noise); both runs use it.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Grid step of the risk run's LRF depth scan, degrees. Default: the high-risk line
+    /// spacing (1° by default), so the risk map is as fine as the finest scan it selects.
+    #[arg(long)]
+    pub depth_resolution: Option<f64>,
 }
 
 /// Simulated time a job may take before the demo gives up (a stuck job, not a slow machine:
@@ -187,7 +191,15 @@ async fn run_job(scene: &Scene, kind: Kind, args: &Args) -> anyhow::Result<Repor
     // The world is not `Send` (the firmware's simulated peripherals share `Rc` state), so
     // its loop runs on this thread, polled alongside the job; the daemon's tasks are spawned.
     let (sim, runner) = apache_hil_sim::ports::in_memory(world, Default::default());
-    let job = inspect(scene, kind, cfg, sim.ptu, sim.lrf, sim.rmld);
+    let job = inspect(
+        scene,
+        kind,
+        cfg,
+        args.depth_resolution,
+        sim.ptu,
+        sim.lrf,
+        sim.rmld,
+    );
     let (report, bytes, job_id) = tokio::select! {
         r = job => r?,
         _ = runner.run() => bail!("the simulation stopped during the {name} run"),
@@ -208,6 +220,7 @@ async fn inspect(
     scene: &Scene,
     kind: Kind,
     cfg: DaemonConfig,
+    depth_resolution_deg: Option<f64>,
     ptu: tokio::io::DuplexStream,
     lrf: tokio::io::DuplexStream,
     rmld: tokio::io::DuplexStream,
@@ -245,7 +258,7 @@ async fn inspect(
             max: apache_host::client::pan_tilt(w.pan_deg[1], w.tilt_deg[1]),
         },
         strategy,
-        depth_resolution: 0,
+        depth_resolution: deg_to_umdeg(depth_resolution_deg.unwrap_or(high.spacing_deg)),
     };
     let job = client
         .inspect(req)

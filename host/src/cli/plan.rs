@@ -23,7 +23,7 @@ pub struct Args {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Inspection window `pan0,pan1,tilt0,tilt1` in degrees (default: the cloud's extent).
-    #[arg(long, value_parser = parse_window)]
+    #[arg(long, value_parser = parse_window, allow_hyphen_values = true)]
     pub window: Option<Window>,
     /// Grid step in degrees (default: inferred from the cloud's angular spacing).
     #[arg(long)]

@@ -52,7 +52,8 @@ pub struct Args {
 fn load(args: &Args) -> anyhow::Result<DaemonConfig> {
     let mut doc: toml::Table = match &args.config {
         Some(p) => {
-            let s = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let s =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
             // Parse once as a config so unknown keys are reported with file and line.
             DaemonConfig::from_toml_str(&s, &p.display().to_string())?;
             toml::from_str(&s)?
@@ -71,7 +72,10 @@ fn load(args: &Args) -> anyhow::Result<DaemonConfig> {
     port("ports.lrf_serial", &args.lrf_serial);
     port("ports.planner_serial", &args.planner_serial);
     port("ports.planner_tcp", &args.planner_tcp);
-    port("data_dir", &args.data_dir.as_ref().map(|d| d.display().to_string()));
+    port(
+        "data_dir",
+        &args.data_dir.as_ref().map(|d| d.display().to_string()),
+    );
     if let Some(b) = args.baud {
         for k in ["ptu_baud", "rmld_baud", "lrf_baud", "planner_baud"] {
             sets.push(format!("ports.{k}={b}"));
@@ -98,7 +102,10 @@ fn serial(path: &Option<String>, baud: u32, what: &str) -> anyhow::Result<Arc<dy
     let Some(p) = path else {
         bail!("no {what} port: pass --{what}-serial PATH (or set ports.{what}_serial)");
     };
-    Ok(Arc::new(SerialConnector { path: p.clone(), baud }))
+    Ok(Arc::new(SerialConnector {
+        path: p.clone(),
+        baud,
+    }))
 }
 
 async fn serve(cfg: DaemonConfig) -> anyhow::Result<()> {
@@ -117,7 +124,9 @@ async fn serve(cfg: DaemonConfig) -> anyhow::Result<()> {
             rmld,
             &settings,
         ),
-        (ptu, None) => Devices::from_connectors(serial(ptu, p.ptu_baud, "ptu")?, lrf, rmld, &settings),
+        (ptu, None) => {
+            Devices::from_connectors(serial(ptu, p.ptu_baud, "ptu")?, lrf, rmld, &settings)
+        }
     };
     let planner_serial = p.planner_serial.clone();
     let planner_baud = p.planner_baud;
@@ -128,7 +137,8 @@ async fn serve(cfg: DaemonConfig) -> anyhow::Result<()> {
     let mut keep_open = Vec::new();
     let shown = match planner_serial.as_deref() {
         Some("pty") => {
-            let (master, slave) = tokio_serial::SerialStream::pair().context("creating the planner pty")?;
+            let (master, slave) =
+                tokio_serial::SerialStream::pair().context("creating the planner pty")?;
             let path = {
                 use tokio_serial::SerialPort;
                 slave.name().context("the planner pty has no path")?

@@ -217,7 +217,7 @@ impl DaemonConfig {
 
     /// The configuration as TOML.
     pub fn to_toml(&self) -> String {
-        toml::to_string_pretty(self).unwrap_or_default()
+        toml::to_string(self).unwrap_or_default()
     }
 
     /// Checks the values the daemon relies on.
@@ -348,13 +348,21 @@ mod tests {
         assert_eq!(c.planner.high.spacing_deg, 0.5);
         assert_eq!(c.ports.ptu_serial.as_deref(), Some("/dev/ttyUSB0"));
         assert_eq!(c.keep_out.len(), 1);
-        assert!(DaemonConfig::from_toml_str("bogus = 1", "f.toml").unwrap_err().to_string().contains("f.toml"));
+        assert!(DaemonConfig::from_toml_str("bogus = 1", "f.toml")
+            .unwrap_err()
+            .to_string()
+            .contains("f.toml"));
     }
 
     #[test]
     fn yaw_rotates_into_world() {
-        let h = HeadGeometry { position_m: [1.0, 2.0, 3.0], yaw_deg: 90.0 };
+        let h = HeadGeometry {
+            position_m: [1.0, 2.0, 3.0],
+            yaw_deg: 90.0,
+        };
         let w = h.to_world([1.0, 0.0, 0.5]);
-        assert!((w[0] - 1.0).abs() < 1e-9 && (w[1] - 3.0).abs() < 1e-9 && (w[2] - 3.5).abs() < 1e-9);
+        assert!(
+            (w[0] - 1.0).abs() < 1e-9 && (w[1] - 3.0).abs() < 1e-9 && (w[2] - 3.5).abs() < 1e-9
+        );
     }
 }

@@ -143,7 +143,7 @@ impl Inner {
         }
     }
 
-    fn abort_all(&self) {
+    pub fn abort_all(&self) {
         if let Ok(mut t) = self.tasks.lock() {
             for h in t.drain(..) {
                 h.abort();
@@ -332,7 +332,10 @@ impl Inner {
 
     /// `Idle` with no job and no motion task is the only state that accepts motion.
     fn require_idle(&self) -> Result<(), ResponseBody> {
-        let st = self.st.lock().map_err(|_| nack(NackCode::DeviceFault, "state poisoned"))?;
+        let st = self
+            .st
+            .lock()
+            .map_err(|_| nack(NackCode::DeviceFault, "state poisoned"))?;
         match st.state {
             HeadState::Idle if st.active.is_none() => Ok(()),
             HeadState::Idle | HeadState::Paused => Err(nack(
@@ -425,7 +428,11 @@ impl Inner {
                     let (a, b) = s.position.to_deg();
                     !s.flags.has(StateFlags::MOVING) && (a - p[0]).hypot(b - p[1]) < 0.2
                 };
-                if ptu.wait_for(t0, Duration::from_secs(30), near).await.is_err() {
+                if ptu
+                    .wait_for(t0, Duration::from_secs(30), near)
+                    .await
+                    .is_err()
+                {
                     return;
                 }
             }
@@ -512,10 +519,16 @@ impl Inner {
             umdeg_to_deg(p.velocity)
         };
         if !(0.01..=45.0).contains(&spacing) {
-            return Err(nack(NackCode::InvalidArgument, "line spacing must be 0.01..45 deg"));
+            return Err(nack(
+                NackCode::InvalidArgument,
+                "line spacing must be 0.01..45 deg",
+            ));
         }
         if velocity > self.cfg.limits.max_vel_deg_s {
-            return Err(nack(NackCode::OutOfLimits, "sweep velocity above the PTU's limit"));
+            return Err(nack(
+                NackCode::OutOfLimits,
+                "sweep velocity above the PTU's limit",
+            ));
         }
         if velocity < 0.01 {
             return Err(nack(NackCode::InvalidArgument, "sweep velocity too small"));
@@ -527,7 +540,11 @@ impl Inner {
     }
 
     fn check_job_id(&self, id: u32) -> Result<(), ResponseBody> {
-        let known = self.st.lock().map(|s| s.jobs.contains_key(&id)).unwrap_or(true);
+        let known = self
+            .st
+            .lock()
+            .map(|s| s.jobs.contains_key(&id))
+            .unwrap_or(true);
         if known {
             return Err(nack(NackCode::InvalidArgument, "job id already used"));
         }
@@ -537,14 +554,21 @@ impl Inner {
     fn check_window(&self, w: &Window, step: f64) -> Result<(), ResponseBody> {
         let ok = |a: [f64; 2]| a[0].is_finite() && a[1].is_finite() && a[0] < a[1];
         if !ok(w.pan_deg) || !ok(w.tilt_deg) {
-            return Err(nack(NackCode::InvalidArgument, "window must have min < max"));
+            return Err(nack(
+                NackCode::InvalidArgument,
+                "window must have min < max",
+            ));
         }
         if let Err(e) = self.safety.check_window(w) {
             return Err(nack(NackCode::OutOfLimits, &e.to_string()));
         }
-        let cells = ((w.pan_deg[1] - w.pan_deg[0]) / step + 1.0) * ((w.tilt_deg[1] - w.tilt_deg[0]) / step + 1.0);
+        let cells = ((w.pan_deg[1] - w.pan_deg[0]) / step + 1.0)
+            * ((w.tilt_deg[1] - w.tilt_deg[0]) / step + 1.0);
         if cells > 250_000.0 {
-            return Err(nack(NackCode::InvalidArgument, "window too large for this resolution"));
+            return Err(nack(
+                NackCode::InvalidArgument,
+                "window too large for this resolution",
+            ));
         }
         Ok(())
     }
@@ -564,7 +588,10 @@ impl Inner {
             umdeg_to_deg(r.depth_resolution)
         };
         if !(0.05..=10.0).contains(&step) {
-            return Err(nack(NackCode::InvalidArgument, "depth resolution must be 0.05..10 deg"));
+            return Err(nack(
+                NackCode::InvalidArgument,
+                "depth resolution must be 0.05..10 deg",
+            ));
         }
         let mut planner = self.cfg.planner.clone();
         planner.rmld_rate_hz = self.cfg.rmld_rate_hz;
@@ -621,12 +648,21 @@ impl Inner {
             umdeg_to_deg(r.radius)
         };
         if !(0.1..=20.0).contains(&rad) {
-            return Err(nack(NackCode::InvalidArgument, "confirm radius must be 0.1..20 deg"));
+            return Err(nack(
+                NackCode::InvalidArgument,
+                "confirm radius must be 0.1..20 deg",
+            ));
         }
         let l = &self.cfg.limits;
         let window = Window {
-            pan_deg: [(c[0] - rad).max(l.pan_deg[0]), (c[0] + rad).min(l.pan_deg[1])],
-            tilt_deg: [(c[1] - rad).max(l.tilt_deg[0]), (c[1] + rad).min(l.tilt_deg[1])],
+            pan_deg: [
+                (c[0] - rad).max(l.pan_deg[0]),
+                (c[0] + rad).min(l.pan_deg[1]),
+            ],
+            tilt_deg: [
+                (c[1] - rad).max(l.tilt_deg[0]),
+                (c[1] + rad).min(l.tilt_deg[1]),
+            ],
         };
         self.check_window(&window, 0.1)?;
         let mut planner = self.cfg.planner.clone();
@@ -703,9 +739,11 @@ impl Inner {
         match st.jobs.get_mut(&id) {
             None => nack(NackCode::UnknownJob, "no such job"),
             Some(j) if j.state == JobState::Resumable => {
-                match Journal::open(&self.job_dir(id))
-                    .and_then(|mut jr| jr.commit(&Record::End { state: "aborted".into() }))
-                {
+                match Journal::open(&self.job_dir(id)).and_then(|mut jr| {
+                    jr.commit(&Record::End {
+                        state: "aborted".into(),
+                    })
+                }) {
                     Ok(()) => {
                         j.state = JobState::Aborted;
                         ok()
@@ -755,14 +793,21 @@ impl Inner {
                 let Some(spec) = replay.spec.clone() else {
                     return nack(NackCode::DeviceFault, "journal has no start record");
                 };
-                self.start_job(spec, replay)
+                match self.start_job(spec, replay) {
+                    ResponseBody::JobStarted { .. } => ok(),
+                    other => other,
+                }
             }
             Some(_) => nack(NackCode::InvalidState, "job is not resumable"),
         }
     }
 
     fn report_chunk(&self, id: u32, part: ReportPart, offset: u32) -> ResponseBody {
-        let known = self.st.lock().map(|s| s.jobs.contains_key(&id)).unwrap_or(false);
+        let known = self
+            .st
+            .lock()
+            .map(|s| s.jobs.contains_key(&id))
+            .unwrap_or(false);
         if !known {
             return nack(NackCode::UnknownJob, "no such job");
         }
@@ -819,7 +864,9 @@ pub(crate) async fn wait_homed(devices: &Devices, timeout: Duration) -> Result<(
     devices
         .ptu
         .wait_for(t0, timeout, |s| {
-            s.flags.has(StateFlags::HOMED) && !s.flags.has(StateFlags::HOMING) && !s.flags.has(StateFlags::MOVING)
+            s.flags.has(StateFlags::HOMED)
+                && !s.flags.has(StateFlags::HOMING)
+                && !s.flags.has(StateFlags::MOVING)
         })
         .await
         .map(|_| ())
@@ -837,7 +884,9 @@ fn load_jobs(dir: &std::path::Path) -> (BTreeMap<u32, JobInfo>, Vec<u32>) {
             continue;
         };
         let path = Journal::path_for(&e.path());
-        let Ok(replay) = Replay::load(&path) else { continue };
+        let Ok(replay) = Replay::load(&path) else {
+            continue;
+        };
         if replay.spec.is_none() {
             tracing::warn!(job = id, "journal without a start record ignored");
             continue;
@@ -851,7 +900,11 @@ fn load_jobs(dir: &std::path::Path) -> (BTreeMap<u32, JobInfo>, Vec<u32>) {
         let leaks = std::fs::read(e.path().join("report.json"))
             .ok()
             .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
-            .and_then(|v| v.get("leaks").and_then(|l| l.as_array()).map(|a| a.len() as u16))
+            .and_then(|v| {
+                v.get("leaks")
+                    .and_then(|l| l.as_array())
+                    .map(|a| a.len() as u16)
+            })
             .unwrap_or(0);
         let mtime = std::fs::metadata(&path).and_then(|m| m.modified()).ok();
         order.push((mtime, id));
@@ -870,10 +923,20 @@ fn load_jobs(dir: &std::path::Path) -> (BTreeMap<u32, JobInfo>, Vec<u32>) {
 
 /// Watches the devices: pushes the limits to the PTU whenever its link comes up, latches
 /// PTU faults and E-stops into the state machine, and reports lost devices.
-async fn monitor(inner: std::sync::Weak<Inner>, devices: Devices, limits: crate::planning::PtuLimits) {
+async fn monitor(
+    inner: std::sync::Weak<Inner>,
+    devices: Devices,
+    limits: crate::planning::PtuLimits,
+) {
     let wire = Limits {
-        min: PanTilt::new(deg_to_mdeg(limits.pan_deg[0]), deg_to_mdeg(limits.tilt_deg[0])),
-        max: PanTilt::new(deg_to_mdeg(limits.pan_deg[1]), deg_to_mdeg(limits.tilt_deg[1])),
+        min: PanTilt::new(
+            deg_to_mdeg(limits.pan_deg[0]),
+            deg_to_mdeg(limits.tilt_deg[0]),
+        ),
+        max: PanTilt::new(
+            deg_to_mdeg(limits.pan_deg[1]),
+            deg_to_mdeg(limits.tilt_deg[1]),
+        ),
         max_vel: deg_to_umdeg(limits.max_vel_deg_s),
         max_acc: deg_to_umdeg(limits.max_acc_deg_s2),
     };
@@ -886,8 +949,16 @@ async fn monitor(inner: std::sync::Weak<Inner>, devices: Devices, limits: crate:
         let Some(inner) = inner.upgrade() else { return };
         let ptu_up = devices.ptu.link_state() == LinkState::Up;
         inner.fault(HeadFault::PtuLost, !ptu_up, "PTU link lost");
-        inner.fault(HeadFault::RmldLost, devices.rmld.link_state() != LinkState::Up, "RMLD silent or lost");
-        inner.fault(HeadFault::LrfLost, devices.lrf.link_state() != LinkState::Up, "LRF silent or lost");
+        inner.fault(
+            HeadFault::RmldLost,
+            devices.rmld.link_state() != LinkState::Up,
+            "RMLD silent or lost",
+        );
+        inner.fault(
+            HeadFault::LrfLost,
+            devices.lrf.link_state() != LinkState::Up,
+            "LRF silent or lost",
+        );
         if !ptu_up {
             limits_sent = false;
             continue;
@@ -906,7 +977,11 @@ async fn monitor(inner: std::sync::Weak<Inner>, devices: Devices, limits: crate:
             let estop = s.flags.has(StateFlags::ESTOP);
             let fault = s.flags.has(StateFlags::FAULT);
             if (estop || fault) && !last_ptu_fault {
-                inner.fault(HeadFault::PtuFault, true, &format!("PTU fault {:?}", s.fault));
+                inner.fault(
+                    HeadFault::PtuFault,
+                    true,
+                    &format!("PTU fault {:?}", s.fault),
+                );
                 if let Ok(st) = inner.st.lock() {
                     if let Some(a) = &st.active {
                         a.control.send_if_modified(|c| {
@@ -918,7 +993,11 @@ async fn monitor(inner: std::sync::Weak<Inner>, devices: Devices, limits: crate:
                         });
                     }
                 }
-                inner.set_state(if estop { HeadState::EStop } else { HeadState::Fault });
+                inner.set_state(if estop {
+                    HeadState::EStop
+                } else {
+                    HeadState::Fault
+                });
             }
             last_ptu_fault = estop || fault;
         }

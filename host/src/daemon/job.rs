@@ -255,7 +255,10 @@ impl Job {
                     continue;
                 }
             }
-            if wait_homed(&self.inner.devices, Duration::from_secs(180)).await.is_ok() {
+            if wait_homed(&self.inner.devices, Duration::from_secs(180))
+                .await
+                .is_ok()
+            {
                 return Ok(());
             }
             self.checkpoint(HeadState::Homing, None).await?;
@@ -309,7 +312,7 @@ impl Job {
                         paused = true;
                         tracing::warn!(why, "job paused");
                         self.flush()?;
-                        if why != "requested" {
+                        if why != "requested" && self.scan_started_or_depth() {
                             self.faults.push(format!("paused: {why}"));
                         }
                         let _ = self.ptu.command(PtuCommand::Stop).await;
@@ -324,6 +327,11 @@ impl Job {
                 _ = tokio::time::sleep(Duration::from_millis(50)) => {}
             }
         }
+    }
+
+    /// Whether motion has begun (pauses before that are just the devices coming up).
+    fn scan_started_or_depth(&self) -> bool {
+        self.scan_started || self.grid.is_some()
     }
 
     /// Syncs the journal, then announces the readings it made durable.
@@ -385,7 +393,11 @@ impl Job {
             }
             let (p0, t) = grid.angles(0, r);
             let (p1, _) = grid.angles(grid.cols.saturating_sub(1), r);
-            let (a, b) = if rows.len() % 2 == 0 { (p0, p1) } else { (p1, p0) };
+            let (a, b) = if rows.len() % 2 == 0 {
+                (p0, p1)
+            } else {
+                (p1, p0)
+            };
             rows.push(Segment::Sweep {
                 from: [a, t],
                 to: [b, t],
@@ -394,7 +406,11 @@ impl Job {
                 region: r,
             });
         }
-        let start = self.ptu.latest().map(|(_, s)| pose_of(&s)).unwrap_or([0.0, 0.0]);
+        let start = self
+            .ptu
+            .latest()
+            .map(|(_, s)| pose_of(&s))
+            .unwrap_or([0.0, 0.0]);
         let segs = self
             .safety
             .secure_plan(&rows, start)
@@ -404,7 +420,8 @@ impl Job {
         let mut segs = segs;
         let mut i = 0;
         while i < segs.len() {
-            self.checkpoint(HeadState::DepthScan, Some(Phase::Depth)).await?;
+            self.checkpoint(HeadState::DepthScan, Some(Phase::Depth))
+                .await?;
             match self.fly(segs[i], Phase::Depth).await {
                 Ok(()) => {
                     if let Segment::Sweep { region: row, .. } = segs[i] {
@@ -440,13 +457,18 @@ impl Job {
             .ok_or_else(|| Stop::Fail("depth grid lost".into()))
     }
 
-    async fn gas_scan(&mut self, mut segs: Vec<Segment>, _rp: Option<&RiskPlan>) -> Result<(), Stop> {
+    async fn gas_scan(
+        &mut self,
+        mut segs: Vec<Segment>,
+        _rp: Option<&RiskPlan>,
+    ) -> Result<(), Stop> {
         self.scan_origin = Instant::now();
         self.scan_started = true;
         let mut i = self.segments_done.min(segs.len());
         self.segments_total = segs.len();
         while i < segs.len() {
-            self.checkpoint(HeadState::GasScan, Some(Phase::Gas)).await?;
+            self.checkpoint(HeadState::GasScan, Some(Phase::Gas))
+                .await?;
             match self.fly(segs[i], Phase::Gas).await {
                 Ok(()) => {
                     self.flush()?;
@@ -494,10 +516,19 @@ impl Job {
 
     /// The gas scan's duration: first motion to last reading.
     fn scan_time(&self) -> f64 {
-        self.readings.last().map(|r| r.time_s).unwrap_or(0.0).max(self.scan_base_s)
+        self.readings
+            .last()
+            .map(|r| r.time_s)
+            .unwrap_or(0.0)
+            .max(self.scan_base_s)
     }
 
-    fn splice(&mut self, segs: &mut Vec<Segment>, at: usize, insert: Vec<Segment>) -> Result<(), Stop> {
+    fn splice(
+        &mut self,
+        segs: &mut Vec<Segment>,
+        at: usize,
+        insert: Vec<Segment>,
+    ) -> Result<(), Stop> {
         self.journal(&Record::Splice {
             at,
             remove: 1,
@@ -544,12 +575,18 @@ impl Job {
     }
 
     /// Handles an interrupted segment; returns whether the segment counts as done (skipped).
-    async fn recover(&mut self, segs: &mut Vec<Segment>, i: usize, int: Interrupt) -> Result<bool, Stop> {
+    async fn recover(
+        &mut self,
+        segs: &mut Vec<Segment>,
+        i: usize,
+        int: Interrupt,
+    ) -> Result<bool, Stop> {
         let _ = self.ptu.command(PtuCommand::Stop).await;
         self.flush()?;
         let seg = segs[i];
         match int {
-            Interrupt::Pause | Interrupt::Seg(SegError::Ptu(PtuError::Timeout | PtuError::Disconnected))
+            Interrupt::Pause
+            | Interrupt::Seg(SegError::Ptu(PtuError::Timeout | PtuError::Disconnected))
             | Interrupt::Seg(SegError::NotThere | SegError::NoTelemetry) => {
                 match self.remainder(seg) {
                     Some(rest) if rest != seg => self.splice(segs, i, vec![rest])?,
@@ -587,7 +624,9 @@ impl Job {
                     }
                 }
             }
-            Interrupt::Seg(SegError::Ptu(PtuError::DriverGone)) => Err(Stop::Fail("PTU driver stopped".into())),
+            Interrupt::Seg(SegError::Ptu(PtuError::DriverGone)) => {
+                Err(Stop::Fail("PTU driver stopped".into()))
+            }
             Interrupt::Seg(SegError::Route(e)) => {
                 let f = format!("segment {i} unreachable ({e}); skipped");
                 tracing::warn!("{f}");
@@ -643,8 +682,12 @@ impl Job {
     }
 
     fn on_lrf(&mut self, s: &Stamped<LrfSample>) {
-        let Some(range) = s.sample.range_m else { return };
-        let Some(p) = self.ptu.pose_at(s.taken) else { return };
+        let Some(range) = s.sample.range_m else {
+            return;
+        };
+        let Some(p) = self.ptu.pose_at(s.taken) else {
+            return;
+        };
         self.last_sample_pose = Some(p);
         let Some(g) = self.grid.as_mut() else { return };
         if let Some((c, r)) = g.cell_of(p[0], p[1]) {
@@ -657,7 +700,11 @@ impl Job {
 
     /// Tags, journals and buffers the sub-readings of one RMLD sample; returns refinement
     /// segments when the refiner asks for them.
-    fn on_rmld(&mut self, s: &Stamped<RmldSample>, risk: Risk) -> Result<Option<Vec<Segment>>, Stop> {
+    fn on_rmld(
+        &mut self,
+        s: &Stamped<RmldSample>,
+        risk: Risk,
+    ) -> Result<Option<Vec<Segment>>, Stop> {
         if !s.sample.valid {
             return Ok(None);
         }
@@ -665,8 +712,11 @@ impl Job {
         let times = s.sample.sub_times(s.taken, period);
         let mut refine = None;
         for (t, &v) in times.into_iter().zip(&s.sample.ppm_m) {
-            let Some(p) = self.ptu.pose_at(t) else { continue };
-            let time_s = self.scan_base_s + t.saturating_duration_since(self.scan_origin).as_secs_f64();
+            let Some(p) = self.ptu.pose_at(t) else {
+                continue;
+            };
+            let time_s =
+                self.scan_base_s + t.saturating_duration_since(self.scan_origin).as_secs_f64();
             let r = Reading {
                 time_s,
                 pan_deg: p[0],
@@ -692,7 +742,9 @@ impl Job {
     }
 
     async fn report(&mut self, rp: Option<&RiskPlan>, state: &str) {
-        let depth = self.grid.clone().or_else(|| rp.map(|_| DepthGrid::for_window(&self.spec.window, self.spec.depth_step_deg)));
+        let depth = self.grid.clone().or_else(|| {
+            rp.map(|_| DepthGrid::for_window(&self.spec.window, self.spec.depth_step_deg))
+        });
         let cfg = self.spec.planner.clone();
         let window = self.spec.window;
         let readings = self.readings.clone();
@@ -713,7 +765,9 @@ impl Job {
                 job_id: self.id(),
                 pose: PanTilt::from_deg(l.pan_deg, l.tilt_deg),
                 peak_ppm_m_x10: ppm_m_to_wire(l.peak_ppm_m),
-                position_mm: l.position_m.map(|p| [m_to_mm(p[0]), m_to_mm(p[1]), m_to_mm(p[2])]),
+                position_mm: l
+                    .position_m
+                    .map(|p| [m_to_mm(p[0]), m_to_mm(p[1]), m_to_mm(p[2])]),
             });
         }
         let n_leaks = leaks.len() as u16;
@@ -746,7 +800,13 @@ impl Job {
             peak_ppm_m: confirm.map(|_| peak),
             center_deg: confirm,
         };
-        let errors = report::write_all(&self.inner.job_dir(self.id()), &report, &self.readings, &gas, rp);
+        let errors = report::write_all(
+            &self.inner.job_dir(self.id()),
+            &report,
+            &self.readings,
+            &gas,
+            rp,
+        );
         for e in errors {
             tracing::warn!(error = %e, "report file not written");
         }
@@ -788,7 +848,10 @@ fn blocking<T>(f: impl FnOnce() -> T) -> T {
 /// Moves to `p` at full speed and waits until the PTU rests there.
 async fn move_to(ptu: &Ptu, safety: &Safety, p: [f64; 2]) -> Result<(), SegError> {
     let l = &safety.limits;
-    let from = ptu.latest().map(|(_, s)| pose_of(&s)).ok_or(SegError::NoTelemetry)?;
+    let from = ptu
+        .latest()
+        .map(|(_, s)| pose_of(&s))
+        .ok_or(SegError::NoTelemetry)?;
     let t0 = Instant::now();
     ptu.command(PtuCommand::MoveTo {
         target: PanTilt::from_deg(p[0], p[1]),
@@ -811,8 +874,17 @@ async fn move_to(ptu: &Ptu, safety: &Safety, p: [f64; 2]) -> Result<(), SegError
 
 /// The PTU motion of one segment (routed around keep-outs); `sweeping` is set while the
 /// constant-velocity pass is being flown.
-async fn fly_motion(ptu: Ptu, safety: Safety, seg: Segment, sweeping: Arc<AtomicBool>) -> Result<(), SegError> {
-    let here = || ptu.latest().map(|(_, s)| pose_of(&s)).ok_or(SegError::NoTelemetry);
+async fn fly_motion(
+    ptu: Ptu,
+    safety: Safety,
+    seg: Segment,
+    sweeping: Arc<AtomicBool>,
+) -> Result<(), SegError> {
+    let here = || {
+        ptu.latest()
+            .map(|(_, s)| pose_of(&s))
+            .ok_or(SegError::NoTelemetry)
+    };
     match seg {
         Segment::Slew { to } => {
             for w in safety.route(here()?, to).map_err(SegError::Route)? {

@@ -182,7 +182,10 @@ impl Journal {
         };
         if torn {
             if let Err(source) = j.file.write_all(b"\n") {
-                return Err(JournalError::Io { path: j.path, source });
+                return Err(JournalError::Io {
+                    path: j.path,
+                    source,
+                });
             }
         }
         Ok(j)
@@ -192,10 +195,12 @@ impl Journal {
     pub fn append(&mut self, r: &Record) -> Result<(), JournalError> {
         let mut line = serde_json::to_vec(r).unwrap_or_default();
         line.push(b'\n');
-        self.file.write_all(&line).map_err(|source| JournalError::Io {
-            path: self.path.clone(),
-            source,
-        })?;
+        self.file
+            .write_all(&line)
+            .map_err(|source| JournalError::Io {
+                path: self.path.clone(),
+                source,
+            })?;
         self.unsynced += 1;
         Ok(())
     }
@@ -243,7 +248,9 @@ pub fn read(path: &Path) -> io::Result<Vec<Record>> {
         }
         match serde_json::from_slice::<Record>(&line) {
             Ok(r) => out.push(r),
-            Err(e) => tracing::warn!(file = %path.display(), line = n + 1, error = %e, "skipping corrupt journal line"),
+            Err(e) => {
+                tracing::warn!(file = %path.display(), line = n + 1, error = %e, "skipping corrupt journal line")
+            }
         }
     }
     Ok(out)
@@ -339,14 +346,26 @@ mod tests {
         let spec = JobSpec {
             job_id: 3,
             kind: JobKind::Risk { adaptive: true },
-            window: Window { pan_deg: [-1.0, 1.0], tilt_deg: [0.0, 1.0] },
+            window: Window {
+                pan_deg: [-1.0, 1.0],
+                tilt_deg: [0.0, 1.0],
+            },
             depth_step_deg: 0.5,
             planner: Default::default(),
         };
         j.commit(&Record::Start { spec: spec.clone() }).unwrap();
-        j.commit(&Record::Plan { segments: vec![Segment::Slew { to: [1.0, 2.0] }], planned_time_s: 3.0 }).unwrap();
+        j.commit(&Record::Plan {
+            segments: vec![Segment::Slew { to: [1.0, 2.0] }],
+            planned_time_s: 3.0,
+        })
+        .unwrap();
         for i in 0..3 {
-            let reading = Reading { time_s: i as f64, pan_deg: 0.0, tilt_deg: 0.0, ppm_m: 5.0 };
+            let reading = Reading {
+                time_s: i as f64,
+                pan_deg: 0.0,
+                tilt_deg: 0.0,
+                ppm_m: 5.0,
+            };
             j.append(&Record::Reading { index: i, reading }).unwrap();
         }
         j.append(&Record::SegmentDone { index: 0 }).unwrap();
@@ -358,7 +377,10 @@ mod tests {
         f.write_all(b"{\"t\":\"reading\",\"index\":3,\"ti").unwrap();
         drop(f);
         let mut j = Journal::open(&dir).unwrap();
-        j.commit(&Record::End { state: "done".into() }).unwrap();
+        j.commit(&Record::End {
+            state: "done".into(),
+        })
+        .unwrap();
         let r = Replay::load(&p).unwrap();
         assert_eq!(r.spec, Some(spec));
         assert_eq!(r.readings.len(), 3);

@@ -15,7 +15,9 @@ use super::core::Inner;
 
 /// The request id at the start of a postcard `Request` payload (a varint `u32`).
 fn leading_id(payload: &[u8]) -> Option<u32> {
-    postcard::take_from_bytes::<u32>(payload).ok().map(|(id, _)| id)
+    postcard::take_from_bytes::<u32>(payload)
+        .ok()
+        .map(|(id, _)| id)
 }
 
 pub(crate) async fn serve<S: AsyncRead + AsyncWrite + Send + Unpin + 'static>(

@@ -54,7 +54,9 @@ impl DaemonHandle {
         &self,
         stream: S,
     ) -> JoinHandle<()> {
-        tokio::spawn(link::serve(self.inner.clone(), stream))
+        let h = tokio::spawn(link::serve(self.inner.clone(), stream));
+        self.inner.track(h.abort_handle());
+        h
     }
 
     /// The current state.
@@ -83,5 +85,13 @@ impl DaemonHandle {
     /// Stops the running job (it stays resumable), the PTU and every planner link.
     pub async fn shutdown(self) {
         self.inner.shutdown().await;
+    }
+}
+
+impl Drop for DaemonHandle {
+    /// Dropping the handle stops the daemon at once, as a crash would: the running job is
+    /// left as its journal says (resumable after a restart).
+    fn drop(&mut self) {
+        self.inner.abort_all();
     }
 }

@@ -100,7 +100,10 @@ impl Safety {
     pub fn path_clear(&self, a: [f64; 2], b: [f64; 2]) -> bool {
         self.check_point(a).is_ok()
             && self.check_point(b).is_ok()
-            && self.keep_out.iter().all(|k| clip_box(k, a, b, 0.0).is_none())
+            && self
+                .keep_out
+                .iter()
+                .all(|k| clip_box(k, a, b, 0.0).is_none())
     }
 
     /// Waypoints from `a` to `b` (excluding `a`, ending at `b`) whose straight legs avoid every
@@ -113,7 +116,10 @@ impl Safety {
         }
         // Clear already — or the head is inside a box (the config changed): leave by the
         // straight path rather than refuse to move at all.
-        if self.keep_out.iter().all(|k| clip_box(k, a, b, 0.0).is_none())
+        if self
+            .keep_out
+            .iter()
+            .all(|k| clip_box(k, a, b, 0.0).is_none())
             || self.keep_out.iter().any(|k| in_box(k, a, 0.0))
         {
             return Ok(vec![b]);
@@ -303,15 +309,16 @@ impl Safety {
 
     /// Checks that a window lies inside the limits and is not entirely forbidden.
     pub fn check_window(&self, w: &Window) -> Result<(), SafetyError> {
-        for p in [
-            [w.pan_deg[0], w.tilt_deg[0]],
-            [w.pan_deg[1], w.tilt_deg[1]],
-        ] {
+        for p in [[w.pan_deg[0], w.tilt_deg[0]], [w.pan_deg[1], w.tilt_deg[1]]] {
             if !(p[0].is_finite() && p[1].is_finite()) {
                 return Err(SafetyError::NotFinite);
             }
             let l = &self.limits;
-            if p[0] < l.pan_deg[0] || p[0] > l.pan_deg[1] || p[1] < l.tilt_deg[0] || p[1] > l.tilt_deg[1] {
+            if p[0] < l.pan_deg[0]
+                || p[0] > l.pan_deg[1]
+                || p[1] < l.tilt_deg[0]
+                || p[1] > l.tilt_deg[1]
+            {
                 return Err(SafetyError::OutsideLimits(p[0], p[1]));
             }
         }
@@ -322,7 +329,11 @@ impl Safety {
                 && k.tilt_deg[1] >= w.tilt_deg[1]
         });
         if covered {
-            let c = lerp([w.pan_deg[0], w.tilt_deg[0]], [w.pan_deg[1], w.tilt_deg[1]], 0.5);
+            let c = lerp(
+                [w.pan_deg[0], w.tilt_deg[0]],
+                [w.pan_deg[1], w.tilt_deg[1]],
+                0.5,
+            );
             return Err(SafetyError::InKeepOut(c[0], c[1]));
         }
         Ok(())
@@ -338,14 +349,20 @@ mod tests {
     fn safety() -> Safety {
         Safety {
             limits: PtuLimits::default(),
-            keep_out: vec![KeepOut { pan_deg: [-5.0, 5.0], tilt_deg: [-5.0, 5.0] }],
+            keep_out: vec![KeepOut {
+                pan_deg: [-5.0, 5.0],
+                tilt_deg: [-5.0, 5.0],
+            }],
         }
     }
 
     #[test]
     fn routes_around_a_box() {
         let s = safety();
-        assert_eq!(s.route([-10.0, 8.0], [10.0, 8.0]).unwrap(), vec![[10.0, 8.0]]);
+        assert_eq!(
+            s.route([-10.0, 8.0], [10.0, 8.0]).unwrap(),
+            vec![[10.0, 8.0]]
+        );
         let r = s.route([-10.0, 0.0], [10.0, 0.0]).unwrap();
         assert!(r.len() >= 3);
         let mut p = [-10.0, 0.0];

@@ -91,10 +91,7 @@ impl MemCanBus {
     pub fn pair(capacity: usize) -> (Self, Self) {
         let (a_tx, b_rx) = mpsc::channel(capacity);
         let (b_tx, a_rx) = mpsc::channel(capacity);
-        (
-            Self { tx: a_tx, rx: a_rx },
-            Self { tx: b_tx, rx: b_rx },
-        )
+        (Self { tx: a_tx, rx: a_rx }, Self { tx: b_tx, rx: b_rx })
     }
 }
 
@@ -225,10 +222,18 @@ mod tests {
         tokio::spawn(async move {
             let mut rx: Reassembler<4> = Reassembler::new();
             while let Ok(f) = far.recv().await {
-                let Ok(Some(CanMessage::Command { seq, command, .. })) = rx.push(&f) else { continue };
+                let Ok(Some(CanMessage::Command { seq, command, .. })) = rx.push(&f) else {
+                    continue;
+                };
                 let reply = match command {
-                    PtuCommand::Home => PtuReply::Nack { seq, code: NackCode::Busy },
-                    PtuCommand::Heartbeat => PtuReply::State(PtuState { position: PanTilt::new(5, 6), ..Default::default() }),
+                    PtuCommand::Home => PtuReply::Nack {
+                        seq,
+                        code: NackCode::Busy,
+                    },
+                    PtuCommand::Heartbeat => PtuReply::State(PtuState {
+                        position: PanTilt::new(5, 6),
+                        ..Default::default()
+                    }),
                     _ => PtuReply::Ack { seq },
                 };
                 for f in encode_reply(3, &reply).unwrap() {
@@ -237,9 +242,17 @@ mod tests {
             }
         });
         let ptu = Ptu::spawn_can(opener, PtuConfig::default());
-        let mv = PtuCommand::MoveTo { target: PanTilt::new(1000, 0), max_vel: 1000, max_acc: 1000, sync: true };
+        let mv = PtuCommand::MoveTo {
+            target: PanTilt::new(1000, 0),
+            max_vel: 1000,
+            max_acc: 1000,
+            sync: true,
+        };
         assert_eq!(ptu.command(mv).await, Ok(()));
-        assert_eq!(ptu.command(PtuCommand::Home).await, Err(PtuError::Nack(NackCode::Busy)));
+        assert_eq!(
+            ptu.command(PtuCommand::Home).await,
+            Err(PtuError::Nack(NackCode::Busy))
+        );
         tokio::time::sleep(std::time::Duration::from_millis(200)).await;
         assert_eq!(ptu.latest().unwrap().1.position, PanTilt::new(5, 6));
     }

@@ -116,8 +116,16 @@ impl<M: LineModel> LineDevice<M> {
         let (alive_tx, alive_rx) = watch::channel(());
         let span = tracing::info_span!("device", name = cfg.name, port = %connector.describe());
         tokio::spawn(
-            driver(connector, model, cfg.clone(), samples.clone(), link_tx, stats_tx, alive_rx)
-                .instrument(span),
+            driver(
+                connector,
+                model,
+                cfg.clone(),
+                samples.clone(),
+                link_tx,
+                stats_tx,
+                alive_rx,
+            )
+            .instrument(span),
         );
         Self {
             samples,

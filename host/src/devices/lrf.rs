@@ -56,7 +56,12 @@ mod tests {
         let m = LrfModel;
         let s = m.parse(b"$LRF,42,4012,812,00*62").unwrap();
         assert_eq!(s.range_m, Some(4.012));
-        assert_eq!(m.parse(b"$LRF,42,4012,812,00*63"), Err(LineError::BadChecksum));
-        assert!(String::from_utf8(m.start_command()).unwrap().starts_with("$LRF,C*"));
+        assert_eq!(
+            m.parse(b"$LRF,42,4012,812,00*63"),
+            Err(LineError::BadChecksum)
+        );
+        assert!(String::from_utf8(m.start_command())
+            .unwrap()
+            .starts_with("$LRF,C*"));
     }
 }

@@ -129,9 +129,12 @@ impl ChannelConnector {
 impl Connector for ChannelConnector {
     fn open(&self) -> OpenFuture<'_> {
         Box::pin(async move {
-            self.rx.lock().await.recv().await.ok_or_else(|| {
-                io::Error::new(io::ErrorKind::NotConnected, "no more streams")
-            })
+            self.rx
+                .lock()
+                .await
+                .recv()
+                .await
+                .ok_or_else(|| io::Error::new(io::ErrorKind::NotConnected, "no more streams"))
         })
     }
 
@@ -151,7 +154,11 @@ pub struct Backoff {
 impl Backoff {
     /// A backoff from `min` up to `max`.
     pub fn new(min: Duration, max: Duration) -> Self {
-        Self { next: min, min, max }
+        Self {
+            next: min,
+            min,
+            max,
+        }
     }
 
     /// The delay before the next attempt (and doubles the one after).

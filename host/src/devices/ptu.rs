@@ -230,9 +230,7 @@ impl Ptu {
             ring: Mutex::new(TelemetryRing::new(cfg.ring_capacity)),
         });
         let span = tracing::info_span!("ptu", port = %opener.describe());
-        tokio::spawn(
-            driver(opener, cfg, rx, shared.clone(), state_tx, link_tx).instrument(span),
-        );
+        tokio::spawn(driver(opener, cfg, rx, shared.clone(), state_tx, link_tx).instrument(span));
         Self {
             tx,
             shared,
@@ -342,7 +340,16 @@ async fn driver<O: PtuOpener>(
             }
         };
         tracing::info!("PTU link open");
-        match session(&mut transport, &cfg, &mut rx, &shared, &state_tx, &link_tx, &mut seq).await
+        match session(
+            &mut transport,
+            &cfg,
+            &mut rx,
+            &shared,
+            &state_tx,
+            &link_tx,
+            &mut seq,
+        )
+        .await
         {
             SessionEnd::Lost(e) => tracing::warn!(error = %e, "PTU link lost; reopening"),
             SessionEnd::HandlesGone => return,
@@ -486,21 +493,32 @@ mod tests {
         let mut dropped = false;
         let mut t = 0u32;
         loop {
-            let Ok(n) = s.read(&mut buf).await else { return };
+            let Ok(n) = s.read(&mut buf).await else {
+                return;
+            };
             if n == 0 {
                 return;
             }
             for &b in &buf[..n] {
-                let Some(Ok((seq, cmd))) = dec.push(b) else { continue };
+                let Some(Ok((seq, cmd))) = dec.push(b) else {
+                    continue;
+                };
                 let reply = match cmd {
-                    PtuCommand::Sweep { .. } => PtuReply::Nack { seq, code: NackCode::NotHomed },
+                    PtuCommand::Sweep { .. } => PtuReply::Nack {
+                        seq,
+                        code: NackCode::NotHomed,
+                    },
                     PtuCommand::GetState if !dropped => {
                         dropped = true;
                         continue;
                     }
                     PtuCommand::Heartbeat => {
                         t += 50_000;
-                        PtuReply::State(PtuState { time_us: t, position: PanTilt::new(t as i32 / 50, 0), ..Default::default() })
+                        PtuReply::State(PtuState {
+                            time_us: t,
+                            position: PanTilt::new(t as i32 / 50, 0),
+                            ..Default::default()
+                        })
                     }
                     _ => PtuReply::Ack { seq },
                 };
@@ -517,11 +535,26 @@ mod tests {
     async fn acks_nacks_retries_and_telemetry() {
         let (a, b) = tokio::io::duplex(4096);
         tokio::spawn(far_end(b));
-        let ptu = Ptu::spawn_framed(Arc::new(super::super::StreamConnector::new(a, "mem")), PtuConfig::default());
-        let mv = PtuCommand::MoveTo { target: PanTilt::new(1000, 0), max_vel: 1000, max_acc: 1000, sync: true };
+        let ptu = Ptu::spawn_framed(
+            Arc::new(super::super::StreamConnector::new(a, "mem")),
+            PtuConfig::default(),
+        );
+        let mv = PtuCommand::MoveTo {
+            target: PanTilt::new(1000, 0),
+            max_vel: 1000,
+            max_acc: 1000,
+            sync: true,
+        };
         assert_eq!(ptu.command(mv).await, Ok(()));
-        let sw = PtuCommand::Sweep { from: PanTilt::new(0, 0), to: PanTilt::new(1, 0), velocity: 1 };
-        assert_eq!(ptu.command(sw).await, Err(PtuError::Nack(NackCode::NotHomed)));
+        let sw = PtuCommand::Sweep {
+            from: PanTilt::new(0, 0),
+            to: PanTilt::new(1, 0),
+            velocity: 1,
+        };
+        assert_eq!(
+            ptu.command(sw).await,
+            Err(PtuError::Nack(NackCode::NotHomed))
+        );
         // The first GetState is dropped; the retry is answered.
         assert_eq!(ptu.command(PtuCommand::GetState).await, Ok(()));
         tokio::time::sleep(Duration::from_millis(300)).await;

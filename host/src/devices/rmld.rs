@@ -62,7 +62,11 @@ impl LineModel for RmldModel {
         let valid = r.status.is_valid() && !r.status.has(RmldStatus::NO_READING);
         Ok(RmldSample {
             seq: r.seq,
-            ppm_m: if valid { r.values_ppm_m().collect() } else { Vec::new() },
+            ppm_m: if valid {
+                r.values_ppm_m().collect()
+            } else {
+                Vec::new()
+            },
             valid,
             reflection: r.reflection,
         })

@@ -266,8 +266,8 @@ pub fn detect_leaks_detailed(
         let p = input.points[i];
         e.area += 1;
         e.wsum += d;
-        for k in 0..3 {
-            e.pos[k] += d * f64::from(p[k]);
+        for (acc_k, p_k) in e.pos.iter_mut().zip(p) {
+            *acc_k += d * f64::from(p_k);
         }
         e.px[0] += d * (i % w) as f64;
         e.px[1] += d * (i / w) as f64;

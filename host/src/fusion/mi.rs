@@ -77,23 +77,25 @@ impl JointHistogram {
         let inv = 1.0 / self.total;
         let mut pf = vec![0.0; self.fixed_bins];
         let mut pm = vec![0.0; self.moving_bins];
-        for f in 0..self.fixed_bins {
-            for m in 0..self.moving_bins {
-                let c = self.counts[f * self.moving_bins + m];
-                pf[f] += c;
-                pm[m] += c;
+        for (row, pf_f) in self
+            .counts
+            .chunks_exact(self.moving_bins)
+            .zip(pf.iter_mut())
+        {
+            for (c, pm_m) in row.iter().zip(pm.iter_mut()) {
+                *pf_f += c;
+                *pm_m += c;
             }
         }
         let mut mi = 0.0;
-        for f in 0..self.fixed_bins {
-            if pf[f] <= 0.0 {
+        for (row, &cf) in self.counts.chunks_exact(self.moving_bins).zip(&pf) {
+            if cf <= 0.0 {
                 continue;
             }
-            for m in 0..self.moving_bins {
-                let c = self.counts[f * self.moving_bins + m];
+            for (&c, &cm) in row.iter().zip(&pm) {
                 if c > 0.0 {
                     // p log(p / (pf pm)) with counts: c/N · ln(c N / (cf cm)).
-                    mi += c * (c * self.total / (pf[f] * pm[m])).ln();
+                    mi += c * (c * self.total / (cf * cm)).ln();
                 }
             }
         }

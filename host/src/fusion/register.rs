@@ -435,7 +435,7 @@ struct SimParam {
 }
 
 impl SimParam {
-    fn to_h(&self, p: &[f64]) -> Matrix3<f64> {
+    fn to_h(self, p: &[f64]) -> Matrix3<f64> {
         let th = p[2] / self.radius;
         let k = (p[3] / self.radius).exp();
         let (s, c) = th.sin_cos();
@@ -446,7 +446,7 @@ impl SimParam {
         Matrix3::new(a, -b, tx, b, a, ty, 0.0, 0.0, 1.0)
     }
 
-    fn from_similarity(&self, s: &Similarity) -> [f64; 4] {
+    fn params_of(self, s: &Similarity) -> [f64; 4] {
         let th = s.rot_deg.to_radians();
         let (sn, cs) = th.sin_cos();
         let (a, b) = (s.scale * cs, s.scale * sn);
@@ -461,7 +461,7 @@ impl SimParam {
         ]
     }
 
-    fn to_similarity(&self, p: &[f64]) -> Similarity {
+    fn to_similarity(self, p: &[f64]) -> Similarity {
         let h = self.to_h(p);
         Similarity {
             tx: h[(0, 2)],
@@ -598,7 +598,7 @@ pub fn register(
     }
     let mut starts: Vec<[f64; 4]> = Vec::new();
     for b in &bases {
-        let p = sp.from_similarity(b);
+        let p = sp.params_of(b);
         if opts.multistart {
             let g = opts.grid_px * b.scale;
             let dr = opts.grid_rot_deg.to_radians() * sp.radius;

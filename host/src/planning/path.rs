@@ -436,7 +436,7 @@ fn order_regions(
     }
     let (mut cost, _) = tour_cost(&order, regs, start, limits);
     // Budget the local search so large, fragmented maps stay within the planning time bar.
-    let mut budget: i64 = 4_000_000 / (16 * n as i64 + 1);
+    let mut budget: i64 = 400_000 / (16 * n as i64 + 1);
     let mut improved = true;
     while improved && budget > 0 {
         improved = false;

@@ -258,7 +258,7 @@ pub fn parse_ply(data: &[u8]) -> Result<Vec<[f64; 3]>, PlyError> {
                         Prop::List(ct, it) => {
                             let b = body.get(off..off + ct.size()).ok_or_else(trunc)?;
                             let n = ct.read_le(b);
-                            if !(n >= 0.0 && n < 1e7) {
+                            if !(0.0..1e7).contains(&n) {
                                 return Err(trunc());
                             }
                             off += ct.size() + n as usize * it.size();
@@ -302,7 +302,7 @@ pub fn parse_ply(data: &[u8]) -> Result<Vec<[f64; 3]>, PlyError> {
                         }
                         Prop::List(..) => {
                             let n = next("list count")?;
-                            if !(n >= 0.0 && n < 1e7) {
+                            if !(0.0..1e7).contains(&n) {
                                 return Err(PlyError::BadValue {
                                     element: el.name.clone(),
                                     index,

@@ -182,10 +182,7 @@ pub fn build_risk_map(grid: &DepthGrid, seg: &Segmentation, cfg: &PlannerConfig)
     let m = (cfg.margin_deg / grid.step_deg - 1e-9).ceil().max(0.0) as i64;
     if m > 0 {
         let src = cells.clone();
-        for c in 0..n {
-            if src[c] != Risk::High {
-                continue;
-            }
+        for (c, _) in src.iter().enumerate().filter(|(_, &r)| r == Risk::High) {
             let (col, row) = ((c % cols) as i64, (c / cols) as i64);
             for dr in -m..=m {
                 for dc in -m..=m {
@@ -269,7 +266,7 @@ mod tests {
         seg.labels.truncate(n);
         let map = build_risk_map(&g, &seg, &PlannerConfig::default());
         assert_eq!(map.unknown, 1);
-        assert_eq!(map.cells[19 * 1 + 9 * 20], Risk::Out);
+        assert_eq!(map.cells[19 + 9 * 20], Risk::Out);
         assert_eq!(map.cells[2 * 20 + 2], Risk::Low, "blob absorbed");
         let highs = map.cells.iter().filter(|&&r| r == Risk::High).count();
         assert_eq!(highs, 9, "3x3 margin around the cylinder cell");

@@ -288,7 +288,10 @@ fn irregular_cloud_planes_and_pipe() {
     // Pipe along y at (3.5, ·, -0.3), r = 5 cm: the half facing the sensor.
     let r = 0.05;
     while pts.len() < 56_000 {
-        let (y, a) = (rng.gen_range(-1.5..1.5), rng.gen_range(0.0..std::f64::consts::TAU));
+        let (y, a) = (
+            rng.gen_range(-1.5..1.5),
+            rng.gen_range(0.0..std::f64::consts::TAU),
+        );
         let n = [a.cos(), 0.0, a.sin()];
         let p = [3.5 + r * n[0], y, -0.3 + r * n[2]];
         if dot(n, p) < 0.0 {
@@ -314,4 +317,86 @@ fn irregular_cloud_planes_and_pipe() {
         seg.cylinders,
         g.step_deg
     );
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+    /// The raster baseline stays inside the window (ramps inside the soft limits) and covers
+    /// every point of the window within half a spacing.
+    #[test]
+    fn raster_inside_and_covering(
+        pan0 in -180.0f64..170.0, width in 0.0f64..60.0,
+        tilt0 in -70.0f64..60.0, height in 0.0f64..40.0,
+        spacing in 0.2f64..5.0, v in 1.0f64..60.0,
+    ) {
+        let limits = PtuLimits::default();
+        let w = Window { pan_deg: [pan0, pan0 + width], tilt_deg: [tilt0, tilt0 + height] };
+        let lp = crate::planning::LevelParams { spacing_deg: spacing, velocity_deg_s: v };
+        let Ok(p) = plan_raster(&w, &lp, &limits) else {
+            // Only a window entirely outside the soft limits may be refused.
+            prop_assert!(w.clipped_to(&limits).is_err());
+            return Ok(());
+        };
+        let b = w.clipped_to(&limits).unwrap();
+        let mut sweeps = Vec::new();
+        for s in &p.segments {
+            match *s {
+                Segment::Sweep { from, to, velocity_deg_s, .. } => {
+                    prop_assert!(b.contains(from, 1e-9) && b.contains(to, 1e-9));
+                    let (pre, post) = crate::planning::path::ramp_points(from, to, velocity_deg_s, &limits);
+                    let lim = Window { pan_deg: limits.pan_deg, tilt_deg: limits.tilt_deg };
+                    prop_assert!(lim.contains(pre, 1e-6) && lim.contains(post, 1e-6), "{pre:?} {post:?}");
+                    sweeps.push((from, to));
+                }
+                Segment::Slew { to } => {
+                    prop_assert!(to[0].abs() <= 170.0 + 1e-6 && to[1].abs() <= 60.0 + 1e-6);
+                }
+            }
+        }
+        for i in 0..=10 {
+            for j in 0..=10 {
+                let q = [
+                    b.pan_deg[0] + (b.pan_deg[1] - b.pan_deg[0]) * i as f64 / 10.0,
+                    b.tilt_deg[0] + (b.tilt_deg[1] - b.tilt_deg[0]) * j as f64 / 10.0,
+                ];
+                let d = sweeps.iter().map(|&(a, c)| seg_dist(q, a, c)).fold(f64::INFINITY, f64::min);
+                prop_assert!(d <= spacing / 2.0 + 1e-6, "{q:?} {d}");
+            }
+        }
+    }
+}
+
+#[test]
+fn pictures_are_written() {
+    use crate::planning::{render, GasImage, Reading};
+    let g = scan(&paper_lab(), &lab_window(), 1.0, 0.002);
+    let cfg = PlannerConfig::default();
+    let rp = plan_risk(&g, &cfg, &PtuLimits::default()).unwrap();
+    let readings: Vec<Reading> = (0..2000)
+        .map(|k| {
+            let (pan, tilt) = (-25.0 + (k % 50) as f64, -25.0 + (k / 50) as f64 * 1.25);
+            let hot = (pan - 2.0f64).hypot(tilt + 5.0) < 2.0;
+            Reading {
+                time_s: k as f64 * 0.1,
+                pan_deg: pan,
+                tilt_deg: tilt,
+                ppm_m: if hot { 900.0 } else { 8.0 },
+            }
+        })
+        .collect();
+    let img = GasImage::build(&readings, &lab_window(), &cfg, Some(&g));
+    assert_eq!(img.leaks().len(), 1);
+    assert!(img.leaks()[0].position_m.is_some());
+    let dir = std::env::temp_dir().join(format!("apache-plan-pics-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    render::write_risk_map_png(&dir.join("r.png"), &rp).unwrap();
+    render::write_gas_image_png(&dir.join("g.png"), &img).unwrap();
+    render::write_labelled_ply(&dir.join("l.ply"), &rp).unwrap();
+    for f in ["r.png", "g.png", "l.ply"] {
+        assert!(std::fs::metadata(dir.join(f)).unwrap().len() > 100);
+    }
+    let _ = std::fs::copy(dir.join("r.png"), "/tmp/planning_risk_map.png");
+    let _ = std::fs::copy(dir.join("g.png"), "/tmp/planning_gas.png");
+    let _ = std::fs::remove_dir_all(&dir);
 }

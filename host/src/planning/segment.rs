@@ -123,7 +123,7 @@ fn smallest_eigvec(m: &Matrix3<f64>) -> Option<(V3, f64)> {
     let q = (a + b + c) / 3.0;
     let p2 = (a - q).powi(2) + (b - q).powi(2) + (c - q).powi(2) + 2.0 * p1;
     let p = (p2 / 6.0).sqrt();
-    if !(p > 1e-300) {
+    if p.is_nan() || p <= 1e-300 {
         return None;
     }
     let bm = (m - Matrix3::identity() * q) / p;
@@ -158,6 +158,7 @@ struct CellIndex {
     /// Generation stamps and component ids for `grid_components`.
     stamp: Vec<u32>,
     comp: Vec<u32>,
+    slot: Vec<u32>,
     generation: u32,
 }
 
@@ -188,6 +189,7 @@ impl CellIndex {
             items,
             stamp: vec![0; n],
             comp: vec![0; n],
+            slot: vec![0; n],
             generation: 0,
         }
     }
@@ -201,7 +203,12 @@ impl CellIndex {
 /// cells (an organised neighbour search, as PCL does for organised clouds: 3-D neighbours of a
 /// point seen from the head lie in nearby beams), oriented towards the sensor (origin).
 /// Returns normals and the surface variation `λ0 / (λ0 + λ1 + λ2)`.
-fn estimate_normals(points: &[[f64; 3]], ci: &CellIndex, cells: &[usize], k: usize) -> (Vec<[f64; 3]>, Vec<f64>) {
+fn estimate_normals(
+    points: &[[f64; 3]],
+    ci: &CellIndex,
+    cells: &[usize],
+    k: usize,
+) -> (Vec<[f64; 3]>, Vec<f64>) {
     let mut normals = vec![[0.0; 3]; points.len()];
     let mut curvature = vec![1.0; points.len()];
     if points.len() < 3 {
@@ -214,7 +221,11 @@ fn estimate_normals(points: &[[f64; 3]], ci: &CellIndex, cells: &[usize], k: usi
         .max(1);
     let per_cell = points.len() as f64 / occupied as f64;
     // Search radius in cells: enough candidates for k neighbours (at least 2 rings).
-    let reach = if per_cell * 9.0 >= 2.0 * k as f64 { 1i64 } else { 2 };
+    let reach = if per_cell * 9.0 >= 2.0 * k as f64 {
+        1i64
+    } else {
+        2
+    };
     let mut cand: Vec<(f64, u32)> = Vec::with_capacity(64);
     for (i, p) in points.iter().enumerate() {
         let c = cells[i];
@@ -293,15 +304,14 @@ fn grid_components(
         if ci.stamp[c] != generation {
             ci.stamp[c] = generation;
             ci.comp[c] = UNSEEN;
+            ci.slot[c] = occupied.len() as u32;
             occupied.push(c);
         }
     }
-    occupied.sort_unstable();
-    let slot_of = |c: usize| occupied.binary_search(&c).unwrap_or(0);
     let mut slot_start = vec![0u32; occupied.len() + 1];
     let mut slot_of_point = Vec::with_capacity(idx.len());
     for &i in idx {
-        let s = slot_of(cells_of_points[i]);
+        let s = ci.slot[cells_of_points[i]] as usize;
         slot_of_point.push(s);
         slot_start[s + 1] += 1;
     }
@@ -329,7 +339,8 @@ fn grid_components(
         stack.push((start, s0));
         let mut members = Vec::new();
         while let Some((cell, s)) = stack.pop() {
-            members.extend_from_slice(&members_of[slot_start[s] as usize..slot_start[s + 1] as usize]);
+            members
+                .extend_from_slice(&members_of[slot_start[s] as usize..slot_start[s + 1] as usize]);
             let (col, row) = ((cell % ci.cols) as i64, (cell / ci.cols) as i64);
             for dr in -reach..=reach {
                 for dc in -reach..=reach {
@@ -346,7 +357,7 @@ fn grid_components(
                     if ci.stamp[n] != generation || ci.comp[n] != UNSEEN {
                         continue;
                     }
-                    let sn = slot_of(n);
+                    let sn = ci.slot[n] as usize;
                     if check_jumps {
                         let (r0, r1) = (range[s], range[sn]);
                         // A beam step at grazing incidence spans several footprints; beyond
@@ -465,6 +476,26 @@ fn adaptive_iterations(p: f64, w: f64, n: i32, cap: usize) -> usize {
 /// Runs layers 2 and 3 on the in-range cloud.
 pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Segmentation {
     let _span = tracing::debug_span!("segment", points = cloud.points.len()).entered();
+    let n_cells = grid.cols * grid.rows;
+    let consistent = cloud.points.len() == cloud.cells.len()
+        && cloud.cells.iter().all(|&c| c < n_cells)
+        && cloud.points.iter().all(|p| p.iter().all(|x| x.is_finite()));
+    let sanitized;
+    let cloud = if consistent {
+        cloud
+    } else {
+        // Drop points without a valid cell rather than fail: the caller built the mapping.
+        tracing::warn!("cloud has points without a valid grid cell; dropping them");
+        let (points, cells) = cloud
+            .points
+            .iter()
+            .zip(&cloud.cells)
+            .filter(|(p, &c)| c < n_cells && p.iter().all(|x| x.is_finite()))
+            .map(|(p, &c)| (*p, c))
+            .unzip();
+        sanitized = Cloud { points, cells };
+        &sanitized
+    };
     let pts = &cloud.points;
     let n_pts = pts.len();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
@@ -799,6 +830,10 @@ fn ransac_cylinder(
 
 /// Geometric least squares (Levenberg-Marquardt) over axis direction, axis point and radius.
 fn refine_cylinder(init: &CylinderModel, pts: &[[f64; 3]], idx: &[usize]) -> CylinderModel {
+    // An evenly strided subset is as accurate for 5 parameters and bounds the cost.
+    let stride = (idx.len() / 1500).max(1);
+    let sub: Vec<usize> = idx.iter().copied().step_by(stride).collect();
+    let idx = &sub[..];
     let a0 = v(init.axis).normalize();
     // Tangent basis of the axis direction.
     let helper = if a0.x.abs() < 0.9 { V3::x() } else { V3::y() };

@@ -11,8 +11,8 @@ use apache_hil_sim::world::{World, WorldConfig};
 use apache_host::daemon::{DaemonConfig, DaemonHandle};
 use apache_protocol::frame::{self, Decoder, MAX_PLANNER_FRAME};
 use apache_protocol::planner::{
-    Event, HeadToPlanner, InspectionRequest, JobState, LineParams, Request, RequestBody,
-    Response, ResponseBody, RiskParams, Strategy, Window,
+    Event, HeadToPlanner, InspectionRequest, JobState, LineParams, Request, RequestBody, Response,
+    ResponseBody, RiskParams, Strategy, Window,
 };
 use apache_protocol::ptu::PanTilt;
 use tokio::io::{AsyncReadExt, AsyncWriteExt, DuplexStream};
@@ -41,14 +41,20 @@ pub fn config(dir: &std::path::Path) -> DaemonConfig {
 
 /// The small window around the paper-lab sample cell (pan ≈ 5.6°, tilt ≈ -2.6°).
 pub fn small_window() -> Window {
-    Window { min: PanTilt::new(1_000, -6_000), max: PanTilt::new(10_000, 1_000) }
+    Window {
+        min: PanTilt::new(1_000, -6_000),
+        max: PanTilt::new(10_000, 1_000),
+    }
 }
 
 pub fn raster(job_id: u32) -> RequestBody {
     RequestBody::StartInspection(InspectionRequest {
         job_id,
         window: small_window(),
-        strategy: Strategy::Raster(LineParams { spacing: 1_000, velocity: 10_000 }),
+        strategy: Strategy::Raster(LineParams {
+            spacing: 1_000,
+            velocity: 10_000,
+        }),
         depth_resolution: 0,
     })
 }
@@ -57,8 +63,12 @@ pub fn risk(job_id: u32) -> RequestBody {
     RequestBody::StartInspection(InspectionRequest {
         job_id,
         window: small_window(),
-        strategy: Strategy::RiskBased(RiskParams { adaptive: true, ..Default::default() }),
-        depth_resolution: 0,
+        strategy: Strategy::RiskBased(RiskParams {
+            adaptive: true,
+            ..Default::default()
+        }),
+        // Fine enough for the 10 cm pipe under the cell to show up as a cylinder.
+        depth_resolution: 250,
     })
 }
 
@@ -74,7 +84,12 @@ impl Client {
     pub fn connect(d: &DaemonHandle) -> Self {
         let (a, b) = tokio::io::duplex(1 << 20);
         d.serve_planner(b);
-        Self { io: a, dec: Box::new(Decoder::new()), next_id: 1, events: Vec::new() }
+        Self {
+            io: a,
+            dec: Box::new(Decoder::new()),
+            next_id: 1,
+            events: Vec::new(),
+        }
     }
 
     pub async fn send_raw(&mut self, bytes: &[u8]) {
@@ -121,7 +136,9 @@ impl Client {
     pub async fn wait_job(&mut self, job_id: u32, state: JobState, timeout: Duration) -> bool {
         let t0 = tokio::time::Instant::now();
         while tokio::time::Instant::now() - t0 < timeout {
-            if let ResponseBody::Jobs { jobs, .. } = self.request(RequestBody::ListJobs { start: 0 }).await {
+            if let ResponseBody::Jobs { jobs, .. } =
+                self.request(RequestBody::ListJobs { start: 0 }).await
+            {
                 if jobs.iter().any(|j| j.job_id == job_id && j.state == state) {
                     return true;
                 }
@@ -135,7 +152,9 @@ impl Client {
         self.events
             .iter()
             .filter_map(|e| match e {
-                Event::GasReading { job_id: j, index, .. } if *j == job_id => Some(*index),
+                Event::GasReading {
+                    job_id: j, index, ..
+                } if *j == job_id => Some(*index),
                 _ => None,
             })
             .collect()
@@ -143,13 +162,17 @@ impl Client {
 }
 
 pub fn report(dir: &std::path::Path, job: u32) -> serde_json::Value {
-    let b = std::fs::read(dir.join("jobs").join(job.to_string()).join("report.json")).expect("report.json");
+    let b = std::fs::read(dir.join("jobs").join(job.to_string()).join("report.json"))
+        .expect("report.json");
     serde_json::from_slice(&b).unwrap()
 }
 
 /// Whether the report names a leak within `tol` degrees of the paper-lab sample cell.
 pub fn finds_cell(report: &serde_json::Value, tol: f64) -> bool {
-    let (p, t) = (0.4f64.atan2(4.1).to_degrees(), (-0.185f64).atan2(4.1195).to_degrees());
+    let (p, t) = (
+        0.4f64.atan2(4.1).to_degrees(),
+        (-0.185f64).atan2(4.1195).to_degrees(),
+    );
     report["leaks"].as_array().is_some_and(|ls| {
         ls.iter().any(|l| {
             let dp = l["pan_deg"].as_f64().unwrap_or(1e9) - p;

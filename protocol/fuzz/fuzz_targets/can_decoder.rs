@@ -20,7 +20,11 @@ fuzz_target!(|data: &[u8]| {
     for rec in data.chunks_exact(11) {
         let mut d = [0u8; 8];
         d.copy_from_slice(&rec[3..]);
-        let frame = CanFrame { id: u16::from_le_bytes([rec[0], rec[1]]), len: rec[2], data: d };
+        let frame = CanFrame {
+            id: u16::from_le_bytes([rec[0], rec[1]]),
+            len: rec[2],
+            data: d,
+        };
         match rx.push(&frame) {
             Ok(Some(CanMessage::Command { node, seq, command })) => {
                 let frames = can::encode_command(node, seq, &command).expect("in range");
@@ -33,7 +37,11 @@ fuzz_target!(|data: &[u8]| {
                 let frames = can::encode_reply(node, &reply).expect("valid node");
                 assert_eq!(reassemble(&frames), Some(CanMessage::Reply { node, reply }));
             }
-            Ok(Some(CanMessage::Unknown { function, node, data })) => {
+            Ok(Some(CanMessage::Unknown {
+                function,
+                node,
+                data,
+            })) => {
                 assert_eq!(CanFrame::make_id(function, node), frame.id);
                 assert_eq!(&data[..], frame.payload());
             }

@@ -18,7 +18,10 @@ fn check_round_trip<T: Serialize + DeserializeOwned + PartialEq + core::fmt::Deb
     let mut got = None;
     for &b in &buf[..n] {
         if let Some(r) = dec.push(b) {
-            got = Some(r.and_then(frame::decode::<T>).expect("a re-encoded frame decodes"));
+            got = Some(
+                r.and_then(frame::decode::<T>)
+                    .expect("a re-encoded frame decodes"),
+            );
         }
     }
     let (s, m) = got.expect("the re-encoded frame is complete");

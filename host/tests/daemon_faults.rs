@@ -1,0 +1,88 @@
+//! Fault injection: 1 % byte loss on every link, a 3 s RMLD silence and a 3 s PTU port
+//! disconnect during the scan; the job still completes and finds the cell.
+
+mod daemon_common;
+
+use std::time::Duration;
+
+use apache_hil_sim::faults::{FaultConfig, LinkFaults, Window};
+use apache_hil_sim::world::WorldConfig;
+use apache_host::daemon::Daemon;
+use apache_host::devices::Devices;
+use apache_protocol::planner::{JobState, ResponseBody};
+use daemon_common::*;
+
+#[tokio::test(start_paused = true)]
+async fn job_survives_loss_silence_and_disconnect() {
+    let dir = data_dir("faults");
+    let lossy = LinkFaults {
+        loss_rate: 0.01,
+        ..Default::default()
+    };
+    let faults = FaultConfig {
+        ptu: LinkFaults {
+            disconnect: vec![Window {
+                from_s: 14.0,
+                to_s: 17.0,
+            }],
+            ..lossy.clone()
+        },
+        lrf: lossy.clone(),
+        rmld: lossy,
+        rmld_silent: vec![Window {
+            from_s: 8.0,
+            to_s: 11.0,
+        }],
+        ..Default::default()
+    };
+    let (h, runner) = sim(world(WorldConfig {
+        faults,
+        ..Default::default()
+    }));
+    let control = h.control.clone();
+    let cfg = config(&dir);
+    let test = async {
+        let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, &cfg);
+        let d = Daemon::start(cfg.clone(), devices).await.unwrap();
+        let mut c = Client::connect(&d);
+        assert_eq!(
+            c.request(raster(1)).await,
+            ResponseBody::JobStarted { job_id: 1 }
+        );
+        assert!(
+            c.wait_job(1, JobState::Done, Duration::from_secs(600))
+                .await,
+            "job done"
+        );
+        let r = report(&dir, 1);
+        eprintln!("{r}");
+        assert!(finds_cell(&r, 1.5), "{r}");
+        let faults = r["faults"].as_array().unwrap();
+        assert!(
+            faults.iter().any(|f| f.as_str().unwrap().contains("RMLD")),
+            "{r}"
+        );
+        assert!(
+            faults.iter().any(|f| f.as_str().unwrap().contains("PTU")),
+            "{r}"
+        );
+        // Every announced reading is in the report.
+        let idx = c.gas_indices(1);
+        assert_eq!(idx.len() as u64, r["samples"].as_u64().unwrap());
+        assert!(
+            control.time_s() > 17.0,
+            "the faults happened during the run"
+        );
+        d.shutdown().await;
+    };
+    let watch_limits = async {
+        // The PTU never leaves its soft limits (ground truth, checked every 10 ms).
+        loop {
+            let (p, t) = control.pose_deg();
+            assert!(p.abs() <= 170.5 && t.abs() <= 60.5, "pose {p} {t}");
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    };
+    tokio::select! { _ = runner.run() => unreachable!(), _ = test => {}, _ = watch_limits => {} }
+    let _ = std::fs::remove_dir_all(&dir);
+}

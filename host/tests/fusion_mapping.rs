@@ -1,0 +1,261 @@
+//! Depth -> thermal mapping against an independent evaluation of the OpenCV model: the
+//! expected pixels are computed here from the plumb_bob formulas and OpenCV's own
+//! fixed-point `undistortPoints` iteration, not from the library.
+
+use apache_host::fusion::calib::{camera_to_opencv_yaml, extrinsics_to_opencv_yaml};
+use apache_host::fusion::camera::{CameraModel, Distortion};
+use apache_host::fusion::images::{save_depth_png, save_thermal_png, DepthImage, ImageF32};
+use apache_host::fusion::mapping::{DepthToThermal, MappingOptions};
+use nalgebra::Matrix4;
+
+const KD: [f64; 4] = [570.3, 568.9, 318.2, 241.7];
+const DD: [f64; 5] = [0.06, -0.14, 0.0012, -0.0007, 0.03];
+const KT: [f64; 4] = [381.5, 382.2, 189.6, 144.1];
+const DT: [f64; 5] = [-0.23, 0.14, 0.0009, -0.0011, -0.025];
+
+fn cams() -> (CameraModel, CameraModel, Matrix4<f64>) {
+    let mk = |w, h, k: [f64; 4], d: [f64; 5]| {
+        CameraModel::new(
+            w,
+            h,
+            k[0],
+            k[1],
+            k[2],
+            k[3],
+            Distortion::from_coefficients(&d).unwrap(),
+        )
+        .unwrap()
+    };
+    let (c, s) = (0.03f64.cos(), 0.03f64.sin());
+    // Rotation of 0.03 rad about y, then a 4.5 cm baseline.
+    let t = Matrix4::new(
+        c, 0.0, s, 0.045, 0.0, 1.0, 0.0, -0.012, -s, 0.0, c, 0.004, 0.0, 0.0, 0.0, 1.0,
+    );
+    (mk(640, 480, KD, DD), mk(382, 288, KT, DT), t)
+}
+
+/// OpenCV plumb_bob forward model written out term by term.
+fn opencv_distort(x: f64, y: f64, d: [f64; 5]) -> (f64, f64) {
+    let [k1, k2, p1, p2, k3] = d;
+    let r2 = x * x + y * y;
+    let r4 = r2 * r2;
+    let r6 = r4 * r2;
+    let radial = 1.0 + k1 * r2 + k2 * r4 + k3 * r6;
+    (
+        x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+        y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
+    )
+}
+
+/// OpenCV's `undistortPoints` fixed-point iteration (cvUndistortPointsInternal), run long.
+fn opencv_undistort(u: f64, v: f64, k: [f64; 4], d: [f64; 5]) -> (f64, f64) {
+    let [k1, k2, p1, p2, k3] = d;
+    let (x0, y0) = ((u - k[2]) / k[0], (v - k[3]) / k[1]);
+    let (mut x, mut y) = (x0, y0);
+    for _ in 0..500 {
+        let r2 = x * x + y * y;
+        let icdist = 1.0 / (1.0 + ((k3 * r2 + k2) * r2 + k1) * r2);
+        let dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+        let dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+        x = (x0 - dx) * icdist;
+        y = (y0 - dy) * icdist;
+    }
+    (x, y)
+}
+
+/// The full chain of the paper's equations 1-3, independently.
+fn expected(ud: f64, vd: f64, z: f64, t: &Matrix4<f64>) -> (f64, f64, f64) {
+    let (x, y) = opencv_undistort(ud, vd, KD, DD);
+    let p = [x * z, y * z, z];
+    let q: Vec<f64> = (0..3)
+        .map(|r| t[(r, 0)] * p[0] + t[(r, 1)] * p[1] + t[(r, 2)] * p[2] + t[(r, 3)])
+        .collect();
+    let (xd, yd) = opencv_distort(q[0] / q[2], q[1] / q[2], DT);
+    (KT[0] * xd + KT[2], KT[1] * yd + KT[3], q[2])
+}
+
+#[test]
+fn hand_vector_of_the_forward_model() {
+    // x = 0.25, y = -0.1 through the thermal distortion, evaluated by hand:
+    // r2 = 0.0725; radial = 1 - 0.23·0.0725 + 0.14·0.0725² - 0.025·0.0725³ = 0.98406...
+    let (x, y) = (0.25, -0.1);
+    let r2: f64 = 0.0725;
+    let radial = 1.0 - 0.23 * r2 + 0.14 * r2.powi(2) - 0.025 * r2.powi(3);
+    let xd = x * radial + 2.0 * 0.0009 * x * y + -0.0011 * (r2 + 2.0 * x * x);
+    let yd = y * radial + 0.0009 * (r2 + 2.0 * y * y) + 2.0 * -0.0011 * x * y;
+    let (_, tc, _) = cams();
+    let [u, v] = tc.project([x * 2.0, y * 2.0, 2.0]).unwrap();
+    assert!((u - (KT[0] * xd + KT[2])).abs() < 1e-9);
+    assert!((v - (KT[1] * yd + KT[3])).abs() < 1e-9);
+}
+
+#[test]
+fn mapping_matches_independent_opencv_evaluation() {
+    let (dc, tc, t) = cams();
+    let map = DepthToThermal::new(&dc, &tc, &t, MappingOptions::default()).unwrap();
+    // A smooth slanted surface so every pixel is visible.
+    let depth = DepthImage::new(
+        640,
+        480,
+        (0..640 * 480)
+            .map(|i| (2000 + (i % 640) + (i / 640) / 2) as u16)
+            .collect(),
+    )
+    .unwrap();
+    let thermal = ImageF32::new(
+        382,
+        288,
+        (0..382 * 288).map(|i| (i % 382) as f32 * 0.1).collect(),
+    )
+    .unwrap();
+    let m = map.map(&depth, &thermal).unwrap();
+    let mut worst: f64 = 0.0;
+    for &(ud, vd) in &[
+        (0usize, 0usize),
+        (639, 0),
+        (0, 479),
+        (639, 479),
+        (320, 240),
+        (17, 401),
+        (600, 33),
+        (250, 300),
+    ] {
+        let i = vd * 640 + ud;
+        let z = f64::from(depth.data[i]) / 1000.0;
+        let (eu, ev, ez) = expected(ud as f64, vd as f64, z, &t);
+        let [u, v] = m.uv_t[i];
+        worst = worst
+            .max((f64::from(u) - eu).abs())
+            .max((f64::from(v) - ev).abs());
+        assert!((f64::from(m.z_t[i]) - ez).abs() < 1e-5);
+        // Inside the thermal image the temperature is the bilinear sample (0.1 °C per u).
+        if eu >= 0.0 && ev >= 0.0 && eu <= 381.0 && ev <= 287.0 {
+            assert!(
+                (f64::from(m.temp_c[i]) - 0.1 * eu).abs() < 0.002,
+                "{ud},{vd}"
+            );
+        } else {
+            assert!(m.temp_c[i].is_nan());
+        }
+    }
+    assert!(worst < 0.01, "worst deviation {worst} px");
+}
+
+#[test]
+fn occluded_points_take_no_temperature() {
+    let (dc, tc, t) = cams();
+    let map = DepthToThermal::new(&dc, &tc, &t, MappingOptions::default()).unwrap();
+    // A box 1 m away in front of a wall 4 m away; the thermal camera sits 4.5 cm to the side,
+    // so a sliver of wall next to the box is hidden from it.
+    let depth = DepthImage::new(
+        640,
+        480,
+        (0..640 * 480)
+            .map(|i| {
+                if (200..400).contains(&(i % 640)) && (150..330).contains(&(i / 640)) {
+                    1000
+                } else {
+                    4000
+                }
+            })
+            .collect(),
+    )
+    .unwrap();
+    let thermal = ImageF32::filled(382, 288, 25.0);
+    let m = map.map(&depth, &thermal).unwrap();
+    let row = 240 * 640;
+    // Every box pixel is seen.
+    assert!((200..400).all(|u| m.temp_c[row + u].is_finite()));
+    // Wall pixels that project onto the box in the thermal image are occluded.
+    let hidden: Vec<usize> = (0..640)
+        .filter(|u| {
+            !(200..400).contains(u)
+                && m.temp_c[row + u].is_nan()
+                && m.uv_t[row + u][0] > 5.0
+                && m.uv_t[row + u][0] < 376.0
+        })
+        .collect();
+    assert!(!hidden.is_empty(), "no occlusion found");
+    for &u in &hidden {
+        let [ut, _] = m.uv_t[row + u];
+        let box_min = m.uv_t[row + 200][0] - 1.0;
+        let box_max = m.uv_t[row + 399][0] + 1.0;
+        assert!(ut >= box_min && ut <= box_max, "u_d {u} hidden at u_t {ut}");
+    }
+    // Depth 0 is invalid.
+    let mut d2 = depth.clone();
+    d2.data[5] = 0;
+    let m2 = map.map(&d2, &thermal).unwrap();
+    assert!(m2.temp_c[5].is_nan() && m2.point_d[5][2].is_nan());
+}
+
+#[test]
+fn project_cli_writes_csv_and_products() {
+    let dir = std::env::temp_dir().join(format!("fusion-project-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (dc, tc, t) = cams();
+    std::fs::write(dir.join("dc.yaml"), camera_to_opencv_yaml(&dc)).unwrap();
+    std::fs::write(dir.join("tc.yaml"), camera_to_opencv_yaml(&tc)).unwrap();
+    std::fs::write(dir.join("e.yaml"), extrinsics_to_opencv_yaml(&t)).unwrap();
+    let mut d = vec![0u16; 640 * 480];
+    for (i, v) in d.iter_mut().enumerate() {
+        if i % 7 != 0 {
+            *v = 2500;
+        }
+    }
+    let valid = d.iter().filter(|v| **v != 0).count();
+    save_depth_png(&dir.join("d.png"), &DepthImage::new(640, 480, d).unwrap()).unwrap();
+    save_thermal_png(&dir.join("t.png"), &ImageF32::filled(382, 288, 31.5)).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_apache-head"))
+        .args(["project", "--depth"])
+        .arg(dir.join("d.png"))
+        .arg("--depth-camera")
+        .arg(dir.join("dc.yaml"))
+        .arg("--thermal-camera")
+        .arg(dir.join("tc.yaml"))
+        .arg("--extrinsics")
+        .arg(dir.join("e.yaml"))
+        .arg("--thermal")
+        .arg(dir.join("t.png"))
+        .arg("--csv")
+        .arg(dir.join("o.csv"))
+        .arg("--out")
+        .arg(dir.join("out"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let csv = std::fs::read_to_string(dir.join("o.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next(), Some("u_d,v_d,depth_m,u_t,v_t,temp_c"));
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), valid);
+    let centre = rows.iter().find(|r| r.starts_with("320,240,")).unwrap();
+    let f: Vec<&str> = centre.split(',').collect();
+    assert_eq!(f[2], "2.500");
+    assert_eq!(f[5], "31.50");
+    for name in ["cloud.ply", "overlay.png", "temperature.tiff"] {
+        assert!(dir.join("out").join(name).exists(), "{name}");
+    }
+    // A bad calibration file is an error, not a panic.
+    std::fs::write(dir.join("bad.yaml"), "image_width: 640\n").unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_apache-head"))
+        .args(["project", "--depth"])
+        .arg(dir.join("d.png"))
+        .arg("--depth-camera")
+        .arg(dir.join("bad.yaml"))
+        .arg("--thermal-camera")
+        .arg(dir.join("tc.yaml"))
+        .arg("--extrinsics")
+        .arg(dir.join("e.yaml"))
+        .arg("--thermal")
+        .arg(dir.join("t.png"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("image_height"));
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -1,0 +1,75 @@
+//! EMI registration on seeded synthetic pairs (the fast 5-pair version; the 50-pair
+//! evaluation with figures is `cargo bench -p apache-host --bench fusion -- eval`).
+
+use apache_host::fusion::images::save_rgb_png;
+use apache_host::fusion::register::{corner_error, register, RegisterOptions, Similarity};
+use apache_host::fusion::synth::{synth_pair, synth_pair_with};
+
+#[test]
+fn emi_registers_most_of_five_seeded_pairs() {
+    let mut good = 0;
+    for seed in 100..105 {
+        let p = synth_pair(seed);
+        let r = register(&p.visual, &p.thermal, &RegisterOptions::default()).unwrap();
+        let e = corner_error(&r.homography, &p.truth.homography(), 382, 288);
+        println!("seed {seed}: corner error {e:.3} px");
+        if e < 1.0 {
+            good += 1;
+        }
+    }
+    assert!(good >= 4, "{good}/5 pairs registered to < 1 px");
+}
+
+#[test]
+fn register_cli_prints_the_contract_json() {
+    let truth = Similarity {
+        tx: 130.0,
+        ty: 95.0,
+        rot_deg: 2.0,
+        scale: 1.0,
+    };
+    let p = synth_pair_with(7, 640, 480, 382, 288, truth);
+    let dir = std::env::temp_dir().join(format!("fusion-register-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let to8 = |d: &[f32], lo: f32, hi: f32| -> Vec<u8> {
+        d.iter()
+            .flat_map(|v| [(((v - lo) / (hi - lo)).clamp(0.0, 1.0) * 255.0) as u8; 3])
+            .collect()
+    };
+    save_rgb_png(&dir.join("v.png"), 640, 480, to8(&p.visual.data, 0.0, 1.0)).unwrap();
+    apache_host::fusion::images::save_thermal_png(&dir.join("t.png"), &p.thermal).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_apache-head"))
+        .args(["register", "--json", "--init", "128,93,0,1", "--visual"])
+        .arg(dir.join("v.png"))
+        .arg("--thermal")
+        .arg(dir.join("t.png"))
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let h = v["homography"].as_array().unwrap();
+    assert_eq!(h.len(), 3);
+    let m = nalgebra::Matrix3::from_fn(|r, c| h[r][c].as_f64().unwrap());
+    let e = corner_error(&m, &truth.homography(), 382, 288);
+    assert!(e < 1.5, "corner error {e}");
+    assert!(v["mi"].as_f64().unwrap() > 0.0);
+    assert!(v["iterations"].as_u64().unwrap() > 0);
+    assert!(v["time_ms"].as_f64().unwrap() > 0.0);
+    assert!(dir.join("overlay.png").exists());
+    // Bad --init is a clean error.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_apache-head"))
+        .args(["register", "--init", "1,2,3", "--visual"])
+        .arg(dir.join("v.png"))
+        .arg("--thermal")
+        .arg(dir.join("t.png"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    std::fs::remove_dir_all(&dir).ok();
+}
