@@ -176,6 +176,8 @@ pub struct Controller<PAN, TILT, ESTOP, SER, CAN> {
     time_us: u64,
     /// Time of the last input sample (telemetry timestamps).
     sample_us: u64,
+    /// Length of the last period, microseconds.
+    last_dt_us: u32,
     /// Elapsed time of the current plan (for the sweep segment window).
     plan_us: u32,
     segment: Option<(f32, f32)>,
@@ -223,6 +225,7 @@ where
             since_command_us: 0,
             time_us: 0,
             sample_us: 0,
+            last_dt_us: 0,
             plan_us: 0,
             segment: None,
             next: None,
@@ -352,7 +355,8 @@ where
             .any(|a| a.at_soft_limit || a.inputs.limit_neg || a.inputs.limit_pos);
         let in_segment = match self.segment {
             Some((a, b)) => {
-                let t = self.plan_us as f32 * 1e-6;
+                // The references run one period ahead of the sample this state describes.
+                let t = self.plan_us.saturating_sub(self.last_dt_us) as f32 * 1e-6;
                 t >= a && t <= b && moving
             }
             None => false,
@@ -381,6 +385,7 @@ where
         // Inputs are sampled at `time_us`; the references computed below are for the next
         // sample instant, `time_us + dt`, where the servo compares them with the encoders.
         self.sample_us = self.time_us;
+        self.last_dt_us = dt_us;
         self.since_command_us = self.since_command_us.saturating_add(dt_us);
         self.plan_us = self.plan_us.saturating_add(dt_us);
 
@@ -656,7 +661,8 @@ where
                 if matches!(self.mode, Mode::Homing(_)) {
                     return Err(NackCode::Busy);
                 }
-                self.start_homing();
+                // Brakes first if moving, so the seek always starts from rest.
+                self.begin(cmd);
                 Ok(())
             }
             PtuCommand::SetLimits(l) => {
@@ -777,6 +783,10 @@ where
                 }
                 Err(_) => None,
             },
+            PtuCommand::Home => {
+                self.start_homing();
+                None
+            }
             _ => None,
         };
         if let Some(p) = plan {

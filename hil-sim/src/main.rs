@@ -99,22 +99,19 @@ fn run(scene: Scene, cli: &Cli) -> Result<()> {
         Some(path) => FaultConfig::load(path).context("loading the fault configuration")?,
         None => FaultConfig::default(),
     };
-    let world = World::new(
-        scene,
-        WorldConfig {
-            seed: cli.seed,
-            faults,
-            ..WorldConfig::default()
-        },
-    );
+    let cfg = WorldConfig {
+        seed: cli.seed,
+        faults,
+        ..WorldConfig::default()
+    };
+    let world = World::try_new(scene, cfg).context("building the simulated world")?;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .context("starting tokio")?;
-    let local = tokio::task::LocalSet::new();
     let warn_lag = cli.realtime.then(|| Duration::from_millis(5));
     let vcan = cli.vcan.clone();
-    local.block_on(&rt, async move {
+    rt.block_on(async move {
         let sim = ports::spawn_pty(
             world,
             PtyConfig {

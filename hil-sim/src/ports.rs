@@ -8,12 +8,10 @@
 //! host does not read is buffered up to [`MAX_PENDING`] bytes per port and dropped beyond,
 //! like a UART overrun.
 //!
-//! The simulated PTU runs the real firmware, whose simulated peripherals share state through
-//! `Rc<RefCell<_>>`, so a `World` is not `Send`: the simulation runs as a local task. Call
-//! [`spawn_in_memory`] / [`spawn_pty`] inside a [`tokio::task::LocalSet`], or take the
-//! runner future from [`in_memory`] and drive it yourself (`tokio::select!`/`join!` in a
-//! `#[tokio::test]` body works: it is polled on the test's own thread). The host side (the
-//! streams, the CAN channels) is `Send` and may be moved into any task.
+//! [`spawn_in_memory`] / [`spawn_pty`] spawn the loop as a tokio task; [`in_memory`] / [`pty`]
+//! hand the runner future back instead, for callers that drive it themselves
+//! (`tokio::select!` in a test body). Everything is `Send`; the world sits behind a mutex
+//! that the loop takes once per tick and [`SimControl::with`] between ticks.
 //!
 //! ```
 //! use apache_hil_sim::{ports, scene::Scene, world::{World, WorldConfig}};
@@ -22,21 +20,18 @@
 //! # #[tokio::main(flavor = "current_thread", start_paused = true)]
 //! # async fn main() {
 //! let world = World::new(Scene::paper_lab(), WorldConfig::default());
-//! let (mut sim, runner) = ports::in_memory(world, ports::InMemoryConfig::default());
-//! let host = async {
-//!     sim.lrf.write_all(b"$LRF,D*30\r\n").await.unwrap();
-//!     let mut buf = [0u8; 64];
-//!     let n = sim.lrf.read(&mut buf).await.unwrap();
-//!     assert!(buf[..n].starts_with(b"$LRF,0,"));
-//! };
-//! tokio::select! { _ = runner.run() => unreachable!(), _ = host => {} }
+//! let mut sim = ports::spawn_in_memory(world, ports::InMemoryConfig::default());
+//! sim.lrf.write_all(b"$LRF,D*30\r\n").await.unwrap(); // one measurement
+//! let mut buf = [0u8; 64];
+//! let n = sim.lrf.read(&mut buf).await.unwrap(); // answered within 10 simulated ms
+//! assert!(buf[..n].starts_with(b"$LRF,0,"));
+//! sim.control.with(|w| assert!(w.time_s() <= 0.011));
 //! # }
 //! ```
 
-use std::cell::RefCell;
 use std::future::poll_fn;
 use std::pin::Pin;
-use std::rc::Rc;
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::task::Poll;
 use std::time::Duration;
 
@@ -79,16 +74,21 @@ pub enum PortsError {
 
 /// A handle on the running world, for fault injection and ground truth.
 ///
-/// `with` gives exclusive access between two ticks; do not hold it across an `.await` (it
-/// cannot be: the closure is synchronous).
+/// `with` gives exclusive access between two ticks (the closure is synchronous, so the lock
+/// is never held across an `.await`).
 #[derive(Clone)]
 pub struct SimControl {
-    world: Rc<RefCell<World>>,
+    world: Arc<Mutex<World>>,
+}
+
+/// Locks the world; a panic in another holder does not make the world unusable.
+fn lock(world: &Mutex<World>) -> MutexGuard<'_, World> {
+    world.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 impl std::fmt::Debug for SimControl {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self.world.try_borrow() {
+        match self.world.try_lock() {
             Ok(w) => w.fmt(f),
             Err(_) => f.write_str("SimControl(<busy>)"),
         }
@@ -98,17 +98,17 @@ impl std::fmt::Debug for SimControl {
 impl SimControl {
     /// Runs `f` on the world (e.g. `|w| w.ptu.set_estop(true)`).
     pub fn with<R>(&self, f: impl FnOnce(&mut World) -> R) -> R {
-        f(&mut self.world.borrow_mut())
+        f(&mut lock(&self.world))
     }
 
     /// Simulated time, s.
     pub fn time_s(&self) -> f64 {
-        self.world.borrow().time_s()
+        lock(&self.world).time_s()
     }
 
     /// The PTU's actual pose `(pan, tilt)`, degrees.
     pub fn pose_deg(&self) -> (f64, f64) {
-        self.world.borrow().pose_deg()
+        lock(&self.world).pose_deg()
     }
 }
 
@@ -165,9 +165,9 @@ pub struct SimHandles {
     pub control: SimControl,
 }
 
-/// The simulation loop, to be polled on the thread that owns the world.
+/// The simulation loop; poll [`SimRunner::run`] (or let the `spawn_*` functions do it).
 pub struct SimRunner<S> {
-    world: Rc<RefCell<World>>,
+    world: Arc<Mutex<World>>,
     ports: [S; 3],
     can: CanEnds,
     tick: Duration,
@@ -178,7 +178,7 @@ pub struct SimRunner<S> {
 
 /// Builds in-memory ports for `world`; the runner must be polled for anything to happen.
 pub fn in_memory(world: World, cfg: InMemoryConfig) -> (SimHandles, SimRunner<DuplexStream>) {
-    let world = Rc::new(RefCell::new(world));
+    let world = Arc::new(Mutex::new(world));
     let (ptu_h, ptu_s) = tokio::io::duplex(cfg.buffer);
     let (lrf_h, lrf_s) = tokio::io::duplex(cfg.buffer);
     let (rmld_h, rmld_s) = tokio::io::duplex(cfg.buffer);
@@ -203,15 +203,14 @@ pub fn in_memory(world: World, cfg: InMemoryConfig) -> (SimHandles, SimRunner<Du
     (handles, runner)
 }
 
-/// Builds in-memory ports and spawns the runner with `tokio::task::spawn_local`.
+/// Builds in-memory ports and spawns the runner as a tokio task.
 ///
 /// # Panics
 ///
-/// Outside a [`tokio::task::LocalSet`] (tokio's rule for local tasks); use [`in_memory`] to
-/// drive the runner yourself instead.
+/// Outside a tokio runtime (tokio's rule for `tokio::spawn`).
 pub fn spawn_in_memory(world: World, cfg: InMemoryConfig) -> SimHandles {
     let (handles, runner) = in_memory(world, cfg);
-    tokio::task::spawn_local(runner.run());
+    tokio::spawn(runner.run());
     handles
 }
 
@@ -286,7 +285,7 @@ pub fn pty(
         lrf_serial,
         rmld_serial,
     };
-    let world = Rc::new(RefCell::new(world));
+    let world = Arc::new(Mutex::new(world));
     let (can, ends) = can_bus();
     let handles = PtyHandles {
         paths,
@@ -306,18 +305,18 @@ pub fn pty(
     Ok((handles, runner))
 }
 
-/// Creates the pseudo-terminals and spawns the runner with `tokio::task::spawn_local`.
+/// Creates the pseudo-terminals and spawns the runner as a tokio task.
 ///
 /// # Panics
 ///
-/// Outside a [`tokio::task::LocalSet`]; see [`pty`].
+/// Outside a tokio runtime.
 pub fn spawn_pty(world: World, cfg: PtyConfig) -> Result<PtyHandles, PortsError> {
     let (handles, runner) = pty(world, cfg)?;
-    tokio::task::spawn_local(runner.run());
+    tokio::spawn(runner.run());
     Ok(handles)
 }
 
-impl<S: AsyncRead + AsyncWrite + Unpin> SimRunner<S> {
+impl<S: AsyncRead + AsyncWrite + Unpin + Send> SimRunner<S> {
     /// Fault injection and ground truth of the world this runner drives.
     pub fn control(&self) -> SimControl {
         SimControl {
@@ -370,7 +369,7 @@ impl<S: AsyncRead + AsyncWrite + Unpin> SimRunner<S> {
             })
             .await;
             {
-                let mut w = self.world.borrow_mut();
+                let mut w = lock(&self.world);
                 for port in Port::ALL {
                     let i = port.index();
                     if !inbound[i].is_empty() {
@@ -421,7 +420,7 @@ impl<S: AsyncRead + AsyncWrite + Unpin> SimRunner<S> {
             .await;
             if closed.iter().all(|&c| c) {
                 tracing::debug!(
-                    sim_s = self.world.borrow().time_s(),
+                    sim_s = lock(&self.world).time_s(),
                     wall_s = start.elapsed().as_secs_f64(),
                     ?dropped,
                     "all hosts closed their ports; simulation ends"

@@ -2,10 +2,12 @@
 //! [`Plant`] through embedded-hal implementations of its hardware traits.
 //!
 //! The simulated peripherals ([`SimPwm`], [`SimPin`], [`SimEncoder`], [`SimSerial`],
-//! [`SimCan`]) share one [`SimIo`] register file (`Rc<RefCell<_>>`). Every millisecond of
-//! simulated time the plant's sensor outputs are latched into it, the controller's `step`
-//! runs (a simulated 1 kHz timer interrupt), and its outputs drive the plant for the next
-//! millisecond (zero-order hold), while the plant integrates at its own fixed rate.
+//! [`SimCan`]) are plain registers owned by the controller, as real peripherals are; the
+//! simulator reaches them through `Controller::hardware_mut`, so a `SimPtu` is `Send` and
+//! needs no shared cells. Every millisecond of simulated time the plant's sensor outputs
+//! are latched into the input peripherals, the controller's `step` runs (a simulated 1 kHz
+//! timer interrupt), and its outputs drive the plant for the next millisecond (zero-order
+//! hold), while the plant integrates at its own fixed rate.
 //!
 //! ```
 //! use apache_hil_sim::ptu::{SimPtu, SimPtuConfig};
@@ -14,10 +16,8 @@
 //! assert!((ptu.time_s() - 0.5).abs() < 1e-9);
 //! ```
 
-use std::cell::RefCell;
 use std::collections::VecDeque;
 use std::convert::Infallible;
-use std::rc::Rc;
 
 use apache_firmware::{AxisHw, CanBus, Config, ConfigError, Controller, Encoder, Hardware};
 use apache_protocol::can::CanFrame;
@@ -36,39 +36,11 @@ const SERIAL_TX_CAP: usize = 1 << 16;
 /// Frames the simulated CAN controller queues towards the host.
 const CAN_TX_CAP: usize = 1024;
 
-/// Latched signals between the plant and the firmware.
-#[derive(Debug, Default)]
-pub struct SimIo {
-    /// Per axis: encoder count.
-    pub counts: [i32; 2],
-    /// Per axis: home, negative limit, positive limit switch states.
-    pub switches: [[bool; 3]; 2],
-    /// E-stop pressed (the pin reads low).
-    pub estop_pressed: bool,
-    /// Per axis: PWM compare value.
-    pub pwm: [u16; 2],
-    /// Per axis: direction pin high.
-    pub dir: [bool; 2],
-    /// Per axis: enable pin high.
-    pub enable: [bool; 2],
-    /// Serial bytes from the host, not yet read by the firmware.
-    pub serial_rx: VecDeque<u8>,
-    /// Serial bytes from the firmware, not yet drained by the host.
-    pub serial_tx: VecDeque<u8>,
-    /// CAN frames from the host.
-    pub can_rx: VecDeque<CanFrame>,
-    /// CAN frames from the firmware.
-    pub can_tx: VecDeque<CanFrame>,
-}
-
-/// Shared handle of the register file.
-pub type SharedIo = Rc<RefCell<SimIo>>;
-
-/// A simulated PWM channel.
-#[derive(Debug, Clone)]
+/// A simulated PWM channel: holds the compare value the firmware set.
+#[derive(Debug, Clone, Default)]
 pub struct SimPwm {
-    io: SharedIo,
-    axis: usize,
+    /// Compare value, `0..=PWM_MAX`.
+    pub duty: u16,
 }
 
 impl PwmErrorType for SimPwm {
@@ -80,106 +52,62 @@ impl SetDutyCycle for SimPwm {
         PWM_MAX
     }
     fn set_duty_cycle(&mut self, duty: u16) -> Result<(), Infallible> {
-        if let Some(slot) = self.io.borrow_mut().pwm.get_mut(self.axis) {
-            *slot = duty.min(PWM_MAX);
-        }
+        self.duty = duty.min(PWM_MAX);
         Ok(())
     }
 }
 
-/// Which signal a [`SimPin`] is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PinKind {
-    /// Direction output.
-    Dir,
-    /// H-bridge enable output.
-    Enable,
-    /// Home switch input.
-    Home,
-    /// Negative end-of-travel input.
-    LimitNeg,
-    /// Positive end-of-travel input.
-    LimitPos,
-    /// E-stop input (reads low while pressed).
-    EStop,
-}
-
-/// A simulated GPIO pin.
-#[derive(Debug, Clone)]
+/// A simulated GPIO pin (input or output): its level.
+#[derive(Debug, Clone, Default)]
 pub struct SimPin {
-    io: SharedIo,
-    axis: usize,
-    kind: PinKind,
+    /// Pin level (true = high).
+    pub high: bool,
 }
 
 impl PinErrorType for SimPin {
     type Error = Infallible;
 }
 
-impl SimPin {
-    fn level(&self) -> bool {
-        let io = self.io.borrow();
-        let sw = io.switches.get(self.axis).copied().unwrap_or([true; 3]);
-        match self.kind {
-            PinKind::Home => sw[0],
-            PinKind::LimitNeg => sw[1],
-            PinKind::LimitPos => sw[2],
-            PinKind::EStop => !io.estop_pressed,
-            PinKind::Dir => io.dir.get(self.axis).copied().unwrap_or(false),
-            PinKind::Enable => io.enable.get(self.axis).copied().unwrap_or(false),
-        }
-    }
-
-    fn set(&mut self, high: bool) {
-        let mut io = self.io.borrow_mut();
-        let slot = match self.kind {
-            PinKind::Dir => io.dir.get_mut(self.axis),
-            PinKind::Enable => io.enable.get_mut(self.axis),
-            _ => None,
-        };
-        if let Some(s) = slot {
-            *s = high;
-        }
-    }
-}
-
 impl InputPin for SimPin {
     fn is_high(&mut self) -> Result<bool, Infallible> {
-        Ok(self.level())
+        Ok(self.high)
     }
     fn is_low(&mut self) -> Result<bool, Infallible> {
-        Ok(!self.level())
+        Ok(!self.high)
     }
 }
 
 impl OutputPin for SimPin {
     fn set_low(&mut self) -> Result<(), Infallible> {
-        self.set(false);
+        self.high = false;
         Ok(())
     }
     fn set_high(&mut self) -> Result<(), Infallible> {
-        self.set(true);
+        self.high = true;
         Ok(())
     }
 }
 
-/// A simulated quadrature counter.
-#[derive(Debug, Clone)]
+/// A simulated quadrature counter: the count latched from the plant.
+#[derive(Debug, Clone, Default)]
 pub struct SimEncoder {
-    io: SharedIo,
-    axis: usize,
+    /// Current count.
+    pub count: i32,
 }
 
 impl Encoder for SimEncoder {
     fn counts(&mut self) -> i32 {
-        self.io.borrow().counts.get(self.axis).copied().unwrap_or(0)
+        self.count
     }
 }
 
 /// The simulated UART (non-blocking: the firmware checks readiness first).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct SimSerial {
-    io: SharedIo,
+    /// Bytes from the host, not yet read by the firmware.
+    pub rx: VecDeque<u8>,
+    /// Bytes from the firmware, not yet drained by the host.
+    pub tx: VecDeque<u8>,
 }
 
 impl embedded_io::ErrorType for SimSerial {
@@ -188,9 +116,8 @@ impl embedded_io::ErrorType for SimSerial {
 
 impl embedded_io::Read for SimSerial {
     fn read(&mut self, buf: &mut [u8]) -> Result<usize, Infallible> {
-        let mut io = self.io.borrow_mut();
-        let n = buf.len().min(io.serial_rx.len());
-        for (slot, b) in buf.iter_mut().zip(io.serial_rx.drain(..n)) {
+        let n = buf.len().min(self.rx.len());
+        for (slot, b) in buf.iter_mut().zip(self.rx.drain(..n)) {
             *slot = b;
         }
         Ok(n)
@@ -199,17 +126,14 @@ impl embedded_io::Read for SimSerial {
 
 impl embedded_io::ReadReady for SimSerial {
     fn read_ready(&mut self) -> Result<bool, Infallible> {
-        Ok(!self.io.borrow().serial_rx.is_empty())
+        Ok(!self.rx.is_empty())
     }
 }
 
 impl embedded_io::Write for SimSerial {
     fn write(&mut self, buf: &[u8]) -> Result<usize, Infallible> {
-        let mut io = self.io.borrow_mut();
-        let n = buf
-            .len()
-            .min(SERIAL_TX_CAP.saturating_sub(io.serial_tx.len()));
-        io.serial_tx.extend(buf.iter().take(n));
+        let n = buf.len().min(SERIAL_TX_CAP.saturating_sub(self.tx.len()));
+        self.tx.extend(buf.iter().take(n));
         Ok(n)
     }
     fn flush(&mut self) -> Result<(), Infallible> {
@@ -219,27 +143,29 @@ impl embedded_io::Write for SimSerial {
 
 impl embedded_io::WriteReady for SimSerial {
     fn write_ready(&mut self) -> Result<bool, Infallible> {
-        Ok(self.io.borrow().serial_tx.len() < SERIAL_TX_CAP)
+        Ok(self.tx.len() < SERIAL_TX_CAP)
     }
 }
 
 /// The simulated CAN controller (frame queues).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct SimCan {
-    io: SharedIo,
+    /// Frames from the host.
+    pub rx: VecDeque<CanFrame>,
+    /// Frames from the firmware.
+    pub tx: VecDeque<CanFrame>,
 }
 
 impl CanBus for SimCan {
     type Frame = CanFrame;
     fn receive(&mut self) -> Option<CanFrame> {
-        self.io.borrow_mut().can_rx.pop_front()
+        self.rx.pop_front()
     }
     fn transmit(&mut self, frame: &CanFrame) -> bool {
-        let mut io = self.io.borrow_mut();
-        if io.can_tx.len() >= CAN_TX_CAP {
+        if self.tx.len() >= CAN_TX_CAP {
             return false;
         }
-        io.can_tx.push_back(*frame);
+        self.tx.push_back(*frame);
         true
     }
 }
@@ -288,7 +214,6 @@ pub enum SimPtuError {
 /// The PTU: plant plus firmware, advanced in simulated time.
 pub struct SimPtu {
     plant: Plant,
-    io: SharedIo,
     ctl: SimController,
     /// Plant substeps per firmware step.
     sub_per_tick: u64,
@@ -331,45 +256,28 @@ impl SimPtu {
             },
             cfg.seed,
         );
-        let io: SharedIo = Rc::new(RefCell::new(SimIo::default()));
-        latch_inputs(&plant, &mut io.borrow_mut());
-        let axis = |axis: usize| {
-            let pin = |kind| SimPin {
-                io: io.clone(),
-                axis,
-                kind,
-            };
+        let axis = || {
             AxisHw::new(
-                SimPwm {
-                    io: io.clone(),
-                    axis,
-                },
-                pin(PinKind::Dir),
-                pin(PinKind::Enable),
-                SimEncoder {
-                    io: io.clone(),
-                    axis,
-                },
-                pin(PinKind::Home),
-                pin(PinKind::LimitNeg),
-                pin(PinKind::LimitPos),
+                SimPwm::default(),
+                SimPin::default(),
+                SimPin::default(),
+                SimEncoder::default(),
+                SimPin::default(),
+                SimPin::default(),
+                SimPin::default(),
             )
         };
-        let hw = Hardware {
-            pan: axis(0),
-            tilt: axis(1),
-            estop: SimPin {
-                io: io.clone(),
-                axis: 0,
-                kind: PinKind::EStop,
-            },
-            serial: SimSerial { io: io.clone() },
-            can: SimCan { io: io.clone() },
+        let mut hw = Hardware {
+            pan: axis(),
+            tilt: axis(),
+            estop: SimPin { high: true },
+            serial: SimSerial::default(),
+            can: SimCan::default(),
         };
+        latch_inputs(&plant, &mut hw);
         let ctl = Controller::new(fw, hw).map_err(SimPtuError::Firmware)?;
         Ok(Self {
             plant,
-            io,
             ctl,
             sub_per_tick: sub,
             substeps: 0,
@@ -400,34 +308,39 @@ impl SimPtu {
     /// One firmware period: latch the sensors, run the controller, apply its outputs.
     fn tick(&mut self) {
         self.plant.update_encoders();
-        latch_inputs(&self.plant, &mut self.io.borrow_mut());
+        latch_inputs(&self.plant, self.ctl.hardware_mut());
         self.ctl.step(FIRMWARE_DT as f32);
-        let io = self.io.borrow();
-        for (i, ax) in self.plant.axes.iter_mut().enumerate() {
-            let mag = f64::from(io.pwm[i]) / f64::from(PWM_MAX);
-            ax.duty = if io.dir[i] { mag } else { -mag };
-            ax.enabled = io.enable[i];
+        let hw = self.ctl.hardware();
+        let [p, t] = &mut self.plant.axes;
+        for (ax, io) in [(p, &hw.pan), (t, &hw.tilt)] {
+            let mag = f64::from(io.pwm.duty) / f64::from(PWM_MAX);
+            ax.duty = if io.dir.high { mag } else { -mag };
+            ax.enabled = io.enable.high;
         }
     }
 
     /// Queues serial bytes from the host.
     pub fn push_rx(&mut self, bytes: &[u8]) {
-        self.io.borrow_mut().serial_rx.extend(bytes.iter().copied());
+        self.ctl
+            .hardware_mut()
+            .serial
+            .rx
+            .extend(bytes.iter().copied());
     }
 
     /// Moves the serial bytes the firmware wrote into `out`.
     pub fn drain_tx(&mut self, out: &mut Vec<u8>) {
-        out.extend(self.io.borrow_mut().serial_tx.drain(..));
+        out.extend(self.ctl.hardware_mut().serial.tx.drain(..));
     }
 
     /// Queues a CAN frame from the host.
     pub fn push_can_rx(&mut self, frame: CanFrame) {
-        self.io.borrow_mut().can_rx.push_back(frame);
+        self.ctl.hardware_mut().can.rx.push_back(frame);
     }
 
     /// Moves the CAN frames the firmware sent into `out`.
     pub fn drain_can_tx(&mut self, out: &mut Vec<CanFrame>) {
-        out.extend(self.io.borrow_mut().can_tx.drain(..));
+        out.extend(self.ctl.hardware_mut().can.tx.drain(..));
     }
 
     /// Actual mechanical angles `(pan, tilt)`, degrees.
@@ -477,10 +390,15 @@ impl SimPtu {
     }
 }
 
-fn latch_inputs(plant: &Plant, io: &mut SimIo) {
-    for (i, ax) in plant.axes.iter().enumerate() {
-        io.counts[i] = ax.counts();
-        io.switches[i] = [ax.home(), ax.limit_neg(), ax.limit_pos()];
+/// Copies the plant's sensor outputs into the simulated input peripherals.
+fn latch_inputs(plant: &Plant, hw: &mut Hardware<SimAxisHw, SimAxisHw, SimPin, SimSerial, SimCan>) {
+    let [p, t] = &plant.axes;
+    for (ax, io) in [(p, &mut hw.pan), (t, &mut hw.tilt)] {
+        io.encoder.count = ax.counts();
+        io.home.high = ax.home();
+        io.limit_neg.high = ax.limit_neg();
+        io.limit_pos.high = ax.limit_pos();
     }
-    io.estop_pressed = plant.estop_pressed;
+    // Active low: the pin reads low while the button is pressed.
+    hw.estop.high = !plant.estop_pressed;
 }

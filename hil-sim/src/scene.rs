@@ -7,7 +7,10 @@
 //! ([`Scene::planes`], [`Scene::cylinders`], [`Scene::boxes`]).
 //!
 //! Loading never panics: malformed files give a [`SceneError`] naming the file, the key and
-//! the line.
+//! the line. Keys are exactly those of `CONTRACTS.md`; `head.yaw_deg` and `box.yaw_deg` may
+//! be omitted (0), as may `inspection.ambient_ppm` (1.9 ppm) and `plane.holes` (none).
+//! `[[gas]]` tables take `radius` + `ppm` for `kind = "sphere"` and `sigma` + `peak_ppm` for
+//! `kind = "gaussian"`; a key of the other kind is an error.
 //!
 //! ```
 //! use apache_hil_sim::scene::{HitKind, Scene};

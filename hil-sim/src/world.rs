@@ -27,7 +27,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::faults::{DeviceFault, DeviceFaultSchedule, FaultConfig, LinkFaults, LinkInjector};
 use crate::lrf::{Lrf, LrfConfig};
-use crate::ptu::{SimPtu, SimPtuConfig};
+use crate::ptu::{SimPtu, SimPtuConfig, SimPtuError};
 use crate::rmld::{Rmld, RmldConfig};
 use crate::scene::Scene;
 
@@ -165,12 +165,24 @@ impl std::fmt::Debug for World {
 
 impl World {
     /// A world at time 0 with the PTU at power-up (unhomed) and the devices idle.
+    ///
+    /// # Panics
+    ///
+    /// If `cfg.ptu.firmware` is invalid (as [`SimPtu::new`]); see [`World::try_new`].
     pub fn new(scene: Scene, cfg: WorldConfig) -> Self {
-        let ptu = SimPtu::new(SimPtuConfig {
+        match Self::try_new(scene, cfg) {
+            Ok(w) => w,
+            Err(e) => panic!("World::new: {e}"),
+        }
+    }
+
+    /// A world at time 0, or why the PTU's firmware configuration is invalid.
+    pub fn try_new(scene: Scene, cfg: WorldConfig) -> Result<Self, SimPtuError> {
+        let ptu = SimPtu::try_new(SimPtuConfig {
             seed: derive_seed(cfg.seed, 3),
             ..cfg.ptu
-        });
-        World {
+        })?;
+        Ok(World {
             lrf: Lrf::new(cfg.lrf, derive_seed(cfg.seed, 1)),
             rmld: Rmld::new(cfg.rmld, derive_seed(cfg.seed, 2)),
             faults: Faults::new(&cfg.faults, cfg.seed),
@@ -185,7 +197,7 @@ impl World {
             can_in: VecDeque::new(),
             can_out: VecDeque::new(),
             can_scratch: Vec::new(),
-        }
+        })
     }
 
     /// Simulated time, s (a whole number of [`STEP_S`]).

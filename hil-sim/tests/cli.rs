@@ -103,3 +103,52 @@ fn bad_scene_is_a_clear_error() {
     assert!(err.contains("bad.toml:3"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Kills the simulator even when an assertion fails.
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+#[test]
+fn binary_prints_its_ptys_and_the_lrf_answers_on_one() {
+    use std::io::{BufRead, Read, Write};
+    let child = Command::new(env!("CARGO_BIN_EXE_hil-sim"))
+        .args(["--scene", "paper-lab", "--seed", "4"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start hil-sim");
+    let mut child = KillOnDrop(child);
+    let mut line = String::new();
+    let stdout = child.0.stdout.take().unwrap();
+    std::io::BufReader::new(stdout)
+        .read_line(&mut line)
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_str(&line).expect("one JSON line");
+    for key in ["ptu_serial", "lrf_serial", "rmld_serial"] {
+        assert!(
+            v[key].as_str().is_some_and(|p| p.starts_with("/dev/")),
+            "{line}"
+        );
+    }
+    let mut port = tokio_serial::new(v["lrf_serial"].as_str().unwrap(), 115_200)
+        .timeout(std::time::Duration::from_millis(200))
+        .open()
+        .expect("open the LRF's PTY");
+    port.write_all(b"$LRF,D*30\r\n").unwrap();
+    let mut got = Vec::new();
+    let mut buf = [0u8; 64];
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+    while !got.contains(&b'\n') && std::time::Instant::now() < deadline {
+        if let Ok(n) = port.read(&mut buf) {
+            got.extend_from_slice(&buf[..n]);
+        }
+    }
+    let reading = apache_protocol::lrf::LrfReading::parse(&got).expect("an LRF reading");
+    assert!(reading.valid_range_m().is_some(), "{reading:?}");
+}

@@ -142,28 +142,34 @@ fn homed_host() -> Host {
 
 #[test]
 fn motion_is_refused_until_homed_and_homing_takes_a_few_seconds() {
-    let mut h = Host::new(SimPtuConfig::default());
-    assert_eq!(h.move_to(10.0, 0.0), Err(NackCode::NotHomed));
-    assert_eq!(
-        h.call(PtuCommand::Velocity { pan: 1000, tilt: 0 }),
-        Err(NackCode::NotHomed)
-    );
-    let t = h.home();
-    eprintln!("homing took {t:.2} s");
-    assert!(t < 5.0, "homing took {t} s");
-    // Home is the flag edge at 0° of the plant, latched within a few encoder counts.
-    let (p, t) = h.ptu.pose_deg();
-    let s = h.last_state();
-    let fw = s.position.to_deg();
-    assert!(
-        (p - fw.0).abs() < 0.01 && (t - fw.1).abs() < 0.01,
-        "{p} {t} vs {fw:?}"
-    );
-    assert!(p.abs() < 0.05 && t.abs() < 0.05, "{p} {t}");
-    assert_eq!(h.move_to(10.0, 5.0), Ok(()));
-    h.wait_idle(3.0);
-    let (p, t) = h.ptu.pose_deg();
-    assert!((p - 10.0).abs() < 0.01 && (t - 5.0).abs() < 0.01);
+    // From the flag's active side (default pose) and from its inactive side.
+    for (pan0, tilt0) in [(23.4, -7.9), (-41.0, 12.5)] {
+        let mut cfg = SimPtuConfig::default();
+        cfg.plant.axes[0].initial_deg = pan0;
+        cfg.plant.axes[1].initial_deg = tilt0;
+        let mut h = Host::new(cfg);
+        assert_eq!(h.move_to(10.0, 0.0), Err(NackCode::NotHomed));
+        assert_eq!(
+            h.call(PtuCommand::Velocity { pan: 1000, tilt: 0 }),
+            Err(NackCode::NotHomed)
+        );
+        let t = h.home();
+        eprintln!("homing from ({pan0}, {tilt0}) took {t:.2} s");
+        assert!(t < 5.0, "homing took {t} s");
+        // Home is the flag edge at 0° of the plant, latched within a few encoder counts.
+        let (p, t) = h.ptu.pose_deg();
+        let s = h.last_state();
+        let fw = s.position.to_deg();
+        assert!(
+            (p - fw.0).abs() < 0.01 && (t - fw.1).abs() < 0.01,
+            "{p} {t} vs {fw:?}"
+        );
+        assert!(p.abs() < 0.05 && t.abs() < 0.05, "{p} {t}");
+        assert_eq!(h.move_to(10.0, 5.0), Ok(()));
+        h.wait_idle(3.0);
+        let (p, t) = h.ptu.pose_deg();
+        assert!((p - 10.0).abs() < 0.01 && (t - 5.0).abs() < 0.01);
+    }
 }
 
 #[test]
@@ -621,4 +627,10 @@ fn jog_stops_at_the_soft_limit() {
     );
     h.run_ms(500);
     assert!(h.ptu.pose_deg().0 < 168.0);
+}
+
+#[test]
+fn sim_ptu_is_send() {
+    fn assert_send<T: Send>() {}
+    assert_send::<SimPtu>();
 }

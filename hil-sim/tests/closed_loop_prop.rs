@@ -4,6 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 use apache_hil_sim::ptu::{SimPtu, SimPtuConfig};
+use apache_protocol::can::{encode_command, CanFrame};
 use apache_protocol::frame::{encode, MAX_PTU_FRAME};
 use apache_protocol::ptu::{FaultCode, Limits, PanTilt, PtuCommand};
 use proptest::prelude::*;
@@ -11,6 +12,10 @@ use proptest::prelude::*;
 #[derive(Debug, Clone)]
 enum Op {
     Cmd(PtuCommand),
+    /// The same command over CAN.
+    Can(PtuCommand),
+    /// An arbitrary CAN frame addressed to the PTU (node 1).
+    CanGarbage(u8, Vec<u8>),
     /// Raw bytes on the serial link (noise, partial frames).
     Garbage(Vec<u8>),
     /// An intact frame with an arbitrary payload.
@@ -59,6 +64,9 @@ fn command() -> impl Strategy<Value = PtuCommand> {
 fn op() -> impl Strategy<Value = Op> {
     prop_oneof![
         6 => command().prop_map(Op::Cmd),
+        2 => command().prop_map(Op::Can),
+        1 => Just(Op::Cmd(PtuCommand::Home)),
+        1 => (0u8..16, proptest::collection::vec(any::<u8>(), 0..9)).prop_map(|(f, d)| Op::CanGarbage(f, d)),
         1 => proptest::collection::vec(any::<u8>(), 0..80).prop_map(Op::Garbage),
         1 => proptest::collection::vec(any::<u8>(), 0..40).prop_map(Op::BadPayload),
         4 => (0u32..600).prop_map(Op::Wait),
@@ -104,6 +112,7 @@ fn check(ptu: &SimPtu) -> Result<(), TestCaseError> {
 
 fn run(ptu: &mut SimPtu, ms: u32, seq: &mut u16) -> Result<(), TestCaseError> {
     let mut sink = Vec::new();
+    let mut can_sink = Vec::new();
     for i in 0..ms {
         if i % 100 == 0 {
             send(ptu, seq, &PtuCommand::Heartbeat);
@@ -111,6 +120,8 @@ fn run(ptu: &mut SimPtu, ms: u32, seq: &mut u16) -> Result<(), TestCaseError> {
         ptu.step(1e-3);
         sink.clear();
         ptu.drain_tx(&mut sink);
+        can_sink.clear();
+        ptu.drain_can_tx(&mut can_sink);
         check(ptu)?;
     }
     Ok(())
@@ -137,6 +148,20 @@ proptest! {
         for op in ops {
             match op {
                 Op::Cmd(c) => send(&mut ptu, &mut seq, &c),
+                Op::Can(c) => {
+                    seq = seq.wrapping_add(1);
+                    // Commands outside the 24-bit CAN ranges cannot be encoded; skip those.
+                    if let Ok(frames) = encode_command(1, seq, &c) {
+                        for f in frames {
+                            ptu.push_can_rx(f);
+                        }
+                    }
+                }
+                Op::CanGarbage(function, data) => {
+                    if let Some(f) = CanFrame::from_parts(CanFrame::make_id(function, 1), &data) {
+                        ptu.push_can_rx(f);
+                    }
+                }
                 Op::Garbage(b) => ptu.push_rx(&b),
                 Op::BadPayload(b) => send(&mut ptu, &mut seq, &b.as_slice()),
                 Op::Wait(ms) => run(&mut ptu, ms, &mut seq)?,

@@ -120,70 +120,64 @@ async fn in_memory_devices_answer_under_paused_time() {
 }
 
 #[tokio::test(start_paused = true)]
-async fn spawn_in_memory_in_a_local_set_and_can_bus() {
-    let local = tokio::task::LocalSet::new();
-    local
-        .run_until(async {
-            let mut sim = ports::spawn_in_memory(world(2), InMemoryConfig::default());
-            let frames = encode_command(1, 9, &PtuCommand::GetState).unwrap();
-            for f in frames {
-                sim.can.tx.send(f).await.unwrap();
-            }
-            let mut rx: Reassembler<4> = Reassembler::new();
-            let got = timeout(Duration::from_secs(1), async {
-                loop {
-                    let f = sim.can.rx.recv().await.expect("bus open");
-                    if let Ok(Some(CanMessage::Reply {
-                        reply: PtuReply::State(st),
-                        ..
-                    })) = rx.push(&f)
-                    {
-                        return st;
-                    }
+async fn spawn_in_memory_and_can_bus() {
+    {
+        let mut sim = ports::spawn_in_memory(world(2), InMemoryConfig::default());
+        let frames = encode_command(1, 9, &PtuCommand::GetState).unwrap();
+        for f in frames {
+            sim.can.tx.send(f).await.unwrap();
+        }
+        let mut rx: Reassembler<4> = Reassembler::new();
+        let got = timeout(Duration::from_secs(1), async {
+            loop {
+                let f = sim.can.rx.recv().await.expect("bus open");
+                if let Ok(Some(CanMessage::Reply {
+                    reply: PtuReply::State(st),
+                    ..
+                })) = rx.push(&f)
+                {
+                    return st;
                 }
-            })
-            .await
-            .expect("a State reply over CAN");
-            assert!(
-                !got.flags.has(apache_protocol::ptu::StateFlags::FAULT),
-                "{got:?}"
-            );
-            // Ground truth through the control handle.
-            sim.control.with(|w| assert!(w.time_s() < 1.0));
+            }
         })
-        .await;
+        .await
+        .expect("a State reply over CAN");
+        assert!(
+            !got.flags.has(apache_protocol::ptu::StateFlags::FAULT),
+            "{got:?}"
+        );
+        // Ground truth through the control handle.
+        sim.control.with(|w| assert!(w.time_s() < 1.0));
+    }
 }
 
 #[tokio::test]
 async fn ptys_open_with_tokio_serial_and_every_device_answers() {
-    let local = tokio::task::LocalSet::new();
-    local
-        .run_until(async {
-            let sim = match ports::spawn_pty(world(3), PtyConfig::default()) {
-                Ok(s) => s,
-                Err(e) => {
-                    eprintln!("skipping: no pseudo-terminals here: {e}");
-                    return;
-                }
-            };
-            let open = |path: &str| {
-                tokio_serial::SerialStream::open(&tokio_serial::new(path, 115_200))
-                    .expect("open the slave side")
-            };
-            let (mut ptu, mut lrf, mut rmld) = (
-                open(&sim.paths.ptu_serial),
-                open(&sim.paths.lrf_serial),
-                open(&sim.paths.rmld_serial),
-            );
-            let want = expected_range(sim.control.pose_deg());
-            timeout(
-                Duration::from_secs(5),
-                talk_to_every_device(&mut ptu, &mut lrf, &mut rmld, want),
-            )
-            .await
-            .expect("every device answers within 5 s");
-        })
-        .await;
+    {
+        let sim = match ports::spawn_pty(world(3), PtyConfig::default()) {
+            Ok(s) => s,
+            Err(e) => {
+                eprintln!("skipping: no pseudo-terminals here: {e}");
+                return;
+            }
+        };
+        let open = |path: &str| {
+            tokio_serial::SerialStream::open(&tokio_serial::new(path, 115_200))
+                .expect("open the slave side")
+        };
+        let (mut ptu, mut lrf, mut rmld) = (
+            open(&sim.paths.ptu_serial),
+            open(&sim.paths.lrf_serial),
+            open(&sim.paths.rmld_serial),
+        );
+        let want = expected_range(sim.control.pose_deg());
+        timeout(
+            Duration::from_secs(5),
+            talk_to_every_device(&mut ptu, &mut lrf, &mut rmld, want),
+        )
+        .await
+        .expect("every device answers within 5 s");
+    }
 }
 
 #[tokio::test]
@@ -194,33 +188,39 @@ async fn socketcan_bridge_when_vcan0_exists() {
         );
         return;
     }
-    let local = tokio::task::LocalSet::new();
-    local
-        .run_until(async {
-            let sim = ports::spawn_in_memory(world(4), InMemoryConfig::default());
-            tokio::spawn(ports::bridge_socketcan(sim.can, "vcan0"));
-            let sock = socketcan::tokio::CanSocket::open("vcan0").expect("open vcan0");
-            for f in encode_command(1, 5, &PtuCommand::GetState).unwrap() {
-                sock.write_frame(f.to_frame::<socketcan::CanFrame>().unwrap())
-                    .await
-                    .unwrap();
-            }
-            let mut rx: Reassembler<4> = Reassembler::new();
-            timeout(Duration::from_secs(2), async {
-                loop {
-                    let f = sock.read_frame().await.unwrap();
-                    let f = apache_protocol::can::CanFrame::from_frame(&f).unwrap();
-                    if let Ok(Some(CanMessage::Reply {
-                        reply: PtuReply::State(_),
-                        ..
-                    })) = rx.push(&f)
-                    {
-                        return;
-                    }
+    {
+        let sim = ports::spawn_in_memory(world(4), InMemoryConfig::default());
+        tokio::spawn(ports::bridge_socketcan(sim.can, "vcan0"));
+        let sock = socketcan::tokio::CanSocket::open("vcan0").expect("open vcan0");
+        for f in encode_command(1, 5, &PtuCommand::GetState).unwrap() {
+            sock.write_frame(f.to_frame::<socketcan::CanFrame>().unwrap())
+                .await
+                .unwrap();
+        }
+        let mut rx: Reassembler<4> = Reassembler::new();
+        timeout(Duration::from_secs(2), async {
+            loop {
+                let f = sock.read_frame().await.unwrap();
+                let f = apache_protocol::can::CanFrame::from_frame(&f).unwrap();
+                if let Ok(Some(CanMessage::Reply {
+                    reply: PtuReply::State(_),
+                    ..
+                })) = rx.push(&f)
+                {
+                    return;
                 }
-            })
-            .await
-            .expect("State over vcan0");
+            }
         })
-        .await;
+        .await
+        .expect("State over vcan0");
+    }
+}
+
+#[test]
+fn the_world_and_its_handles_are_send() {
+    fn send<T: Send + 'static>() {}
+    send::<World>();
+    send::<ports::SimControl>();
+    send::<ports::SimHandles>();
+    send::<ports::SimRunner<tokio::io::DuplexStream>>();
 }

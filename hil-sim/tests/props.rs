@@ -37,7 +37,7 @@ proptest! {
             prop_assert!((on_ray - h.point).norm() < 1e-9);
             prop_assert!((h.normal.norm() - 1.0).abs() < 1e-9);
             prop_assert!(h.normal.dot(&d) <= 1e-12);
-            // Nothing nearer: a ray stopping just short of the hit meets no other surface.
+            // The column to the hit holds at least the ambient background.
             let c = s.column_ppm_m(s.head.position, d, h.range_m);
             prop_assert!(c >= s.inspection.ambient_ppm * h.range_m - 1e-9);
         }

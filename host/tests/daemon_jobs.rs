@@ -131,3 +131,33 @@ async fn risk_job_finds_the_cell_and_confirm_confirms_it() {
     tokio::select! { _ = runner.run() => unreachable!(), _ = test => {} }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[tokio::test(start_paused = true)]
+async fn raster_job_with_the_ptu_on_can() {
+    use apache_host::devices::can::{MemCanBus, MemCanOpener};
+    use apache_host::devices::StreamConnector;
+    use std::sync::Arc;
+    let dir = data_dir("can");
+    let (h, runner) = sim(world(WorldConfig::default()));
+    let cfg = config(&dir);
+    let test = async {
+        let node = apache_hil_sim::ptu::SimPtuConfig::default().node_id;
+        let (opener, plug) = MemCanOpener::new(node);
+        plug.send(MemCanBus { tx: h.can.tx, rx: h.can.rx }).await.unwrap();
+        let devices = Devices::with_can_ptu(
+            opener,
+            Arc::new(StreamConnector::new(h.lrf, "lrf")),
+            Arc::new(StreamConnector::new(h.rmld, "rmld")),
+            &cfg.driver_settings(),
+        );
+        let d = Daemon::start(cfg.clone(), devices).await.unwrap();
+        let mut c = Client::connect(&d);
+        assert_eq!(c.request(raster(1)).await, ResponseBody::JobStarted { job_id: 1 });
+        assert!(c.wait_job(1, JobState::Done, Duration::from_secs(300)).await, "job done");
+        let r = report(&dir, 1);
+        assert!(finds_cell(&r, 1.5), "{r}");
+        d.shutdown().await;
+    };
+    tokio::select! { _ = runner.run() => unreachable!(), _ = test => {} }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -2,8 +2,11 @@
 //! evaluation with figures is `cargo bench -p apache-host --bench fusion -- eval`).
 
 use apache_host::fusion::images::save_rgb_png;
-use apache_host::fusion::register::{corner_error, register, RegisterOptions, Similarity};
+use apache_host::fusion::register::{
+    corner_error, register, RegisterError, RegisterOptions, Similarity, TransformModel,
+};
 use apache_host::fusion::synth::{synth_pair, synth_pair_with};
+use apache_host::fusion::ImageF32;
 
 #[test]
 fn emi_registers_most_of_five_seeded_pairs() {
@@ -72,4 +75,46 @@ fn register_cli_prints_the_contract_json() {
         .unwrap();
     assert!(!out.status.success());
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn perspective_refinement_keeps_a_similarity_pair_registered() {
+    let p = synth_pair(42);
+    let opts = RegisterOptions {
+        model: TransformModel::Perspective,
+        init: Some(Similarity::IDENTITY),
+        ..RegisterOptions::default()
+    };
+    let r = register(&p.visual, &p.thermal, &opts).unwrap();
+    let e = corner_error(&r.homography, &p.truth.homography(), 382, 288);
+    assert!(e < 1.5, "corner error {e}");
+    assert!((r.homography[(2, 2)] - 1.0).abs() < 1e-12);
+}
+
+#[test]
+fn degenerate_inputs_are_typed_errors() {
+    let flat = ImageF32::filled(64, 48, 3.0);
+    let p = synth_pair(3);
+    assert!(matches!(
+        register(&p.visual, &flat, &RegisterOptions::default()),
+        Err(RegisterError::Flat { which: "thermal" })
+    ));
+    let tiny = ImageF32::filled(8, 8, 1.0);
+    assert!(matches!(
+        register(&tiny, &p.thermal, &RegisterOptions::default()),
+        Err(RegisterError::TooSmall { .. })
+    ));
+    let bad = RegisterOptions {
+        init: Some(Similarity {
+            scale: -1.0,
+            ..Similarity::IDENTITY
+        }),
+        ..RegisterOptions::default()
+    };
+    assert!(matches!(
+        register(&p.visual, &p.thermal, &bad),
+        Err(RegisterError::BadInit(_))
+    ));
+    let nan = ImageF32::filled(64, 48, f32::NAN);
+    assert!(register(&p.visual, &nan, &RegisterOptions::default()).is_err());
 }

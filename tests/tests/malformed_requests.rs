@@ -299,7 +299,7 @@ async fn malformed_and_out_of_range_requests_are_refused_and_never_move_the_ptu(
         dec: Decoder::new(),
         next_id: 0,
     };
-    let mut rng = rand::rngs::StdRng::seed_from_u64(0xA9AC_4E);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(0x00A9_AC4E);
 
     // Home first, so motion requests are judged on their values, not refused as "not homed".
     // (A daemon that homes on its own may answer Busy; either way we wait for `homed`.)

@@ -464,17 +464,25 @@ fn table(
         }
     }
     if !risk.regions.is_empty() {
-        let _ = writeln!(s, "\nrisk regions");
+        // One line per level: the planner may split a level into many small regions.
+        let _ = writeln!(s, "\nrisk regions (by level)");
         let _ = writeln!(
             s,
-            "{:<8} {:>10} {:>14} {:>11}",
-            "risk", "spacing °", "velocity °/s", "area deg²"
+            "{:<8} {:>8} {:>10} {:>14} {:>11}",
+            "risk", "regions", "spacing °", "velocity °/s", "area deg²"
         );
-        for r in &risk.regions {
+        for level in ["high", "medium", "low"] {
+            let rs: Vec<&RegionOut> = risk.regions.iter().filter(|r| r.risk == level).collect();
+            let Some(first) = rs.first() else { continue };
+            let area: f64 = rs.iter().map(|r| r.area_deg2).sum();
             let _ = writeln!(
                 s,
-                "{:<8} {:>10.2} {:>14.1} {:>11.1}",
-                r.risk, r.spacing_deg, r.velocity_deg_s, r.area_deg2
+                "{:<8} {:>8} {:>10.2} {:>14.1} {:>11.1}",
+                level,
+                rs.len(),
+                first.spacing_deg,
+                first.velocity_deg_s,
+                area
             );
         }
     }

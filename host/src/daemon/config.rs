@@ -196,6 +196,18 @@ pub enum ConfigError {
 
 impl DaemonConfig {
     /// Parses a TOML document (`file` names it in errors).
+    ///
+    /// ```
+    /// use apache_host::daemon::DaemonConfig;
+    /// let c = DaemonConfig::from_toml_str(
+    ///     "heartbeat_ms = 40\n[[keep_out]]\npan_deg = [-5.0, 5.0]\ntilt_deg = [10.0, 20.0]\n",
+    ///     "head.toml",
+    /// )
+    /// .unwrap();
+    /// assert_eq!(c.heartbeat_ms, 40);
+    /// assert_eq!(c.rmld_rate_hz, 10.0); // every other key has its default
+    /// assert!(DaemonConfig::from_toml_str("heartbeat_ms = 400", "head.toml").is_err());
+    /// ```
     pub fn from_toml_str(s: &str, file: &str) -> Result<Self, ConfigError> {
         let cfg: Self = toml::from_str(s).map_err(|source| ConfigError::Toml {
             file: file.to_string(),
@@ -236,9 +248,8 @@ impl DaemonConfig {
         if !pos(self.lrf_rate_hz) || self.lrf_rate_hz > 10_000.0 {
             return bad("lrf_rate_hz must be in (0, 10000]");
         }
-        if !(self.rmld_latency_ms.is_finite() && (0.0..1000.0).contains(&self.rmld_latency_ms))
-            || !(self.lrf_latency_ms.is_finite() && (0.0..1000.0).contains(&self.lrf_latency_ms))
-        {
+        let latency_ok = |ms: f64| ms.is_finite() && (0.0..1000.0).contains(&ms);
+        if !(latency_ok(self.rmld_latency_ms) && latency_ok(self.lrf_latency_ms)) {
             return bad("latencies must be in [0, 1000) ms");
         }
         if self.heartbeat_ms == 0 || self.heartbeat_ms >= 250 {

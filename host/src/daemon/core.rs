@@ -92,6 +92,26 @@ fn ok() -> ResponseBody {
     ResponseBody::Ok
 }
 
+/// A refused request (kept small; turned into a Nack body at the edge).
+#[derive(Debug)]
+pub(crate) struct Refusal {
+    code: NackCode,
+    detail: String,
+}
+
+fn refuse(code: NackCode, detail: &str) -> Refusal {
+    Refusal {
+        code,
+        detail: detail.to_string(),
+    }
+}
+
+impl From<Refusal> for ResponseBody {
+    fn from(r: Refusal) -> Self {
+        nack(r.code, &r.detail)
+    }
+}
+
 fn window_deg(w: &pl::Window) -> Window {
     let (p0, t0) = w.min.to_deg();
     let (p1, t1) = w.max.to_deg();
@@ -297,11 +317,11 @@ impl Inner {
             R::ClearEStop => self.clear_estop().await,
             R::StartInspection(r) => match self.inspection_spec(&r) {
                 Ok(spec) => self.start_job(spec, Replay::default()),
-                Err(n) => n,
+                Err(n) => n.into(),
             },
             R::StartConfirm(r) => match self.confirm_spec(&r) {
                 Ok(spec) => self.start_job(spec, Replay::default()),
-                Err(n) => n,
+                Err(n) => n.into(),
             },
             R::Abort { job_id } => self.abort(job_id),
             R::Resume { job_id } => self.resume(job_id),
@@ -331,22 +351,22 @@ impl Inner {
     }
 
     /// `Idle` with no job and no motion task is the only state that accepts motion.
-    fn require_idle(&self) -> Result<(), ResponseBody> {
+    fn require_idle(&self) -> Result<(), Refusal> {
         let st = self
             .st
             .lock()
-            .map_err(|_| nack(NackCode::DeviceFault, "state poisoned"))?;
+            .map_err(|_| refuse(NackCode::DeviceFault, "state poisoned"))?;
         match st.state {
             HeadState::Idle if st.active.is_none() => Ok(()),
-            HeadState::Idle | HeadState::Paused => Err(nack(
+            HeadState::Idle | HeadState::Paused => Err(refuse(
                 NackCode::InvalidState,
                 "a job is paused; resume or abort it first",
             )),
             HeadState::Homing | HeadState::DepthScan | HeadState::Planning | HeadState::GasScan => {
-                Err(nack(NackCode::Busy, "busy with another job or motion"))
+                Err(refuse(NackCode::Busy, "busy with another job or motion"))
             }
-            HeadState::Fault => Err(nack(NackCode::InvalidState, "fault latched")),
-            HeadState::EStop => Err(nack(NackCode::InvalidState, "E-stop latched")),
+            HeadState::Fault => Err(refuse(NackCode::InvalidState, "fault latched")),
+            HeadState::EStop => Err(refuse(NackCode::InvalidState, "E-stop latched")),
         }
     }
 
@@ -356,7 +376,7 @@ impl Inner {
 
     async fn home(self: &Arc<Self>) -> ResponseBody {
         if let Err(n) = self.require_idle() {
-            return n;
+            return n.into();
         }
         if let Err(e) = self.devices.ptu.command(PtuCommand::Home).await {
             return Self::ptu_nack(e);
@@ -392,7 +412,7 @@ impl Inner {
             return nack(NackCode::OutOfLimits, "speed above the PTU's limit");
         }
         if let Err(n) = self.require_idle() {
-            return n;
+            return n.into();
         }
         if !self.homed() {
             return nack(NackCode::InvalidState, "PTU not homed");
@@ -507,7 +527,7 @@ impl Inner {
         ok()
     }
 
-    fn level(&self, p: &pl::LineParams, default: LevelParams) -> Result<LevelParams, ResponseBody> {
+    fn level(&self, p: &pl::LineParams, default: LevelParams) -> Result<LevelParams, Refusal> {
         let spacing = if p.spacing == 0 {
             default.spacing_deg
         } else {
@@ -519,19 +539,19 @@ impl Inner {
             umdeg_to_deg(p.velocity)
         };
         if !(0.01..=45.0).contains(&spacing) {
-            return Err(nack(
+            return Err(refuse(
                 NackCode::InvalidArgument,
                 "line spacing must be 0.01..45 deg",
             ));
         }
         if velocity > self.cfg.limits.max_vel_deg_s {
-            return Err(nack(
+            return Err(refuse(
                 NackCode::OutOfLimits,
                 "sweep velocity above the PTU's limit",
             ));
         }
         if velocity < 0.01 {
-            return Err(nack(NackCode::InvalidArgument, "sweep velocity too small"));
+            return Err(refuse(NackCode::InvalidArgument, "sweep velocity too small"));
         }
         Ok(LevelParams {
             spacing_deg: spacing,
@@ -539,33 +559,33 @@ impl Inner {
         })
     }
 
-    fn check_job_id(&self, id: u32) -> Result<(), ResponseBody> {
+    fn check_job_id(&self, id: u32) -> Result<(), Refusal> {
         let known = self
             .st
             .lock()
             .map(|s| s.jobs.contains_key(&id))
             .unwrap_or(true);
         if known {
-            return Err(nack(NackCode::InvalidArgument, "job id already used"));
+            return Err(refuse(NackCode::InvalidArgument, "job id already used"));
         }
         Ok(())
     }
 
-    fn check_window(&self, w: &Window, step: f64) -> Result<(), ResponseBody> {
+    fn check_window(&self, w: &Window, step: f64) -> Result<(), Refusal> {
         let ok = |a: [f64; 2]| a[0].is_finite() && a[1].is_finite() && a[0] < a[1];
         if !ok(w.pan_deg) || !ok(w.tilt_deg) {
-            return Err(nack(
+            return Err(refuse(
                 NackCode::InvalidArgument,
                 "window must have min < max",
             ));
         }
         if let Err(e) = self.safety.check_window(w) {
-            return Err(nack(NackCode::OutOfLimits, &e.to_string()));
+            return Err(refuse(NackCode::OutOfLimits, &e.to_string()));
         }
         let cells = ((w.pan_deg[1] - w.pan_deg[0]) / step + 1.0)
             * ((w.tilt_deg[1] - w.tilt_deg[0]) / step + 1.0);
         if cells > 250_000.0 {
-            return Err(nack(
+            return Err(refuse(
                 NackCode::InvalidArgument,
                 "window too large for this resolution",
             ));
@@ -573,14 +593,14 @@ impl Inner {
         Ok(())
     }
 
-    fn inspection_spec(&self, r: &pl::InspectionRequest) -> Result<JobSpec, ResponseBody> {
+    fn inspection_spec(&self, r: &pl::InspectionRequest) -> Result<JobSpec, Refusal> {
         self.check_job_id(r.job_id)?;
         let mut window = window_deg(&r.window);
         if r.window.min == PanTilt::default() && r.window.max == PanTilt::default() {
             window = self
                 .cfg
                 .default_window
-                .ok_or_else(|| nack(NackCode::InvalidArgument, "empty window and no default"))?;
+                .ok_or_else(|| refuse(NackCode::InvalidArgument, "empty window and no default"))?;
         }
         let step = if r.depth_resolution == 0 {
             self.cfg.depth_resolution_deg
@@ -588,7 +608,7 @@ impl Inner {
             umdeg_to_deg(r.depth_resolution)
         };
         if !(0.05..=10.0).contains(&step) {
-            return Err(nack(
+            return Err(refuse(
                 NackCode::InvalidArgument,
                 "depth resolution must be 0.05..10 deg",
             ));
@@ -617,7 +637,7 @@ impl Inner {
                 if let Some(m) = p.margin {
                     let m = umdeg_to_deg(m);
                     if m > 20.0 {
-                        return Err(nack(NackCode::InvalidArgument, "margin above 20 deg"));
+                        return Err(refuse(NackCode::InvalidArgument, "margin above 20 deg"));
                     }
                     planner.margin_deg = m;
                 }
@@ -636,11 +656,11 @@ impl Inner {
         })
     }
 
-    fn confirm_spec(&self, r: &pl::ConfirmRequest) -> Result<JobSpec, ResponseBody> {
+    fn confirm_spec(&self, r: &pl::ConfirmRequest) -> Result<JobSpec, Refusal> {
         self.check_job_id(r.job_id)?;
         let c = [mdeg_to_deg(r.center.pan), mdeg_to_deg(r.center.tilt)];
         if let Err(e) = self.safety.check_point(c) {
-            return Err(nack(NackCode::OutOfLimits, &e.to_string()));
+            return Err(refuse(NackCode::OutOfLimits, &e.to_string()));
         }
         let rad = if r.radius == 0 {
             self.cfg.confirm_radius_deg
@@ -648,7 +668,7 @@ impl Inner {
             umdeg_to_deg(r.radius)
         };
         if !(0.1..=20.0).contains(&rad) {
-            return Err(nack(
+            return Err(refuse(
                 NackCode::InvalidArgument,
                 "confirm radius must be 0.1..20 deg",
             ));
@@ -679,14 +699,16 @@ impl Inner {
     /// Starts (or resumes, with a non-empty replay) a job task.
     fn start_job(self: &Arc<Self>, spec: JobSpec, replay: Replay) -> ResponseBody {
         if let Err(n) = self.require_idle() {
-            return n;
+            return n.into();
         }
         let id = spec.job_id;
         let fresh = replay.spec.is_none();
         let journal = match Journal::open(&self.job_dir(id)) {
             Ok(mut j) => {
                 if fresh {
-                    if let Err(e) = j.commit(&Record::Start { spec: spec.clone() }) {
+                    if let Err(e) = j.commit(&Record::Start {
+                        spec: Box::new(spec.clone()),
+                    }) {
                         self.fault(HeadFault::Journal, true, &e.to_string());
                         return nack(NackCode::DeviceFault, "journal not writable");
                     }

@@ -81,7 +81,7 @@ pub enum Record {
     /// The job was accepted.
     Start {
         /// Its description.
-        spec: JobSpec,
+        spec: Box<JobSpec>,
     },
     /// The job entered a phase (`"depth_scan"`, `"planning"`, `"gas_scan"`, ...).
     Phase {
@@ -291,7 +291,7 @@ impl Replay {
         let mut r = Replay::default();
         for rec in records {
             match rec {
-                Record::Start { spec } => r.spec = Some(spec.clone()),
+                Record::Start { spec } => r.spec = Some((**spec).clone()),
                 Record::Phase { phase } => r.phase = Some(phase.clone()),
                 Record::DepthRow { row, cells } => {
                     r.depth_rows.push(*row);
@@ -353,7 +353,7 @@ mod tests {
             depth_step_deg: 0.5,
             planner: Default::default(),
         };
-        j.commit(&Record::Start { spec: spec.clone() }).unwrap();
+        j.commit(&Record::Start { spec: Box::new(spec.clone()) }).unwrap();
         j.commit(&Record::Plan {
             segments: vec![Segment::Slew { to: [1.0, 2.0] }],
             planned_time_s: 3.0,

@@ -109,6 +109,19 @@ impl Safety {
     /// Waypoints from `a` to `b` (excluding `a`, ending at `b`) whose straight legs avoid every
     /// keep-out zone: `[b]` when the direct path is clear, else a shortest route through the
     /// boxes' (slightly grown) corners.
+    ///
+    /// ```
+    /// use apache_host::daemon::{KeepOut, Safety};
+    /// use apache_host::planning::PtuLimits;
+    /// let s = Safety {
+    ///     limits: PtuLimits::default(),
+    ///     keep_out: vec![KeepOut { pan_deg: [-5.0, 5.0], tilt_deg: [-5.0, 5.0] }],
+    /// };
+    /// let route = s.route([-10.0, 0.0], [10.0, 0.0]).unwrap();
+    /// assert!(route.len() > 1); // around the box, not through it
+    /// assert_eq!(route.last(), Some(&[10.0, 0.0]));
+    /// assert!(s.route([-10.0, 0.0], [0.0, 0.0]).is_err()); // the target is inside the box
+    /// ```
     pub fn route(&self, a: [f64; 2], b: [f64; 2]) -> Result<Vec<[f64; 2]>, SafetyError> {
         self.check_point(b)?;
         if !(a[0].is_finite() && a[1].is_finite()) {

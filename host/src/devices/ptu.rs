@@ -532,6 +532,29 @@ mod tests {
     }
 
     #[tokio::test(start_paused = true)]
+    async fn lost_port_is_reopened() {
+        let (conn, plug) = super::super::ChannelConnector::new("mem");
+        let ptu = Ptu::spawn_framed(Arc::new(conn), PtuConfig::default());
+        let (a, b) = tokio::io::duplex(4096);
+        plug.send(Box::new(a)).await.unwrap();
+        let far = tokio::spawn(far_end(b));
+        assert_eq!(ptu.command(PtuCommand::Stop).await, Ok(()));
+        // Unplug: the far end goes away; commands fail fast instead of hanging.
+        far.abort();
+        let _ = far.await;
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        assert_ne!(ptu.link_state(), LinkState::Up);
+        assert!(ptu.command(PtuCommand::Stop).await.is_err());
+        // Replug: the driver reopens and commands work again.
+        let (a, b) = tokio::io::duplex(4096);
+        plug.send(Box::new(a)).await.unwrap();
+        tokio::spawn(far_end(b));
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        assert_eq!(ptu.command(PtuCommand::Stop).await, Ok(()));
+        assert_eq!(ptu.link_state(), LinkState::Up);
+    }
+
+    #[tokio::test(start_paused = true)]
     async fn acks_nacks_retries_and_telemetry() {
         let (a, b) = tokio::io::duplex(4096);
         tokio::spawn(far_end(b));

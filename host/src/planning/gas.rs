@@ -94,6 +94,21 @@ impl GasImage {
     /// Builds the image: each reading's excess over background (ambient × range where the depth
     /// is known, else the median reading) is splatted with a Gaussian footprint of the beam's
     /// full angle; hotspots above `cfg.alarm_ppm_m` are clustered (8-connected) into leaks.
+    ///
+    /// ```
+    /// use apache_host::planning::{GasImage, PlannerConfig, Reading, Window};
+    /// let w = Window { pan_deg: [-5.0, 5.0], tilt_deg: [-5.0, 5.0] };
+    /// let readings: Vec<Reading> = (0..121)
+    ///     .map(|k| {
+    ///         let (pan, tilt) = (-5.0 + (k % 11) as f64, -5.0 + (k / 11) as f64);
+    ///         let ppm_m = if pan == 2.0 && tilt == 1.0 { 400.0 } else { 8.0 };
+    ///         Reading { time_s: k as f64 * 0.1, pan_deg: pan, tilt_deg: tilt, ppm_m }
+    ///     })
+    ///     .collect();
+    /// let img = GasImage::build(&readings, &w, &PlannerConfig::default(), None);
+    /// assert_eq!(img.leaks().len(), 1);
+    /// assert!((img.leaks()[0].pan_deg - 2.0).abs() < 0.3);
+    /// ```
     pub fn build(
         readings: &[Reading],
         window: &Window,

@@ -653,6 +653,15 @@ pub struct RiskPlan {
 }
 
 /// Plans a risk-based scan from a depth grid: cloud, segmentation, risk map, regional rasters.
+///
+/// ```
+/// use apache_host::planning::{plan_risk, synthetic, PlannerConfig, PtuLimits, Risk, Window};
+/// let w = Window { pan_deg: [-25.0, 25.0], tilt_deg: [-25.0, 25.0] };
+/// let grid = synthetic::scan(&synthetic::paper_lab(), &w, 1.0, 0.002, 1);
+/// let rp = plan_risk(&grid, &PlannerConfig::default(), &PtuLimits::default()).unwrap();
+/// assert!(rp.segmentation.planes.len() >= 2);
+/// assert!(rp.plan.regions.iter().any(|r| r.risk == Risk::High));
+/// ```
 pub fn plan_risk(
     grid: &DepthGrid,
     cfg: &PlannerConfig,

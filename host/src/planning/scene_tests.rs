@@ -183,87 +183,6 @@ proptest! {
     }
 }
 
-#[test]
-#[ignore]
-fn debug_pipe() {
-    let w = Window {
-        pan_deg: [-30.0, 30.0],
-        tilt_deg: [-20.0, 5.0],
-    };
-    let g = scan(&paper_lab(), &w, 0.25, 0.001);
-    let cfg = PlannerConfig::default();
-    let rp = plan_risk(&g, &cfg, &PtuLimits::default()).unwrap();
-    let s = &rp.segmentation;
-    eprintln!("points {}", s.points.len());
-    for p in &s.planes {
-        eprintln!("plane {p:?}");
-    }
-    let mut counts = std::collections::HashMap::new();
-    for l in &s.labels {
-        *counts.entry(format!("{l:?}")).or_insert(0) += 1;
-    }
-    eprintln!("{counts:?}");
-    // Points near the pipe
-    let near: Vec<usize> = (0..s.points.len())
-        .filter(|&i| {
-            let p = s.points[i];
-            (p[0] - 3.5).hypot(p[2] + 0.3) < 0.08
-        })
-        .collect();
-    let mut c2 = std::collections::HashMap::new();
-    for &i in &near {
-        *c2.entry(format!("{:?}", s.labels[i])).or_insert(0) += 1;
-    }
-    eprintln!("pipe pts {} {c2:?}", near.len());
-    for &i in near.iter().step_by(50) {
-        eprintln!("p {:?} n {:?}", s.points[i], s.normals[i]);
-    }
-}
-
-#[test]
-#[ignore]
-fn debug_summary() {
-    for (step, w) in [
-        (
-            0.25,
-            Window {
-                pan_deg: [-30.0, 30.0],
-                tilt_deg: [-20.0, 5.0],
-            },
-        ),
-        (1.0, lab_window()),
-    ] {
-        let g = scan(&paper_lab(), &w, step, 0.002);
-        let cfg = PlannerConfig::default();
-        let limits = PtuLimits::default();
-        let rp = plan_risk(&g, &cfg, &limits).unwrap();
-        let s = &rp.segmentation;
-        eprintln!(
-            "step {step}: points {} planes {} ",
-            s.points.len(),
-            s.planes.len()
-        );
-        for c in &s.cylinders {
-            eprintln!(
-                "  cyl r {:.4} axis {:.3?} pt {:.3?} n {} thin {}",
-                c.radius, c.axis, c.point, c.inliers, c.thin
-            );
-        }
-        let raster = plan_raster(&g.window(), &cfg.level(Risk::High).unwrap(), &limits).unwrap();
-        eprintln!(
-            "  regions {} lines {} time {:.1} raster lines {} {:.1}",
-            rp.plan.regions.len(),
-            rp.plan.lines,
-            rp.plan.estimated_time_s,
-            raster.lines,
-            raster.estimated_time_s
-        );
-        for r in &rp.plan.regions {
-            eprintln!("   {:?} {} ", r.risk, r.cells);
-        }
-    }
-}
-
 /// Irregular, dense cloud (random surface samples, as a recorded or resampled cloud is), not
 /// from a grid: segmentation must work on the raw points.
 #[test]
@@ -399,4 +318,165 @@ fn pictures_are_written() {
     let _ = std::fs::copy(dir.join("r.png"), "/tmp/planning_risk_map.png");
     let _ = std::fs::copy(dir.join("g.png"), "/tmp/planning_gas.png");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_inputs_are_errors() {
+    let cfg = PlannerConfig::default();
+    let l = PtuLimits::default();
+    let mut g = DepthGrid::for_window(&lab_window(), 1.0);
+    g.ranges_m.pop();
+    assert!(matches!(
+        plan_risk(&g, &cfg, &l),
+        Err(crate::planning::PlanError::GridShape { .. })
+    ));
+    let mut g = DepthGrid::for_window(&lab_window(), 1.0);
+    g.step_deg = f64::NAN;
+    assert!(plan_risk(&g, &cfg, &l).is_err());
+    let g = DepthGrid::for_window(&lab_window(), 1.0);
+    let bad = PlannerConfig {
+        rmld_rate_hz: 0.0,
+        ..cfg.clone()
+    };
+    assert!(plan_risk(&g, &bad, &l).is_err());
+    let far = DepthGrid::for_window(
+        &Window {
+            pan_deg: [175.0, 179.0],
+            tilt_deg: [0.0, 1.0],
+        },
+        1.0,
+    );
+    assert!(
+        plan_risk(&far, &cfg, &l).is_err(),
+        "window outside the soft limits"
+    );
+    // All no-return: an empty plan, not an error.
+    let rp = plan_risk(&g, &cfg, &l).unwrap();
+    assert_eq!(rp.plan.lines, 0);
+    assert_eq!(rp.risk_map.unknown, g.cols * g.rows);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 32, ..ProptestConfig::default() })]
+
+    /// Garbage ranges (NaN, infinite, negative, huge) never panic the planner.
+    #[test]
+    fn garbage_ranges_never_panic(vals in prop::collection::vec(
+        prop_oneof![Just(None), Just(Some(f64::NAN)), Just(Some(f64::INFINITY)), Just(Some(-1.0)),
+                    (0.0f64..50.0).prop_map(Some)], 400)) {
+        let mut g = DepthGrid::for_window(&Window { pan_deg: [0.0, 19.0], tilt_deg: [0.0, 19.0] }, 1.0);
+        g.ranges_m = vals;
+        let rp = plan_risk(&g, &PlannerConfig::default(), &PtuLimits::default()).unwrap();
+        prop_assert!(rp.plan.estimated_time_s.is_finite());
+    }
+}
+
+/// Readings along the sweeps of a plan at the RMLD rate, from the simulator's exact columns.
+fn fly(
+    scene: &apache_hil_sim::scene::Scene,
+    segs: &[Segment],
+    rate_hz: f64,
+) -> Vec<crate::planning::Reading> {
+    let mut out = Vec::new();
+    let mut t = 0.0;
+    for s in segs {
+        if let Segment::Sweep {
+            from,
+            to,
+            velocity_deg_s,
+            ..
+        } = *s
+        {
+            let len = (to[0] - from[0]).hypot(to[1] - from[1]);
+            let n = (len / (velocity_deg_s / rate_hz)).ceil().max(1.0) as usize;
+            for k in 0..=n {
+                let f = k as f64 / n as f64;
+                let (pan, tilt) = (
+                    from[0] + (to[0] - from[0]) * f,
+                    from[1] + (to[1] - from[1]) * f,
+                );
+                let p = scene.probe(pan, tilt, 30.0);
+                out.push(crate::planning::Reading {
+                    time_s: t,
+                    pan_deg: pan,
+                    tilt_deg: tilt,
+                    ppm_m: p.column_ppm_m,
+                });
+                t += 1.0 / rate_hz;
+            }
+        }
+    }
+    out
+}
+
+/// On the simulator's paper-lab scene: the risk plan is at least 50 % faster than the raster
+/// and finds the sample cell the raster finds, at the same place.
+#[test]
+fn paper_lab_risk_beats_raster_and_finds_the_leak() {
+    use crate::planning::GasImage;
+    let scene = apache_hil_sim::scene::Scene::paper_lab();
+    let w = Window {
+        pan_deg: scene.inspection.pan_deg,
+        tilt_deg: scene.inspection.tilt_deg,
+    };
+    let mut g = DepthGrid::for_window(&w, 1.0);
+    for row in 0..g.rows {
+        for col in 0..g.cols {
+            let (p, t) = g.angles(col, row);
+            g.set(col, row, scene.probe(p, t, 30.0).hit.map(|h| h.range_m));
+        }
+    }
+    let cfg = PlannerConfig::default();
+    let limits = PtuLimits::default();
+    let rp = plan_risk(&g, &cfg, &limits).unwrap();
+    let raster = plan_raster(&w, &cfg.level(Risk::High).unwrap(), &limits).unwrap();
+    let red = 1.0 - rp.plan.estimated_time_s / raster.estimated_time_s;
+    assert!(
+        red >= 0.5,
+        "risk {:.1} s vs raster {:.1} s",
+        rp.plan.estimated_time_s,
+        raster.estimated_time_s
+    );
+    let truth = scene.gas[0].center() - nalgebra::Vector3::from(scene.head.position);
+    let found = |segs: &[Segment]| {
+        let img = GasImage::build(&fly(&scene, segs, cfg.rmld_rate_hz), &w, &cfg, Some(&g));
+        img.leaks().to_vec()
+    };
+    let (lr, lk) = (found(&raster.segments), found(&rp.plan.segments));
+    assert!(!lr.is_empty(), "raster finds the cell");
+    assert_eq!(lk.len(), lr.len(), "risk {lk:?} raster {lr:?}");
+    for l in &lk {
+        let p = l.position_m.expect("depth known");
+        let err =
+            ((p[0] - truth.x).powi(2) + (p[1] - truth.y).powi(2) + (p[2] - truth.z).powi(2)).sqrt();
+        assert!(err < 0.3, "leak at {p:?}, truth {truth:?}");
+    }
+}
+
+#[test]
+fn zz_debug_lab() {
+    let scene = apache_hil_sim::scene::Scene::paper_lab();
+    let w = Window { pan_deg: scene.inspection.pan_deg, tilt_deg: scene.inspection.tilt_deg };
+    let mut g = DepthGrid::for_window(&w, 1.0);
+    for row in 0..g.rows {
+        for col in 0..g.cols {
+            let (p, t) = g.angles(col, row);
+            g.set(col, row, scene.probe(p, t, 30.0).hit.map(|h| h.range_m));
+        }
+    }
+    let cfg = PlannerConfig::default();
+    let rp = plan_risk(&g, &cfg, &PtuLimits::default()).unwrap();
+    for t in [-1.0, -2.0, -3.0, -4.0, -5.0, -6.0] {
+        eprintln!("risk at (6,{t}) = {:?}", rp.risk_map.risk_at(6.0, t));
+    }
+    for c in &rp.segmentation.cylinders { eprintln!("cyl {c:?}"); }
+    for s in &rp.plan.segments {
+        if let Segment::Sweep { from, to, risk, .. } = s {
+            if from[1] > -7.0 && from[1] < 0.0 { eprintln!("{risk:?} {from:?} -> {to:?}"); }
+        }
+    }
+    let r = fly(&scene, &rp.plan.segments, 10.0);
+    let m = r.iter().max_by(|a, b| a.ppm_m.total_cmp(&b.ppm_m)).unwrap();
+    eprintln!("max reading {m:?}");
+    panic!();
 }

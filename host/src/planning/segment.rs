@@ -650,6 +650,7 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
             }
             cylinders.push(CylinderModel {
                 inliers: inl.len(),
+                axis: canonical_axis(cyl.axis),
                 ..cyl
             });
             left.retain(|&i| labels[i] == Label::None);
@@ -662,7 +663,10 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
                     for &i in &sub {
                         labels[i] = Label::Cylinder(id);
                     }
-                    cylinders.push(c);
+                    cylinders.push(CylinderModel {
+                        axis: canonical_axis(c.axis),
+                        ..c
+                    });
                     if cylinders.len() >= cp.max_cylinders {
                         break;
                     }
@@ -682,6 +686,18 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
         labels,
         planes,
         cylinders,
+    }
+}
+
+/// An axis has no sign: report it with its largest component positive, so runs compare.
+fn canonical_axis(a: [f64; 3]) -> [f64; 3] {
+    let k = (0..3)
+        .max_by(|&i, &j| a[i].abs().total_cmp(&a[j].abs()))
+        .unwrap_or(0);
+    if a[k] < 0.0 {
+        [-a[0], -a[1], -a[2]]
+    } else {
+        a
     }
 }
 
