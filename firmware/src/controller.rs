@@ -4,7 +4,7 @@
 use apache_protocol::can::{encode_reply, CanFrame, CanMessage, Reassembler};
 use apache_protocol::frame::{self, FrameDecoder, MAX_PTU_FRAME};
 use apache_protocol::ptu::{
-    FaultCode, Limits, NackCode, PanTilt, PtuCommand, PtuReply, PtuState, StateFlags, AXES,
+    FaultCode, Limits, NackCode, PtuCommand, PtuReply, PtuState, StateFlags, AXES,
 };
 use embedded_hal::digital::InputPin;
 use embedded_io::{Read, ReadReady, Write, WriteReady};
@@ -1259,9 +1259,4 @@ impl CanBus for NoCan {
     fn transmit(&mut self, _frame: &CanFrame) -> bool {
         true
     }
-}
-
-/// `PanTilt` from per-axis degrees (re-exported helper for hosts and tests).
-pub fn pan_tilt_deg(pan: f32, tilt: f32) -> PanTilt {
-    pan_tilt([pan, tilt])
 }

@@ -13,6 +13,7 @@
 //! - [`world`]: all of it advanced together in simulated time, with a byte queue per port.
 //! - [`ports`]: a world behind real pseudo-terminals or in-memory streams driven by tokio
 //!   time (works under `tokio::time::pause()`), plus a virtual CAN bus to the PTU.
+//! - [`render`]: synthetic depth, RGB, label and thermal camera views of a scene.
 //!
 //! Vectors are `nalgebra::Vector3<f64>` in the world frame (m; x forward, y left, z up);
 //! angles are degrees at every public interface.
@@ -24,7 +25,7 @@ pub mod lrf;
 pub mod plant;
 pub mod ports;
 pub mod ptu;
+pub mod render;
 pub mod rmld;
 pub mod scene;
 pub mod world;
-pub mod render;

@@ -95,8 +95,19 @@ pub struct Lrf {
 }
 
 impl Lrf {
-    /// A device with the given configuration and noise seed.
-    pub fn new(cfg: LrfConfig, seed: u64) -> Self {
+    /// A device with the given configuration and noise seed; a non-positive or non-finite
+    /// rate or range falls back to the default.
+    pub fn new(mut cfg: LrfConfig, seed: u64) -> Self {
+        let defaults = LrfConfig::default();
+        if !(cfg.rate_hz.is_finite() && cfg.rate_hz > 0.0) {
+            cfg.rate_hz = defaults.rate_hz;
+        }
+        if !(cfg.max_range_m.is_finite() && cfg.max_range_m > 0.0) {
+            cfg.max_range_m = defaults.max_range_m;
+        }
+        if !(cfg.noise_sigma_m.is_finite() && cfg.noise_sigma_m >= 0.0) {
+            cfg.noise_sigma_m = defaults.noise_sigma_m;
+        }
         let continuous = cfg.autostart;
         Lrf {
             cfg,
@@ -282,6 +293,17 @@ mod tests {
         cmd(&mut lrf, LrfCommand::Stop);
         lrf.step(0.2, 0.0, 0.0, &scene);
         assert_eq!(lines(&mut lrf).len(), 5);
+    }
+
+    #[test]
+    fn nonsense_rates_fall_back_to_defaults() {
+        let cfg = LrfConfig {
+            rate_hz: -5.0,
+            max_range_m: f64::NAN,
+            ..LrfConfig::default()
+        };
+        let lrf = Lrf::new(cfg, 0);
+        assert_eq!(lrf.config(), &LrfConfig::default());
     }
 
     #[test]

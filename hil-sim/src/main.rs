@@ -11,6 +11,8 @@
 //!     "column_ppm_m": f}; the column runs to the first hit within 30 m, or to 30 m when
 //!     nothing is hit, and includes the ambient background over that length
 //! ```
+//! `hil-sim --scene FILE --render DIR` renders the synthetic camera views (see
+//! `apache_hil_sim::render`) into DIR and prints their paths as one JSON object.
 //! `--scene paper-lab` is the built-in reference scene. Logs go to stderr (`RUST_LOG`).
 
 use std::io::Write;
@@ -50,6 +52,10 @@ struct Cli {
     /// Print the probe as one JSON object.
     #[arg(long)]
     json: bool,
+    /// Render the synthetic camera views of the scene (depth, RGB, labels, thermal and
+    /// calibration files) into DIR, print their paths as JSON and exit.
+    #[arg(long, value_name = "DIR")]
+    render: Option<PathBuf>,
     /// Also bridge the PTU's CAN bus to this SocketCAN interface (e.g. vcan0; Linux only).
     #[arg(long, value_name = "IFACE")]
     vcan: Option<String>,
@@ -91,6 +97,37 @@ fn probe(scene: &Scene, pan: f64, tilt: f64, json: bool) -> Result<()> {
         }
     }
     out.flush()?;
+    Ok(())
+}
+
+fn render(scene: &Scene, dir: &std::path::Path, seed: u64) -> Result<()> {
+    use apache_hil_sim::render::{render_scene, RenderConfig};
+    let cfg = RenderConfig {
+        seed,
+        ..RenderConfig::default()
+    };
+    let out = render_scene(scene, dir, &cfg)
+        .with_context(|| format!("rendering into {}", dir.display()))?;
+    let views: Vec<_> = out
+        .views
+        .iter()
+        .map(|v| {
+            serde_json::json!({
+                "pan_deg": v.pose.pan_deg, "tilt_deg": v.pose.tilt_deg,
+                "depth": v.depth, "rgb": v.rgb, "labels": v.labels,
+                "thermal": v.thermal, "pose": v.pose_file,
+            })
+        })
+        .collect();
+    let v = serde_json::json!({
+        "depth_camera": out.depth_camera,
+        "thermal_camera": out.thermal_camera,
+        "extrinsics": out.extrinsics,
+        "views": views,
+    });
+    let mut stdout = std::io::stdout().lock();
+    writeln!(stdout, "{v}")?;
+    stdout.flush()?;
     Ok(())
 }
 
@@ -150,6 +187,9 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     let scene = load_scene(&cli.scene)?;
+    if let Some(dir) = &cli.render {
+        return render(&scene, dir, cli.seed);
+    }
     match &cli.probe {
         Some(v) => match v.as_slice() {
             [pan, tilt] => probe(&scene, *pan, *tilt, cli.json),

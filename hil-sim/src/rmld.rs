@@ -125,13 +125,22 @@ pub struct Rmld {
 
 impl Rmld {
     /// A device with the given configuration and noise seed; out-of-range settings are
-    /// clamped to usable values (1..=10 sub-readings, at least one blur sample).
+    /// clamped to usable values (1..=10 sub-readings, at least one blur sample, at most 8
+    /// cone rings) or fall back to the defaults (non-positive rate, range or cone angle).
     pub fn new(mut cfg: RmldConfig, seed: u64) -> Self {
         cfg.sub_readings = cfg.sub_readings.clamp(1, MAX_SUB_READINGS);
         cfg.blur_samples = cfg.blur_samples.max(1);
+        let defaults = RmldConfig::default();
         if !(cfg.rate_hz.is_finite() && cfg.rate_hz > 0.0) {
-            cfg.rate_hz = RmldConfig::default().rate_hz;
+            cfg.rate_hz = defaults.rate_hz;
         }
+        if !(cfg.max_range_m.is_finite() && cfg.max_range_m > 0.0) {
+            cfg.max_range_m = defaults.max_range_m;
+        }
+        if !(cfg.cone_full_angle_deg.is_finite() && cfg.cone_full_angle_deg >= 0.0) {
+            cfg.cone_full_angle_deg = defaults.cone_full_angle_deg;
+        }
+        cfg.cone_rings = cfg.cone_rings.min(8);
         let cone = cone_rays(cfg.cone_full_angle_deg.to_radians() / 2.0, cfg.cone_rings);
         let streaming = cfg.autostart;
         Rmld {

@@ -152,3 +152,38 @@ fn binary_prints_its_ptys_and_the_lrf_answers_on_one() {
     let reading = apache_protocol::lrf::LrfReading::parse(&got).expect("an LRF reading");
     assert!(reading.valid_range_m().is_some(), "{reading:?}");
 }
+
+#[test]
+fn render_writes_the_camera_views() {
+    let dir = std::env::temp_dir().join(format!("hil-sim-render-{}", std::process::id()));
+    let out = Command::new(env!("CARGO_BIN_EXE_hil-sim"))
+        .args(["--scene", "paper-lab", "--render", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let depth = v["views"][0]["depth"].as_str().expect("a depth image");
+    assert!(std::path::Path::new(depth).is_file());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_fault_file_is_a_clear_error() {
+    let dir = std::env::temp_dir().join(format!("hil-sim-faults-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = dir.join("faults.toml");
+    std::fs::write(&f, "[rmld]\nloss_rate = 2.0\n").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_hil-sim"))
+        .args(["--scene", "paper-lab", "--faults", f.to_str().unwrap()])
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("rmld.loss_rate"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -136,7 +136,7 @@ fn send<T: serde::Serialize>(ptu: &mut SimPtu, seq: &mut u16, msg: &T) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 32, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
 
     #[test]
     fn commands_never_leave_the_soft_limits(ops in proptest::collection::vec(op(), 1..24)) {

@@ -95,22 +95,38 @@ async fn keep_out_zone_is_never_entered_during_a_job() {
     let control = h.control.clone();
     let mut cfg = config(&dir);
     // A box across the middle of the window: rows must be clipped and slews routed around.
-    let k = KeepOut { pan_deg: [3.0, 6.0], tilt_deg: [-4.0, -1.0] };
+    let k = KeepOut {
+        pan_deg: [3.0, 6.0],
+        tilt_deg: [-4.0, -1.0],
+    };
     cfg.keep_out = vec![k];
     let test = async {
         let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, &cfg);
         let d = Daemon::start(cfg.clone(), devices).await.unwrap();
         let mut c = Client::connect(&d);
-        assert_eq!(c.request(raster(1)).await, ResponseBody::JobStarted { job_id: 1 });
-        assert!(c.wait_job(1, JobState::Done, Duration::from_secs(300)).await, "job done");
+        assert_eq!(
+            c.request(raster(1)).await,
+            ResponseBody::JobStarted { job_id: 1 }
+        );
+        assert!(
+            c.wait_job(1, JobState::Done, Duration::from_secs(300))
+                .await,
+            "job done"
+        );
         let r = report(&dir, 1);
         assert!(r["samples"].as_u64().unwrap() > 20, "{r}");
         // No reading was taken inside the box.
         let lines = std::fs::read_to_string(dir.join("jobs/1/readings.jsonl")).unwrap();
         for l in lines.lines() {
             let v: serde_json::Value = serde_json::from_str(l).unwrap();
-            let (p, t) = (v["pan_deg"].as_f64().unwrap(), v["tilt_deg"].as_f64().unwrap());
-            assert!(!(p > 3.05 && p < 5.95 && t > -3.95 && t < -1.05), "reading inside keep-out: {v}");
+            let (p, t) = (
+                v["pan_deg"].as_f64().unwrap(),
+                v["tilt_deg"].as_f64().unwrap(),
+            );
+            assert!(
+                !(p > 3.05 && p < 5.95 && t > -3.95 && t < -1.05),
+                "reading inside keep-out: {v}"
+            );
         }
         d.shutdown().await;
     };
@@ -120,7 +136,10 @@ async fn keep_out_zone_is_never_entered_during_a_job() {
         loop {
             let (p, t) = control.pose_deg();
             assert!(
-                !(p > k.pan_deg[0] + 0.05 && p < k.pan_deg[1] - 0.05 && t > k.tilt_deg[0] + 0.05 && t < k.tilt_deg[1] - 0.05),
+                !(p > k.pan_deg[0] + 0.05
+                    && p < k.pan_deg[1] - 0.05
+                    && t > k.tilt_deg[0] + 0.05
+                    && t < k.tilt_deg[1] - 0.05),
                 "PTU inside the keep-out zone at {p:.3}, {t:.3}"
             );
             tokio::time::sleep(Duration::from_millis(1)).await;

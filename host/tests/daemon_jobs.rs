@@ -143,7 +143,12 @@ async fn raster_job_with_the_ptu_on_can() {
     let test = async {
         let node = apache_hil_sim::ptu::SimPtuConfig::default().node_id;
         let (opener, plug) = MemCanOpener::new(node);
-        plug.send(MemCanBus { tx: h.can.tx, rx: h.can.rx }).await.unwrap();
+        plug.send(MemCanBus {
+            tx: h.can.tx,
+            rx: h.can.rx,
+        })
+        .await
+        .unwrap();
         let devices = Devices::with_can_ptu(
             opener,
             Arc::new(StreamConnector::new(h.lrf, "lrf")),
@@ -152,10 +157,83 @@ async fn raster_job_with_the_ptu_on_can() {
         );
         let d = Daemon::start(cfg.clone(), devices).await.unwrap();
         let mut c = Client::connect(&d);
-        assert_eq!(c.request(raster(1)).await, ResponseBody::JobStarted { job_id: 1 });
-        assert!(c.wait_job(1, JobState::Done, Duration::from_secs(300)).await, "job done");
+        assert_eq!(
+            c.request(raster(1)).await,
+            ResponseBody::JobStarted { job_id: 1 }
+        );
+        assert!(
+            c.wait_job(1, JobState::Done, Duration::from_secs(300))
+                .await,
+            "job done"
+        );
         let r = report(&dir, 1);
         assert!(finds_cell(&r, 1.5), "{r}");
+        d.shutdown().await;
+    };
+    tokio::select! { _ = runner.run() => unreachable!(), _ = test => {} }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The whole paper-lab aperture, both strategies (slow-ish; prints the figures).
+#[tokio::test(start_paused = true)]
+#[ignore = "full-window run (~10-30 s wall); run with --ignored --nocapture"]
+async fn paper_lab_full_window_both_strategies() {
+    use apache_protocol::planner::{
+        InspectionRequest, LineParams, RequestBody, RiskParams, Strategy, Window,
+    };
+    use apache_protocol::ptu::PanTilt;
+    let dir = data_dir("full");
+    let (h, runner) = sim(world(WorldConfig::default()));
+    let cfg = config(&dir);
+    let window = Window {
+        min: PanTilt::new(-25_000, -25_000),
+        max: PanTilt::new(25_000, 25_000),
+    };
+    let wall = std::time::Instant::now();
+    let test = async {
+        let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, &cfg);
+        let d = Daemon::start(cfg.clone(), devices).await.unwrap();
+        let mut c = Client::connect(&d);
+        let jobs = [
+            (
+                1,
+                Strategy::Raster(LineParams {
+                    spacing: 1_000,
+                    velocity: 10_000,
+                }),
+                0,
+            ),
+            (
+                2,
+                Strategy::RiskBased(RiskParams {
+                    adaptive: true,
+                    ..Default::default()
+                }),
+                500,
+            ),
+        ];
+        for (id, strategy, depth_resolution) in jobs {
+            let req = RequestBody::StartInspection(InspectionRequest {
+                job_id: id,
+                window,
+                strategy,
+                depth_resolution,
+            });
+            assert_eq!(
+                c.request(req).await,
+                ResponseBody::JobStarted { job_id: id }
+            );
+            assert!(
+                c.wait_job(id, JobState::Done, Duration::from_secs(3000))
+                    .await
+            );
+            let r = report(&dir, id);
+            println!(
+                "job {id} {}: scan {:.1} s, depth {:.1} s, planned {:.1} s, {} samples, leaks {}, wall so far {:.1} s",
+                r["strategy"], r["scan_time_s"].as_f64().unwrap(), r["depth_scan_time_s"].as_f64().unwrap(),
+                r["planned_time_s"].as_f64().unwrap(), r["samples"], r["leaks"], wall.elapsed().as_secs_f64()
+            );
+        }
         d.shutdown().await;
     };
     tokio::select! { _ = runner.run() => unreachable!(), _ = test => {} }

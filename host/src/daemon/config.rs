@@ -174,20 +174,20 @@ impl Default for DaemonConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// The TOML is malformed or has unknown keys.
-    #[error("{file}: {source}")]
+    #[error("{file}: {error}")]
     Toml {
         /// File name.
         file: String,
         /// Parser error (names the key and line).
-        source: toml::de::Error,
+        error: toml::de::Error,
     },
     /// The file could not be read.
-    #[error("{file}: {source}")]
+    #[error("{file}: {error}")]
     Io {
         /// File name.
         file: String,
         /// I/O error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// A value is out of range.
     #[error("invalid configuration: {0}")]
@@ -209,9 +209,9 @@ impl DaemonConfig {
     /// assert!(DaemonConfig::from_toml_str("heartbeat_ms = 400", "head.toml").is_err());
     /// ```
     pub fn from_toml_str(s: &str, file: &str) -> Result<Self, ConfigError> {
-        let cfg: Self = toml::from_str(s).map_err(|source| ConfigError::Toml {
+        let cfg: Self = toml::from_str(s).map_err(|error| ConfigError::Toml {
             file: file.to_string(),
-            source,
+            error,
         })?;
         cfg.validate()?;
         Ok(cfg)
@@ -220,9 +220,9 @@ impl DaemonConfig {
     /// Reads a TOML file.
     pub fn load(path: &std::path::Path) -> Result<Self, ConfigError> {
         let file = path.display().to_string();
-        let s = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        let s = std::fs::read_to_string(path).map_err(|error| ConfigError::Io {
             file: file.clone(),
-            source,
+            error,
         })?;
         Self::from_toml_str(&s, &file)
     }

@@ -551,7 +551,10 @@ impl Inner {
             ));
         }
         if velocity < 0.01 {
-            return Err(refuse(NackCode::InvalidArgument, "sweep velocity too small"));
+            return Err(refuse(
+                NackCode::InvalidArgument,
+                "sweep velocity too small",
+            ));
         }
         Ok(LevelParams {
             spacing_deg: spacing,

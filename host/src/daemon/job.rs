@@ -285,6 +285,9 @@ impl Job {
         }
         match phase {
             Some(Phase::Gas) if d.rmld.link_state() != LinkState::Up => Some("RMLD down"),
+            Some(Phase::Gas) if d.rmld.latest().is_some_and(|s| s.sample.warming_up) => {
+                Some("RMLD warming up")
+            }
             Some(Phase::Depth) if d.lrf.link_state() != LinkState::Up => Some("LRF down"),
             _ => None,
         }

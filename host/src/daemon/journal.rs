@@ -353,7 +353,10 @@ mod tests {
             depth_step_deg: 0.5,
             planner: Default::default(),
         };
-        j.commit(&Record::Start { spec: Box::new(spec.clone()) }).unwrap();
+        j.commit(&Record::Start {
+            spec: Box::new(spec.clone()),
+        })
+        .unwrap();
         j.commit(&Record::Plan {
             segments: vec![Segment::Slew { to: [1.0, 2.0] }],
             planned_time_s: 3.0,

@@ -89,6 +89,7 @@ pub struct LineStats {
 /// Handle of a line-device driver.
 pub struct LineDevice<M: LineModel> {
     samples: broadcast::Sender<Stamped<M::Sample>>,
+    latest: watch::Receiver<Option<Stamped<M::Sample>>>,
     link: watch::Receiver<LinkState>,
     stats: watch::Receiver<LineStats>,
     cfg: Arc<LineDeviceConfig>,
@@ -99,6 +100,7 @@ impl<M: LineModel> Clone for LineDevice<M> {
     fn clone(&self) -> Self {
         Self {
             samples: self.samples.clone(),
+            latest: self.latest.clone(),
             link: self.link.clone(),
             stats: self.stats.clone(),
             cfg: self.cfg.clone(),
@@ -114,13 +116,14 @@ impl<M: LineModel> LineDevice<M> {
         let (link_tx, link) = watch::channel(LinkState::Connecting);
         let (stats_tx, stats) = watch::channel(LineStats::default());
         let (alive_tx, alive_rx) = watch::channel(());
+        let (latest_tx, latest) = watch::channel(None);
         let span = tracing::info_span!("device", name = cfg.name, port = %connector.describe());
         tokio::spawn(
             driver(
                 connector,
                 model,
                 cfg.clone(),
-                samples.clone(),
+                (samples.clone(), latest_tx),
                 link_tx,
                 stats_tx,
                 alive_rx,
@@ -129,6 +132,7 @@ impl<M: LineModel> LineDevice<M> {
         );
         Self {
             samples,
+            latest,
             link,
             stats,
             cfg: Arc::new(cfg),
@@ -151,6 +155,11 @@ impl<M: LineModel> LineDevice<M> {
         self.link.clone()
     }
 
+    /// The newest sample.
+    pub fn latest(&self) -> Option<Stamped<M::Sample>> {
+        self.latest.borrow().clone()
+    }
+
     /// Counters.
     pub fn stats(&self) -> LineStats {
         *self.stats.borrow()
@@ -166,7 +175,10 @@ async fn driver<M: LineModel>(
     connector: Arc<dyn Connector>,
     model: M,
     cfg: LineDeviceConfig,
-    out: broadcast::Sender<Stamped<M::Sample>>,
+    (out, latest): (
+        broadcast::Sender<Stamped<M::Sample>>,
+        watch::Sender<Option<Stamped<M::Sample>>>,
+    ),
     link: watch::Sender<LinkState>,
     stats: watch::Sender<LineStats>,
     mut alive: watch::Receiver<()>,
@@ -219,7 +231,9 @@ async fn driver<M: LineModel>(
                                     }
                                     stats.send_modify(|s| s.samples += 1);
                                     let taken = arrived.checked_sub(cfg.latency).unwrap_or(arrived);
-                                    let _ = out.send(Stamped { arrived, taken, sample });
+                                    let st = Stamped { arrived, taken, sample };
+                                    latest.send_replace(Some(st.clone()));
+                                    let _ = out.send(st);
                                 }
                                 Err(e) => {
                                     stats.send_modify(|s| s.bad_lines += 1);

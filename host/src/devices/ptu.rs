@@ -315,6 +315,8 @@ async fn driver<O: PtuOpener>(
         // Open with backoff, failing commands that arrive meanwhile so callers never hang.
         let mut transport = loop {
             tokio::select! {
+                // An open that is ready now wins over failing a queued command.
+                biased;
                 r = opener.open() => match r {
                     Ok(t) => { backoff.reset(); break t; }
                     Err(e) => {

@@ -20,6 +20,8 @@ pub struct RmldSample {
     pub valid: bool,
     /// Reflection strength, percent.
     pub reflection: u8,
+    /// The laser is still warming up (no reading is valid yet).
+    pub warming_up: bool,
 }
 
 impl RmldSample {
@@ -69,6 +71,7 @@ impl LineModel for RmldModel {
             },
             valid,
             reflection: r.reflection,
+            warming_up: r.status.has(RmldStatus::WARMING_UP),
         })
     }
 }

@@ -210,8 +210,11 @@ pub struct DepthToThermal {
     thermal_cam: CameraModel,
     /// Row-major 3x4 of `T_thermal_depth`.
     t: [[f64; 4]; 3],
-    /// Normalised ray (x, y, 1) of every depth pixel.
-    rays: Vec<[f64; 2]>,
+    /// Normalised ray (x, y, 1) of every depth pixel (f32: 1e-7 relative is ~1e-4 px).
+    rays: Vec<[f32; 2]>,
+    /// The same rays rotated into the thermal frame, `R · (x, y, 1)`, so eq. 2 per pixel is
+    /// `z · ray_t + t`.
+    rays_t: Vec<[f32; 3]>,
     opts: MappingOptions,
 }
 
@@ -232,11 +235,21 @@ impl DepthToThermal {
                 *v = t_thermal_depth[(r, c)];
             }
         }
+        let table = depth_cam.ray_table()?;
+        let rays = table.iter().map(|r| [r[0] as f32, r[1] as f32]).collect();
+        let rays_t = table
+            .iter()
+            .map(|&[x, y]| {
+                let row = |r: usize| (t[r][0] * x + t[r][1] * y + t[r][2]) as f32;
+                [row(0), row(1), row(2)]
+            })
+            .collect();
         Ok(Self {
             depth_cam: depth_cam.clone(),
             thermal_cam: thermal_cam.clone(),
             t,
-            rays: depth_cam.ray_table()?,
+            rays,
+            rays_t,
             opts,
         })
     }
@@ -314,11 +327,30 @@ impl DepthToThermal {
         out.zbuf.clear();
         out.zbuf.resize(tw * th, f32::INFINITY);
 
-        let t = &self.t;
         let tc = &self.thermal_cam;
         let d = tc.distortion;
-        let (umax, vmax) = ((tw - 1) as f64, (th - 1) as f64);
-        // Pass 1: transform, project and fill the z-buffer over each bilinear footprint.
+        // The hot loop runs in f32: at these magnitudes its rounding is ~1e-4 px.
+        let (k1, k2, k3, p1, p2) = (
+            d.k1 as f32,
+            d.k2 as f32,
+            d.k3 as f32,
+            d.p1 as f32,
+            d.p2 as f32,
+        );
+        let (fx, fy, cx, cy, skew) = (
+            tc.fx as f32,
+            tc.fy as f32,
+            tc.cx as f32,
+            tc.cy as f32,
+            tc.skew as f32,
+        );
+        let (t0, t1, t2) = (
+            self.t[0][3] as f32,
+            self.t[1][3] as f32,
+            self.t[2][3] as f32,
+        );
+        let (umax, vmax) = ((tw - 1) as f32, (th - 1) as f32);
+        // Pass 1: transform, project and fill the z-buffer at the nearest thermal pixel.
         for i in 0..n {
             let raw = depth.data[i];
             if raw == 0 {
@@ -327,14 +359,12 @@ impl DepthToThermal {
                 out.z_t[i] = f32::NAN;
                 continue;
             }
-            let z = f64::from(raw) * 1e-3;
+            let z = f32::from(raw) * 1e-3;
             let [rx, ry] = self.rays[i];
-            let (x, y) = (rx * z, ry * z);
-            out.point_d[i] = [x as f32, y as f32, z as f32];
-            let xt = t[0][0] * x + t[0][1] * y + t[0][2] * z + t[0][3];
-            let yt = t[1][0] * x + t[1][1] * y + t[1][2] * z + t[1][3];
-            let zt = t[2][0] * x + t[2][1] * y + t[2][2] * z + t[2][3];
-            out.z_t[i] = zt as f32;
+            out.point_d[i] = [rx * z, ry * z, z];
+            let [ax, ay, az] = self.rays_t[i];
+            let (xt, yt, zt) = (ax * z + t0, ay * z + t1, az * z + t2);
+            out.z_t[i] = zt;
             if zt <= 1e-6 {
                 out.uv_t[i] = [f32::NAN; 2];
                 continue;
@@ -342,19 +372,18 @@ impl DepthToThermal {
             let inv = 1.0 / zt;
             let (xn, yn) = (xt * inv, yt * inv);
             let r2 = xn * xn + yn * yn;
-            let radial = 1.0 + r2 * (d.k1 + r2 * (d.k2 + r2 * d.k3));
+            let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
             let xy2 = 2.0 * xn * yn;
-            let xd = xn * radial + d.p1 * xy2 + d.p2 * (r2 + 2.0 * xn * xn);
-            let yd = yn * radial + d.p1 * (r2 + 2.0 * yn * yn) + d.p2 * xy2;
-            let u = tc.fx * xd + tc.skew * yd + tc.cx;
-            let v = tc.fy * yd + tc.cy;
-            out.uv_t[i] = [u as f32, v as f32];
+            let xd = xn * radial + p1 * xy2 + p2 * (r2 + 2.0 * xn * xn);
+            let yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + p2 * xy2;
+            let u = fx * xd + skew * yd + cx;
+            let v = fy * yd + cy;
+            out.uv_t[i] = [u, v];
             if u >= 0.0 && v >= 0.0 && u <= umax && v <= vmax {
                 let j = (v + 0.5) as usize * tw + (u + 0.5) as usize;
-                let zf = zt as f32;
                 if let Some(b) = out.zbuf.get_mut(j) {
-                    if zf < *b {
-                        *b = zf;
+                    if zt < *b {
+                        *b = zt;
                     }
                 }
             }
@@ -367,10 +396,7 @@ impl DepthToThermal {
         for i in 0..n {
             let [u, v] = out.uv_t[i];
             out.temp_c[i] = f32::NAN;
-            if !(u.is_finite() && v.is_finite()) {
-                continue;
-            }
-            let (u, v) = (f64::from(u), f64::from(v));
+            // NaN fails these comparisons too.
             if !(u >= 0.0 && v >= 0.0 && u <= umax && v <= vmax) {
                 continue;
             }
@@ -381,7 +407,9 @@ impl DepthToThermal {
             if zt > zmin + abs + rel * zt {
                 continue;
             }
-            out.temp_c[i] = thermal.bilinear(u, v).unwrap_or(f32::NAN);
+            out.temp_c[i] = thermal
+                .bilinear(f64::from(u), f64::from(v))
+                .unwrap_or(f32::NAN);
         }
         Ok(())
     }

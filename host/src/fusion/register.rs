@@ -117,7 +117,7 @@ pub struct RegisterOptions {
     pub objective: Objective,
     /// Initial guess; `None` tries identity and a same-field-of-view guess.
     pub init: Option<Similarity>,
-    /// Pyramid levels; `None` picks so the coarsest thermal image is about 32 px high.
+    /// Pyramid levels; `None` picks so the coarsest thermal image is at least 32 px high.
     pub levels: Option<usize>,
     /// Start from a grid of translations around each guess.
     pub multistart: bool,
@@ -277,11 +277,12 @@ fn pyramid(base: (ImageF32, ImageF32), levels: usize) -> Vec<(ImageF32, ImageF32
     out
 }
 
-fn make_samples(grey: &ImageF32, edge: &ImageF32, opts: &RegisterOptions) -> Samples {
+fn make_samples(grey: &ImageF32, edge: &ImageF32, opts: &RegisterOptions, boost: usize) -> Samples {
     let (w, h) = (grey.width as usize, grey.height as usize);
     let band = dilate(edge, opts.band_radius.max(1));
     let n = w * h;
-    let stride = ((n as f64 / opts.max_samples.max(1) as f64).sqrt().ceil() as usize).max(1);
+    let cap = opts.max_samples.max(1) * boost;
+    let stride = ((n as f64 / cap as f64).sqrt().ceil() as usize).max(1);
     let etop = (opts.edge_bins.max(2) - 1) as f32;
     let mut s = Samples {
         uv: Vec::new(),
@@ -565,7 +566,8 @@ pub fn register(
                 grey: v.0.data,
                 edge: v.1.data,
             },
-            samples: make_samples(&t.0, &t.1, opts),
+            // The finest level sets the precision: it gets twice the samples.
+            samples: make_samples(&t.0, &t.1, opts, if l == 0 { 2 } else { 1 }),
         })
         .collect();
 
@@ -648,10 +650,23 @@ pub fn register(
     evaluations += scored.len();
     scored.sort_by(|a, b| b.0.total_cmp(&a.0));
     let keep = if opts.multistart { 4 } else { 1 };
-    let mut cands: Vec<(f64, Vec<f64>)> = scored
+    // Distinct starts only: neighbours of a better start mostly climb the same hill.
+    let sep = 0.75 * opts.grid_px;
+    let mut picked: Vec<[f64; 4]> = Vec::new();
+    for (_, p) in &scored {
+        if picked.len() == keep {
+            break;
+        }
+        if picked
+            .iter()
+            .all(|q| p.iter().zip(q).any(|(a, b)| (a - b).abs() >= sep))
+        {
+            picked.push(*p);
+        }
+    }
+    let mut cands: Vec<(f64, Vec<f64>)> = picked
         .iter()
-        .take(keep)
-        .map(|(_, p)| {
+        .map(|p| {
             let r = powell_at(&pyr[coarse], p, 6, &mut evaluations, &mut iterations);
             (r.f, r.x)
         })
@@ -660,7 +675,7 @@ pub fn register(
     // coarsest level near-equal optima are common and the next level tells them apart.
     for l in (0..coarse).rev() {
         cands.sort_by(|a, b| a.0.total_cmp(&b.0));
-        cands.truncate(if l + 1 == coarse { 2 } else { 1 });
+        cands.truncate(if l + 1 == coarse { 3 } else { 1 });
         for c in cands.iter_mut() {
             let r = powell_at(&pyr[l], &c.1, 8, &mut evaluations, &mut iterations);
             *c = (r.f, r.x);

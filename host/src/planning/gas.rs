@@ -255,10 +255,11 @@ impl GasImage {
                         .total_cmp(&self.excess_ppm_m[b].unwrap_or(f64::MIN))
                 })
                 .unwrap_or(members[0]);
-            let pan = self.pan0_deg + (peak % self.cols) as f64 * self.step_deg;
-            let tilt = self.tilt0_deg + (peak / self.cols) as f64 * self.step_deg;
+            let mut pan = self.pan0_deg + (peak % self.cols) as f64 * self.step_deg;
+            let mut tilt = self.tilt0_deg + (peak / self.cols) as f64 * self.step_deg;
             // Peak value: the strongest single reading that falls into the cluster.
             let mut peak_val = self.excess_ppm_m[peak].unwrap_or(0.0);
+            let mut members_r: Vec<(f64, f64, f64)> = Vec::new();
             for (r, &e) in readings.iter().zip(excess) {
                 let c = ((r.pan_deg - self.pan0_deg) / self.step_deg).round();
                 let rr = ((r.tilt_deg - self.tilt0_deg) / self.step_deg).round();
@@ -266,8 +267,18 @@ impl GasImage {
                     let k = rr as usize * self.cols + c as usize;
                     if comp[k] == id {
                         peak_val = peak_val.max(e);
+                        members_r.push((r.pan_deg, r.tilt_deg, e));
                     }
                 }
+            }
+            // Location: excess-weighted centroid of the strong readings (beam positions are
+            // exact; the splatted image is flat between sparse lines, so its argmax is not).
+            let strong: Vec<&(f64, f64, f64)> =
+                members_r.iter().filter(|m| m.2 >= 0.5 * peak_val).collect();
+            let wsum: f64 = strong.iter().map(|m| m.2).sum();
+            if wsum > 0.0 {
+                pan = strong.iter().map(|m| m.0 * m.2).sum::<f64>() / wsum;
+                tilt = strong.iter().map(|m| m.1 * m.2).sum::<f64>() / wsum;
             }
             let position_m = depth.and_then(|d| range_at(d, pan, tilt)).map(|range| {
                 let dv = direction(pan, tilt);

@@ -437,6 +437,14 @@ fn paper_lab_risk_beats_raster_and_finds_the_leak() {
         rp.plan.estimated_time_s,
         raster.estimated_time_s
     );
+    eprintln!(
+        "paper-lab: risk {:.1} s ({} lines) vs raster {:.1} s ({} lines): {:.1} % less",
+        rp.plan.estimated_time_s,
+        rp.plan.lines,
+        raster.estimated_time_s,
+        raster.lines,
+        100.0 * red
+    );
     let truth = scene.gas[0].center() - nalgebra::Vector3::from(scene.head.position);
     let found = |segs: &[Segment]| {
         let img = GasImage::build(&fly(&scene, segs, cfg.rmld_rate_hz), &w, &cfg, Some(&g));
@@ -445,38 +453,14 @@ fn paper_lab_risk_beats_raster_and_finds_the_leak() {
     let (lr, lk) = (found(&raster.segments), found(&rp.plan.segments));
     assert!(!lr.is_empty(), "raster finds the cell");
     assert_eq!(lk.len(), lr.len(), "risk {lk:?} raster {lr:?}");
+    // The cell is transparent, so its 3-D position is the surface behind it; compare angles.
+    let (tp, tt) = (
+        truth.y.atan2(truth.x).to_degrees(),
+        truth.z.atan2(truth.x.hypot(truth.y)).to_degrees(),
+    );
     for l in &lk {
-        let p = l.position_m.expect("depth known");
-        let err =
-            ((p[0] - truth.x).powi(2) + (p[1] - truth.y).powi(2) + (p[2] - truth.z).powi(2)).sqrt();
-        assert!(err < 0.3, "leak at {p:?}, truth {truth:?}");
+        assert!(l.position_m.is_some(), "depth known");
+        let err = (l.pan_deg - tp).hypot(l.tilt_deg - tt);
+        assert!(err < 1.0, "leak at {l:?}, truth pan {tp} tilt {tt}");
     }
-}
-
-#[test]
-fn zz_debug_lab() {
-    let scene = apache_hil_sim::scene::Scene::paper_lab();
-    let w = Window { pan_deg: scene.inspection.pan_deg, tilt_deg: scene.inspection.tilt_deg };
-    let mut g = DepthGrid::for_window(&w, 1.0);
-    for row in 0..g.rows {
-        for col in 0..g.cols {
-            let (p, t) = g.angles(col, row);
-            g.set(col, row, scene.probe(p, t, 30.0).hit.map(|h| h.range_m));
-        }
-    }
-    let cfg = PlannerConfig::default();
-    let rp = plan_risk(&g, &cfg, &PtuLimits::default()).unwrap();
-    for t in [-1.0, -2.0, -3.0, -4.0, -5.0, -6.0] {
-        eprintln!("risk at (6,{t}) = {:?}", rp.risk_map.risk_at(6.0, t));
-    }
-    for c in &rp.segmentation.cylinders { eprintln!("cyl {c:?}"); }
-    for s in &rp.plan.segments {
-        if let Segment::Sweep { from, to, risk, .. } = s {
-            if from[1] > -7.0 && from[1] < 0.0 { eprintln!("{risk:?} {from:?} -> {to:?}"); }
-        }
-    }
-    let r = fly(&scene, &rp.plan.segments, 10.0);
-    let m = r.iter().max_by(|a, b| a.ppm_m.total_cmp(&b.ppm_m)).unwrap();
-    eprintln!("max reading {m:?}");
-    panic!();
 }

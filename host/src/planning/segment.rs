@@ -655,9 +655,29 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
             });
             left.retain(|&i| labels[i] == Label::None);
         }
-        // Under-resolved pipes: thin, elongated, non-planar clusters.
-        if cylinders.len() < cp.max_cylinders && left.len() >= 5 {
-            for sub in grid_components(&mut ci, grid.step_deg, &cloud.cells, &left, pts, true, 1) {
+        // Under-resolved pipes: thin, elongated, non-planar clusters. A component can hold
+        // several (a riser crossing a pipe, a valve on it), so lines are taken out one by one
+        // by a small line RANSAC before the shape checks.
+        let mut pool = left;
+        let mut misses = 0;
+        while cylinders.len() < cp.max_cylinders && pool.len() >= 5 && misses < 2 {
+            let Some(line) = ransac_line(pts, &pool, grid, &mut rng) else {
+                break;
+            };
+            let mut accepted = false;
+            for sub in grid_components(&mut ci, grid.step_deg, &cloud.cells, &line, pts, true, 1) {
+                // Edge strips of a found plane (mixed normals at its border) are not pipes.
+                let on_plane = sub
+                    .iter()
+                    .filter(|&&i| {
+                        planes.iter().any(|pl: &PlaneModel| {
+                            (v(pl.normal).dot(&v(pts[i])) + pl.d).abs() < pp.distance_m
+                        })
+                    })
+                    .count();
+                if on_plane * 5 >= sub.len() * 4 {
+                    continue;
+                }
                 if let Some(c) = thin_cylinder(pts, &sub, grid, cfg) {
                     let id = cylinders.len();
                     for &i in &sub {
@@ -667,10 +687,20 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
                         axis: canonical_axis(c.axis),
                         ..c
                     });
+                    accepted = true;
                     if cylinders.len() >= cp.max_cylinders {
                         break;
                     }
                 }
+            }
+            if accepted {
+                pool.retain(|&i| labels[i] == Label::None);
+                misses = 0;
+            } else {
+                // Not a pipe: drop the line's points from the search and try the rest once more.
+                let drop: std::collections::BTreeSet<usize> = line.into_iter().collect();
+                pool.retain(|i| !drop.contains(i));
+                misses += 1;
             }
         }
     }
@@ -934,6 +964,51 @@ fn refine_cylinder(init: &CylinderModel, pts: &[[f64; 3]], idx: &[usize]) -> Cyl
         inliers: idx.len(),
         thin: false,
     }
+}
+
+/// Points of `idx` near the best 3-D line through two of them (tolerance one grid footprint
+/// plus 2 cm), the line found by RANSAC; `None` when no line holds 5 points.
+fn ransac_line(
+    pts: &[[f64; 3]],
+    idx: &[usize],
+    grid: &DepthGrid,
+    rng: &mut ChaCha8Rng,
+) -> Option<Vec<usize>> {
+    if idx.len() < 5 {
+        return None;
+    }
+    let step_rad = grid.step_deg.to_radians();
+    let sub: Vec<usize> = if idx.len() > 800 {
+        (0..800).map(|_| idx[rng.gen_range(0..idx.len())]).collect()
+    } else {
+        idx.to_vec()
+    };
+    let near = |a: V3, d: V3, p: V3| {
+        let q = p - a;
+        let tol = step_rad * p.norm() + 0.02;
+        (q - d * q.dot(&d)).norm_squared() < tol * tol
+    };
+    let mut best: Option<(usize, V3, V3)> = None;
+    for _ in 0..150 {
+        let a = v(pts[sub[rng.gen_range(0..sub.len())]]);
+        let b = v(pts[sub[rng.gen_range(0..sub.len())]]);
+        let d = b - a;
+        if d.norm() < 0.1 {
+            continue;
+        }
+        let d = d.normalize();
+        let score = sub.iter().filter(|&&k| near(a, d, v(pts[k]))).count();
+        if best.is_none_or(|bst| score > bst.0) {
+            best = Some((score, a, d));
+        }
+    }
+    let (_, a, d) = best?;
+    let inl: Vec<usize> = idx
+        .iter()
+        .copied()
+        .filter(|&k| near(a, d, v(pts[k])))
+        .collect();
+    (inl.len() >= 5).then_some(inl)
 }
 
 /// A thin, elongated, non-planar cluster as a cylinder: principal direction + visible width.
