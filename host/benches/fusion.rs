@@ -12,7 +12,7 @@ use apache_host::fusion::images::{DepthImage, ImageF32};
 use apache_host::fusion::mapping::{DepthToThermal, MappingOptions, ThermalMapping};
 use apache_host::fusion::register::{corner_error, register, RegisterOptions};
 use apache_host::fusion::synth::synth_pair;
-use criterion::{criterion_group, Criterion};
+use criterion::Criterion;
 use nalgebra::Matrix4;
 
 fn cameras() -> (CameraModel, CameraModel, Matrix4<f64>) {
@@ -101,8 +101,6 @@ fn bench_register(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_mapping, bench_register);
-
 /// Runs `opts` on the seeded pairs and prints the figures.
 fn evaluate(name: &str, pairs: usize, opts: &RegisterOptions) {
     let mut errs = Vec::new();
@@ -145,8 +143,10 @@ fn main() {
         .collect();
     let wants = |s: &str| filter.is_empty() || filter.iter().any(|f| s.contains(f.as_str()));
     if wants("mapping") || wants("register") {
-        benches();
-        Criterion::default().configure_from_args().final_summary();
+        let mut c = Criterion::default().configure_from_args();
+        bench_mapping(&mut c);
+        bench_register(&mut c);
+        c.final_summary();
     }
     if wants("eval") {
         let pairs: usize = std::env::var("FUSION_EVAL_PAIRS")

@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use std::time::Duration;
 
 use apache_host::client::PlannerClient;
-use apache_protocol::planner::{Event, InspectionRequest, RiskParams, Strategy, Window};
+use apache_protocol::planner::{Event, HeadFault, InspectionRequest, RiskParams, Strategy, Window};
 use apache_protocol::units::{mdeg_to_deg, wire_to_ppm_m};
 use common::{ctl_json, scene, scratch, start_head, start_sim};
 use serde_json::Value;
@@ -81,6 +81,7 @@ fn inspection_survives_faults_and_a_kill_9() {
         .build()
         .unwrap();
     let mut seen: BTreeMap<u32, Seen> = BTreeMap::new();
+    let mut faults_seen: Vec<HeadFault> = Vec::new();
     rt.block_on(async {
         let port = tokio_serial::SerialStream::open(&tokio_serial::new(&head.planner, 115_200))
             .expect("open the planner PTY");
@@ -111,6 +112,7 @@ fn inspection_survives_faults_and_a_kill_9() {
                     )
                 });
             match ev {
+                Ok(Event::Fault { code, .. }) => faults_seen.push(code),
                 Ok(ev) => record(&mut seen, &ev, job),
                 Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
                     panic!("the test lost {n} events")
@@ -125,8 +127,14 @@ fn inspection_survives_faults_and_a_kill_9() {
     });
     head.proc.kill9();
     eprintln!(
-        "killed the daemon after {} acknowledged readings",
+        "killed the daemon after {} acknowledged readings; faults reported: {faults_seen:?}",
         seen.len()
+    );
+    // The PTU link cut (9..12 s) falls in the depth scan, before the kill: the injection
+    // worked only if the daemon noticed it.
+    assert!(
+        faults_seen.contains(&HeadFault::PtuLost),
+        "the PTU disconnect went unnoticed: {faults_seen:?}"
     );
 
     // Phase 2: restart on the same data dir; the job is resumable; `apache-ctl resume` runs

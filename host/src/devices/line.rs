@@ -171,14 +171,17 @@ impl<M: LineModel> LineDevice<M> {
     }
 }
 
+/// Where a driver publishes: every sample, and the newest one.
+type Outputs<S> = (
+    broadcast::Sender<Stamped<S>>,
+    watch::Sender<Option<Stamped<S>>>,
+);
+
 async fn driver<M: LineModel>(
     connector: Arc<dyn Connector>,
     model: M,
     cfg: LineDeviceConfig,
-    (out, latest): (
-        broadcast::Sender<Stamped<M::Sample>>,
-        watch::Sender<Option<Stamped<M::Sample>>>,
-    ),
+    (out, latest): Outputs<M::Sample>,
     link: watch::Sender<LinkState>,
     stats: watch::Sender<LineStats>,
     mut alive: watch::Receiver<()>,

@@ -315,8 +315,6 @@ fn pictures_are_written() {
     for f in ["r.png", "g.png", "l.ply"] {
         assert!(std::fs::metadata(dir.join(f)).unwrap().len() > 100);
     }
-    let _ = std::fs::copy(dir.join("r.png"), "/tmp/planning_risk_map.png");
-    let _ = std::fs::copy(dir.join("g.png"), "/tmp/planning_gas.png");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
