@@ -883,6 +883,9 @@ impl Inner {
     }
 }
 
+/// How long devices may take to come up before their absence is reported.
+const STARTUP_GRACE: Duration = Duration::from_secs(2);
+
 /// Waits until the PTU reports homed and not homing.
 pub(crate) async fn wait_homed(devices: &Devices, timeout: Duration) -> Result<(), PtuError> {
     let t0 = tokio::time::Instant::now();
@@ -969,21 +972,25 @@ async fn monitor(
     let mut tick = tokio::time::interval(Duration::from_millis(50));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut last_ptu_fault = false;
+    let started = tokio::time::Instant::now();
     loop {
         tick.tick().await;
         let Some(inner) = inner.upgrade() else { return };
         let ptu_up = devices.ptu.link_state() == LinkState::Up;
-        inner.fault(HeadFault::PtuLost, !ptu_up, "PTU link lost");
-        inner.fault(
-            HeadFault::RmldLost,
-            devices.rmld.link_state() != LinkState::Up,
-            "RMLD silent or lost",
-        );
-        inner.fault(
-            HeadFault::LrfLost,
-            devices.lrf.link_state() != LinkState::Up,
-            "LRF silent or lost",
-        );
+        // Devices get a moment to come up before their absence counts as a fault.
+        if started.elapsed() > STARTUP_GRACE {
+            inner.fault(HeadFault::PtuLost, !ptu_up, "PTU link lost");
+            inner.fault(
+                HeadFault::RmldLost,
+                devices.rmld.link_state() != LinkState::Up,
+                "RMLD silent or lost",
+            );
+            inner.fault(
+                HeadFault::LrfLost,
+                devices.lrf.link_state() != LinkState::Up,
+                "LRF silent or lost",
+            );
+        }
         if !ptu_up {
             limits_sent = false;
             continue;

@@ -350,35 +350,38 @@ impl DepthToThermal {
             self.t[2][3] as f32,
         );
         let (umax, vmax) = ((tw - 1) as f32, (th - 1) as f32);
-        // Pass 1: transform, project and fill the z-buffer at the nearest thermal pixel.
-        for i in 0..n {
-            let raw = depth.data[i];
-            if raw == 0 {
-                out.point_d[i] = [f32::NAN; 3];
-                out.uv_t[i] = [f32::NAN; 2];
-                out.z_t[i] = f32::NAN;
-                continue;
-            }
-            let z = f32::from(raw) * 1e-3;
-            let [rx, ry] = self.rays[i];
-            out.point_d[i] = [rx * z, ry * z, z];
-            let [ax, ay, az] = self.rays_t[i];
-            let (xt, yt, zt) = (ax * z + t0, ay * z + t1, az * z + t2);
-            out.z_t[i] = zt;
-            if zt <= 1e-6 {
-                out.uv_t[i] = [f32::NAN; 2];
-                continue;
-            }
-            let inv = 1.0 / zt;
+        // Pass 1a: transform and project, branch-free over zipped slices so it vectorises;
+        // invalid depth (0) becomes NaN through the arithmetic rather than a branch.
+        for (((((&raw, ray), ray_t), pd), uv), zo) in depth
+            .data
+            .iter()
+            .zip(&self.rays)
+            .zip(&self.rays_t)
+            .zip(out.point_d.iter_mut())
+            .zip(out.uv_t.iter_mut())
+            .zip(out.z_t.iter_mut())
+        {
+            let z = if raw == 0 {
+                f32::NAN
+            } else {
+                f32::from(raw) * 1e-3
+            };
+            *pd = [ray[0] * z, ray[1] * z, z];
+            let (xt, yt, zt) = (ray_t[0] * z + t0, ray_t[1] * z + t1, ray_t[2] * z + t2);
+            *zo = zt;
+            // Behind the thermal camera: NaN as well.
+            let inv = if zt > 1e-6 { 1.0 / zt } else { f32::NAN };
             let (xn, yn) = (xt * inv, yt * inv);
             let r2 = xn * xn + yn * yn;
             let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
             let xy2 = 2.0 * xn * yn;
             let xd = xn * radial + p1 * xy2 + p2 * (r2 + 2.0 * xn * xn);
             let yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + p2 * xy2;
-            let u = fx * xd + skew * yd + cx;
-            let v = fy * yd + cy;
-            out.uv_t[i] = [u, v];
+            *uv = [fx * xd + skew * yd + cx, fy * yd + cy];
+        }
+        // Pass 1b: the z-buffer at each point's nearest thermal pixel.
+        for (uv, &zt) in out.uv_t.iter().zip(&out.z_t) {
+            let [u, v] = *uv;
             if u >= 0.0 && v >= 0.0 && u <= umax && v <= vmax {
                 let j = (v + 0.5) as usize * tw + (u + 0.5) as usize;
                 if let Some(b) = out.zbuf.get_mut(j) {
