@@ -9,11 +9,24 @@ use apache_protocol::lrf::{LrfCommand, LrfReading};
 use apache_protocol::ptu::{PtuCommand, PtuReply};
 use apache_protocol::rmld::{RmldCommand, RmldReading};
 
+/// A paper-lab world with `faults` and otherwise default settings.
+fn world_with(faults: FaultConfig) -> World {
+    World::new(
+        Scene::paper_lab(),
+        WorldConfig {
+            faults,
+            ..WorldConfig::default()
+        },
+    )
+}
+
+/// Sends one LRF command sentence to the world.
+fn lrf_command(w: &mut World, c: LrfCommand) {
+    w.host_write(Port::Lrf, c.format::<64>().unwrap().as_bytes());
+}
+
 fn start_streaming(w: &mut World) {
-    w.host_write(
-        Port::Lrf,
-        LrfCommand::Continuous.format::<64>().unwrap().as_bytes(),
-    );
+    lrf_command(w, LrfCommand::Continuous);
     w.host_write(
         Port::Rmld,
         RmldCommand::Start.format::<64>().unwrap().as_bytes(),
@@ -65,10 +78,7 @@ fn identical_seeds_give_identical_runs() {
 #[test]
 fn lrf_measures_at_the_ptu_actual_pose() {
     let mut w = World::new(Scene::paper_lab(), WorldConfig::default());
-    w.host_write(
-        Port::Lrf,
-        LrfCommand::Single.format::<64>().unwrap().as_bytes(),
-    );
+    lrf_command(&mut w, LrfCommand::Single);
     w.step(0.02);
     let mut out = Vec::new();
     w.host_read(Port::Lrf, &mut out);
@@ -97,13 +107,7 @@ fn rmld_silent_window_and_lrf_disconnect() {
         },
         ..FaultConfig::default()
     };
-    let mut w = World::new(
-        Scene::paper_lab(),
-        WorldConfig {
-            faults,
-            ..WorldConfig::default()
-        },
-    );
+    let mut w = world_with(faults);
     start_streaming(&mut w); // the LRF's START is lost: its link is cut until 1 s
     let mut rmld = Vec::new();
     let mut lrf = Vec::new();
@@ -116,10 +120,7 @@ fn rmld_silent_window_and_lrf_disconnect() {
         .collect();
     assert_eq!(seqs.len(), 10, "{seqs:?}");
     assert!(lrf.is_empty(), "LRF never got its command");
-    w.host_write(
-        Port::Lrf,
-        LrfCommand::Continuous.format::<64>().unwrap().as_bytes(),
-    );
+    lrf_command(&mut w, LrfCommand::Continuous);
     w.step(0.1);
     w.host_read(Port::Lrf, &mut lrf);
     assert_eq!(lines(&lrf).count(), 10);
@@ -135,20 +136,11 @@ fn lossy_link_corrupts_some_lines_only() {
         },
         ..FaultConfig::default()
     };
-    let mut w = World::new(
-        Scene::paper_lab(),
-        WorldConfig {
-            faults,
-            ..WorldConfig::default()
-        },
-    );
+    let mut w = world_with(faults);
     // The command may itself be damaged: repeat it until streaming starts.
     let mut out = Vec::new();
     for _ in 0..20 {
-        w.host_write(
-            Port::Lrf,
-            LrfCommand::Continuous.format::<64>().unwrap().as_bytes(),
-        );
+        lrf_command(&mut w, LrfCommand::Continuous);
         w.step(0.01);
         if w.lrf.is_continuous() {
             break;
@@ -174,13 +166,7 @@ fn scheduled_estop_reaches_the_firmware() {
         }],
         ..FaultConfig::default()
     };
-    let mut w = World::new(
-        Scene::paper_lab(),
-        WorldConfig {
-            faults,
-            ..WorldConfig::default()
-        },
-    );
+    let mut w = world_with(faults);
     w.step(0.5);
     let mut frame = [0u8; MAX_PTU_FRAME];
     let n = encode(3, &PtuCommand::GetState, &mut frame).unwrap();

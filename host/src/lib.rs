@@ -6,5 +6,5 @@
 pub mod client;
 pub mod daemon;
 pub mod devices;
-pub mod planning;
 pub mod fusion;
+pub mod planning;

@@ -7,14 +7,10 @@ use std::time::Duration;
 
 use apache_hil_sim::faults::{FaultConfig, LinkFaults, Window};
 use apache_hil_sim::world::WorldConfig;
-use apache_host::daemon::Daemon;
-use apache_host::devices::Devices;
-use apache_protocol::planner::{JobState, ResponseBody};
 use daemon_common::*;
 
 #[tokio::test(start_paused = true)]
 async fn job_survives_loss_silence_and_disconnect() {
-    let dir = data_dir("faults");
     let lossy = LinkFaults {
         loss_rate: 0.01,
         ..Default::default()
@@ -35,25 +31,17 @@ async fn job_survives_loss_silence_and_disconnect() {
         }],
         ..Default::default()
     };
-    let (h, runner) = sim(world(WorldConfig {
-        faults,
-        ..Default::default()
-    }));
+    let (dir, h, runner, cfg) = rig(
+        "faults",
+        WorldConfig {
+            faults,
+            ..Default::default()
+        },
+    );
     let control = h.control.clone();
-    let cfg = config(&dir);
     let test = async {
-        let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, &cfg);
-        let d = Daemon::start(cfg.clone(), devices).await.unwrap();
-        let mut c = Client::connect(&d);
-        assert_eq!(
-            c.request(raster(1)).await,
-            ResponseBody::JobStarted { job_id: 1 }
-        );
-        assert!(
-            c.wait_job(1, JobState::Done, Duration::from_secs(600))
-                .await,
-            "job done"
-        );
+        let (d, mut c) = start(h, &cfg).await;
+        c.run_job(raster(1), 1, Duration::from_secs(600)).await;
         let r = report(&dir, 1);
         eprintln!("{r}");
         assert!(finds_cell(&r, 1.5), "{r}");
@@ -83,17 +71,17 @@ async fn job_survives_loss_silence_and_disconnect() {
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
     };
-    tokio::select! { _ = runner.run() => unreachable!(), _ = test => {}, _ = watch_limits => {} }
-    let _ = std::fs::remove_dir_all(&dir);
+    drive(runner, &dir, async {
+        tokio::select! { _ = test => {}, _ = watch_limits => {} }
+    })
+    .await;
 }
 
 #[tokio::test(start_paused = true)]
 async fn keep_out_zone_is_never_entered_during_a_job() {
     use apache_host::daemon::KeepOut;
-    let dir = data_dir("keepout");
-    let (h, runner) = sim(world(WorldConfig::default()));
+    let (dir, h, runner, mut cfg) = rig("keepout", WorldConfig::default());
     let control = h.control.clone();
-    let mut cfg = config(&dir);
     // A box across the middle of the window: rows must be clipped and slews routed around.
     let k = KeepOut {
         pan_deg: [3.0, 6.0],
@@ -101,18 +89,8 @@ async fn keep_out_zone_is_never_entered_during_a_job() {
     };
     cfg.keep_out = vec![k];
     let test = async {
-        let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, &cfg);
-        let d = Daemon::start(cfg.clone(), devices).await.unwrap();
-        let mut c = Client::connect(&d);
-        assert_eq!(
-            c.request(raster(1)).await,
-            ResponseBody::JobStarted { job_id: 1 }
-        );
-        assert!(
-            c.wait_job(1, JobState::Done, Duration::from_secs(300))
-                .await,
-            "job done"
-        );
+        let (d, mut c) = start(h, &cfg).await;
+        c.run_job(raster(1), 1, Duration::from_secs(300)).await;
         let r = report(&dir, 1);
         assert!(r["samples"].as_u64().unwrap() > 20, "{r}");
         // No reading was taken inside the box.
@@ -145,6 +123,8 @@ async fn keep_out_zone_is_never_entered_during_a_job() {
             tokio::time::sleep(Duration::from_millis(1)).await;
         }
     };
-    tokio::select! { _ = runner.run() => unreachable!(), _ = test => {}, _ = watch => {} }
-    let _ = std::fs::remove_dir_all(&dir);
+    drive(runner, &dir, async {
+        tokio::select! { _ = test => {}, _ = watch => {} }
+    })
+    .await;
 }

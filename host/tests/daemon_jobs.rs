@@ -5,29 +5,16 @@ mod daemon_common;
 use std::time::Duration;
 
 use apache_hil_sim::world::WorldConfig;
-use apache_host::daemon::Daemon;
 use apache_host::devices::Devices;
-use apache_protocol::planner::{Event, HeadState, JobState, ResponseBody};
+use apache_protocol::planner::{Event, HeadState};
 use daemon_common::*;
 
 #[tokio::test(start_paused = true)]
 async fn raster_job_finds_the_cell() {
-    let dir = data_dir("raster");
-    let (h, runner) = sim(world(WorldConfig::default()));
-    let cfg = config(&dir);
+    let (dir, h, runner, cfg) = rig("raster", WorldConfig::default());
     let test = async {
-        let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, &cfg);
-        let d = Daemon::start(cfg.clone(), devices).await.unwrap();
-        let mut c = Client::connect(&d);
-        assert_eq!(
-            c.request(raster(1)).await,
-            ResponseBody::JobStarted { job_id: 1 }
-        );
-        assert!(
-            c.wait_job(1, JobState::Done, Duration::from_secs(300))
-                .await,
-            "job done"
-        );
+        let (d, mut c) = start(h, &cfg).await;
+        c.run_job(raster(1), 1, Duration::from_secs(300)).await;
         let r = report(&dir, 1);
         eprintln!("{r}");
         assert_eq!(r["strategy"], "raster");
@@ -50,28 +37,15 @@ async fn raster_job_finds_the_cell() {
             .any(|e| matches!(e, Event::LeakFound { job_id: 1, .. })));
         d.shutdown().await;
     };
-    tokio::select! { _ = runner.run() => unreachable!(), _ = test => {} }
-    let _ = std::fs::remove_dir_all(&dir);
+    drive(runner, &dir, test).await;
 }
 
 #[tokio::test(start_paused = true)]
 async fn risk_job_finds_the_cell_and_confirm_confirms_it() {
-    let dir = data_dir("risk");
-    let (h, runner) = sim(world(WorldConfig::default()));
-    let cfg = config(&dir);
+    let (dir, h, runner, cfg) = rig("risk", WorldConfig::default());
     let test = async {
-        let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, &cfg);
-        let d = Daemon::start(cfg.clone(), devices).await.unwrap();
-        let mut c = Client::connect(&d);
-        assert_eq!(
-            c.request(risk(2)).await,
-            ResponseBody::JobStarted { job_id: 2 }
-        );
-        assert!(
-            c.wait_job(2, JobState::Done, Duration::from_secs(600))
-                .await,
-            "job done"
-        );
+        let (d, mut c) = start(h, &cfg).await;
+        c.run_job(risk(2), 2, Duration::from_secs(600)).await;
         let r = report(&dir, 2);
         eprintln!("{r}");
         assert_eq!(r["strategy"], "risk");
@@ -110,11 +84,7 @@ async fn risk_job_finds_the_cell_and_confirm_confirms_it() {
                 radius: 2_000,
             },
         );
-        assert_eq!(c.request(req).await, ResponseBody::JobStarted { job_id: 3 });
-        assert!(
-            c.wait_job(3, JobState::Done, Duration::from_secs(300))
-                .await
-        );
+        c.run_job(req, 3, Duration::from_secs(300)).await;
         let r = report(&dir, 3);
         assert_eq!(r["strategy"], "confirm");
         assert_eq!(r["confirmed"], true, "{r}");
@@ -128,8 +98,7 @@ async fn risk_job_finds_the_cell_and_confirm_confirms_it() {
         )));
         d.shutdown().await;
     };
-    tokio::select! { _ = runner.run() => unreachable!(), _ = test => {} }
-    let _ = std::fs::remove_dir_all(&dir);
+    drive(runner, &dir, test).await;
 }
 
 #[tokio::test(start_paused = true)]
@@ -137,9 +106,7 @@ async fn raster_job_with_the_ptu_on_can() {
     use apache_host::devices::can::{MemCanBus, MemCanOpener};
     use apache_host::devices::StreamConnector;
     use std::sync::Arc;
-    let dir = data_dir("can");
-    let (h, runner) = sim(world(WorldConfig::default()));
-    let cfg = config(&dir);
+    let (dir, h, runner, cfg) = rig("can", WorldConfig::default());
     let test = async {
         let node = apache_hil_sim::ptu::SimPtuConfig::default().node_id;
         let (opener, plug) = MemCanOpener::new(node);
@@ -155,23 +122,13 @@ async fn raster_job_with_the_ptu_on_can() {
             Arc::new(StreamConnector::new(h.rmld, "rmld")),
             &cfg.driver_settings(),
         );
-        let d = Daemon::start(cfg.clone(), devices).await.unwrap();
-        let mut c = Client::connect(&d);
-        assert_eq!(
-            c.request(raster(1)).await,
-            ResponseBody::JobStarted { job_id: 1 }
-        );
-        assert!(
-            c.wait_job(1, JobState::Done, Duration::from_secs(300))
-                .await,
-            "job done"
-        );
+        let (d, mut c) = start_with(&cfg, devices).await;
+        c.run_job(raster(1), 1, Duration::from_secs(300)).await;
         let r = report(&dir, 1);
         assert!(finds_cell(&r, 1.5), "{r}");
         d.shutdown().await;
     };
-    tokio::select! { _ = runner.run() => unreachable!(), _ = test => {} }
-    let _ = std::fs::remove_dir_all(&dir);
+    drive(runner, &dir, test).await;
 }
 
 /// The whole paper-lab aperture, both strategies (slow-ish; prints the figures).
@@ -182,18 +139,14 @@ async fn paper_lab_full_window_both_strategies() {
         InspectionRequest, LineParams, RequestBody, RiskParams, Strategy, Window,
     };
     use apache_protocol::ptu::PanTilt;
-    let dir = data_dir("full");
-    let (h, runner) = sim(world(WorldConfig::default()));
-    let cfg = config(&dir);
+    let (dir, h, runner, cfg) = rig("full", WorldConfig::default());
     let window = Window {
         min: PanTilt::new(-25_000, -25_000),
         max: PanTilt::new(25_000, 25_000),
     };
     let wall = std::time::Instant::now();
     let test = async {
-        let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, &cfg);
-        let d = Daemon::start(cfg.clone(), devices).await.unwrap();
-        let mut c = Client::connect(&d);
+        let (d, mut c) = start(h, &cfg).await;
         let jobs = [
             (
                 1,
@@ -219,14 +172,7 @@ async fn paper_lab_full_window_both_strategies() {
                 strategy,
                 depth_resolution,
             });
-            assert_eq!(
-                c.request(req).await,
-                ResponseBody::JobStarted { job_id: id }
-            );
-            assert!(
-                c.wait_job(id, JobState::Done, Duration::from_secs(3000))
-                    .await
-            );
+            c.run_job(req, id, Duration::from_secs(3000)).await;
             let r = report(&dir, id);
             println!(
                 "job {id} {}: scan {:.1} s, depth {:.1} s, planned {:.1} s, {} samples, leaks {}, wall so far {:.1} s",
@@ -236,6 +182,5 @@ async fn paper_lab_full_window_both_strategies() {
         }
         d.shutdown().await;
     };
-    tokio::select! { _ = runner.run() => unreachable!(), _ = test => {} }
-    let _ = std::fs::remove_dir_all(&dir);
+    drive(runner, &dir, test).await;
 }

@@ -6,8 +6,7 @@ mod daemon_common;
 use std::time::Duration;
 
 use apache_hil_sim::world::WorldConfig;
-use apache_host::daemon::{Daemon, KeepOut};
-use apache_host::devices::Devices;
+use apache_host::daemon::KeepOut;
 use apache_protocol::frame;
 use apache_protocol::planner::{
     ConfirmRequest, HeadState, InspectionRequest, LineParams, ReportPart, RequestBody,
@@ -163,31 +162,16 @@ fn bad_request() -> impl Strategy<Value = RequestBody> {
 
 #[tokio::test(start_paused = true)]
 async fn bad_requests_are_refused_and_never_move_the_ptu() {
-    let dir = data_dir("requests");
-    let (h, runner) = sim(world(WorldConfig::default()));
+    let (dir, h, runner, mut cfg) = rig("requests", WorldConfig::default());
     let control = h.control.clone();
-    let mut cfg = config(&dir);
     cfg.keep_out = vec![KeepOut {
         pan_deg: [-20.0, -10.0],
         tilt_deg: [10.0, 20.0],
     }];
     let test = async {
-        let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, &cfg);
-        let d = Daemon::start(cfg.clone(), devices).await.unwrap();
-        let mut c = Client::connect(&d);
+        let (d, mut c) = start(h, &cfg).await;
         // Job 1 (a short raster) gives the report requests something to refuse against.
-        assert_eq!(
-            c.request(raster(1)).await,
-            ResponseBody::JobStarted { job_id: 1 }
-        );
-        assert!(
-            c.wait_job(
-                1,
-                apache_protocol::planner::JobState::Done,
-                Duration::from_secs(300)
-            )
-            .await
-        );
+        c.run_job(raster(1), 1, Duration::from_secs(300)).await;
         c.drain_for(Duration::from_secs(1)).await;
         let pose = control.pose_deg();
         let mut runner = TestRunner::deterministic();
@@ -234,19 +218,14 @@ async fn bad_requests_are_refused_and_never_move_the_ptu() {
         assert_eq!(d.state(), HeadState::Idle);
         d.shutdown().await;
     };
-    tokio::select! { _ = runner.run() => unreachable!(), _ = test => {} }
-    let _ = std::fs::remove_dir_all(&dir);
+    drive(runner, &dir, test).await;
 }
 
 #[tokio::test(start_paused = true)]
 async fn state_machine_refuses_out_of_state_requests() {
-    let dir = data_dir("states");
-    let (h, runner) = sim(world(WorldConfig::default()));
-    let cfg = config(&dir);
+    let (dir, h, runner, cfg) = rig("states", WorldConfig::default());
     let test = async {
-        let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, &cfg);
-        let d = Daemon::start(cfg.clone(), devices).await.unwrap();
-        let mut c = Client::connect(&d);
+        let (d, mut c) = start(h, &cfg).await;
         tokio::time::sleep(Duration::from_millis(500)).await;
         // Not homed: GoTo is refused.
         let r = c
@@ -319,6 +298,5 @@ async fn state_machine_refuses_out_of_state_requests() {
         ));
         d.shutdown().await;
     };
-    tokio::select! { _ = runner.run() => unreachable!(), _ = test => {} }
-    let _ = std::fs::remove_dir_all(&dir);
+    drive(runner, &dir, test).await;
 }

@@ -6,20 +6,16 @@ mod daemon_common;
 use std::time::Duration;
 
 use apache_hil_sim::world::WorldConfig;
-use apache_host::daemon::Daemon;
 use apache_host::devices::Devices;
 use apache_protocol::planner::{Event, JobState, RequestBody, ResponseBody};
 use daemon_common::*;
 
 #[tokio::test(start_paused = true)]
 async fn resume_after_kill_keeps_every_acknowledged_reading() {
-    let dir = data_dir("restart");
-    let (h, runner) = sim(world(WorldConfig::default()));
-    let cfg = config(&dir);
+    let (dir, h, runner, cfg) = rig("restart", WorldConfig::default());
     let test = async {
         let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, &cfg);
-        let d = Daemon::start(cfg.clone(), devices.clone()).await.unwrap();
-        let mut c = Client::connect(&d);
+        let (d, mut c) = start_with(&cfg, devices.clone()).await;
         assert_eq!(
             c.request(raster(7)).await,
             ResponseBody::JobStarted { job_id: 7 }
@@ -40,8 +36,7 @@ async fn resume_after_kill_keeps_every_acknowledged_reading() {
         drop(c);
         tokio::time::sleep(Duration::from_secs(1)).await;
 
-        let d = Daemon::start(cfg.clone(), devices).await.unwrap();
-        let mut c = Client::connect(&d);
+        let (d, mut c) = start_with(&cfg, devices).await;
         match c.request(RequestBody::ListJobs { start: 0 }).await {
             ResponseBody::Jobs { jobs, .. } => {
                 let j = jobs.iter().find(|j| j.job_id == 7).expect("job listed");
@@ -91,6 +86,5 @@ async fn resume_after_kill_keeps_every_acknowledged_reading() {
         );
         d.shutdown().await;
     };
-    tokio::select! { _ = runner.run() => unreachable!(), _ = test => {} }
-    let _ = std::fs::remove_dir_all(&dir);
+    drive(runner, &dir, test).await;
 }

@@ -172,6 +172,63 @@ pub(crate) fn parse_hex_u8(f: &[u8]) -> Result<u8, LineError> {
     }
 }
 
+/// What follows a device sentence's name: a command word, or a reading's fields.
+pub(crate) enum Head<'a, C> {
+    /// A host -> device command (already checked to be the last field).
+    Command(C),
+    /// A reading: its leading sequence number and the fields after it.
+    Reading(u32, Fields<'a>),
+}
+
+/// Parses the start the LRF and RMLD sentences share: framing and checksum, the sentence
+/// `name`, then either a command word (`command` maps it; nothing may follow it) or, when the
+/// field starts with a digit, a reading's sequence number. Anything else is an unknown
+/// sentence.
+pub(crate) fn parse_head<'a, C>(
+    line: &'a [u8],
+    name: &[u8],
+    command: impl FnOnce(&[u8]) -> Option<C>,
+) -> Result<Head<'a, C>, LineError> {
+    let mut f = Fields::new(split_sentence(line)?);
+    if f.next()? != name {
+        return Err(LineError::UnknownSentence);
+    }
+    let first = f.next()?;
+    if let Some(cmd) = command(first) {
+        f.end()?;
+        return Ok(Head::Command(cmd));
+    }
+    if !first.first().is_some_and(u8::is_ascii_digit) {
+        return Err(LineError::UnknownSentence);
+    }
+    Ok(Head::Reading(parse_u32(first)?, f))
+}
+
+/// Parses the end every reading shares: a level field no larger than `max`, the hex status
+/// byte, and nothing after them. Returns `(level, status)`.
+pub(crate) fn parse_tail(mut f: Fields<'_>, max: u32) -> Result<(u32, u8), LineError> {
+    let level = parse_bounded(f.next()?, max)?;
+    let status = parse_hex_u8(f.next()?)?;
+    f.end()?;
+    Ok((level, status))
+}
+
+/// Formats a reading `name,<seq>,<middle>,<level>,<status hex>` as a complete sentence; the
+/// sensor-specific middle field is written by `middle`.
+pub(crate) fn write_reading<const N: usize>(
+    name: &str,
+    seq: u32,
+    level: u32,
+    status: u8,
+    middle: impl FnOnce(&mut heapless::String<N>) -> fmt::Result,
+) -> Result<heapless::String<N>, LineError> {
+    write_sentence(|s| {
+        write!(s, "{name},{seq},")?;
+        middle(s)?;
+        write!(s, ",{level},{status:02X}")
+    })
+}
+
 /// Accumulates bytes from a serial stream and yields complete lines.
 ///
 /// A line starts at `$` and ends at `\n`; the yielded slice is `$...*hh` without the line

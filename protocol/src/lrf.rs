@@ -26,7 +26,7 @@
 
 use core::fmt::Write;
 
-use crate::line::{parse_bounded, parse_hex_u8, parse_u32, split_sentence, write_sentence, Fields};
+use crate::line::{parse_head, parse_tail, parse_u32, write_reading, write_sentence, Head};
 pub use crate::line::{LineBuffer, LineError};
 
 /// Longest LRF sentence including `\r\n` (a reading with every field at its maximum).
@@ -36,7 +36,7 @@ pub const MAX_LINE: usize = "$LRF,4294967295,4294967295,999,FF*hh\r\n".len();
 pub const MAX_SIGNAL: u16 = 999;
 
 /// Sentence name of every LRF line.
-const NAME: &[u8] = b"LRF";
+const NAME: &str = "LRF";
 
 /// A command from the host to the LRF.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -61,7 +61,7 @@ impl LrfCommand {
 
     /// Formats the complete sentence, `\r\n` included.
     pub fn format<const N: usize>(&self) -> Result<heapless::String<N>, LineError> {
-        write_sentence(|s| write!(s, "LRF,{}", self.letter()))
+        write_sentence(|s| write!(s, "{NAME},{}", self.letter()))
     }
 
     /// Parses one command line (with or without `\r\n`).
@@ -119,12 +119,10 @@ impl LrfReading {
         if self.signal > MAX_SIGNAL {
             return Err(LineError::BadField);
         }
-        write_sentence(|s| {
-            write!(s, "LRF,{},", self.seq)?;
-            if let Some(mm) = self.range_mm {
-                write!(s, "{mm}")?;
-            }
-            write!(s, ",{},{:02X}", self.signal, self.status.0)
+        let (level, status) = (u32::from(self.signal), self.status.0);
+        write_reading(NAME, self.seq, level, status, |s| match self.range_mm {
+            Some(mm) => write!(s, "{mm}"),
+            None => Ok(()),
         })
     }
 
@@ -149,40 +147,29 @@ pub enum LrfSentence {
 impl LrfSentence {
     /// Parses one line: checks framing and checksum, then the fields.
     pub fn parse(line: &[u8]) -> Result<Self, LineError> {
-        let body = split_sentence(line)?;
-        let mut f = Fields::new(body);
-        if f.next()? != NAME {
-            return Err(LineError::UnknownSentence);
-        }
-        let first = f.next()?;
-        let cmd = match first {
+        let command = |w: &[u8]| match w {
             b"C" => Some(LrfCommand::Continuous),
             b"S" => Some(LrfCommand::Stop),
             b"D" => Some(LrfCommand::Single),
             _ => None,
         };
-        if let Some(cmd) = cmd {
-            f.end()?;
-            return Ok(LrfSentence::Command(cmd));
-        }
-        if !first.first().is_some_and(u8::is_ascii_digit) {
-            return Err(LineError::UnknownSentence);
-        }
-        let seq = parse_u32(first)?;
+        let (seq, mut f) = match parse_head(line, NAME.as_bytes(), command)? {
+            Head::Command(c) => return Ok(LrfSentence::Command(c)),
+            Head::Reading(seq, f) => (seq, f),
+        };
         let range = f.next()?;
         let range_mm = if range.is_empty() {
             None
         } else {
             Some(parse_u32(range)?)
         };
-        let signal = parse_bounded(f.next()?, u32::from(MAX_SIGNAL))? as u16;
-        let status = LrfStatus(parse_hex_u8(f.next()?)?);
-        f.end()?;
+        // In range by `parse_tail`'s bound.
+        let (signal, status) = parse_tail(f, u32::from(MAX_SIGNAL))?;
         Ok(LrfSentence::Reading(LrfReading {
             seq,
             range_mm,
-            signal,
-            status,
+            signal: signal as u16,
+            status: LrfStatus(status),
         }))
     }
 

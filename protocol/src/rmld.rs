@@ -32,8 +32,7 @@
 use core::fmt::Write;
 
 use crate::line::{
-    parse_bounded, parse_hex_u8, parse_tenths, parse_u32, split_sentence, write_sentence,
-    write_tenths, Fields,
+    parse_head, parse_tail, parse_tenths, write_reading, write_sentence, write_tenths, Head,
 };
 pub use crate::line::{LineBuffer, LineError};
 
@@ -49,7 +48,7 @@ pub const MAX_LINE: usize = "$RMLD,4294967295,,100,FF*hh\r\n".len()
 pub const MAX_REFLECTION: u8 = 100;
 
 /// Sentence name of every RMLD line.
-const NAME: &[u8] = b"RMLD";
+const NAME: &str = "RMLD";
 
 /// A command from the host to the RMLD.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -74,7 +73,7 @@ impl RmldCommand {
 
     /// Formats the complete sentence, `\r\n` included.
     pub fn format<const N: usize>(&self) -> Result<heapless::String<N>, LineError> {
-        write_sentence(|s| write!(s, "RMLD,{}", self.word()))
+        write_sentence(|s| write!(s, "{NAME},{}", self.word()))
     }
 
     /// Parses one command line (with or without `\r\n`).
@@ -136,15 +135,15 @@ impl RmldReading {
         if self.reflection > MAX_REFLECTION {
             return Err(LineError::BadField);
         }
-        write_sentence(|s| {
-            write!(s, "RMLD,{},", self.seq)?;
+        let (level, status) = (u32::from(self.reflection), self.status.0);
+        write_reading(NAME, self.seq, level, status, |s| {
             for (i, &v) in self.ppm_m.iter().enumerate() {
                 if i > 0 {
                     s.write_char(';')?;
                 }
                 write_tenths(s, v)?;
             }
-            write!(s, ",{},{:02X}", self.reflection, self.status.0)
+            Ok(())
         })
     }
 
@@ -169,26 +168,16 @@ pub enum RmldSentence {
 impl RmldSentence {
     /// Parses one line: checks framing and checksum, then the fields.
     pub fn parse(line: &[u8]) -> Result<Self, LineError> {
-        let body = split_sentence(line)?;
-        let mut f = Fields::new(body);
-        if f.next()? != NAME {
-            return Err(LineError::UnknownSentence);
-        }
-        let first = f.next()?;
-        let cmd = match first {
+        let command = |w: &[u8]| match w {
             b"START" => Some(RmldCommand::Start),
             b"STOP" => Some(RmldCommand::Stop),
             b"READ" => Some(RmldCommand::Read),
             _ => None,
         };
-        if let Some(cmd) = cmd {
-            f.end()?;
-            return Ok(RmldSentence::Command(cmd));
-        }
-        if !first.first().is_some_and(u8::is_ascii_digit) {
-            return Err(LineError::UnknownSentence);
-        }
-        let seq = parse_u32(first)?;
+        let (seq, mut f) = match parse_head(line, NAME.as_bytes(), command)? {
+            Head::Command(c) => return Ok(RmldSentence::Command(c)),
+            Head::Reading(seq, f) => (seq, f),
+        };
         let list = f.next()?;
         let mut ppm_m = heapless::Vec::new();
         if !list.is_empty() {
@@ -198,14 +187,13 @@ impl RmldSentence {
                     .map_err(|_| LineError::BadField)?;
             }
         }
-        let reflection = parse_bounded(f.next()?, u32::from(MAX_REFLECTION))? as u8;
-        let status = RmldStatus(parse_hex_u8(f.next()?)?);
-        f.end()?;
+        // In range by `parse_tail`'s bound.
+        let (reflection, status) = parse_tail(f, u32::from(MAX_REFLECTION))?;
         Ok(RmldSentence::Reading(RmldReading {
             seq,
             ppm_m,
-            reflection,
-            status,
+            reflection: reflection as u8,
+            status: RmldStatus(status),
         }))
     }
 

@@ -88,40 +88,31 @@ fn reassemble(frames: &[CanFrame]) -> CanMessage {
     rx.push(last).unwrap().unwrap()
 }
 
-fn check_can_cmd(name: &str, node: u8, seq: u16, cmd: PtuCommand, want: &str) {
-    let frames = can::encode_command(node, seq, &cmd).unwrap();
-    if candump(&frames) != want {
-        eprintln!("GOLDEN {name} can=\"{}\"", candump(&frames));
+/// Checks CAN `frames` against the golden candump text and that they reassemble to `msg`.
+fn check_can(name: &str, frames: &[CanFrame], want: &str, msg: CanMessage) {
+    if candump(frames) != want {
+        eprintln!("GOLDEN {name} can=\"{}\"", candump(frames));
         if printing() {
             return;
         }
     }
-    assert_eq!(candump(&frames), want, "{name}");
-    assert_eq!(
-        reassemble(&frames),
-        CanMessage::Command {
-            node,
-            seq,
-            command: cmd
-        },
-        "{name}"
-    );
+    assert_eq!(candump(frames), want, "{name}");
+    assert_eq!(reassemble(frames), msg, "{name}");
+}
+
+fn check_can_cmd(name: &str, node: u8, seq: u16, cmd: PtuCommand, want: &str) {
+    let frames = can::encode_command(node, seq, &cmd).unwrap();
+    let msg = CanMessage::Command {
+        node,
+        seq,
+        command: cmd,
+    };
+    check_can(name, &frames, want, msg);
 }
 
 fn check_can_reply(name: &str, node: u8, reply: PtuReply, want: &str) {
     let frames = can::encode_reply(node, &reply).unwrap();
-    if candump(&frames) != want {
-        eprintln!("GOLDEN {name} can=\"{}\"", candump(&frames));
-        if printing() {
-            return;
-        }
-    }
-    assert_eq!(candump(&frames), want, "{name}");
-    assert_eq!(
-        reassemble(&frames),
-        CanMessage::Reply { node, reply },
-        "{name}"
-    );
+    check_can(name, &frames, want, CanMessage::Reply { node, reply });
 }
 
 // ---------------------------------------------------------------------------------------
@@ -278,22 +269,27 @@ fn lookup<'a>(table: &'a [(&str, &str, &str)], name: &str) -> (&'a str, &'a str)
     (row.1, row.2)
 }
 
-#[test]
-fn ptu_commands_golden() {
-    let cmds = ptu_commands();
-    assert_eq!(cmds.len(), PTU_COMMAND_GOLDEN.len());
-    for (name, cmd) in &cmds {
-        let (p, f) = lookup(PTU_COMMAND_GOLDEN, name);
-        check_frame(name, 0x0201, cmd, p, f);
+/// Checks every named message against its row of a golden `table`, framed with `seq`.
+fn check_table<T>(table: &[(&str, &str, &str)], seq: u16, msgs: &[(&'static str, T)])
+where
+    T: Serialize + DeserializeOwned + PartialEq + core::fmt::Debug,
+{
+    for (name, msg) in msgs {
+        let (p, f) = lookup(table, name);
+        check_frame(name, seq, msg, p, f);
     }
 }
 
 #[test]
+fn ptu_commands_golden() {
+    let cmds = ptu_commands();
+    assert_eq!(cmds.len(), PTU_COMMAND_GOLDEN.len());
+    check_table(PTU_COMMAND_GOLDEN, 0x0201, &cmds);
+}
+
+#[test]
 fn ptu_replies_golden() {
-    for (name, r) in &ptu_replies() {
-        let (p, f) = lookup(PTU_REPLY_GOLDEN, name);
-        check_frame(name, 0xFFFF, r, p, f);
-    }
+    check_table(PTU_REPLY_GOLDEN, 0xFFFF, &ptu_replies());
 }
 
 // ---------------------------------------------------------------------------------------
@@ -552,20 +548,14 @@ const HEAD_TO_PLANNER_GOLDEN: &[(&str, &str, &str)] = &[
 fn planner_requests_golden() {
     let reqs = requests();
     assert_eq!(reqs.len(), REQUEST_GOLDEN.len());
-    for (name, r) in &reqs {
-        let (p, f) = lookup(REQUEST_GOLDEN, name);
-        check_frame(name, 1, r, p, f);
-    }
+    check_table(REQUEST_GOLDEN, 1, &reqs);
 }
 
 #[test]
 fn planner_head_to_planner_golden() {
     let msgs = head_to_planner();
     assert_eq!(msgs.len(), HEAD_TO_PLANNER_GOLDEN.len());
-    for (name, m) in &msgs {
-        let (p, f) = lookup(HEAD_TO_PLANNER_GOLDEN, name);
-        check_frame(name, 0x1234, m, p, f);
-    }
+    check_table(HEAD_TO_PLANNER_GOLDEN, 0x1234, &msgs);
 }
 
 // ---------------------------------------------------------------------------------------

@@ -239,6 +239,9 @@ async fn inspect(
     // Generous: under the paused clock a slow answer costs no wall time, and the daemon may
     // be busy planning when a request arrives.
     let client = PlannerClient::with_timeout(ours, Duration::from_secs(60));
+    wait_ready(&client)
+        .await
+        .with_context(|| format!("the head did not become ready for the {name} run"))?;
 
     let strategy = match kind {
         Kind::Raster => Strategy::Raster(LineParams {
@@ -296,6 +299,25 @@ async fn inspect(
     link.abort();
     daemon.shutdown().await;
     Ok((report, bytes, job))
+}
+
+/// Waits (simulated time) until the daemon has heard from every device, as a planner would
+/// before starting a job; a job started earlier would only pause at once.
+async fn wait_ready(client: &PlannerClient) -> anyhow::Result<()> {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        let status = client.status().await?;
+        if status.faults == 0 {
+            return Ok(());
+        }
+        if tokio::time::Instant::now() >= deadline {
+            bail!(
+                "device faults still active after 30 s: {:#x}",
+                status.faults
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
 }
 
 /// The daemon's configuration for a scene: the head where the scene has it, the scene's

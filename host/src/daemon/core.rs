@@ -106,6 +106,22 @@ fn refuse(code: NackCode, detail: &str) -> Refusal {
     }
 }
 
+/// A request angle in µ°, where 0 asks for `default` (degrees); the result must lie in
+/// `range` or the request is refused with `detail`.
+fn angle_param(
+    raw: u32,
+    default: f64,
+    range: std::ops::RangeInclusive<f64>,
+    detail: &str,
+) -> Result<f64, Refusal> {
+    let v = if raw == 0 { default } else { umdeg_to_deg(raw) };
+    if range.contains(&v) {
+        Ok(v)
+    } else {
+        Err(refuse(NackCode::InvalidArgument, detail))
+    }
+}
+
 impl From<Refusal> for ResponseBody {
     fn from(r: Refusal) -> Self {
         nack(r.code, &r.detail)
@@ -466,7 +482,8 @@ impl Inner {
         ok()
     }
 
-    async fn stop(self: &Arc<Self>) -> ResponseBody {
+    /// Cancels any manual motion and pauses a running job: what Stop and E-stop share.
+    fn halt_and_pause(&self) {
         if let Ok(mut st) = self.st.lock() {
             if let Some(m) = st.motion.take() {
                 m.abort();
@@ -481,6 +498,10 @@ impl Inner {
                 });
             }
         }
+    }
+
+    async fn stop(self: &Arc<Self>) -> ResponseBody {
+        self.halt_and_pause();
         self.transition(HeadState::Homing, HeadState::Idle);
         match self.devices.ptu.command(PtuCommand::Stop).await {
             Ok(()) => ok(),
@@ -489,20 +510,7 @@ impl Inner {
     }
 
     async fn estop(self: &Arc<Self>) -> ResponseBody {
-        if let Ok(mut st) = self.st.lock() {
-            if let Some(m) = st.motion.take() {
-                m.abort();
-            }
-            if let Some(a) = &st.active {
-                a.control.send_if_modified(|c| {
-                    let ch = *c == Control::Run;
-                    if ch {
-                        *c = Control::Pause;
-                    }
-                    ch
-                });
-            }
-        }
+        self.halt_and_pause();
         self.set_state(HeadState::EStop);
         // Latched whatever the link says; the stop is best effort.
         let _ = self.devices.ptu.command(PtuCommand::Stop).await;
@@ -605,17 +613,12 @@ impl Inner {
                 .default_window
                 .ok_or_else(|| refuse(NackCode::InvalidArgument, "empty window and no default"))?;
         }
-        let step = if r.depth_resolution == 0 {
-            self.cfg.depth_resolution_deg
-        } else {
-            umdeg_to_deg(r.depth_resolution)
-        };
-        if !(0.05..=10.0).contains(&step) {
-            return Err(refuse(
-                NackCode::InvalidArgument,
-                "depth resolution must be 0.05..10 deg",
-            ));
-        }
+        let step = angle_param(
+            r.depth_resolution,
+            self.cfg.depth_resolution_deg,
+            0.05..=10.0,
+            "depth resolution must be 0.05..10 deg",
+        )?;
         let mut planner = self.cfg.planner.clone();
         planner.rmld_rate_hz = self.cfg.rmld_rate_hz;
         let kind = match &r.strategy {
@@ -665,17 +668,12 @@ impl Inner {
         if let Err(e) = self.safety.check_point(c) {
             return Err(refuse(NackCode::OutOfLimits, &e.to_string()));
         }
-        let rad = if r.radius == 0 {
-            self.cfg.confirm_radius_deg
-        } else {
-            umdeg_to_deg(r.radius)
-        };
-        if !(0.1..=20.0).contains(&rad) {
-            return Err(refuse(
-                NackCode::InvalidArgument,
-                "confirm radius must be 0.1..20 deg",
-            ));
-        }
+        let rad = angle_param(
+            r.radius,
+            self.cfg.confirm_radius_deg,
+            0.1..=20.0,
+            "confirm radius must be 0.1..20 deg",
+        )?;
         let l = &self.cfg.limits;
         let window = Window {
             pan_deg: [

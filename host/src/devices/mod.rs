@@ -242,8 +242,18 @@ impl Devices {
         rmld: Arc<dyn Connector>,
         s: &DriverSettings,
     ) -> Self {
+        Self::with_ptu(Ptu::spawn_framed(ptu, s.ptu.clone()), lrf, rmld, s)
+    }
+
+    /// Starts the LRF and RMLD drivers next to an already started PTU driver.
+    fn with_ptu(
+        ptu: Ptu,
+        lrf: Arc<dyn Connector>,
+        rmld: Arc<dyn Connector>,
+        s: &DriverSettings,
+    ) -> Self {
         Self {
-            ptu: Ptu::spawn_framed(ptu, s.ptu.clone()),
+            ptu,
             lrf: LineDevice::spawn(
                 lrf,
                 LrfModel,
@@ -264,18 +274,6 @@ impl Devices {
         rmld: Arc<dyn Connector>,
         s: &DriverSettings,
     ) -> Self {
-        Self {
-            ptu: Ptu::spawn_can(ptu, s.ptu.clone()),
-            lrf: LineDevice::spawn(
-                lrf,
-                LrfModel,
-                LineDeviceConfig::for_rate("lrf", s.lrf_rate_hz, s.lrf_latency_s),
-            ),
-            rmld: LineDevice::spawn(
-                rmld,
-                RmldModel,
-                LineDeviceConfig::for_rate("rmld", s.rmld_rate_hz, s.rmld_latency_s),
-            ),
-        }
+        Self::with_ptu(Ptu::spawn_can(ptu, s.ptu.clone()), lrf, rmld, s)
     }
 }

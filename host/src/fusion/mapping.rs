@@ -85,6 +85,8 @@ pub struct ThermalMapping {
     pub temp_c: Vec<f32>,
     /// Z-buffer over the thermal image (scratch, kept to avoid reallocating).
     zbuf: Vec<f32>,
+    /// Nearest thermal pixel index of each depth pixel, `u32::MAX` outside (scratch).
+    pix: Vec<u32>,
 }
 
 impl ThermalMapping {
@@ -203,6 +205,94 @@ impl ThermalMapping {
     }
 }
 
+/// Pixels per block of the hot loop (two SSE / one AVX register of f32).
+const LANES: usize = 8;
+
+/// Precomputed rays of [`LANES`] consecutive depth pixels.
+#[derive(Debug, Clone, Copy, Default)]
+struct RayBlock {
+    /// Normalised ray `(x, y, 1)` in the depth frame (f32: 1e-7 relative is ~1e-4 px).
+    x: [f32; LANES],
+    /// See `x`.
+    y: [f32; LANES],
+    /// The same ray rotated into the thermal frame, `R · (x, y, 1)`, so eq. 2 per pixel is
+    /// `z · ray_t + t`.
+    tx: [f32; LANES],
+    /// See `tx`.
+    ty: [f32; LANES],
+    /// See `tx`.
+    tz: [f32; LANES],
+}
+
+/// Per-call constants of [`project_block`] (the thermal camera and the translation, f32).
+struct ProjectConsts {
+    t: [f32; 3],
+    k: [f32; 3],
+    p: [f32; 2],
+    f: [f32; 2],
+    c: [f32; 2],
+    skew: f32,
+    /// Largest valid thermal pixel coordinates.
+    max: [f32; 2],
+    width: i32,
+}
+
+/// Outputs of [`project_block`].
+struct ProjectedBlock {
+    /// Depth in the depth frame (m), NaN if invalid.
+    z_d: [f32; LANES],
+    /// Depth in the thermal frame (m).
+    z_t: [f32; LANES],
+    /// Thermal pixel coordinates.
+    u: [f32; LANES],
+    /// See `u`.
+    v: [f32; LANES],
+    /// Nearest thermal pixel index, -1 outside the thermal image.
+    pix: [i32; LANES],
+}
+
+/// Eqs. 2-3 for one block. Branch-free on purpose (selects, non-short-circuit `&`, signed
+/// casts) so LLVM turns the loop into SIMD: invalid depth (0) and points behind the thermal
+/// camera become NaN, and NaN fails the bounds test.
+#[inline(always)]
+fn project_block(blk: &RayBlock, raw: &[u16; LANES], c: &ProjectConsts) -> ProjectedBlock {
+    let mut o = ProjectedBlock {
+        z_d: [0.0; LANES],
+        z_t: [0.0; LANES],
+        u: [0.0; LANES],
+        v: [0.0; LANES],
+        pix: [0; LANES],
+    };
+    let [k1, k2, k3] = c.k;
+    let [p1, p2] = c.p;
+    for i in 0..LANES {
+        let zr = f32::from(raw[i]);
+        let zm = if zr == 0.0 { f32::NAN } else { zr * 1e-3 };
+        o.z_d[i] = zm;
+        let xt = blk.tx[i] * zm + c.t[0];
+        let yt = blk.ty[i] * zm + c.t[1];
+        let zt = blk.tz[i] * zm + c.t[2];
+        o.z_t[i] = zt;
+        let inv = if zt > 1e-6 { 1.0 / zt } else { f32::NAN };
+        let (xn, yn) = (xt * inv, yt * inv);
+        let r2 = xn * xn + yn * yn;
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        let xy2 = 2.0 * xn * yn;
+        let xd = xn * radial + p1 * xy2 + p2 * (r2 + 2.0 * xn * xn);
+        let yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + p2 * xy2;
+        let (u, v) = (c.f[0] * xd + c.skew * yd + c.c[0], c.f[1] * yd + c.c[1]);
+        o.u[i] = u;
+        o.v[i] = v;
+        let inside = (u >= 0.0) & (v >= 0.0) & (u <= c.max[0]) & (v <= c.max[1]);
+        // Wrapping: the value outside the image is discarded by the select.
+        let j = ((v + 0.5) as i32)
+            .wrapping_mul(c.width)
+            .wrapping_add((u + 0.5) as i32);
+        o.pix[i] = if inside { j } else { -1 };
+    }
+    o
+}
+
 /// The precomputed depth -> thermal mapping for one camera pair.
 #[derive(Debug, Clone)]
 pub struct DepthToThermal {
@@ -210,11 +300,11 @@ pub struct DepthToThermal {
     thermal_cam: CameraModel,
     /// Row-major 3x4 of `T_thermal_depth`.
     t: [[f64; 4]; 3],
-    /// Normalised ray (x, y, 1) of every depth pixel (f32: 1e-7 relative is ~1e-4 px).
-    rays: Vec<[f32; 2]>,
-    /// The same rays rotated into the thermal frame, `R · (x, y, 1)`, so eq. 2 per pixel is
-    /// `z · ray_t + t`.
-    rays_t: Vec<[f32; 3]>,
+    /// Number of depth pixels.
+    n: usize,
+    /// The rays of every depth pixel in blocks of [`LANES`] consecutive pixels (the last one
+    /// zero-padded), component-major inside a block so the hot loop vectorises.
+    blocks: Vec<RayBlock>,
     opts: MappingOptions,
 }
 
@@ -236,20 +326,27 @@ impl DepthToThermal {
             }
         }
         let table = depth_cam.ray_table()?;
-        let rays = table.iter().map(|r| [r[0] as f32, r[1] as f32]).collect();
-        let rays_t = table
-            .iter()
-            .map(|&[x, y]| {
-                let row = |r: usize| (t[r][0] * x + t[r][1] * y + t[r][2]) as f32;
-                [row(0), row(1), row(2)]
+        let blocks = table
+            .chunks(LANES)
+            .map(|chunk| {
+                let mut b = RayBlock::default();
+                for (k, &[x, y]) in chunk.iter().enumerate() {
+                    let row = |r: usize| (t[r][0] * x + t[r][1] * y + t[r][2]) as f32;
+                    b.x[k] = x as f32;
+                    b.y[k] = y as f32;
+                    b.tx[k] = row(0);
+                    b.ty[k] = row(1);
+                    b.tz[k] = row(2);
+                }
+                b
             })
             .collect();
         Ok(Self {
             depth_cam: depth_cam.clone(),
             thermal_cam: thermal_cam.clone(),
             t,
-            rays,
-            rays_t,
+            n: table.len(),
+            blocks,
             opts,
         })
     }
@@ -306,7 +403,7 @@ impl DepthToThermal {
                 want_h: self.thermal_cam.height,
             });
         }
-        let n = self.rays.len();
+        let n = self.n;
         if depth.data.len() != n {
             return Err(MappingError::SizeMismatch {
                 which: "depth",
@@ -350,69 +447,96 @@ impl DepthToThermal {
             self.t[2][3] as f32,
         );
         let (umax, vmax) = ((tw - 1) as f32, (th - 1) as f32);
-        // Pass 1a: transform and project, branch-free over zipped slices so it vectorises;
-        // invalid depth (0) becomes NaN through the arithmetic rather than a branch.
-        for (((((&raw, ray), ray_t), pd), uv), zo) in depth
-            .data
+        out.pix.resize(n, u32::MAX);
+        let k = ProjectConsts {
+            t: [t0, t1, t2],
+            k: [k1, k2, k3],
+            p: [p1, p2],
+            f: [fx, fy],
+            c: [cx, cy],
+            skew,
+            max: [umax, vmax],
+            width: thermal.width as i32,
+        };
+        // Pass 1: transform and project, one block of LANES pixels at a time through
+        // fixed-size arrays so `project_block` vectorises.
+        for (((((blk, raw), pd), uvo), zo), po) in self
+            .blocks
             .iter()
-            .zip(&self.rays)
-            .zip(&self.rays_t)
-            .zip(out.point_d.iter_mut())
-            .zip(out.uv_t.iter_mut())
-            .zip(out.z_t.iter_mut())
+            .zip(depth.data.chunks(LANES))
+            .zip(out.point_d.chunks_mut(LANES))
+            .zip(out.uv_t.chunks_mut(LANES))
+            .zip(out.z_t.chunks_mut(LANES))
+            .zip(out.pix.chunks_mut(LANES))
         {
-            let z = if raw == 0 {
-                f32::NAN
-            } else {
-                f32::from(raw) * 1e-3
-            };
-            *pd = [ray[0] * z, ray[1] * z, z];
-            let (xt, yt, zt) = (ray_t[0] * z + t0, ray_t[1] * z + t1, ray_t[2] * z + t2);
-            *zo = zt;
-            // Behind the thermal camera: NaN as well.
-            let inv = if zt > 1e-6 { 1.0 / zt } else { f32::NAN };
-            let (xn, yn) = (xt * inv, yt * inv);
-            let r2 = xn * xn + yn * yn;
-            let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-            let xy2 = 2.0 * xn * yn;
-            let xd = xn * radial + p1 * xy2 + p2 * (r2 + 2.0 * xn * xn);
-            let yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + p2 * xy2;
-            *uv = [fx * xd + skew * yd + cx, fy * yd + cy];
+            let mut r = [0u16; LANES];
+            for (a, &b) in r.iter_mut().zip(raw) {
+                *a = b;
+            }
+            let o = project_block(blk, &r, &k);
+            for (i, (((pd, uv), zo), po)) in pd
+                .iter_mut()
+                .zip(uvo.iter_mut())
+                .zip(zo.iter_mut())
+                .zip(po.iter_mut())
+                .enumerate()
+            {
+                let zm = o.z_d[i];
+                *pd = [blk.x[i] * zm, blk.y[i] * zm, zm];
+                *uv = [o.u[i], o.v[i]];
+                *zo = o.z_t[i];
+                // -1 (outside) becomes u32::MAX.
+                *po = o.pix[i] as u32;
+            }
         }
-        // Pass 1b: the z-buffer at each point's nearest thermal pixel.
-        for (uv, &zt) in out.uv_t.iter().zip(&out.z_t) {
-            let [u, v] = *uv;
-            if u >= 0.0 && v >= 0.0 && u <= umax && v <= vmax {
-                let j = (v + 0.5) as usize * tw + (u + 0.5) as usize;
-                if let Some(b) = out.zbuf.get_mut(j) {
-                    if zt < *b {
-                        *b = zt;
-                    }
+        // The z-buffer at each point's nearest thermal pixel (a scatter: scalar).
+        for (&p, &zt) in out.pix.iter().zip(&out.z_t) {
+            if let Some(b) = out.zbuf.get_mut(p as usize) {
+                if zt < *b {
+                    *b = zt;
                 }
             }
         }
-        // Pass 2: sample the temperature where the point is the nearest surface.
+        // Pass 2: sample the temperature (bilinear, f32) where the point is the nearest
+        // surface seen by its thermal pixel; a point well behind it is occluded. (A wider
+        // footprint would also reject grazing-angle floors.)
         let (abs, rel) = (
             self.opts.occlusion_abs_m as f32,
             self.opts.occlusion_rel as f32,
         );
-        for i in 0..n {
-            let [u, v] = out.uv_t[i];
-            out.temp_c[i] = f32::NAN;
-            // NaN fails these comparisons too.
-            if !(u >= 0.0 && v >= 0.0 && u <= umax && v <= vmax) {
+        let tdata = &thermal.data;
+        // Neighbour offsets clamp at the last column/row, as `ImageF32::bilinear` does.
+        let (u0max, v0max) = (tw.saturating_sub(2), th.saturating_sub(2));
+        let (du, dv) = (usize::from(tw > 1), if th > 1 { tw } else { 0 });
+        for (((&p, uv), &zt), t) in out
+            .pix
+            .iter()
+            .zip(&out.uv_t)
+            .zip(&out.z_t)
+            .zip(out.temp_c.iter_mut())
+        {
+            *t = f32::NAN;
+            let Some(&zmin) = out.zbuf.get(p as usize) else {
                 continue;
-            }
-            // The nearest surface seen by this thermal pixel; a point well behind it is
-            // occluded. (A wider footprint would also reject grazing-angle floors.)
-            let zmin = out.zbuf[(v + 0.5) as usize * tw + (u + 0.5) as usize];
-            let zt = out.z_t[i];
+            };
             if zt > zmin + abs + rel * zt {
                 continue;
             }
-            out.temp_c[i] = thermal
-                .bilinear(f64::from(u), f64::from(v))
-                .unwrap_or(f32::NAN);
+            let [u, v] = *uv;
+            let u0 = (u as usize).min(u0max);
+            let v0 = (v as usize).min(v0max);
+            let (fu, fv) = (u - u0 as f32, v - v0 as f32);
+            let i = v0 * tw + u0;
+            if let (Some(&a), Some(&b), Some(&c), Some(&d)) = (
+                tdata.get(i),
+                tdata.get(i + du),
+                tdata.get(i + dv),
+                tdata.get(i + dv + du),
+            ) {
+                let top = a + (b - a) * fu;
+                let bottom = c + (d - c) * fu;
+                *t = top + (bottom - top) * fv;
+            }
         }
         Ok(())
     }

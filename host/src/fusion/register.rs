@@ -605,8 +605,12 @@ pub fn register(
             let g = opts.grid_px * b.scale;
             let dr = opts.grid_rot_deg.to_radians() * sp.radius;
             let ds = (1.0 + opts.grid_scale).ln() * sp.radius;
-            for dy in [-g, 0.0, g] {
-                for dx in [-g, 0.0, g] {
+            // Translations to ±2 grid steps: rotation and scale about the pixel origin move
+            // the thermal centre by up to ~45 px on their own, beyond a ±1-step grid's basin.
+            // Scoring a start at the coarsest level is cheap; only the best few are refined.
+            let t_grid = [-2.0 * g, -g, 0.0, g, 2.0 * g];
+            for dy in t_grid {
+                for dx in t_grid {
                     for da in [-dr, 0.0, dr] {
                         for dk in [-ds, 0.0, ds] {
                             starts.push([p[0] + dx, p[1] + dy, p[2] + da, p[3] + dk]);

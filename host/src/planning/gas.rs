@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{direction, DepthGrid, PlannerConfig, Window};
+use super::{cloud::in_range, direction, DepthGrid, Label, PlannerConfig, Segmentation, Window};
 
 /// One RMLD reading.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -25,7 +25,7 @@ pub struct Leak {
     pub pan_deg: f64,
     /// Tilt of the hotspot peak, degrees.
     pub tilt_deg: f64,
-    /// Head-frame position of the surface behind the peak (depth grid), or `None`.
+    /// Head-frame source position along the peak beam (see [`source_range`]), or `None`.
     pub position_m: Option<[f64; 3]>,
     /// Peak reading above background, ppm·m.
     pub peak_ppm_m: f64,
@@ -88,6 +88,58 @@ pub fn range_at(depth: &DepthGrid, pan_deg: f64, tilt_deg: f64) -> Option<f64> {
         }
     }
     best.map(|b| b.1)
+}
+
+/// Range along the peak beam at which the source is put. The RMLD integrates along the whole
+/// beam, so the depth at the peak pixel is often the wall behind a plume. Rule: among the depth
+/// cells within the beam's full angle + 1° of the peak (the peak itself is only known to about
+/// a beam width, and the LRF grid is 1° coarse), take the nearest surface labelled
+/// cylinder (gas-carrying equipment) and put the source on its axis (surface range + radius,
+/// radius capped at 0.15 m); without such a surface take the nearest in-range return there.
+pub fn source_range(
+    depth: &DepthGrid,
+    seg: &Segmentation,
+    pan_deg: f64,
+    tilt_deg: f64,
+    beam_deg: f64,
+    cfg: &PlannerConfig,
+) -> Option<f64> {
+    let reach = beam_deg + 1.0;
+    let step = depth.step_deg;
+    if !(step.is_finite() && step > 0.0 && reach.is_finite()) {
+        return None;
+    }
+    let near = |cell: usize| {
+        let (c, r) = (cell % depth.cols.max(1), cell / depth.cols.max(1));
+        let (p, t) = depth.angles(c, r);
+        (p - pan_deg).hypot(t - tilt_deg) <= reach + 1e-9
+    };
+    // (surface range, source range on the axis) of the nearest cylinder surface.
+    let mut best_cyl: Option<(f64, f64)> = None;
+    let mut best_any: Option<f64> = None;
+    for (i, (&cell, p)) in seg.cells.iter().zip(&seg.points).enumerate() {
+        if !near(cell) {
+            continue;
+        }
+        let range = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+        if !in_range(range, cfg) {
+            continue;
+        }
+        best_any = Some(best_any.map_or(range, |b: f64| b.min(range)));
+        if let Some(Label::Cylinder(k)) = seg.labels.get(i) {
+            let radius = seg
+                .cylinders
+                .get(*k)
+                .map_or(0.0, |c| c.radius.clamp(0.0, 0.15));
+            if best_cyl.is_none_or(|b| range < b.0) {
+                best_cyl = Some((range, range + radius));
+            }
+        }
+    }
+    best_cyl
+        .map(|b| b.1)
+        .or(best_any)
+        .or_else(|| range_at(depth, pan_deg, tilt_deg))
 }
 
 impl GasImage {
@@ -198,7 +250,22 @@ impl GasImage {
             threshold_ppm_m: cfg.alarm_ppm_m,
             leaks: Vec::new(),
         };
-        img.leaks = img.find_leaks(&valid, &excess, depth);
+        // Segment the depth grid once (only when there is a hotspot) so sources can be put on
+        // gas-carrying equipment rather than the wall behind the plume.
+        let seg = depth
+            .filter(|_| {
+                img.excess_ppm_m
+                    .iter()
+                    .flatten()
+                    .any(|&e| e > img.threshold_ppm_m)
+            })
+            .map(|d| {
+                let cloud = super::cloud_from_grid(d, cfg);
+                (cloud.points.is_empty())
+                    .then(Segmentation::default)
+                    .unwrap_or_else(|| super::segment_cloud(&cloud, d, cfg))
+            });
+        img.leaks = img.find_leaks(&valid, &excess, depth.zip(seg.as_ref()), beam, cfg);
         img
     }
 
@@ -206,7 +273,9 @@ impl GasImage {
         &self,
         readings: &[&Reading],
         excess: &[f64],
-        depth: Option<&DepthGrid>,
+        depth: Option<(&DepthGrid, &Segmentation)>,
+        beam_deg: f64,
+        cfg: &PlannerConfig,
     ) -> Vec<Leak> {
         let n = self.cols * self.rows;
         let hot: Vec<bool> = self
@@ -280,10 +349,12 @@ impl GasImage {
                 pan = strong.iter().map(|m| m.0 * m.2).sum::<f64>() / wsum;
                 tilt = strong.iter().map(|m| m.1 * m.2).sum::<f64>() / wsum;
             }
-            let position_m = depth.and_then(|d| range_at(d, pan, tilt)).map(|range| {
-                let dv = direction(pan, tilt);
-                [dv[0] * range, dv[1] * range, dv[2] * range]
-            });
+            let position_m = depth
+                .and_then(|(d, seg)| source_range(d, seg, pan, tilt, beam_deg, cfg))
+                .map(|range| {
+                    let dv = direction(pan, tilt);
+                    [dv[0] * range, dv[1] * range, dv[2] * range]
+                });
             leaks.push(Leak {
                 pan_deg: pan,
                 tilt_deg: tilt,

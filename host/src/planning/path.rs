@@ -109,14 +109,21 @@ struct Line {
 
 /// Groups rows (coordinate across, intervals along) into lines `spacing` apart so that every
 /// row lies within half a spacing of its line; each line covers the union of its rows.
-fn build_lines(rows: &[(f64, Vec<[f64; 2]>)], spacing: f64) -> Vec<Line> {
+/// With `on_rows` the first line lies on the first row, so when the spacing equals the grid
+/// step every row gets a line through its cell centres (one more line at most): a pipe one
+/// cell across then never falls between two lines half a spacing off its axis.
+fn build_lines(rows: &[(f64, Vec<[f64; 2]>)], spacing: f64, on_rows: bool) -> Vec<Line> {
     if rows.is_empty() {
         return Vec::new();
     }
     let a0 = rows.iter().map(|r| r.0).fold(f64::INFINITY, f64::min);
     let a1 = rows.iter().map(|r| r.0).fold(f64::NEG_INFINITY, f64::max);
-    let n = (((a1 - a0) / spacing) - 1e-9).ceil().max(1.0) as usize;
-    let first = (a0 + a1) / 2.0 - (n as f64 - 1.0) * spacing / 2.0;
+    let (n, first) = if on_rows {
+        ((((a1 - a0) / spacing) + 1e-9).floor() as usize + 1, a0)
+    } else {
+        let n = (((a1 - a0) / spacing) - 1e-9).ceil().max(1.0) as usize;
+        (n, (a0 + a1) / 2.0 - (n as f64 - 1.0) * spacing / 2.0)
+    };
     let mut lines: Vec<Line> = (0..n)
         .map(|k| Line {
             across: first + k as f64 * spacing,
@@ -334,7 +341,7 @@ fn plan_one_region(
     let mut best: Option<Vec<Traversal>> = None;
     for horizontal in [true, false] {
         let rows = rows_of_cells(map, cells, horizontal, bounds);
-        let lines = build_lines(&rows, lp.spacing_deg);
+        let lines = build_lines(&rows, lp.spacing_deg, risk == Risk::High);
         let vs = variants(&lines, horizontal, lp.velocity_deg_s, limits, bounds);
         let t = vs.iter().map(|t| t.time).fold(f64::INFINITY, f64::min);
         if best
@@ -357,6 +364,80 @@ fn plan_one_region(
         v: lp.velocity_deg_s,
         risk,
     })
+}
+
+fn best_time(r: &RegionPlan) -> f64 {
+    r.variants
+        .iter()
+        .map(|t| t.time)
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Splits a region's cells into the parts that extend further along pan than along tilt (their
+/// run of region cells in the row is at least the run in the column) and the rest, each part
+/// then into 4-connected pieces. Every cell lands in exactly one piece.
+fn split_by_extent(map: &RiskMap, cells: &[usize]) -> Vec<Vec<usize>> {
+    use std::collections::{BTreeMap, BTreeSet};
+    let set: BTreeSet<usize> = cells.iter().copied().collect();
+    let cols = map.cols.max(1);
+    let run = |c: usize, dc: i64, dr: i64| -> usize {
+        let (col, row) = ((c % cols) as i64, (c / cols) as i64);
+        let mut n = 0;
+        for sign in [-1i64, 1] {
+            let mut k = 1;
+            loop {
+                let (c2, r2) = (col + sign * k * dc, row + sign * k * dr);
+                if c2 < 0 || r2 < 0 || c2 >= cols as i64 || r2 >= map.rows as i64 {
+                    break;
+                }
+                if !set.contains(&(r2 as usize * cols + c2 as usize)) {
+                    break;
+                }
+                n += 1;
+                k += 1;
+            }
+        }
+        n + 1
+    };
+    let along_pan: BTreeMap<usize, bool> = cells
+        .iter()
+        .map(|&c| (c, run(c, 1, 0) >= run(c, 0, 1)))
+        .collect();
+    let mut seen = BTreeSet::new();
+    let mut out = Vec::new();
+    for &start in cells {
+        if !seen.insert(start) {
+            continue;
+        }
+        let kind = along_pan[&start];
+        let mut piece = vec![start];
+        let mut stack = vec![start];
+        while let Some(c) = stack.pop() {
+            let (col, row) = (c % cols, c / cols);
+            let mut nb = Vec::with_capacity(4);
+            if col > 0 {
+                nb.push(c - 1);
+            }
+            if col + 1 < cols {
+                nb.push(c + 1);
+            }
+            if row > 0 {
+                nb.push(c - cols);
+            }
+            if row + 1 < map.rows {
+                nb.push(c + cols);
+            }
+            for n in nb {
+                if along_pan.get(&n) == Some(&kind) && seen.insert(n) {
+                    piece.push(n);
+                    stack.push(n);
+                }
+            }
+        }
+        piece.sort_unstable();
+        out.push(piece);
+    }
+    out
 }
 
 /// Tour cost of a region order with the best variant per region (Viterbi over 4 variants).
@@ -554,9 +635,29 @@ pub fn plan_regions(
         if cells.is_empty() {
             continue;
         }
-        if let Some(p) = plan_one_region(map, &cells, reg.risk, lp, limits, &bounds) {
-            regs.push(p);
+        let Some(whole) = plan_one_region(map, &cells, reg.risk, lp, limits, &bounds) else {
+            continue;
+        };
+        // A pipe network is one region (risers cross the horizontal pipes): one line direction
+        // for all of it sweeps risers across and pipes along. Splitting it into the parts that
+        // run along pan and along tilt is kept when its rasters are faster, counting one
+        // typical inter-part transfer (a slew plus a ramp) per extra part.
+        let parts = split_by_extent(map, &cells);
+        if parts.len() > 1 {
+            let split: Vec<RegionPlan> = parts
+                .iter()
+                .filter_map(|c| plan_one_region(map, c, reg.risk, lp, limits, &bounds))
+                .collect();
+            let transfer = 2.0 * lp.velocity_deg_s / limits.max_acc_deg_s2
+                + slew_time([0.0, 0.0], [2.0 * lp.spacing_deg, 0.0], limits);
+            let t_split: f64 =
+                split.iter().map(best_time).sum::<f64>() + transfer * (split.len() as f64 - 1.0);
+            if split.len() == parts.len() && t_split < best_time(&whole) {
+                regs.extend(split);
+                continue;
+            }
         }
+        regs.push(whole);
     }
     let start = [bounds.pan_deg[0], bounds.tilt_deg[0]];
     Ok(assemble(regs, start, limits))
@@ -587,7 +688,7 @@ pub fn plan_raster(
             .map(|k| (across[0] + k as f64 * q, vec![along]))
             .collect();
         rows.push((across[1], vec![along]));
-        let lines = build_lines(&rows, params.spacing_deg);
+        let lines = build_lines(&rows, params.spacing_deg, false);
         let vs = variants(&lines, horizontal, params.velocity_deg_s, limits, &bounds);
         let t = vs.iter().map(|t| t.time).fold(f64::INFINITY, f64::min);
         if best

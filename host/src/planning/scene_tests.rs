@@ -451,7 +451,16 @@ fn paper_lab_risk_beats_raster_and_finds_the_leak() {
     let (lr, lk) = (found(&raster.segments), found(&rp.plan.segments));
     assert!(!lr.is_empty(), "raster finds the cell");
     assert_eq!(lk.len(), lr.len(), "risk {lk:?} raster {lr:?}");
-    // The cell is transparent, so its 3-D position is the surface behind it; compare angles.
+    // The cell is transparent, so the depth at the peak is the wall behind it; the source is
+    // put on the nearest cylinder surface near the peak (the pipe the cell rests on) instead.
+    for l in &lk {
+        let p = l.position_m.expect("depth known");
+        let err = (nalgebra::Vector3::from(p) - truth).norm();
+        assert!(
+            err < 0.15,
+            "leak 3-D position {p:?} is {err:.3} m from {truth:?}"
+        );
+    }
     let (tp, tt) = (
         truth.y.atan2(truth.x).to_degrees(),
         truth.z.atan2(truth.x.hypot(truth.y)).to_degrees(),

@@ -2,13 +2,15 @@
 //! on top, and a small planner client speaking frames over a duplex stream.
 #![allow(dead_code, missing_docs)]
 
+use std::future::Future;
 use std::path::PathBuf;
 use std::time::Duration;
 
 use apache_hil_sim::ports::{self, SimHandles, SimRunner};
 use apache_hil_sim::scene::Scene;
 use apache_hil_sim::world::{World, WorldConfig};
-use apache_host::daemon::{DaemonConfig, DaemonHandle};
+use apache_host::daemon::{Daemon, DaemonConfig, DaemonHandle};
+use apache_host::devices::Devices;
 use apache_protocol::frame::{self, Decoder, MAX_PLANNER_FRAME};
 use apache_protocol::planner::{
     Event, HeadToPlanner, InspectionRequest, JobState, LineParams, Request, RequestBody, Response,
@@ -16,6 +18,18 @@ use apache_protocol::planner::{
 };
 use apache_protocol::ptu::PanTilt;
 use tokio::io::{AsyncReadExt, AsyncWriteExt, DuplexStream};
+
+/// What every daemon test sets up: a fresh data dir `name`, a paper-lab simulator with
+/// `world_cfg` (its handles and runner) and the daemon config on that dir.
+pub fn rig(
+    name: &str,
+    world_cfg: WorldConfig,
+) -> (PathBuf, SimHandles, SimRunner<DuplexStream>, DaemonConfig) {
+    let dir = data_dir(name);
+    let (h, runner) = sim(world(world_cfg));
+    let cfg = config(&dir);
+    (dir, h, runner, cfg)
+}
 
 pub fn world(cfg: WorldConfig) -> World {
     World::new(Scene::paper_lab(), cfg)
@@ -37,6 +51,29 @@ pub fn config(dir: &std::path::Path) -> DaemonConfig {
         depth_resolution_deg: 1.0,
         ..DaemonConfig::default()
     }
+}
+
+/// Starts the daemon on `devices` and connects a planner client to it.
+pub async fn start_with(cfg: &DaemonConfig, devices: Devices) -> (DaemonHandle, Client) {
+    let d = Daemon::start(cfg.clone(), devices).await.unwrap();
+    let c = Client::connect(&d);
+    (d, c)
+}
+
+/// Starts the daemon on the simulator's three serial streams and connects a planner client.
+pub async fn start(h: SimHandles, cfg: &DaemonConfig) -> (DaemonHandle, Client) {
+    let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, cfg);
+    start_with(cfg, devices).await
+}
+
+/// Runs `test` while the simulator runs (the simulator never ends first), then removes `dir`.
+pub async fn drive(
+    runner: SimRunner<DuplexStream>,
+    dir: &std::path::Path,
+    test: impl Future<Output = ()>,
+) {
+    tokio::select! { _ = runner.run() => unreachable!(), _ = test => {} }
+    let _ = std::fs::remove_dir_all(dir);
 }
 
 /// The small window around the paper-lab sample cell (pan ≈ 5.6°, tilt ≈ -2.6°).
@@ -146,6 +183,18 @@ impl Client {
             self.drain_for(Duration::from_millis(500)).await;
         }
         false
+    }
+
+    /// Starts a job with `body`, asserts it is accepted as `job_id` and waits for it to be Done.
+    pub async fn run_job(&mut self, body: RequestBody, job_id: u32, timeout: Duration) {
+        assert_eq!(
+            self.request(body).await,
+            ResponseBody::JobStarted { job_id }
+        );
+        assert!(
+            self.wait_job(job_id, JobState::Done, timeout).await,
+            "job done"
+        );
     }
 
     pub fn gas_indices(&self, job_id: u32) -> Vec<u32> {
