@@ -265,6 +265,8 @@ fn project_block(blk: &RayBlock, raw: &[u16; LANES], c: &ProjectConsts) -> Proje
     };
     let [k1, k2, k3] = c.k;
     let [p1, p2] = c.p;
+    // One counted loop indexing eight fixed-size arrays is the form LLVM vectorises best.
+    #[allow(clippy::needless_range_loop)]
     for i in 0..LANES {
         let zr = f32::from(raw[i]);
         let zm = if zr == 0.0 { f32::NAN } else { zr * 1e-3 };

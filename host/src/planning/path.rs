@@ -366,6 +366,9 @@ fn plan_one_region(
     })
 }
 
+/// Most pieces a region is split into by line direction (see [`split_by_extent`]).
+const MAX_SPLIT_PIECES: usize = 8;
+
 fn best_time(r: &RegionPlan) -> f64 {
     r.variants
         .iter()
@@ -375,11 +378,15 @@ fn best_time(r: &RegionPlan) -> f64 {
 
 /// Splits a region's cells into the parts that extend further along pan than along tilt (their
 /// run of region cells in the row is at least the run in the column) and the rest, each part
-/// then into 4-connected pieces. Every cell lands in exactly one piece.
-fn split_by_extent(map: &RiskMap, cells: &[usize]) -> Vec<Vec<usize>> {
-    use std::collections::{BTreeMap, BTreeSet};
-    let set: BTreeSet<usize> = cells.iter().copied().collect();
+/// then into 4-connected pieces. Every cell lands in exactly one piece; no pieces (empty) when
+/// either direction holds under a fifth of the cells.
+/// `mask` is scratch of one flag per map cell, all false on entry and on return.
+fn split_by_extent(map: &RiskMap, cells: &[usize], mask: &mut [u8]) -> Vec<Vec<usize>> {
+    // 0 = not in the region, 1 = runs along tilt, 2 = runs along pan, |4 = visited.
     let cols = map.cols.max(1);
+    for &c in cells {
+        mask[c] = 1;
+    }
     let run = |c: usize, dc: i64, dr: i64| -> usize {
         let (col, row) = ((c % cols) as i64, (c / cols) as i64);
         let mut n = 0;
@@ -390,7 +397,7 @@ fn split_by_extent(map: &RiskMap, cells: &[usize]) -> Vec<Vec<usize>> {
                 if c2 < 0 || r2 < 0 || c2 >= cols as i64 || r2 >= map.rows as i64 {
                     break;
                 }
-                if !set.contains(&(r2 as usize * cols + c2 as usize)) {
+                if mask[r2 as usize * cols + c2 as usize] == 0 {
                     break;
                 }
                 n += 1;
@@ -399,17 +406,20 @@ fn split_by_extent(map: &RiskMap, cells: &[usize]) -> Vec<Vec<usize>> {
         }
         n + 1
     };
-    let along_pan: BTreeMap<usize, bool> = cells
+    let kinds: Vec<u8> = cells
         .iter()
-        .map(|&c| (c, run(c, 1, 0) >= run(c, 0, 1)))
+        .map(|&c| if run(c, 1, 0) >= run(c, 0, 1) { 2 } else { 1 })
         .collect();
-    let mut seen = BTreeSet::new();
+    for (&c, &k) in cells.iter().zip(&kinds) {
+        mask[c] = k;
+    }
     let mut out = Vec::new();
     for &start in cells {
-        if !seen.insert(start) {
+        if mask[start] & 4 != 0 {
             continue;
         }
-        let kind = along_pan[&start];
+        let kind = mask[start];
+        mask[start] |= 4;
         let mut piece = vec![start];
         let mut stack = vec![start];
         while let Some(c) = stack.pop() {
@@ -428,7 +438,8 @@ fn split_by_extent(map: &RiskMap, cells: &[usize]) -> Vec<Vec<usize>> {
                 nb.push(c + cols);
             }
             for n in nb {
-                if along_pan.get(&n) == Some(&kind) && seen.insert(n) {
+                if mask[n] == kind {
+                    mask[n] |= 4;
                     piece.push(n);
                     stack.push(n);
                 }
@@ -436,6 +447,15 @@ fn split_by_extent(map: &RiskMap, cells: &[usize]) -> Vec<Vec<usize>> {
         }
         piece.sort_unstable();
         out.push(piece);
+    }
+    // Worth trying only when both directions hold a sizeable share of the region.
+    let along_pan = kinds.iter().filter(|&&k| k == 2).count();
+    let minor = along_pan.min(cells.len() - along_pan);
+    for &c in cells {
+        mask[c] = 0;
+    }
+    if minor * 5 < cells.len() {
+        return Vec::new();
     }
     out
 }
@@ -621,6 +641,7 @@ pub fn plan_regions(
     };
     let bounds = window.clipped_to(limits)?;
     let mut regs = Vec::new();
+    let mut mask = vec![0u8; map.cells.len()];
     for reg in &map.regions {
         let Some(lp) = cfg.level(reg.risk) else {
             continue;
@@ -642,8 +663,14 @@ pub fn plan_regions(
         // for all of it sweeps risers across and pipes along. Splitting it into the parts that
         // run along pan and along tilt is kept when its rasters are faster, counting one
         // typical inter-part transfer (a slew plus a ramp) per extra part.
-        let parts = split_by_extent(map, &cells);
-        if parts.len() > 1 {
+        // Only a few large pieces pay off (each costs a transfer), and the region tour's cost
+        // grows with the number of regions, so fragmented splits are not tried.
+        let parts = if cells.len() >= 32 {
+            split_by_extent(map, &cells, &mut mask)
+        } else {
+            Vec::new()
+        };
+        if parts.len() > 1 && parts.len() <= MAX_SPLIT_PIECES {
             let split: Vec<RegionPlan> = parts
                 .iter()
                 .filter_map(|c| plan_one_region(map, c, reg.risk, lp, limits, &bounds))
