@@ -6,6 +6,10 @@
 //! down after `to` over `v²/(2a)` each, which costs `2v/a` on top of `length/v`. Every sweep is
 //! preceded by a `Slew` to its ramp-in point `from - dir·v²/(2a)` (inside the soft limits; the
 //! sweep itself lies inside the window).
+//!
+//! A region whose cells run partly along pan (pipes) and partly along tilt (risers, tanks) is
+//! split into those parts when that is faster, so each is swept along its longer extent.
+//! High-risk lines sit on the grid rows, so a pipe one cell across always gets a line through it.
 
 use super::{
     check_positive, LevelParams, Plan, PlanError, PlannerConfig, PtuLimits, RegionSummary, Risk,

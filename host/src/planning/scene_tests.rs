@@ -90,8 +90,16 @@ fn risk_plan_is_at_least_half_faster_than_raster() {
 }
 
 fn check_plan_invariants(g: &DepthGrid, cfg: &PlannerConfig, limits: &PtuLimits) {
-    let rp = plan_risk(g, cfg, limits).unwrap();
     let w = g.window();
+    // A window wholly outside the soft limits is a typed error, not a plan.
+    if w.clipped_to(limits).is_err() {
+        assert_eq!(
+            plan_risk(g, cfg, limits).err(),
+            Some(crate::planning::PlanError::OutsideLimits)
+        );
+        return;
+    }
+    let rp = plan_risk(g, cfg, limits).unwrap();
     let eps = 1e-6;
     for s in &rp.plan.segments {
         match *s {
