@@ -296,6 +296,8 @@ impl Job {
     /// Waits while the job must pause (PTU stopped, state `Paused`); then re-enters `state`.
     async fn checkpoint(&mut self, state: HeadState, phase: Option<Phase>) -> Result<(), Stop> {
         let mut paused = false;
+        // 50 ms polls: 500 ms of start-up grace for a PTU that has not sent telemetry yet.
+        let mut startup_grace = 10u32;
         loop {
             if *self.control.borrow() == Control::Abort {
                 return Err(Stop::Abort);
@@ -311,7 +313,14 @@ impl Job {
                     return Ok(());
                 }
                 Some(why) => {
-                    if !paused {
+                    // The firmware streams telemetry only on a link it has heard from, so before
+                    // a job's first motion the PTU may be quiet until the next heartbeat: give it
+                    // up to 500 ms (the heartbeat is 50 ms) before calling that a lost link.
+                    let never_heard = why == "PTU link down" && !self.scan_started_or_depth();
+                    if !paused && never_heard && startup_grace > 0 {
+                        // Not yet a pause: poll again below.
+                        startup_grace -= 1;
+                    } else if !paused {
                         paused = true;
                         tracing::warn!(why, "job paused");
                         self.flush()?;
