@@ -21,6 +21,16 @@ async fn raster_job_finds_the_cell() {
         assert_eq!(r["state"], "done");
         assert!(r["samples"].as_u64().unwrap() > 50, "{r}");
         assert!(finds_cell(&r, 1.5), "{r}");
+        // No depth scan, but the co-aligned LRF's ranges during the gas scan place the leak.
+        let pos = r["leaks"][0]["position_m"]
+            .as_array()
+            .expect("raster leaks are placed by the LRF ranges of the gas scan");
+        let truth = [4.1, 0.4, 0.815];
+        let err: f64 = (0..3)
+            .map(|i| (pos[i].as_f64().unwrap() - truth[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(err < 0.5, "leak at {pos:?}");
         let idx = c.gas_indices(1);
         assert_eq!(idx.len() as u64, r["samples"].as_u64().unwrap());
         assert!(idx.windows(2).all(|w| w[1] == w[0] + 1));

@@ -76,6 +76,9 @@ struct Job {
     planned_time_s: f64,
     grid: Option<DepthGrid>,
     filled: Vec<(usize, usize, f64)>,
+    /// Ranges of the co-aligned LRF taken during the gas scan of a job without a depth scan
+    /// (raster, confirm), so its leaks can still be placed in 3-D.
+    beam_depth: Option<DepthGrid>,
     refiner: Option<Refiner>,
     last_sample_pose: Option<[f64; 2]>,
     rmld_rx: broadcast::Receiver<Stamped<RmldSample>>,
@@ -115,6 +118,7 @@ pub(crate) async fn run(
             planned_time_s: replay.planned_time_s,
             grid: None,
             filled: Vec::new(),
+            beam_depth: None,
             refiner: None,
             last_sample_pose: None,
             segments_done: replay.segments_done,
@@ -476,6 +480,12 @@ impl Job {
     ) -> Result<(), Stop> {
         self.scan_origin = Instant::now();
         self.scan_started = true;
+        if self.grid.is_none() && self.beam_depth.is_none() {
+            self.beam_depth = Some(DepthGrid::for_window(
+                &self.spec.window,
+                self.spec.depth_step_deg,
+            ));
+        }
         let mut i = self.segments_done.min(segs.len());
         self.segments_total = segs.len();
         while i < segs.len() {
@@ -678,9 +688,11 @@ impl Job {
                         return Err(Interrupt::Refine(refine));
                     }
                 }
-                s = self.lrf_rx.recv(), if phase == Phase::Depth => {
+                s = self.lrf_rx.recv(), if phase == Phase::Depth || self.beam_depth.is_some() => {
                     let Ok(s) = s else { continue };
-                    if sweeping.load(Ordering::Relaxed) {
+                    if phase == Phase::Gas {
+                        self.on_beam_range(&s);
+                    } else if sweeping.load(Ordering::Relaxed) {
                         self.on_lrf(&s);
                     }
                 }
@@ -706,6 +718,21 @@ impl Job {
             if g.get(c, r).is_none() {
                 g.set(c, r, Some(range));
                 self.filled.push((c, r, range));
+            }
+        }
+    }
+
+    /// Bins one LRF range taken during a gas scan into `beam_depth` (first range per cell).
+    fn on_beam_range(&mut self, s: &Stamped<LrfSample>) {
+        let (Some(range), Some(p)) = (s.sample.range_m, self.ptu.pose_at(s.taken)) else {
+            return;
+        };
+        let Some(g) = self.beam_depth.as_mut() else {
+            return;
+        };
+        if let Some((c, r)) = g.cell_of(p[0], p[1]) {
+            if g.get(c, r).is_none() {
+                g.set(c, r, Some(range));
             }
         }
     }
@@ -754,9 +781,13 @@ impl Job {
     }
 
     async fn report(&mut self, rp: Option<&RiskPlan>, state: &str) {
-        let depth = self.grid.clone().or_else(|| {
-            rp.map(|_| DepthGrid::for_window(&self.spec.window, self.spec.depth_step_deg))
-        });
+        let depth = self
+            .grid
+            .clone()
+            .or_else(|| self.beam_depth.clone())
+            .or_else(|| {
+                rp.map(|_| DepthGrid::for_window(&self.spec.window, self.spec.depth_step_deg))
+            });
         let cfg = self.spec.planner.clone();
         let window = self.spec.window;
         let readings = self.readings.clone();
