@@ -9,6 +9,17 @@ use apache_host::devices::Devices;
 use apache_protocol::planner::{Event, HeadState};
 use daemon_common::*;
 
+/// Distance of the report's first leak from the paper-lab cell's centre, metres; panics with
+/// `why` when the leak has no position.
+fn cell_error_m(r: &serde_json::Value, why: &str) -> f64 {
+    let pos = r["leaks"][0]["position_m"].as_array().expect(why);
+    let truth = [4.1, 0.4, 0.815];
+    (0..3)
+        .map(|i| (pos[i].as_f64().unwrap() - truth[i]).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
 #[tokio::test(start_paused = true)]
 async fn raster_job_finds_the_cell() {
     let (dir, h, runner, cfg) = rig("raster", WorldConfig::default());
@@ -22,15 +33,11 @@ async fn raster_job_finds_the_cell() {
         assert!(r["samples"].as_u64().unwrap() > 50, "{r}");
         assert!(finds_cell(&r, 1.5), "{r}");
         // No depth scan, but the co-aligned LRF's ranges during the gas scan place the leak.
-        let pos = r["leaks"][0]["position_m"]
-            .as_array()
-            .expect("raster leaks are placed by the LRF ranges of the gas scan");
-        let truth = [4.1, 0.4, 0.815];
-        let err: f64 = (0..3)
-            .map(|i| (pos[i].as_f64().unwrap() - truth[i]).powi(2))
-            .sum::<f64>()
-            .sqrt();
-        assert!(err < 0.5, "leak at {pos:?}");
+        let err = cell_error_m(
+            &r,
+            "raster leaks are placed by the LRF ranges of the gas scan",
+        );
+        assert!(err < 0.5, "leak {} m from the cell: {r}", err);
         let idx = c.gas_indices(1);
         assert_eq!(idx.len() as u64, r["samples"].as_u64().unwrap());
         assert!(idx.windows(2).all(|w| w[1] == w[0] + 1));
@@ -63,15 +70,8 @@ async fn risk_job_finds_the_cell_and_confirm_confirms_it() {
         assert!(!r["regions"].as_array().unwrap().is_empty());
         assert!(finds_cell(&r, 1.5), "{r}");
         let leak = &r["leaks"][0];
-        let pos = leak["position_m"]
-            .as_array()
-            .expect("risk jobs know the depth");
-        let truth = [4.1, 0.4, 0.815];
-        let err: f64 = (0..3)
-            .map(|i| (pos[i].as_f64().unwrap() - truth[i]).powi(2))
-            .sum::<f64>()
-            .sqrt();
-        assert!(err < 0.5, "leak at {pos:?}");
+        let err = cell_error_m(&r, "risk jobs know the depth");
+        assert!(err < 0.5, "leak {} m from the cell: {r}", err);
         for f in [
             "report.json",
             "gas.png",
