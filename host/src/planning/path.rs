@@ -391,28 +391,34 @@ fn split_by_extent(map: &RiskMap, cells: &[usize], mask: &mut [u8]) -> Vec<Vec<u
     for &c in cells {
         mask[c] = 1;
     }
-    let run = |c: usize, dc: i64, dr: i64| -> usize {
-        let (col, row) = ((c % cols) as i64, (c / cols) as i64);
-        let mut n = 0;
-        for sign in [-1i64, 1] {
-            let mut k = 1;
-            loop {
-                let (c2, r2) = (col + sign * k * dc, row + sign * k * dr);
-                if c2 < 0 || r2 < 0 || c2 >= cols as i64 || r2 >= map.rows as i64 {
-                    break;
+    // Length of the horizontal and the vertical run of region cells through each cell, from
+    // one pass over the rows and one over the columns (O(cells), not O(cells × run length)).
+    let rows = map.rows;
+    let mut run_pan = vec![0u32; mask.len()];
+    let mut run_tilt = vec![0u32; mask.len()];
+    let fill_runs = |line: &mut dyn Iterator<Item = usize>, out: &mut [u32]| {
+        let mut current: Vec<usize> = Vec::new();
+        for c in line.chain(std::iter::once(usize::MAX)) {
+            if c != usize::MAX && mask.get(c).is_some_and(|&m| m != 0) {
+                current.push(c);
+            } else {
+                let n = current.len() as u32;
+                for &k in &current {
+                    out[k] = n;
                 }
-                if mask[r2 as usize * cols + c2 as usize] == 0 {
-                    break;
-                }
-                n += 1;
-                k += 1;
+                current.clear();
             }
         }
-        n + 1
     };
+    for row in 0..rows {
+        fill_runs(&mut (row * cols..(row + 1) * cols), &mut run_pan);
+    }
+    for col in 0..cols {
+        fill_runs(&mut (0..rows).map(|r| r * cols + col), &mut run_tilt);
+    }
     let kinds: Vec<u8> = cells
         .iter()
-        .map(|&c| if run(c, 1, 0) >= run(c, 0, 1) { 2 } else { 1 })
+        .map(|&c| if run_pan[c] >= run_tilt[c] { 2 } else { 1 })
         .collect();
     for (&c, &k) in cells.iter().zip(&kinds) {
         mask[c] = k;
