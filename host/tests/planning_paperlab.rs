@@ -1,16 +1,14 @@
-//! The whole paper-lab aperture through the daemon at the demo's 1° depth grid: raster and
-//! risk must both find the sample cell, risk must be at least 50 % faster, and the risk job's
-//! leak must be localised in 3-D near the cell (prints the figures).
+//! The whole paper-lab aperture through the daemon, raster then risk (prints the figures):
+//! at the demo's 1° depth grid both must find the sample cell and risk must be at least 50 %
+//! faster; the 0.5° run only reports its figures.
 
 mod daemon_common;
 
 use std::time::Duration;
 
-use apache_host::daemon::Daemon;
-use apache_host::devices::Devices;
+use apache_hil_sim::world::WorldConfig;
 use apache_protocol::planner::{
-    InspectionRequest, JobState, LineParams, RequestBody, ResponseBody, RiskParams, Strategy,
-    Window,
+    InspectionRequest, LineParams, RequestBody, RiskParams, Strategy, Window,
 };
 use apache_protocol::ptu::PanTilt;
 use daemon_common::*;
@@ -21,17 +19,25 @@ const CELL: [f64; 3] = [4.1, 0.4, 0.815];
 #[tokio::test(start_paused = true)]
 #[ignore = "full-window run (a few s wall); run with --ignored --nocapture"]
 async fn paper_lab_full_window_1deg_depth() {
-    let dir = data_dir("full1deg");
-    let (h, runner) = sim(world(apache_hil_sim::world::WorldConfig::default()));
-    let cfg = config(&dir);
+    full_window("full1deg", 1_000, true).await;
+}
+
+#[tokio::test(start_paused = true)]
+#[ignore = "full-window run (~10-30 s wall); run with --ignored --nocapture"]
+async fn paper_lab_full_window_half_deg_depth() {
+    full_window("full05deg", 500, false).await;
+}
+
+/// Raster then risk over the whole aperture with the risk job's depth grid at
+/// `depth_mdeg`; with `strict`, both must find the cell and risk must save ≥ 50 %.
+async fn full_window(name: &str, depth_mdeg: u32, strict: bool) {
+    let (dir, h, runner, cfg) = rig(name, WorldConfig::default());
     let window = Window {
         min: PanTilt::new(-25_000, -25_000),
         max: PanTilt::new(25_000, 25_000),
     };
     let test = async {
-        let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, &cfg);
-        let d = Daemon::start(cfg.clone(), devices).await.unwrap();
-        let mut c = Client::connect(&d);
+        let (d, mut c) = start(h, &cfg).await;
         let jobs = [
             (
                 1,
@@ -47,7 +53,7 @@ async fn paper_lab_full_window_1deg_depth() {
                     adaptive: true,
                     ..Default::default()
                 }),
-                1_000,
+                depth_mdeg,
             ),
         ];
         let mut times = Vec::new();
@@ -58,14 +64,7 @@ async fn paper_lab_full_window_1deg_depth() {
                 strategy,
                 depth_resolution,
             });
-            assert_eq!(
-                c.request(req).await,
-                ResponseBody::JobStarted { job_id: id }
-            );
-            assert!(
-                c.wait_job(id, JobState::Done, Duration::from_secs(3000))
-                    .await
-            );
+            c.run_job(req, id, Duration::from_secs(3000)).await;
             let r = report(&dir, id);
             let scan = r["scan_time_s"].as_f64().unwrap();
             println!(
@@ -76,7 +75,9 @@ async fn paper_lab_full_window_1deg_depth() {
                 r["samples"],
                 r["leaks"]
             );
-            assert!(finds_cell(&r, 1.5), "job {id} missed the cell: {r}");
+            if strict {
+                assert!(finds_cell(&r, 1.5), "job {id} missed the cell: {r}");
+            }
             if id == 2 {
                 for level in ["high", "medium", "low"] {
                     let regs: Vec<&serde_json::Value> = r["regions"]
@@ -104,9 +105,10 @@ async fn paper_lab_full_window_1deg_depth() {
         }
         let reduction = 100.0 * (1.0 - times[1] / times[0]);
         println!("reduction {reduction:.1} %");
-        assert!(reduction >= 50.0, "reduction {reduction:.1} %");
+        if strict {
+            assert!(reduction >= 50.0, "reduction {reduction:.1} %");
+        }
         d.shutdown().await;
     };
-    tokio::select! { _ = runner.run() => unreachable!(), _ = test => {} }
-    let _ = std::fs::remove_dir_all(&dir);
+    drive(runner, &dir, test).await;
 }
