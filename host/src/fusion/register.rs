@@ -8,8 +8,11 @@
 //! The paper found EMI slow and sensitive to the start. Here it runs coarse-to-fine over a
 //! pyramid (edge maps are area-averaged, which widens the basin at coarse levels), starts
 //! from a small grid of translations (and, without `--init`, from both "same pixel scale"
-//! and "same field of view" guesses), and evaluates the MI from 32-bin histograms with linear
-//! Parzen binning on a capped sample of thermal pixels.
+//! and "same field of view" guesses), carries several candidates down the pyramid before
+//! choosing, and evaluates the MI from histograms with linear Parzen binning on a capped
+//! sample of thermal pixels. The grey bins follow the samples a level has (up to 32 at the
+//! finest, as few as 8 at the coarsest): a sparse joint histogram rewards sparsity, not
+//! alignment, and let wrong coarse optima win.
 //!
 //! The result maps thermal pixel coordinates (u, v, 1) to visual pixel coordinates, origin at
 //! the centre of the top-left pixel. Nothing here panics on any input image.
@@ -123,7 +126,7 @@ pub struct RegisterOptions {
     pub multistart: bool,
     /// Half-width of the translation grid (full-resolution visual px).
     pub grid_px: f64,
-    /// Histogram bins for grey values.
+    /// Histogram bins for grey values at the finest level (coarse levels use fewer).
     pub bins: usize,
     /// Histogram bins for edge images.
     pub edge_bins: usize,
@@ -152,9 +155,9 @@ impl Default for RegisterOptions {
             multistart: true,
             grid_px: 16.0,
             bins: 32,
-            edge_bins: 8,
+            edge_bins: 6,
             band_radius: 3,
-            max_samples: 12_000,
+            max_samples: 30_000,
             canny: CannyOptions::default(),
             soft_edges: true,
             grid_rot_deg: 3.0,
@@ -204,11 +207,15 @@ struct ImgLevel {
 struct Samples {
     uv: Vec<[f32; 2]>,
     grey_bin: Vec<u8>,
+    /// Grey value in [0, 1] (before binning).
+    grey01: Vec<f32>,
     edge_bin: Vec<u8>,
     band: Vec<bool>,
 }
 
 struct Level {
+    /// Grey-value bins at this level (fewer where there are few samples).
+    bins: usize,
     /// Full-resolution pixels per level pixel.
     factor: f64,
     moving: ImgLevel,
@@ -250,7 +257,8 @@ fn prepare(
         }
         (a, b)
     };
-    let top = (opts.bins.max(2) - 1) as f32;
+    // Grey in [0, 1]; each level scales it to its own bin count.
+    let top = 1.0f32;
     let grey = ImageF32 {
         width: img.width,
         height: img.height,
@@ -287,6 +295,7 @@ fn make_samples(grey: &ImageF32, edge: &ImageF32, opts: &RegisterOptions, boost:
     let mut s = Samples {
         uv: Vec::new(),
         grey_bin: Vec::new(),
+        grey01: Vec::new(),
         edge_bin: Vec::new(),
         band: Vec::new(),
     };
@@ -296,13 +305,27 @@ fn make_samples(grey: &ImageF32, edge: &ImageF32, opts: &RegisterOptions, boost:
         for x in (x0..w).step_by(stride) {
             let i = y * w + x;
             s.uv.push([x as f32, y as f32]);
-            s.grey_bin.push(grey.data[i] as u8);
+            s.grey01.push(grey.data[i]);
             s.edge_bin
                 .push((edge.data[i].clamp(0.0, 1.0) * etop).round() as u8);
             s.band.push(band[i]);
         }
     }
     s
+}
+
+/// Grey bins for a level: a joint histogram needs several samples per occupied cell, or
+/// its MI rewards sparsity rather than alignment (a coarse level's few hundred band samples
+/// in 32x33 cells made wrong optima win), so the count follows the square root of the
+/// grey samples (a third of them, an empirical fit), between 8 and `opts.bins`.
+fn level_bins(s: &Samples, opts: &RegisterOptions) -> usize {
+    let n = match opts.objective {
+        Objective::Emi => s.band.iter().filter(|b| **b).count(),
+        Objective::Mi => s.band.len(),
+    }
+    .max(1) as f64;
+    let top = opts.bins.clamp(2, 255);
+    ((n / 3.0).sqrt().round() as usize).clamp(8.min(top), top)
 }
 
 /// Level-to-full-resolution pixel map for a pyramid factor `f` (pixel-centre origin).
@@ -316,10 +339,10 @@ fn make_evaluator<'a>(lv: &'a Level, opts: &RegisterOptions) -> Evaluator<'a> {
         level: lv,
         objective: opts.objective,
         // One extra moving bin each for samples that fall outside the visual image.
-        grey_hist: JointHistogram::new(opts.bins, opts.bins.max(2) + 1),
+        grey_hist: JointHistogram::new(lv.bins, lv.bins + 1),
         edge_hist: JointHistogram::new(opts.edge_bins, opts.edge_bins.max(2) + 1),
         edge_top: (opts.edge_bins.max(2) - 1) as f32,
-        grey_out: opts.bins.max(2),
+        grey_out: lv.bins,
         edge_out: opts.edge_bins.max(2),
     }
 }
@@ -523,17 +546,12 @@ pub fn apply_homography(h: &Matrix3<f64>, p: [f64; 2]) -> [f64; 2] {
     ]
 }
 
-/// Registers `thermal` onto `visual`; see the module docs.
-pub fn register(
+/// The pyramid of both images, finest first.
+fn build_levels(
     visual: &ImageF32,
     thermal: &ImageF32,
     opts: &RegisterOptions,
-) -> Result<Registration, RegisterError> {
-    if let Some(init) = &opts.init {
-        init.validate()?;
-    }
-    let span = tracing::debug_span!("register", model = ?opts.model, objective = ?opts.objective);
-    let _g = span.enter();
+) -> Result<Vec<Level>, RegisterError> {
     let vis = prepare(visual, "visual", opts)?;
     let the = prepare(thermal, "thermal", opts)?;
     let levels = opts
@@ -558,18 +576,44 @@ pub fn register(
         .filter(|(_, (v, t))| {
             v.0.width >= 4 && v.0.height >= 4 && t.0.width >= 4 && t.0.height >= 4
         })
-        .map(|(l, (v, t))| Level {
-            factor: f64::from(1u32 << l),
-            moving: ImgLevel {
-                w: v.0.width as usize,
-                h: v.0.height as usize,
-                grey: v.0.data,
-                edge: v.1.data,
-            },
+        .map(|(l, (v, t))| {
             // The finest level sets the precision: it gets twice the samples.
-            samples: make_samples(&t.0, &t.1, opts, if l == 0 { 2 } else { 1 }),
+            let mut samples = make_samples(&t.0, &t.1, opts, if l == 0 { 2 } else { 1 });
+            let bins = level_bins(&samples, opts);
+            let top = (bins - 1) as f32;
+            samples.grey_bin = samples
+                .grey01
+                .iter()
+                .map(|g| (g * top).round() as u8)
+                .collect();
+            Level {
+                bins,
+                factor: f64::from(1u32 << l),
+                moving: ImgLevel {
+                    w: v.0.width as usize,
+                    h: v.0.height as usize,
+                    grey: v.0.data.iter().map(|g| g * top).collect(),
+                    edge: v.1.data,
+                },
+                samples,
+            }
         })
         .collect();
+    Ok(pyr)
+}
+
+/// Registers `thermal` onto `visual`; see the module docs.
+pub fn register(
+    visual: &ImageF32,
+    thermal: &ImageF32,
+    opts: &RegisterOptions,
+) -> Result<Registration, RegisterError> {
+    if let Some(init) = &opts.init {
+        init.validate()?;
+    }
+    let span = tracing::debug_span!("register", model = ?opts.model, objective = ?opts.objective);
+    let _g = span.enter();
+    let pyr = build_levels(visual, thermal, opts)?;
 
     let (tw, th) = (f64::from(thermal.width), f64::from(thermal.height));
     let (vw, vh) = (f64::from(visual.width), f64::from(visual.height));
@@ -675,11 +719,17 @@ pub fn register(
             (r.f, r.x)
         })
         .collect();
-    // The two best coarse results both go one level finer before one is chosen: at the
-    // coarsest level near-equal optima are common and the next level tells them apart.
+    // Several results go finer before one is chosen: the three best coarse ones one level,
+    // the two best of those every further level but the last. At coarse levels near-equal
+    // optima are common (one of them a few px off the truth) and only a finer level, with
+    // its narrower peaks, tells them apart.
     for l in (0..coarse).rev() {
         cands.sort_by(|a, b| a.0.total_cmp(&b.0));
-        cands.truncate(if l + 1 == coarse { 3 } else { 1 });
+        cands.truncate(match l {
+            0 => 1,
+            _ if l + 1 == coarse => 3,
+            _ => 2,
+        });
         for c in cands.iter_mut() {
             let r = powell_at(&pyr[l], &c.1, 8, &mut evaluations, &mut iterations);
             *c = (r.f, r.x);
