@@ -1,5 +1,6 @@
 //! `apache-head demo --json` on the reference scene: one JSON object, both strategies find
-//! the sample cell, and the risk-based scan is at least twice as fast as the raster.
+//! the sample cell, the risk-based scan is at least twice as fast as the raster, and the
+//! thermal stage finds no cold spot (the sealed cell cools nothing).
 
 mod common;
 
@@ -87,6 +88,15 @@ fn demo_json_on_paper_lab() {
         "risk missed the cell: {}",
         v["risk"]["leaks"]
     );
+    // The thermal stage (optional key): paper-lab's only gas is a sealed cell, which cools
+    // no pipe, so a cold-spot candidate here would be a false positive of the segmentation
+    // or the detector (host/tests/fusion_thermal_confirm.rs has the leaking-pipe case).
+    let th = &v["thermal"];
+    assert!(
+        th["candidates"].as_array().is_some_and(|c| c.is_empty()),
+        "thermal candidates on paper-lab: {th}"
+    );
+    assert!(th["pipe_px"].as_u64().unwrap_or(0) > 10_000, "{th}");
     let reduction = v["reduction_pct"].as_f64().unwrap();
     assert!(reduction >= 50.0, "reduction {reduction:.1} % < 50 %");
     // The pictures and reports of both runs, and the JSON again.
@@ -97,6 +107,9 @@ fn demo_json_on_paper_lab() {
         "risk/gas.png",
         "risk/risk.png",
         "demo.json",
+        "thermal/view0_overlay.png",
+        "thermal/view0_segmentation.png",
+        "thermal/candidates.json",
     ] {
         assert!(out.join(f).is_file(), "{f} missing in {}", out.display());
     }

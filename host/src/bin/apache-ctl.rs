@@ -67,9 +67,15 @@ enum Command {
     #[command(allow_negative_numbers = true)]
     Confirm {
         /// Pan of the suspected leak, degrees.
-        pan: f64,
+        #[arg(required_unless_present = "candidates", conflicts_with = "candidates")]
+        pan: Option<f64>,
         /// Tilt of the suspected leak, degrees.
-        tilt: f64,
+        #[arg(required_unless_present = "candidates")]
+        tilt: Option<f64>,
+        /// Candidates file (`apache-head project --candidates`, or a demo's
+        /// thermal/candidates.json): one confirm job per candidate, in order.
+        #[arg(long)]
+        candidates: Option<PathBuf>,
         /// Half-width of the scanned window, degrees (default: the daemon's).
         #[arg(long, default_value_t = 0.0)]
         radius: f64,
@@ -366,10 +372,21 @@ async fn run(cli: Cli) -> anyhow::Result<u8> {
         Command::Confirm {
             pan,
             tilt,
+            candidates,
             radius,
             job,
             no_wait,
         } => {
+            if let Some(path) = candidates {
+                if no_wait {
+                    bail!("--candidates runs the jobs one after another; it cannot --no-wait");
+                }
+                let list = read_candidates(&path)?;
+                return confirm_candidates(&client, &list, radius, job, json).await;
+            }
+            let (Some(pan), Some(tilt)) = (pan, tilt) else {
+                bail!("give PAN TILT or --candidates FILE");
+            };
             let job_id = match job {
                 Some(j) => j,
                 None => next_job_id(&client).await?,
@@ -405,6 +422,111 @@ async fn run(cli: Cli) -> anyhow::Result<u8> {
             Ok(0)
         }
     }
+}
+
+/// Head-frame pan/tilt (degrees) of every candidate in a candidates file: an object with a
+/// `candidates` array (or a demo.json, whose `thermal.candidates` is used), or a bare array.
+fn read_candidates(path: &std::path::Path) -> anyhow::Result<Vec<[f64; 2]>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let v: Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    let list = v
+        .get("candidates")
+        .or_else(|| v.get("thermal").and_then(|t| t.get("candidates")))
+        .unwrap_or(&v)
+        .as_array()
+        .with_context(|| format!("{}: no `candidates` array", path.display()))?;
+    list.iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let f = |k: &str| c.get(k).and_then(Value::as_f64).filter(|x| x.is_finite());
+            match (f("pan_deg"), f("tilt_deg")) {
+                (Some(p), Some(t)) => Ok([p, t]),
+                _ => bail!(
+                    "{}: candidate {i} lacks a finite pan_deg / tilt_deg",
+                    path.display()
+                ),
+            }
+        })
+        .collect()
+}
+
+/// One confirm job per candidate, each waited for; prints whether each was confirmed.
+/// Exit code 0 when every job completed (confirmed or not), 1 when one did not.
+async fn confirm_candidates(
+    client: &PlannerClient,
+    list: &[[f64; 2]],
+    radius: f64,
+    first_job: Option<u32>,
+    json: bool,
+) -> anyhow::Result<u8> {
+    let mut job_id = match first_job {
+        Some(j) => j,
+        None => next_job_id(client).await?,
+    };
+    let mut rows = Vec::new();
+    let mut code = 0;
+    for &[pan, tilt] in list {
+        let job = client
+            .confirm(ConfirmRequest {
+                job_id,
+                center: pan_tilt(pan, tilt),
+                radius: deg_to_umdeg(radius),
+            })
+            .await?;
+        let summary = client
+            .wait_job_done(job, Duration::from_millis(500))
+            .await?;
+        let report = fetch_report_json(client, job).await.ok();
+        let done = summary.state == JobState::Done;
+        if !done {
+            code = 1;
+        }
+        let r = report.as_ref();
+        let confirmed = done
+            && r.and_then(|r| r.get("confirmed"))
+                .and_then(Value::as_bool)
+                .unwrap_or(false);
+        let peak = r
+            .and_then(|r| r.get("peak_ppm_m"))
+            .and_then(Value::as_f64)
+            .unwrap_or(0.0);
+        rows.push(json!({
+            "job_id": job,
+            "pan_deg": pan,
+            "tilt_deg": tilt,
+            "state": job_state_name(summary.state),
+            "confirmed": confirmed,
+            "peak_ppm_m": peak,
+        }));
+        job_id = job_id
+            .checked_add(1)
+            .context("job ids exhausted; pass a lower --job")?;
+    }
+    if json {
+        print_json(&json!({ "candidates": rows }));
+    } else if rows.is_empty() {
+        println!("no candidates in the file: nothing to confirm");
+    } else {
+        println!(
+            "{:>8} {:>9} {:>9} {:<8} {:>9} {:>11}",
+            "job", "pan °", "tilt °", "state", "confirmed", "peak ppm·m"
+        );
+        for r in &rows {
+            let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+            println!(
+                "{:>8} {:>9.2} {:>9.2} {:<8} {:>9} {:>11.0}",
+                r["job_id"],
+                f("pan_deg"),
+                f("tilt_deg"),
+                r["state"].as_str().unwrap_or("?"),
+                if r["confirmed"] == true { "yes" } else { "no" },
+                f("peak_ppm_m")
+            );
+        }
+    }
+    Ok(code)
 }
 
 fn ok(json: bool, what: &str) -> anyhow::Result<u8> {
@@ -666,4 +788,86 @@ fn fault_names(bits: u32) -> Vec<String> {
             other => format!("fault_{}", other.to_u8()),
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn write(name: &str, text: &str) -> PathBuf {
+        let p = std::env::temp_dir().join(format!("apache-ctl-{name}-{}.json", std::process::id()));
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn candidates_files_in_every_accepted_shape() {
+        let project = write(
+            "project",
+            r#"{"frame": "head", "candidates": [{"pan_deg": -2.5, "tilt_deg": -4.0, "delta_k": 3.0}]}"#,
+        );
+        assert_eq!(read_candidates(&project).unwrap(), vec![[-2.5, -4.0]]);
+        let demo = write(
+            "demo",
+            r#"{"scene": "x", "thermal": {"candidates": [{"pan_deg": 1, "tilt_deg": 2}, {"pan_deg": 3, "tilt_deg": 4}]}}"#,
+        );
+        assert_eq!(
+            read_candidates(&demo).unwrap(),
+            vec![[1.0, 2.0], [3.0, 4.0]]
+        );
+        let bare = write("bare", r#"[]"#);
+        assert!(read_candidates(&bare).unwrap().is_empty());
+        for (name, text) in [
+            ("nokey", r#"{"leaks": []}"#),
+            ("notilt", r#"{"candidates": [{"pan_deg": 1}]}"#),
+            ("nojson", "pan 1 tilt 2"),
+        ] {
+            let p = write(name, text);
+            assert!(read_candidates(&p).is_err(), "{name}");
+            std::fs::remove_file(p).ok();
+        }
+        for p in [project, demo, bare] {
+            std::fs::remove_file(p).ok();
+        }
+        assert!(read_candidates(Path::new("/nonexistent/c.json")).is_err());
+    }
+
+    #[test]
+    fn confirm_takes_positional_angles_or_a_file() {
+        let c = Cli::try_parse_from(["apache-ctl", "--tcp", "x", "confirm", "-3.5", "2"]).unwrap();
+        assert!(matches!(
+            c.command,
+            Command::Confirm { pan: Some(p), tilt: Some(t), candidates: None, .. } if p == -3.5 && t == 2.0
+        ));
+        let c = Cli::try_parse_from([
+            "apache-ctl",
+            "--tcp",
+            "x",
+            "confirm",
+            "--candidates",
+            "c.json",
+        ])
+        .unwrap();
+        assert!(matches!(
+            c.command,
+            Command::Confirm {
+                pan: None,
+                candidates: Some(_),
+                ..
+            }
+        ));
+        assert!(Cli::try_parse_from(["apache-ctl", "--tcp", "x", "confirm"]).is_err());
+        assert!(Cli::try_parse_from([
+            "apache-ctl",
+            "--tcp",
+            "x",
+            "confirm",
+            "1",
+            "2",
+            "--candidates",
+            "c"
+        ])
+        .is_err());
+    }
 }

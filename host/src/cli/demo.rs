@@ -11,6 +11,12 @@
 //! The two runs use fresh worlds with the same seed, so both start from the same state. The
 //! comparison (the JSON of `../shared/CONTRACTS.md` or a table) is built from the two jobs'
 //! `report.json`, fetched over the planner link like any planner would.
+//!
+//! A third stage follows (docs/thermal.md): hil-sim renders the RGB-D and thermal views of the
+//! scene at the inspection centre, the depth is mapped onto the thermal image, the pixels are
+//! labelled by the planning segmentation, cold spots on pipes become "leak suspected"
+//! candidates, and each candidate gets a confirming gas scan (`confirm` job) on a fresh world,
+//! as a mission planner would order it. Its results are the optional `thermal` key of the JSON.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -18,7 +24,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use apache_hil_sim::scene::Scene;
 use apache_host::client::PlannerClient;
-use apache_host::daemon::{Daemon, DaemonConfig};
+use apache_host::daemon::{Daemon, DaemonConfig, DaemonHandle};
 use apache_host::devices::Devices;
 use apache_host::planning::Risk;
 use apache_protocol::planner::{
@@ -126,9 +132,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let wall = Instant::now();
     let raster = run_on_fresh_runtime(&scene, Kind::Raster, &args)?;
     let risk = run_on_fresh_runtime(&scene, Kind::Risk, &args)?;
+    let thermal = thermal::run(&scene, &args)?;
     let wall_s = wall.elapsed().as_secs_f64();
 
-    let doc = demo_json(&scene, &raster, &risk, args.seed, wall_s);
+    let mut doc = demo_json(&scene, &raster, &risk, args.seed, wall_s);
+    doc["thermal"] = thermal::json(&scene, &thermal);
     let path = args.out.join("demo.json");
     std::fs::write(&path, serde_json::to_string_pretty(&doc)? + "\n")
         .with_context(|| format!("cannot write {}", path.display()))?;
@@ -139,6 +147,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "{}",
             table(&scene, &raster, &risk, args.seed, wall_s, &args.out)
         );
+        print!("{}", thermal::table(&scene, &thermal, &args.out));
     }
     Ok(())
 }
@@ -226,22 +235,11 @@ async fn inspect(
     rmld: tokio::io::DuplexStream,
 ) -> anyhow::Result<(Report, Vec<u8>, u32)> {
     let name = kind.name();
-    let devices = Devices::from_streams(ptu, lrf, rmld, &cfg);
     let high = cfg
         .planner
         .level(Risk::High)
         .context("the planner has no high-risk scan parameters")?;
-    let daemon = Daemon::start(cfg, devices)
-        .await
-        .context("cannot start the daemon")?;
-    let (ours, theirs) = tokio::io::duplex(1 << 16);
-    let link = daemon.serve_planner(theirs);
-    // Generous: under the paused clock a slow answer costs no wall time, and the daemon may
-    // be busy planning when a request arrives.
-    let client = PlannerClient::with_timeout(ours, Duration::from_secs(60));
-    wait_ready(&client)
-        .await
-        .with_context(|| format!("the head did not become ready for the {name} run"))?;
+    let (daemon, link, client) = start_daemon(cfg, ptu, lrf, rmld, name).await?;
 
     let strategy = match kind {
         Kind::Raster => Strategy::Raster(LineParams {
@@ -268,6 +266,49 @@ async fn inspect(
         .await
         .with_context(|| format!("the daemon did not start the {name} job"))?;
     tracing::info!(job, "{name} job started");
+    let bytes = finish_job(&client, job, name).await?;
+    let report: Report = serde_json::from_slice(&bytes)
+        .with_context(|| format!("the {name} report is not the expected JSON"))?;
+    if report.job_id != job || report.state != "done" {
+        bail!(
+            "the {name} report is of job {} in state {:?}, expected job {job} done",
+            report.job_id,
+            report.state
+        );
+    }
+    drop(client);
+    link.abort();
+    daemon.shutdown().await;
+    Ok((report, bytes, job))
+}
+
+/// Starts the daemon on the simulator's streams and a planner client on an in-memory link,
+/// and waits until the head is ready.
+async fn start_daemon(
+    cfg: DaemonConfig,
+    ptu: tokio::io::DuplexStream,
+    lrf: tokio::io::DuplexStream,
+    rmld: tokio::io::DuplexStream,
+    name: &str,
+) -> anyhow::Result<(DaemonHandle, tokio::task::JoinHandle<()>, PlannerClient)> {
+    let devices = Devices::from_streams(ptu, lrf, rmld, &cfg);
+    let daemon = Daemon::start(cfg, devices)
+        .await
+        .context("cannot start the daemon")?;
+    let (ours, theirs) = tokio::io::duplex(1 << 16);
+    let link = daemon.serve_planner(theirs);
+    // Generous: under the paused clock a slow answer costs no wall time, and the daemon may
+    // be busy planning when a request arrives.
+    let client = PlannerClient::with_timeout(ours, Duration::from_secs(60));
+    wait_ready(&client)
+        .await
+        .with_context(|| format!("the head did not become ready for the {name} run"))?;
+    Ok((daemon, link, client))
+}
+
+/// Waits (simulated time) for a started job to end and returns its `report.json` bytes;
+/// an error unless the job is done.
+async fn finish_job(client: &PlannerClient, job: u32, name: &str) -> anyhow::Result<Vec<u8>> {
     let summary =
         tokio::time::timeout(JOB_LIMIT, client.wait_job_done(job, Duration::from_secs(1)))
             .await
@@ -286,19 +327,7 @@ async fn inspect(
             .unwrap_or_default();
         bail!("the {name} job ended {:?} {why}", summary.state);
     }
-    let report: Report = serde_json::from_slice(&bytes)
-        .with_context(|| format!("the {name} report is not the expected JSON"))?;
-    if report.job_id != job || report.state != "done" {
-        bail!(
-            "the {name} report is of job {} in state {:?}, expected job {job} done",
-            report.job_id,
-            report.state
-        );
-    }
-    drop(client);
-    link.abort();
-    daemon.shutdown().await;
-    Ok((report, bytes, job))
+    Ok(bytes)
 }
 
 /// Waits (simulated time) until the daemon has heard from every device, as a planner would
@@ -563,5 +592,393 @@ mod tests {
         assert!(
             (v["reduction_incl_depth_pct"].as_f64().unwrap() + 100.0 * 2.0 / 10.5).abs() < 1e-9
         );
+    }
+}
+
+/// The thermal stage: render, map, label by segmentation, detect, confirm (docs/thermal.md).
+mod thermal {
+    use std::path::Path;
+
+    use anyhow::{bail, Context};
+    use apache_hil_sim::render::{render_scene, RenderConfig};
+    use apache_hil_sim::scene::Scene;
+    use apache_host::fusion::calib::{load_camera, load_extrinsics};
+    use apache_host::fusion::images::{ironbow, load_depth_png, load_thermal, save_rgb_png};
+    use apache_host::fusion::labels::{labels_from_points, SegmentLabelOptions};
+    use apache_host::fusion::leak::{
+        detect_leaks_detailed, LeakDetection, LeakInput, LeakOptions, LABEL_PIPE, LABEL_PLANE,
+    };
+    use apache_host::fusion::mapping::{DepthToThermal, MappingOptions};
+    use apache_host::fusion::LeakCandidate;
+    use apache_protocol::planner::ConfirmRequest;
+    use serde_json::{json, Value};
+    use tracing::Instrument;
+
+    use super::{daemon_config, finish_job, nearest_gas_m, start_daemon, Args};
+
+    /// One candidate with the outcome of its confirming scan.
+    #[derive(Debug, Clone)]
+    pub struct Confirmed {
+        /// The thermal candidate (head frame).
+        pub candidate: LeakCandidate,
+        /// World position of the cold spot, m.
+        pub position_m: [f64; 3],
+        /// Index of the rendered view it was found in.
+        pub view: usize,
+        /// The confirm job's id.
+        pub job_id: u32,
+        /// Whether the confirming gas scan found gas there.
+        pub confirmed: bool,
+        /// Largest column above background in the confirming scan, ppm·m.
+        pub peak_ppm_m: f64,
+        /// Gas scan time of the confirm job, simulated s.
+        pub scan_time_s: f64,
+    }
+
+    /// What the thermal stage found.
+    #[derive(Debug, Clone, Default)]
+    pub struct Thermal {
+        /// Candidates in the order of their confirm jobs (coldest first per view).
+        pub candidates: Vec<Confirmed>,
+        /// Views rendered.
+        pub views: usize,
+        /// Depth pixels labelled pipe by the segmentation, over all views.
+        pub pipe_px: usize,
+    }
+
+    impl Thermal {
+        /// Total gas scan time of the confirm jobs, simulated s.
+        pub fn confirm_scan_time_s(&self) -> f64 {
+            self.candidates.iter().map(|c| c.scan_time_s).sum()
+        }
+    }
+
+    /// Runs the stage; pictures go to `--out`/thermal.
+    pub fn run(scene: &Scene, args: &Args) -> anyhow::Result<Thermal> {
+        let _span = tracing::info_span!("demo", strategy = "thermal").entered();
+        let dir = args.out.join("thermal");
+        let cfg = RenderConfig {
+            seed: args.seed,
+            ..RenderConfig::default()
+        };
+        let out = render_scene(scene, &dir, &cfg)
+            .with_context(|| format!("cannot render the scene into {}", dir.display()))?;
+        let dc = load_camera(&out.depth_camera).context("reading the rendered depth camera")?;
+        let tc = load_camera(&out.thermal_camera).context("reading the rendered thermal camera")?;
+        let t = load_extrinsics(&out.extrinsics).context("reading the rendered extrinsics")?;
+        let mapper = DepthToThermal::new(&dc, &tc, &t, MappingOptions::default())
+            .context("preparing the depth -> thermal mapping")?;
+        let head = daemon_config(scene, dir.clone()).head;
+        let mut found: Vec<(usize, LeakCandidate)> = Vec::new();
+        let mut result = Thermal {
+            views: out.views.len(),
+            ..Thermal::default()
+        };
+        for (vi, view) in out.views.iter().enumerate() {
+            let depth = load_depth_png(&view.depth).context("reading the rendered depth")?;
+            let thermal =
+                load_thermal(&view.thermal).context("reading the rendered thermal image")?;
+            let m = mapper
+                .map(&depth, &thermal)
+                .context("mapping depth onto thermal")?;
+            let (labels, summary) = labels_from_points(
+                m.width,
+                m.height,
+                &m.point_d,
+                &view.t_head_depth,
+                &SegmentLabelOptions::default(),
+            )
+            .context("segmenting the depth view")?;
+            result.pipe_px += labels.iter().filter(|&&l| l == LABEL_PIPE).count();
+            tracing::info!(view = vi, ?summary, "segmentation labels");
+            let opts = LeakOptions {
+                camera_pose_head: view.t_head_depth,
+                ..LeakOptions::default()
+            };
+            let det = detect_leaks_detailed(&LeakInput::from_mapping(&m, &labels), &opts)
+                .context("thermal leak indication")?;
+            let stem = format!("view{vi}");
+            let mut overlay = m.overlay_rgb(&depth);
+            mark(&mut overlay, m.width, m.height, &det);
+            save_rgb_png(
+                &dir.join(format!("{stem}_overlay.png")),
+                m.width,
+                m.height,
+                overlay,
+            )?;
+            save_rgb_png(
+                &dir.join(format!("{stem}_segmentation.png")),
+                m.width,
+                m.height,
+                label_rgb(&labels),
+            )?;
+            save_rgb_png(
+                &dir.join(format!("{stem}_thermal_ironbow.png")),
+                thermal.width,
+                thermal.height,
+                ironbow_rgb(&thermal.data),
+            )?;
+            found.extend(det.into_iter().map(|d| (vi, d.candidate)));
+        }
+        let cands: Vec<LeakCandidate> = found.iter().map(|(_, c)| c.clone()).collect();
+        let path = dir.join("candidates.json");
+        std::fs::write(
+            &path,
+            serde_json::to_string_pretty(&super::super::project::candidates_json(&cands))? + "\n",
+        )
+        .with_context(|| format!("cannot write {}", path.display()))?;
+        if found.is_empty() {
+            return Ok(result);
+        }
+        let reports = confirm_on_fresh_runtime(scene, args, &cands)?;
+        for (((view, candidate), report), job_id) in found.into_iter().zip(reports).zip(1u32..) {
+            let f = |k: &str| report.get(k).and_then(Value::as_f64).unwrap_or(0.0);
+            result.candidates.push(Confirmed {
+                position_m: head.to_world(candidate.position_head_m),
+                candidate,
+                view,
+                job_id,
+                confirmed: report
+                    .get("confirmed")
+                    .and_then(Value::as_bool)
+                    .unwrap_or(false),
+                peak_ppm_m: f("peak_ppm_m"),
+                scan_time_s: f("scan_time_s"),
+            });
+        }
+        Ok(result)
+    }
+
+    /// One confirm job per candidate, in order, on one fresh world and daemon (paused clock).
+    fn confirm_on_fresh_runtime(
+        scene: &Scene,
+        args: &Args,
+        cands: &[LeakCandidate],
+    ) -> anyhow::Result<Vec<Value>> {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .start_paused(true)
+            .build()
+            .context("cannot start the tokio runtime")?;
+        let span = tracing::info_span!("demo", strategy = "confirm");
+        rt.block_on(confirm_all(scene, args, cands).instrument(span))
+    }
+
+    async fn confirm_all(
+        scene: &Scene,
+        args: &Args,
+        cands: &[LeakCandidate],
+    ) -> anyhow::Result<Vec<Value>> {
+        let data_dir = args.out.join("daemon").join("thermal");
+        if data_dir.exists() {
+            // A previous run's journal would make the daemon resume old jobs.
+            std::fs::remove_dir_all(&data_dir)
+                .with_context(|| format!("cannot clear {}", data_dir.display()))?;
+        }
+        let cfg = daemon_config(scene, data_dir.clone());
+        let world_cfg = apache_hil_sim::world::WorldConfig {
+            seed: args.seed,
+            ..Default::default()
+        };
+        let world = apache_hil_sim::world::World::new(scene.clone(), world_cfg);
+        let (sim, runner) = apache_hil_sim::ports::in_memory(world, Default::default());
+        let jobs = async {
+            let (daemon, link, client) =
+                start_daemon(cfg, sim.ptu, sim.lrf, sim.rmld, "confirm").await?;
+            let mut reports = Vec::new();
+            for (c, job_id) in cands.iter().zip(1u32..) {
+                let name = format!("confirm {job_id}");
+                let job = client
+                    .confirm(ConfirmRequest {
+                        job_id,
+                        center: apache_host::client::pan_tilt(c.pan_deg, c.tilt_deg),
+                        // 0: the daemon's configured confirm radius.
+                        radius: 0,
+                    })
+                    .await
+                    .with_context(|| format!("the daemon did not start the {name} job"))?;
+                let bytes = finish_job(&client, job, &name).await?;
+                let report: Value = serde_json::from_slice(&bytes)
+                    .with_context(|| format!("the {name} report is not JSON"))?;
+                let dest = args.out.join("thermal").join(format!("confirm{job_id}"));
+                super::copy_products(&data_dir.join("jobs").join(job.to_string()), &dest)?;
+                std::fs::write(dest.join("report.json"), &bytes)
+                    .with_context(|| format!("cannot write {}", dest.display()))?;
+                reports.push(report);
+            }
+            drop(client);
+            link.abort();
+            daemon.shutdown().await;
+            anyhow::Ok(reports)
+        };
+        let reports = tokio::select! {
+            r = jobs => r?,
+            _ = runner.run() => bail!("the simulation stopped during the confirm runs"),
+        };
+        drop(sim.control);
+        Ok(reports)
+    }
+
+    /// White crosses at the candidates' centroids, so the overlay shows what was found.
+    fn mark(rgb: &mut [u8], width: u32, height: u32, det: &[LeakDetection]) {
+        let (w, h) = (width as i64, height as i64);
+        for d in det {
+            let (cu, cv) = (
+                d.centroid_px[0].round() as i64,
+                d.centroid_px[1].round() as i64,
+            );
+            for k in -10i64..=10 {
+                for (u, v) in [(cu + k, cv), (cu, cv + k)] {
+                    if (0..w).contains(&u) && (0..h).contains(&v) {
+                        let i = 3 * (v * w + u) as usize;
+                        if let Some(px) = rgb.get_mut(i..i + 3) {
+                            px.copy_from_slice(&[255, 255, 255]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Segmentation labels as colours: pipes yellow, planes grey, nothing black.
+    fn label_rgb(labels: &[u8]) -> Vec<u8> {
+        labels
+            .iter()
+            .flat_map(|&l| match l {
+                LABEL_PIPE => [230, 190, 40],
+                LABEL_PLANE => [140, 140, 140],
+                _ => [0, 0, 0],
+            })
+            .collect()
+    }
+
+    /// A thermal image in the ironbow palette, scaled to its 1-99 % range.
+    fn ironbow_rgb(temp_c: &[f32]) -> Vec<u8> {
+        let (lo, hi) =
+            apache_host::fusion::images::quantile_range(temp_c, 0.01, 0.99).unwrap_or((0.0, 1.0));
+        let span = (hi - lo).max(1e-3);
+        temp_c
+            .iter()
+            .flat_map(|&t| ironbow(((t - lo) / span).clamp(0.0, 1.0)))
+            .collect()
+    }
+
+    /// The optional `thermal` key of the demo JSON.
+    pub fn json(scene: &Scene, t: &Thermal) -> Value {
+        let cands: Vec<Value> = t
+            .candidates
+            .iter()
+            .map(|c| {
+                json!({
+                    "pan_deg": c.candidate.pan_deg,
+                    "tilt_deg": c.candidate.tilt_deg,
+                    "position_m": c.position_m,
+                    "delta_k": c.candidate.delta_k,
+                    "area_px": c.candidate.area_px,
+                    "view": c.view,
+                    "job_id": c.job_id,
+                    "confirmed": c.confirmed,
+                    "peak_ppm_m": c.peak_ppm_m,
+                    "scan_time_s": c.scan_time_s,
+                    "nearest_gas_m": nearest_gas_m(scene, c.position_m),
+                })
+            })
+            .collect();
+        json!({
+            "label_source": "segmentation",
+            "views": t.views,
+            "pipe_px": t.pipe_px,
+            "candidates": cands,
+            "confirm_scan_time_s": t.confirm_scan_time_s(),
+        })
+    }
+
+    /// The table's thermal section.
+    pub fn table(scene: &Scene, t: &Thermal, out: &Path) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "\nthermal leak indication ({} view(s), pipes by segmentation), confirmed by gas scans",
+            t.views
+        );
+        if t.candidates.is_empty() {
+            let _ = writeln!(s, "no cold spot on a pipe: nothing to confirm");
+        } else {
+            let _ = writeln!(
+                s,
+                "{:>4} {:>8} {:>8} {:>7}  {:<24} {:>9} {:>11} {:>10}",
+                "job",
+                "pan °",
+                "tilt °",
+                "ΔT K",
+                "position (world, m)",
+                "confirmed",
+                "peak ppm·m",
+                "to gas (m)"
+            );
+            for c in &t.candidates {
+                let p = c.position_m;
+                let err = nearest_gas_m(scene, p).map_or("-".to_owned(), |d| format!("{d:.3}"));
+                let _ = writeln!(
+                    s,
+                    "{:>4} {:>8.2} {:>8.2} {:>7.2}  {:<24} {:>9} {:>11.0} {:>10}",
+                    c.job_id,
+                    c.candidate.pan_deg,
+                    c.candidate.tilt_deg,
+                    c.candidate.delta_k,
+                    format!("({:.2}, {:.2}, {:.2})", p[0], p[1], p[2]),
+                    if c.confirmed { "yes" } else { "no" },
+                    c.peak_ppm_m,
+                    err
+                );
+            }
+            let _ = writeln!(
+                s,
+                "confirming scans: {:.1} s simulated in total",
+                t.confirm_scan_time_s()
+            );
+        }
+        let _ = writeln!(s, "thermal pictures: {}", out.join("thermal").display());
+        s
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        #[test]
+        fn json_and_table_of_a_confirmed_candidate() {
+            let scene = Scene::paper_lab();
+            let t = Thermal {
+                candidates: vec![Confirmed {
+                    candidate: LeakCandidate {
+                        position_head_m: [4.05, 0.4, -0.2],
+                        pan_deg: 5.6,
+                        tilt_deg: -2.8,
+                        delta_k: 3.2,
+                        area_px: 120,
+                    },
+                    position_m: [4.05, 0.4, 0.8],
+                    view: 0,
+                    job_id: 1,
+                    confirmed: true,
+                    peak_ppm_m: 1700.0,
+                    scan_time_s: 12.5,
+                }],
+                views: 1,
+                pipe_px: 1000,
+            };
+            let v = json(&scene, &t);
+            assert_eq!(v["candidates"][0]["confirmed"], true);
+            let d = v["candidates"][0]["nearest_gas_m"].as_f64().unwrap();
+            // The paper-lab cell is at (4.1, 0.4, 0.815).
+            assert!((d - (0.05f64.powi(2) + 0.015f64.powi(2)).sqrt()).abs() < 1e-9);
+            assert!((v["confirm_scan_time_s"].as_f64().unwrap() - 12.5).abs() < 1e-12);
+            let s = table(&scene, &t, Path::new("out"));
+            assert!(s.contains("yes") && s.contains("1700"), "{s}");
+            let empty = table(&scene, &Thermal::default(), Path::new("out"));
+            assert!(empty.contains("nothing to confirm"), "{empty}");
+        }
     }
 }

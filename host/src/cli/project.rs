@@ -1,12 +1,19 @@
-//! `apache-head project`: maps a depth image onto a thermal image (issue 7, part 2).
+//! `apache-head project`: maps a depth image onto a thermal image (issue 7, part 2) and,
+//! with `--candidates`, looks for cold spots on pipes ("leak suspected", issue 7 part 4): the
+//! pipe pixels come from `--labels` or, without it, from the planning segmentation of the
+//! depth image (docs/thermal.md).
 
 use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use apache_host::fusion::calib::{load_camera, load_extrinsics};
+use apache_host::fusion::calib::{load_camera, load_extrinsics, load_rigid};
 use apache_host::fusion::images::{load_depth_png, load_thermal, save_f32_tiff, save_rgb_png};
+use apache_host::fusion::labels::{labels_from_points, SegmentLabelOptions};
+use apache_host::fusion::leak::{detect_leaks, LeakInput, LeakOptions};
 use apache_host::fusion::mapping::{DepthToThermal, MappingOptions};
+use apache_host::fusion::LeakCandidate;
+use serde_json::{json, Value};
 
 /// Arguments of `apache-head project`.
 #[derive(clap::Args, Debug)]
@@ -32,6 +39,34 @@ pub struct Args {
     /// Write cloud.ply, overlay.png and temperature.tiff here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Explicit surface labels: 8-bit PNG of the depth image's size (2 = pipe, as hil-sim
+    /// writes them). Default: labels from the segmentation of the depth image.
+    #[arg(long, requires = "candidates")]
+    pub labels: Option<PathBuf>,
+    /// Detect cold spots on pipes and write the candidates (head-frame pan/tilt) as JSON.
+    #[arg(long)]
+    pub candidates: Option<PathBuf>,
+    /// YAML with `T_head_depth` (depth optical frame to head frame), as hil-sim's render
+    /// writes per view. Default: the camera at the head origin looking along pan = tilt = 0.
+    #[arg(long)]
+    pub camera_pose: Option<PathBuf>,
+}
+
+/// The candidates file (`--candidates`), read by `apache-ctl confirm --candidates`.
+pub fn candidates_json(cands: &[LeakCandidate]) -> Value {
+    let list: Vec<Value> = cands
+        .iter()
+        .map(|c| {
+            json!({
+                "pan_deg": c.pan_deg,
+                "tilt_deg": c.tilt_deg,
+                "position_head_m": c.position_head_m,
+                "delta_k": c.delta_k,
+                "area_px": c.area_px,
+            })
+        })
+        .collect();
+    json!({ "frame": "head", "candidates": list })
 }
 
 /// Runs `apache-head project`.
@@ -70,5 +105,59 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         m.valid_count(),
         m.mapped_count()
     );
+    if let Some(path) = &args.candidates {
+        let pose = match &args.camera_pose {
+            Some(p) => load_rigid(p, "T_head_depth").context("reading the camera pose")?,
+            None => LeakOptions::default().camera_pose_head,
+        };
+        let labels = match &args.labels {
+            Some(p) => {
+                let img = image::open(p)
+                    .with_context(|| format!("reading the labels {}", p.display()))?
+                    .into_luma8();
+                if img.dimensions() != (depth.width, depth.height) {
+                    anyhow::bail!(
+                        "labels {} are {}x{}, the depth image {}x{}",
+                        p.display(),
+                        img.width(),
+                        img.height(),
+                        depth.width,
+                        depth.height
+                    );
+                }
+                img.into_raw()
+            }
+            None => {
+                labels_from_points(
+                    m.width,
+                    m.height,
+                    &m.point_d,
+                    &pose,
+                    &SegmentLabelOptions::default(),
+                )
+                .context("labelling the depth image by segmentation")?
+                .0
+            }
+        };
+        let opts = LeakOptions {
+            camera_pose_head: pose,
+            ..LeakOptions::default()
+        };
+        let cands = detect_leaks(&LeakInput::from_mapping(&m, &labels), &opts)
+            .context("looking for cold spots")?;
+        let text = serde_json::to_string_pretty(&candidates_json(&cands))? + "\n";
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+        println!(
+            "{} leak candidate(s) written to {}",
+            cands.len(),
+            path.display()
+        );
+        for c in &cands {
+            println!(
+                "  pan {:8.3}°  tilt {:8.3}°  ΔT {:5.2} K  {} px",
+                c.pan_deg, c.tilt_deg, c.delta_k, c.area_px
+            );
+        }
+    }
     Ok(())
 }

@@ -275,8 +275,17 @@ pub fn load_camera(path: &Path) -> Result<CameraModel, CalibError> {
 /// Reads `T_thermal_depth` (4x4, opencv-matrix or row-major list of 16, or 4 rows) from YAML
 /// text and checks it is a rigid transform.
 pub fn extrinsics_from_yaml_str(text: &str, context: &str) -> Result<Matrix4<f64>, CalibError> {
+    rigid_from_yaml_str(text, "T_thermal_depth", context)
+}
+
+/// Reads the rigid 4x4 transform under `key` (e.g. `T_head_depth` of a hil-sim pose file),
+/// in the forms [`extrinsics_from_yaml_str`] takes.
+pub fn rigid_from_yaml_str(
+    text: &str,
+    key: &str,
+    context: &str,
+) -> Result<Matrix4<f64>, CalibError> {
     let root = parse_yaml(text, context)?;
-    let key = "T_thermal_depth";
     let (r, c, d) = matrix(get(&root, key, context)?, key, context)?;
     let bad = |message: String| CalibError::BadValue {
         context: context.to_string(),
@@ -317,6 +326,11 @@ pub fn rigid_check(t: &Matrix4<f64>) -> Result<(), String> {
 /// Reads `T_thermal_depth` from a YAML file.
 pub fn load_extrinsics(path: &Path) -> Result<Matrix4<f64>, CalibError> {
     extrinsics_from_yaml_str(&read(path)?, &path.display().to_string())
+}
+
+/// Reads the rigid transform under `key` from a YAML file.
+pub fn load_rigid(path: &Path, key: &str) -> Result<Matrix4<f64>, CalibError> {
+    rigid_from_yaml_str(&read(path)?, key, &path.display().to_string())
 }
 
 /// Formats a number as OpenCV does (`3.8e+02`): a mantissa with a dot and a signed exponent,

@@ -30,6 +30,7 @@ pub mod calib;
 pub mod camera;
 pub mod filters;
 pub mod images;
+pub mod labels;
 pub mod leak;
 pub mod mapping;
 pub mod mi;
