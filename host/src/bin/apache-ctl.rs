@@ -461,49 +461,7 @@ async fn confirm_candidates(
     first_job: Option<u32>,
     json: bool,
 ) -> anyhow::Result<u8> {
-    let mut job_id = match first_job {
-        Some(j) => j,
-        None => next_job_id(client).await?,
-    };
-    let mut rows = Vec::new();
-    let mut code = 0;
-    for &[pan, tilt] in list {
-        let job = client
-            .confirm(ConfirmRequest {
-                job_id,
-                center: pan_tilt(pan, tilt),
-                radius: deg_to_umdeg(radius),
-            })
-            .await?;
-        let summary = client
-            .wait_job_done(job, Duration::from_millis(500))
-            .await?;
-        let report = fetch_report_json(client, job).await.ok();
-        let done = summary.state == JobState::Done;
-        if !done {
-            code = 1;
-        }
-        let r = report.as_ref();
-        let confirmed = done
-            && r.and_then(|r| r.get("confirmed"))
-                .and_then(Value::as_bool)
-                .unwrap_or(false);
-        let peak = r
-            .and_then(|r| r.get("peak_ppm_m"))
-            .and_then(Value::as_f64)
-            .unwrap_or(0.0);
-        rows.push(json!({
-            "job_id": job,
-            "pan_deg": pan,
-            "tilt_deg": tilt,
-            "state": job_state_name(summary.state),
-            "confirmed": confirmed,
-            "peak_ppm_m": peak,
-        }));
-        job_id = job_id
-            .checked_add(1)
-            .context("job ids exhausted; pass a lower --job")?;
-    }
+    let rows = run_confirms(client, list, radius, first_job).await?;
     if json {
         print_json(&json!({ "candidates": rows }));
     } else if rows.is_empty() {
@@ -526,7 +484,60 @@ async fn confirm_candidates(
             );
         }
     }
-    Ok(code)
+    Ok(if rows.iter().all(|r| r["state"] == "done") {
+        0
+    } else {
+        1
+    })
+}
+
+/// Runs the confirm jobs in order; one JSON row per candidate.
+async fn run_confirms(
+    client: &PlannerClient,
+    list: &[[f64; 2]],
+    radius: f64,
+    first_job: Option<u32>,
+) -> anyhow::Result<Vec<Value>> {
+    let mut job_id = match first_job {
+        Some(j) => j,
+        None => next_job_id(client).await?,
+    };
+    let mut rows = Vec::new();
+    for &[pan, tilt] in list {
+        let job = client
+            .confirm(ConfirmRequest {
+                job_id,
+                center: pan_tilt(pan, tilt),
+                radius: deg_to_umdeg(radius),
+            })
+            .await?;
+        let summary = client
+            .wait_job_done(job, Duration::from_millis(500))
+            .await?;
+        let report = fetch_report_json(client, job).await.ok();
+        let done = summary.state == JobState::Done;
+        let r = report.as_ref();
+        let confirmed = done
+            && r.and_then(|r| r.get("confirmed"))
+                .and_then(Value::as_bool)
+                .unwrap_or(false);
+        let peak = r
+            .and_then(|r| r.get("peak_ppm_m"))
+            .and_then(Value::as_f64)
+            .unwrap_or(0.0);
+        rows.push(json!({
+            "job_id": job,
+            "pan_deg": pan,
+            "tilt_deg": tilt,
+            "state": job_state_name(summary.state),
+            "confirmed": confirmed,
+            "peak_ppm_m": peak,
+        }));
+        job_id = job_id
+            .checked_add(1)
+            .context("job ids exhausted; pass a lower --job")?;
+    }
+    Ok(rows)
 }
 
 fn ok(json: bool, what: &str) -> anyhow::Result<u8> {
@@ -831,6 +842,61 @@ mod tests {
             std::fs::remove_file(p).ok();
         }
         assert!(read_candidates(Path::new("/nonexistent/c.json")).is_err());
+    }
+
+    /// The paper-lab cell (seen at pan 5.57°, tilt −2.57°) is confirmed, an empty stretch of
+    /// wall is not; against the in-process simulator and daemon, in paused time.
+    #[test]
+    fn confirms_the_cell_and_not_the_bare_wall() {
+        use apache_host::daemon::{Daemon, DaemonConfig};
+        use apache_host::devices::Devices;
+
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .start_paused(true)
+            .build()
+            .unwrap();
+        let dir = std::env::temp_dir().join(format!("apache-ctl-confirm-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let rows = rt.block_on(async {
+            let scene = apache_hil_sim::scene::Scene::paper_lab();
+            let mut cfg = DaemonConfig {
+                data_dir: dir.clone(),
+                ..DaemonConfig::default()
+            };
+            cfg.head.position_m = [0.0, 0.0, 1.0];
+            cfg.journal_batch = 1000;
+            let world = apache_hil_sim::world::World::new(scene, Default::default());
+            let (sim, runner) = apache_hil_sim::ports::in_memory(world, Default::default());
+            let jobs = async {
+                let devices = Devices::from_streams(sim.ptu, sim.lrf, sim.rmld, &cfg);
+                let daemon = Daemon::start(cfg, devices).await.unwrap();
+                let (ours, theirs) = tokio::io::duplex(1 << 16);
+                let link = daemon.serve_planner(theirs);
+                let client = PlannerClient::with_timeout(ours, Duration::from_secs(60));
+                while client.status().await.unwrap().faults != 0 {
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+                let rows = run_confirms(&client, &[[5.57, -2.57], [-12.0, 15.0]], 0.0, None)
+                    .await
+                    .unwrap();
+                link.abort();
+                daemon.shutdown().await;
+                rows
+            };
+            tokio::select! {
+                r = jobs => r,
+                _ = runner.run() => panic!("the simulation stopped"),
+            }
+        });
+        std::fs::remove_dir_all(&dir).ok();
+        assert_eq!(rows.len(), 2, "{rows:?}");
+        assert_eq!(rows[0]["job_id"], 1);
+        assert_eq!(rows[1]["job_id"], 2);
+        assert!(rows.iter().all(|r| r["state"] == "done"), "{rows:?}");
+        assert_eq!(rows[0]["confirmed"], true, "{rows:?}");
+        assert!(rows[0]["peak_ppm_m"].as_f64().unwrap() > 500.0, "{rows:?}");
+        assert_eq!(rows[1]["confirmed"], false, "{rows:?}");
     }
 
     #[test]
