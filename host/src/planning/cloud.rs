@@ -1,8 +1,5 @@
 //! Depth grid <-> point cloud in the head frame, keeping each point's grid cell.
 
-use kiddo::immutable::float::kdtree::ImmutableKdTree;
-use kiddo::SquaredEuclidean;
-
 use super::{angles_of, direction, DepthGrid, PlanError, PlannerConfig, Window};
 
 /// Largest grid an inferred step may produce (cells); the step grows until the grid fits.
@@ -44,18 +41,57 @@ fn median_angular_spacing(angles: &[[f64; 2]]) -> Option<f64> {
     if angles.len() < 2 {
         return None;
     }
-    let tree: ImmutableKdTree<f64, u32, 2, 32> = ImmutableKdTree::new_from_slice(angles);
+    // Nearest distinct neighbour through a uniform hash grid with cells about one mean
+    // spacing wide. (A k-d tree from kiddo 4 overflowed on regular scan grids, whose points
+    // share coordinates along whole rows; a hash grid has no such case.)
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for a in angles {
+        for k in 0..2 {
+            lo[k] = lo[k].min(a[k]);
+            hi[k] = hi[k].max(a[k]);
+        }
+    }
+    let area = ((hi[0] - lo[0]).max(1e-6)) * ((hi[1] - lo[1]).max(1e-6));
+    let cell = (area / angles.len() as f64).sqrt().max(1e-6);
+    let key = |a: &[f64; 2]| {
+        (
+            ((a[0] - lo[0]) / cell).floor() as i64,
+            ((a[1] - lo[1]) / cell).floor() as i64,
+        )
+    };
+    let mut buckets: std::collections::HashMap<(i64, i64), Vec<u32>> =
+        std::collections::HashMap::with_capacity(angles.len());
+    for (i, a) in angles.iter().enumerate() {
+        buckets.entry(key(a)).or_default().push(i as u32);
+    }
+    let nearest = |q: &[f64; 2]| -> Option<f64> {
+        let (cx, cy) = key(q);
+        // Rings of cells outwards; ring r is at least (r − 1) cells away, so the search
+        // stops once that exceeds the best distance (or after 8 rings: an isolated point).
+        let mut best = f64::INFINITY;
+        for r in 0i64..=8 {
+            if (r - 1) as f64 * cell > best {
+                break;
+            }
+            for dx in -r..=r {
+                for dy in -r..=r {
+                    if dx.abs() != r && dy.abs() != r {
+                        continue;
+                    }
+                    for &j in buckets.get(&(cx + dx, cy + dy)).into_iter().flatten() {
+                        let p = angles[j as usize];
+                        let d = (p[0] - q[0]).hypot(p[1] - q[1]);
+                        if d > 1e-9 && d < best {
+                            best = d;
+                        }
+                    }
+                }
+            }
+        }
+        best.is_finite().then_some(best)
+    };
     let stride = (angles.len() / 2000).max(1);
-    let mut d: Vec<f64> = angles
-        .iter()
-        .step_by(stride)
-        .filter_map(|q| {
-            tree.nearest_n::<SquaredEuclidean>(q, 2)
-                .iter()
-                .map(|n| n.distance.sqrt())
-                .find(|&x| x > 1e-9)
-        })
-        .collect();
+    let mut d: Vec<f64> = angles.iter().step_by(stride).filter_map(nearest).collect();
     if d.is_empty() {
         return None;
     }
@@ -71,8 +107,8 @@ fn median_angular_spacing(angles: &[[f64; 2]]) -> Option<f64> {
 /// Bins a recorded cloud (head frame) into a pan/tilt depth grid and the in-range cloud.
 ///
 /// `window` defaults to the angular bounding box of the points, `step_deg` to the median
-/// angular spacing of the points (twice that for irregular clouds) (clamped to 0.1..2°, grown until the grid has at most 250k
-/// cells). A cell's range is the nearest point in it (what the LRF would see). Points outside
+/// angular spacing of the points (twice that for irregular clouds), clamped to 0.1..2° and
+/// grown until the grid has at most 250k cells. A cell's range is the nearest point in it (what the LRF would see). Points outside
 /// the window or not finite are dropped.
 pub fn grid_from_points(
     points: &[[f64; 3]],
@@ -186,6 +222,25 @@ mod tests {
         // Inferred step and window.
         let (g3, _) = grid_from_points(&c.points, None, None, &cfg).unwrap();
         assert!((g3.step_deg - 1.0).abs() < 0.02, "{}", g3.step_deg);
+    }
+
+    #[test]
+    fn inferred_step_on_a_regular_image_grid() {
+        // A 160x120 depth-camera-like grid on a wall: rows of points share their tilt
+        // exactly, the case that overflowed the k-d tree this used to build.
+        let mut pts = Vec::new();
+        for v in 0..120 {
+            for u in 0..160 {
+                let (y, z) = ((80.0 - f64::from(u)) * 0.01, (60.0 - f64::from(v)) * 0.01);
+                pts.push([3.0, y, z]);
+                pts.push([3.0, y, z]);
+            }
+        }
+        let cfg = PlannerConfig::default();
+        let (g, c) = grid_from_points(&pts, None, None, &cfg).unwrap();
+        // 1 cm at 3 m is 0.19°; duplicates are skipped as neighbours.
+        assert!((g.step_deg - 0.19).abs() < 0.02, "{}", g.step_deg);
+        assert_eq!(c.points.len(), pts.len());
     }
 
     #[test]
