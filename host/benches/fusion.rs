@@ -83,8 +83,14 @@ fn bench_mapping(c: &mut Criterion) {
     )
     .expect("thermal");
     let mut out = ThermalMapping::default();
+    // The default uses every core (up to 8); the single-thread figure shows the kernel
+    // alone and what a machine busy with other work gets.
     c.bench_function("mapping/depth_to_thermal_640x480", |b| {
         b.iter(|| map.map_into(&depth, &thermal, &mut out).expect("map"))
+    });
+    let single = map.clone().with_threads(1);
+    c.bench_function("mapping/depth_to_thermal_640x480_1thread", |b| {
+        b.iter(|| single.map_into(&depth, &thermal, &mut out).expect("map"))
     });
     c.bench_function("mapping/ray_table_640x480", |b| {
         b.iter(|| dc.ray_table().expect("rays"))

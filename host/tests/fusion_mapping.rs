@@ -259,3 +259,93 @@ fn project_cli_writes_csv_and_products() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("image_height"));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Bit patterns of every output, so NaNs compare too.
+fn bits(m: &apache_host::fusion::mapping::ThermalMapping) -> Vec<u32> {
+    m.point_d
+        .iter()
+        .flatten()
+        .chain(m.uv_t.iter().flatten())
+        .chain(&m.z_t)
+        .chain(&m.temp_c)
+        .map(|v| v.to_bits())
+        .collect()
+}
+
+#[test]
+fn threads_give_the_single_threaded_result_bit_for_bit() {
+    let (_, tc, t) = cams();
+    // An odd size, so neither the 8-pixel blocks nor the thread bands divide the image and
+    // every tail path runs.
+    let dc = CameraModel::new(
+        637,
+        481,
+        KD[0],
+        KD[1],
+        KD[2],
+        KD[3],
+        Distortion::from_coefficients(&DD).unwrap(),
+    )
+    .unwrap();
+    let single = DepthToThermal::new(&dc, &tc, &t, MappingOptions::default())
+        .unwrap()
+        .with_threads(1);
+    assert_eq!(single.threads(), 1);
+    // A box in front of a slanted wall (occlusion), with holes of invalid depth.
+    let (w, h) = (637usize, 481usize);
+    let depth = DepthImage::new(
+        w as u32,
+        h as u32,
+        (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                if i % 13 == 0 || ((40..90).contains(&y) && x < 100) {
+                    0
+                } else if (200..400).contains(&x) && (150..330).contains(&y) {
+                    1000 + x as u16
+                } else {
+                    4000 + 3 * y as u16
+                }
+            })
+            .collect(),
+    )
+    .unwrap();
+    let thermal = ImageF32::new(
+        382,
+        288,
+        (0..382 * 288)
+            .map(|i| 20.0 + (i % 382) as f32 * 0.07 + (i / 382) as f32 * 0.01)
+            .collect(),
+    )
+    .unwrap();
+    let reference = single.map(&depth, &thermal).unwrap();
+    // The image really has each kind of pixel: invalid, occluded, mapped.
+    let valid = reference.valid_count();
+    assert!(valid < w * h && reference.mapped_count() > valid / 2);
+    let occluded = (0..w * h)
+        .filter(|&i| {
+            let [u, v] = reference.uv_t[i];
+            (5.0..376.0).contains(&u) && (5.0..282.0).contains(&v) && reference.temp_c[i].is_nan()
+        })
+        .count();
+    assert!(occluded > 100, "{occluded} occluded pixels");
+    // The last pixel (in the partial last block) against the independent model.
+    let last = w * h - 1;
+    let (eu, ev, _) = expected(
+        (w - 1) as f64,
+        (h - 1) as f64,
+        f64::from(depth.data[last]) / 1000.0,
+        &t,
+    );
+    let [u, v] = reference.uv_t[last];
+    assert!((f64::from(u) - eu).abs() < 0.01 && (f64::from(v) - ev).abs() < 0.01);
+    let want = bits(&reference);
+    // One result reused across thread counts: its scratch buffers change size each time.
+    let mut out = apache_host::fusion::mapping::ThermalMapping::default();
+    for threads in [2, 3, 7, 2, 1] {
+        let multi = single.clone().with_threads(threads);
+        assert_eq!(multi.threads(), threads);
+        multi.map_into(&depth, &thermal, &mut out).unwrap();
+        assert!(bits(&out) == want, "{threads} threads differ");
+    }
+}

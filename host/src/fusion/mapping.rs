@@ -7,6 +7,11 @@
 //! the ray of every depth pixel once. Points that project behind another surface (a z-buffer
 //! over the thermal image at each point's nearest thermal pixel) take no temperature,
 //! which keeps the hot pipe's colour off the wall behind it.
+//!
+//! [`DepthToThermal::map_into`] runs in two passes: project and z-buffer, then sample. A
+//! large image is cut into row bands mapped on scoped threads, each band with its own
+//! z-buffer, merged by `min` between the passes, so the result does not depend on the
+//! number of threads.
 
 use std::io::Write;
 use std::path::Path;
@@ -83,9 +88,11 @@ pub struct ThermalMapping {
     pub z_t: Vec<f32>,
     /// Temperature (°C); NaN if invalid, outside the thermal image or occluded.
     pub temp_c: Vec<f32>,
-    /// Z-buffer over the thermal image (scratch, kept to avoid reallocating).
+    /// Z-buffers over the thermal image, one per thread (scratch, kept to avoid
+    /// reallocating).
     zbuf: Vec<f32>,
-    /// Nearest thermal pixel index of each depth pixel, `u32::MAX` outside (scratch).
+    /// Nearest thermal pixel index of each depth pixel, `u32::MAX` outside (scratch):
+    /// storing it costs less than recomputing it in pass 2.
     pix: Vec<u32>,
 }
 
@@ -208,56 +215,117 @@ impl ThermalMapping {
 /// Pixels per block of the hot loop (two SSE / one AVX register of f32).
 const LANES: usize = 8;
 
-/// Precomputed rays of [`LANES`] consecutive depth pixels.
+/// Most threads [`DepthToThermal::map_into`] uses by default: each one costs a thread spawn
+/// per pass and its own z-buffer to fill and merge, which stops paying off beyond this.
+const MAX_THREADS: usize = 8;
+
+/// Fewest depth pixels a thread is given (~0.1 ms of work): below that the spawn costs
+/// more than it saves, so small images run on the calling thread alone.
+const MIN_PIXELS_PER_THREAD: usize = 1 << 15;
+
+/// Precomputed rays of [`LANES`] consecutive depth pixels. Only the depth-frame ray is
+/// stored (8 bytes a pixel, so a 640x480 table fits in L2): rotating it into the thermal
+/// frame in the loop is cheaper than reading a second, rotated copy from memory.
 #[derive(Debug, Clone, Copy, Default)]
 struct RayBlock {
     /// Normalised ray `(x, y, 1)` in the depth frame (f32: 1e-7 relative is ~1e-4 px).
     x: [f32; LANES],
     /// See `x`.
     y: [f32; LANES],
-    /// The same ray rotated into the thermal frame, `R · (x, y, 1)`, so eq. 2 per pixel is
-    /// `z · ray_t + t`.
-    tx: [f32; LANES],
-    /// See `tx`.
-    ty: [f32; LANES],
-    /// See `tx`.
-    tz: [f32; LANES],
 }
 
-/// Per-call constants of [`project_block`] (the thermal camera and the translation, f32).
+/// Per-call constants of [`project_block`] (extrinsics and thermal camera, f32).
 struct ProjectConsts {
+    /// Rotation of `T_thermal_depth`, row-major.
+    r: [[f32; 3]; 3],
+    /// Translation of `T_thermal_depth`.
     t: [f32; 3],
     k: [f32; 3],
     p: [f32; 2],
     f: [f32; 2],
     c: [f32; 2],
     skew: f32,
-    /// Largest valid thermal pixel coordinates.
+    /// Where a thermal pixel index is defined.
+    grid: ThermalGrid,
+}
+
+/// 1.5 · 2^23: adding it to an `|x| < 2^22` leaves `x` rounded to an integer (ties to
+/// even) in the low mantissa bits.
+const ROUND_MAGIC: f32 = 12_582_912.0;
+
+/// Largest coordinate [`round_i32`] is exact for; thermal pixels beyond it count as
+/// outside the image (no thermal camera is 4 million pixels wide).
+const ROUND_LIMIT: f32 = 4_194_303.0;
+
+/// `x` rounded to the nearest integer (ties to even) for `|x| <= ROUND_LIMIT`, garbage
+/// otherwise. A float add and integer ops, because `as i32` saturates and checks for NaN
+/// per lane, which keeps LLVM from vectorising the loops it sits in (SSE2 has no
+/// saturating conversion).
+#[inline(always)]
+fn round_i32(x: f32) -> i32 {
+    ((x + ROUND_MAGIC).to_bits() as i32).wrapping_sub(ROUND_MAGIC.to_bits() as i32)
+}
+
+/// `x` rounded down, for `|x| <= ROUND_LIMIT` (see [`round_i32`]).
+#[inline(always)]
+fn floor_i32(x: f32) -> i32 {
+    let r = round_i32(x);
+    r.wrapping_sub(i32::from(r as f32 > x))
+}
+
+/// The thermal image's extent, shared by both passes so they agree on every point's
+/// nearest thermal pixel. Indices are exact below 2^31 thermal pixels; past that (an 8 GiB
+/// image) a point may land in a wrong cell, never outside the buffers.
+#[derive(Clone, Copy)]
+struct ThermalGrid {
+    /// Largest valid thermal pixel coordinates (at most [`ROUND_LIMIT`]).
     max: [f32; 2],
     width: i32,
 }
 
+impl ThermalGrid {
+    /// Whether `(u, v)` lies on the thermal image (false for NaN).
+    #[inline(always)]
+    fn inside(&self, u: f32, v: f32) -> bool {
+        (u >= 0.0) & (v >= 0.0) & (u <= self.max[0]) & (v <= self.max[1])
+    }
+
+    /// Index of the nearest thermal pixel (ties to even), `u32::MAX` outside. Branch-free (a select and
+    /// wrapping arithmetic on a value the select discards) so it vectorises.
+    #[inline(always)]
+    fn nearest(&self, u: f32, v: f32) -> u32 {
+        let j = round_i32(v)
+            .wrapping_mul(self.width)
+            .wrapping_add(round_i32(u));
+        if self.inside(u, v) {
+            j as u32
+        } else {
+            u32::MAX
+        }
+    }
+}
+
 /// Outputs of [`project_block`].
 struct ProjectedBlock {
-    /// Depth in the depth frame (m), NaN if invalid.
-    z_d: [f32; LANES],
+    /// Point in the depth frame (m), NaN if invalid.
+    p: [[f32; LANES]; 3],
     /// Depth in the thermal frame (m).
     z_t: [f32; LANES],
     /// Thermal pixel coordinates.
     u: [f32; LANES],
     /// See `u`.
     v: [f32; LANES],
-    /// Nearest thermal pixel index, -1 outside the thermal image.
-    pix: [i32; LANES],
+    /// Nearest thermal pixel index, `u32::MAX` outside the thermal image.
+    pix: [u32; LANES],
 }
 
-/// Eqs. 2-3 for one block. Branch-free on purpose (selects, non-short-circuit `&`, signed
-/// casts) so LLVM turns the loop into SIMD: invalid depth (0) and points behind the thermal
-/// camera become NaN, and NaN fails the bounds test.
+/// Eqs. 1-3 for one block. Branch-free on purpose (selects, non-short-circuit `&`, rounding
+/// by a float add) so LLVM turns the loop into SIMD: invalid depth (0) and points behind
+/// the thermal camera become NaN, and NaN fails the bounds test.
 #[inline(always)]
 fn project_block(blk: &RayBlock, raw: &[u16; LANES], c: &ProjectConsts) -> ProjectedBlock {
     let mut o = ProjectedBlock {
-        z_d: [0.0; LANES],
+        p: [[0.0; LANES]; 3],
         z_t: [0.0; LANES],
         u: [0.0; LANES],
         v: [0.0; LANES],
@@ -265,34 +333,280 @@ fn project_block(blk: &RayBlock, raw: &[u16; LANES], c: &ProjectConsts) -> Proje
     };
     let [k1, k2, k3] = c.k;
     let [p1, p2] = c.p;
-    // One counted loop indexing eight fixed-size arrays is the form LLVM vectorises best.
+    let r = &c.r;
+    // One counted loop indexing fixed-size arrays is the form LLVM vectorises best.
     #[allow(clippy::needless_range_loop)]
     for i in 0..LANES {
         let zr = f32::from(raw[i]);
         let zm = if zr == 0.0 { f32::NAN } else { zr * 1e-3 };
-        o.z_d[i] = zm;
-        let xt = blk.tx[i] * zm + c.t[0];
-        let yt = blk.ty[i] * zm + c.t[1];
-        let zt = blk.tz[i] * zm + c.t[2];
+        let (xd, yd) = (blk.x[i] * zm, blk.y[i] * zm);
+        o.p[0][i] = xd;
+        o.p[1][i] = yd;
+        o.p[2][i] = zm;
+        let xt = r[0][0] * xd + r[0][1] * yd + r[0][2] * zm + c.t[0];
+        let yt = r[1][0] * xd + r[1][1] * yd + r[1][2] * zm + c.t[1];
+        let zt = r[2][0] * xd + r[2][1] * yd + r[2][2] * zm + c.t[2];
         o.z_t[i] = zt;
         let inv = if zt > 1e-6 { 1.0 / zt } else { f32::NAN };
         let (xn, yn) = (xt * inv, yt * inv);
         let r2 = xn * xn + yn * yn;
         let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
         let xy2 = 2.0 * xn * yn;
-        let xd = xn * radial + p1 * xy2 + p2 * (r2 + 2.0 * xn * xn);
-        let yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + p2 * xy2;
-        let (u, v) = (c.f[0] * xd + c.skew * yd + c.c[0], c.f[1] * yd + c.c[1]);
+        let xdd = xn * radial + p1 * xy2 + p2 * (r2 + 2.0 * xn * xn);
+        let ydd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + p2 * xy2;
+        let (u, v) = (c.f[0] * xdd + c.skew * ydd + c.c[0], c.f[1] * ydd + c.c[1]);
         o.u[i] = u;
         o.v[i] = v;
-        let inside = (u >= 0.0) & (v >= 0.0) & (u <= c.max[0]) & (v <= c.max[1]);
-        // Wrapping: the value outside the image is discarded by the select.
-        let j = ((v + 0.5) as i32)
-            .wrapping_mul(c.width)
-            .wrapping_add((u + 0.5) as i32);
-        o.pix[i] = if inside { j } else { -1 };
+        o.pix[i] = c.grid.nearest(u, v);
     }
     o
+}
+
+/// Output slices of one thread's share of pass 1 (equal lengths, whole blocks but for the
+/// image's last one).
+struct Pass1Part<'a> {
+    blocks: &'a [RayBlock],
+    depth: &'a [u16],
+    point_d: &'a mut [[f32; 3]],
+    uv_t: &'a mut [[f32; 2]],
+    z_t: &'a mut [f32],
+    pix: &'a mut [u32],
+    /// This part's own z-buffer over the whole thermal image.
+    zbuf: &'a mut [f32],
+}
+
+/// `zbuf[pix] = min(zbuf[pix], zt)`; nothing for `u32::MAX`. A scatter, so scalar; done
+/// in pass 1 so its outputs are not read back for it. `zt` is finite wherever the index is
+/// valid, and a select beats a branch on neighbours that keep hitting the same thermal
+/// pixel.
+#[inline(always)]
+fn lower(zbuf: &mut [f32], pix: u32, zt: f32) {
+    if let Some(b) = zbuf.get_mut(pix as usize) {
+        *b = if zt < *b { zt } else { *b };
+    }
+}
+
+/// Pass 1 (eqs. 1-3 and the z-buffer) over one part.
+fn project_part(part: Pass1Part<'_>, c: &ProjectConsts) {
+    let Pass1Part {
+        blocks,
+        depth,
+        point_d,
+        uv_t,
+        z_t,
+        pix,
+        zbuf,
+    } = part;
+    zbuf.fill(f32::INFINITY);
+    let mut blocks = blocks.iter();
+    let n = depth
+        .len()
+        .min(point_d.len())
+        .min(uv_t.len())
+        .min(z_t.len())
+        .min(pix.len());
+    let full = n - n % LANES;
+    let (raw, raw_tail) = depth.split_at(full);
+    let (pd, pd_tail) = point_d.split_at_mut(full);
+    let (uv, uv_tail) = uv_t.split_at_mut(full);
+    let (zo, zo_tail) = z_t.split_at_mut(full);
+    let (px, px_tail) = pix.split_at_mut(full);
+    for (((((raw, pd), uv), zo), px), blk) in raw
+        .chunks_exact(LANES)
+        .zip(pd.chunks_exact_mut(LANES))
+        .zip(uv.chunks_exact_mut(LANES))
+        .zip(zo.chunks_exact_mut(LANES))
+        .zip(px.chunks_exact_mut(LANES))
+        .zip(blocks.by_ref())
+    {
+        // Fixed-size views let LLVM drop every bound check inside the block.
+        let (Ok(raw), Ok(pd), Ok(uv), Ok(zo), Ok(px)) = (
+            <&[u16; LANES]>::try_from(raw),
+            <&mut [[f32; 3]; LANES]>::try_from(pd),
+            <&mut [[f32; 2]; LANES]>::try_from(uv),
+            <&mut [f32; LANES]>::try_from(zo),
+            <&mut [u32; LANES]>::try_from(px),
+        ) else {
+            continue;
+        };
+        let o = project_block(blk, raw, c);
+        // Each output in a loop of its own, which LLVM turns into vector shuffles.
+        for (i, pd) in pd.iter_mut().enumerate() {
+            *pd = [o.p[0][i], o.p[1][i], o.p[2][i]];
+        }
+        for (i, uv) in uv.iter_mut().enumerate() {
+            *uv = [o.u[i], o.v[i]];
+        }
+        *zo = o.z_t;
+        *px = o.pix;
+        for (&p, &z) in o.pix.iter().zip(&o.z_t) {
+            lower(zbuf, p, z);
+        }
+    }
+    // The image's last, partial block: zero depth (invalid) pads the missing lanes.
+    if let Some(blk) = blocks.next() {
+        let mut raw = [0u16; LANES];
+        for (a, &b) in raw.iter_mut().zip(raw_tail) {
+            *a = b;
+        }
+        let o = project_block(blk, &raw, c);
+        let outs = pd_tail.iter_mut().zip(uv_tail).zip(zo_tail).zip(px_tail);
+        for (i, (((pd, uv), zo), px)) in outs.enumerate() {
+            *pd = [o.p[0][i], o.p[1][i], o.p[2][i]];
+            *uv = [o.u[i], o.v[i]];
+            *zo = o.z_t[i];
+            *px = o.pix[i];
+            lower(zbuf, o.pix[i], o.z_t[i]);
+        }
+    }
+}
+
+/// Per-call constants of pass 2.
+struct SampleConsts<'a> {
+    /// Thermal image (°C), row-major.
+    thermal: &'a [f32],
+    /// Thermal image width.
+    tw: i32,
+    /// Largest top-left corner of a bilinear cell (clamped at the last column/row, as
+    /// `ImageF32::bilinear` does).
+    u0max: f32,
+    /// See `u0max`.
+    v0max: f32,
+    /// Offset of the right and lower neighbours (0 on a one-pixel-wide/high image).
+    du: usize,
+    /// See `du`.
+    dv: usize,
+    /// Occlusion tolerance: absolute (m) and relative to depth.
+    abs: f32,
+    /// See `abs`.
+    rel: f32,
+}
+
+/// Pixels per block of pass 2. Longer than [`LANES`] because its blocks are three loops
+/// (index arithmetic, scalar loads, blending) that LLVM only vectorises as loops.
+const SAMPLE: usize = 64;
+
+/// Pass 2 for one block: the temperature (bilinear, f32) where the point is the nearest
+/// surface seen by its thermal pixel; a point well behind it is occluded. (A wider
+/// footprint would also reject grazing-angle floors.) Index arithmetic and blending are
+/// lane-parallel; only the loads from the z-buffer and the image are scalar.
+#[inline(always)]
+fn sample_block(
+    uv: &[[f32; 2]; SAMPLE],
+    zt: &[f32; SAMPLE],
+    pix: &[u32; SAMPLE],
+    zbuf: &[f32],
+    c: &SampleConsts<'_>,
+    out: &mut [f32; SAMPLE],
+) {
+    let mut base = [0u32; SAMPLE];
+    let mut fu = [0f32; SAMPLE];
+    let mut fv = [0f32; SAMPLE];
+    let mut inside = [false; SAMPLE];
+    #[allow(clippy::needless_range_loop)]
+    for i in 0..SAMPLE {
+        let [u, v] = uv[i];
+        let ins = pix[i] != u32::MAX;
+        inside[i] = ins;
+        // Outside lanes take the (harmless) cell 0 and are masked at the end.
+        let (u, v) = (if ins { u } else { 0.0 }, if ins { v } else { 0.0 });
+        let u0 = floor_i32(u.min(c.u0max));
+        let v0 = floor_i32(v.min(c.v0max));
+        fu[i] = u - u0 as f32;
+        fv[i] = v - v0 as f32;
+        base[i] = v0.wrapping_mul(c.tw).wrapping_add(u0) as u32;
+    }
+    let mut zmin = [0f32; SAMPLE];
+    let mut q = [[0f32; SAMPLE]; 4];
+    let t = c.thermal;
+    let get = |j: usize| t.get(j).copied().unwrap_or(f32::NAN);
+    for i in 0..SAMPLE {
+        zmin[i] = zbuf.get(pix[i] as usize).copied().unwrap_or(f32::NAN);
+        let j = base[i] as usize;
+        q[0][i] = get(j);
+        q[1][i] = get(j.wrapping_add(c.du));
+        q[2][i] = get(j.wrapping_add(c.dv));
+        q[3][i] = get(j.wrapping_add(c.dv + c.du));
+    }
+    #[allow(clippy::needless_range_loop)]
+    for i in 0..SAMPLE {
+        let top = q[0][i] + (q[1][i] - q[0][i]) * fu[i];
+        let bottom = q[2][i] + (q[3][i] - q[2][i]) * fu[i];
+        let temp = top + (bottom - top) * fv[i];
+        let z = zt[i];
+        // `z` and `zmin` are finite on every lane inside the image.
+        let visible = inside[i] & (z <= zmin[i] + c.abs + c.rel * z);
+        out[i] = if visible { temp } else { f32::NAN };
+    }
+}
+
+/// Pass 2 over one part.
+fn sample_part(
+    (uv_t, z_t, pix): (&[[f32; 2]], &[f32], &[u32]),
+    temp_c: &mut [f32],
+    zbuf: &[f32],
+    c: &SampleConsts<'_>,
+) {
+    let n = temp_c.len().min(uv_t.len()).min(z_t.len()).min(pix.len());
+    let split = n - n % SAMPLE;
+    let (tc, tc_tail) = temp_c.split_at_mut(split);
+    let (uv, uv_tail) = uv_t.split_at(split);
+    let (zo, zo_tail) = z_t.split_at(split);
+    let (px, px_tail) = pix.split_at(split);
+    for (((tc, uv), zo), px) in tc
+        .chunks_exact_mut(SAMPLE)
+        .zip(uv.chunks_exact(SAMPLE))
+        .zip(zo.chunks_exact(SAMPLE))
+        .zip(px.chunks_exact(SAMPLE))
+    {
+        if let (Ok(tc), Ok(uv), Ok(zo), Ok(px)) =
+            (tc.try_into(), uv.try_into(), zo.try_into(), px.try_into())
+        {
+            sample_block(uv, zo, px, zbuf, c, tc);
+        }
+    }
+    // The partial last block, padded with points outside the thermal image.
+    if !tc_tail.is_empty() {
+        let mut uv = [[f32::NAN; 2]; SAMPLE];
+        let mut zo = [f32::NAN; SAMPLE];
+        let mut px = [u32::MAX; SAMPLE];
+        for (((a, b), (y, &z)), (p, &q)) in uv
+            .iter_mut()
+            .zip(uv_tail)
+            .zip(zo.iter_mut().zip(zo_tail))
+            .zip(px.iter_mut().zip(px_tail))
+        {
+            *a = *b;
+            *y = z;
+            *p = q;
+        }
+        let mut o = [f32::NAN; SAMPLE];
+        sample_block(&uv, &zo, &px, zbuf, c, &mut o);
+        for (t, &v) in tc_tail.iter_mut().zip(&o) {
+            *t = v;
+        }
+    }
+}
+
+/// Runs `work` on every item, all but the last on scoped threads of their own and the last
+/// on the calling thread. False if a thread could not be started (the OS refused one); the
+/// items that did run still ran completely.
+fn run_parallel<T: Send>(items: Vec<T>, work: impl Fn(T) + Sync) -> bool {
+    let work = &work;
+    std::thread::scope(|s| {
+        let mut items = items.into_iter();
+        let last = items.next_back();
+        let mut spawned = true;
+        for item in items {
+            spawned &= std::thread::Builder::new()
+                .spawn_scoped(s, move || work(item))
+                .is_ok();
+        }
+        if let Some(item) = last {
+            work(item);
+        }
+        spawned
+    })
 }
 
 /// The precomputed depth -> thermal mapping for one camera pair.
@@ -308,10 +622,13 @@ pub struct DepthToThermal {
     /// zero-padded), component-major inside a block so the hot loop vectorises.
     blocks: Vec<RayBlock>,
     opts: MappingOptions,
+    /// Most threads one [`DepthToThermal::map_into`] call uses.
+    threads: usize,
 }
 
 impl DepthToThermal {
-    /// Precomputes the depth camera's rays (the inverse distortion) once.
+    /// Precomputes the depth camera's rays (the inverse distortion) once: ~35 ms for
+    /// 640x480, so build one per camera pair and reuse it for every frame.
     pub fn new(
         depth_cam: &CameraModel,
         thermal_cam: &CameraModel,
@@ -333,16 +650,15 @@ impl DepthToThermal {
             .map(|chunk| {
                 let mut b = RayBlock::default();
                 for (k, &[x, y]) in chunk.iter().enumerate() {
-                    let row = |r: usize| (t[r][0] * x + t[r][1] * y + t[r][2]) as f32;
                     b.x[k] = x as f32;
                     b.y[k] = y as f32;
-                    b.tx[k] = row(0);
-                    b.ty[k] = row(1);
-                    b.tz[k] = row(2);
                 }
                 b
             })
             .collect();
+        let threads = std::thread::available_parallelism()
+            .map_or(1, std::num::NonZeroUsize::get)
+            .min(MAX_THREADS);
         Ok(Self {
             depth_cam: depth_cam.clone(),
             thermal_cam: thermal_cam.clone(),
@@ -350,7 +666,20 @@ impl DepthToThermal {
             n: table.len(),
             blocks,
             opts,
+            threads,
         })
+    }
+
+    /// The same mapping using at most `threads` threads per call (0 counts as 1; the default
+    /// is the machine's parallelism, up to 8). The result does not depend on it.
+    pub fn with_threads(mut self, threads: usize) -> Self {
+        self.threads = threads.max(1);
+        self
+    }
+
+    /// Most threads one [`DepthToThermal::map_into`] call uses.
+    pub fn threads(&self) -> usize {
+        self.threads
     }
 
     /// The depth camera.
@@ -375,6 +704,9 @@ impl DepthToThermal {
     }
 
     /// Maps into `out`, reusing its buffers (the form the benchmark and a live loop use).
+    /// Large images are split into row bands mapped on several threads; each band has its
+    /// own z-buffer and the buffers are merged by `min`, so the result is bit for bit the
+    /// single-threaded one.
     pub fn map_into(
         &self,
         depth: &DepthImage,
@@ -421,125 +753,134 @@ impl DepthToThermal {
         out.uv_t.resize(n, [0.0; 2]);
         out.z_t.resize(n, 0.0);
         out.temp_c.resize(n, 0.0);
+        out.pix.resize(n, u32::MAX);
         let tw = thermal.width as usize;
         let th = thermal.height as usize;
-        out.zbuf.clear();
-        out.zbuf.resize(tw * th, f32::INFINITY);
-
-        let tc = &self.thermal_cam;
-        let d = tc.distortion;
-        // The hot loop runs in f32: at these magnitudes its rounding is ~1e-4 px.
-        let (k1, k2, k3, p1, p2) = (
-            d.k1 as f32,
-            d.k2 as f32,
-            d.k3 as f32,
-            d.p1 as f32,
-            d.p2 as f32,
-        );
-        let (fx, fy, cx, cy, skew) = (
-            tc.fx as f32,
-            tc.fy as f32,
-            tc.cx as f32,
-            tc.cy as f32,
-            tc.skew as f32,
-        );
-        let (t0, t1, t2) = (
-            self.t[0][3] as f32,
-            self.t[1][3] as f32,
-            self.t[2][3] as f32,
-        );
-        let (umax, vmax) = ((tw - 1) as f32, (th - 1) as f32);
-        out.pix.resize(n, u32::MAX);
-        let k = ProjectConsts {
-            t: [t0, t1, t2],
-            k: [k1, k2, k3],
-            p: [p1, p2],
-            f: [fx, fy],
-            c: [cx, cy],
-            skew,
-            max: [umax, vmax],
+        let grid = ThermalGrid {
+            max: [
+                ((tw - 1) as f32).min(ROUND_LIMIT),
+                ((th - 1) as f32).min(ROUND_LIMIT),
+            ],
             width: thermal.width as i32,
         };
-        // Pass 1: transform and project, one block of LANES pixels at a time through
-        // fixed-size arrays so `project_block` vectorises.
-        for (((((blk, raw), pd), uvo), zo), po) in self
-            .blocks
-            .iter()
-            .zip(depth.data.chunks(LANES))
-            .zip(out.point_d.chunks_mut(LANES))
-            .zip(out.uv_t.chunks_mut(LANES))
-            .zip(out.z_t.chunks_mut(LANES))
-            .zip(out.pix.chunks_mut(LANES))
-        {
-            let mut r = [0u16; LANES];
-            for (a, &b) in r.iter_mut().zip(raw) {
-                *a = b;
-            }
-            let o = project_block(blk, &r, &k);
-            for (i, (((pd, uv), zo), po)) in pd
-                .iter_mut()
-                .zip(uvo.iter_mut())
-                .zip(zo.iter_mut())
-                .zip(po.iter_mut())
-                .enumerate()
-            {
-                let zm = o.z_d[i];
-                *pd = [blk.x[i] * zm, blk.y[i] * zm, zm];
-                *uv = [o.u[i], o.v[i]];
-                *zo = o.z_t[i];
-                // -1 (outside) becomes u32::MAX.
-                *po = o.pix[i] as u32;
-            }
-        }
-        // The z-buffer at each point's nearest thermal pixel (a scatter: scalar).
-        for (&p, &zt) in out.pix.iter().zip(&out.z_t) {
-            if let Some(b) = out.zbuf.get_mut(p as usize) {
-                if zt < *b {
-                    *b = zt;
-                }
-            }
-        }
-        // Pass 2: sample the temperature (bilinear, f32) where the point is the nearest
-        // surface seen by its thermal pixel; a point well behind it is occluded. (A wider
-        // footprint would also reject grazing-angle floors.)
-        let (abs, rel) = (
-            self.opts.occlusion_abs_m as f32,
-            self.opts.occlusion_rel as f32,
-        );
-        let tdata = &thermal.data;
-        // Neighbour offsets clamp at the last column/row, as `ImageF32::bilinear` does.
-        let (u0max, v0max) = (tw.saturating_sub(2), th.saturating_sub(2));
-        let (du, dv) = (usize::from(tw > 1), if th > 1 { tw } else { 0 });
-        for (((&p, uv), &zt), t) in out
-            .pix
-            .iter()
-            .zip(&out.uv_t)
-            .zip(&out.z_t)
-            .zip(out.temp_c.iter_mut())
-        {
-            *t = f32::NAN;
-            let Some(&zmin) = out.zbuf.get(p as usize) else {
-                continue;
-            };
-            if zt > zmin + abs + rel * zt {
-                continue;
-            }
-            let [u, v] = *uv;
-            let u0 = (u as usize).min(u0max);
-            let v0 = (v as usize).min(v0max);
-            let (fu, fv) = (u - u0 as f32, v - v0 as f32);
-            let i = v0 * tw + u0;
-            if let (Some(&a), Some(&b), Some(&c), Some(&d)) = (
-                tdata.get(i),
-                tdata.get(i + du),
-                tdata.get(i + dv),
-                tdata.get(i + dv + du),
-            ) {
-                let top = a + (b - a) * fu;
-                let bottom = c + (d - c) * fu;
-                *t = top + (bottom - top) * fv;
-            }
+        let tc = &self.thermal_cam;
+        let d = tc.distortion;
+        let t = &self.t;
+        // The hot loop runs in f32: at these magnitudes its rounding is ~1e-4 px.
+        let k = ProjectConsts {
+            r: [0, 1, 2].map(|r| [t[r][0] as f32, t[r][1] as f32, t[r][2] as f32]),
+            t: [t[0][3] as f32, t[1][3] as f32, t[2][3] as f32],
+            k: [d.k1 as f32, d.k2 as f32, d.k3 as f32],
+            p: [d.p1 as f32, d.p2 as f32],
+            f: [tc.fx as f32, tc.fy as f32],
+            c: [tc.cx as f32, tc.cy as f32],
+            skew: tc.skew as f32,
+            grid,
+        };
+        let s = SampleConsts {
+            thermal: &thermal.data,
+            tw: thermal.width as i32,
+            u0max: tw.saturating_sub(2) as f32,
+            v0max: th.saturating_sub(2) as f32,
+            du: usize::from(tw > 1),
+            dv: if th > 1 { tw } else { 0 },
+            abs: self.opts.occlusion_abs_m as f32,
+            rel: self.opts.occlusion_rel as f32,
+        };
+        let cells = tw * th;
+        let threads = self.threads.min(n / MIN_PIXELS_PER_THREAD).max(1);
+        if !self.run(out, depth, cells, threads, &k, &s) {
+            // A thread could not be started: do it all again on this one, which gives the
+            // same result.
+            self.run(out, depth, cells, 1, &k, &s);
         }
         Ok(())
+    }
+
+    /// Both passes with the image cut into `parts` bands of whole blocks. False if a
+    /// thread could not be started (the result is then incomplete).
+    fn run(
+        &self,
+        out: &mut ThermalMapping,
+        depth: &DepthImage,
+        cells: usize,
+        parts: usize,
+        k: &ProjectConsts,
+        s: &SampleConsts<'_>,
+    ) -> bool {
+        let per_band = self.blocks.len().div_ceil(parts.max(1)).max(1);
+        let band = per_band * LANES;
+        // Rounding the bands to whole blocks may leave fewer than asked for.
+        let parts = self.blocks.len().div_ceil(per_band).max(1);
+        // Every part fills its own buffer, so stale contents do not matter.
+        out.zbuf.resize(cells * parts, f32::INFINITY);
+        out.zbuf.truncate(cells * parts);
+        let ThermalMapping {
+            point_d,
+            uv_t,
+            z_t,
+            temp_c,
+            zbuf,
+            pix,
+            ..
+        } = out;
+        if parts == 1 {
+            project_part(
+                Pass1Part {
+                    blocks: &self.blocks,
+                    depth: &depth.data,
+                    point_d,
+                    uv_t,
+                    z_t,
+                    pix,
+                    zbuf,
+                },
+                k,
+            );
+            sample_part((uv_t, z_t, pix), temp_c, zbuf, s);
+            return true;
+        }
+        let work: Vec<Pass1Part<'_>> = self
+            .blocks
+            .chunks(band / LANES)
+            .zip(depth.data.chunks(band))
+            .zip(point_d.chunks_mut(band))
+            .zip(uv_t.chunks_mut(band))
+            .zip(z_t.chunks_mut(band))
+            .zip(pix.chunks_mut(band))
+            .zip(zbuf.chunks_mut(cells.max(1)))
+            .map(
+                |((((((blocks, depth), point_d), uv_t), z_t), pix), zbuf)| Pass1Part {
+                    blocks,
+                    depth,
+                    point_d,
+                    uv_t,
+                    z_t,
+                    pix,
+                    zbuf,
+                },
+            )
+            .collect();
+        if !run_parallel(work, |p| project_part(p, k)) {
+            return false;
+        }
+        // Min is exact and order-free, so the merged buffer does not depend on the split.
+        let len = zbuf.len();
+        let (merged, rest) = zbuf.split_at_mut(cells.min(len));
+        for other in rest.chunks_exact(cells.max(1)) {
+            for (m, &o) in merged.iter_mut().zip(other) {
+                *m = if o < *m { o } else { *m };
+            }
+        }
+        let merged = &*merged;
+        let work: Vec<_> = uv_t
+            .chunks(band)
+            .zip(z_t.chunks(band))
+            .zip(pix.chunks(band))
+            .zip(temp_c.chunks_mut(band))
+            .collect();
+        run_parallel(work, |(((uv, z), p), t)| {
+            sample_part((uv, z, p), t, merged, s)
+        })
     }
 }
