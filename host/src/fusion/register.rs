@@ -132,7 +132,8 @@ pub struct RegisterOptions {
     pub edge_bins: usize,
     /// Half-width of the band around thermal edges for the region-separated MI (px).
     pub band_radius: usize,
-    /// At most this many thermal pixels are sampled per level.
+    /// At most this many thermal pixels are sampled at the finest level, a fifth of it at
+    /// coarser ones (the sample grid's stride is a whole number of pixels).
     pub max_samples: usize,
     /// Canny thresholds.
     pub canny: CannyOptions,
@@ -157,7 +158,7 @@ impl Default for RegisterOptions {
             bins: 32,
             edge_bins: 6,
             band_radius: 3,
-            max_samples: 30_000,
+            max_samples: 60_000,
             canny: CannyOptions::default(),
             soft_edges: true,
             grid_rot_deg: 3.0,
@@ -173,7 +174,7 @@ impl RegisterOptions {
             objective: Objective::Mi,
             levels: Some(1),
             multistart: false,
-            max_samples: 40_000,
+            max_samples: 80_000,
             ..Self::default()
         }
     }
@@ -195,12 +196,13 @@ pub struct Registration {
     pub evaluations: usize,
 }
 
-/// One image's pyramid level: grey scaled to `[0, bins − 1]` and edges in `[0, 1]`.
+/// One image's pyramid level: per pixel grey scaled to `[0, bins − 1]` and edge strength
+/// scaled to `[0, edge_bins − 1]`, interleaved so one bilinear lookup reads both from the
+/// same cache lines.
 struct ImgLevel {
     w: usize,
     h: usize,
-    grey: Vec<f32>,
-    edge: Vec<f32>,
+    px: Vec<[f32; 2]>,
 }
 
 /// Fixed (thermal) samples of one level.
@@ -285,11 +287,11 @@ fn pyramid(base: (ImageF32, ImageF32), levels: usize) -> Vec<(ImageF32, ImageF32
     out
 }
 
-fn make_samples(grey: &ImageF32, edge: &ImageF32, opts: &RegisterOptions, boost: usize) -> Samples {
+fn make_samples(grey: &ImageF32, edge: &ImageF32, opts: &RegisterOptions, cap: usize) -> Samples {
     let (w, h) = (grey.width as usize, grey.height as usize);
     let band = dilate(edge, opts.band_radius.max(1));
     let n = w * h;
-    let cap = opts.max_samples.max(1) * boost;
+    let cap = cap.max(1);
     let stride = ((n as f64 / cap as f64).sqrt().ceil() as usize).max(1);
     let etop = (opts.edge_bins.max(2) - 1) as f32;
     let mut s = Samples {
@@ -341,7 +343,6 @@ fn make_evaluator<'a>(lv: &'a Level, opts: &RegisterOptions) -> Evaluator<'a> {
         // One extra moving bin each for samples that fall outside the visual image.
         grey_hist: JointHistogram::new(lv.bins, lv.bins + 1),
         edge_hist: JointHistogram::new(opts.edge_bins, opts.edge_bins.max(2) + 1),
-        edge_top: (opts.edge_bins.max(2) - 1) as f32,
         grey_out: lv.bins,
         edge_out: opts.edge_bins.max(2),
     }
@@ -352,7 +353,6 @@ struct Evaluator<'a> {
     objective: Objective,
     grey_hist: JointHistogram,
     edge_hist: JointHistogram,
-    edge_top: f32,
     grey_out: usize,
     edge_out: usize,
 }
@@ -380,29 +380,41 @@ impl Evaluator<'_> {
         self.grey_hist.clear();
         self.edge_hist.clear();
         let m = &lv.moving;
+        if m.w < 2 || m.h < 2 || m.px.len() != m.w * m.h {
+            return 0.0;
+        }
         let (umax, vmax) = ((m.w - 1) as f64, (m.h - 1) as f64);
         let use_edges = self.objective == Objective::Emi;
-        let n = lv.samples.uv.len();
+        let smp = &lv.samples;
+        let n = smp.uv.len();
         let mut valid = 0usize;
-        for k in 0..n {
-            let [u, v] = lv.samples.uv[k];
+        let (gh, eh) = (&mut self.grey_hist, &mut self.edge_hist);
+        let affine = h[(2, 0)] == 0.0 && h[(2, 1)] == 0.0 && h[(2, 2)] == 1.0;
+        for (k, &[u, v]) in smp.uv.iter().enumerate() {
             let (u, v) = (f64::from(u), f64::from(v));
-            let wz = h[(2, 0)] * u + h[(2, 1)] * v + h[(2, 2)];
-            if wz <= 1e-9 {
-                continue;
-            }
-            let x = (h[(0, 0)] * u + h[(0, 1)] * v + h[(0, 2)]) / wz;
-            let y = (h[(1, 0)] * u + h[(1, 1)] * v + h[(1, 2)]) / wz;
+            let (x, y) = if affine {
+                (
+                    h[(0, 0)] * u + h[(0, 1)] * v + h[(0, 2)],
+                    h[(1, 0)] * u + h[(1, 1)] * v + h[(1, 2)],
+                )
+            } else {
+                let wz = h[(2, 0)] * u + h[(2, 1)] * v + h[(2, 2)];
+                if wz <= 1e-9 {
+                    continue;
+                }
+                (
+                    (h[(0, 0)] * u + h[(0, 1)] * v + h[(0, 2)]) / wz,
+                    (h[(1, 0)] * u + h[(1, 1)] * v + h[(1, 2)]) / wz,
+                )
+            };
+            let f = usize::from(smp.grey_bin[k]);
+            let in_band = !use_edges || smp.band[k];
             if !(x >= 0.0 && y >= 0.0 && x <= umax && y <= vmax) {
-                let f = usize::from(lv.samples.grey_bin[k]);
+                if in_band {
+                    gh.add_exact(f, self.grey_out);
+                }
                 if use_edges {
-                    if lv.samples.band[k] {
-                        self.grey_hist.add_exact(f, self.grey_out);
-                    }
-                    self.edge_hist
-                        .add_exact(usize::from(lv.samples.edge_bin[k]), self.edge_out);
-                } else {
-                    self.grey_hist.add_exact(f, self.grey_out);
+                    eh.add_exact(usize::from(smp.edge_bin[k]), self.edge_out);
                 }
                 continue;
             }
@@ -412,23 +424,21 @@ impl Evaluator<'_> {
             let fx = (x - x0 as f64) as f32;
             let fy = (y - y0 as f64) as f32;
             let i = y0 * m.w + x0;
-            let lerp = |img: &[f32]| {
-                let a = img[i] + (img[i + 1] - img[i]) * fx;
-                let b = img[i + m.w] + (img[i + m.w + 1] - img[i + m.w]) * fx;
+            // In bounds: x0 + 1 < w and y0 + 1 < h, checked above.
+            let (Some(top), Some(bottom)) = (m.px.get(i..i + 2), m.px.get(i + m.w..i + m.w + 2))
+            else {
+                continue;
+            };
+            let lerp = |c: usize| {
+                let a = top[0][c] + (top[1][c] - top[0][c]) * fx;
+                let b = bottom[0][c] + (bottom[1][c] - bottom[0][c]) * fx;
                 a + (b - a) * fy
             };
+            if in_band {
+                gh.add(f, lerp(0));
+            }
             if use_edges {
-                if lv.samples.band[k] {
-                    self.grey_hist
-                        .add(usize::from(lv.samples.grey_bin[k]), lerp(&m.grey));
-                }
-                self.edge_hist.add(
-                    usize::from(lv.samples.edge_bin[k]),
-                    lerp(&m.edge) * self.edge_top,
-                );
-            } else {
-                self.grey_hist
-                    .add(usize::from(lv.samples.grey_bin[k]), lerp(&m.grey));
+                eh.add(usize::from(smp.edge_bin[k]), lerp(1));
             }
         }
         let value = if use_edges {
@@ -577,10 +587,20 @@ fn build_levels(
             v.0.width >= 4 && v.0.height >= 4 && t.0.width >= 4 && t.0.height >= 4
         })
         .map(|(l, (v, t))| {
-            // The finest level sets the precision: it gets twice the samples.
-            let mut samples = make_samples(&t.0, &t.1, opts, if l == 0 { 2 } else { 1 });
+            // The finest level sets the precision: it gets five times the samples.
+            let mut samples = make_samples(
+                &t.0,
+                &t.1,
+                opts,
+                if l == 0 {
+                    opts.max_samples
+                } else {
+                    opts.max_samples / 5
+                },
+            );
             let bins = level_bins(&samples, opts);
             let top = (bins - 1) as f32;
+            let etop = (opts.edge_bins.max(2) - 1) as f32;
             samples.grey_bin = samples
                 .grey01
                 .iter()
@@ -592,8 +612,13 @@ fn build_levels(
                 moving: ImgLevel {
                     w: v.0.width as usize,
                     h: v.0.height as usize,
-                    grey: v.0.data.iter().map(|g| g * top).collect(),
-                    edge: v.1.data,
+                    px: v
+                        .0
+                        .data
+                        .iter()
+                        .zip(&v.1.data)
+                        .map(|(g, e)| [g * top, e.clamp(0.0, 1.0) * etop])
+                        .collect(),
                 },
                 samples,
             }
