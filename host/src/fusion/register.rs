@@ -389,22 +389,31 @@ impl Evaluator<'_> {
         let n = smp.uv.len();
         let mut valid = 0usize;
         let (gh, eh) = (&mut self.grey_hist, &mut self.edge_hist);
-        let affine = h[(2, 0)] == 0.0 && h[(2, 1)] == 0.0 && h[(2, 2)] == 1.0;
+        // Coefficients in locals: indexing the matrix inside the loop is bounds-checked.
+        let [h00, h01, h02, h10, h11, h12, h20, h21, h22] = [
+            h[(0, 0)],
+            h[(0, 1)],
+            h[(0, 2)],
+            h[(1, 0)],
+            h[(1, 1)],
+            h[(1, 2)],
+            h[(2, 0)],
+            h[(2, 1)],
+            h[(2, 2)],
+        ];
+        let affine = h20 == 0.0 && h21 == 0.0 && h22 == 1.0;
         for (k, &[u, v]) in smp.uv.iter().enumerate() {
             let (u, v) = (f64::from(u), f64::from(v));
             let (x, y) = if affine {
-                (
-                    h[(0, 0)] * u + h[(0, 1)] * v + h[(0, 2)],
-                    h[(1, 0)] * u + h[(1, 1)] * v + h[(1, 2)],
-                )
+                (h00 * u + h01 * v + h02, h10 * u + h11 * v + h12)
             } else {
-                let wz = h[(2, 0)] * u + h[(2, 1)] * v + h[(2, 2)];
+                let wz = h20 * u + h21 * v + h22;
                 if wz <= 1e-9 {
                     continue;
                 }
                 (
-                    (h[(0, 0)] * u + h[(0, 1)] * v + h[(0, 2)]) / wz,
-                    (h[(1, 0)] * u + h[(1, 1)] * v + h[(1, 2)]) / wz,
+                    (h00 * u + h01 * v + h02) / wz,
+                    (h10 * u + h11 * v + h12) / wz,
                 )
             };
             let f = usize::from(smp.grey_bin[k]);
