@@ -181,25 +181,41 @@ fn run_on_fresh_runtime(scene: &Scene, kind: Kind, args: &Args) -> anyhow::Resul
     rt.block_on(run_job(scene, kind, args).instrument(span))
 }
 
-/// One inspection against a fresh simulated world; returns the job's report.
-async fn run_job(scene: &Scene, kind: Kind, args: &Args) -> anyhow::Result<Report> {
-    let name = kind.name();
+/// A fresh simulated world behind in-memory ports and a daemon configuration whose data
+/// directory `out/daemon/<name>` starts empty.
+fn fresh_setup(
+    scene: &Scene,
+    args: &Args,
+    name: &str,
+) -> anyhow::Result<(
+    DaemonConfig,
+    apache_hil_sim::ports::SimHandles,
+    apache_hil_sim::ports::SimRunner<tokio::io::DuplexStream>,
+)> {
     let data_dir = args.out.join("daemon").join(name);
     if data_dir.exists() {
         // A previous run's journal would make the daemon resume old jobs and refuse job id 1.
         std::fs::remove_dir_all(&data_dir)
             .with_context(|| format!("cannot clear {}", data_dir.display()))?;
     }
-    let cfg = daemon_config(scene, data_dir.clone());
-
+    let cfg = daemon_config(scene, data_dir);
     let world_cfg = apache_hil_sim::world::WorldConfig {
         seed: args.seed,
         ..Default::default()
     };
     let world = apache_hil_sim::world::World::new(scene.clone(), world_cfg);
     // The world is not `Send` (the firmware's simulated peripherals share `Rc` state), so
-    // its loop runs on this thread, polled alongside the job; the daemon's tasks are spawned.
+    // its loop runs on the caller's thread, polled alongside the job; the daemon's tasks
+    // are spawned.
     let (sim, runner) = apache_hil_sim::ports::in_memory(world, Default::default());
+    Ok((cfg, sim, runner))
+}
+
+/// One inspection against a fresh simulated world; returns the job's report.
+async fn run_job(scene: &Scene, kind: Kind, args: &Args) -> anyhow::Result<Report> {
+    let name = kind.name();
+    let (cfg, sim, runner) = fresh_setup(scene, args, name)?;
+    let data_dir = cfg.data_dir.clone();
     let job = inspect(
         scene,
         kind,
@@ -769,19 +785,8 @@ mod thermal {
         args: &Args,
         cands: &[LeakCandidate],
     ) -> anyhow::Result<Vec<Value>> {
-        let data_dir = args.out.join("daemon").join("thermal");
-        if data_dir.exists() {
-            // A previous run's journal would make the daemon resume old jobs.
-            std::fs::remove_dir_all(&data_dir)
-                .with_context(|| format!("cannot clear {}", data_dir.display()))?;
-        }
-        let cfg = daemon_config(scene, data_dir.clone());
-        let world_cfg = apache_hil_sim::world::WorldConfig {
-            seed: args.seed,
-            ..Default::default()
-        };
-        let world = apache_hil_sim::world::World::new(scene.clone(), world_cfg);
-        let (sim, runner) = apache_hil_sim::ports::in_memory(world, Default::default());
+        let (cfg, sim, runner) = super::fresh_setup(scene, args, "thermal")?;
+        let data_dir = cfg.data_dir.clone();
         let jobs = async {
             let (daemon, link, client) =
                 start_daemon(cfg, sim.ptu, sim.lrf, sim.rmld, "confirm").await?;
