@@ -146,30 +146,6 @@ impl Scene {
         }
     }
 
-    /// Objects that are topmost on at least 2 % of a coarse grid over the thermal view.
-    fn objects_in_view(&self, h: &nalgebra::Matrix3<f64>, tw: u32, th: u32) -> usize {
-        let mut hits = vec![0usize; self.objects.len()];
-        let mut total = 0usize;
-        for v in (0..th).step_by(8) {
-            for u in (0..tw).step_by(8) {
-                let (uu, vv) = (f64::from(u), f64::from(v));
-                let p = [
-                    h[(0, 0)] * uu + h[(0, 1)] * vv + h[(0, 2)],
-                    h[(1, 0)] * uu + h[(1, 1)] * vv + h[(1, 2)],
-                ];
-                total += 1;
-                if let Some(i) = self
-                    .objects
-                    .iter()
-                    .rposition(|o| o.shape.local(p).is_some())
-                {
-                    hits[i] += 1;
-                }
-            }
-        }
-        hits.iter().filter(|&&n| n * 50 >= total.max(1)).count()
-    }
-
     /// Topmost object at `p` and its local coordinates.
     fn hit(&self, p: [f64; 2]) -> Option<(&Object, [f64; 2])> {
         self.objects
@@ -203,9 +179,6 @@ impl Scene {
     }
 }
 
-/// Fewest objects a generated pair shows in the thermal view.
-const MIN_OBJECTS_IN_VIEW: usize = 3;
-
 /// A random similarity within the bounds: rotation ±5°, translation ±20 px,
 /// scale 0.9-1.1 (about the pixel origin, from identity).
 pub fn random_similarity(rng: &mut impl Rng) -> Similarity {
@@ -228,18 +201,7 @@ pub fn synth_pair_with(
 ) -> SynthPair {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let extent = [f64::from(vw), f64::from(vh)];
-    let h = truth.homography();
-    // A view with fewer than three objects leaves a similarity under-determined at the
-    // thermal corners (seed 27 once showed a single half-visible ellipse): such scenes are
-    // drawn again, so the benchmark measures the registration rather than the luck of
-    // the draw. Scenes that pass are unchanged (the check draws no random numbers).
-    let mut scene = Scene::random(&mut rng, extent);
-    for _ in 0..20 {
-        if scene.objects_in_view(&h, tw, th) >= MIN_OBJECTS_IN_VIEW {
-            break;
-        }
-        scene = Scene::random(&mut rng, extent);
-    }
+    let scene = Scene::random(&mut rng, extent);
     const SS: [f64; 2] = [-0.25, 0.25];
     let mut vis = Vec::with_capacity((vw * vh) as usize);
     for y in 0..vh {
@@ -254,6 +216,7 @@ pub fn synth_pair_with(
             vis.push((acc / 4.0 + 0.01 * noise) as f32);
         }
     }
+    let h = truth.homography();
     let mut ther = Vec::with_capacity((tw * th) as usize);
     for v in 0..th {
         for u in 0..tw {
