@@ -92,6 +92,11 @@ fn bench_mapping(c: &mut Criterion) {
     c.bench_function("mapping/depth_to_thermal_640x480_1thread", |b| {
         b.iter(|| single.map_into(&depth, &thermal, &mut out).expect("map"))
     });
+    // The SSE2 build of the passes, i.e. what a CPU without AVX2 runs.
+    let sse2 = map.clone().with_avx2(false);
+    c.bench_function("mapping/depth_to_thermal_640x480_sse2", |b| {
+        b.iter(|| sse2.map_into(&depth, &thermal, &mut out).expect("map"))
+    });
     c.bench_function("mapping/ray_table_640x480", |b| {
         b.iter(|| dc.ray_table().expect("rays"))
     });

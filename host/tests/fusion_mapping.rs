@@ -273,7 +273,7 @@ fn bits(m: &apache_host::fusion::mapping::ThermalMapping) -> Vec<u32> {
 }
 
 #[test]
-fn threads_give_the_single_threaded_result_bit_for_bit() {
+fn threads_and_simd_builds_give_the_same_result_bit_for_bit() {
     let (_, tc, t) = cams();
     // An odd size, so neither the 8-pixel blocks nor the thread bands divide the image and
     // every tail path runs.
@@ -347,5 +347,12 @@ fn threads_give_the_single_threaded_result_bit_for_bit() {
         assert_eq!(multi.threads(), threads);
         multi.map_into(&depth, &thermal, &mut out).unwrap();
         assert!(bits(&out) == want, "{threads} threads differ");
+        // The SSE2 build where the default picked AVX2 (the same build on a CPU without it).
+        multi
+            .clone()
+            .with_avx2(false)
+            .map_into(&depth, &thermal, &mut out)
+            .unwrap();
+        assert!(bits(&out) == want, "{threads} threads, SSE2 build, differ");
     }
 }

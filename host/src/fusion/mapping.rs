@@ -11,7 +11,8 @@
 //! [`DepthToThermal::map_into`] runs in two passes: project and z-buffer, then sample. A
 //! large image is cut into row bands mapped on scoped threads, each band with its own
 //! z-buffer, merged by `min` between the passes, so the result does not depend on the
-//! number of threads.
+//! number of threads. Both passes also have an AVX2 build, chosen at run time where the CPU
+//! has it (the binary itself stays baseline x86_64).
 
 use std::io::Write;
 use std::path::Path;
@@ -247,6 +248,8 @@ struct ProjectConsts {
     skew: f32,
     /// Where a thermal pixel index is defined.
     grid: ThermalGrid,
+    /// Run the AVX2 build of the passes.
+    avx2: bool,
 }
 
 /// 1.5 · 2^23: adding it to an `|x| < 2^22` leaves `x` rounded to an integer (ties to
@@ -386,8 +389,45 @@ fn lower(zbuf: &mut [f32], pix: u32, zt: f32) {
     }
 }
 
-/// Pass 1 (eqs. 1-3 and the z-buffer) over one part.
+/// Whether this CPU runs the AVX2 builds of the passes (checked once, then cached by std).
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Pass 1 (eqs. 1-3 and the z-buffer) over one part, in AVX2 (eight f32 lanes per
+/// instruction instead of SSE2's four) where the CPU has it. Both builds compile the same
+/// code without FMA contraction, so their results are bit-identical. The one `unsafe` in
+/// the crate: calling a `#[target_feature]` function needs it, and the feature check
+/// right before it is what makes the call sound.
+#[allow(unsafe_code)]
 fn project_part(part: Pass1Part<'_>, c: &ProjectConsts) {
+    #[cfg(target_arch = "x86_64")]
+    if c.avx2 {
+        // SAFETY: `avx2` is only set where the CPU supports AVX2 (`has_avx2`), the only
+        // feature the function is compiled for.
+        unsafe { project_part_avx2(part, c) };
+        return;
+    }
+    project_part_body(part, c);
+}
+
+/// [`project_part_body`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn project_part_avx2(part: Pass1Part<'_>, c: &ProjectConsts) {
+    project_part_body(part, c);
+}
+
+/// Pass 1 over one part (inlined into each build of [`project_part`]).
+#[inline(always)]
+fn project_part_body(part: Pass1Part<'_>, c: &ProjectConsts) {
     let Pass1Part {
         blocks,
         depth,
@@ -480,6 +520,8 @@ struct SampleConsts<'a> {
     abs: f32,
     /// See `abs`.
     rel: f32,
+    /// Run the AVX2 build of the passes.
+    avx2: bool,
 }
 
 /// Pixels per block of pass 2. Longer than [`LANES`] because its blocks are three loops
@@ -540,8 +582,38 @@ fn sample_block(
     }
 }
 
-/// Pass 2 over one part.
+/// Pass 2 over one part, in AVX2 where the CPU has it (see [`project_part`]).
+#[allow(unsafe_code)]
 fn sample_part(
+    inputs: (&[[f32; 2]], &[f32], &[u32]),
+    temp_c: &mut [f32],
+    zbuf: &[f32],
+    c: &SampleConsts<'_>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if c.avx2 {
+        // SAFETY: as in `project_part`.
+        unsafe { sample_part_avx2(inputs, temp_c, zbuf, c) };
+        return;
+    }
+    sample_part_body(inputs, temp_c, zbuf, c);
+}
+
+/// [`sample_part_body`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn sample_part_avx2(
+    inputs: (&[[f32; 2]], &[f32], &[u32]),
+    temp_c: &mut [f32],
+    zbuf: &[f32],
+    c: &SampleConsts<'_>,
+) {
+    sample_part_body(inputs, temp_c, zbuf, c);
+}
+
+/// Pass 2 over one part (inlined into each build of [`sample_part`]).
+#[inline(always)]
+fn sample_part_body(
     (uv_t, z_t, pix): (&[[f32; 2]], &[f32], &[u32]),
     temp_c: &mut [f32],
     zbuf: &[f32],
@@ -624,6 +696,8 @@ pub struct DepthToThermal {
     opts: MappingOptions,
     /// Most threads one [`DepthToThermal::map_into`] call uses.
     threads: usize,
+    /// Use the AVX2 build of the passes where the CPU has AVX2.
+    avx2: bool,
 }
 
 impl DepthToThermal {
@@ -667,6 +741,7 @@ impl DepthToThermal {
             blocks,
             opts,
             threads,
+            avx2: true,
         })
     }
 
@@ -680,6 +755,14 @@ impl DepthToThermal {
     /// Most threads one [`DepthToThermal::map_into`] call uses.
     pub fn threads(&self) -> usize {
         self.threads
+    }
+
+    /// The same mapping with the AVX2 build of its passes allowed (the default, used where
+    /// the CPU has AVX2) or not (the SSE2 build everywhere). The result does not depend on
+    /// it: both builds compute the same operations in the same order.
+    pub fn with_avx2(mut self, allow: bool) -> Self {
+        self.avx2 = allow;
+        self
     }
 
     /// The depth camera.
@@ -776,6 +859,7 @@ impl DepthToThermal {
             c: [tc.cx as f32, tc.cy as f32],
             skew: tc.skew as f32,
             grid,
+            avx2: self.avx2 && has_avx2(),
         };
         let s = SampleConsts {
             thermal: &thermal.data,
@@ -786,6 +870,7 @@ impl DepthToThermal {
             dv: if th > 1 { tw } else { 0 },
             abs: self.opts.occlusion_abs_m as f32,
             rel: self.opts.occlusion_rel as f32,
+            avx2: k.avx2,
         };
         let cells = tw * th;
         let threads = self.threads.min(n / MIN_PIXELS_PER_THREAD).max(1);
