@@ -68,15 +68,24 @@ fn risk_inspection_over_ptys_finds_the_cell() {
         &dir,
     )
     .unwrap_or_else(|e| panic!("{e}\n{}", head.proc.log_tail()));
-    eprintln!("two confirm scans over PTYs: {:?} wall\n{v:#}", t1.elapsed());
+    eprintln!(
+        "two confirm scans over PTYs: {:?} wall\n{v:#}",
+        t1.elapsed()
+    );
     assert_eq!(code, 0, "apache-ctl confirm failed: {v}");
     let rows = v["candidates"].as_array().expect("candidates array");
     assert_eq!(rows.len(), 2, "{v}");
     assert_eq!(rows[0]["state"], "done", "{v}");
-    assert_eq!(rows[0]["confirmed"], true, "the cell was not confirmed: {v}");
+    assert_eq!(
+        rows[0]["confirmed"], true,
+        "the cell was not confirmed: {v}"
+    );
     assert!(rows[0]["peak_ppm_m"].as_f64().unwrap_or(0.0) > 100.0, "{v}");
     assert_eq!(rows[1]["state"], "done", "{v}");
-    assert_eq!(rows[1]["confirmed"], false, "gas confirmed on a bare wall: {v}");
+    assert_eq!(
+        rows[1]["confirmed"], false,
+        "gas confirmed on a bare wall: {v}"
+    );
     assert!(
         head.proc.running(),
         "the daemon died\n{}",
