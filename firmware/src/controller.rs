@@ -672,14 +672,20 @@ where
                 if self.axes.iter().any(|a| !a.idle()) || self.pending.is_some() {
                     return Err(NackCode::Busy);
                 }
-                if self.homed {
-                    let inside = self.axes.iter().enumerate().all(|(i, a)| {
-                        let (lo, hi) = axis_limits(&l, i);
-                        a.reference.pos >= lo && a.reference.pos <= hi
-                    });
-                    if !inside {
-                        return Err(NackCode::OutOfLimits);
-                    }
+                // Homed, the axes stay where they are; not homed, they will come to rest at
+                // their home positions: either must lie inside the new limits.
+                let homed = self.homed;
+                let inside = self.axes.iter().enumerate().all(|(i, a)| {
+                    let (lo, hi) = axis_limits(&l, i);
+                    let pos = if homed {
+                        a.reference.pos
+                    } else {
+                        a.cfg.homing.home_position_deg
+                    };
+                    pos >= lo && pos <= hi
+                });
+                if !inside {
+                    return Err(NackCode::OutOfLimits);
                 }
                 self.limits = l;
                 self.max_vel = umdeg(l.max_vel);
@@ -1146,6 +1152,16 @@ where
             return;
         }
         if phases.iter().all(|p| *p == HomePhase::Done) {
+            // Braking after the latch carries an axis past its home position by
+            // approach_vel² / 2·acc (hundredths of a degree); with the home position on a
+            // soft limit (allowed) that is outside it. The reference steps back onto the
+            // limit, a step the servo takes in a few milliseconds.
+            for (i, ax) in self.axes.iter_mut().enumerate() {
+                let (lo, hi) = axis_limits(&self.limits, i);
+                if lo <= hi {
+                    ax.reference.pos = ax.reference.pos.clamp(lo, hi);
+                }
+            }
             self.mode = Mode::Run;
             self.homed = true;
         } else {

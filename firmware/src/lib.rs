@@ -97,7 +97,8 @@
 //! - A motion command that arrives while moving is acknowledged at once, then the axes
 //!   brake at `stop_decel` and the new motion starts from rest; `Velocity` blends directly.
 //! - `SetLimits` is `Busy` while moving and `OutOfLimits` if the axes would end up outside
-//!   the new limits.
+//!   the new limits (before homing: if a home position lies outside them). Homing ends with
+//!   the reference inside the soft limits even when the home position is on one of them.
 #![no_std]
 #![deny(missing_docs)]
 #![cfg_attr(
