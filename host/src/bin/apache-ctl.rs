@@ -393,11 +393,7 @@ async fn run(cli: Cli) -> anyhow::Result<u8> {
             };
             let events = client.subscribe();
             let job = client
-                .confirm(ConfirmRequest {
-                    job_id,
-                    center: pan_tilt(pan, tilt),
-                    radius: deg_to_umdeg(radius),
-                })
+                .confirm(confirm_request(job_id, pan, tilt, radius))
                 .await?;
             finish_job(&client, job, events, no_wait, json).await
         }
@@ -421,6 +417,16 @@ async fn run(cli: Cli) -> anyhow::Result<u8> {
             }
             Ok(0)
         }
+    }
+}
+
+/// A confirm job around `pan`/`tilt` (degrees) of half-width `radius` (degrees, 0 = the
+/// daemon's default).
+fn confirm_request(job_id: u32, pan: f64, tilt: f64, radius: f64) -> ConfirmRequest {
+    ConfirmRequest {
+        job_id,
+        center: pan_tilt(pan, tilt),
+        radius: deg_to_umdeg(radius),
     }
 }
 
@@ -505,11 +511,7 @@ async fn run_confirms(
     let mut rows = Vec::new();
     for &[pan, tilt] in list {
         let job = client
-            .confirm(ConfirmRequest {
-                job_id,
-                center: pan_tilt(pan, tilt),
-                radius: deg_to_umdeg(radius),
-            })
+            .confirm(confirm_request(job_id, pan, tilt, radius))
             .await?;
         let summary = client
             .wait_job_done(job, Duration::from_millis(500))
