@@ -11,8 +11,8 @@
 //! [`DepthToThermal::map_into`] runs in two passes: project and z-buffer, then sample. A
 //! large image is cut into row bands mapped on scoped threads, each band with its own
 //! z-buffer, merged by `min` between the passes, so the result does not depend on the
-//! number of threads. Both passes also have an AVX2 build, chosen at run time where the CPU
-//! has it (the binary itself stays baseline x86_64).
+//! number of threads. Both passes also have an AVX2 build (pass 2 with gathers), chosen at
+//! run time where the CPU has it (the binary itself stays baseline x86_64).
 
 use std::io::Write;
 use std::path::Path;
@@ -403,9 +403,9 @@ fn has_avx2() -> bool {
 
 /// Pass 1 (eqs. 1-3 and the z-buffer) over one part, in AVX2 (eight f32 lanes per
 /// instruction instead of SSE2's four) where the CPU has it. Both builds compile the same
-/// code without FMA contraction, so their results are bit-identical. The one `unsafe` in
-/// the crate: calling a `#[target_feature]` function needs it, and the feature check
-/// right before it is what makes the call sound.
+/// code without FMA contraction, so their results are bit-identical. The crate's `unsafe` is
+/// here and in pass 2: calling a `#[target_feature]` function needs it, and the feature
+/// check behind `c.avx2` is what makes the call sound.
 #[allow(unsafe_code)]
 fn project_part(part: Pass1Part<'_>, c: &ProjectConsts) {
     #[cfg(target_arch = "x86_64")]
@@ -479,8 +479,11 @@ fn project_part_body(part: Pass1Part<'_>, c: &ProjectConsts) {
         }
         *zo = o.z_t;
         *px = o.pix;
-        for (&p, &z) in o.pix.iter().zip(&o.z_t) {
-            lower(zbuf, p, z);
+        // Neighbouring depth pixels often share a thermal pixel, and each `lower` of one
+        // cell waits for the store before it. Even lanes first, then odd, so back-to-back
+        // updates hit different cells and overlap (min does not care about the order).
+        for i in [0, 2, 4, 6, 1, 3, 5, 7] {
+            lower(zbuf, o.pix[i], o.z_t[i]);
         }
     }
     // The image's last, partial block: zero depth (invalid) pads the missing lanes.
@@ -528,12 +531,89 @@ struct SampleConsts<'a> {
 /// (index arithmetic, scalar loads, blending) that LLVM only vectorises as loops.
 const SAMPLE: usize = 64;
 
+/// The z-buffer entry of each point's thermal pixel and the four corners of its bilinear
+/// cell (top-left index `base`), one scalar load at a time. Out-of-range indices (never
+/// made for points inside the image) read as NaN.
+#[inline(always)]
+fn load_cells(
+    base: &[u32; SAMPLE],
+    pix: &[u32; SAMPLE],
+    zbuf: &[f32],
+    c: &SampleConsts<'_>,
+    zmin: &mut [f32; SAMPLE],
+    q: &mut [[f32; SAMPLE]; 4],
+) {
+    let t = c.thermal;
+    let get = |j: usize| t.get(j).copied().unwrap_or(f32::NAN);
+    for i in 0..SAMPLE {
+        zmin[i] = zbuf.get(pix[i] as usize).copied().unwrap_or(f32::NAN);
+        let j = base[i] as usize;
+        q[0][i] = get(j);
+        q[1][i] = get(j.wrapping_add(c.du));
+        q[2][i] = get(j.wrapping_add(c.dv));
+        q[3][i] = get(j.wrapping_add(c.dv + c.du));
+    }
+}
+
+/// [`load_cells`] with AVX2 gathers, eight lanes per instruction: the scalar loads and
+/// their bound checks are most of pass 2's time. Every index is clamped into its slice
+/// first, which keeps the gathers in bounds whatever the indices hold; for points inside
+/// the image (the only lanes whose values are used) the clamp changes nothing, so the
+/// result is [`load_cells`]'s bit for bit. Slices too large for 32-bit gather indices take
+/// the scalar path.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(unsafe_code)]
+fn load_cells_avx2(
+    base: &[u32; SAMPLE],
+    pix: &[u32; SAMPLE],
+    zbuf: &[f32],
+    c: &SampleConsts<'_>,
+    zmin: &mut [f32; SAMPLE],
+    q: &mut [[f32; SAMPLE]; 4],
+) {
+    use std::arch::x86_64::{
+        __m256i, _mm256_add_epi32, _mm256_i32gather_ps, _mm256_loadu_si256, _mm256_min_epu32,
+        _mm256_set1_epi32, _mm256_storeu_ps,
+    };
+    let t = c.thermal;
+    let reach = c.du + c.dv;
+    let fits = |len: usize, least: usize| len >= least && len <= i32::MAX as usize;
+    if !fits(t.len(), reach + 1) || !fits(zbuf.len(), 1) {
+        load_cells(base, pix, zbuf, c, zmin, q);
+        return;
+    }
+    // Largest top-left index whose cell lies in the image, largest z-buffer index; both
+    // below 2^31 (checked above), so they are valid non-negative i32 gather indices.
+    let tmax = _mm256_set1_epi32((t.len() - 1 - reach) as i32);
+    let zmax = _mm256_set1_epi32((zbuf.len() - 1) as i32);
+    let offsets = [0, c.du, c.dv, reach].map(|o| _mm256_set1_epi32(o as i32));
+    for k in (0..SAMPLE).step_by(8) {
+        // SAFETY: `k + 8 <= SAMPLE`, so every load and store stays inside its array; every
+        // gather index is clamped to `0..=len - 1` of the slice it reads (`min` of unsigned
+        // lanes, then `base + offset <= tmax + reach = len - 1`), and AVX2 is enabled.
+        unsafe {
+            let b = _mm256_loadu_si256(base.as_ptr().add(k).cast::<__m256i>());
+            let b = _mm256_min_epu32(b, tmax);
+            for (off, qc) in offsets.iter().zip(q.iter_mut()) {
+                let g = _mm256_i32gather_ps::<4>(t.as_ptr(), _mm256_add_epi32(b, *off));
+                _mm256_storeu_ps(qc.as_mut_ptr().add(k), g);
+            }
+            let p = _mm256_loadu_si256(pix.as_ptr().add(k).cast::<__m256i>());
+            let p = _mm256_min_epu32(p, zmax);
+            let g = _mm256_i32gather_ps::<4>(zbuf.as_ptr(), p);
+            _mm256_storeu_ps(zmin.as_mut_ptr().add(k), g);
+        }
+    }
+}
+
 /// Pass 2 for one block: the temperature (bilinear, f32) where the point is the nearest
 /// surface seen by its thermal pixel; a point well behind it is occluded. (A wider
 /// footprint would also reject grazing-angle floors.) Index arithmetic and blending are
-/// lane-parallel; only the loads from the z-buffer and the image are scalar.
+/// lane-parallel, and so are the loads from the z-buffer and the image in the AVX2 build
+/// (gathers; scalar loads in the SSE2 build).
 #[inline(always)]
-fn sample_block(
+fn sample_block<const GATHER: bool>(
     uv: &[[f32; 2]; SAMPLE],
     zt: &[f32; SAMPLE],
     pix: &[u32; SAMPLE],
@@ -560,16 +640,19 @@ fn sample_block(
     }
     let mut zmin = [0f32; SAMPLE];
     let mut q = [[0f32; SAMPLE]; 4];
-    let t = c.thermal;
-    let get = |j: usize| t.get(j).copied().unwrap_or(f32::NAN);
-    for i in 0..SAMPLE {
-        zmin[i] = zbuf.get(pix[i] as usize).copied().unwrap_or(f32::NAN);
-        let j = base[i] as usize;
-        q[0][i] = get(j);
-        q[1][i] = get(j.wrapping_add(c.du));
-        q[2][i] = get(j.wrapping_add(c.dv));
-        q[3][i] = get(j.wrapping_add(c.dv + c.du));
+    #[cfg(target_arch = "x86_64")]
+    if GATHER {
+        // SAFETY: `GATHER` is only set in the AVX2 build of pass 2 (`sample_part_avx2`),
+        // which runs only where the CPU has AVX2.
+        #[allow(unsafe_code)]
+        unsafe {
+            load_cells_avx2(&base, pix, zbuf, c, &mut zmin, &mut q)
+        };
+    } else {
+        load_cells(&base, pix, zbuf, c, &mut zmin, &mut q);
     }
+    #[cfg(not(target_arch = "x86_64"))]
+    load_cells(&base, pix, zbuf, c, &mut zmin, &mut q);
     #[allow(clippy::needless_range_loop)]
     for i in 0..SAMPLE {
         let top = q[0][i] + (q[1][i] - q[0][i]) * fu[i];
@@ -596,7 +679,7 @@ fn sample_part(
         unsafe { sample_part_avx2(inputs, temp_c, zbuf, c) };
         return;
     }
-    sample_part_body(inputs, temp_c, zbuf, c);
+    sample_part_body::<false>(inputs, temp_c, zbuf, c);
 }
 
 /// [`sample_part_body`] compiled for AVX2.
@@ -608,12 +691,12 @@ fn sample_part_avx2(
     zbuf: &[f32],
     c: &SampleConsts<'_>,
 ) {
-    sample_part_body(inputs, temp_c, zbuf, c);
+    sample_part_body::<true>(inputs, temp_c, zbuf, c);
 }
 
 /// Pass 2 over one part (inlined into each build of [`sample_part`]).
 #[inline(always)]
-fn sample_part_body(
+fn sample_part_body<const GATHER: bool>(
     (uv_t, z_t, pix): (&[[f32; 2]], &[f32], &[u32]),
     temp_c: &mut [f32],
     zbuf: &[f32],
@@ -634,7 +717,7 @@ fn sample_part_body(
         if let (Ok(tc), Ok(uv), Ok(zo), Ok(px)) =
             (tc.try_into(), uv.try_into(), zo.try_into(), px.try_into())
         {
-            sample_block(uv, zo, px, zbuf, c, tc);
+            sample_block::<GATHER>(uv, zo, px, zbuf, c, tc);
         }
     }
     // The partial last block, padded with points outside the thermal image.
@@ -653,7 +736,7 @@ fn sample_part_body(
             *p = q;
         }
         let mut o = [f32::NAN; SAMPLE];
-        sample_block(&uv, &zo, &px, zbuf, c, &mut o);
+        sample_block::<GATHER>(&uv, &zo, &px, zbuf, c, &mut o);
         for (t, &v) in tc_tail.iter_mut().zip(&o) {
             *t = v;
         }
