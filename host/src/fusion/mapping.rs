@@ -216,6 +216,9 @@ impl ThermalMapping {
 /// Pixels per block of the hot loop (two SSE / one AVX register of f32).
 const LANES: usize = 8;
 
+// Pass 1's z-buffer update order lists the eight lanes by hand.
+const _: () = assert!(LANES == 8);
+
 /// Most threads [`DepthToThermal::map_into`] uses by default: each one costs a thread spawn
 /// per pass and its own z-buffer to fill and merge, which stops paying off beyond this.
 const MAX_THREADS: usize = 8;
