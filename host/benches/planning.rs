@@ -1,5 +1,6 @@
-//! Segmentation + planning time on paper-lab-like synthetic scans of ~10k and ~100k points
-//! (single-threaded). Run: `cargo bench -p apache-host --bench planning`.
+//! Segmentation + planning time on paper-lab-like synthetic scans of ~10k and ~100k points,
+//! with the default threads (normal estimation on every core, up to 4) and on one thread.
+//! Run: `cargo bench -p apache-host --bench planning`.
 
 // criterion_group! generates an undocumented public function.
 #![allow(missing_docs)]
@@ -26,6 +27,13 @@ fn bench(c: &mut Criterion) {
         eprintln!("{label}: {n} in-range points, grid {}x{}", g.cols, g.rows);
         group.bench_function(format!("segment_and_plan_{label}"), |b| {
             b.iter(|| plan_risk(&g, &cfg, &limits).expect("plan"))
+        });
+        let one = PlannerConfig {
+            threads: 1,
+            ..cfg.clone()
+        };
+        group.bench_function(format!("segment_and_plan_{label}_1thread"), |b| {
+            b.iter(|| plan_risk(&g, &one, &limits).expect("plan"))
         });
         let cloud = cloud_from_grid(&g, &cfg);
         group.bench_function(format!("segment_only_{label}"), |b| {

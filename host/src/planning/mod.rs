@@ -508,6 +508,9 @@ pub struct PlannerConfig {
     pub leak_probability: LeakProbabilities,
     /// RNG seed of the RANSAC stages.
     pub seed: u64,
+    /// Threads for the per-point normal estimation (0 = the machine's parallelism, at most
+    /// 4 are used). The result does not depend on it.
+    pub threads: usize,
 }
 
 impl Default for PlannerConfig {
@@ -539,6 +542,7 @@ impl Default for PlannerConfig {
             gas_pixel_deg: 0.25,
             leak_probability: LeakProbabilities::default(),
             seed: 0x5eed,
+            threads: 0,
         }
     }
 }

@@ -208,10 +208,11 @@ fn estimate_normals(
     ci: &CellIndex,
     cells: &[usize],
     k: usize,
+    threads: usize,
 ) -> (Vec<[f64; 3]>, Vec<f64>) {
     let mut normals = vec![[0.0; 3]; points.len()];
     let mut curvature = vec![1.0; points.len()];
-    if points.len() < 3 {
+    if points.len() < 3 || cells.len() != points.len() {
         return (normals, curvature);
     }
     let k = k.clamp(3, 64);
@@ -226,55 +227,131 @@ fn estimate_normals(
     } else {
         2
     };
-    let mut cand: Vec<(f64, u32)> = Vec::with_capacity(64);
-    for (i, p) in points.iter().enumerate() {
-        let c = cells[i];
-        let (col, row) = ((c % ci.cols) as i64, (c / ci.cols) as i64);
-        cand.clear();
-        for dr in -reach..=reach {
-            let r2 = row + dr;
-            if r2 < 0 || r2 >= ci.rows as i64 {
-                continue;
-            }
-            for dc in -reach..=reach {
-                let c2 = col + dc;
-                if c2 < 0 || c2 >= ci.cols as i64 {
-                    continue;
-                }
-                for &j in ci.points_in(r2 as usize * ci.cols + c2 as usize) {
-                    let q = points[j as usize];
-                    let d = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
-                    cand.push((d, j));
-                }
-            }
+    let ctx = NormalCtx {
+        points,
+        ci,
+        cells,
+        k,
+        reach,
+    };
+    // Every point's normal depends on the input alone, so the points are split into
+    // contiguous chunks, one per thread, with the same result for any split.
+    let threads = threads
+        .clamp(1, MAX_NORMAL_THREADS)
+        .min(points.len().div_ceil(MIN_POINTS_PER_THREAD));
+    if threads <= 1 {
+        ctx.fill(0, &mut normals, &mut curvature);
+        return (normals, curvature);
+    }
+    let chunk = points.len().div_ceil(threads);
+    let spawned = std::thread::scope(|s| {
+        let ctx = &ctx;
+        let mut parts = normals.chunks_mut(chunk).zip(curvature.chunks_mut(chunk));
+        let first = parts.next();
+        let ok = parts
+            .enumerate()
+            .map(|(t, (n, c))| {
+                std::thread::Builder::new()
+                    .spawn_scoped(s, move || ctx.fill((t + 1) * chunk, n, c))
+                    .is_ok()
+            })
+            .fold(true, |a, b| a & b);
+        if let Some((n, c)) = first {
+            ctx.fill(0, n, c);
         }
-        if cand.len() < 3 {
-            continue;
-        }
-        if cand.len() > k {
-            cand.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
-            cand.truncate(k);
-        }
-        let n = cand.len() as f64;
-        let mut c = V3::zeros();
-        for &(_, j) in &cand {
-            c += v(points[j as usize]);
-        }
-        c /= n;
-        let mut m = Matrix3::zeros();
-        for &(_, j) in &cand {
-            let d = v(points[j as usize]) - c;
-            m += d * d.transpose();
-        }
-        if let Some((mut nv, curv)) = smallest_eigvec(&m) {
-            if nv.dot(&v(*p)) > 0.0 {
-                nv = -nv;
-            }
-            normals[i] = arr(&nv);
-            curvature[i] = curv;
-        }
+        ok
+    });
+    if !spawned {
+        // The OS refused a thread: do it all here (same result).
+        ctx.fill(0, &mut normals, &mut curvature);
     }
     (normals, curvature)
+}
+
+/// Most threads of the normal estimation (its speed-up flattens beyond a few cores).
+const MAX_NORMAL_THREADS: usize = 4;
+
+/// Fewest points a normal-estimation thread gets (~5 ms of work), so small clouds do not pay
+/// for a spawn.
+const MIN_POINTS_PER_THREAD: usize = 8192;
+
+/// The threads to use for `cfg_threads` (0 = the machine's parallelism).
+fn resolve_threads(cfg_threads: usize) -> usize {
+    if cfg_threads == 0 {
+        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+    } else {
+        cfg_threads
+    }
+}
+
+/// Inputs of the normal estimation shared by its threads.
+struct NormalCtx<'a> {
+    points: &'a [[f64; 3]],
+    ci: &'a CellIndex,
+    cells: &'a [usize],
+    k: usize,
+    reach: i64,
+}
+
+impl NormalCtx<'_> {
+    /// Normals and surface variation of the points from index `first` on, one per slot.
+    fn fill(&self, first: usize, normals: &mut [[f64; 3]], curvature: &mut [f64]) {
+        let ci = self.ci;
+        let (points, reach) = (self.points, self.reach);
+        let mut cand: Vec<(f64, u32)> = Vec::with_capacity(64);
+        let slots = normals.iter_mut().zip(curvature.iter_mut());
+        for ((p, &c), (normal, curv)) in points[first.min(points.len())..]
+            .iter()
+            .zip(&self.cells[first.min(self.cells.len())..])
+            .zip(slots)
+        {
+            let (col, row) = ((c % ci.cols) as i64, (c / ci.cols) as i64);
+            cand.clear();
+            for dr in -reach..=reach {
+                let r2 = row + dr;
+                if r2 < 0 || r2 >= ci.rows as i64 {
+                    continue;
+                }
+                for dc in -reach..=reach {
+                    let c2 = col + dc;
+                    if c2 < 0 || c2 >= ci.cols as i64 {
+                        continue;
+                    }
+                    for &j in ci.points_in(r2 as usize * ci.cols + c2 as usize) {
+                        let q = points[j as usize];
+                        let d =
+                            (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
+                        cand.push((d, j));
+                    }
+                }
+            }
+            if cand.len() < 3 {
+                continue;
+            }
+            if cand.len() > self.k {
+                cand.select_nth_unstable_by(self.k - 1, |a, b| a.0.total_cmp(&b.0));
+                cand.truncate(self.k);
+            }
+            let n = cand.len() as f64;
+            let mut cen = V3::zeros();
+            for &(_, j) in &cand {
+                cen += v(points[j as usize]);
+            }
+            cen /= n;
+            let mut m = Matrix3::zeros();
+            for &(_, j) in &cand {
+                let d = v(points[j as usize]) - cen;
+                m += d * d.transpose();
+            }
+            if let Some((mut nv, cv)) = smallest_eigvec(&m) {
+                if nv.dot(&v(*p)) > 0.0 {
+                    nv = -nv;
+                }
+                *normal = arr(&nv);
+                *curv = cv;
+            }
+        }
+    }
 }
 
 /// Connected components on the grid of the given points' cells (neighbours up to `reach`
@@ -500,7 +577,13 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
     let n_pts = pts.len();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut ci = CellIndex::new(grid, &cloud.cells);
-    let (normals, curvature) = estimate_normals(pts, &ci, &cloud.cells, cfg.cylinder.k_neighbours);
+    let (normals, curvature) = estimate_normals(
+        pts,
+        &ci,
+        &cloud.cells,
+        cfg.cylinder.k_neighbours,
+        resolve_threads(cfg.threads),
+    );
     let mut labels = vec![Label::None; n_pts];
     let mut planes = Vec::new();
     let mut cylinders = Vec::new();
@@ -1083,5 +1166,39 @@ mod tests {
         let (n, _) = smallest_eigvec(&m).unwrap();
         let (_, vecs) = eigen_sorted(m);
         assert!(n.dot(&vecs[0]).abs() > 0.999_999);
+    }
+
+    #[test]
+    fn threads_do_not_change_the_segmentation() {
+        use crate::planning::synthetic::{paper_lab, scan};
+        use crate::planning::{cloud_from_grid, Window};
+        let w = Window {
+            pan_deg: [-25.0, 25.0],
+            tilt_deg: [-25.0, 25.0],
+        };
+        // ~25k in-range points: three threads get more than MIN_POINTS_PER_THREAD each.
+        let g = scan(&paper_lab(), &w, 0.31, 0.003, 3);
+        let one = PlannerConfig {
+            threads: 1,
+            ..PlannerConfig::default()
+        };
+        let cloud = cloud_from_grid(&g, &one);
+        assert!(
+            cloud.points.len() > 3 * MIN_POINTS_PER_THREAD,
+            "{}",
+            cloud.points.len()
+        );
+        let a = segment_cloud(&cloud, &g, &one);
+        let b = segment_cloud(
+            &cloud,
+            &g,
+            &PlannerConfig {
+                threads: 3,
+                ..one.clone()
+            },
+        );
+        assert_eq!(a.normals, b.normals);
+        assert_eq!(a.labels, b.labels);
+        assert_eq!(a.planes, b.planes);
     }
 }
