@@ -7,4 +7,5 @@ pub mod client;
 pub mod daemon;
 pub mod devices;
 pub mod fusion;
+mod parallel;
 pub mod planning;

@@ -22,6 +22,7 @@ use thiserror::Error;
 
 use super::camera::{CameraError, CameraModel};
 use super::images::{ironbow, quantile_range, DepthImage, ImageF32};
+use crate::parallel::run_parallel;
 
 /// Errors of the depth -> thermal mapping.
 #[derive(Debug, Error)]
@@ -744,27 +745,6 @@ fn sample_part_body<const GATHER: bool>(
             *t = v;
         }
     }
-}
-
-/// Runs `work` on every item, all but the last on scoped threads of their own and the last
-/// on the calling thread. False if a thread could not be started (the OS refused one); the
-/// items that did run still ran completely.
-fn run_parallel<T: Send>(items: Vec<T>, work: impl Fn(T) + Sync) -> bool {
-    let work = &work;
-    std::thread::scope(|s| {
-        let mut items = items.into_iter();
-        let last = items.next_back();
-        let mut spawned = true;
-        for item in items {
-            spawned &= std::thread::Builder::new()
-                .spawn_scoped(s, move || work(item))
-                .is_ok();
-        }
-        if let Some(item) = last {
-            work(item);
-        }
-        spawned
-    })
 }
 
 /// The precomputed depth -> thermal mapping for one camera pair.

@@ -17,6 +17,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::{Cloud, DepthGrid, PlannerConfig};
+use crate::parallel::run_parallel;
 
 /// A plane `normal · x + d = 0` (Hessian normal form, unit normal towards the sensor).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -244,24 +245,12 @@ fn estimate_normals(
         return (normals, curvature);
     }
     let chunk = points.len().div_ceil(threads);
-    let spawned = std::thread::scope(|s| {
-        let ctx = &ctx;
-        let mut parts = normals.chunks_mut(chunk).zip(curvature.chunks_mut(chunk));
-        let first = parts.next();
-        let ok = parts
-            .enumerate()
-            .map(|(t, (n, c))| {
-                std::thread::Builder::new()
-                    .spawn_scoped(s, move || ctx.fill((t + 1) * chunk, n, c))
-                    .is_ok()
-            })
-            .fold(true, |a, b| a & b);
-        if let Some((n, c)) = first {
-            ctx.fill(0, n, c);
-        }
-        ok
-    });
-    if !spawned {
+    let parts: Vec<_> = normals
+        .chunks_mut(chunk)
+        .zip(curvature.chunks_mut(chunk))
+        .enumerate()
+        .collect();
+    if !run_parallel(parts, |(t, (n, c))| ctx.fill(t * chunk, n, c)) {
         // The OS refused a thread: do it all here (same result).
         ctx.fill(0, &mut normals, &mut curvature);
     }
