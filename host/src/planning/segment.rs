@@ -260,8 +260,8 @@ fn estimate_normals(
 /// Most threads of the normal estimation (its speed-up flattens beyond a few cores).
 const MAX_NORMAL_THREADS: usize = 4;
 
-/// Fewest points a normal-estimation thread gets (~5 ms of work), so small clouds do not pay
-/// for a spawn.
+/// Points per added normal-estimation thread (~5 ms of work): one thread per started block
+/// of this many, so small clouds do not pay for a spawn.
 const MIN_POINTS_PER_THREAD: usize = 8192;
 
 /// The threads to use for `cfg_threads` (0 = the machine's parallelism).
@@ -1165,7 +1165,7 @@ mod tests {
             pan_deg: [-25.0, 25.0],
             tilt_deg: [-25.0, 25.0],
         };
-        // ~25k in-range points: three threads get more than MIN_POINTS_PER_THREAD each.
+        // ~25k in-range points: enough for three threads.
         let g = scan(&paper_lab(), &w, 0.31, 0.003, 3);
         let one = PlannerConfig {
             threads: 1,
