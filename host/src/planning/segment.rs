@@ -203,7 +203,8 @@ impl CellIndex {
 /// Per-point normals from the k nearest neighbours among the points of the surrounding pan/tilt
 /// cells (an organised neighbour search, as PCL does for organised clouds: 3-D neighbours of a
 /// point seen from the head lie in nearby beams), oriented towards the sensor (origin).
-/// Returns normals and the surface variation `λ0 / (λ0 + λ1 + λ2)`.
+/// Returns normals and the surface variation `λ0 / (λ0 + λ1 + λ2)`; `threads` as
+/// [`PlannerConfig::threads`].
 fn estimate_normals(
     points: &[[f64; 3]],
     ci: &CellIndex,
@@ -237,13 +238,14 @@ fn estimate_normals(
     };
     // Every point's normal depends on the input alone, so the points are split into
     // contiguous chunks, one per thread, with the same result for any split.
-    let threads = threads
-        .clamp(1, MAX_NORMAL_THREADS)
-        .min(points.len().div_ceil(MIN_POINTS_PER_THREAD));
-    if threads <= 1 {
-        ctx.fill(0, &mut normals, &mut curvature);
-        return (normals, curvature);
+    // A single part runs on the calling thread (no spawn). 0 = the machine's parallelism.
+    let threads = if threads == 0 {
+        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+    } else {
+        threads
     }
+    .clamp(1, MAX_NORMAL_THREADS)
+    .min(points.len().div_ceil(MIN_POINTS_PER_THREAD));
     let chunk = points.len().div_ceil(threads);
     let parts: Vec<_> = normals
         .chunks_mut(chunk)
@@ -263,15 +265,6 @@ const MAX_NORMAL_THREADS: usize = 4;
 /// Points per added normal-estimation thread (~5 ms of work): one thread per started block
 /// of this many, so small clouds do not pay for a spawn.
 const MIN_POINTS_PER_THREAD: usize = 8192;
-
-/// The threads to use for `cfg_threads` (0 = the machine's parallelism).
-fn resolve_threads(cfg_threads: usize) -> usize {
-    if cfg_threads == 0 {
-        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
-    } else {
-        cfg_threads
-    }
-}
 
 /// Inputs of the normal estimation shared by its threads.
 struct NormalCtx<'a> {
@@ -571,7 +564,7 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
         &ci,
         &cloud.cells,
         cfg.cylinder.k_neighbours,
-        resolve_threads(cfg.threads),
+        cfg.threads,
     );
     let mut labels = vec![Label::None; n_pts];
     let mut planes = Vec::new();
