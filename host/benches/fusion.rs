@@ -3,7 +3,9 @@
 //! plain MI (bar: mean corner error < 1 thermal px in ≥ 95 % of pairs, median < 300 ms).
 //!
 //! `cargo bench -p apache-host --bench fusion` runs everything; `-- mapping` only the
-//! criterion part; set `FUSION_EVAL_PAIRS=N` to change the number of evaluated pairs.
+//! criterion part; set `FUSION_EVAL_PAIRS=N` to change the number of evaluated pairs,
+//! `FUSION_EVAL_FIRST=S` to start at seed S, `FUSION_EVAL_SKIP_PLAIN=1` to evaluate EMI
+//! alone and `FUSION_EVAL_VERBOSE=1` for one line per pair.
 
 use std::time::Instant;
 
@@ -113,10 +115,10 @@ fn bench_register(c: &mut Criterion) {
 }
 
 /// Runs `opts` on the seeded pairs and prints the figures.
-fn evaluate(name: &str, pairs: usize, opts: &RegisterOptions) {
+fn evaluate(name: &str, first: u64, pairs: usize, opts: &RegisterOptions) {
     let mut errs = Vec::new();
     let mut times = Vec::new();
-    for seed in 0..pairs as u64 {
+    for seed in first..first + pairs as u64 {
         let p = synth_pair(seed);
         let t0 = Instant::now();
         let r = register(&p.visual, &p.thermal, opts);
@@ -164,15 +166,23 @@ fn main() {
             .ok()
             .and_then(|v| v.parse().ok())
             .unwrap_or(50);
+        let first: u64 = std::env::var("FUSION_EVAL_FIRST")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0);
         evaluate(
             "EMI (pyramid, multi-start)",
+            first,
             pairs,
             &RegisterOptions::default(),
         );
-        evaluate(
-            "plain MI (single level, no edges)",
-            pairs,
-            &RegisterOptions::plain_mi(),
-        );
+        if std::env::var_os("FUSION_EVAL_SKIP_PLAIN").is_none() {
+            evaluate(
+                "plain MI (single level, no edges)",
+                first,
+                pairs,
+                &RegisterOptions::plain_mi(),
+            );
+        }
     }
 }

@@ -24,6 +24,27 @@ fn emi_registers_most_of_five_seeded_pairs() {
 }
 
 #[test]
+fn threads_do_not_change_the_registration() {
+    // The finest level's evaluations are split over two threads and the candidates spread
+    // over up to four; every figure must match the single-threaded run exactly.
+    let p = synth_pair(3);
+    for model in [TransformModel::Similarity, TransformModel::Perspective] {
+        let run = |threads| {
+            let opts = RegisterOptions {
+                model,
+                threads,
+                ..RegisterOptions::default()
+            };
+            register(&p.visual, &p.thermal, &opts).unwrap()
+        };
+        let one = run(1);
+        for threads in [2, 3, 4] {
+            assert_eq!(run(threads), one, "{model:?}, {threads} threads");
+        }
+    }
+}
+
+#[test]
 fn register_cli_prints_the_contract_json() {
     let truth = Similarity {
         tx: 130.0,

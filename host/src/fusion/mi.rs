@@ -64,6 +64,20 @@ impl JointHistogram {
         self.total += 1.0;
     }
 
+    /// Replaces the counts with the element-wise sum of `blocks` (consecutive copies of a
+    /// histogram's counts, row-major, as accumulated by a caller that keeps several copies
+    /// to break store-to-load dependency chains) and sets the sample total. Extra trailing
+    /// values that do not fill a whole copy are ignored.
+    pub fn set_from_copies(&mut self, blocks: &[f64], total: f64) {
+        self.counts.iter_mut().for_each(|c| *c = 0.0);
+        for block in blocks.chunks_exact(self.counts.len()) {
+            for (c, b) in self.counts.iter_mut().zip(block) {
+                *c += b;
+            }
+        }
+        self.total = total;
+    }
+
     /// Samples added.
     pub fn total(&self) -> f64 {
         self.total

@@ -14,6 +14,11 @@
 //! finest, as few as 8 at the coarsest): a sparse joint histogram rewards sparsity, not
 //! alignment, and let wrong coarse optima win.
 //!
+//! The start scoring and the candidates' optimisations are spread over up to four threads,
+//! and the finest level's evaluations are split in two halves with histograms of their
+//! own, summed in a fixed order: the result is the same, bit for bit, on any number of
+//! threads.
+//!
 //! The result maps thermal pixel coordinates (u, v, 1) to visual pixel coordinates, origin at
 //! the centre of the top-left pixel. Nothing here panics on any input image.
 
@@ -23,7 +28,8 @@ use thiserror::Error;
 use super::filters::{canny, canny_with_strength, dilate, downsample2, gaussian_9x9, CannyOptions};
 use super::images::{quantile_range, ImageF32};
 use super::mi::JointHistogram;
-use super::powell::{axis_directions, minimize, PowellOptions};
+use super::powell::{axis_directions, minimize, PowellOptions, PowellResult};
+use crate::parallel::run_parallel;
 
 /// Errors of the registration.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -144,7 +150,14 @@ pub struct RegisterOptions {
     pub grid_rot_deg: f64,
     /// Relative scale step of the start grid.
     pub grid_scale: f64,
+    /// Threads for the start scoring, the candidates' optimisations and the finest level's
+    /// evaluations (0 = the machine's parallelism, at most [`MAX_THREADS`]). The result does
+    /// not depend on it.
+    pub threads: usize,
 }
+
+/// Most threads [`register`] uses.
+pub const MAX_THREADS: usize = 4;
 
 impl Default for RegisterOptions {
     fn default() -> Self {
@@ -163,6 +176,7 @@ impl Default for RegisterOptions {
             soft_edges: true,
             grid_rot_deg: 3.0,
             grid_scale: 0.06,
+            threads: 0,
         }
     }
 }
@@ -215,13 +229,61 @@ struct Samples {
     band: Vec<bool>,
 }
 
+/// One fixed sample as the evaluator reads it: position and the offsets of its fixed bins'
+/// rows in the grey and edge histograms (precomputed: the inner loop only adds).
+#[derive(Debug, Clone, Copy)]
+struct Pt {
+    u: f32,
+    v: f32,
+    grey_row: u32,
+    edge_row: u32,
+}
+
 struct Level {
     /// Grey-value bins at this level (fewer where there are few samples).
     bins: usize,
     /// Full-resolution pixels per level pixel.
     factor: f64,
     moving: ImgLevel,
-    samples: Samples,
+    /// Samples that enter the grey histogram (EMI: those in the edge band; plain MI: all).
+    grey_pts: Vec<Pt>,
+    /// EMI only: the other samples, which enter the edge histogram alone.
+    edge_only_pts: Vec<Pt>,
+}
+
+impl Level {
+    /// Splits the samples for `objective` (raster order kept within each list, so the
+    /// moving image is still read in cache-friendly order).
+    fn pack(
+        samples: &Samples,
+        bins: usize,
+        edge_bins: usize,
+        objective: Objective,
+    ) -> (Vec<Pt>, Vec<Pt>) {
+        let grey_stride = (bins + 1) as u32;
+        let edge_stride = (edge_bins.max(2) + 1) as u32;
+        let mut grey_pts = Vec::new();
+        let mut edge_only_pts = Vec::new();
+        for (k, &[u, v]) in samples.uv.iter().enumerate() {
+            let g = u32::from(samples.grey_bin.get(k).copied().unwrap_or(0)).min(bins as u32 - 1);
+            let e = u32::from(samples.edge_bin.get(k).copied().unwrap_or(0))
+                .min(edge_bins.max(1) as u32 - 1);
+            let pt = Pt {
+                u,
+                v,
+                grey_row: g * grey_stride,
+                edge_row: e * edge_stride,
+            };
+            let in_band =
+                objective == Objective::Mi || samples.band.get(k).copied().unwrap_or(false);
+            if in_band {
+                grey_pts.push(pt);
+            } else {
+                edge_only_pts.push(pt);
+            }
+        }
+        (grey_pts, edge_only_pts)
+    }
 }
 
 fn prepare(
@@ -336,25 +398,150 @@ fn level_to_full(f: f64) -> Matrix3<f64> {
     Matrix3::new(f, 0.0, o, 0.0, f, o, 0.0, 0.0, 1.0)
 }
 
-fn make_evaluator<'a>(lv: &'a Level, opts: &RegisterOptions) -> Evaluator<'a> {
+fn make_evaluator<'a>(lv: &'a Level, opts: &RegisterOptions, threads: usize) -> Evaluator<'a> {
+    // One extra moving bin each for samples that fall outside the visual image.
+    let grey_hist = JointHistogram::new(lv.bins, lv.bins + 1);
+    let edge_hist = JointHistogram::new(opts.edge_bins, opts.edge_bins.max(2) + 1);
     Evaluator {
         level: lv,
         objective: opts.objective,
-        // One extra moving bin each for samples that fall outside the visual image.
-        grey_hist: JointHistogram::new(lv.bins, lv.bins + 1),
-        edge_hist: JointHistogram::new(opts.edge_bins, opts.edge_bins.max(2) + 1),
-        grey_out: lv.bins,
-        edge_out: opts.edge_bins.max(2),
+        threads: if lv.grey_pts.len() + lv.edge_only_pts.len() >= MIN_SAMPLES_TO_SPLIT {
+            threads
+        } else {
+            1
+        },
+        grey: vec![0.0; COPIES * lv.bins.max(1) * (lv.bins + 1)],
+        edge: vec![0.0; COPIES * opts.edge_bins.max(1) * (opts.edge_bins.max(2) + 1)],
+        grey_hist,
+        edge_hist,
     }
 }
+
+/// Copies of each histogram: each half of the samples has two, which its loop alternates
+/// between (neighbouring samples mostly fall in the same bins, and consecutive additions to
+/// one memory cell serialise on the store-to-load latency). The halves can run on two
+/// threads; the copies are summed in a fixed order, so the value does not depend on that.
+const COPIES: usize = 4;
+
+/// An evaluation with at least this many samples is split over two threads (a thread
+/// start costs some 20 µs; the finest level's ~28k samples take ~500 µs).
+const MIN_SAMPLES_TO_SPLIT: usize = 16_384;
 
 struct Evaluator<'a> {
     level: &'a Level,
     objective: Objective,
+    /// 2 to run the two halves of a large evaluation on two threads.
+    threads: usize,
+    /// `COPIES` grey histograms' counts, back to back.
+    grey: Vec<f64>,
+    /// `COPIES` edge histograms' counts, back to back.
+    edge: Vec<f64>,
     grey_hist: JointHistogram,
     edge_hist: JointHistogram,
-    grey_out: usize,
-    edge_out: usize,
+}
+
+/// What one pass of the inner loop adds to: two copies of a histogram's counts, the length
+/// of one copy, the top moving value inside the image and the "outside" bin.
+struct Target<'a> {
+    counts: &'a mut [f64],
+    copy_len: usize,
+    top: f32,
+    outside: usize,
+}
+
+impl Target<'_> {
+    /// Linear Parzen split of moving value `m` into row `row` of copy `copy`.
+    #[inline(always)]
+    fn add(&mut self, copy: usize, row: usize, m: f32) {
+        // max/min rather than clamp: NaN lands in bin 0 instead of poisoning the counts.
+        let m = m.max(0.0).min(self.top);
+        // Through i32: a single conversion instruction (m is in [0, top], top < 256).
+        let m0 = (m as i32 as usize).min(self.outside.saturating_sub(1));
+        let w1 = f64::from(m - m0 as f32);
+        let i = copy * self.copy_len + row + m0;
+        if let Some(c) = self.counts.get_mut(i) {
+            *c += 1.0 - w1;
+        }
+        if let Some(c) = self.counts.get_mut(i + 1) {
+            *c += w1;
+        }
+    }
+
+    /// One count in the "outside the moving image" bin of row `row`.
+    #[inline(always)]
+    fn add_outside(&mut self, copy: usize, row: usize) {
+        if let Some(c) = self
+            .counts
+            .get_mut(copy * self.copy_len + row + self.outside)
+        {
+            *c += 1.0;
+        }
+    }
+}
+
+/// Adds `pts` mapped by `h` (row-major 3x3; affine unless `PERSP`) into `grey` (if `GREY`,
+/// moving channel 0) and `edge` (if `EDGE`, channel 1); returns how many fell inside.
+#[inline(always)]
+fn accumulate<const PERSP: bool, const GREY: bool, const EDGE: bool>(
+    pts: &[Pt],
+    m: &ImgLevel,
+    h: &[f64; 9],
+    grey: &mut Target<'_>,
+    edge: &mut Target<'_>,
+) -> usize {
+    let [h00, h01, h02, h10, h11, h12, h20, h21, h22] = *h;
+    let (umax, vmax) = ((m.w - 1) as f64, (m.h - 1) as f64);
+    let mut valid = 0usize;
+    for (k, p) in pts.iter().enumerate() {
+        let (u, v) = (f64::from(p.u), f64::from(p.v));
+        let (x, y) = if PERSP {
+            let wz = h20 * u + h21 * v + h22;
+            if wz <= 1e-9 {
+                (-1.0, -1.0)
+            } else {
+                (
+                    (h00 * u + h01 * v + h02) / wz,
+                    (h10 * u + h11 * v + h12) / wz,
+                )
+            }
+        } else {
+            (h00 * u + h01 * v + h02, h10 * u + h11 * v + h12)
+        };
+        let copy = k % 2;
+        let (grow, erow) = (p.grey_row as usize, p.edge_row as usize);
+        if !(x >= 0.0 && y >= 0.0 && x <= umax && y <= vmax) {
+            if GREY {
+                grey.add_outside(copy, grow);
+            }
+            if EDGE {
+                edge.add_outside(copy, erow);
+            }
+            continue;
+        }
+        valid += 1;
+        // Through i32 (one instruction): 0 <= x, y and the images are far below 2^31 px.
+        let x0 = (x as i32 as usize).min(m.w - 2);
+        let y0 = (y as i32 as usize).min(m.h - 2);
+        let fx = (x - x0 as f64) as f32;
+        let fy = (y - y0 as f64) as f32;
+        let i = y0 * m.w + x0;
+        // In bounds: x0 + 1 < w and y0 + 1 < h, checked above.
+        let (Some(top), Some(bottom)) = (m.px.get(i..i + 2), m.px.get(i + m.w..i + m.w + 2)) else {
+            continue;
+        };
+        let lerp = |c: usize| {
+            let a = top[0][c] + (top[1][c] - top[0][c]) * fx;
+            let b = bottom[0][c] + (bottom[1][c] - bottom[0][c]) * fx;
+            a + (b - a) * fy
+        };
+        if GREY {
+            grey.add(copy, grow, lerp(0));
+        }
+        if EDGE {
+            edge.add(copy, erow, lerp(1));
+        }
+    }
+    valid
 }
 
 impl Evaluator<'_> {
@@ -377,20 +564,14 @@ impl Evaluator<'_> {
         if h.iter().any(|v| !v.is_finite()) {
             return 0.0;
         }
-        self.grey_hist.clear();
-        self.edge_hist.clear();
         let m = &lv.moving;
         if m.w < 2 || m.h < 2 || m.px.len() != m.w * m.h {
             return 0.0;
         }
-        let (umax, vmax) = ((m.w - 1) as f64, (m.h - 1) as f64);
+        self.grey.iter_mut().for_each(|c| *c = 0.0);
+        self.edge.iter_mut().for_each(|c| *c = 0.0);
         let use_edges = self.objective == Objective::Emi;
-        let smp = &lv.samples;
-        let n = smp.uv.len();
-        let mut valid = 0usize;
-        let (gh, eh) = (&mut self.grey_hist, &mut self.edge_hist);
-        // Coefficients in locals: indexing the matrix inside the loop is bounds-checked.
-        let [h00, h01, h02, h10, h11, h12, h20, h21, h22] = [
+        let coeffs = [
             h[(0, 0)],
             h[(0, 1)],
             h[(0, 2)],
@@ -401,56 +582,63 @@ impl Evaluator<'_> {
             h[(2, 1)],
             h[(2, 2)],
         ];
-        let affine = h20 == 0.0 && h21 == 0.0 && h22 == 1.0;
-        for (k, &[u, v]) in smp.uv.iter().enumerate() {
-            let (u, v) = (f64::from(u), f64::from(v));
-            let (x, y) = if affine {
-                (h00 * u + h01 * v + h02, h10 * u + h11 * v + h12)
-            } else {
-                let wz = h20 * u + h21 * v + h22;
-                if wz <= 1e-9 {
-                    continue;
-                }
-                (
-                    (h00 * u + h01 * v + h02) / wz,
-                    (h10 * u + h11 * v + h12) / wz,
-                )
+        let affine = coeffs[6] == 0.0 && coeffs[7] == 0.0 && coeffs[8] == 1.0;
+        let (gp, ep) = (&lv.grey_pts, &lv.edge_only_pts);
+        let (gh, eh) = (gp.len() / 2, ep.len() / 2);
+        let e_moving = self.edge_hist.moving_bins();
+        let (g_len, e_len) = (self.grey.len() / COPIES, self.edge.len() / COPIES);
+        let (g0, g1) = self.grey.split_at_mut(2 * g_len);
+        let (e0, e1) = self.edge.split_at_mut(2 * e_len);
+        let half = |g: &mut [f64], e: &mut [f64], gp: &[Pt], ep: &[Pt]| {
+            let mut grey = Target {
+                counts: g,
+                copy_len: g_len,
+                top: (lv.bins.max(1) - 1) as f32,
+                outside: lv.bins,
             };
-            let f = usize::from(smp.grey_bin[k]);
-            let in_band = !use_edges || smp.band[k];
-            if !(x >= 0.0 && y >= 0.0 && x <= umax && y <= vmax) {
-                if in_band {
-                    gh.add_exact(f, self.grey_out);
-                }
-                if use_edges {
-                    eh.add_exact(usize::from(smp.edge_bin[k]), self.edge_out);
-                }
-                continue;
-            }
-            valid += 1;
-            let x0 = (x as usize).min(m.w - 2);
-            let y0 = (y as usize).min(m.h - 2);
-            let fx = (x - x0 as f64) as f32;
-            let fy = (y - y0 as f64) as f32;
-            let i = y0 * m.w + x0;
-            // In bounds: x0 + 1 < w and y0 + 1 < h, checked above.
-            let (Some(top), Some(bottom)) = (m.px.get(i..i + 2), m.px.get(i + m.w..i + m.w + 2))
-            else {
-                continue;
+            let mut edge = Target {
+                counts: e,
+                copy_len: e_len,
+                top: e_moving.saturating_sub(2) as f32,
+                outside: e_moving - 1,
             };
-            let lerp = |c: usize| {
-                let a = top[0][c] + (top[1][c] - top[0][c]) * fx;
-                let b = bottom[0][c] + (bottom[1][c] - bottom[0][c]) * fx;
-                a + (b - a) * fy
-            };
-            if in_band {
-                gh.add(f, lerp(0));
+            let (g, e) = (&mut grey, &mut edge);
+            match (affine, use_edges) {
+                (true, true) => {
+                    accumulate::<false, true, true>(gp, m, &coeffs, g, e)
+                        + accumulate::<false, false, true>(ep, m, &coeffs, g, e)
+                }
+                (false, true) => {
+                    accumulate::<true, true, true>(gp, m, &coeffs, g, e)
+                        + accumulate::<true, false, true>(ep, m, &coeffs, g, e)
+                }
+                (true, false) => accumulate::<false, true, false>(gp, m, &coeffs, g, e),
+                (false, false) => accumulate::<true, true, false>(gp, m, &coeffs, g, e),
             }
-            if use_edges {
-                eh.add(usize::from(smp.edge_bin[k]), lerp(1));
-            }
-        }
+        };
+        let (gp0, gp1) = gp.split_at(gh);
+        let (ep0, ep1) = ep.split_at(eh);
+        let valid = if self.threads >= 2 {
+            let (first, second) = std::thread::scope(|sc| {
+                let second = std::thread::Builder::new()
+                    .spawn_scoped(sc, || half(&mut *g1, &mut *e1, gp1, ep1));
+                let first = half(&mut *g0, &mut *e0, gp0, ep0);
+                (first, second.ok().and_then(|t| t.join().ok()))
+            });
+            // A thread the OS refused (or that died): the second half runs here, afresh.
+            let second = second.unwrap_or_else(|| {
+                g1.iter_mut().for_each(|c| *c = 0.0);
+                e1.iter_mut().for_each(|c| *c = 0.0);
+                half(g1, e1, gp1, ep1)
+            });
+            first + second
+        } else {
+            half(g0, e0, gp0, ep0) + half(g1, e1, gp1, ep1)
+        };
+        let n = gp.len() + if use_edges { ep.len() } else { 0 };
+        self.grey_hist.set_from_copies(&self.grey, gp.len() as f64);
         let value = if use_edges {
+            self.edge_hist.set_from_copies(&self.edge, n as f64);
             self.grey_hist.mutual_information() * self.edge_hist.mutual_information()
         } else {
             self.grey_hist.mutual_information()
@@ -615,8 +803,12 @@ fn build_levels(
                 .iter()
                 .map(|g| (g * top).round() as u8)
                 .collect();
+            let (grey_pts, edge_only_pts) =
+                Level::pack(&samples, bins, opts.edge_bins, opts.objective);
             Level {
                 bins,
+                grey_pts,
+                edge_only_pts,
                 factor: f64::from(1u32 << l),
                 moving: ImgLevel {
                     w: v.0.width as usize,
@@ -629,11 +821,34 @@ fn build_levels(
                         .map(|(g, e)| [g * top, e.clamp(0.0, 1.0) * etop])
                         .collect(),
                 },
-                samples,
             }
         })
         .collect();
     Ok(pyr)
+}
+
+/// `f` of every item, on up to `threads` scoped threads over contiguous chunks. The results
+/// come back in item order and each is computed alone, so they do not depend on `threads`.
+fn par_map<A: Sync, B: Send>(items: &[A], threads: usize, f: impl Fn(&A) -> B + Sync) -> Vec<B> {
+    let threads = threads.clamp(1, items.len().max(1));
+    if threads == 1 {
+        return items.iter().map(&f).collect();
+    }
+    let chunk = items.len().div_ceil(threads);
+    let mut out: Vec<Option<B>> = items.iter().map(|_| None).collect();
+    let parts: Vec<(&[A], &mut [Option<B>])> =
+        items.chunks(chunk).zip(out.chunks_mut(chunk)).collect();
+    run_parallel(parts, |(part, slots)| {
+        for (x, slot) in part.iter().zip(slots) {
+            *slot = Some(f(x));
+        }
+    });
+    // Items whose thread could not be started are computed here.
+    items
+        .iter()
+        .zip(out)
+        .map(|(x, r)| r.unwrap_or_else(|| f(x)))
+        .collect()
 }
 
 /// Registers `thermal` onto `visual`; see the module docs.
@@ -701,13 +916,20 @@ pub fn register(
         }
     }
 
+    let threads = match opts.threads {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
+    }
+    .clamp(1, MAX_THREADS);
     let mut iterations = 0;
     let mut evaluations = 0;
     let coarse = pyr.len() - 1;
-    let powell_at = |lv: &Level, p0: &[f64], iters: usize, evals: &mut usize, its: &mut usize| {
-        let mut ev = make_evaluator(lv, opts);
+    // `split`: threads for each evaluation, where the candidates are not already spread
+    // over the threads.
+    let powell_at = |lv: &Level, p0: &[f64], iters: usize, split: usize| {
+        let mut ev = make_evaluator(lv, opts, split);
         let f = lv.factor;
-        let r = minimize(
+        minimize(
             |p: &[f64]| -ev.value(&sp.to_h(p)),
             p0,
             axis_directions(&[f, f, f, f]),
@@ -718,23 +940,33 @@ pub fn register(
                 max_line_evals: 25,
                 ftol: 1e-5,
             },
-        );
-        *evals += r.evaluations;
-        *its += r.iterations;
-        r
+        )
+    };
+    // Optimises every candidate at `lv`: one candidate uses the threads inside its
+    // evaluations, several are spread over the threads.
+    let optimise_all = |lv: &Level, from: &[Vec<f64>], iters: usize| {
+        let split = if from.len() == 1 { threads } else { 1 };
+        par_map(from, threads, |p| powell_at(lv, p, iters, split))
     };
 
     // Coarsest level: score every start, optimise the best few, keep the winner.
-    let mut scored: Vec<(f64, [f64; 4])> = {
-        let mut ev = make_evaluator(&pyr[coarse], opts);
-        starts.iter().map(|p| (ev.value(&sp.to_h(p)), *p)).collect()
-    };
+    let chunk = starts.len().div_ceil(threads).max(1);
+    let mut scored: Vec<(f64, [f64; 4])> =
+        par_map(&starts.chunks(chunk).collect::<Vec<_>>(), threads, |part| {
+            let mut ev = make_evaluator(&pyr[coarse], opts, 1);
+            part.iter()
+                .map(|p| (ev.value(&sp.to_h(p)), *p))
+                .collect::<Vec<_>>()
+        })
+        .into_iter()
+        .flatten()
+        .collect();
     evaluations += scored.len();
     scored.sort_by(|a, b| b.0.total_cmp(&a.0));
     let keep = if opts.multistart { 4 } else { 1 };
     // Distinct starts only: neighbours of a better start mostly climb the same hill.
     let sep = 0.75 * opts.grid_px;
-    let mut picked: Vec<[f64; 4]> = Vec::new();
+    let mut picked: Vec<Vec<f64>> = Vec::new();
     for (_, p) in &scored {
         if picked.len() == keep {
             break;
@@ -743,16 +975,19 @@ pub fn register(
             .iter()
             .all(|q| p.iter().zip(q).any(|(a, b)| (a - b).abs() >= sep))
         {
-            picked.push(*p);
+            picked.push(p.to_vec());
         }
     }
-    let mut cands: Vec<(f64, Vec<f64>)> = picked
-        .iter()
-        .map(|p| {
-            let r = powell_at(&pyr[coarse], p, 6, &mut evaluations, &mut iterations);
-            (r.f, r.x)
-        })
-        .collect();
+    let mut tally = |rs: Vec<PowellResult>| -> Vec<(f64, Vec<f64>)> {
+        rs.into_iter()
+            .map(|r| {
+                evaluations += r.evaluations;
+                iterations += r.iterations;
+                (r.f, r.x)
+            })
+            .collect()
+    };
+    let mut cands = tally(optimise_all(&pyr[coarse], &picked, 6));
     // Several results go finer before one is chosen: the three best coarse ones one level,
     // the two best of those every further level but the last. At coarse levels near-equal
     // optima are common (one of them a few px off the truth) and only a finer level, with
@@ -764,10 +999,8 @@ pub fn register(
             _ if l + 1 == coarse => 3,
             _ => 2,
         });
-        for c in cands.iter_mut() {
-            let r = powell_at(&pyr[l], &c.1, 8, &mut evaluations, &mut iterations);
-            *c = (r.f, r.x);
-        }
+        let from: Vec<Vec<f64>> = cands.into_iter().map(|c| c.1).collect();
+        cands = tally(optimise_all(&pyr[l], &from, 8));
     }
     cands.sort_by(|a, b| a.0.total_cmp(&b.0));
     let p = cands
@@ -777,7 +1010,7 @@ pub fn register(
         .unwrap_or_else(|| starts[0].to_vec());
     let similarity = sp.to_similarity(&p);
     let mut homography = sp.to_h(&p);
-    let mut value = make_evaluator(&pyr[0], opts).value(&homography);
+    let mut value = make_evaluator(&pyr[0], opts, threads).value(&homography);
 
     if opts.model == TransformModel::Perspective {
         let corners = [
@@ -800,7 +1033,7 @@ pub fn register(
         let mut d = vec![0.0; 8];
         for l in (0..pyr.len().min(2)).rev() {
             let lv = &pyr[l];
-            let mut ev = make_evaluator(lv, opts);
+            let mut ev = make_evaluator(lv, opts, threads);
             let f = lv.factor;
             let r = minimize(
                 |x: &[f64]| to_h(x).map_or(0.0, |h| -ev.value(&h)),
@@ -819,7 +1052,7 @@ pub fn register(
             d = r.x;
         }
         if let Some(h) = to_h(&d) {
-            let v = make_evaluator(&pyr[0], opts).value(&h);
+            let v = make_evaluator(&pyr[0], opts, threads).value(&h);
             if v >= value {
                 homography = h;
                 value = v;
