@@ -111,6 +111,13 @@ fn bench_register(c: &mut Criterion) {
     g.bench_function("emi_similarity_640x480_382x288", |b| {
         b.iter(|| register(&pair.visual, &pair.thermal, &RegisterOptions::default()).expect("reg"))
     });
+    let one = RegisterOptions {
+        threads: 1,
+        ..RegisterOptions::default()
+    };
+    g.bench_function("emi_similarity_640x480_382x288_1thread", |b| {
+        b.iter(|| register(&pair.visual, &pair.thermal, &one).expect("reg"))
+    });
     g.finish();
 }
 
