@@ -150,6 +150,10 @@ pub struct RegisterOptions {
     pub grid_rot_deg: f64,
     /// Relative scale step of the start grid.
     pub grid_scale: f64,
+    /// Also score the first guess's start grid one level finer than the coarsest and
+    /// optimise its best three there: fewer gross misses (the coarsest level sometimes
+    /// ranks the truth's basin low) for about 1.5x the time.
+    pub thorough: bool,
     /// Threads for the start scoring, the candidates' optimisations and the finest level's
     /// evaluations (0 = the machine's parallelism, at most [`MAX_THREADS`]). The result does
     /// not depend on it.
@@ -176,6 +180,7 @@ impl Default for RegisterOptions {
             soft_edges: true,
             grid_rot_deg: 3.0,
             grid_scale: 0.06,
+            thorough: false,
             threads: 0,
         }
     }
@@ -851,6 +856,24 @@ fn par_map<A: Sync, B: Send>(items: &[A], threads: usize, f: impl Fn(&A) -> B + 
         .collect()
 }
 
+/// The best `keep` of `scored` (sorted best first) that differ from every better pick by at
+/// least `sep` in some parameter: neighbours of a better start mostly climb the same hill.
+fn distinct_best(scored: &[(f64, [f64; 4])], keep: usize, sep: f64) -> Vec<Vec<f64>> {
+    let mut picked: Vec<Vec<f64>> = Vec::new();
+    for (_, p) in scored {
+        if picked.len() == keep {
+            break;
+        }
+        if picked
+            .iter()
+            .all(|q| p.iter().zip(q).any(|(a, b)| (a - b).abs() >= sep))
+        {
+            picked.push(p.to_vec());
+        }
+    }
+    picked
+}
+
 /// Registers `thermal` onto `visual`; see the module docs.
 pub fn register(
     visual: &ImageF32,
@@ -964,20 +987,9 @@ pub fn register(
     evaluations += scored.len();
     scored.sort_by(|a, b| b.0.total_cmp(&a.0));
     let keep = if opts.multistart { 4 } else { 1 };
-    // Distinct starts only: neighbours of a better start mostly climb the same hill.
+    // Distinct starts only (see `distinct_best`).
     let sep = 0.75 * opts.grid_px;
-    let mut picked: Vec<Vec<f64>> = Vec::new();
-    for (_, p) in &scored {
-        if picked.len() == keep {
-            break;
-        }
-        if picked
-            .iter()
-            .all(|q| p.iter().zip(q).any(|(a, b)| (a - b).abs() >= sep))
-        {
-            picked.push(p.to_vec());
-        }
-    }
+    let picked = distinct_best(&scored, keep, sep);
     let mut tally = |rs: Vec<PowellResult>| -> Vec<(f64, Vec<f64>)> {
         rs.into_iter()
             .map(|r| {
@@ -988,6 +1000,29 @@ pub fn register(
             .collect()
     };
     let mut cands = tally(optimise_all(&pyr[coarse], &picked, 6));
+    // Thorough: the first guess's starts scored and optimised one level finer too; they
+    // join the candidates once those reach that level.
+    let mut finer: Vec<(f64, Vec<f64>)> = Vec::new();
+    let mut finer_scored = 0;
+    if opts.thorough && opts.multistart && coarse >= 1 {
+        let lv = &pyr[coarse - 1];
+        let first = &starts[..starts.len() / bases.len().max(1)];
+        let chunk = first.len().div_ceil(threads).max(1);
+        let mut sc: Vec<(f64, [f64; 4])> =
+            par_map(&first.chunks(chunk).collect::<Vec<_>>(), threads, |part| {
+                let mut ev = make_evaluator(lv, opts, 1);
+                part.iter()
+                    .map(|p| (ev.value(&sp.to_h(p)), *p))
+                    .collect::<Vec<_>>()
+            })
+            .into_iter()
+            .flatten()
+            .collect();
+        finer_scored = sc.len();
+        sc.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let best = distinct_best(&sc, 3, sep);
+        finer = tally(optimise_all(lv, &best, 8));
+    }
     // Several results go finer before one is chosen: the three best coarse ones one level,
     // the two best of those every further level but the last. At coarse levels near-equal
     // optima are common (one of them a few px off the truth) and only a finer level, with
@@ -1001,7 +1036,11 @@ pub fn register(
         });
         let from: Vec<Vec<f64>> = cands.into_iter().map(|c| c.1).collect();
         cands = tally(optimise_all(&pyr[l], &from, 8));
+        if l + 1 == coarse {
+            cands.append(&mut finer);
+        }
     }
+    evaluations += finer_scored;
     cands.sort_by(|a, b| a.0.total_cmp(&b.0));
     let p = cands
         .into_iter()
