@@ -973,19 +973,24 @@ pub fn register(
     };
 
     // Coarsest level: score every start, optimise the best few, keep the winner.
-    let chunk = starts.len().div_ceil(threads).max(1);
-    let mut scored: Vec<(f64, [f64; 4])> =
-        par_map(&starts.chunks(chunk).collect::<Vec<_>>(), threads, |part| {
-            let mut ev = make_evaluator(&pyr[coarse], opts, 1);
-            part.iter()
-                .map(|p| (ev.value(&sp.to_h(p)), *p))
-                .collect::<Vec<_>>()
-        })
-        .into_iter()
-        .flatten()
-        .collect();
+    // Objective at `lv` of every start, best first (stable: ties keep the starts' order).
+    let score = |lv: &Level, starts: &[[f64; 4]]| {
+        let chunk = starts.len().div_ceil(threads).max(1);
+        let mut scored: Vec<(f64, [f64; 4])> =
+            par_map(&starts.chunks(chunk).collect::<Vec<_>>(), threads, |part| {
+                let mut ev = make_evaluator(lv, opts, 1);
+                part.iter()
+                    .map(|p| (ev.value(&sp.to_h(p)), *p))
+                    .collect::<Vec<_>>()
+            })
+            .into_iter()
+            .flatten()
+            .collect();
+        scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+        scored
+    };
+    let scored = score(&pyr[coarse], &starts);
     evaluations += scored.len();
-    scored.sort_by(|a, b| b.0.total_cmp(&a.0));
     let keep = if opts.multistart { 4 } else { 1 };
     // Distinct starts only (see `distinct_best`).
     let sep = 0.75 * opts.grid_px;
@@ -1006,20 +1011,8 @@ pub fn register(
     let mut finer_scored = 0;
     if opts.thorough && opts.multistart && coarse >= 1 {
         let lv = &pyr[coarse - 1];
-        let first = &starts[..starts.len() / bases.len().max(1)];
-        let chunk = first.len().div_ceil(threads).max(1);
-        let mut sc: Vec<(f64, [f64; 4])> =
-            par_map(&first.chunks(chunk).collect::<Vec<_>>(), threads, |part| {
-                let mut ev = make_evaluator(lv, opts, 1);
-                part.iter()
-                    .map(|p| (ev.value(&sp.to_h(p)), *p))
-                    .collect::<Vec<_>>()
-            })
-            .into_iter()
-            .flatten()
-            .collect();
+        let sc = score(lv, &starts[..starts.len() / bases.len().max(1)]);
         finer_scored = sc.len();
-        sc.sort_by(|a, b| b.0.total_cmp(&a.0));
         let best = distinct_best(&sc, 3, sep);
         finer = tally(optimise_all(lv, &best, 8));
     }
