@@ -53,17 +53,6 @@ impl JointHistogram {
         self.total += 1.0;
     }
 
-    /// Adds one sample to moving bin `m` exactly (no Parzen split): the "outside the moving
-    /// image" bin, which keeps the sample count fixed so the MI cannot grow by pushing
-    /// awkward samples off the image.
-    #[inline]
-    pub fn add_exact(&mut self, f: usize, m: usize) {
-        let f = f.min(self.fixed_bins - 1);
-        let m = m.min(self.moving_bins - 1);
-        self.counts[f * self.moving_bins + m] += 1.0;
-        self.total += 1.0;
-    }
-
     /// Replaces the counts with the element-wise sum of `blocks` (consecutive copies of a
     /// histogram's counts, row-major, as accumulated by a caller that keeps several copies
     /// to break store-to-load dependency chains) and sets the sample total. Extra trailing
