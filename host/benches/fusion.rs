@@ -183,15 +183,6 @@ fn main() {
             pairs,
             &RegisterOptions::default(),
         );
-        evaluate(
-            "EMI thorough (start grid also scored one level finer)",
-            first,
-            pairs,
-            &RegisterOptions {
-                thorough: true,
-                ..RegisterOptions::default()
-            },
-        );
         if std::env::var_os("FUSION_EVAL_SKIP_PLAIN").is_none() {
             evaluate(
                 "plain MI (single level, no edges)",

@@ -28,15 +28,10 @@ fn threads_do_not_change_the_registration() {
     // The finest level's evaluations are split over two threads and the candidates spread
     // over up to four; every figure must match the single-threaded run exactly.
     let p = synth_pair(3);
-    for (model, thorough) in [
-        (TransformModel::Similarity, false),
-        (TransformModel::Perspective, false),
-        (TransformModel::Similarity, true),
-    ] {
+    for model in [TransformModel::Similarity, TransformModel::Perspective] {
         let run = |threads| {
             let opts = RegisterOptions {
                 model,
-                thorough,
                 threads,
                 ..RegisterOptions::default()
             };
@@ -44,34 +39,9 @@ fn threads_do_not_change_the_registration() {
         };
         let one = run(1);
         for threads in [2, 3, 4] {
-            assert_eq!(
-                run(threads),
-                one,
-                "{model:?}, thorough {thorough}, {threads} threads"
-            );
+            assert_eq!(run(threads), one, "{model:?}, {threads} threads");
         }
     }
-}
-
-#[test]
-fn thorough_search_finds_a_basin_the_coarsest_level_ranks_low() {
-    // Seed 63: the coarsest level scores the truth's basin at half the wrong ones', and the
-    // default ends 28 px off; the finer start scoring finds it.
-    let p = synth_pair(63);
-    let err = |thorough| {
-        let opts = RegisterOptions {
-            thorough,
-            ..RegisterOptions::default()
-        };
-        let r = register(&p.visual, &p.thermal, &opts).unwrap();
-        corner_error(&r.homography, &p.truth.homography(), 382, 288)
-    };
-    let (default, thorough) = (err(false), err(true));
-    assert!(
-        default > 5.0,
-        "default {default:.2} px (the case is no longer hard)"
-    );
-    assert!(thorough < 1.0, "thorough {thorough:.2} px");
 }
 
 #[test]

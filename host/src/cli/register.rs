@@ -34,9 +34,6 @@ pub struct Args {
     /// Initial similarity `tx,ty,rot_deg,scale`: u_visual = scale·R(rot)·u_thermal + (tx, ty).
     #[arg(long, allow_hyphen_values = true)]
     pub init: Option<String>,
-    /// Also score the start grid one pyramid level finer: fewer gross misses, ~1.5x the time.
-    #[arg(long)]
-    pub thorough: bool,
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -75,7 +72,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             Model::Perspective => TransformModel::Perspective,
         },
         init,
-        thorough: args.thorough,
         ..RegisterOptions::default()
     };
     let t0 = Instant::now();

@@ -28,7 +28,7 @@ pub enum CalibError {
     /// The text is not YAML.
     #[error("{context}: YAML syntax: {source}")]
     Yaml {
-        /// File (or "<string>").
+        /// File (or `"<string>"`).
         context: String,
         /// Parser error.
         source: serde_yaml::Error,
@@ -36,7 +36,7 @@ pub enum CalibError {
     /// A required key is missing.
     #[error("{context}: missing key `{key}`")]
     MissingKey {
-        /// File (or "<string>").
+        /// File (or `"<string>"`).
         context: String,
         /// Key.
         key: String,
@@ -44,7 +44,7 @@ pub enum CalibError {
     /// A key has a value of the wrong shape.
     #[error("{context}: key `{key}`: {message}")]
     BadValue {
-        /// File (or "<string>").
+        /// File (or `"<string>"`).
         context: String,
         /// Key.
         key: String,
@@ -54,7 +54,7 @@ pub enum CalibError {
     /// The values parse but do not describe a camera.
     #[error("{context}: {source}")]
     Camera {
-        /// File (or "<string>").
+        /// File (or `"<string>"`).
         context: String,
         /// Camera-model error.
         source: CameraError,

@@ -211,7 +211,7 @@ pub struct CameraModel {
     pub cx: f64,
     /// Principal point y, pixels.
     pub cy: f64,
-    /// Skew (K[0][1]); zero for every real calibration we read.
+    /// Skew (`K[0][1]`); zero for every real calibration we read.
     pub skew: f64,
     /// Lens distortion.
     pub distortion: Distortion,

@@ -1,6 +1,7 @@
 //! Image filters for the registration: the paper's 9x9 Gaussian (σ = 1.85), Sobel
-//! gradients, Canny (non-maximum suppression and hysteresis, no second blur), 2x area
-//! downsampling for the pyramid and a binary dilation for the edge band.
+//! gradients, Canny (non-maximum suppression and hysteresis, no second blur) and its soft
+//! (gradient-strength) edge image, 2x area downsampling for the pyramid and a binary
+//! dilation for the edge band.
 //!
 //! Borders replicate the edge pixel. Nothing here panics on any size, including 0x0 and 1x1.
 
@@ -103,18 +104,53 @@ impl Default for CannyOptions {
 /// Canny edge detector on an already smoothed image: Sobel, non-maximum suppression along
 /// the quantised gradient direction, hysteresis. Returns a 0/1 edge map.
 pub fn canny(smoothed: &ImageF32, opts: &CannyOptions) -> ImageF32 {
-    canny_with_strength(smoothed, opts).0
+    canny_edges(smoothed, opts).edges
 }
 
-/// Canny edges plus a soft edge image: the gradient magnitude relative to the high
-/// threshold (clamped to 1) on pixels within one pixel of a Canny edge, 0 elsewhere. The soft
-/// image keeps the edges Canny selected but places them to sub-pixel precision, which a
-/// 0/1 map (quantised to whole pixels in each camera) cannot.
-pub fn canny_with_strength(smoothed: &ImageF32, opts: &CannyOptions) -> (ImageF32, ImageF32) {
+/// Canny's result with the gradient it came from, for [`CannyEdges::soft`].
+#[derive(Debug, Clone)]
+pub struct CannyEdges {
+    /// 0/1 edge map.
+    pub edges: ImageF32,
+    /// Sobel gradient magnitude per pixel (row-major, the image's size).
+    pub magnitude: Vec<f32>,
+    /// Canny's high threshold on the magnitude (0 where the image has no gradient).
+    pub high: f32,
+}
+
+impl CannyEdges {
+    /// A soft edge image: `m / (m + high)` of the gradient magnitude `m` on pixels within
+    /// `near` px of a Canny edge, 0 elsewhere. It keeps the edges Canny selected but places
+    /// them to sub-pixel precision, which a 0/1 map (quantised to whole pixels in each
+    /// camera) cannot; the saturating form never clips, so a strong edge keeps its profile
+    /// (a clamp at `high` flattened it into a whole-pixel stripe).
+    pub fn soft(&self, near: usize) -> ImageF32 {
+        let mask = dilate(&self.edges, near);
+        let high = self.high;
+        ImageF32 {
+            width: self.edges.width,
+            height: self.edges.height,
+            data: self
+                .magnitude
+                .iter()
+                .zip(&mask)
+                .map(|(&m, &n)| if n && high > 0.0 { m / (m + high) } else { 0.0 })
+                .collect(),
+        }
+    }
+}
+
+/// Canny edges plus the gradient magnitude and threshold (see [`CannyEdges`]).
+pub fn canny_edges(smoothed: &ImageF32, opts: &CannyOptions) -> CannyEdges {
     let (w, h) = (smoothed.width as usize, smoothed.height as usize);
     let mut edges = ImageF32::filled(smoothed.width, smoothed.height, 0.0);
+    let empty = |edges: ImageF32| CannyEdges {
+        magnitude: vec![0.0; edges.data.len()],
+        edges,
+        high: 0.0,
+    };
     if w < 3 || h < 3 {
-        return (edges.clone(), edges);
+        return empty(edges);
     }
     let (gx, gy) = sobel(smoothed);
     let mag: Vec<f32> = gx.iter().zip(&gy).map(|(a, b)| a.hypot(*b)).collect();
@@ -124,7 +160,7 @@ pub fn canny_with_strength(smoothed: &ImageF32, opts: &CannyOptions) -> (ImageF3
     let active: Vec<f32> = mag.iter().copied().filter(|&m| m > 1e-3 * peak).collect();
     let high = match quantile_range(&active, 0.0, opts.high_quantile) {
         Some((_, hi)) if hi > 0.0 => hi,
-        _ => return (edges.clone(), edges),
+        _ => return empty(edges),
     };
     let low = high * opts.low_ratio;
     // 0 = none, 1 = weak, 2 = strong.
@@ -173,17 +209,11 @@ pub fn canny_with_strength(smoothed: &ImageF32, opts: &CannyOptions) -> (ImageF3
             }
         }
     }
-    let near = dilate(&edges, 1);
-    let soft = ImageF32 {
-        width: smoothed.width,
-        height: smoothed.height,
-        data: mag
-            .iter()
-            .zip(&near)
-            .map(|(&m, &n)| if n { (m / high).min(1.0) } else { 0.0 })
-            .collect(),
-    };
-    (edges, soft)
+    CannyEdges {
+        edges,
+        magnitude: mag,
+        high,
+    }
 }
 
 /// Halves an image by averaging 2x2 blocks; coarse pixel `(i, j)` is centred on fine
@@ -260,11 +290,62 @@ mod tests {
         }
     }
 
+    /// A row image with an anti-aliased step from 10 to `10 + rise` at `x = edge`.
+    fn step(edge: f64, rise: f32) -> ImageF32 {
+        let (w, h) = (40u32, 12u32);
+        let data = (0..w * h)
+            .map(|i| {
+                let x = f64::from(i % w);
+                10.0 + rise * (x - edge + 0.5).clamp(0.0, 1.0) as f32
+            })
+            .collect();
+        gaussian_9x9(&ImageF32::new(w, h, data).unwrap())
+    }
+
+    #[test]
+    fn soft_edges_keep_the_profile_of_a_strong_edge() {
+        // Canny's high threshold is a quantile of the image's own gradients, so most of a
+        // dominant edge's profile lies above it: a clamp at it flattened the profile into a
+        // whole-pixel plateau of 1s.
+        let c = canny_edges(&step(20.0, 40.0), &CannyOptions::default());
+        let soft = c.soft(2);
+        let row: Vec<f32> = (16..25).map(|x| soft.at(x, 6)).collect();
+        let peak = (0..row.len())
+            .max_by(|&a, &b| row[a].total_cmp(&row[b]))
+            .unwrap();
+        assert!(peak + 16 == 19 || peak + 16 == 20, "{row:?}");
+        assert!(row.iter().all(|&v| (0.0..1.0).contains(&v)), "{row:?}");
+        // Falls off on both sides of the peak, and is 0 beyond the mask.
+        assert!(
+            row[peak - 1] < row[peak] && row[peak + 1] <= row[peak],
+            "{row:?}"
+        );
+        assert!(row[peak - 2] < row[peak - 1], "{row:?}");
+        assert_eq!(soft.at(10, 6), 0.0);
+    }
+
+    #[test]
+    fn soft_edge_values_follow_a_subpixel_shift() {
+        // The edge between pixels 19 and 20 moved right by d: the profile's balance
+        // (pixel 20 and 21 against 18 and 19) must grow with d, and by a visible amount.
+        let balance = |d: f64| {
+            let soft = canny_edges(&step(20.0 + d, 40.0), &CannyOptions::default()).soft(2);
+            let v = |x| f64::from(soft.at(x, 6));
+            v(20) + v(21) - v(18) - v(19)
+        };
+        let b: Vec<f64> = [0.0, 0.1, 0.2, 0.3, 0.4]
+            .iter()
+            .map(|&d| balance(d))
+            .collect();
+        assert!(b.windows(2).all(|w| w[1] > w[0] + 0.005), "{b:?}");
+    }
+
     #[test]
     fn tiny_images_do_not_panic() {
         for (w, h) in [(0, 0), (1, 1), (2, 1), (3, 3)] {
             let img = ImageF32::filled(w, h, 1.0);
             let _ = canny(&gaussian_9x9(&img), &CannyOptions::default());
+            let _ = canny_edges(&gaussian_9x9(&img), &CannyOptions::default()).soft(2);
             let _ = downsample2(&img);
             let _ = dilate(&img, 2);
         }

@@ -6,8 +6,10 @@
 //! log-scale) or, optionally, a perspective transform (8 parameters).
 //!
 //! The paper found EMI slow and sensitive to the start. Here it runs coarse-to-fine over a
-//! pyramid (edge maps are area-averaged, which widens the basin at coarse levels), starts
-//! from a small grid of translations (and, without `--init`, from both "same pixel scale"
+//! pyramid (edge maps are area-averaged, which widens the basin at coarse levels; the
+//! coarser levels are built from soft edges twice as wide as the finest level's, whose
+//! profile is slightly blurred so the objective has no sub-pixel bumps), starts from a
+//! small grid of translations (and, without `--init`, from both "same pixel scale"
 //! and "same field of view" guesses), carries several candidates down the pyramid before
 //! choosing, and evaluates the MI from histograms with linear Parzen binning on a capped
 //! sample of thermal pixels. The grey bins follow the samples a level has (up to 32 at the
@@ -25,7 +27,10 @@
 use nalgebra::{Matrix3, SMatrix, SVector};
 use thiserror::Error;
 
-use super::filters::{canny, canny_with_strength, dilate, downsample2, gaussian_9x9, CannyOptions};
+use super::filters::{
+    canny_edges, convolve_separable, dilate, downsample2, gaussian_9x9, gaussian_kernel,
+    CannyOptions,
+};
 use super::images::{quantile_range, ImageF32};
 use super::mi::JointHistogram;
 use super::powell::{axis_directions, minimize, PowellOptions, PowellResult};
@@ -144,16 +149,12 @@ pub struct RegisterOptions {
     /// Canny thresholds.
     pub canny: CannyOptions,
     /// Edge images carry the gradient strength near Canny edges instead of 0/1 (sub-pixel
-    /// precision; see [`canny_with_strength`]).
+    /// precision; see [`CannyEdges::soft`](super::filters::CannyEdges::soft)).
     pub soft_edges: bool,
     /// Also start from rotations ±`grid_rot_deg` and scales ×(1 ± `grid_scale`).
     pub grid_rot_deg: f64,
     /// Relative scale step of the start grid.
     pub grid_scale: f64,
-    /// Also score the first guess's start grid one level finer than the coarsest and
-    /// optimise its best three there: fewer gross misses (the coarsest level sometimes
-    /// ranks the truth's basin low) for about 1.5x the time.
-    pub thorough: bool,
     /// Threads for the start scoring, the candidates' optimisations and the finest level's
     /// evaluations (0 = the machine's parallelism, at most [`MAX_THREADS`]). The result does
     /// not depend on it.
@@ -180,7 +181,6 @@ impl Default for RegisterOptions {
             soft_edges: true,
             grid_rot_deg: 3.0,
             grid_scale: 0.06,
-            thorough: false,
             threads: 0,
         }
     }
@@ -291,11 +291,23 @@ impl Level {
     }
 }
 
+/// One image made ready for the pyramid.
+struct Prepared {
+    /// Smoothed grey in [0, 1].
+    grey: ImageF32,
+    /// Edge image of the finest level.
+    edges: ImageF32,
+    /// Edge image the coarser levels are downsampled from.
+    coarse_edges: ImageF32,
+    /// Pixels near a Canny edge (0/1), which the edge band is grown from.
+    band_src: ImageF32,
+}
+
 fn prepare(
     img: &ImageF32,
     which: &'static str,
     opts: &RegisterOptions,
-) -> Result<(ImageF32, ImageF32), RegisterError> {
+) -> Result<Prepared, RegisterError> {
     if img.width < 16 || img.height < 16 {
         return Err(RegisterError::TooSmall {
             which,
@@ -337,26 +349,58 @@ fn prepare(
             .map(|&v| ((v - lo) / (hi - lo) * top).clamp(0.0, top))
             .collect(),
     };
-    let edges = if opts.soft_edges {
-        canny_with_strength(&smooth, &opts.canny).1
-    } else {
-        canny(&smooth, &opts.canny)
-    };
-    Ok((grey, edges))
+    let canny = canny_edges(&smooth, &opts.canny);
+    if !opts.soft_edges {
+        return Ok(Prepared {
+            grey,
+            edges: canny.edges.clone(),
+            coarse_edges: canny.edges.clone(),
+            band_src: canny.edges,
+        });
+    }
+    let near = dilate(&canny.edges, 1);
+    Ok(Prepared {
+        grey,
+        // The finest level sets the precision: the profile within a pixel of the edge,
+        // blurred (σ = 1 px) so the mask's border is no step (a step in the moving image
+        // made the objective bumpy at the sub-pixel scale, with local optima 1-2 px apart).
+        edges: convolve_separable(&canny.soft(1), &gaussian_kernel(5, 1.0)),
+        // The coarser levels set the basin: twice the width (the mask at 2 px), then
+        // area-averaged, so a start several coarse pixels off still sees the edge.
+        coarse_edges: canny.soft(2),
+        band_src: ImageF32 {
+            width: canny.edges.width,
+            height: canny.edges.height,
+            data: near.iter().map(|&n| if n { 1.0 } else { 0.0 }).collect(),
+        },
+    })
 }
 
-fn pyramid(base: (ImageF32, ImageF32), levels: usize) -> Vec<(ImageF32, ImageF32)> {
-    let mut out = vec![base];
+/// Per level (finest first): grey, edges and the band source.
+fn pyramid(base: Prepared, levels: usize) -> Vec<(ImageF32, ImageF32, ImageF32)> {
+    let mut out = Vec::with_capacity(levels);
+    let coarse = base.coarse_edges;
+    out.push((base.grey, base.edges, base.band_src));
     for l in 1..levels {
-        let next = (downsample2(&out[l - 1].0), downsample2(&out[l - 1].1));
+        let prev = &out[l - 1];
+        let edges = if l == 1 {
+            downsample2(&coarse)
+        } else {
+            downsample2(&prev.1)
+        };
+        let next = (downsample2(&prev.0), edges, downsample2(&prev.2));
         out.push(next);
     }
     out
 }
 
-fn make_samples(grey: &ImageF32, edge: &ImageF32, opts: &RegisterOptions, cap: usize) -> Samples {
+fn make_samples(
+    (grey, edge, band_src): &(ImageF32, ImageF32, ImageF32),
+    opts: &RegisterOptions,
+    cap: usize,
+) -> Samples {
     let (w, h) = (grey.width as usize, grey.height as usize);
-    let band = dilate(edge, opts.band_radius.max(1));
+    let band = dilate(band_src, opts.band_radius.max(1));
     let n = w * h;
     let cap = cap.max(1);
     let stride = ((n as f64 / cap as f64).sqrt().ceil() as usize).max(1);
@@ -791,8 +835,7 @@ fn build_levels(
         .map(|(l, (v, t))| {
             // The finest level sets the precision: it gets five times the samples.
             let mut samples = make_samples(
-                &t.0,
-                &t.1,
+                &t,
                 opts,
                 if l == 0 {
                     opts.max_samples
@@ -1005,17 +1048,6 @@ pub fn register(
             .collect()
     };
     let mut cands = tally(optimise_all(&pyr[coarse], &picked, 6));
-    // Thorough: the first guess's starts scored and optimised one level finer too; they
-    // join the candidates once those reach that level.
-    let mut finer: Vec<(f64, Vec<f64>)> = Vec::new();
-    let mut finer_scored = 0;
-    if opts.thorough && opts.multistart && coarse >= 1 {
-        let lv = &pyr[coarse - 1];
-        let sc = score(lv, &starts[..starts.len() / bases.len().max(1)]);
-        finer_scored = sc.len();
-        let best = distinct_best(&sc, 3, sep);
-        finer = tally(optimise_all(lv, &best, 8));
-    }
     // Several results go finer before one is chosen: the three best coarse ones one level,
     // the two best of those every further level but the last. At coarse levels near-equal
     // optima are common (one of them a few px off the truth) and only a finer level, with
@@ -1029,11 +1061,7 @@ pub fn register(
         });
         let from: Vec<Vec<f64>> = cands.into_iter().map(|c| c.1).collect();
         cands = tally(optimise_all(&pyr[l], &from, 8));
-        if l + 1 == coarse {
-            cands.append(&mut finer);
-        }
     }
-    evaluations += finer_scored;
     cands.sort_by(|a, b| a.0.total_cmp(&b.0));
     let p = cands
         .into_iter()
