@@ -4,7 +4,7 @@
 //! embedded-hal 1.0 peripherals (PWM channel, direction and enable pins, home and
 //! end-of-travel switches) plus an [`Encoder`]; an E-stop input; a serial port implementing
 //! `embedded_io::{Read, ReadReady, Write, WriteReady}`; and a CAN frame queue
-//! implementing [`CanBus`]. Unused links take [`NoSerial`] / [`NoCan`].
+//! implementing [`CanBus`]. Unused links take [`NoSerial`] / [`NoCan`](crate::controller::NoCan).
 //!
 //! Pin errors are handled fail-safe: an input that cannot be read counts as *active*
 //! (switch tripped, E-stop pressed); output errors are counted and otherwise ignored,
