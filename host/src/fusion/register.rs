@@ -291,16 +291,22 @@ impl Level {
     }
 }
 
-/// One image made ready for the pyramid.
-struct Prepared {
+/// One image at one pyramid level.
+struct LevelImages {
     /// Smoothed grey in [0, 1].
     grey: ImageF32,
-    /// Edge image of the finest level.
+    /// Edge image.
     edges: ImageF32,
-    /// Edge image the coarser levels are downsampled from.
-    coarse_edges: ImageF32,
     /// Pixels near a Canny edge (0/1), which the edge band is grown from.
     band_src: ImageF32,
+}
+
+/// One image made ready for the pyramid.
+struct Prepared {
+    /// The finest level.
+    finest: LevelImages,
+    /// Edge image the coarser levels are downsampled from.
+    coarse_edges: ImageF32,
 }
 
 fn prepare(
@@ -352,53 +358,54 @@ fn prepare(
     let canny = canny_edges(&smooth, &opts.canny);
     if !opts.soft_edges {
         return Ok(Prepared {
-            grey,
-            edges: canny.edges.clone(),
             coarse_edges: canny.edges.clone(),
-            band_src: canny.edges,
+            finest: LevelImages {
+                grey,
+                edges: canny.edges.clone(),
+                band_src: canny.edges,
+            },
         });
     }
     let near = dilate(&canny.edges, 1);
     Ok(Prepared {
-        grey,
-        // The finest level sets the precision: the profile within a pixel of the edge,
-        // blurred (σ = 1 px) so the mask's border is no step (a step in the moving image
-        // made the objective bumpy at the sub-pixel scale, with local optima 1-2 px apart).
-        edges: convolve_separable(&canny.soft(1), &gaussian_kernel(5, 1.0)),
         // The coarser levels set the basin: twice the width (the mask at 2 px), then
         // area-averaged, so a start several coarse pixels off still sees the edge.
         coarse_edges: canny.soft(2),
-        band_src: ImageF32 {
-            width: canny.edges.width,
-            height: canny.edges.height,
-            data: near.iter().map(|&n| if n { 1.0 } else { 0.0 }).collect(),
+        finest: LevelImages {
+            grey,
+            // The finest level sets the precision: the profile within a pixel of the edge,
+            // blurred (σ = 1 px) so the mask's border is no step (a step in the moving
+            // image made the objective bumpy at the sub-pixel scale, with local optima
+            // 1-2 px apart).
+            edges: convolve_separable(&canny.soft(1), &gaussian_kernel(5, 1.0)),
+            band_src: ImageF32 {
+                width: canny.edges.width,
+                height: canny.edges.height,
+                data: near.iter().map(|&n| if n { 1.0 } else { 0.0 }).collect(),
+            },
         },
     })
 }
 
-/// Per level (finest first): grey, edges and the band source.
-fn pyramid(base: Prepared, levels: usize) -> Vec<(ImageF32, ImageF32, ImageF32)> {
+/// The levels of one image, finest first.
+fn pyramid(base: Prepared, levels: usize) -> Vec<LevelImages> {
     let mut out = Vec::with_capacity(levels);
     let coarse = base.coarse_edges;
-    out.push((base.grey, base.edges, base.band_src));
+    out.push(base.finest);
     for l in 1..levels {
         let prev = &out[l - 1];
-        let edges = if l == 1 {
-            downsample2(&coarse)
-        } else {
-            downsample2(&prev.1)
+        let next = LevelImages {
+            grey: downsample2(&prev.grey),
+            edges: downsample2(if l == 1 { &coarse } else { &prev.edges }),
+            band_src: downsample2(&prev.band_src),
         };
-        let next = (downsample2(&prev.0), edges, downsample2(&prev.2));
         out.push(next);
     }
     out
 }
 
-fn make_samples(
-    (grey, edge, band_src): &(ImageF32, ImageF32, ImageF32),
-    opts: &RegisterOptions,
-    cap: usize,
-) -> Samples {
+fn make_samples(img: &LevelImages, opts: &RegisterOptions, cap: usize) -> Samples {
+    let (grey, edge, band_src) = (&img.grey, &img.edges, &img.band_src);
     let (w, h) = (grey.width as usize, grey.height as usize);
     let band = dilate(band_src, opts.band_radius.max(1));
     let n = w * h;
@@ -830,7 +837,7 @@ fn build_levels(
         .zip(tp)
         .enumerate()
         .filter(|(_, (v, t))| {
-            v.0.width >= 4 && v.0.height >= 4 && t.0.width >= 4 && t.0.height >= 4
+            v.grey.width >= 4 && v.grey.height >= 4 && t.grey.width >= 4 && t.grey.height >= 4
         })
         .map(|(l, (v, t))| {
             // The finest level sets the precision: it gets five times the samples.
@@ -859,13 +866,13 @@ fn build_levels(
                 edge_only_pts,
                 factor: f64::from(1u32 << l),
                 moving: ImgLevel {
-                    w: v.0.width as usize,
-                    h: v.0.height as usize,
+                    w: v.grey.width as usize,
+                    h: v.grey.height as usize,
                     px: v
-                        .0
+                        .grey
                         .data
                         .iter()
-                        .zip(&v.1.data)
+                        .zip(&v.edges.data)
                         .map(|(g, e)| [g * top, e.clamp(0.0, 1.0) * etop])
                         .collect(),
                 },
