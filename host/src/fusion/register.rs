@@ -1022,24 +1022,20 @@ pub fn register(
         par_map(from, threads, |p| powell_at(lv, p, iters, split))
     };
 
-    // Coarsest level: score every start, optimise the best few, keep the winner.
-    // Objective at `lv` of every start, best first (stable: ties keep the starts' order).
-    let score = |lv: &Level, starts: &[[f64; 4]]| {
-        let chunk = starts.len().div_ceil(threads).max(1);
-        let mut scored: Vec<(f64, [f64; 4])> =
-            par_map(&starts.chunks(chunk).collect::<Vec<_>>(), threads, |part| {
-                let mut ev = make_evaluator(lv, opts, 1);
-                part.iter()
-                    .map(|p| (ev.value(&sp.to_h(p)), *p))
-                    .collect::<Vec<_>>()
-            })
-            .into_iter()
-            .flatten()
-            .collect();
-        scored.sort_by(|a, b| b.0.total_cmp(&a.0));
-        scored
-    };
-    let scored = score(&pyr[coarse], &starts);
+    // Coarsest level: score every start (best first; stable, so ties keep the starts'
+    // order), optimise the best few, keep the winner.
+    let chunk = starts.len().div_ceil(threads).max(1);
+    let mut scored: Vec<(f64, [f64; 4])> =
+        par_map(&starts.chunks(chunk).collect::<Vec<_>>(), threads, |part| {
+            let mut ev = make_evaluator(&pyr[coarse], opts, 1);
+            part.iter()
+                .map(|p| (ev.value(&sp.to_h(p)), *p))
+                .collect::<Vec<_>>()
+        })
+        .into_iter()
+        .flatten()
+        .collect();
+    scored.sort_by(|a, b| b.0.total_cmp(&a.0));
     evaluations += scored.len();
     let keep = if opts.multistart { 4 } else { 1 };
     // Distinct starts only (see `distinct_best`).
