@@ -2,12 +2,11 @@
 //! child processes that are killed when a test ends, their JSON output lines and logs.
 #![allow(dead_code)] // each test file uses a different part of the harness
 
-use std::collections::HashSet;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
-use std::sync::{Mutex, OnceLock};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context};
@@ -23,29 +22,26 @@ fn profile_dir() -> PathBuf {
         .to_path_buf()
 }
 
-/// The package providing a binary.
-fn package_of(bin: &str) -> &'static str {
-    match bin {
-        "hil-sim" => "apache-hil-sim",
-        "apache-head" | "apache-ctl" => "apache-host",
-        other => panic!("unknown workspace binary {other}"),
-    }
-}
+/// The workspace's binaries, which [`bin`] builds.
+const BINARIES: [&str; 3] = ["hil-sim", "apache-head", "apache-ctl"];
 
 /// Path of a workspace binary built with this test's profile.
 ///
 /// A plain `cargo test -p apache-tests` does not build other packages' binaries, and an old
-/// binary would test old code, so each test process runs `cargo build -p <pkg> --bin <name>`
-/// once per binary (a no-op when it is fresh, as after `cargo test --workspace`). Set
+/// binary would test old code, so each test process runs `cargo build --workspace --bins
+/// --tests` once. That selection resolves the same features as `cargo test --workspace`
+/// (dev-dependencies on, every member), so after it the build is a no-op; a narrower
+/// `cargo build -p <pkg> --bin <name>` resolves other features and rebuilt some 25 crates
+/// into a second copy, which once filled a CI machine's disk. Set
 /// `APACHE_TESTS_NO_BUILD=1` to use whatever is in `target/<profile>/`.
 pub fn bin(name: &str) -> PathBuf {
-    static BUILT: OnceLock<Mutex<HashSet<String>>> = OnceLock::new();
+    assert!(BINARIES.contains(&name), "unknown workspace binary {name}");
+    static BUILT: Mutex<bool> = Mutex::new(false);
     let dir = profile_dir();
     let path = dir.join(name);
-    let built = BUILT.get_or_init(Default::default);
-    let mut built = built.lock().unwrap_or_else(|e| e.into_inner());
+    let mut built = BUILT.lock().unwrap_or_else(|e| e.into_inner());
     let skip = std::env::var_os("APACHE_TESTS_NO_BUILD").is_some_and(|v| v != "0");
-    if built.contains(name) || (skip && path.exists()) {
+    if *built || (skip && path.exists()) {
         return path;
     }
     let profile = dir
@@ -55,7 +51,7 @@ pub fn bin(name: &str) -> PathBuf {
         .to_owned();
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut cmd = Command::new(&cargo);
-    cmd.args(["build", "-p", package_of(name), "--bin", name]);
+    cmd.args(["build", "--workspace", "--bins", "--tests"]);
     match profile.as_str() {
         "debug" => {}
         "release" => {
@@ -72,7 +68,7 @@ pub fn bin(name: &str) -> PathBuf {
         status.success() && path.exists(),
         "building {name} with `{cmd:?}` failed ({status}); build it by hand and rerun"
     );
-    built.insert(name.to_owned());
+    *built = true;
     path
 }
 
