@@ -63,6 +63,44 @@ fn pipe_and_tank_found_at_fine_resolution() {
 }
 
 #[test]
+fn occluded_tank_and_pipe_are_one_cylinder_each() {
+    // A 0.1 m pipe (six cells across at 0.5 deg) in front of a 0.5 m tank cuts the tank in
+    // two; normals on the pipe are smoothed over much of its arc. Once, this gave a second
+    // "pipe" of twice the radius, the tank as two cylinders and slivers of the pipe's rims.
+    let shapes = vec![
+        Shape::Rect(
+            [7.0, 0.0, 0.5],
+            [-1.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [12.0, 4.0],
+        ),
+        Shape::Rect(
+            [4.0, 0.0, -1.0],
+            [0.0, 0.0, 1.0],
+            [1.0, 0.0, 0.0],
+            [6.0, 12.0],
+        ),
+        Shape::Cyl([5.0, -1.5, -1.0], [5.0, -1.5, 1.5], 0.5),
+        Shape::Cyl([4.0, -2.5, 0.2], [4.0, 2.5, 0.2], 0.1),
+    ];
+    let w = Window {
+        pan_deg: [-40.0, 40.0],
+        tilt_deg: [-30.0, 20.0],
+    };
+    let g = scan(&shapes, &w, 0.5, 0.005);
+    let rp = plan_risk(&g, &PlannerConfig::default(), &PtuLimits::default()).unwrap();
+    let cyl = &rp.segmentation.cylinders;
+    assert_eq!(cyl.len(), 2, "{cyl:#?}");
+    for (axis, r) in [([0.0, 0.0, 1.0], 0.5), ([0.0, 1.0, 0.0], 0.1)] {
+        let found = cyl
+            .iter()
+            .filter(|c| (c.radius - r).abs() < 0.05 * r && angle_deg(c.axis, axis) < 2.0)
+            .count();
+        assert_eq!(found, 1, "radius {r}: {cyl:#?}");
+    }
+}
+
+#[test]
 fn thin_pipe_at_coarse_resolution_is_high_risk() {
     let g = scan(&paper_lab(), &lab_window(), 1.0, 0.002);
     let rp = plan_risk(&g, &PlannerConfig::default(), &PtuLimits::default()).unwrap();

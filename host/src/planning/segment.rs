@@ -699,31 +699,111 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
     let cp = cfg.cylinder;
     let rest: Vec<usize> = (0..n_pts).filter(|&i| labels[i] == Label::None).collect();
     let comps = grid_components(&mut ci, grid.step_deg, &cloud.cells, &rest, pts, true, 1);
-    for comp in comps {
-        let mut left = comp;
-        while cylinders.len() < cp.max_cylinders && left.len() >= cp.min_points {
-            let Some(cyl) = ransac_cylinder(pts, &normals, &left, cfg, &mut rng) else {
-                break;
-            };
-            let id = cylinders.len();
-            let inl = cylinder_inliers(&cyl, pts, &normals, &left, &cp, false);
-            if inl.len() < cp.min_points {
+    // Axial extent of each fitted cylinder's points, for taking in stray points of its surface.
+    let mut extents: Vec<(f64, f64)> = Vec::new();
+    let mut pools = Vec::with_capacity(comps.len());
+    // Strips of a found cylinder's surface cut off from it by an occluder in front (a pipe
+    // across a tank) or by empty grid cells are their own components, or ride along with
+    // another object's: they belong to that cylinder, not to a fit of their own nor to the
+    // thin-pipe stage below.
+    let take_strays = |left: &mut Vec<usize>,
+                       labels: &mut [Label],
+                       cylinders: &mut [CylinderModel],
+                       extents: &[(f64, f64)]| {
+        for &i in left.iter() {
+            if labels[i] != Label::None {
+                continue;
+            }
+            let margin = cp.distance_m + 2.0 * grid.step_deg.to_radians() * v(pts[i]).norm();
+            let found = cylinders
+                .iter()
+                .zip(extents)
+                .position(|(c, &e)| on_cylinder(c, e, 3.0 * cp.distance_m, margin, pts[i]));
+            if let Some(id) = found {
+                labels[i] = Label::Cylinder(id);
+                cylinders[id].inliers += 1;
+            }
+        }
+        left.retain(|&i| labels[i] == Label::None);
+    };
+    // One cylinder at a time from the largest point set left (a component, or what is left
+    // of one after a fit), so that big surfaces are fitted before the strays they own.
+    let mut queue: std::collections::BinaryHeap<(usize, std::cmp::Reverse<usize>, Vec<usize>)> =
+        comps
+            .into_iter()
+            .enumerate()
+            .map(|(k, c)| (c.len(), std::cmp::Reverse(k), c))
+            .collect();
+    let mut order = queue.len();
+    while let Some((_, _, mut left)) = queue.pop() {
+        take_strays(&mut left, &mut labels, &mut cylinders, &extents);
+        if cylinders.len() >= cp.max_cylinders || left.len() < cp.min_points {
+            pools.push(left);
+            continue;
+        }
+        let Some(cyl) = ransac_cylinder(pts, &normals, &left, cfg, &mut rng) else {
+            pools.push(left);
+            continue;
+        };
+        // The axis as reported: the extents below are measured along it.
+        let cyl = CylinderModel {
+            axis: canonical_axis(cyl.axis),
+            ..cyl
+        };
+        let mut inl = cylinder_inliers(&cyl, pts, &normals, &left, &cp, false);
+        if inl.len() < cp.min_points {
+            pools.push(left);
+            continue;
+        }
+        // The rims of the visible arc, seen at grazing incidence, and the ends of a pipe,
+        // where the normals mix with what surrounds it, fall outside the inlier band: left
+        // alone they would be fitted as slivers of small "pipes" beside this one. Points of
+        // the same set near the surface (a wider band, normals not asked for) and next to the
+        // inliers along the axis are the same surface: grow the inliers along it.
+        let id = cylinders.len();
+        for &i in &inl {
+            labels[i] = Label::Cylinder(id);
+        }
+        let mut extent = axial_extent(&cyl, pts, &inl);
+        for _ in 0..64 {
+            let grown: Vec<usize> = left
+                .iter()
+                .copied()
+                .filter(|&i| {
+                    labels[i] == Label::None && {
+                        let margin =
+                            cp.distance_m + 2.0 * grid.step_deg.to_radians() * v(pts[i]).norm();
+                        on_cylinder(&cyl, extent, 3.0 * cp.distance_m, margin, pts[i])
+                    }
+                })
+                .collect();
+            if grown.is_empty() {
                 break;
             }
-            for &i in &inl {
+            for &i in &grown {
                 labels[i] = Label::Cylinder(id);
             }
-            cylinders.push(CylinderModel {
-                inliers: inl.len(),
-                axis: canonical_axis(cyl.axis),
-                ..cyl
-            });
-            left.retain(|&i| labels[i] == Label::None);
+            inl.extend(grown);
+            extent = axial_extent(&cyl, pts, &inl);
         }
+        cylinders.push(CylinderModel {
+            inliers: inl.len(),
+            ..cyl
+        });
+        extents.push(extent);
+        left.retain(|&i| labels[i] == Label::None);
+        queue.push((left.len(), std::cmp::Reverse(order), left));
+        order += 1;
+    }
+    // Strays of cylinders fitted after their set was given up.
+    for pool in &mut pools {
+        take_strays(pool, &mut labels, &mut cylinders, &extents);
+    }
+    for pool in pools {
         // Under-resolved pipes: thin, elongated, non-planar clusters. A component can hold
         // several (a riser crossing a pipe, a valve on it), so lines are taken out one by one
         // by a small line RANSAC before the shape checks.
-        let mut pool = left;
+        let mut pool = pool;
         let mut misses = 0;
         while cylinders.len() < cp.max_cylinders && pool.len() >= 5 && misses < 2 {
             let Some(line) = ransac_line(pts, &pool, grid, &mut rng) else {
@@ -748,10 +828,12 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
                     for &i in &sub {
                         labels[i] = Label::Cylinder(id);
                     }
-                    cylinders.push(CylinderModel {
+                    let c = CylinderModel {
                         axis: canonical_axis(c.axis),
                         ..c
-                    });
+                    };
+                    extents.push(axial_extent(&c, pts, &sub));
+                    cylinders.push(c);
                     accepted = true;
                     if cylinders.len() >= cp.max_cylinders {
                         break;
@@ -759,7 +841,8 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
                 }
             }
             if accepted {
-                pool.retain(|&i| labels[i] == Label::None);
+                // The line's band holds the middle of the pipe; its rims are the same pipe.
+                take_strays(&mut pool, &mut labels, &mut cylinders, &extents);
                 misses = 0;
             } else {
                 // Not a pipe: drop the line's points from the search and try the rest once more.
@@ -769,6 +852,7 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
             }
         }
     }
+    merge_coaxial(&mut cylinders, &mut labels, pts, &cp);
     tracing::debug!(
         planes = planes.len(),
         cylinders = cylinders.len(),
@@ -822,6 +906,111 @@ fn cylinder_inliers(
             (rho - c.radius).abs() < cp.distance_m
                 && (!strict_normals || nv.norm() < 0.5 || nv.dot(&u).abs() >= cos_a)
         })
+        .collect()
+}
+
+/// Merges fitted (not thin) cylinders that are one surface: a tank or pipe cut in two by
+/// something in front of it is fitted piece by piece. Same axis within 2°, axis lines
+/// within a tenth of the radius (at least two inlier distances) and radii within 10 %:
+/// the pieces' points are relabelled to the first and the model refitted to all of them.
+fn merge_coaxial(
+    cylinders: &mut Vec<CylinderModel>,
+    labels: &mut [Label],
+    pts: &[[f64; 3]],
+    cp: &super::CylinderParams,
+) {
+    let cos_max = 2f64.to_radians().cos();
+    let n = cylinders.len();
+    // `into[j]`: the cylinder that `j` is merged into (itself if none).
+    let mut into: Vec<usize> = (0..n).collect();
+    for j in 0..n {
+        for i in 0..j {
+            let (a, b) = (&cylinders[i], &cylinders[j]);
+            if into[i] != i || a.thin || b.thin {
+                continue;
+            }
+            let same_axis = v(a.axis).dot(&v(b.axis)).abs() >= cos_max;
+            let r = a.radius.max(b.radius);
+            let near = radial(a, v(b.point)).0 < (0.1 * r).max(2.0 * cp.distance_m);
+            if same_axis && near && (a.radius - b.radius).abs() <= 0.1 * r {
+                into[j] = i;
+                break;
+            }
+        }
+    }
+    if into.iter().enumerate().all(|(j, &i)| i == j) {
+        return;
+    }
+    // New ids of the kept cylinders, in order.
+    let mut new_id = vec![usize::MAX; n];
+    let mut kept = 0;
+    for j in 0..n {
+        if into[j] == j {
+            new_id[j] = kept;
+            kept += 1;
+        }
+    }
+    let mut members: Vec<Vec<usize>> = vec![Vec::new(); kept];
+    for (p, l) in labels.iter_mut().enumerate() {
+        if let Label::Cylinder(j) = *l {
+            if j < n {
+                let id = new_id[into[j]];
+                *l = Label::Cylinder(id);
+                members[id].push(p);
+            }
+        }
+    }
+    let old = std::mem::take(cylinders);
+    for (j, c) in old.into_iter().enumerate() {
+        if into[j] != j {
+            continue;
+        }
+        let idx = &members[new_id[j]];
+        let merged = into.iter().enumerate().any(|(k, &i)| i == j && k != j);
+        let model = if merged {
+            let m = refine_cylinder(&c, pts, idx);
+            CylinderModel {
+                axis: canonical_axis(m.axis),
+                ..m
+            }
+        } else {
+            c
+        };
+        cylinders.push(CylinderModel {
+            inliers: idx.len(),
+            ..model
+        });
+    }
+}
+
+/// Range `(lo, hi)` of the positions of points `idx` along the axis of `c`.
+fn axial_extent(c: &CylinderModel, pts: &[[f64; 3]], idx: &[usize]) -> (f64, f64) {
+    let a = v(c.axis);
+    idx.iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &i| {
+            let s = (v(pts[i]) - v(c.point)).dot(&a);
+            (lo.min(s), hi.max(s))
+        })
+}
+
+/// Whether `p` lies within `band` of the surface of `c` and within `margin` of its axial
+/// extent `(lo, hi)`.
+fn on_cylinder(
+    c: &CylinderModel,
+    (lo, hi): (f64, f64),
+    band: f64,
+    margin: f64,
+    p: [f64; 3],
+) -> bool {
+    let s = (v(p) - v(c.point)).dot(&v(c.axis));
+    (radial(c, v(p)).0 - c.radius).abs() < band && s >= lo - margin && s <= hi + margin
+}
+
+/// Points of `idx` within `band` of the surface of `c`, whatever their normals.
+fn cylinder_band(c: &CylinderModel, pts: &[[f64; 3]], idx: &[usize], band: f64) -> Vec<usize> {
+    idx.iter()
+        .copied()
+        .filter(|&i| (radial(c, v(pts[i])).0 - c.radius).abs() < band)
         .collect()
 }
 
@@ -909,7 +1098,26 @@ fn ransac_cylinder(
         }
         model = refine_cylinder(&model, pts, &inl);
     }
-    let inl = cylinder_inliers(&model, pts, normals, idx, &cp, true);
+    let mut inl = cylinder_inliers(&model, pts, normals, idx, &cp, true);
+    // Normals of a pipe a few grid cells across are averaged over much of its arc, biased
+    // towards the view direction, so the hypotheses built from them overestimate the
+    // radius; the narrow band of such a model holds only the middle of the arc, which a
+    // larger circle fits as well as the true one, and the refit stays there. Refitting from
+    // a wider band (shrinking back to the inlier distance) lets the flanks of the arc pull
+    // it to the true radius; the regrown model is kept when it explains more points.
+    let mut grown = model;
+    for widen in [3.0, 2.0, 1.5] {
+        let band = cylinder_band(&grown, pts, idx, widen * cp.distance_m);
+        if band.len() < cp.min_points {
+            break;
+        }
+        grown = refine_cylinder(&grown, pts, &band);
+    }
+    let grown_inl = cylinder_inliers(&grown, pts, normals, idx, &cp, true);
+    if grown_inl.len() > inl.len() {
+        model = grown;
+        inl = grown_inl;
+    }
     if !(model.radius >= cp.min_radius_m && model.radius <= cp.max_radius_m)
         || inl.len() < cp.min_points
     {
