@@ -36,6 +36,60 @@ pub fn cloud_from_grid(grid: &DepthGrid, cfg: &PlannerConfig) -> Cloud {
     cloud
 }
 
+/// Largest inferred step, degrees (as the clamp of the median spacing).
+const INFERRED_MAX_STEP: f64 = 2.0;
+
+/// The smallest step from `s0` up (x1.25 at a time, at most [`INFERRED_MAX_STEP`]) at which
+/// binning `angles` leaves few holes: empty cells with at least 6 of their 8 neighbours
+/// occupied, at most 1 % of the occupied cells. A scan on a regular pan/tilt grid has none
+/// at its own spacing; an unorganised cloud (points sampled on surfaces, a camera's pixels
+/// resampled to pan/tilt) has many at its median nearest-neighbour spacing, and each hole
+/// would become an "unknown" region of its own (8 800 regions on one such cloud).
+fn hole_free_step(angles: &[[f64; 2]], window: &Window, s0: f64) -> f64 {
+    let mut s = s0;
+    loop {
+        let g = DepthGrid::for_window(window, s);
+        let mut occupied = vec![false; g.cols * g.rows];
+        for a in angles {
+            if let Some((c, r)) = g.cell_of(a[0], a[1]) {
+                occupied[r * g.cols + c] = true;
+            }
+        }
+        let filled = occupied.iter().filter(|&&o| o).count();
+        let mut holes = 0;
+        for r in 1..g.rows.saturating_sub(1) {
+            for c in 1..g.cols.saturating_sub(1) {
+                if occupied[r * g.cols + c] {
+                    continue;
+                }
+                let around = [
+                    (-1, -1),
+                    (0, -1),
+                    (1, -1),
+                    (-1, 0),
+                    (1, 0),
+                    (-1, 1),
+                    (0, 1),
+                    (1, 1),
+                ]
+                .iter()
+                .filter(|(dc, dr)| {
+                    let (c2, r2) = ((c as i64 + dc) as usize, (r as i64 + dr) as usize);
+                    occupied[r2 * g.cols + c2]
+                })
+                .count();
+                if around >= 6 {
+                    holes += 1;
+                }
+            }
+        }
+        if holes * 100 <= filled || s >= INFERRED_MAX_STEP {
+            return s;
+        }
+        s = ((s * 1.25 * 100.0).round() / 100.0).min(INFERRED_MAX_STEP);
+    }
+}
+
 /// Grid step from the angular nearest-neighbour distances of (a sample of) the points, degrees.
 fn median_angular_spacing(angles: &[[f64; 2]]) -> Option<f64> {
     if angles.len() < 2 {
@@ -153,14 +207,15 @@ pub fn grid_from_points(
             let angles: Vec<[f64; 2]> = pts.iter().map(|x| x.1).collect();
             let mut s = median_angular_spacing(&angles)
                 .unwrap_or(1.0)
-                .clamp(0.1, 2.0);
+                .clamp(0.1, INFERRED_MAX_STEP);
             s = (s * 100.0).round() / 100.0;
             let area = (window.pan_deg[1] - window.pan_deg[0] + s)
                 * (window.tilt_deg[1] - window.tilt_deg[0] + s);
             if area / (s * s) > INFERRED_MAX_CELLS as f64 {
                 s = (area / INFERRED_MAX_CELLS as f64).sqrt() * 1.01;
             }
-            s
+            let angles: Vec<[f64; 2]> = pts.iter().map(|x| x.1).collect();
+            hole_free_step(&angles, &window, s)
         }
     };
     let cells = (((window.pan_deg[1] - window.pan_deg[0]) / step + 1.0)
@@ -241,6 +296,44 @@ mod tests {
         // 1 cm at 3 m is 0.19°; duplicates are skipped as neighbours.
         assert!((g.step_deg - 0.19).abs() < 0.02, "{}", g.step_deg);
         assert_eq!(c.points.len(), pts.len());
+    }
+
+    #[test]
+    fn inferred_step_of_an_unorganised_cloud_leaves_few_holes() {
+        use rand::{Rng, SeedableRng};
+        // Points drawn uniformly on a wall (as a mesh sampler makes them): at the median
+        // nearest-neighbour spacing a tenth of the cells would be empty, each an "unknown"
+        // island in the wall.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let pts: Vec<[f64; 3]> = (0..20_000)
+            .map(|_| [3.0, rng.gen_range(-1.0..1.0), rng.gen_range(-0.75..0.75)])
+            .collect();
+        let cfg = PlannerConfig::default();
+        let (g, c) = grid_from_points(&pts, None, None, &cfg).unwrap();
+        assert_eq!(c.points.len(), pts.len());
+        let occ = |col: usize, row: usize| g.get(col, row).is_some();
+        let filled = (0..g.rows)
+            .flat_map(|r| (0..g.cols).map(move |c| (c, r)))
+            .filter(|&(c, r)| occ(c, r))
+            .count();
+        let mut holes = 0;
+        for r in 1..g.rows - 1 {
+            for c in 1..g.cols - 1 {
+                let around = (0..9)
+                    .filter(|&k| k != 4 && occ(c + k % 3 - 1, r + k / 3 - 1))
+                    .count();
+                if !occ(c, r) && around >= 6 {
+                    holes += 1;
+                }
+            }
+        }
+        assert!(
+            holes * 100 <= filled,
+            "step {}: {holes} holes in {filled}",
+            g.step_deg
+        );
+        // ~4-5 points per cell are enough: not coarser than needed.
+        assert!(g.step_deg < 1.0, "{}", g.step_deg);
     }
 
     #[test]
