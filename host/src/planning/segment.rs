@@ -706,6 +706,8 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
     // across a tank) or by empty grid cells are their own components, or ride along with
     // another object's: they belong to that cylinder, not to a fit of their own nor to the
     // thin-pipe stage below.
+    // Along the axis a stray may lie two grid footprints beyond the surface's points.
+    let axial_margin = |p: [f64; 3]| cp.distance_m + 2.0 * grid.step_deg.to_radians() * v(p).norm();
     let take_strays = |left: &mut Vec<usize>,
                        labels: &mut [Label],
                        cylinders: &mut [CylinderModel],
@@ -714,7 +716,7 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
             if labels[i] != Label::None {
                 continue;
             }
-            let margin = cp.distance_m + 2.0 * grid.step_deg.to_radians() * v(pts[i]).norm();
+            let margin = axial_margin(pts[i]);
             let found = cylinders
                 .iter()
                 .zip(extents)
@@ -770,11 +772,14 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
                 .iter()
                 .copied()
                 .filter(|&i| {
-                    labels[i] == Label::None && {
-                        let margin =
-                            cp.distance_m + 2.0 * grid.step_deg.to_radians() * v(pts[i]).norm();
-                        on_cylinder(&cyl, extent, 3.0 * cp.distance_m, margin, pts[i])
-                    }
+                    labels[i] == Label::None
+                        && on_cylinder(
+                            &cyl,
+                            extent,
+                            3.0 * cp.distance_m,
+                            axial_margin(pts[i]),
+                            pts[i],
+                        )
                 })
                 .collect();
             if grown.is_empty() {
@@ -799,11 +804,10 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
     for pool in &mut pools {
         take_strays(pool, &mut labels, &mut cylinders, &extents);
     }
-    for pool in pools {
+    for mut pool in pools {
         // Under-resolved pipes: thin, elongated, non-planar clusters. A component can hold
         // several (a riser crossing a pipe, a valve on it), so lines are taken out one by one
         // by a small line RANSAC before the shape checks.
-        let mut pool = pool;
         let mut misses = 0;
         while cylinders.len() < cp.max_cylinders && pool.len() >= 5 && misses < 2 {
             let Some(line) = ransac_line(pts, &pool, grid, &mut rng) else {
