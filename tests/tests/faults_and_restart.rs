@@ -9,7 +9,7 @@ mod common;
 use std::collections::BTreeMap;
 use std::time::Duration;
 
-use apache_host::client::PlannerClient;
+use apache_client::PlannerClient;
 use apache_protocol::planner::{Event, HeadFault, InspectionRequest, RiskParams, Strategy, Window};
 use apache_protocol::units::{mdeg_to_deg, wire_to_ppm_m};
 use common::{ctl_json, scene, scratch, start_head, start_sim};
@@ -90,8 +90,8 @@ fn inspection_survives_faults_and_a_kill_9() {
         let req = InspectionRequest {
             job_id: job,
             window: Window {
-                min: apache_host::client::pan_tilt(0.0, -8.0),
-                max: apache_host::client::pan_tilt(12.0, 3.0),
+                min: apache_client::pan_tilt(0.0, -8.0),
+                max: apache_client::pan_tilt(12.0, 3.0),
             },
             strategy: Strategy::RiskBased(RiskParams {
                 adaptive: true,

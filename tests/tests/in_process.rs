@@ -7,12 +7,12 @@ mod common;
 use std::cell::Cell;
 use std::time::Duration;
 
+use apache_client::{pan_tilt, ClientError, PlannerClient};
+use apache_daemon::devices::Devices;
+use apache_daemon::{Daemon, DaemonConfig};
 use apache_hil_sim::ports;
 use apache_hil_sim::scene::Scene;
 use apache_hil_sim::world::{World, WorldConfig};
-use apache_host::client::{pan_tilt, ClientError, PlannerClient};
-use apache_host::daemon::{Daemon, DaemonConfig};
-use apache_host::devices::Devices;
 use apache_protocol::planner::{
     Event, InspectionRequest, JobState, LineParams, NackCode, ReportPart, Strategy, Window,
     PLANNER_LINK_VERSION,

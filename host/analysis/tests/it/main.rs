@@ -1,0 +1,5 @@
+//! Fusion on synthetic images: depth→thermal mapping against independent evaluations and
+//! thermal↔visual registration, in one test binary.
+
+mod mapping;
+mod register;

@@ -1,0 +1,216 @@
+//! `apache-head plan`: risk-based scan plan from a recorded point cloud (PLY).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use apache_analysis::planning::{
+    build_risk_map, grid_from_points, plan_raster, plan_regions, ply, render, segment_cloud,
+    PlannerConfig, PtuLimits, Risk, RiskPlan, Window,
+};
+use serde::Serialize;
+
+/// Arguments of `apache-head plan`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Point cloud in the head frame (PLY, ascii or binary little-endian).
+    #[arg(long)]
+    pub cloud: PathBuf,
+    /// Print the machine-readable summary on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Directory for pictures and reports (risk map, labelled cloud, plan and report JSON).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Inspection window `pan0,pan1,tilt0,tilt1` in degrees (default: the cloud's extent).
+    #[arg(long, value_parser = parse_window, allow_hyphen_values = true)]
+    pub window: Option<Window>,
+    /// Grid step in degrees (default: inferred from the cloud's angular spacing).
+    #[arg(long)]
+    pub step: Option<f64>,
+    /// Planner configuration (TOML, `PlannerConfig` fields; missing keys take defaults).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+fn parse_window(s: &str) -> Result<Window, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().map_err(|e| format!("{x:?}: {e}")))
+        .collect::<Result<_, _>>()?;
+    if v.len() != 4 {
+        return Err("expected pan0,pan1,tilt0,tilt1".into());
+    }
+    let w = Window {
+        pan_deg: [v[0], v[1]],
+        tilt_deg: [v[2], v[3]],
+    };
+    w.validate().map_err(|e| e.to_string())?;
+    Ok(w)
+}
+
+#[derive(Serialize)]
+struct JPlane {
+    normal: [f64; 3],
+    d: f64,
+    inliers: usize,
+}
+
+#[derive(Serialize)]
+struct JCyl {
+    point: [f64; 3],
+    axis: [f64; 3],
+    radius: f64,
+    inliers: usize,
+}
+
+#[derive(Serialize)]
+struct JRegion {
+    risk: Risk,
+    cells: usize,
+    area_deg2: f64,
+}
+
+#[derive(Serialize)]
+struct JPlan {
+    lines: usize,
+    estimated_time_s: f64,
+}
+
+#[derive(Serialize)]
+struct JTiming {
+    segmentation: f64,
+    planning: f64,
+}
+
+#[derive(Serialize)]
+struct Summary {
+    planes: Vec<JPlane>,
+    cylinders: Vec<JCyl>,
+    out_of_range: usize,
+    unknown: usize,
+    regions: Vec<JRegion>,
+    plan: JPlan,
+    raster: JPlan,
+    timing_ms: JTiming,
+}
+
+/// Runs `apache-head plan`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let _span = tracing::info_span!("plan", cloud = %args.cloud.display()).entered();
+    let cfg: PlannerConfig = match &args.config {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?
+        }
+        None => PlannerConfig::default(),
+    };
+    cfg.validate().context("planner configuration")?;
+    let limits = PtuLimits::default();
+    let points = ply::read_ply(&args.cloud)
+        .with_context(|| format!("reading point cloud {}", args.cloud.display()))?;
+    let (grid, cloud) = grid_from_points(&points, args.window, args.step, &cfg)
+        .context("binning the cloud into a pan/tilt grid")?;
+    tracing::info!(
+        points = points.len(),
+        in_range = cloud.points.len(),
+        cols = grid.cols,
+        rows = grid.rows,
+        step = grid.step_deg,
+        "grid"
+    );
+    let t0 = Instant::now();
+    let segmentation = segment_cloud(&cloud, &grid, &cfg);
+    let t1 = Instant::now();
+    let risk_map = build_risk_map(&grid, &segmentation, &cfg);
+    let plan = plan_regions(&risk_map, &cfg, &limits).context("planning")?;
+    let t2 = Instant::now();
+    let window = grid.window();
+    let hi = cfg.level(Risk::High).context("high-risk level")?;
+    let raster = plan_raster(&window, &hi, &limits).context("raster baseline")?;
+    let rp = RiskPlan {
+        plan,
+        segmentation,
+        risk_map,
+    };
+    let summary = Summary {
+        planes: rp
+            .segmentation
+            .planes
+            .iter()
+            .map(|p| JPlane {
+                normal: p.normal,
+                d: p.d,
+                inliers: p.inliers,
+            })
+            .collect(),
+        cylinders: rp
+            .segmentation
+            .cylinders
+            .iter()
+            .map(|c| JCyl {
+                point: c.point,
+                axis: c.axis,
+                radius: c.radius,
+                inliers: c.inliers,
+            })
+            .collect(),
+        out_of_range: rp.risk_map.out_of_range,
+        unknown: rp.risk_map.unknown,
+        regions: rp
+            .plan
+            .regions
+            .iter()
+            .map(|r| JRegion {
+                risk: r.risk,
+                cells: r.cells,
+                area_deg2: r.area_deg2,
+            })
+            .collect(),
+        plan: JPlan {
+            lines: rp.plan.lines,
+            estimated_time_s: rp.plan.estimated_time_s,
+        },
+        raster: JPlan {
+            lines: raster.lines,
+            estimated_time_s: raster.estimated_time_s,
+        },
+        timing_ms: JTiming {
+            segmentation: (t1 - t0).as_secs_f64() * 1e3,
+            planning: (t2 - t1).as_secs_f64() * 1e3,
+        },
+    };
+    if let Some(dir) = &args.out {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        render::write_risk_map_png(&dir.join("risk_map.png"), &rp).context("risk map PNG")?;
+        render::write_labelled_ply(&dir.join("labelled.ply"), &rp).context("labelled PLY")?;
+        render::write_json(&dir.join("plan.json"), &rp.plan).context("plan JSON")?;
+        render::write_json(&dir.join("raster_plan.json"), &raster).context("raster JSON")?;
+        render::write_json(&dir.join("report.json"), &summary).context("report JSON")?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!(
+            "{} points, grid {}x{} at {:.2}°: {} planes, {} cylinders, {} regions",
+            points.len(),
+            grid.cols,
+            grid.rows,
+            grid.step_deg,
+            summary.planes.len(),
+            summary.cylinders.len(),
+            summary.regions.len()
+        );
+        println!(
+            "risk plan: {} lines, {:.1} s; raster: {} lines, {:.1} s ({:.0} % less)",
+            summary.plan.lines,
+            summary.plan.estimated_time_s,
+            summary.raster.lines,
+            summary.raster.estimated_time_s,
+            100.0
+                * (1.0 - summary.plan.estimated_time_s / summary.raster.estimated_time_s.max(1e-9))
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,219 @@
+//! `apache-head run`: the daemon against real (or simulated) serial devices.
+//!
+//! Every configuration key can be overridden: the named flags below for the ports and the
+//! data dir, and `--set key.path=value` for anything else (e.g.
+//! `--set planner.high.spacing_deg=0.5`, `--set 'keep_out=[{pan_deg=[-5,5],tilt_deg=[0,10]}]'`).
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{bail, Context};
+use apache_daemon::config::apply_override;
+use apache_daemon::devices::can::SocketCanOpener;
+use apache_daemon::devices::{Connector, Devices, SerialConnector};
+use apache_daemon::{Daemon, DaemonConfig};
+
+/// Arguments of `apache-head run`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Configuration file (TOML); defaults for every missing key.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// PTU serial port.
+    #[arg(long, value_name = "PATH", conflicts_with = "ptu_can")]
+    pub ptu_serial: Option<String>,
+    /// PTU CAN interface (SocketCAN, e.g. can0).
+    #[arg(long, value_name = "IFACE")]
+    pub ptu_can: Option<String>,
+    /// RMLD serial port.
+    #[arg(long, value_name = "PATH")]
+    pub rmld_serial: Option<String>,
+    /// LRF serial port.
+    #[arg(long, value_name = "PATH")]
+    pub lrf_serial: Option<String>,
+    /// Planner serial port, or `pty` to create a pseudo-terminal and print its path.
+    #[arg(long, value_name = "PATH|pty")]
+    pub planner_serial: Option<String>,
+    /// Also serve the planner link on this loopback TCP address (development).
+    #[arg(long, value_name = "127.0.0.1:PORT")]
+    pub planner_tcp: Option<String>,
+    /// Data directory (journals, reports).
+    #[arg(long, value_name = "DIR")]
+    pub data_dir: Option<PathBuf>,
+    /// Baud rate of every serial port (overrides the per-port settings).
+    #[arg(long)]
+    pub baud: Option<u32>,
+    /// Override any configuration key: `key.path=value` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+fn load(args: &Args) -> anyhow::Result<DaemonConfig> {
+    let mut doc: toml::Table = match &args.config {
+        Some(p) => {
+            let s =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            // Parse once as a config so unknown keys are reported with file and line.
+            DaemonConfig::from_toml_str(&s, &p.display().to_string())?;
+            toml::from_str(&s)?
+        }
+        None => toml::from_str(&DaemonConfig::default().to_toml())?,
+    };
+    let mut sets: Vec<String> = args.set.clone();
+    let mut port = |k: &str, v: &Option<String>| {
+        if let Some(v) = v {
+            sets.push(format!("{k}={}", toml::Value::String(v.clone())));
+        }
+    };
+    port("ports.ptu_serial", &args.ptu_serial);
+    port("ports.ptu_can", &args.ptu_can);
+    port("ports.rmld_serial", &args.rmld_serial);
+    port("ports.lrf_serial", &args.lrf_serial);
+    port("ports.planner_serial", &args.planner_serial);
+    port("ports.planner_tcp", &args.planner_tcp);
+    port(
+        "data_dir",
+        &args.data_dir.as_ref().map(|d| d.display().to_string()),
+    );
+    if let Some(b) = args.baud {
+        for k in ["ptu_baud", "rmld_baud", "lrf_baud", "planner_baud"] {
+            sets.push(format!("ports.{k}={b}"));
+        }
+    }
+    for s in &sets {
+        apply_override(&mut doc, s)?;
+    }
+    let text = toml::to_string(&doc)?;
+    Ok(DaemonConfig::from_toml_str(&text, "command line")?)
+}
+
+/// Runs `apache-head run`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let cfg = load(&args)?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?;
+    rt.block_on(serve(cfg))
+}
+
+fn serial(path: &Option<String>, baud: u32, what: &str) -> anyhow::Result<Arc<dyn Connector>> {
+    let Some(p) = path else {
+        bail!("no {what} port: pass --{what}-serial PATH (or set ports.{what}_serial)");
+    };
+    Ok(Arc::new(SerialConnector {
+        path: p.clone(),
+        baud,
+    }))
+}
+
+async fn serve(cfg: DaemonConfig) -> anyhow::Result<()> {
+    let p = &cfg.ports;
+    let lrf = serial(&p.lrf_serial, p.lrf_baud, "lrf")?;
+    let rmld = serial(&p.rmld_serial, p.rmld_baud, "rmld")?;
+    let settings = cfg.driver_settings();
+    let devices = match (&p.ptu_serial, &p.ptu_can) {
+        (Some(_), Some(_)) => bail!("give either a PTU serial port or a CAN interface, not both"),
+        (None, Some(iface)) => Devices::with_can_ptu(
+            SocketCanOpener {
+                iface: iface.clone(),
+                node: p.ptu_can_node,
+            },
+            lrf,
+            rmld,
+            &settings,
+        ),
+        (ptu, None) => {
+            Devices::from_connectors(serial(ptu, p.ptu_baud, "ptu")?, lrf, rmld, &settings)
+        }
+    };
+    let planner_serial = p.planner_serial.clone();
+    let planner_baud = p.planner_baud;
+    let planner_tcp = p.planner_tcp.clone();
+    let daemon = Daemon::start(cfg, devices).await?;
+
+    // The planner link: a pty we create, or a serial port we open.
+    let mut keep_open = Vec::new();
+    let shown = match planner_serial.as_deref() {
+        Some("pty") => {
+            let (master, slave) =
+                tokio_serial::SerialStream::pair().context("creating the planner pty")?;
+            let path = {
+                use tokio_serial::SerialPort;
+                slave.name().context("the planner pty has no path")?
+            };
+            // The slave end stays open so the master never sees a hang-up between planners.
+            keep_open.push(slave);
+            daemon.serve_planner(master);
+            Some(path)
+        }
+        Some(path) => {
+            use tokio_serial::SerialPortBuilderExt;
+            let port = tokio_serial::new(path, planner_baud)
+                .open_native_async()
+                .with_context(|| format!("opening the planner port {path}"))?;
+            daemon.serve_planner(port);
+            Some(path.to_string())
+        }
+        None => None,
+    };
+    if let Some(addr) = planner_tcp {
+        let listener = tokio::net::TcpListener::bind(&addr)
+            .await
+            .with_context(|| format!("binding {addr}"))?;
+        if !listener.local_addr()?.ip().is_loopback() {
+            bail!("--planner-tcp must be a loopback address (development only)");
+        }
+        let inner = Arc::new(daemon);
+        let d = inner.clone();
+        let accept = tokio::spawn(async move {
+            while let Ok((s, peer)) = listener.accept().await {
+                tracing::info!(%peer, "planner connected over TCP");
+                d.serve_planner(s);
+            }
+        });
+        announce(shown.as_deref(), Some(&addr))?;
+        wait_for_signal().await;
+        accept.abort();
+        let _ = accept.await;
+        if let Ok(d) = Arc::try_unwrap(inner) {
+            d.shutdown().await;
+        }
+        return Ok(());
+    }
+    if shown.is_none() {
+        bail!("no planner link: pass --planner-serial PATH|pty or --planner-tcp ADDR");
+    }
+    announce(shown.as_deref(), None)?;
+    wait_for_signal().await;
+    daemon.shutdown().await;
+    drop(keep_open);
+    Ok(())
+}
+
+fn announce(serial: Option<&str>, tcp: Option<&str>) -> anyhow::Result<()> {
+    let mut line = serde_json::json!({ "planner_serial": serial });
+    if let Some(t) = tcp {
+        line["planner_tcp"] = serde_json::Value::String(t.to_string());
+    }
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "{line}")?;
+    out.flush()?;
+    Ok(())
+}
+
+async fn wait_for_signal() {
+    let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+        Ok(s) => s,
+        Err(_) => {
+            let _ = tokio::signal::ctrl_c().await;
+            return;
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
+    }
+    tracing::info!("signal received; shutting down");
+}

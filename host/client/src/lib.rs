@@ -1,0 +1,983 @@
+//! Planner-side client of the head daemon's planner link.
+//!
+//! [`PlannerClient`] speaks the [`apache_protocol::planner`] messages in
+//! [`apache_protocol::frame`] frames over any byte stream: a serial port
+//! (`tokio_serial::SerialStream`), a TCP socket, or an in-memory `tokio::io::DuplexStream`.
+//! A background task reads the stream, matches responses to their requests by id and
+//! broadcasts the unsolicited [`Event`]s, so many requests may be in flight at once and
+//! responses may arrive in any order. Damaged frames (line noise, a daemon restarting
+//! mid-frame) are counted and skipped: the framing resynchronises at the next delimiter.
+//!
+//! ```no_run
+//! # async fn demo() -> Result<(), apache_client::ClientError> {
+//! let (ours, _theirs) = tokio::io::duplex(4096);
+//! let client = apache_client::PlannerClient::new(ours);
+//! let status = client.status().await?;
+//! println!("{:?}", status.state);
+//! # Ok(()) }
+//! ```
+
+pub mod candidates;
+pub mod report;
+
+pub use candidates::{Candidate, CandidatesFile};
+pub use report::Report;
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU16, AtomicU32, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use apache_protocol::frame::{self, FeedResult, FrameDecoder, MAX_PLANNER_FRAME};
+use apache_protocol::planner::{
+    ConfirmRequest, Event, HeadState, HeadToPlanner, InspectionRequest, JobState, JobSummary,
+    NackCode, ReportPart, Request, RequestBody, Response, ResponseBody, Status,
+    PLANNER_LINK_VERSION,
+};
+use apache_protocol::ptu::PanTilt;
+use apache_protocol::units::{deg_to_mdeg, deg_to_umdeg};
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::sync::{broadcast, oneshot};
+
+/// Default time a request waits for its response.
+pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Events buffered per subscriber before the slowest one starts losing the oldest.
+const EVENT_CAPACITY: usize = 65_536;
+
+/// Largest report part accepted from a daemon (guards against a corrupt `total`).
+pub const MAX_REPORT_BYTES: usize = 256 * 1024 * 1024;
+
+/// What can go wrong talking to the daemon.
+///
+/// Transport failures ([`ClientError::Io`], [`ClientError::Closed`],
+/// [`ClientError::Timeout`]) are kept apart from refusals the daemon reported
+/// ([`ClientError::Nack`]) and from answers that break the protocol.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ClientError {
+    /// Writing to the link failed.
+    #[error("planner link I/O error: {0}")]
+    Io(#[from] std::io::Error),
+    /// The link was closed (EOF or read error) before the response arrived.
+    #[error("planner link closed")]
+    Closed,
+    /// No response within the timeout.
+    #[error("no response to {request} (id {id}) within {after:?}")]
+    Timeout {
+        /// Name of the request.
+        request: &'static str,
+        /// Its id.
+        id: u32,
+        /// How long we waited.
+        after: Duration,
+    },
+    /// The daemon refused the request.
+    #[error("daemon refused the request: {code:?}: {detail}")]
+    Nack {
+        /// Why.
+        code: NackCode,
+        /// The daemon's free-text detail.
+        detail: String,
+    },
+    /// The request could not be framed (a bug: every request fits a frame).
+    #[error("cannot encode request: {0}")]
+    Encode(frame::FrameError),
+    /// The daemon answered with the wrong kind of response.
+    #[error("unexpected response to {request}: {got}")]
+    Unexpected {
+        /// Name of the request.
+        request: &'static str,
+        /// What came back.
+        got: String,
+    },
+    /// The daemon does not list the job.
+    #[error("the daemon does not know job {0}")]
+    UnknownJob(u32),
+}
+
+/// Link counters, for diagnostics.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkStats {
+    /// Frames decoded and dispatched.
+    pub frames: u64,
+    /// Damaged frames skipped (CRC, COBS, overflow, undecodable payload).
+    pub bad_frames: u64,
+    /// Responses whose id matched no pending request (late after a timeout, or spurious).
+    pub unmatched: u64,
+}
+
+type Pending = HashMap<u32, oneshot::Sender<ResponseBody>>;
+
+/// State shared between the client and its reader task.
+struct Shared {
+    /// Requests waiting for their response; `None` once the link is closed.
+    pending: Mutex<Option<Pending>>,
+    events: broadcast::Sender<Event>,
+    frames: AtomicU64,
+    bad_frames: AtomicU64,
+    unmatched: AtomicU64,
+}
+
+impl Shared {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Option<Pending>> {
+        // A poisoned map is still consistent: every operation on it is a single insert/remove.
+        self.pending.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn dispatch(&self, msg: HeadToPlanner) {
+        self.frames.fetch_add(1, Ordering::Relaxed);
+        match msg {
+            HeadToPlanner::Response(Response { id, body }) => {
+                let tx = self.lock().as_mut().and_then(|p| p.remove(&id));
+                match tx {
+                    // The caller may have timed out and gone; that is not an error here.
+                    Some(tx) => drop(tx.send(body)),
+                    None => {
+                        self.unmatched.fetch_add(1, Ordering::Relaxed);
+                        tracing::debug!(id, "response matches no pending request");
+                    }
+                }
+            }
+            HeadToPlanner::Event(ev) => {
+                // No subscriber is fine: events are advisory.
+                let _ = self.events.send(ev);
+            }
+        }
+    }
+
+    fn close(&self) {
+        // Dropping the senders wakes every waiting caller with `Closed`.
+        self.lock().take();
+    }
+}
+
+/// A client of the head daemon's planner link; see the module docs.
+///
+/// Cheap to share behind an `Arc`: every method takes `&self`.
+pub struct PlannerClient {
+    shared: Arc<Shared>,
+    writer: tokio::sync::Mutex<Writer>,
+    next_id: AtomicU32,
+    timeout: Duration,
+    reader: tokio::task::JoinHandle<()>,
+}
+
+struct Writer {
+    io: Box<dyn AsyncWrite + Send + Unpin>,
+    seq: u16,
+    /// Whether the leading delimiter (flushing any partial frame at the far end) went out.
+    primed: bool,
+    buf: Vec<u8>,
+}
+
+impl std::fmt::Debug for PlannerClient {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PlannerClient")
+            .field("timeout", &self.timeout)
+            .field("stats", &self.stats())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Drop for PlannerClient {
+    fn drop(&mut self) {
+        self.reader.abort();
+    }
+}
+
+/// Sequence numbers are informational on the planner link; a shared counter keeps them unique.
+static SEQ_SEED: AtomicU16 = AtomicU16::new(0);
+
+impl PlannerClient {
+    /// A client over `stream` with the [`DEFAULT_TIMEOUT`]; spawns the reader task, so it
+    /// must be called inside a tokio runtime.
+    pub fn new<S>(stream: S) -> Self
+    where
+        S: AsyncRead + AsyncWrite + Send + 'static,
+    {
+        Self::with_timeout(stream, DEFAULT_TIMEOUT)
+    }
+
+    /// A client over `stream` whose requests time out after `timeout`.
+    pub fn with_timeout<S>(stream: S, timeout: Duration) -> Self
+    where
+        S: AsyncRead + AsyncWrite + Send + 'static,
+    {
+        let (read, write) = tokio::io::split(stream);
+        let (events, _) = broadcast::channel(EVENT_CAPACITY);
+        let shared = Arc::new(Shared {
+            pending: Mutex::new(Some(HashMap::new())),
+            events,
+            frames: AtomicU64::new(0),
+            bad_frames: AtomicU64::new(0),
+            unmatched: AtomicU64::new(0),
+        });
+        let reader = tokio::spawn(read_loop(read, shared.clone()));
+        PlannerClient {
+            shared,
+            writer: tokio::sync::Mutex::new(Writer {
+                io: Box::new(write),
+                seq: SEQ_SEED.fetch_add(0x1000, Ordering::Relaxed),
+                primed: false,
+                buf: vec![0; MAX_PLANNER_FRAME + 1],
+            }),
+            next_id: AtomicU32::new(1),
+            timeout,
+            reader,
+        }
+    }
+
+    /// The request timeout.
+    pub fn timeout(&self) -> Duration {
+        self.timeout
+    }
+
+    /// A receiver of every event that arrives from now on.
+    pub fn subscribe(&self) -> broadcast::Receiver<Event> {
+        self.shared.events.subscribe()
+    }
+
+    /// Whether the link is still open (the reader has seen neither EOF nor an error).
+    pub fn is_open(&self) -> bool {
+        self.shared.lock().is_some()
+    }
+
+    /// Link counters so far.
+    pub fn stats(&self) -> LinkStats {
+        LinkStats {
+            frames: self.shared.frames.load(Ordering::Relaxed),
+            bad_frames: self.shared.bad_frames.load(Ordering::Relaxed),
+            unmatched: self.shared.unmatched.load(Ordering::Relaxed),
+        }
+    }
+
+    /// Sends `body` and waits for its response; a Nack becomes [`ClientError::Nack`].
+    pub async fn call(&self, body: RequestBody) -> Result<ResponseBody, ClientError> {
+        self.call_with_timeout(body, self.timeout).await
+    }
+
+    /// [`PlannerClient::call`] with an explicit timeout.
+    pub async fn call_with_timeout(
+        &self,
+        body: RequestBody,
+        timeout: Duration,
+    ) -> Result<ResponseBody, ClientError> {
+        let request = request_name(&body);
+        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
+        let (tx, rx) = oneshot::channel();
+        match self.shared.lock().as_mut() {
+            Some(p) => p.insert(id, tx),
+            None => return Err(ClientError::Closed),
+        };
+        if let Err(e) = self.send(&Request { id, body }).await {
+            self.forget(id);
+            return Err(e);
+        }
+        let body = match tokio::time::timeout(timeout, rx).await {
+            Ok(Ok(body)) => body,
+            Ok(Err(_)) => return Err(ClientError::Closed),
+            Err(_) => {
+                self.forget(id);
+                return Err(ClientError::Timeout {
+                    request,
+                    id,
+                    after: timeout,
+                });
+            }
+        };
+        match body {
+            ResponseBody::Nack { code, detail } => Err(ClientError::Nack {
+                code,
+                detail: detail.as_str().to_owned(),
+            }),
+            other => Ok(other),
+        }
+    }
+
+    fn forget(&self, id: u32) {
+        if let Some(p) = self.shared.lock().as_mut() {
+            p.remove(&id);
+        }
+    }
+
+    async fn send(&self, req: &Request) -> Result<(), ClientError> {
+        let mut w = self.writer.lock().await;
+        let w = &mut *w;
+        w.seq = w.seq.wrapping_add(1);
+        // Byte 0 is a delimiter on the first write: it flushes whatever partial frame the
+        // daemon's decoder holds from an earlier client or from line noise.
+        let start = usize::from(!w.primed);
+        w.buf[0] = 0;
+        let n = frame::encode(w.seq, req, &mut w.buf[1..]).map_err(ClientError::Encode)?;
+        w.io.write_all(&w.buf[1 - start..1 + n]).await?;
+        w.io.flush().await?;
+        w.primed = true;
+        Ok(())
+    }
+
+    /// Exchanges versions; returns the daemon's answer (version, PTU version, capabilities).
+    pub async fn hello(&self, client: &str) -> Result<(u16, u8, u32), ClientError> {
+        let body = RequestBody::Hello {
+            version: PLANNER_LINK_VERSION,
+            client: apache_protocol::planner::truncated(client),
+        };
+        match self.call(body).await? {
+            ResponseBody::Hello {
+                version,
+                ptu_version,
+                capabilities,
+            } => Ok((version, ptu_version, capabilities)),
+            other => Err(unexpected("Hello", &other)),
+        }
+    }
+
+    /// Liveness check; returns once the daemon echoed the nonce.
+    pub async fn ping(&self, nonce: u32) -> Result<(), ClientError> {
+        match self.call(RequestBody::Ping { nonce }).await? {
+            ResponseBody::Pong { nonce: n } if n == nonce => Ok(()),
+            other => Err(unexpected("Ping", &other)),
+        }
+    }
+
+    /// The daemon's state, pose, faults and job.
+    pub async fn status(&self) -> Result<Status, ClientError> {
+        match self.call(RequestBody::GetStatus).await? {
+            ResponseBody::Status(s) => Ok(s),
+            other => Err(unexpected("GetStatus", &other)),
+        }
+    }
+
+    /// Homes the PTU (returns when the daemon accepted the command).
+    pub async fn home(&self) -> Result<(), ClientError> {
+        self.expect_ok(RequestBody::Home, "Home").await
+    }
+
+    /// Points the head at (`pan_deg`, `tilt_deg`); `speed_deg_s` 0 means full speed.
+    pub async fn goto(
+        &self,
+        pan_deg: f64,
+        tilt_deg: f64,
+        speed_deg_s: f64,
+    ) -> Result<(), ClientError> {
+        let body = RequestBody::GoTo {
+            target: pan_tilt(pan_deg, tilt_deg),
+            speed: deg_to_umdeg(speed_deg_s),
+        };
+        self.expect_ok(body, "GoTo").await
+    }
+
+    /// Controlled stop of all motion (pauses a running job).
+    pub async fn stop(&self) -> Result<(), ClientError> {
+        self.expect_ok(RequestBody::Stop, "Stop").await
+    }
+
+    /// Emergency stop: motion stops now and the head latches `EStop`.
+    pub async fn estop(&self) -> Result<(), ClientError> {
+        self.expect_ok(RequestBody::EStop, "EStop").await
+    }
+
+    /// Leaves `EStop`.
+    pub async fn clear_estop(&self) -> Result<(), ClientError> {
+        self.expect_ok(RequestBody::ClearEStop, "ClearEStop").await
+    }
+
+    /// Starts an inspection job; returns its id.
+    pub async fn inspect(&self, req: InspectionRequest) -> Result<u32, ClientError> {
+        self.expect_job(RequestBody::StartInspection(req), "StartInspection")
+            .await
+    }
+
+    /// Starts a confirming gas scan around a suspected leak; returns the job id.
+    pub async fn confirm(&self, req: ConfirmRequest) -> Result<u32, ClientError> {
+        self.expect_job(RequestBody::StartConfirm(req), "StartConfirm")
+            .await
+    }
+
+    /// Aborts a job.
+    pub async fn abort(&self, job_id: u32) -> Result<(), ClientError> {
+        self.expect_ok(RequestBody::Abort { job_id }, "Abort").await
+    }
+
+    /// Resumes a paused or interrupted job.
+    pub async fn resume(&self, job_id: u32) -> Result<(), ClientError> {
+        match self.call(RequestBody::Resume { job_id }).await? {
+            // A daemon may answer `JobStarted` for a resumed job, too.
+            ResponseBody::Ok | ResponseBody::JobStarted { .. } => Ok(()),
+            other => Err(unexpected("Resume", &other)),
+        }
+    }
+
+    /// Every job the daemon knows, newest first (all pages).
+    pub async fn list_jobs(&self) -> Result<Vec<JobSummary>, ClientError> {
+        let mut all = Vec::new();
+        loop {
+            let start = u32::try_from(all.len()).unwrap_or(u32::MAX);
+            let (jobs, more) = self.list_jobs_page(start).await?;
+            let got = jobs.len();
+            all.extend(jobs);
+            // An empty page with `more` set would loop forever; treat it as the end.
+            if !more || got == 0 {
+                return Ok(all);
+            }
+        }
+    }
+
+    /// One page of `ListJobs` starting at the `start`-th newest job, and whether more follow.
+    pub async fn list_jobs_page(&self, start: u32) -> Result<(Vec<JobSummary>, bool), ClientError> {
+        match self.call(RequestBody::ListJobs { start }).await? {
+            ResponseBody::Jobs { jobs, more } => Ok((jobs.into_iter().collect(), more)),
+            other => Err(unexpected("ListJobs", &other)),
+        }
+    }
+
+    /// The summary of one job, searching the pages of `ListJobs`.
+    pub async fn job(&self, job_id: u32) -> Result<Option<JobSummary>, ClientError> {
+        let mut start = 0u32;
+        loop {
+            let (jobs, more) = self.list_jobs_page(start).await?;
+            if let Some(j) = jobs.iter().find(|j| j.job_id == job_id) {
+                return Ok(Some(*j));
+            }
+            if !more || jobs.is_empty() {
+                return Ok(None);
+            }
+            start = start.saturating_add(u32::try_from(jobs.len()).unwrap_or(u32::MAX));
+        }
+    }
+
+    /// Fetches a whole report part by chunked `GetReport` requests until `total` bytes.
+    pub async fn fetch_report(
+        &self,
+        job_id: u32,
+        part: ReportPart,
+    ) -> Result<Vec<u8>, ClientError> {
+        let mut out: Vec<u8> = Vec::new();
+        loop {
+            let offset = u32::try_from(out.len()).unwrap_or(u32::MAX);
+            let body = RequestBody::GetReport {
+                job_id,
+                part,
+                offset,
+            };
+            let got = self.call(body).await?;
+            let ResponseBody::ReportChunk {
+                job_id: j,
+                part: p,
+                offset: o,
+                total,
+                data,
+            } = &got
+            else {
+                return Err(unexpected("GetReport", &got));
+            };
+            let total = *total as usize;
+            if *j != job_id || *p != part || *o != offset || total > MAX_REPORT_BYTES {
+                return Err(unexpected("GetReport", &got));
+            }
+            if out.len() + data.len() > total || (data.is_empty() && out.len() < total) {
+                return Err(unexpected("GetReport", &got));
+            }
+            out.extend_from_slice(data);
+            if out.len() == total {
+                return Ok(out);
+            }
+        }
+    }
+
+    /// Waits until `job_id` is `Done`, `Aborted` or `Failed` and returns its summary.
+    ///
+    /// Watches the events (a `StateChanged` to `Idle` triggers an immediate check) and polls
+    /// `ListJobs` every `poll` as a fallback, since events may be lost on a noisy link. A
+    /// `Resumable` job is waited for too (the daemon resumes it after a device comes back);
+    /// wrap the call in a timeout to bound the wait.
+    pub async fn wait_job_done(
+        &self,
+        job_id: u32,
+        poll: Duration,
+    ) -> Result<JobSummary, ClientError> {
+        let mut events = self.subscribe();
+        let mut tick = tokio::time::interval(poll.max(Duration::from_millis(1)));
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut missing = 0u32;
+        loop {
+            tokio::select! {
+                _ = tick.tick() => {}
+                ev = events.recv() => match ev {
+                    Ok(Event::StateChanged { to: HeadState::Idle | HeadState::Fault, .. }) => {}
+                    Ok(_) | Err(broadcast::error::RecvError::Lagged(_)) => continue,
+                    Err(broadcast::error::RecvError::Closed) => return Err(ClientError::Closed),
+                },
+            }
+            match self.job(job_id).await? {
+                Some(j) if is_terminal(j.state) => return Ok(j),
+                Some(_) => missing = 0,
+                // A job is listed as soon as it starts; allow a few polls for slow daemons.
+                None => {
+                    missing += 1;
+                    if missing >= 3 {
+                        return Err(ClientError::UnknownJob(job_id));
+                    }
+                }
+            }
+        }
+    }
+
+    async fn expect_ok(&self, body: RequestBody, request: &'static str) -> Result<(), ClientError> {
+        match self.call(body).await? {
+            ResponseBody::Ok => Ok(()),
+            other => Err(unexpected(request, &other)),
+        }
+    }
+
+    async fn expect_job(
+        &self,
+        body: RequestBody,
+        request: &'static str,
+    ) -> Result<u32, ClientError> {
+        match self.call(body).await? {
+            ResponseBody::JobStarted { job_id } => Ok(job_id),
+            other => Err(unexpected(request, &other)),
+        }
+    }
+}
+
+/// Whether a job in this state will not change any more.
+pub fn is_terminal(state: JobState) -> bool {
+    matches!(state, JobState::Done | JobState::Aborted | JobState::Failed)
+}
+
+/// A wire pose from degrees.
+pub fn pan_tilt(pan_deg: f64, tilt_deg: f64) -> PanTilt {
+    PanTilt {
+        pan: deg_to_mdeg(pan_deg),
+        tilt: deg_to_mdeg(tilt_deg),
+    }
+}
+
+fn unexpected(request: &'static str, got: &ResponseBody) -> ClientError {
+    ClientError::Unexpected {
+        request,
+        got: format!("{got:?}"),
+    }
+}
+
+/// The request's variant name, for error messages.
+fn request_name(body: &RequestBody) -> &'static str {
+    match body {
+        RequestBody::Hello { .. } => "Hello",
+        RequestBody::Ping { .. } => "Ping",
+        RequestBody::GetStatus => "GetStatus",
+        RequestBody::Home => "Home",
+        RequestBody::GoTo { .. } => "GoTo",
+        RequestBody::Stop => "Stop",
+        RequestBody::EStop => "EStop",
+        RequestBody::ClearEStop => "ClearEStop",
+        RequestBody::StartInspection(_) => "StartInspection",
+        RequestBody::StartConfirm(_) => "StartConfirm",
+        RequestBody::Abort { .. } => "Abort",
+        RequestBody::Resume { .. } => "Resume",
+        RequestBody::GetReport { .. } => "GetReport",
+        RequestBody::ListJobs { .. } => "ListJobs",
+    }
+}
+
+async fn read_loop<R: AsyncRead + Unpin>(mut io: R, shared: Arc<Shared>) {
+    let mut dec = FrameDecoder::<MAX_PLANNER_FRAME>::new();
+    let mut buf = vec![0u8; 4096];
+    loop {
+        let n = match io.read(&mut buf).await {
+            Ok(0) => break,
+            Ok(n) => n,
+            Err(e) => {
+                tracing::debug!(error = %e, "planner link read failed");
+                break;
+            }
+        };
+        let mut rest = &buf[..n];
+        loop {
+            match dec.feed(rest) {
+                FeedResult::Consumed => break,
+                FeedResult::Frame { frame, remaining } => {
+                    match frame::decode::<HeadToPlanner>(frame) {
+                        Ok((_, msg)) => shared.dispatch(msg),
+                        Err(e) => bad_frame(&shared, e),
+                    }
+                    rest = remaining;
+                }
+                FeedResult::Error { error, remaining } => {
+                    bad_frame(&shared, error);
+                    rest = remaining;
+                }
+            }
+        }
+    }
+    shared.close();
+}
+
+fn bad_frame(shared: &Shared, e: frame::FrameError) {
+    shared.bad_frames.fetch_add(1, Ordering::Relaxed);
+    tracing::debug!(error = %e, "damaged frame on the planner link skipped");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use apache_protocol::planner::{nack, LineParams, Strategy, Window, REPORT_CHUNK};
+    use tokio::io::DuplexStream;
+
+    /// The far end of the link: decodes requests, lets the test answer them.
+    struct FakeServer {
+        io: DuplexStream,
+        dec: FrameDecoder<MAX_PLANNER_FRAME>,
+        queue: std::collections::VecDeque<Request>,
+    }
+
+    impl FakeServer {
+        async fn next(&mut self) -> Request {
+            loop {
+                if let Some(r) = self.queue.pop_front() {
+                    return r;
+                }
+                let mut buf = [0u8; 512];
+                let n = self.io.read(&mut buf).await.unwrap();
+                assert!(n > 0, "client closed the link");
+                for &b in &buf[..n] {
+                    if let Some(Ok(raw)) = self.dec.push(b) {
+                        let (_, req) = frame::decode::<Request>(raw).unwrap();
+                        self.queue.push_back(req);
+                    }
+                }
+            }
+        }
+
+        async fn send(&mut self, msg: &HeadToPlanner) {
+            let mut buf = vec![0u8; MAX_PLANNER_FRAME];
+            let n = frame::encode(0, msg, &mut buf).unwrap();
+            self.io.write_all(&buf[..n]).await.unwrap();
+        }
+
+        async fn reply(&mut self, id: u32, body: ResponseBody) {
+            self.send(&HeadToPlanner::Response(Response { id, body }))
+                .await;
+        }
+    }
+
+    fn pair(timeout: Duration) -> (PlannerClient, FakeServer) {
+        let (a, b) = tokio::io::duplex(1 << 16);
+        let server = FakeServer {
+            io: b,
+            dec: FrameDecoder::new(),
+            queue: Default::default(),
+        };
+        (PlannerClient::with_timeout(a, timeout), server)
+    }
+
+    fn status(job: Option<u32>) -> Status {
+        Status {
+            state: HeadState::Idle,
+            pose: pan_tilt(1.0, -2.0),
+            homed: true,
+            faults: 0,
+            job,
+        }
+    }
+
+    #[tokio::test]
+    async fn request_and_response_match_by_id() {
+        let (client, mut server) = pair(DEFAULT_TIMEOUT);
+        let task = tokio::spawn(async move {
+            let req = server.next().await;
+            assert_eq!(req.body, RequestBody::GetStatus);
+            server
+                .reply(req.id, ResponseBody::Status(status(Some(4))))
+                .await;
+            server
+        });
+        let s = client.status().await.unwrap();
+        assert_eq!(s.job, Some(4));
+        assert_eq!(s.pose, pan_tilt(1.0, -2.0));
+        task.await.unwrap();
+    }
+
+    #[tokio::test]
+    async fn out_of_order_responses_reach_their_callers() {
+        let (client, mut server) = pair(DEFAULT_TIMEOUT);
+        let client = Arc::new(client);
+        let server_task = tokio::spawn(async move {
+            let a = server.next().await;
+            let b = server.next().await;
+            // Answer the second request first.
+            for req in [&b, &a] {
+                let RequestBody::Ping { nonce } = req.body else {
+                    panic!("expected ping")
+                };
+                server.reply(req.id, ResponseBody::Pong { nonce }).await;
+            }
+            server
+        });
+        let (c1, c2) = (client.clone(), client.clone());
+        let (r1, r2) = tokio::join!(c1.ping(11), c2.ping(22));
+        r1.unwrap();
+        r2.unwrap();
+        server_task.await.unwrap();
+        assert_eq!(client.stats().unmatched, 0);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_missing_response_times_out_and_a_late_one_is_dropped() {
+        let (client, mut server) = pair(Duration::from_millis(200));
+        let err = client.home().await.unwrap_err();
+        assert!(
+            matches!(
+                err,
+                ClientError::Timeout {
+                    request: "Home",
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        // The late answer is counted, not delivered to the next caller.
+        let late = server.next().await;
+        server.reply(late.id, ResponseBody::Ok).await;
+        let t = tokio::spawn(async move {
+            let req = server.next().await;
+            server
+                .reply(req.id, ResponseBody::Status(status(None)))
+                .await;
+            server
+        });
+        assert_eq!(client.status().await.unwrap().job, None);
+        let _server = t.await.unwrap();
+        assert_eq!(client.stats().unmatched, 1);
+    }
+
+    #[tokio::test]
+    async fn nack_is_a_typed_error() {
+        let (client, mut server) = pair(DEFAULT_TIMEOUT);
+        let t = tokio::spawn(async move {
+            let req = server.next().await;
+            server
+                .reply(
+                    req.id,
+                    nack(NackCode::OutOfLimits, "pan 200 deg beyond 170"),
+                )
+                .await;
+        });
+        let err = client.goto(200.0, 0.0, 0.0).await.unwrap_err();
+        match err {
+            ClientError::Nack { code, detail } => {
+                assert_eq!(code, NackCode::OutOfLimits);
+                assert!(detail.contains("beyond"));
+            }
+            other => panic!("expected a Nack, got {other}"),
+        }
+        t.await.unwrap();
+    }
+
+    #[tokio::test]
+    async fn wrong_response_kind_is_unexpected() {
+        let (client, mut server) = pair(DEFAULT_TIMEOUT);
+        let t = tokio::spawn(async move {
+            let req = server.next().await;
+            server.reply(req.id, ResponseBody::Ok).await;
+        });
+        let err = client.status().await.unwrap_err();
+        assert!(
+            matches!(
+                err,
+                ClientError::Unexpected {
+                    request: "GetStatus",
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        t.await.unwrap();
+    }
+
+    #[tokio::test]
+    async fn report_is_reassembled_from_chunks() {
+        let (client, mut server) = pair(DEFAULT_TIMEOUT);
+        let report: Vec<u8> = (0..1000u32).map(|i| (i * 7 % 251) as u8).collect();
+        let expect = report.clone();
+        let t = tokio::spawn(async move {
+            let mut served = 0;
+            while served < report.len() {
+                let req = server.next().await;
+                let RequestBody::GetReport {
+                    job_id,
+                    part,
+                    offset,
+                } = req.body
+                else {
+                    panic!("expected GetReport")
+                };
+                assert_eq!((job_id, part), (9, ReportPart::GasImage));
+                let off = offset as usize;
+                let end = (off + REPORT_CHUNK).min(report.len());
+                let data = heapless::Vec::from_slice(&report[off..end]).unwrap();
+                served = end;
+                let body = ResponseBody::ReportChunk {
+                    job_id,
+                    part,
+                    offset,
+                    total: report.len() as u32,
+                    data,
+                };
+                server.reply(req.id, body).await;
+            }
+        });
+        let got = client.fetch_report(9, ReportPart::GasImage).await.unwrap();
+        assert_eq!(got, expect);
+        t.await.unwrap();
+    }
+
+    #[tokio::test]
+    async fn report_with_a_wrong_offset_is_rejected() {
+        let (client, mut server) = pair(DEFAULT_TIMEOUT);
+        let t = tokio::spawn(async move {
+            let req = server.next().await;
+            let body = ResponseBody::ReportChunk {
+                job_id: 1,
+                part: ReportPart::Json,
+                offset: 5,
+                total: 10,
+                data: heapless::Vec::from_slice(b"abcde").unwrap(),
+            };
+            server.reply(req.id, body).await;
+        });
+        let err = client.fetch_report(1, ReportPart::Json).await.unwrap_err();
+        assert!(matches!(err, ClientError::Unexpected { .. }), "{err}");
+        t.await.unwrap();
+    }
+
+    #[tokio::test]
+    async fn garbage_on_the_link_is_skipped() {
+        let (client, mut server) = pair(DEFAULT_TIMEOUT);
+        let t = tokio::spawn(async move {
+            let req = server.next().await;
+            // Noise, a lone delimiter, a frame with a flipped bit, then the real answer.
+            server
+                .io
+                .write_all(&[0x13, 0x37, 0xff, 0x00, 0x00])
+                .await
+                .unwrap();
+            let mut buf = vec![0u8; MAX_PLANNER_FRAME];
+            let msg = HeadToPlanner::Response(Response {
+                id: req.id,
+                body: ResponseBody::Ok,
+            });
+            let n = frame::encode(0, &msg, &mut buf).unwrap();
+            let mut bad = buf[..n].to_vec();
+            bad[2] ^= 0x40;
+            server.io.write_all(&bad).await.unwrap();
+            server.io.write_all(&[0x55; 40]).await.unwrap();
+            server.io.write_all(&[0x00]).await.unwrap();
+            server.reply(req.id, ResponseBody::Ok).await;
+            server
+        });
+        client.stop().await.unwrap();
+        let _server = t.await.unwrap();
+        assert!(client.stats().bad_frames >= 2, "{:?}", client.stats());
+    }
+
+    #[tokio::test]
+    async fn events_are_broadcast_and_closing_fails_pending_calls() {
+        let (client, mut server) = pair(DEFAULT_TIMEOUT);
+        let mut events = client.subscribe();
+        let ev = Event::Progress {
+            job_id: 3,
+            phase: HeadState::GasScan,
+            done: 1,
+            total: 10,
+        };
+        server.send(&HeadToPlanner::Event(ev.clone())).await;
+        assert_eq!(events.recv().await.unwrap(), ev);
+        let t = tokio::spawn(async move {
+            let _req = server.next().await;
+            drop(server);
+        });
+        let err = client.status().await.unwrap_err();
+        assert!(matches!(err, ClientError::Closed), "{err}");
+        t.await.unwrap();
+        assert!(!client.is_open());
+        assert!(matches!(client.status().await, Err(ClientError::Closed)));
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn wait_job_done_polls_until_terminal() {
+        let (client, mut server) = pair(DEFAULT_TIMEOUT);
+        let t = tokio::spawn(async move {
+            let mut polls = 0;
+            loop {
+                let req = server.next().await;
+                match req.body {
+                    RequestBody::StartInspection(r) => {
+                        server
+                            .reply(req.id, ResponseBody::JobStarted { job_id: r.job_id })
+                            .await
+                    }
+                    RequestBody::ListJobs { start } => {
+                        polls += 1;
+                        let state = if polls < 3 {
+                            JobState::Running
+                        } else {
+                            JobState::Done
+                        };
+                        // Two pages: the job is on the second.
+                        let mut jobs = heapless::Vec::new();
+                        let more = start == 0;
+                        if start == 0 {
+                            for id in 100..108 {
+                                let _ = jobs.push(JobSummary {
+                                    job_id: id,
+                                    state: JobState::Done,
+                                    readings: 0,
+                                    leaks: 0,
+                                });
+                            }
+                        } else {
+                            let _ = jobs.push(JobSummary {
+                                job_id: 7,
+                                state,
+                                readings: 42,
+                                leaks: 1,
+                            });
+                        }
+                        server
+                            .reply(req.id, ResponseBody::Jobs { jobs, more })
+                            .await;
+                        if state == JobState::Done && start != 0 {
+                            return;
+                        }
+                    }
+                    other => panic!("unexpected {other:?}"),
+                }
+            }
+        });
+        let req = InspectionRequest {
+            job_id: 7,
+            window: Window {
+                min: pan_tilt(-5.0, -5.0),
+                max: pan_tilt(5.0, 5.0),
+            },
+            strategy: Strategy::Raster(LineParams {
+                spacing: 1000,
+                velocity: 10_000,
+            }),
+            depth_resolution: 0,
+        };
+        assert_eq!(client.inspect(req).await.unwrap(), 7);
+        let done = client
+            .wait_job_done(7, Duration::from_secs(1))
+            .await
+            .unwrap();
+        assert_eq!(
+            (done.state, done.readings, done.leaks),
+            (JobState::Done, 42, 1)
+        );
+        t.await.unwrap();
+    }
+}

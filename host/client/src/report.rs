@@ -1,0 +1,125 @@
+//! `report.json`: what a job found, written by the daemon into `<data_dir>/jobs/<id>/` and
+//! fetched over the planner link (`GetReport` with `ReportPart::Json`).
+//!
+//! One definition for every reader and writer: the daemon serialises [`Report`], `apache-ctl`
+//! and the demo deserialise it. Keys are a contract (see `docs/contracts.md`): new keys may be
+//! added, none renamed. Readers accept reports without the optional keys, so a report from an
+//! older daemon still parses.
+
+use serde::{Deserialize, Serialize};
+
+/// One leak (world-frame position where the depth is known).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReportLeak {
+    /// Pan of the peak, degrees.
+    pub pan_deg: f64,
+    /// Tilt of the peak, degrees.
+    pub tilt_deg: f64,
+    /// World position, m; `null` where no depth is known.
+    pub position_m: Option<[f64; 3]>,
+    /// Peak column above background, ppm·m.
+    pub peak_ppm_m: f64,
+}
+
+/// One risk region of a risk-based plan.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReportRegion {
+    /// `"high"`, `"medium"` or `"low"`.
+    pub risk: String,
+    /// Line spacing, degrees.
+    pub spacing_deg: f64,
+    /// Sweep velocity, degrees per second.
+    pub velocity_deg_s: f64,
+    /// Area, square degrees.
+    pub area_deg2: f64,
+    /// Grid cells of the region.
+    #[serde(default)]
+    pub cells: usize,
+}
+
+/// The inspected window, degrees in the head frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ReportWindow {
+    /// `[min, max]` pan.
+    pub pan_deg: [f64; 2],
+    /// `[min, max]` tilt.
+    pub tilt_deg: [f64; 2],
+}
+
+/// `report.json` of one job.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    /// The job.
+    pub job_id: u32,
+    /// `"raster"`, `"risk"` or `"confirm"`.
+    pub strategy: String,
+    /// `"done"` when the job completed; `"aborted"`, `"failed"`, ... otherwise.
+    pub state: String,
+    /// Gas scan time: first motion to last reading, s.
+    pub scan_time_s: f64,
+    /// The depth scan the risk strategy needs first, s (0 for other jobs).
+    #[serde(default)]
+    pub depth_scan_time_s: f64,
+    /// The plan's estimated time, s.
+    #[serde(default)]
+    pub planned_time_s: f64,
+    /// RMLD readings taken.
+    pub samples: usize,
+    /// Leaks found.
+    #[serde(default)]
+    pub leaks: Vec<ReportLeak>,
+    /// Risk regions (risk jobs).
+    #[serde(default)]
+    pub regions: Vec<ReportRegion>,
+    /// The window inspected.
+    pub window: ReportWindow,
+    /// Faults met during the job, and products that could not be written.
+    #[serde(default)]
+    pub faults: Vec<String>,
+    /// Segments flown.
+    #[serde(default)]
+    pub segments_done: usize,
+    /// Segments in the (refined) plan.
+    #[serde(default)]
+    pub segments_total: usize,
+    /// Confirm jobs: whether a leak was confirmed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub confirmed: Option<bool>,
+    /// Confirm jobs: the highest excess column seen, ppm·m.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub peak_ppm_m: Option<f64>,
+    /// Confirm jobs: the centre asked for, `[pan, tilt]` degrees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub center_deg: Option<[f64; 2]>,
+}
+
+impl Report {
+    /// Parses a report from its JSON bytes.
+    pub fn from_json(bytes: &[u8]) -> Result<Self, serde_json::Error> {
+        serde_json::from_slice(bytes)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_minimal_report_parses_and_round_trips() {
+        let text = r#"{"job_id": 3, "strategy": "raster", "state": "done", "scan_time_s": 12.5,
+            "samples": 10, "window": {"pan_deg": [-1, 1], "tilt_deg": [-2, 2]},
+            "unknown_key": 1}"#;
+        let r = Report::from_json(text.as_bytes()).unwrap();
+        assert_eq!((r.job_id, r.samples, r.leaks.len()), (3, 10, 0));
+        assert_eq!(r.confirmed, None);
+        let again = Report::from_json(&serde_json::to_vec(&r).unwrap()).unwrap();
+        assert_eq!(again, r);
+        assert!(!serde_json::to_string(&r).unwrap().contains("confirmed"));
+    }
+
+    #[test]
+    fn a_report_without_required_keys_is_an_error() {
+        assert!(Report::from_json(br#"{"job_id": 3}"#).is_err());
+        assert!(Report::from_json(b"not json").is_err());
+    }
+}

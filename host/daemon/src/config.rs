@@ -1,0 +1,379 @@
+//! Daemon configuration: one TOML file, every key with a default, every key overridable on the
+//! command line (`apache-head run --set key.path=value`, plus named flags for the ports).
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+use crate::devices::{Devices, DriverSettings, PtuConfig, StreamConnector};
+use apache_analysis::planning::{LevelParams, PlannerConfig, PtuLimits, Window};
+
+/// Where the head sits in the world.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HeadGeometry {
+    /// Position of the pan/tilt axes' intersection, world frame, m.
+    pub position_m: [f64; 3],
+    /// World heading of pan = 0, degrees.
+    pub yaw_deg: f64,
+}
+
+impl Default for HeadGeometry {
+    fn default() -> Self {
+        Self {
+            position_m: [0.0, 0.0, 1.0],
+            yaw_deg: 0.0,
+        }
+    }
+}
+
+impl HeadGeometry {
+    /// A head-frame point in the world frame (yaw about +z, then the head position).
+    pub fn to_world(&self, p: [f64; 3]) -> [f64; 3] {
+        let (s, c) = self.yaw_deg.to_radians().sin_cos();
+        [
+            self.position_m[0] + c * p[0] - s * p[1],
+            self.position_m[1] + s * p[0] + c * p[1],
+            self.position_m[2] + p[2],
+        ]
+    }
+}
+
+/// A pan/tilt box the beams must never enter (people, windows, ...).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KeepOut {
+    /// Pan interval `[min, max]`, degrees.
+    pub pan_deg: [f64; 2],
+    /// Tilt interval `[min, max]`, degrees.
+    pub tilt_deg: [f64; 2],
+}
+
+/// Ports of the devices and the planner link (the `run` command's defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PortsConfig {
+    /// PTU serial port path (exclusive with `ptu_can`).
+    pub ptu_serial: Option<String>,
+    /// PTU CAN interface (`can0`).
+    pub ptu_can: Option<String>,
+    /// PTU node id on CAN.
+    pub ptu_can_node: u8,
+    /// RMLD serial port path.
+    pub rmld_serial: Option<String>,
+    /// LRF serial port path.
+    pub lrf_serial: Option<String>,
+    /// Planner serial port path, or `pty` to create a pseudo-terminal.
+    pub planner_serial: Option<String>,
+    /// Optional loopback TCP address for a development planner link.
+    pub planner_tcp: Option<String>,
+    /// Baud rate of the PTU port.
+    pub ptu_baud: u32,
+    /// Baud rate of the RMLD port.
+    pub rmld_baud: u32,
+    /// Baud rate of the LRF port.
+    pub lrf_baud: u32,
+    /// Baud rate of the planner port.
+    pub planner_baud: u32,
+}
+
+impl Default for PortsConfig {
+    fn default() -> Self {
+        Self {
+            ptu_serial: None,
+            ptu_can: None,
+            ptu_can_node: 1,
+            rmld_serial: None,
+            lrf_serial: None,
+            planner_serial: None,
+            planner_tcp: None,
+            ptu_baud: 115_200,
+            rmld_baud: 115_200,
+            lrf_baud: 115_200,
+            planner_baud: 115_200,
+        }
+    }
+}
+
+/// Everything the daemon needs to know.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DaemonConfig {
+    /// Journals and reports go to `<data_dir>/jobs/<job_id>/`.
+    pub data_dir: PathBuf,
+    /// Where the head sits in the world.
+    pub head: HeadGeometry,
+    /// PTU soft limits and dynamics (sent to the firmware at start).
+    pub limits: PtuLimits,
+    /// Boxes the beams must never enter.
+    pub keep_out: Vec<KeepOut>,
+    /// Planner settings.
+    pub planner: PlannerConfig,
+    /// Raster parameters used when a request leaves them at 0.
+    pub raster: LevelParams,
+    /// RMLD native rate, Hz.
+    pub rmld_rate_hz: f64,
+    /// LRF native rate, Hz.
+    pub lrf_rate_hz: f64,
+    /// RMLD latency (sample to arrival), ms.
+    pub rmld_latency_ms: f64,
+    /// LRF latency (measurement to arrival), ms.
+    pub lrf_latency_ms: f64,
+    /// PTU heartbeat period, ms (the firmware watchdog is 250 ms).
+    pub heartbeat_ms: u64,
+    /// PTU command timeout, ms.
+    pub command_timeout_ms: u64,
+    /// Retries of idempotent PTU commands.
+    pub command_retries: u32,
+    /// PTU telemetry rate, Hz.
+    pub telemetry_hz: u16,
+    /// Depth scan grid step, degrees (requests may override it).
+    pub depth_resolution_deg: f64,
+    /// Window used when a request's window is empty (all zero).
+    pub default_window: Option<Window>,
+    /// Half-width of a confirm job's window, degrees (requests may override it).
+    pub confirm_radius_deg: f64,
+    /// Readings per journal fsync batch (events wait for the fsync).
+    pub journal_batch: usize,
+    /// Ports.
+    pub ports: PortsConfig,
+}
+
+impl Default for DaemonConfig {
+    fn default() -> Self {
+        Self {
+            data_dir: PathBuf::from("apache-data"),
+            head: HeadGeometry::default(),
+            limits: PtuLimits::default(),
+            keep_out: Vec::new(),
+            planner: PlannerConfig::default(),
+            raster: LevelParams {
+                spacing_deg: 1.0,
+                velocity_deg_s: 10.0,
+            },
+            rmld_rate_hz: 10.0,
+            lrf_rate_hz: 100.0,
+            rmld_latency_ms: 0.0,
+            lrf_latency_ms: 0.0,
+            heartbeat_ms: 50,
+            command_timeout_ms: 200,
+            command_retries: 3,
+            telemetry_hz: 100,
+            depth_resolution_deg: 0.5,
+            default_window: None,
+            confirm_radius_deg: 3.0,
+            journal_batch: 10,
+            ports: PortsConfig::default(),
+        }
+    }
+}
+
+/// A configuration that could not be read or is unusable.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The TOML is malformed or has unknown keys.
+    #[error("{file}: {error}")]
+    Toml {
+        /// File name.
+        file: String,
+        /// Parser error (names the key and line).
+        error: toml::de::Error,
+    },
+    /// The file could not be read.
+    #[error("{file}: {error}")]
+    Io {
+        /// File name.
+        file: String,
+        /// I/O error.
+        error: std::io::Error,
+    },
+    /// A value is out of range.
+    #[error("invalid configuration: {0}")]
+    Invalid(String),
+}
+
+impl DaemonConfig {
+    /// Parses a TOML document (`file` names it in errors).
+    ///
+    /// ```
+    /// use apache_daemon::DaemonConfig;
+    /// let c = DaemonConfig::from_toml_str(
+    ///     "heartbeat_ms = 40\n[[keep_out]]\npan_deg = [-5.0, 5.0]\ntilt_deg = [10.0, 20.0]\n",
+    ///     "head.toml",
+    /// )
+    /// .unwrap();
+    /// assert_eq!(c.heartbeat_ms, 40);
+    /// assert_eq!(c.rmld_rate_hz, 10.0); // every other key has its default
+    /// assert!(DaemonConfig::from_toml_str("heartbeat_ms = 400", "head.toml").is_err());
+    /// ```
+    pub fn from_toml_str(s: &str, file: &str) -> Result<Self, ConfigError> {
+        let cfg: Self = toml::from_str(s).map_err(|error| ConfigError::Toml {
+            file: file.to_string(),
+            error,
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Reads a TOML file.
+    pub fn load(path: &std::path::Path) -> Result<Self, ConfigError> {
+        let file = path.display().to_string();
+        let s = std::fs::read_to_string(path).map_err(|error| ConfigError::Io {
+            file: file.clone(),
+            error,
+        })?;
+        Self::from_toml_str(&s, &file)
+    }
+
+    /// The configuration as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// Checks the values the daemon relies on.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: &str| Err(ConfigError::Invalid(m.to_string()));
+        if self.limits.validate().is_err() {
+            return bad("limits");
+        }
+        if self.planner.validate().is_err() {
+            return bad("planner");
+        }
+        let pos = |x: f64| x.is_finite() && x > 0.0;
+        if !pos(self.rmld_rate_hz) || self.rmld_rate_hz > 1000.0 {
+            return bad("rmld_rate_hz must be in (0, 1000]");
+        }
+        if !pos(self.lrf_rate_hz) || self.lrf_rate_hz > 10_000.0 {
+            return bad("lrf_rate_hz must be in (0, 10000]");
+        }
+        let latency_ok = |ms: f64| ms.is_finite() && (0.0..1000.0).contains(&ms);
+        if !(latency_ok(self.rmld_latency_ms) && latency_ok(self.lrf_latency_ms)) {
+            return bad("latencies must be in [0, 1000) ms");
+        }
+        if self.heartbeat_ms == 0 || self.heartbeat_ms >= 250 {
+            return bad("heartbeat_ms must be in 1..250 (the firmware watchdog is 250 ms)");
+        }
+        if self.command_timeout_ms == 0 {
+            return bad("command_timeout_ms must be positive");
+        }
+        if !pos(self.depth_resolution_deg) || !pos(self.confirm_radius_deg) {
+            return bad("depth_resolution_deg and confirm_radius_deg must be positive");
+        }
+        if !pos(self.raster.spacing_deg) || !pos(self.raster.velocity_deg_s) {
+            return bad("raster spacing and velocity must be positive");
+        }
+        for k in &self.keep_out {
+            let ok = |a: [f64; 2]| a[0].is_finite() && a[1].is_finite() && a[0] < a[1];
+            if !ok(k.pan_deg) || !ok(k.tilt_deg) {
+                return bad("keep_out boxes need finite [min, max] with min < max");
+            }
+        }
+        if self.journal_batch == 0 {
+            return bad("journal_batch must be positive");
+        }
+        Ok(())
+    }
+
+    /// Driver settings derived from this configuration.
+    pub fn driver_settings(&self) -> DriverSettings {
+        DriverSettings {
+            ptu: PtuConfig {
+                heartbeat: Duration::from_millis(self.heartbeat_ms),
+                command_timeout: Duration::from_millis(self.command_timeout_ms),
+                retries: self.command_retries,
+                telemetry_hz: self.telemetry_hz,
+                ..PtuConfig::default()
+            },
+            lrf_rate_hz: self.lrf_rate_hz,
+            rmld_rate_hz: self.rmld_rate_hz,
+            lrf_latency_s: self.lrf_latency_ms / 1000.0,
+            rmld_latency_s: self.rmld_latency_ms / 1000.0,
+        }
+    }
+}
+
+impl Devices {
+    /// The three devices over already-open byte streams (serial ports, ptys, in-memory duplex
+    /// streams); the PTU speaks COBS frames. A stream that closes cannot be reopened.
+    pub fn from_streams<P, L, R>(ptu: P, lrf: L, rmld: R, cfg: &DaemonConfig) -> Self
+    where
+        P: tokio::io::AsyncRead + tokio::io::AsyncWrite + Send + Unpin + 'static,
+        L: tokio::io::AsyncRead + tokio::io::AsyncWrite + Send + Unpin + 'static,
+        R: tokio::io::AsyncRead + tokio::io::AsyncWrite + Send + Unpin + 'static,
+    {
+        Self::from_connectors(
+            Arc::new(StreamConnector::new(ptu, "ptu stream")),
+            Arc::new(StreamConnector::new(lrf, "lrf stream")),
+            Arc::new(StreamConnector::new(rmld, "rmld stream")),
+            &cfg.driver_settings(),
+        )
+    }
+}
+
+/// Applies `key.path=value` to a TOML document: the value is parsed as TOML (a number, a bool,
+/// an array, a quoted string) or taken as a bare string.
+pub fn apply_override(doc: &mut toml::Table, assignment: &str) -> Result<(), ConfigError> {
+    let (key, value) = assignment
+        .split_once('=')
+        .ok_or_else(|| ConfigError::Invalid(format!("override {assignment:?} is not key=value")))?;
+    let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(value.to_string()));
+    let parts: Vec<&str> = key.trim().split('.').collect();
+    let mut table = doc;
+    for (i, p) in parts.iter().enumerate() {
+        if p.is_empty() {
+            return Err(ConfigError::Invalid(format!("bad key {key:?}")));
+        }
+        if i + 1 == parts.len() {
+            table.insert(p.to_string(), parsed);
+            return Ok(());
+        }
+        let entry = table
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        table = entry
+            .as_table_mut()
+            .ok_or_else(|| ConfigError::Invalid(format!("{p} in {key:?} is not a table")))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_round_trips_and_overrides_apply() {
+        let d = DaemonConfig::default();
+        let s = d.to_toml();
+        assert_eq!(DaemonConfig::from_toml_str(&s, "x").unwrap(), d);
+        let mut t: toml::Table = toml::from_str(&s).unwrap();
+        apply_override(&mut t, "planner.high.spacing_deg=0.5").unwrap();
+        apply_override(&mut t, "ports.ptu_serial=/dev/ttyUSB0").unwrap();
+        apply_override(&mut t, "keep_out=[{pan_deg=[1.0,2.0],tilt_deg=[0.0,1.0]}]").unwrap();
+        let c: DaemonConfig = t.try_into().unwrap();
+        assert_eq!(c.planner.high.spacing_deg, 0.5);
+        assert_eq!(c.ports.ptu_serial.as_deref(), Some("/dev/ttyUSB0"));
+        assert_eq!(c.keep_out.len(), 1);
+        assert!(DaemonConfig::from_toml_str("bogus = 1", "f.toml")
+            .unwrap_err()
+            .to_string()
+            .contains("f.toml"));
+    }
+
+    #[test]
+    fn yaw_rotates_into_world() {
+        let h = HeadGeometry {
+            position_m: [1.0, 2.0, 3.0],
+            yaw_deg: 90.0,
+        };
+        let w = h.to_world([1.0, 0.0, 0.5]);
+        assert!(
+            (w[0] - 1.0).abs() < 1e-9 && (w[1] - 3.0).abs() < 1e-9 && (w[2] - 3.5).abs() < 1e-9
+        );
+    }
+}

@@ -1,0 +1,11 @@
+//! The daemon against the simulated head (in memory, paused clock) and over PTYs: jobs,
+//! requests, faults, restarts and RMLD timing, in one test binary.
+
+mod common;
+mod faults;
+mod jobs;
+mod paperlab;
+mod plan_paperlab;
+mod requests;
+mod restart;
+mod rmld_jitter;
