@@ -19,7 +19,7 @@ proptest! {
         cut in 0usize..2000,
         junk in "[\\[\\]=\"{},.0-9a-z \n-]{0,20}",
     ) {
-        let base = include_str!("../scenes/paper-lab.toml");
+        let base = include_str!("../../scenes/paper-lab.toml");
         let cut = cut.min(base.len());
         let cut = (0..=cut).rev().find(|&i| base.is_char_boundary(i)).unwrap_or(0);
         let text = format!("{}{}{}", &base[..cut], junk, &base[cut..]);

@@ -1,0 +1,9 @@
+//! The simulator's integration tests in one binary: the firmware in the loop (closed loop and
+//! its property test), the ports, the scene loader and ray caster, and the world.
+
+mod closed_loop;
+mod closed_loop_prop;
+mod ports;
+mod props;
+mod scene;
+mod world;
