@@ -67,6 +67,9 @@ struct Job {
     readings: Vec<Reading>,
     /// Readings `flushed..` are journaled but not yet synced/announced.
     flushed: usize,
+    /// Journal index of `readings[0]` minus 0: readings lost to damaged records leave gaps
+    /// in the indices, and new readings continue after the highest one.
+    index_offset: u32,
     batch_since: Option<Instant>,
     faults: Vec<String>,
     scan_base_s: f64,
@@ -109,8 +112,21 @@ pub(crate) async fn run(
             control,
             flushed: replay.readings.len(),
             readings: replay.readings.clone(),
+            // Journal indices run ahead of the vector by the readings whose records were lost.
+            index_offset: replay
+                .next_reading_index
+                .saturating_sub(replay.readings.len() as u32),
             batch_since: None,
-            faults: replay.faults.clone(),
+            faults: {
+                let mut f = replay.faults.clone();
+                if replay.skipped_records > 0 {
+                    f.push(format!(
+                        "journal: {} damaged record(s) skipped on resume",
+                        replay.skipped_records
+                    ));
+                }
+                f
+            },
             scan_base_s: replay.scan_time_s,
             scan_origin: Instant::now(),
             scan_started: false,
@@ -363,7 +379,7 @@ impl Job {
             let r = self.readings[index];
             self.inner.event(Event::GasReading {
                 job_id: self.spec.job_id,
-                index: index as u32,
+                index: self.index_offset.saturating_add(index as u32),
                 time_ms: (r.time_s.max(0.0) * 1000.0).round() as u32,
                 pose: PanTilt::from_deg(r.pan_deg, r.tilt_deg),
                 ppm_m_x10: ppm_m_to_wire(r.ppm_m),
@@ -762,7 +778,7 @@ impl Job {
                 tilt_deg: p[1],
                 ppm_m: v,
             };
-            let index = self.readings.len() as u32;
+            let index = self.index_offset.saturating_add(self.readings.len() as u32);
             self.journal
                 .append(&Record::Reading { index, reading: r })
                 .map_err(|e| Stop::Fail(e.to_string()))?;

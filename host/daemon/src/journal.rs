@@ -1,16 +1,31 @@
-//! The per-job journal: JSON lines appended to `<data_dir>/jobs/<id>/journal.jsonl`, fsync'd
+//! The per-job journal: records appended to `<data_dir>/jobs/<id>/journal.jsonl`, fsync'd
 //! in small batches. Replaying it after a crash restores the job (phase, depth rows, plan,
 //! finished segments, every reading) so `Resume` continues without re-measuring.
 //!
-//! A torn or corrupt line (a crash mid-write) is skipped with a warning, never a panic.
+//! Each record is one line, `<crc> <json>\n`, where `<crc>` is the CRC-32/ISO-HDLC of the
+//! JSON bytes as 8 lower-case hex digits. A torn or damaged record (a crash mid-write, a
+//! flipped bit on disk) fails its check and is skipped and counted, never a panic, and never
+//! takes the records after it along: the reader resynchronises at the next line, and a
+//! record whose newline was damaged is recovered from the merged line. Readings carry their
+//! index, so the readings after a lost one keep theirs. Lines without a CRC (a journal of an
+//! older daemon) are still read.
 
 use std::fs::{File, OpenOptions};
-use std::io::{self, BufRead, BufReader, Write};
+use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 
+use std::collections::BTreeMap;
+
+use crc::{Crc, CRC_32_ISO_HDLC};
 use serde::{Deserialize, Serialize};
 
 use apache_analysis::planning::{Reading, Segment, Window};
+
+/// The record checksum (the zlib CRC-32, as the serial framing uses).
+const CRC: Crc<u32> = Crc::<u32>::new(&CRC_32_ISO_HDLC);
+
+/// Length of a record's prefix: 8 hex digits and a space.
+const PREFIX: usize = 9;
 
 /// Errors of the journal.
 #[derive(Debug, thiserror::Error)]
@@ -193,8 +208,7 @@ impl Journal {
 
     /// Appends a record (buffered in the OS until [`Journal::sync`]).
     pub fn append(&mut self, r: &Record) -> Result<(), JournalError> {
-        let mut line = serde_json::to_vec(r).unwrap_or_default();
-        line.push(b'\n');
+        let line = encode(r);
         self.file
             .write_all(&line)
             .map_err(|source| JournalError::Io {
@@ -237,23 +251,124 @@ fn ends_with_newline(path: &Path) -> bool {
     f.read_exact(&mut b).is_ok() && b[0] == b'\n'
 }
 
-/// Reads every well-formed record of a journal; corrupt lines are skipped with a warning.
-pub fn read(path: &Path) -> io::Result<Vec<Record>> {
-    let f = File::open(path)?;
+/// One record as a journal line: `<crc> <json>\n`.
+pub fn encode(r: &Record) -> Vec<u8> {
+    // A `Record` always serialises (plain data, string keys); an empty body would be caught
+    // by the reader as a damaged record rather than lost silently.
+    let json = serde_json::to_vec(r).unwrap_or_default();
+    let mut line = Vec::with_capacity(json.len() + PREFIX + 1);
+    line.extend_from_slice(format!("{:08x} ", CRC.checksum(&json)).as_bytes());
+    line.extend_from_slice(&json);
+    line.push(b'\n');
+    line
+}
+
+/// Decodes one line (without its newline): a checked record, or a legacy record without a
+/// CRC. `None` when the line is damaged.
+fn decode(line: &[u8]) -> Option<Record> {
+    if line.first() == Some(&b'{') {
+        return serde_json::from_slice(line).ok();
+    }
+    let (prefix, json) = (line.get(..PREFIX)?, line.get(PREFIX..)?);
+    let hex = std::str::from_utf8(prefix.get(..8)?).ok()?;
+    if prefix.get(8) != Some(&b' ') || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
+        return None;
+    }
+    let crc = u32::from_str_radix(hex, 16).ok()?;
+    if hex.bytes().any(|b| b.is_ascii_uppercase()) || CRC.checksum(json) != crc {
+        return None;
+    }
+    serde_json::from_slice(json).ok()
+}
+
+/// Whether `bytes` starts like a checked record: 8 lower-case hex digits, a space, `{`.
+fn starts_like_record(bytes: &[u8]) -> bool {
+    bytes.len() > PREFIX
+        && bytes
+            .iter()
+            .take(8)
+            .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(b))
+        && bytes.get(8) == Some(&b' ')
+        && bytes.get(PREFIX) == Some(&b'{')
+}
+
+/// Splits a damaged line that is really several records whose newline was damaged: a record
+/// ends with `}` right before the damaged byte, and the next one starts right after it.
+/// Returns the records recovered and whether a damaged part remained.
+fn recover_merged(line: &[u8]) -> (Vec<Record>, bool) {
     let mut out = Vec::new();
-    for (n, line) in BufReader::new(f).split(b'\n').enumerate() {
-        let line = line?;
+    let mut rest = line;
+    'pieces: loop {
+        if let Some(r) = decode(rest) {
+            out.push(r);
+            return (out, false);
+        }
+        // The last record of the file with its newline damaged.
+        if let Some(r) = rest.split_last().and_then(|(_, body)| decode(body)) {
+            out.push(r);
+            return (out, false);
+        }
+        // Only positions that look like a record boundary are checked, so a long damaged line
+        // costs a few checksums, not one per byte.
+        for k in PREFIX + 2..rest.len() {
+            let boundary =
+                rest.get(k - 1) == Some(&b'}') && rest.get(k + 1..).is_some_and(starts_like_record);
+            if !boundary {
+                continue;
+            }
+            if let (Some(r), Some(next)) = (rest.get(..k).and_then(decode), rest.get(k + 1..)) {
+                out.push(r);
+                rest = next;
+                continue 'pieces;
+            }
+        }
+        return (out, true);
+    }
+}
+
+/// The well-formed records of a journal and how many damaged lines were skipped.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Records {
+    /// The records, in file order.
+    pub records: Vec<Record>,
+    /// Lines that failed their check (torn or damaged) and were skipped.
+    pub skipped: usize,
+}
+
+/// Reads every well-formed record of a journal; damaged lines are skipped with a warning and
+/// counted.
+pub fn read(path: &Path) -> io::Result<Records> {
+    let bytes = std::fs::read(path)?;
+    Ok(parse(&bytes, &path.display().to_string()))
+}
+
+/// The records of a journal's bytes (`file` names it in warnings).
+pub fn parse(bytes: &[u8], file: &str) -> Records {
+    let mut out = Records::default();
+    for (n, line) in bytes.split(|b| *b == b'\n').enumerate() {
         if line.iter().all(u8::is_ascii_whitespace) {
             continue;
         }
-        match serde_json::from_slice::<Record>(&line) {
-            Ok(r) => out.push(r),
-            Err(e) => {
-                tracing::warn!(file = %path.display(), line = n + 1, error = %e, "skipping corrupt journal line")
-            }
+        if let Some(r) = decode(line) {
+            out.records.push(r);
+            continue;
+        }
+        let (recovered, damaged) = recover_merged(line);
+        if damaged {
+            tracing::warn!(file, line = n + 1, "skipping a damaged journal record");
+            out.skipped += 1;
+        }
+        if !recovered.is_empty() {
+            tracing::warn!(
+                file,
+                line = n + 1,
+                records = recovered.len(),
+                "records recovered from a line with a damaged newline"
+            );
+            out.records.extend(recovered);
         }
     }
-    Ok(out)
+    out
 }
 
 /// A job's state rebuilt from its journal.
@@ -275,8 +390,13 @@ pub struct Replay {
     pub planned_time_s: f64,
     /// Segments `0..segments_done` were flown completely.
     pub segments_done: usize,
-    /// Every journaled reading, in index order.
+    /// Every journaled reading, in index order (an index whose record was lost is missing).
     pub readings: Vec<Reading>,
+    /// The index the next reading takes: one past the highest journaled index, so a reading
+    /// taken after a lost record never reuses a surviving index.
+    pub next_reading_index: u32,
+    /// Damaged records skipped while reading the journal.
+    pub skipped_records: usize,
     /// Gas scan duration so far.
     pub scan_time_s: f64,
     /// Faults noted.
@@ -289,6 +409,7 @@ impl Replay {
     /// Folds the records of one journal.
     pub fn from_records(records: &[Record]) -> Self {
         let mut r = Replay::default();
+        let mut readings = BTreeMap::new();
         for rec in records {
             match rec {
                 Record::Start { spec } => r.spec = Some((**spec).clone()),
@@ -315,22 +436,28 @@ impl Replay {
                 }
                 Record::SegmentDone { index } => r.segments_done = r.segments_done.max(index + 1),
                 Record::Reading { index, reading } => {
-                    // Indices are dense; a duplicate (replayed batch) is ignored.
-                    if *index as usize == r.readings.len() {
-                        r.readings.push(*reading);
-                    }
+                    // Keyed by index: a duplicate (a batch written twice) keeps the first.
+                    readings.entry(*index).or_insert(*reading);
                 }
                 Record::ScanTime { time_s } => r.scan_time_s = *time_s,
                 Record::Fault { detail } => r.faults.push(detail.clone()),
                 Record::End { state } => r.end = Some(state.clone()),
             }
         }
+        r.next_reading_index = readings
+            .keys()
+            .next_back()
+            .map_or(0, |i| i.saturating_add(1));
+        r.readings = readings.into_values().collect();
         r
     }
 
     /// Reads and folds a journal file.
     pub fn load(path: &Path) -> io::Result<Self> {
-        Ok(Self::from_records(&read(path)?))
+        let read = read(path)?;
+        let mut r = Self::from_records(&read.records);
+        r.skipped_records = read.skipped;
+        Ok(r)
     }
 }
 
@@ -390,5 +517,123 @@ mod tests {
         assert_eq!(r.segments_done, 1);
         assert_eq!(r.end.as_deref(), Some("done"));
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A journal with one record of every kind that matters to a resume.
+    fn sample_records() -> Vec<Record> {
+        let spec = JobSpec {
+            job_id: 7,
+            kind: JobKind::Raster {
+                spacing_deg: 1.0,
+                velocity_deg_s: 10.0,
+            },
+            window: Window {
+                pan_deg: [-2.0, 2.0],
+                tilt_deg: [-1.0, 1.0],
+            },
+            depth_step_deg: 1.0,
+            planner: Default::default(),
+        };
+        let mut v = vec![
+            Record::Start {
+                spec: Box::new(spec),
+            },
+            Record::Phase {
+                phase: "gas_scan".into(),
+            },
+            Record::Plan {
+                segments: vec![
+                    Segment::Slew { to: [-2.0, -1.0] },
+                    Segment::Slew { to: [2.0, 1.0] },
+                ],
+                planned_time_s: 4.5,
+            },
+        ];
+        for i in 0..4u32 {
+            v.push(Record::Reading {
+                index: i,
+                reading: Reading {
+                    time_s: f64::from(i) * 0.1,
+                    pan_deg: f64::from(i) - 2.0,
+                    tilt_deg: -1.0,
+                    ppm_m: 3.5 + f64::from(i),
+                },
+            });
+        }
+        v.push(Record::SegmentDone { index: 0 });
+        v.push(Record::End {
+            state: "done".into(),
+        });
+        v
+    }
+
+    /// Damaging any one byte of a journal loses at most the record that byte belongs to:
+    /// every other record, and the readings after a lost one with their indices, survive.
+    #[test]
+    fn one_damaged_byte_loses_only_its_record() {
+        let records = sample_records();
+        let lines: Vec<Vec<u8>> = records.iter().map(encode).collect();
+        let bytes: Vec<u8> = lines.concat();
+        // Which record each byte belongs to (its newline included).
+        let owner: Vec<usize> = lines
+            .iter()
+            .enumerate()
+            .flat_map(|(i, l)| std::iter::repeat_n(i, l.len()))
+            .collect();
+        assert_eq!(parse(&bytes, "test").records, records);
+        for pos in 0..bytes.len() {
+            for damage in [|b: u8| b ^ 0x01, |b: u8| b ^ 0x80, |_| b'\n', |_| b'{'] {
+                let mut bad = bytes.clone();
+                bad[pos] = damage(bad[pos]);
+                if bad[pos] == bytes[pos] {
+                    continue;
+                }
+                let got = parse(&bad, "test").records;
+                let lost = owner[pos];
+                let without: Vec<Record> = records
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| *i != lost)
+                    .map(|(_, r)| r.clone())
+                    .collect();
+                assert!(
+                    got == records || got == without,
+                    "byte {pos} (record {lost}) damaged: got {} records",
+                    got.len()
+                );
+                let replay = Replay::from_records(&got);
+                let readings = replay.readings.len();
+                assert!(readings >= 3, "byte {pos}: {readings} readings");
+                let last_reading_lost =
+                    matches!(records[lost], Record::Reading { index: 3, .. }) && got != records;
+                let next = if last_reading_lost { 3 } else { 4 };
+                assert_eq!(replay.next_reading_index, next, "byte {pos}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_lost_reading_keeps_the_indices_after_it() {
+        let mut records = sample_records();
+        records.retain(|r| !matches!(r, Record::Reading { index: 1, .. }));
+        let replay = Replay::from_records(&records);
+        let pans: Vec<f64> = replay.readings.iter().map(|r| r.pan_deg).collect();
+        assert_eq!(pans, vec![-2.0, 0.0, 1.0]);
+        assert_eq!(replay.next_reading_index, 4);
+    }
+
+    #[test]
+    fn legacy_lines_without_a_crc_are_read() {
+        let r = Record::Phase {
+            phase: "planning".into(),
+        };
+        let mut text = serde_json::to_vec(&r).unwrap();
+        text.push(b'\n');
+        text.extend(encode(&Record::End {
+            state: "done".into(),
+        }));
+        let got = parse(&text, "test");
+        assert_eq!(got.records.len(), 2);
+        assert_eq!(got.skipped, 0);
     }
 }
