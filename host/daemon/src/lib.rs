@@ -9,6 +9,14 @@
 //! States: `Idle / Homing / DepthScan / Planning / GasScan / Paused / Fault / EStop`; each
 //! transition is logged (inside the job's tracing span) and sent as `StateChanged`.
 //! Jobs write `<data_dir>/jobs/<job_id>/` (journal, report.json, readings.jsonl, pictures).
+//!
+//! Modules, each depending only on those after it: `link` (planner-link framing) →
+//! `core` (start-up and one answer per request: manual motion, request validation, job
+//! requests) → `job` (the executor: phases, scans, flying segments, the report) and
+//! `monitor` (device links, PTU faults and E-stops) → `state` (the state machine, faults,
+//! job table, active job's control, events, tasks) → `motion` (the gate every head motion
+//! passes: plans made safe, PTU motion commands; its docs list the paths that bypass it) →
+//! [`safety`], [`journal`], `report` (job products on disk), [`devices`], [`config`].
 
 pub mod config;
 pub mod devices;
@@ -18,7 +26,10 @@ pub mod safety;
 mod core;
 mod job;
 mod link;
+mod monitor;
+mod motion;
 mod report;
+mod state;
 
 use std::sync::Arc;
 
@@ -39,14 +50,14 @@ impl Daemon {
     /// Validates the configuration, loads the jobs of the data dir (interrupted ones become
     /// `Resumable`), pushes the limits to the PTU and starts serving.
     pub async fn start(cfg: DaemonConfig, devices: Devices) -> Result<DaemonHandle, DaemonError> {
-        let inner = core::Inner::start(cfg, devices).await?;
+        let inner = core::start(cfg, devices).await?;
         Ok(DaemonHandle { inner })
     }
 }
 
 /// A running daemon.
 pub struct DaemonHandle {
-    inner: Arc<core::Inner>,
+    inner: Arc<state::Inner>,
 }
 
 impl DaemonHandle {

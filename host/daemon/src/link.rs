@@ -11,7 +11,7 @@ use apache_protocol::planner::{nack, HeadToPlanner, NackCode, Request, Response}
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::sync::{broadcast, mpsc};
 
-use super::core::Inner;
+use crate::state::Inner;
 
 /// The request id at the start of a postcard `Request` payload (a varint `u32`).
 fn leading_id(payload: &[u8]) -> Option<u32> {

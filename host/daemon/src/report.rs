@@ -6,7 +6,7 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use apache_analysis::planning::{GasImage, Reading, RegionSummary, RiskPlan, Window};
+use apache_analysis::planning::{ply, render, GasImage, Reading, RegionSummary, RiskPlan, Window};
 
 pub(crate) use apache_client::report::{Report, ReportLeak, ReportRegion, ReportWindow};
 
@@ -50,6 +50,18 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     std::fs::rename(tmp, path)
 }
 
+/// Writes `value` as pretty JSON to `path`, atomically.
+fn write_json(path: &Path, value: &impl Serialize) -> std::io::Result<()> {
+    write_atomic(path, &serde_json::to_vec_pretty(value)?)
+}
+
+/// Keeps the error of writing product `name`, if any, as a fault string.
+fn note<E: std::fmt::Display>(errors: &mut Vec<String>, name: &str, r: Result<(), E>) {
+    if let Err(e) = r {
+        errors.push(format!("{name}: {e}"));
+    }
+}
+
 /// Writes every product; errors are collected as fault strings (a missing picture must not
 /// lose the report).
 pub(crate) fn write_all(
@@ -73,43 +85,39 @@ pub(crate) fn write_all(
             lines.push(b'\n');
         }
     }
-    if let Err(e) = write_atomic(&dir.join("readings.jsonl"), &lines) {
-        errors.push(format!("readings.jsonl: {e}"));
-    }
-    if let Err(e) =
-        apache_analysis::planning::render::write_gas_image_png(&dir.join("gas.png"), gas)
-    {
-        errors.push(format!("gas.png: {e}"));
-    }
+    note(
+        &mut errors,
+        "readings.jsonl",
+        write_atomic(&dir.join("readings.jsonl"), &lines),
+    );
+    note(
+        &mut errors,
+        "gas.png",
+        render::write_gas_image_png(&dir.join("gas.png"), gas),
+    );
     if let Some(rp) = risk {
-        if let Err(e) =
-            apache_analysis::planning::render::write_risk_map_png(&dir.join("risk.png"), rp)
-        {
-            errors.push(format!("risk.png: {e}"));
-        }
-        if let Err(e) =
-            apache_analysis::planning::ply::write_labelled_ply(&dir.join("cloud.ply"), rp)
-        {
-            errors.push(format!("cloud.ply: {e}"));
-        }
-        match serde_json::to_vec_pretty(&rp.plan) {
-            Ok(b) => {
-                if let Err(e) = write_atomic(&dir.join("plan.json"), &b) {
-                    errors.push(format!("plan.json: {e}"));
-                }
-            }
-            Err(e) => errors.push(format!("plan.json: {e}")),
-        }
+        note(
+            &mut errors,
+            "risk.png",
+            render::write_risk_map_png(&dir.join("risk.png"), rp),
+        );
+        note(
+            &mut errors,
+            "cloud.ply",
+            ply::write_labelled_ply(&dir.join("cloud.ply"), rp),
+        );
+        note(
+            &mut errors,
+            "plan.json",
+            write_json(&dir.join("plan.json"), &rp.plan),
+        );
     }
     let mut report = report.clone();
     report.faults.extend(errors.iter().cloned());
-    match serde_json::to_vec_pretty(&report) {
-        Ok(b) => {
-            if let Err(e) = write_atomic(&dir.join("report.json"), &b) {
-                errors.push(format!("report.json: {e}"));
-            }
-        }
-        Err(e) => errors.push(format!("report.json: {e}")),
-    }
+    note(
+        &mut errors,
+        "report.json",
+        write_json(&dir.join("report.json"), &report),
+    );
     errors
 }

@@ -1,0 +1,196 @@
+//! Request handling: start-up, and one answer per planner request. Manual motion (`Home`,
+//! `GoTo`, `Stop`, E-stop) is in [`manual`], request validation into a job spec in [`spec`],
+//! and the job requests (start, abort, resume, reports, listing) in [`jobs`].
+
+mod jobs;
+mod manual;
+mod spec;
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use apache_protocol::planner::{
+    self as pl, nack, HeadState, NackCode, Request, RequestBody, Response, ResponseBody, Status,
+    PLANNER_LINK_VERSION,
+};
+use apache_protocol::ptu::StateFlags;
+
+use crate::config::DaemonConfig;
+use crate::devices::{Devices, PtuError};
+use crate::journal::Replay;
+use crate::motion::Motion;
+use crate::safety::Safety;
+use crate::state::{Inner, JobTable};
+
+/// Errors starting the daemon.
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    /// The configuration is unusable.
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    /// The data dir cannot be used.
+    #[error("data dir {path}: {source}")]
+    DataDir {
+        /// The directory.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+}
+
+/// Validates the configuration, loads the job table and starts the device monitor.
+pub(crate) async fn start(cfg: DaemonConfig, devices: Devices) -> Result<Arc<Inner>, DaemonError> {
+    cfg.validate()?;
+    let jobs_dir = cfg.data_dir.join("jobs");
+    std::fs::create_dir_all(&jobs_dir).map_err(|source| DaemonError::DataDir {
+        path: jobs_dir.clone(),
+        source,
+    })?;
+    let jobs = JobTable::load(&jobs_dir);
+    let safety = Safety {
+        limits: cfg.limits,
+        keep_out: cfg.keep_out.clone(),
+    };
+    let motion = Motion::new(devices.ptu.clone(), safety);
+    let inner = Arc::new(Inner::new(cfg, devices, motion, jobs));
+    let weak = Arc::downgrade(&inner);
+    let monitor = tokio::spawn(crate::monitor::run(
+        weak,
+        inner.devices.clone(),
+        inner.cfg.limits,
+    ));
+    inner.track(monitor.abort_handle());
+    tracing::info!(data_dir = %inner.cfg.data_dir.display(), "daemon started");
+    Ok(inner)
+}
+
+fn ok() -> ResponseBody {
+    ResponseBody::Ok
+}
+
+/// A refused request (kept small; turned into a Nack body at the edge).
+#[derive(Debug)]
+pub(crate) struct Refusal {
+    code: NackCode,
+    detail: String,
+}
+
+fn refuse(code: NackCode, detail: &str) -> Refusal {
+    Refusal {
+        code,
+        detail: detail.to_string(),
+    }
+}
+
+impl From<Refusal> for ResponseBody {
+    fn from(r: Refusal) -> Self {
+        nack(r.code, &r.detail)
+    }
+}
+
+/// The Nack for a PTU command that failed.
+fn ptu_nack(e: PtuError) -> ResponseBody {
+    nack(NackCode::DeviceFault, &e.to_string())
+}
+
+/// The Nack for a poisoned state lock.
+fn poisoned() -> ResponseBody {
+    nack(NackCode::DeviceFault, "state poisoned")
+}
+
+impl Inner {
+    /// Stops every task, then the PTU.
+    pub async fn shutdown(&self) {
+        self.abort_all();
+        let _ = self.motion.stop().await;
+        tracing::info!("daemon stopped");
+    }
+
+    /// Answers one request (exactly one response).
+    pub async fn handle(self: Arc<Self>, req: Request) -> Response {
+        let id = req.id;
+        let body = self.handle_body(req.body).await;
+        if let ResponseBody::Nack { code, detail } = &body {
+            tracing::info!(id, ?code, detail = detail.as_str(), "request refused");
+        }
+        Response { id, body }
+    }
+
+    async fn handle_body(self: &Arc<Self>, body: RequestBody) -> ResponseBody {
+        use RequestBody as R;
+        match body {
+            R::Hello { version, .. } => {
+                if version != PLANNER_LINK_VERSION {
+                    return nack(NackCode::Unsupported, "planner link version mismatch");
+                }
+                ResponseBody::Hello {
+                    version: PLANNER_LINK_VERSION,
+                    ptu_version: apache_protocol::frame::PROTOCOL_VERSION,
+                    capabilities: pl::CAP_RISK_BASED
+                        | pl::CAP_ADAPTIVE
+                        | pl::CAP_CONFIRM
+                        | pl::CAP_RESUME,
+                }
+            }
+            R::Ping { nonce } => ResponseBody::Pong { nonce },
+            R::GetStatus => ResponseBody::Status(self.status()),
+            R::Home => self.home().await,
+            R::GoTo { target, speed } => self.goto(target, speed).await,
+            R::Stop => self.stop().await,
+            R::EStop => self.estop().await,
+            R::ClearEStop => self.clear_estop().await,
+            R::StartInspection(r) => match self.inspection_spec(&r) {
+                Ok(spec) => self.start_job(spec, Replay::default()),
+                Err(n) => n.into(),
+            },
+            R::StartConfirm(r) => match self.confirm_spec(&r) {
+                Ok(spec) => self.start_job(spec, Replay::default()),
+                Err(n) => n.into(),
+            },
+            R::Abort { job_id } => self.abort(job_id),
+            R::Resume { job_id } => self.resume(job_id),
+            R::GetReport {
+                job_id,
+                part,
+                offset,
+            } => self.report_chunk(job_id, part, offset),
+            R::ListJobs { start } => self.list_jobs(start),
+        }
+    }
+
+    fn status(&self) -> Status {
+        let latest = self.devices.ptu.latest();
+        let (state, faults, job) = self
+            .st
+            .lock()
+            .map(|s| (s.state, s.faults, s.active.as_ref().map(|a| a.id)))
+            .unwrap_or((HeadState::Fault, 0, None));
+        Status {
+            state,
+            pose: latest.map(|(_, s)| s.position).unwrap_or_default(),
+            homed: latest.is_some_and(|(_, s)| s.flags.has(StateFlags::HOMED)),
+            faults,
+            job,
+        }
+    }
+
+    /// `Idle` with no job and no motion task is the only state that accepts motion.
+    fn require_idle(&self) -> Result<(), Refusal> {
+        let st = self
+            .st
+            .lock()
+            .map_err(|_| refuse(NackCode::DeviceFault, "state poisoned"))?;
+        match st.state {
+            HeadState::Idle if st.active.is_none() => Ok(()),
+            HeadState::Idle | HeadState::Paused => Err(refuse(
+                NackCode::InvalidState,
+                "a job is paused; resume or abort it first",
+            )),
+            HeadState::Homing | HeadState::DepthScan | HeadState::Planning | HeadState::GasScan => {
+                Err(refuse(NackCode::Busy, "busy with another job or motion"))
+            }
+            HeadState::Fault => Err(refuse(NackCode::InvalidState, "fault latched")),
+            HeadState::EStop => Err(refuse(NackCode::InvalidState, "E-stop latched")),
+        }
+    }
+}

@@ -1,0 +1,225 @@
+//! Flying one segment through the motion gate while taking the phase's samples: LRF ranges
+//! into the depth grid, RMLD sub-readings tagged with the pose they were taken at (and fed
+//! to the refiner), beam ranges for jobs without a depth scan.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use apache_analysis::planning::{path, Reading, Risk, Segment};
+use tokio::time::Instant;
+
+use super::{Job, Phase, Stop};
+use crate::devices::{LrfSample, PtuError, RmldSample, Stamped};
+use crate::journal::Record;
+use crate::motion::Motion;
+use crate::safety::{dist, SafetyError};
+
+/// Why one segment did not complete.
+#[derive(Debug)]
+pub(super) enum SegError {
+    Ptu(PtuError),
+    Route(SafetyError),
+    NoTelemetry,
+    /// The motion did not end where it should, in time.
+    NotThere,
+}
+
+impl From<PtuError> for SegError {
+    fn from(e: PtuError) -> Self {
+        SegError::Ptu(e)
+    }
+}
+
+impl SegError {
+    /// A wait for the PTU to arrive that failed: a timeout means it is not there.
+    fn arrival(e: PtuError) -> Self {
+        match e {
+            PtuError::Timeout => SegError::NotThere,
+            e => SegError::Ptu(e),
+        }
+    }
+}
+
+/// Why `fly` returned before the segment completed.
+pub(super) enum Interrupt {
+    Pause,
+    Refine(Vec<Segment>),
+    Seg(SegError),
+}
+
+impl Job {
+    /// Flies one segment while collecting the phase's samples.
+    pub(super) async fn fly(&mut self, seg: Segment, phase: Phase) -> Result<(), Interrupt> {
+        let sweeping = Arc::new(AtomicBool::new(false));
+        self.last_sample_pose = None;
+        let motion = fly_motion(self.motion.clone(), seg, sweeping.clone());
+        tokio::pin!(motion);
+        // Samples that arrived between segments are stale.
+        self.rmld_rx = self.rmld_rx.resubscribe();
+        self.lrf_rx = self.lrf_rx.resubscribe();
+        let mut tick = tokio::time::interval(Duration::from_millis(50));
+        let risk = match seg {
+            Segment::Sweep { risk, .. } => risk,
+            Segment::Slew { .. } => Risk::Out,
+        };
+        loop {
+            tokio::select! {
+                r = &mut motion => {
+                    return r.map_err(Interrupt::Seg);
+                }
+                s = self.rmld_rx.recv(), if phase == Phase::Gas => {
+                    let Ok(s) = s else { continue };
+                    if !sweeping.load(Ordering::Relaxed) {
+                        continue;
+                    }
+                    if let Some(refine) = self.on_rmld(&s, risk).map_err(|_| Interrupt::Pause)? {
+                        return Err(Interrupt::Refine(refine));
+                    }
+                }
+                s = self.lrf_rx.recv(), if phase == Phase::Depth || self.beam_depth.is_some() => {
+                    let Ok(s) = s else { continue };
+                    if phase == Phase::Gas {
+                        self.on_beam_range(&s);
+                    } else if sweeping.load(Ordering::Relaxed) {
+                        self.on_lrf(&s);
+                    }
+                }
+                _ = tick.tick() => {
+                    if self.maybe_flush().is_err() || self.pause_reason(Some(phase)).is_some() {
+                        return Err(Interrupt::Pause);
+                    }
+                }
+            }
+        }
+    }
+
+    fn on_lrf(&mut self, s: &Stamped<LrfSample>) {
+        let Some(range) = s.sample.range_m else {
+            return;
+        };
+        let Some(p) = self.motion.pose_at(s.taken) else {
+            return;
+        };
+        self.last_sample_pose = Some(p);
+        let Some(g) = self.grid.as_mut() else { return };
+        if let Some((c, r)) = g.cell_of(p[0], p[1]) {
+            if g.get(c, r).is_none() {
+                g.set(c, r, Some(range));
+                self.filled.push((c, r, range));
+            }
+        }
+    }
+
+    /// Bins one LRF range taken during a gas scan into `beam_depth` (first range per cell).
+    fn on_beam_range(&mut self, s: &Stamped<LrfSample>) {
+        let (Some(range), Some(p)) = (s.sample.range_m, self.motion.pose_at(s.taken)) else {
+            return;
+        };
+        let Some(g) = self.beam_depth.as_mut() else {
+            return;
+        };
+        if let Some((c, r)) = g.cell_of(p[0], p[1]) {
+            if g.get(c, r).is_none() {
+                g.set(c, r, Some(range));
+            }
+        }
+    }
+
+    /// Tags, journals and buffers the sub-readings of one RMLD sample; returns refinement
+    /// segments when the refiner asks for them.
+    fn on_rmld(
+        &mut self,
+        s: &Stamped<RmldSample>,
+        risk: Risk,
+    ) -> Result<Option<Vec<Segment>>, Stop> {
+        if !s.sample.valid {
+            return Ok(None);
+        }
+        let period = self.inner.devices.rmld.config().period();
+        let times = s.sample.sub_times(s.taken, period);
+        let mut refine = None;
+        for (t, &v) in times.into_iter().zip(&s.sample.ppm_m) {
+            let Some(p) = self.motion.pose_at(t) else {
+                continue;
+            };
+            let time_s =
+                self.scan_base_s + t.saturating_duration_since(self.scan_origin).as_secs_f64();
+            let r = Reading {
+                time_s,
+                pan_deg: p[0],
+                tilt_deg: p[1],
+                ppm_m: v,
+            };
+            let index = self.readings.len() as u32;
+            self.journal
+                .append(&Record::Reading { index, reading: r })
+                .map_err(|e| Stop::Fail(e.to_string()))?;
+            self.readings.push(r);
+            self.batch_since.get_or_insert_with(Instant::now);
+            self.last_sample_pose = Some(p);
+            if let Some(rf) = self.refiner.as_mut() {
+                let segs = rf.on_reading(&r, risk);
+                if !segs.is_empty() && refine.is_none() {
+                    refine = Some(segs);
+                }
+            }
+        }
+        self.maybe_flush()?;
+        Ok(refine)
+    }
+}
+
+/// Moves to `p` at full speed and waits until the PTU rests there.
+async fn move_to(motion: &Motion, p: [f64; 2]) -> Result<(), SegError> {
+    let from = motion.pose().ok_or(SegError::NoTelemetry)?;
+    let t0 = Instant::now();
+    motion.move_to(p, motion.max_vel()).await?;
+    let timeout = Duration::from_secs_f64(path::slew_time(from, p, motion.limits()) * 2.0 + 3.0);
+    motion
+        .wait_at(t0, timeout, p, 0.15)
+        .await
+        .map_err(SegError::arrival)
+}
+
+/// The PTU motion of one segment (routed around keep-outs); `sweeping` is set while the
+/// constant-velocity pass is being flown.
+async fn fly_motion(
+    motion: Motion,
+    seg: Segment,
+    sweeping: Arc<AtomicBool>,
+) -> Result<(), SegError> {
+    let here = || motion.pose().ok_or(SegError::NoTelemetry);
+    match seg {
+        Segment::Slew { to } => {
+            for w in motion.route(here()?, to).map_err(SegError::Route)? {
+                move_to(&motion, w).await?;
+            }
+            Ok(())
+        }
+        Segment::Sweep {
+            from,
+            to,
+            velocity_deg_s,
+            ..
+        } => {
+            let l = *motion.limits();
+            let v = velocity_deg_s.min(l.max_vel_deg_s);
+            let (ramp_in, ramp_out) = path::ramp_points(from, to, v, &l);
+            if dist(here()?, ramp_in) > 0.05 {
+                for w in motion.route(here()?, ramp_in).map_err(SegError::Route)? {
+                    move_to(&motion, w).await?;
+                }
+            }
+            let t0 = Instant::now();
+            motion.sweep(from, to, v).await?;
+            sweeping.store(true, Ordering::Relaxed);
+            let t = dist(from, to) / v.max(1e-3) + 2.0 * v / l.max_acc_deg_s2;
+            let r = motion
+                .wait_at(t0, Duration::from_secs_f64(t * 1.5 + 3.0), ramp_out, 0.3)
+                .await;
+            sweeping.store(false, Ordering::Relaxed);
+            r.map_err(SegError::arrival)
+        }
+    }
+}

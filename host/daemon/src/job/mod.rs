@@ -1,0 +1,407 @@
+//! The job executor: homing, depth scan, planning, gas scan (with online refinement), gas
+//! image, leaks and report. Every reading and transition is journaled first; pauses (planner
+//! `Stop`, E-stop, lost devices) stop the PTU and resume where the job was.
+//!
+//! This module runs a job from start (or from its replayed journal) to its end: the phases
+//! and checkpoints. The scans over a list of segments are in [`scan`], flying one segment and
+//! taking its samples in [`fly`], the report in [`report`]. Every plan a job flies is made
+//! safe in [`Job::secure`] except a resumed one (see [`crate::motion`]).
+
+mod fly;
+mod report;
+mod scan;
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use apache_protocol::planner::{Event, HeadFault, HeadState, JobState};
+use apache_protocol::ptu::{NackCode, PanTilt};
+use apache_protocol::units::ppm_m_to_wire;
+use tokio::sync::{broadcast, watch};
+use tokio::time::Instant;
+use tracing::Instrument;
+
+use crate::devices::{LinkState, LrfSample, PtuError, RmldSample, Stamped};
+use crate::journal::{JobKind, JobSpec, Journal, Record, Replay};
+use crate::motion::{Motion, HOMING_TIMEOUT};
+use crate::state::{Control, Inner};
+use apache_analysis::planning::{
+    self, path, DepthGrid, LevelParams, Reading, Refiner, Risk, RiskPlan, Segment,
+};
+
+/// Why the job stopped early.
+enum Stop {
+    Abort,
+    Fail(String),
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    Depth,
+    Gas,
+}
+
+struct Job {
+    inner: Arc<Inner>,
+    spec: JobSpec,
+    journal: Journal,
+    control: watch::Receiver<Control>,
+    motion: Motion,
+    readings: Vec<Reading>,
+    /// Readings `flushed..` are journaled but not yet synced/announced.
+    flushed: usize,
+    batch_since: Option<Instant>,
+    faults: Vec<String>,
+    scan_base_s: f64,
+    scan_origin: Instant,
+    scan_started: bool,
+    depth_time_s: f64,
+    planned_time_s: f64,
+    grid: Option<DepthGrid>,
+    filled: Vec<(usize, usize, f64)>,
+    /// Ranges of the co-aligned LRF taken during the gas scan of a job without a depth scan
+    /// (raster, confirm), so its leaks can still be placed in 3-D.
+    beam_depth: Option<DepthGrid>,
+    refiner: Option<Refiner>,
+    last_sample_pose: Option<[f64; 2]>,
+    rmld_rx: broadcast::Receiver<Stamped<RmldSample>>,
+    lrf_rx: broadcast::Receiver<Stamped<LrfSample>>,
+    segments_done: usize,
+    segments_total: usize,
+}
+
+/// Runs one job to its end (or until the task is aborted, which leaves it resumable).
+pub(crate) async fn run(
+    inner: Arc<Inner>,
+    spec: JobSpec,
+    replay: Replay,
+    journal: Journal,
+    control: watch::Receiver<Control>,
+) {
+    let span = tracing::info_span!("job", id = spec.job_id, strategy = spec.kind.strategy());
+    async move {
+        let resumed = replay.spec.is_some();
+        tracing::info!(resumed, readings = replay.readings.len(), "job started");
+        let mut job = Job {
+            motion: inner.motion.clone(),
+            rmld_rx: inner.devices.rmld.subscribe(),
+            lrf_rx: inner.devices.lrf.subscribe(),
+            inner,
+            journal,
+            control,
+            flushed: replay.readings.len(),
+            readings: replay.readings.clone(),
+            batch_since: None,
+            faults: replay.faults.clone(),
+            scan_base_s: replay.scan_time_s,
+            scan_origin: Instant::now(),
+            scan_started: false,
+            depth_time_s: replay.depth_time_s.unwrap_or(0.0),
+            planned_time_s: replay.planned_time_s,
+            grid: None,
+            filled: Vec::new(),
+            beam_depth: None,
+            refiner: None,
+            last_sample_pose: None,
+            segments_done: replay.segments_done,
+            segments_total: 0,
+            spec,
+        };
+        let result = job.execute(&replay).await;
+        job.finish(result).await;
+    }
+    .instrument(span)
+    .await
+}
+
+impl Job {
+    fn id(&self) -> u32 {
+        self.spec.job_id
+    }
+
+    fn journal(&mut self, r: &Record) -> Result<(), Stop> {
+        self.journal.commit(r).map_err(|e| {
+            self.inner.fault(HeadFault::Journal, true, &e.to_string());
+            Stop::Fail(e.to_string())
+        })
+    }
+
+    /// Logs, keeps (for the report) and journals a fault of the job.
+    fn note_fault(&mut self, detail: String) -> Result<(), Stop> {
+        tracing::warn!("{detail}");
+        self.faults.push(detail.clone());
+        self.journal(&Record::Fault { detail })
+    }
+
+    /// Announces that `done` of `total` segments of `phase` are flown.
+    fn progress(&self, phase: HeadState, done: usize, total: usize) {
+        self.inner.event(Event::Progress {
+            job_id: self.id(),
+            phase,
+            done: done as u32,
+            total: total as u32,
+        });
+    }
+
+    fn enter(&mut self, state: HeadState, phase: &str) -> Result<(), Stop> {
+        self.journal(&Record::Phase {
+            phase: phase.to_string(),
+        })?;
+        self.inner.set_state(state);
+        Ok(())
+    }
+
+    async fn execute(&mut self, replay: &Replay) -> Result<(), Stop> {
+        self.checkpoint(HeadState::Homing, None).await?;
+        self.home_if_needed().await?;
+        let mut risk_plan: Option<RiskPlan> = None;
+        let segments = match self.spec.kind.clone() {
+            JobKind::Risk { adaptive } => {
+                let grid = self.depth_scan(replay).await?;
+                self.enter(HeadState::Planning, "planning")?;
+                let (cfg, limits) = (self.spec.planner.clone(), *self.motion.limits());
+                let g = grid.clone();
+                let rp = blocking(move || planning::plan_risk(&g, &cfg, &limits))
+                    .map_err(|e| Stop::Fail(format!("planning failed: {e}")))?;
+                if adaptive {
+                    self.refiner = Some(Refiner::new(
+                        &self.spec.planner,
+                        &rp,
+                        Some(&grid),
+                        self.motion.limits(),
+                    ));
+                }
+                let segs = match &replay.segments {
+                    // Resumed: the journaled plan, not secured again.
+                    Some(s) => s.clone(),
+                    None => self.secure(&rp.plan.segments, rp.plan.estimated_time_s)?,
+                };
+                self.grid = Some(grid);
+                risk_plan = Some(rp);
+                segs
+            }
+            JobKind::Raster {
+                spacing_deg,
+                velocity_deg_s,
+            } => {
+                self.enter(HeadState::Planning, "planning")?;
+                let p = LevelParams {
+                    spacing_deg,
+                    velocity_deg_s,
+                };
+                self.raster_plan(replay, &p)?
+            }
+            JobKind::Confirm { .. } => {
+                self.enter(HeadState::Planning, "planning")?;
+                let p = self
+                    .spec
+                    .planner
+                    .level(Risk::High)
+                    .ok_or_else(|| Stop::Fail("no high-risk parameters".into()))?;
+                self.raster_plan(replay, &p)?
+            }
+        };
+        self.enter(HeadState::GasScan, "gas_scan")?;
+        self.gas_scan(segments, risk_plan.as_ref()).await?;
+        self.report(risk_plan.as_ref(), "done").await;
+        Ok(())
+    }
+
+    fn raster_plan(&mut self, replay: &Replay, p: &LevelParams) -> Result<Vec<Segment>, Stop> {
+        if let Some(s) = &replay.segments {
+            // Resumed: the journaled plan, not secured again.
+            return Ok(s.clone());
+        }
+        let plan = planning::plan_raster(&self.spec.window, p, self.motion.limits())
+            .map_err(|e| Stop::Fail(format!("planning failed: {e}")))?;
+        self.secure(&plan.segments, plan.estimated_time_s)
+    }
+
+    /// Makes a fresh gas-scan plan safe (keep-outs, limits) from the current pose through the
+    /// motion gate and journals it. The depth scan and refinement call [`Motion::secure`]
+    /// themselves; a resumed job flies its journaled plan without coming here.
+    fn secure(&mut self, segs: &[Segment], planned: f64) -> Result<Vec<Segment>, Stop> {
+        let start = self.motion.pose().unwrap_or([0.0, 0.0]);
+        let safe = self
+            .motion
+            .secure(segs, start)
+            .map_err(|e| Stop::Fail(format!("plan cannot be made safe: {e}")))?;
+        self.planned_time_s = path::estimate_time(&safe, start, self.motion.limits()).max(planned);
+        self.journal(&Record::Plan {
+            segments: safe.clone(),
+            planned_time_s: self.planned_time_s,
+        })?;
+        Ok(safe)
+    }
+
+    async fn home_if_needed(&mut self) -> Result<(), Stop> {
+        if self.motion.homed() {
+            return Ok(());
+        }
+        self.inner.set_state(HeadState::Homing);
+        for attempt in 0..5 {
+            match self.motion.home().await {
+                Ok(()) | Err(PtuError::Nack(NackCode::Busy)) => {}
+                Err(e) => {
+                    tracing::warn!(error = %e, attempt, "home refused");
+                    self.checkpoint(HeadState::Homing, None).await?;
+                    continue;
+                }
+            }
+            if self.motion.wait_homed(HOMING_TIMEOUT).await.is_ok() {
+                return Ok(());
+            }
+            self.checkpoint(HeadState::Homing, None).await?;
+        }
+        Err(Stop::Fail("homing failed".into()))
+    }
+
+    /// Whether the job must pause now (and why).
+    fn pause_reason(&self, phase: Option<Phase>) -> Option<&'static str> {
+        let c = *self.control.borrow();
+        if c != Control::Run {
+            return Some("requested");
+        }
+        if matches!(self.inner.state(), HeadState::EStop | HeadState::Fault) {
+            return Some("E-stop or fault");
+        }
+        let d = &self.inner.devices;
+        let fresh = d
+            .ptu
+            .latest()
+            .is_some_and(|(t, _)| Instant::now() - t < Duration::from_millis(500));
+        if d.ptu.link_state() != LinkState::Up || !fresh {
+            return Some("PTU link down");
+        }
+        match phase {
+            Some(Phase::Gas) if d.rmld.link_state() != LinkState::Up => Some("RMLD down"),
+            Some(Phase::Gas) if d.rmld.latest().is_some_and(|s| s.sample.warming_up) => {
+                Some("RMLD warming up")
+            }
+            Some(Phase::Depth) if d.lrf.link_state() != LinkState::Up => Some("LRF down"),
+            _ => None,
+        }
+    }
+
+    /// Waits while the job must pause (PTU stopped, state `Paused`); then re-enters `state`.
+    async fn checkpoint(&mut self, state: HeadState, phase: Option<Phase>) -> Result<(), Stop> {
+        let mut paused = false;
+        // 50 ms polls: 500 ms of start-up grace for a PTU that has not sent telemetry yet.
+        let mut startup_grace = 10u32;
+        loop {
+            if *self.control.borrow() == Control::Abort {
+                return Err(Stop::Abort);
+            }
+            match self.pause_reason(phase) {
+                None => {
+                    if paused {
+                        tracing::info!("job resumes");
+                    }
+                    if paused || self.inner.state() != state {
+                        self.inner.set_state(state);
+                    }
+                    return Ok(());
+                }
+                Some(why) => {
+                    // The firmware streams telemetry only on a link it has heard from, so before
+                    // a job's first motion the PTU may be quiet until the next heartbeat: give it
+                    // up to 500 ms (the heartbeat is 50 ms) before calling that a lost link.
+                    let never_heard = why == "PTU link down" && !self.scan_started_or_depth();
+                    if !paused && never_heard && startup_grace > 0 {
+                        // Not yet a pause: poll again below.
+                        startup_grace -= 1;
+                    } else if !paused {
+                        paused = true;
+                        tracing::warn!(why, "job paused");
+                        self.flush()?;
+                        if why != "requested" && self.scan_started_or_depth() {
+                            self.faults.push(format!("paused: {why}"));
+                        }
+                        let _ = self.motion.stop().await;
+                        if !matches!(self.inner.state(), HeadState::EStop | HeadState::Fault) {
+                            self.inner.set_state(HeadState::Paused);
+                        }
+                    }
+                }
+            }
+            tokio::select! {
+                _ = self.control.changed() => {}
+                _ = tokio::time::sleep(Duration::from_millis(50)) => {}
+            }
+        }
+    }
+
+    /// Whether motion has begun (pauses before that are just the devices coming up).
+    fn scan_started_or_depth(&self) -> bool {
+        self.scan_started || self.grid.is_some()
+    }
+
+    /// Syncs the journal, then announces the readings it made durable.
+    fn flush(&mut self) -> Result<(), Stop> {
+        if self.flushed == self.readings.len() {
+            return Ok(());
+        }
+        if let Err(e) = self.journal.sync() {
+            self.inner.fault(HeadFault::Journal, true, &e.to_string());
+            return Err(Stop::Fail(e.to_string()));
+        }
+        for index in self.flushed..self.readings.len() {
+            let r = self.readings[index];
+            self.inner.event(Event::GasReading {
+                job_id: self.spec.job_id,
+                index: index as u32,
+                time_ms: (r.time_s.max(0.0) * 1000.0).round() as u32,
+                pose: PanTilt::from_deg(r.pan_deg, r.tilt_deg),
+                ppm_m_x10: ppm_m_to_wire(r.ppm_m),
+            });
+        }
+        self.flushed = self.readings.len();
+        self.batch_since = None;
+        let n = self.readings.len() as u32;
+        self.inner.update_job(self.spec.job_id, |j| j.readings = n);
+        Ok(())
+    }
+
+    fn maybe_flush(&mut self) -> Result<(), Stop> {
+        let pending = self.readings.len() - self.flushed;
+        let old = self
+            .batch_since
+            .is_some_and(|t| Instant::now() - t >= Duration::from_millis(250));
+        if pending >= self.inner.cfg.journal_batch || (pending > 0 && old) {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    async fn finish(&mut self, result: Result<(), Stop>) {
+        let _ = self.flush();
+        let (state, js) = match result {
+            Ok(()) => ("done", JobState::Done),
+            Err(Stop::Abort) => {
+                let _ = self.motion.stop().await;
+                self.report(None, "aborted").await;
+                ("aborted", JobState::Aborted)
+            }
+            Err(Stop::Fail(why)) => {
+                tracing::error!(why, "job failed");
+                let _ = self.motion.stop().await;
+                self.faults.push(why);
+                self.report(None, "failed").await;
+                ("failed", JobState::Failed)
+            }
+        };
+        let _ = self.journal.commit(&Record::End {
+            state: state.to_string(),
+        });
+        tracing::info!(state, readings = self.readings.len(), "job ended");
+        self.inner.job_finished(self.id(), js);
+    }
+}
+
+/// Runs CPU-heavy planning off the async workers when the runtime allows it.
+fn blocking<T>(f: impl FnOnce() -> T) -> T {
+    match tokio::runtime::Handle::try_current().map(|h| h.runtime_flavor()) {
+        Ok(tokio::runtime::RuntimeFlavor::MultiThread) => tokio::task::block_in_place(f),
+        _ => f(),
+    }
+}

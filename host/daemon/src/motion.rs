@@ -1,0 +1,175 @@
+//! The motion gate: the one place every head motion passes on its way to the PTU.
+//!
+//! [`Motion`] holds the PTU handle and the [`Safety`] limits. Plans are made safe by
+//! [`Motion::secure`] (soft limits and keep-outs: sweeps clipped, slews routed), slews flown
+//! later are routed by [`Motion::route`], and every command that moves the head leaves
+//! through [`Motion::home`], [`Motion::move_to`] or [`Motion::sweep`]. A check added to
+//! those methods (keep-outs at command time, the E-stop latch, a signed plan) therefore
+//! covers every path below.
+//!
+//! Paths that move the head, and what they pass today:
+//! - fresh jobs (risk, raster, confirm): the plan through `secure` from the current pose,
+//!   journaled, then each segment flown with `route` + `move_to` / `sweep`;
+//! - the depth scan of a risk job: its rows through `secure` (not journaled as a plan);
+//! - refinement: the refiner's segments through `secure` from the last sample's pose;
+//! - `GoTo`: the target through [`Safety::check_point`] and `route`, then `move_to` per leg;
+//! - homing (the `Home` request, a job that finds the PTU unhomed): `home`.
+//!
+//! Paths that bypass `secure` today, for the safety work to close:
+//! - resume: the journaled plan, with its splices, is flown as it was secured when the job
+//!   began (keep-outs added to the configuration since are not applied to it);
+//! - the remainder of an interrupted sweep is spliced in unchecked, as a piece of a sweep
+//!   that was secured (its ramp-in is routed when it is flown);
+//! - a refinement that cannot be made safe is dropped without a fault;
+//! - `GoTo` checks its target and routes its slew but never calls `secure`;
+//! - homing moves to the index whatever the keep-outs (the firmware picks the path).
+//!
+//! No command checks the daemon's E-stop latch itself: requests that move the head are
+//! refused unless the head is `Idle`, a job pauses at its checkpoint before each segment and
+//! within 50 ms while flying one, and `GoTo` and homing stop when their task is aborted.
+
+use std::time::Duration;
+
+use apache_analysis::planning::{PtuLimits, Segment};
+use apache_protocol::ptu::{PanTilt, PtuCommand, PtuState, StateFlags};
+use apache_protocol::units::deg_to_umdeg;
+use tokio::time::Instant;
+
+use crate::devices::{Ptu, PtuError};
+use crate::safety::{dist, Safety, SafetyError};
+
+/// How long homing may take before it counts as failed.
+pub(crate) const HOMING_TIMEOUT: Duration = Duration::from_secs(180);
+
+/// The pose `[pan, tilt]` of a telemetry sample, degrees.
+pub(crate) fn pose_of(s: &PtuState) -> [f64; 2] {
+    let (p, t) = s.position.to_deg();
+    [p, t]
+}
+
+/// The PTU seen through the safety limits (cheap to clone: a handle and the limits).
+#[derive(Clone)]
+pub(crate) struct Motion {
+    ptu: Ptu,
+    safety: Safety,
+}
+
+impl Motion {
+    /// The gate over `ptu` with `safety`'s limits and keep-outs.
+    pub fn new(ptu: Ptu, safety: Safety) -> Self {
+        Self { ptu, safety }
+    }
+
+    /// The limits and keep-out zones.
+    pub fn safety(&self) -> &Safety {
+        &self.safety
+    }
+
+    /// The soft limits and dynamics.
+    pub fn limits(&self) -> &PtuLimits {
+        &self.safety.limits
+    }
+
+    /// The PTU's speed limit on the wire, µ°/s.
+    pub fn max_vel(&self) -> u32 {
+        deg_to_umdeg(self.safety.limits.max_vel_deg_s)
+    }
+
+    /// The newest pose, degrees (`None` before the first telemetry).
+    pub fn pose(&self) -> Option<[f64; 2]> {
+        self.ptu.latest().map(|(_, s)| pose_of(&s))
+    }
+
+    /// The pose at host time `t`, interpolated from telemetry.
+    pub fn pose_at(&self, t: Instant) -> Option<[f64; 2]> {
+        self.ptu.pose_at(t)
+    }
+
+    /// Whether the newest telemetry says the PTU is homed.
+    pub fn homed(&self) -> bool {
+        self.ptu
+            .latest()
+            .is_some_and(|(_, s)| s.flags.has(StateFlags::HOMED))
+    }
+
+    /// Makes a plan safe from `start` (see [`Safety::secure_plan`]): the seam every planned
+    /// motion passes before it is flown (the module docs list what bypasses it).
+    pub fn secure(&self, segs: &[Segment], start: [f64; 2]) -> Result<Vec<Segment>, SafetyError> {
+        self.safety.secure_plan(segs, start)
+    }
+
+    /// Waypoints of a slew from `from` to `to` around the keep-outs (see [`Safety::route`]).
+    pub fn route(&self, from: [f64; 2], to: [f64; 2]) -> Result<Vec<[f64; 2]>, SafetyError> {
+        self.safety.route(from, to)
+    }
+
+    /// Starts homing.
+    pub async fn home(&self) -> Result<(), PtuError> {
+        self.ptu.command(PtuCommand::Home).await
+    }
+
+    /// Commands a synchronised move to `p` at up to `max_vel` µ°/s and the limit's
+    /// acceleration.
+    pub async fn move_to(&self, p: [f64; 2], max_vel: u32) -> Result<(), PtuError> {
+        self.ptu
+            .command(PtuCommand::MoveTo {
+                target: PanTilt::from_deg(p[0], p[1]),
+                max_vel,
+                max_acc: deg_to_umdeg(self.safety.limits.max_acc_deg_s2),
+                sync: true,
+            })
+            .await
+    }
+
+    /// Commands a constant-velocity sweep `from`→`to` at `velocity_deg_s` (the firmware
+    /// adds the ramps).
+    pub async fn sweep(
+        &self,
+        from: [f64; 2],
+        to: [f64; 2],
+        velocity_deg_s: f64,
+    ) -> Result<(), PtuError> {
+        self.ptu
+            .command(PtuCommand::Sweep {
+                from: PanTilt::from_deg(from[0], from[1]),
+                to: PanTilt::from_deg(to[0], to[1]),
+                velocity: deg_to_umdeg(velocity_deg_s),
+            })
+            .await
+    }
+
+    /// Stops any motion (never refused by the gate).
+    pub async fn stop(&self) -> Result<(), PtuError> {
+        self.ptu.command(PtuCommand::Stop).await
+    }
+
+    /// Waits until telemetry newer than `after` shows the PTU at rest within `tol` degrees
+    /// of `p`, or `timeout` passes ([`PtuError::Timeout`]).
+    pub async fn wait_at(
+        &self,
+        after: Instant,
+        timeout: Duration,
+        p: [f64; 2],
+        tol: f64,
+    ) -> Result<(), PtuError> {
+        self.ptu
+            .wait_for(after, timeout, |s| {
+                !s.flags.has(StateFlags::MOVING) && dist(pose_of(s), p) < tol
+            })
+            .await
+            .map(|_| ())
+    }
+
+    /// Waits until the PTU reports homed and neither homing nor moving.
+    pub async fn wait_homed(&self, timeout: Duration) -> Result<(), PtuError> {
+        let t0 = Instant::now();
+        self.ptu
+            .wait_for(t0, timeout, |s| {
+                s.flags.has(StateFlags::HOMED)
+                    && !s.flags.has(StateFlags::HOMING)
+                    && !s.flags.has(StateFlags::MOVING)
+            })
+            .await
+            .map(|_| ())
+    }
+}
