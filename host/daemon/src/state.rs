@@ -327,3 +327,36 @@ impl Inner {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info(state: JobState) -> JobInfo {
+        JobInfo {
+            state,
+            readings: 0,
+            leaks: 0,
+        }
+    }
+
+    #[test]
+    fn pages_newest_first_and_an_updated_job_keeps_its_place() {
+        let mut t = JobTable::default();
+        let n = JOBS_PER_PAGE as u32 + 2;
+        for id in 1..=n {
+            t.insert(id, info(JobState::Running));
+        }
+        t.insert(1, info(JobState::Done));
+        let (first, more) = t.page(0);
+        assert!(more);
+        assert_eq!(first.len(), JOBS_PER_PAGE);
+        assert_eq!(first[0].job_id, n);
+        let (rest, more) = t.page(JOBS_PER_PAGE as u32);
+        assert!(!more);
+        let ids: Vec<u32> = rest.iter().map(|j| j.job_id).collect();
+        assert_eq!(ids, [2, 1]);
+        assert_eq!(rest[1].state, JobState::Done);
+        assert!(t.page(n).0.is_empty());
+    }
+}
