@@ -10,13 +10,19 @@
 //! transition is logged (inside the job's tracing span) and sent as `StateChanged`.
 //! Jobs write `<data_dir>/jobs/<job_id>/` (journal, report.json, readings.jsonl, pictures).
 //!
-//! Modules, each depending only on those after it: `link` (planner-link framing) →
-//! `core` (start-up and one answer per request: manual motion, request validation, job
-//! requests) → `job` (the executor: phases, scans, flying segments, the report) and
-//! `monitor` (device links, PTU faults and E-stops) → `state` (the state machine, faults,
-//! job table, active job's control, events, tasks) → `motion` (the gate every head motion
-//! passes: plans made safe, PTU motion commands; its docs list the paths that bypass it) →
-//! [`safety`], [`journal`], `report` (job products on disk), [`devices`], [`config`].
+//! Modules, each using only those below it:
+//! - `link`: planner-link framing over one byte stream; requests go to `core`.
+//! - `core`: start-up and one answer per request (`manual` motion, `spec` validation of job
+//!   requests, `jobs`: start, abort, resume, reports, listing).
+//! - `job`: the executor of one job (phases and checkpoints, the `scan`s, `fly`ing one
+//!   segment, the `report`); owns the job's journal while it runs.
+//! - `monitor`: device links, PTU faults and E-stops latched into the state machine.
+//! - `state`: owns the state machine, latched faults, the job table, the active job's
+//!   control, the event broadcast and the background tasks.
+//! - `motion`: the gate every head motion passes (plans made safe, PTU motion commands); its
+//!   docs list the motion paths and those that bypass it today.
+//! - [`safety`] (limits, keep-outs), [`journal`] (per-job records and replay), `report` (job
+//!   products on disk), [`devices`] (drivers), [`config`].
 
 pub mod config;
 pub mod devices;

@@ -53,8 +53,8 @@ impl Job {
     pub(super) async fn fly(&mut self, seg: Segment, phase: Phase) -> Result<(), Interrupt> {
         let sweeping = Arc::new(AtomicBool::new(false));
         self.last_sample_pose = None;
-        let motion = fly_motion(self.motion.clone(), seg, sweeping.clone());
-        tokio::pin!(motion);
+        let flight = fly_motion(self.motion.clone(), seg, sweeping.clone());
+        tokio::pin!(flight);
         // Samples that arrived between segments are stale.
         self.rmld_rx = self.rmld_rx.resubscribe();
         self.lrf_rx = self.lrf_rx.resubscribe();
@@ -65,7 +65,7 @@ impl Job {
         };
         loop {
             tokio::select! {
-                r = &mut motion => {
+                r = &mut flight => {
                     return r.map_err(Interrupt::Seg);
                 }
                 s = self.rmld_rx.recv(), if phase == Phase::Gas => {
