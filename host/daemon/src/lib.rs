@@ -9,6 +9,20 @@
 //! States: `Idle / Homing / DepthScan / Planning / GasScan / Paused / Fault / EStop`; each
 //! transition is logged (inside the job's tracing span) and sent as `StateChanged`.
 //! Jobs write `<data_dir>/jobs/<job_id>/` (journal, report.json, readings.jsonl, pictures).
+//!
+//! Modules, each using only those below it:
+//! - `link`: planner-link framing over one byte stream; requests go to `core`.
+//! - `core`: start-up and one answer per request (`manual` motion, `spec` validation of job
+//!   requests, `jobs`: start, abort, resume, reports, listing).
+//! - `job`: the executor of one job (phases and checkpoints, the `scan`s, `fly`ing one
+//!   segment, the `report`); owns the job's journal while it runs.
+//! - `monitor`: device links, PTU faults and E-stops latched into the state machine.
+//! - `state`: owns the state machine, latched faults, the job table, the active job's
+//!   control, the event broadcast and the background tasks.
+//! - `motion`: the gate every head motion passes (plans made safe, PTU motion commands); its
+//!   docs list the motion paths and those that bypass it today.
+//! - [`safety`] (limits, keep-outs), [`journal`] (per-job records and replay), `report` (job
+//!   products on disk), [`devices`] (drivers), [`config`].
 
 pub mod config;
 pub mod devices;
@@ -18,7 +32,10 @@ pub mod safety;
 mod core;
 mod job;
 mod link;
+mod monitor;
+mod motion;
 mod report;
+mod state;
 
 use std::sync::Arc;
 
@@ -39,14 +56,14 @@ impl Daemon {
     /// Validates the configuration, loads the jobs of the data dir (interrupted ones become
     /// `Resumable`), pushes the limits to the PTU and starts serving.
     pub async fn start(cfg: DaemonConfig, devices: Devices) -> Result<DaemonHandle, DaemonError> {
-        let inner = core::Inner::start(cfg, devices).await?;
+        let inner = core::start(cfg, devices).await?;
         Ok(DaemonHandle { inner })
     }
 }
 
 /// A running daemon.
 pub struct DaemonHandle {
-    inner: Arc<core::Inner>,
+    inner: Arc<state::Inner>,
 }
 
 impl DaemonHandle {
