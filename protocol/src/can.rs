@@ -171,7 +171,7 @@ impl CanFrame {
             return None;
         }
         let mut buf = [0; 8];
-        buf[..data.len()].copy_from_slice(data);
+        buf.get_mut(..data.len())?.copy_from_slice(data);
         Some(CanFrame {
             id,
             len: data.len() as u8,
@@ -196,7 +196,7 @@ impl CanFrame {
 
     /// The valid data bytes (`len` clamped to 8).
     pub fn payload(&self) -> &[u8] {
-        &self.data[..usize::from(self.len).min(8)]
+        self.data.get(..usize::from(self.len)).unwrap_or(&self.data)
     }
 
     /// Converts from any `embedded_can` frame; extended ids and remote frames are refused.
@@ -299,9 +299,10 @@ impl W {
 
     fn bytes(&mut self, b: &[u8]) {
         // Every layout in this module is at most 8 bytes; `get_mut` keeps that unpanicking.
-        if let Some(dst) = self.buf.get_mut(self.len..self.len + b.len()) {
+        let end = self.len.saturating_add(b.len());
+        if let Some(dst) = self.buf.get_mut(self.len..end) {
             dst.copy_from_slice(b);
-            self.len += b.len();
+            self.len = end;
         }
     }
 

@@ -53,9 +53,12 @@ pub static FRAME_CRC: Crc<u32> = Crc::<u32>::new(&CRC_32_ISO_HDLC);
 /// Upper bound of a complete frame (COBS overhead and the 0x00 delimiter included) whose
 /// postcard payload is at most `payload_max` bytes.
 pub const fn max_encoded_len(payload_max: usize) -> usize {
-    let raw = HEADER_LEN + payload_max + CRC_LEN;
+    // Saturating: a bound for an absurd `payload_max` stays a (useless) bound, not a panic.
+    let raw = HEADER_LEN
+        .saturating_add(payload_max)
+        .saturating_add(CRC_LEN);
     // COBS: one code byte up front plus one per full 254-byte block; then the delimiter.
-    raw + 1 + raw / 254 + 1
+    raw.saturating_add(raw / 254).saturating_add(2)
 }
 
 /// Largest frame on the PTU serial link (host <-> firmware), delimiter included.
@@ -160,7 +163,8 @@ impl<'a> CobsWriter<'a> {
     fn close_block(&mut self) {
         self.put(self.code_idx, self.code);
         self.code_idx = self.pos;
-        self.pos += 1;
+        // `pos` stops growing once the output is full, so it stays near `out.len()`.
+        self.pos = self.pos.saturating_add(1);
         self.code = 1;
     }
 
@@ -173,8 +177,9 @@ impl<'a> CobsWriter<'a> {
             self.close_block();
         } else {
             self.put(self.pos, b);
-            self.pos += 1;
-            self.code += 1;
+            self.pos = self.pos.saturating_add(1);
+            // `code` is reset to 1 when it reaches 0xFF, so it never overflows.
+            self.code = self.code.saturating_add(1);
             // A full block (254 data bytes) carries no implied zero.
             if self.code == 0xFF {
                 self.close_block();
@@ -199,7 +204,8 @@ impl<'a> CobsWriter<'a> {
         if self.full {
             Err(FrameError::BufferTooSmall)
         } else {
-            Ok(self.pos + 1)
+            // `pos` indexed the delimiter inside `out`, so `pos + 1 <= out.len()`.
+            Ok(self.pos.saturating_add(1))
         }
     }
 }
@@ -254,20 +260,22 @@ pub struct RawFrame<'a> {
 impl<'a> RawFrame<'a> {
     /// Validates one decoded (un-stuffed) frame: length, CRC, then version.
     pub fn parse(raw: &'a [u8]) -> Result<Self, FrameError> {
-        if raw.len() < HEADER_LEN + CRC_LEN {
+        let Some((body, crc)) = raw.split_last_chunk::<CRC_LEN>() else {
             return Err(FrameError::TooShort);
-        }
-        let (body, crc) = raw.split_at(raw.len() - CRC_LEN);
-        let expect = u32::from_le_bytes([crc[0], crc[1], crc[2], crc[3]]);
-        if FRAME_CRC.checksum(body) != expect {
+        };
+        let Some((&[version, seq_lo, seq_hi], payload)) = body.split_first_chunk::<HEADER_LEN>()
+        else {
+            return Err(FrameError::TooShort);
+        };
+        if FRAME_CRC.checksum(body) != u32::from_le_bytes(*crc) {
             return Err(FrameError::BadCrc);
         }
-        if body[0] != PROTOCOL_VERSION {
-            return Err(FrameError::UnsupportedVersion(body[0]));
+        if version != PROTOCOL_VERSION {
+            return Err(FrameError::UnsupportedVersion(version));
         }
         Ok(RawFrame {
-            seq: u16::from_le_bytes([body[1], body[2]]),
-            payload: &body[HEADER_LEN..],
+            seq: u16::from_le_bytes([seq_lo, seq_hi]),
+            payload,
         })
     }
 }
@@ -280,36 +288,38 @@ pub fn decode<T: DeserializeOwned>(raw: RawFrame<'_>) -> Result<(u16, T), FrameE
     }
 }
 
-/// Un-stuffs COBS in place; returns the decoded length.
-fn cobs_decode_in_place(buf: &mut [u8]) -> Result<usize, FrameError> {
-    let mut read = 0;
-    let mut write = 0;
-    while read < buf.len() {
-        let code = buf[read] as usize;
+/// Un-stuffs COBS in place; returns the decoded bytes (a prefix of `buf`).
+///
+/// Decoding never writes ahead of reading (`write <= read`), so every `get_mut(write)`
+/// below finds its slot; the sums stay below `buf.len() + 256` and cannot overflow.
+fn cobs_decode_in_place(buf: &mut [u8]) -> Result<&[u8], FrameError> {
+    let mut read = 0usize;
+    let mut write = 0usize;
+    while let Some(&code) = buf.get(read) {
         if code == 0 {
             return Err(FrameError::BadCobs);
         }
-        read += 1;
-        let end = read + code - 1;
+        let start = read.saturating_add(1);
+        let end = read.saturating_add(usize::from(code));
         if end > buf.len() {
             return Err(FrameError::BadCobs);
         }
-        while read < end {
-            let b = buf[read];
+        for i in start..end {
+            let b = buf.get(i).copied().ok_or(FrameError::BadCobs)?;
             if b == 0 {
                 return Err(FrameError::BadCobs);
             }
-            buf[write] = b;
-            write += 1;
-            read += 1;
+            *buf.get_mut(write).ok_or(FrameError::BadCobs)? = b;
+            write = write.saturating_add(1);
         }
+        read = end;
         // A block shorter than 254 bytes implies a zero, except at the very end.
         if code != 0xFF && read < buf.len() {
-            buf[write] = 0;
-            write += 1;
+            *buf.get_mut(write).ok_or(FrameError::BadCobs)? = 0;
+            write = write.saturating_add(1);
         }
     }
-    Ok(write)
+    buf.get(..write).ok_or(FrameError::BadCobs)
 }
 
 /// Result of [`FrameDecoder::feed`]: what the first complete frame (if any) in a chunk was.
@@ -374,9 +384,10 @@ impl<const N: usize> FrameDecoder<N> {
             if self.discarding {
                 return None;
             }
-            if self.len < N {
-                self.buf[self.len] = byte;
-                self.len += 1;
+            if let Some(slot) = self.buf.get_mut(self.len) {
+                *slot = byte;
+                // `len < N` here, so this cannot saturate.
+                self.len = self.len.saturating_add(1);
                 return None;
             }
             self.len = 0;
@@ -387,33 +398,29 @@ impl<const N: usize> FrameDecoder<N> {
         if core::mem::replace(&mut self.discarding, false) || len == 0 {
             return None;
         }
-        let frame = &mut self.buf[..len];
-        Some(cobs_decode_in_place(frame).and_then(|n| RawFrame::parse(&frame[..n])))
+        // `len <= N` always; an impossible longer length would decode as an empty frame.
+        let frame = self.buf.get_mut(..len).unwrap_or_default();
+        Some(cobs_decode_in_place(frame).and_then(RawFrame::parse))
     }
 
     /// Feeds a chunk, stopping at the first completed frame or error (postcard accumulator
     /// style); call again with `remaining` to continue.
     pub fn feed<'a, 'b>(&'a mut self, bytes: &'b [u8]) -> FeedResult<'a, 'b> {
-        for (i, &b) in bytes.iter().enumerate() {
+        let mut rest = bytes;
+        while let Some((&b, remaining)) = rest.split_first() {
+            rest = remaining;
             // A completed frame is handled here rather than through `push`: returning a
             // borrow of `self` from inside the loop is only accepted when it is made here.
             if b == 0 && self.len > 0 && !self.discarding {
                 let len = core::mem::replace(&mut self.len, 0);
-                let remaining = &bytes[i + 1..];
-                let frame = &mut self.buf[..len];
-                return match cobs_decode_in_place(frame) {
-                    Ok(n) => match RawFrame::parse(&self.buf[..n]) {
-                        Ok(frame) => FeedResult::Frame { frame, remaining },
-                        Err(error) => FeedResult::Error { error, remaining },
-                    },
+                let frame = self.buf.get_mut(..len).unwrap_or_default();
+                return match cobs_decode_in_place(frame).and_then(RawFrame::parse) {
+                    Ok(frame) => FeedResult::Frame { frame, remaining },
                     Err(error) => FeedResult::Error { error, remaining },
                 };
             }
             if let Some(Err(error)) = self.push(b) {
-                return FeedResult::Error {
-                    error,
-                    remaining: &bytes[i + 1..],
-                };
+                return FeedResult::Error { error, remaining };
             }
         }
         FeedResult::Consumed
@@ -516,8 +523,8 @@ mod tests {
         }
         let (pos, code_idx, code) = (w.pos, w.code_idx, w.code);
         out[code_idx] = code;
-        let n = cobs_decode_in_place(&mut out[..pos]).unwrap();
-        assert_eq!(&out[..n], &data[..]);
+        let decoded = cobs_decode_in_place(&mut out[..pos]).unwrap();
+        assert_eq!(decoded, &data[..]);
     }
 
     #[test]

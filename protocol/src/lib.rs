@@ -12,6 +12,19 @@
 //! `no_std`, no allocator; no decoder or parser in this crate panics on any input.
 #![no_std]
 #![deny(missing_docs)]
+#![cfg_attr(
+    not(test),
+    deny(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::panic,
+        clippy::indexing_slicing,
+        clippy::arithmetic_side_effects
+    )
+)]
+
+#[macro_use]
+mod macros;
 
 pub mod can;
 pub mod frame;

@@ -53,12 +53,9 @@ pub fn checksum(body: &[u8]) -> u8 {
 }
 
 fn hex_val(b: u8) -> Option<u8> {
-    match b {
-        b'0'..=b'9' => Some(b - b'0'),
-        b'A'..=b'F' => Some(b - b'A' + 10),
-        b'a'..=b'f' => Some(b - b'a' + 10),
-        _ => None,
-    }
+    char::from(b)
+        .to_digit(16)
+        .and_then(|d| u8::try_from(d).ok())
 }
 
 /// Checks the framing and checksum of one line and returns its body (between `$` and `*`).
@@ -94,7 +91,7 @@ pub(crate) fn write_sentence<const N: usize>(
     let mut s = heapless::String::<N>::new();
     s.push('$').map_err(|()| LineError::BufferTooSmall)?;
     body(&mut s).map_err(|_| LineError::BufferTooSmall)?;
-    let sum = checksum(&s.as_bytes()[1..]);
+    let sum = checksum(s.as_bytes().strip_prefix(b"$").unwrap_or_default());
     write!(s, "*{sum:02X}\r\n").map_err(|_| LineError::BufferTooSmall)?;
     Ok(s)
 }
@@ -111,17 +108,13 @@ impl<'a> Fields<'a> {
 
     /// The next field, or `BadField` if there is none.
     pub(crate) fn next(&mut self) -> Result<&'a [u8], LineError> {
-        let rest = self.rest.ok_or(LineError::BadField)?;
-        match rest.iter().position(|&b| b == b',') {
-            Some(i) => {
-                self.rest = Some(&rest[i + 1..]);
-                Ok(&rest[..i])
-            }
-            None => {
-                self.rest = None;
-                Ok(rest)
-            }
-        }
+        let mut parts = self
+            .rest
+            .ok_or(LineError::BadField)?
+            .splitn(2, |&b| b == b',');
+        let field = parts.next().unwrap_or_default();
+        self.rest = parts.next();
+        Ok(field)
     }
 
     /// `BadField` unless every field has been consumed.
@@ -290,17 +283,16 @@ impl<const N: usize> LineBuffer<N> {
             (_, State::Idle) => None,
             (b'\n', State::InLine) => {
                 self.state = State::Idle;
-                let mut end = self.len;
-                if end > 0 && self.buf[end - 1] == b'\r' {
-                    end -= 1;
-                }
+                let line = self.buf.get(..self.len).unwrap_or_default();
+                let line = line.strip_suffix(b"\r").unwrap_or(line);
                 self.len = 0;
-                Some(Ok(&self.buf[..end]))
+                Some(Ok(line))
             }
             (b, State::InLine) => {
-                if self.len < N {
-                    self.buf[self.len] = b;
-                    self.len += 1;
+                if let Some(slot) = self.buf.get_mut(self.len) {
+                    *slot = b;
+                    // `len < N` here, so this cannot saturate.
+                    self.len = self.len.saturating_add(1);
                     None
                 } else {
                     self.len = 0;
@@ -325,16 +317,10 @@ pub(crate) fn parse_tenths(f: &[u8]) -> Result<i32, LineError> {
         Some(rest) => (true, rest),
         None => (false, f),
     };
-    let (int, frac) = match f.iter().position(|&b| b == b'.') {
-        Some(i) => match &f[i + 1..] {
-            [d] => (&f[..i], Some(*d)),
-            _ => return Err(LineError::BadField),
-        },
-        None => (f, None),
-    };
-    let int = parse_u32(int)?;
-    let frac = match frac {
-        Some(d) if d.is_ascii_digit() => u32::from(d - b'0'),
+    let mut parts = f.splitn(2, |&b| b == b'.');
+    let int = parse_u32(parts.next().unwrap_or_default())?;
+    let frac = match parts.next() {
+        Some(&[d]) => char::from(d).to_digit(10).ok_or(LineError::BadField)?,
         Some(_) => return Err(LineError::BadField),
         None => 0,
     };
@@ -343,7 +329,9 @@ pub(crate) fn parse_tenths(f: &[u8]) -> Result<i32, LineError> {
         .and_then(|v| v.checked_add(frac))
         .ok_or(LineError::BadField)?;
     let tenths = i64::from(tenths);
-    i32::try_from(if neg { -tenths } else { tenths }).map_err(|_| LineError::BadField)
+    // |tenths| < 2^32, so the negation cannot overflow an i64; `i32` decides the range.
+    let tenths = if neg { tenths.wrapping_neg() } else { tenths };
+    i32::try_from(tenths).map_err(|_| LineError::BadField)
 }
 
 #[cfg(test)]

@@ -16,9 +16,9 @@
 
 use heapless::{String, Vec};
 use postcard::experimental::max_size::MaxSize;
-use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use serde::{Deserialize, Serialize};
 
-use crate::ptu::{byte_code, PanTilt};
+use crate::ptu::PanTilt;
 
 /// Version of the planner link messages; `Hello` exchanges it.
 pub const PLANNER_LINK_VERSION: u16 = 1;
@@ -201,6 +201,22 @@ pub enum HeadState {
     EStop,
 }
 
+impl HeadState {
+    /// The stable snake_case name of the state, as logs, JSON and the command line print it.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Idle => "idle",
+            Self::Homing => "homing",
+            Self::DepthScan => "depth_scan",
+            Self::Planning => "planning",
+            Self::GasScan => "gas_scan",
+            Self::Paused => "paused",
+            Self::Fault => "fault",
+            Self::EStop => "estop",
+        }
+    }
+}
+
 /// Status of a job.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
 pub enum JobState {
@@ -214,6 +230,19 @@ pub enum JobState {
     Aborted,
     /// Failed; the report says why.
     Failed,
+}
+
+impl JobState {
+    /// The stable snake_case name of the state, as logs, JSON and the command line print it.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Running => "running",
+            Self::Resumable => "resumable",
+            Self::Done => "done",
+            Self::Aborted => "aborted",
+            Self::Failed => "failed",
+        }
+    }
 }
 
 /// One line of `ListJobs`.
@@ -244,116 +273,56 @@ pub struct Status {
     pub job: Option<u32>,
 }
 
-/// Why the daemon refused a request.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[non_exhaustive]
-pub enum NackCode {
-    /// Another job or motion is in progress.
-    Busy,
-    /// The request is not valid in the daemon's state.
-    InvalidState,
-    /// A target or window leaves the soft limits or enters a keep-out zone.
-    OutOfLimits,
-    /// A parameter is malformed or out of range.
-    InvalidArgument,
-    /// No such job.
-    UnknownJob,
-    /// This daemon does not support the request.
-    Unsupported,
-    /// A device failed while serving the request.
-    DeviceFault,
-    /// A code this build does not know.
-    Unknown(u8),
-}
-
-impl NackCode {
-    /// The code's byte on the wire.
-    pub const fn to_u8(self) -> u8 {
-        match self {
-            Self::Busy => 1,
-            Self::InvalidState => 2,
-            Self::OutOfLimits => 3,
-            Self::InvalidArgument => 4,
-            Self::UnknownJob => 5,
-            Self::Unsupported => 6,
-            Self::DeviceFault => 7,
-            Self::Unknown(c) => c,
-        }
-    }
-
-    /// The code for a byte from the wire.
-    pub const fn from_u8(c: u8) -> Self {
-        match c {
-            1 => Self::Busy,
-            2 => Self::InvalidState,
-            3 => Self::OutOfLimits,
-            4 => Self::InvalidArgument,
-            5 => Self::UnknownJob,
-            6 => Self::Unsupported,
-            7 => Self::DeviceFault,
-            c => Self::Unknown(c),
-        }
+enum_with_unknown! {
+    /// Why the daemon refused a request.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    #[non_exhaustive]
+    pub enum NackCode {
+        /// Another job or motion is in progress.
+        Busy = 1 => "busy",
+        /// The request is not valid in the daemon's state.
+        InvalidState = 2 => "invalid_state",
+        /// A target or window leaves the soft limits or enters a keep-out zone.
+        OutOfLimits = 3 => "out_of_limits",
+        /// A parameter is malformed or out of range.
+        InvalidArgument = 4 => "invalid_argument",
+        /// No such job.
+        UnknownJob = 5 => "unknown_job",
+        /// This daemon does not support the request.
+        Unsupported = 6 => "unsupported",
+        /// A device failed while serving the request.
+        DeviceFault = 7 => "device_fault",
     }
 }
 
-/// A fault the daemon reports.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[non_exhaustive]
-pub enum HeadFault {
-    /// The PTU does not answer.
-    PtuLost,
-    /// The PTU reported a fault (see detail).
-    PtuFault,
-    /// The RMLD does not answer.
-    RmldLost,
-    /// The LRF does not answer.
-    LrfLost,
-    /// The journal could not be written.
-    Journal,
-    /// A code this build does not know.
-    Unknown(u8),
+enum_with_unknown! {
+    /// A fault the daemon reports.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    #[non_exhaustive]
+    pub enum HeadFault {
+        /// The PTU does not answer.
+        PtuLost = 1 => "ptu_lost",
+        /// The PTU reported a fault (see detail).
+        PtuFault = 2 => "ptu_fault",
+        /// The RMLD does not answer.
+        RmldLost = 3 => "rmld_lost",
+        /// The LRF does not answer.
+        LrfLost = 4 => "lrf_lost",
+        /// The journal could not be written.
+        Journal = 5 => "journal",
+    }
 }
 
 impl HeadFault {
-    /// The code's byte on the wire.
-    pub const fn to_u8(self) -> u8 {
-        match self {
-            Self::PtuLost => 1,
-            Self::PtuFault => 2,
-            Self::RmldLost => 3,
-            Self::LrfLost => 4,
-            Self::Journal => 5,
-            Self::Unknown(c) => c,
-        }
-    }
-
-    /// The code for a byte from the wire.
-    pub const fn from_u8(c: u8) -> Self {
-        match c {
-            1 => Self::PtuLost,
-            2 => Self::PtuFault,
-            3 => Self::RmldLost,
-            4 => Self::LrfLost,
-            5 => Self::Journal,
-            c => Self::Unknown(c),
-        }
-    }
-
     /// The fault's bit in `Status::faults` (bit `code - 1`; unknown codes above 32 map to bit 31).
     pub const fn bit(self) -> u32 {
-        let c = self.to_u8();
-        if c == 0 {
-            0
-        } else if c > 32 {
-            1 << 31
-        } else {
-            1 << (c - 1)
+        match self.to_u8() {
+            0 => 0,
+            c @ 1..=32 => 1 << c.wrapping_sub(1),
+            _ => 1 << 31,
         }
     }
 }
-
-byte_code!(NackCode);
-byte_code!(HeadFault);
 
 /// A response to the request with the same id.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
@@ -512,3 +481,52 @@ pub fn truncated<const N: usize>(s: &str) -> String<N> {
 
 /// Everything the planner sends to the daemon (an alias: every planner frame is a request).
 pub type PlannerToHead = Request;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::fmt::Write as _;
+
+    /// What `Display` prints (no_std: no `to_string`).
+    fn shown(d: impl core::fmt::Display) -> heapless::String<32> {
+        let mut s = heapless::String::new();
+        write!(s, "{d}").unwrap();
+        s
+    }
+
+    #[test]
+    fn code_names_are_the_ones_the_command_line_prints() {
+        let faults = [
+            (HeadFault::PtuLost, "ptu_lost"),
+            (HeadFault::PtuFault, "ptu_fault"),
+            (HeadFault::RmldLost, "rmld_lost"),
+            (HeadFault::LrfLost, "lrf_lost"),
+            (HeadFault::Journal, "journal"),
+            (HeadFault::Unknown(9), "unknown"),
+        ];
+        for (f, name) in faults {
+            assert_eq!(f.as_str(), name);
+        }
+        assert_eq!(NackCode::UnknownJob.as_str(), "unknown_job");
+        assert_eq!(shown(NackCode::DeviceFault), "device_fault");
+        assert_eq!(shown(HeadFault::Unknown(0x2a)), "unknown(0x2a)");
+        assert_eq!(HeadState::DepthScan.as_str(), "depth_scan");
+        assert_eq!(HeadState::EStop.as_str(), "estop");
+        assert_eq!(JobState::Resumable.as_str(), "resumable");
+    }
+
+    #[test]
+    fn every_byte_round_trips_through_from() {
+        for c in 0..=u8::MAX {
+            assert_eq!(u8::from(NackCode::from(c)), c);
+            assert_eq!(u8::from(HeadFault::from(c)), c);
+            assert_eq!(HeadFault::from(c), HeadFault::from_u8(c));
+        }
+        assert_eq!(HeadFault::from(5), HeadFault::Journal);
+        assert_eq!(NackCode::from(0), NackCode::Unknown(0));
+        assert_eq!(HeadFault::from(0).bit(), 0);
+        assert_eq!(HeadFault::Journal.bit(), 1 << 4);
+        assert_eq!(HeadFault::from(32).bit(), 1 << 31);
+        assert_eq!(HeadFault::from(200).bit(), 1 << 31);
+    }
+}

@@ -13,7 +13,7 @@
 //! and encode back to the same byte.
 
 use postcard::experimental::max_size::MaxSize;
-use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use serde::{Deserialize, Serialize};
 
 /// Number of axes of the PTU (pan, tilt).
 pub const AXES: usize = 2;
@@ -145,136 +145,52 @@ pub enum PtuCommand {
     },
 }
 
-/// Why the firmware refused a command.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[non_exhaustive]
-pub enum NackCode {
-    /// A target or the planned profile would leave the soft limits.
-    OutOfLimits,
-    /// Motion other than homing is refused until the axes are homed.
-    NotHomed,
-    /// A fault or E-stop is latched; send `ClearFault` first.
-    FaultActive,
-    /// The frame could not be decoded (bad CRC, COBS or payload).
-    BadFrame,
-    /// A parameter is invalid (zero velocity, limits outside the mechanical range, ...).
-    InvalidArgument,
-    /// The command cannot be executed in the current state (e.g. homing in progress).
-    Busy,
-    /// A code this build does not know.
-    Unknown(u8),
-}
-
-impl NackCode {
-    /// The code's byte on the wire.
-    pub const fn to_u8(self) -> u8 {
-        match self {
-            Self::OutOfLimits => 1,
-            Self::NotHomed => 2,
-            Self::FaultActive => 3,
-            Self::BadFrame => 4,
-            Self::InvalidArgument => 5,
-            Self::Busy => 6,
-            Self::Unknown(c) => c,
-        }
-    }
-
-    /// The code for a byte from the wire.
-    pub const fn from_u8(c: u8) -> Self {
-        match c {
-            1 => Self::OutOfLimits,
-            2 => Self::NotHomed,
-            3 => Self::FaultActive,
-            4 => Self::BadFrame,
-            5 => Self::InvalidArgument,
-            6 => Self::Busy,
-            c => Self::Unknown(c),
-        }
+enum_with_unknown! {
+    /// Why the firmware refused a command.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    #[non_exhaustive]
+    pub enum NackCode {
+        /// A target or the planned profile would leave the soft limits.
+        OutOfLimits = 1 => "out_of_limits",
+        /// Motion other than homing is refused until the axes are homed.
+        NotHomed = 2 => "not_homed",
+        /// A fault or E-stop is latched; send `ClearFault` first.
+        FaultActive = 3 => "fault_active",
+        /// The frame could not be decoded (bad CRC, COBS or payload).
+        BadFrame = 4 => "bad_frame",
+        /// A parameter is invalid (zero velocity, limits outside the mechanical range, ...).
+        InvalidArgument = 5 => "invalid_argument",
+        /// The command cannot be executed in the current state (e.g. homing in progress).
+        Busy = 6 => "busy",
     }
 }
 
-/// The latched fault of the PTU, if any.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[non_exhaustive]
-pub enum FaultCode {
-    /// No fault.
-    #[default]
-    None,
-    /// Pan following error above the threshold; motor disabled.
-    FollowingErrorPan,
-    /// Tilt following error above the threshold; motor disabled.
-    FollowingErrorTilt,
-    /// Pan encoder fault or stall (driven but not moving).
-    StallPan,
-    /// Tilt encoder fault or stall.
-    StallTilt,
-    /// A hard end-of-travel switch was hit on pan.
-    LimitSwitchPan,
-    /// A hard end-of-travel switch was hit on tilt.
-    LimitSwitchTilt,
-    /// The E-stop input was asserted (latched).
-    EStop,
-    /// Homing failed (home switch not found within the travel).
-    HomingFailed,
-    /// A code this build does not know.
-    Unknown(u8),
-}
-
-impl FaultCode {
-    /// The code's byte on the wire.
-    pub const fn to_u8(self) -> u8 {
-        match self {
-            Self::None => 0,
-            Self::FollowingErrorPan => 1,
-            Self::FollowingErrorTilt => 2,
-            Self::StallPan => 3,
-            Self::StallTilt => 4,
-            Self::LimitSwitchPan => 5,
-            Self::LimitSwitchTilt => 6,
-            Self::EStop => 7,
-            Self::HomingFailed => 8,
-            Self::Unknown(c) => c,
-        }
-    }
-
-    /// The code for a byte from the wire.
-    pub const fn from_u8(c: u8) -> Self {
-        match c {
-            0 => Self::None,
-            1 => Self::FollowingErrorPan,
-            2 => Self::FollowingErrorTilt,
-            3 => Self::StallPan,
-            4 => Self::StallTilt,
-            5 => Self::LimitSwitchPan,
-            6 => Self::LimitSwitchTilt,
-            7 => Self::EStop,
-            8 => Self::HomingFailed,
-            c => Self::Unknown(c),
-        }
+enum_with_unknown! {
+    /// The latched fault of the PTU, if any.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+    #[non_exhaustive]
+    pub enum FaultCode {
+        /// No fault.
+        #[default]
+        None = 0 => "none",
+        /// Pan following error above the threshold; motor disabled.
+        FollowingErrorPan = 1 => "following_error_pan",
+        /// Tilt following error above the threshold; motor disabled.
+        FollowingErrorTilt = 2 => "following_error_tilt",
+        /// Pan encoder fault or stall (driven but not moving).
+        StallPan = 3 => "stall_pan",
+        /// Tilt encoder fault or stall.
+        StallTilt = 4 => "stall_tilt",
+        /// A hard end-of-travel switch was hit on pan.
+        LimitSwitchPan = 5 => "limit_switch_pan",
+        /// A hard end-of-travel switch was hit on tilt.
+        LimitSwitchTilt = 6 => "limit_switch_tilt",
+        /// The E-stop input was asserted (latched).
+        EStop = 7 => "estop",
+        /// Homing failed (home switch not found within the travel).
+        HomingFailed = 8 => "homing_failed",
     }
 }
-
-/// Implements serde (as one byte) and `MaxSize` for a code enum with `to_u8`/`from_u8`.
-macro_rules! byte_code {
-    ($t:ty) => {
-        impl Serialize for $t {
-            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-                s.serialize_u8(self.to_u8())
-            }
-        }
-        impl<'de> Deserialize<'de> for $t {
-            fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-                u8::deserialize(d).map(Self::from_u8)
-            }
-        }
-        impl MaxSize for $t {
-            const POSTCARD_MAX_SIZE: usize = 1;
-        }
-    };
-}
-byte_code!(NackCode);
-byte_code!(FaultCode);
-pub(crate) use byte_code;
 
 /// Status flags of the PTU, a bit set on the wire.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, MaxSize)]
@@ -347,4 +263,33 @@ pub enum PtuReply {
     },
     /// Telemetry.
     State(PtuState),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::fmt::Write as _;
+
+    /// What `Display` prints (no_std: no `to_string`).
+    fn shown(d: impl core::fmt::Display) -> heapless::String<32> {
+        let mut s = heapless::String::new();
+        write!(s, "{d}").unwrap();
+        s
+    }
+
+    #[test]
+    fn codes_round_trip_and_have_stable_names() {
+        for c in 0..=u8::MAX {
+            assert_eq!(u8::from(NackCode::from(c)), c);
+            assert_eq!(u8::from(FaultCode::from(c)), c);
+            let known = !matches!(FaultCode::from(c), FaultCode::Unknown(_));
+            assert_eq!(known, c <= 8, "{c}");
+            assert_eq!(FaultCode::from(c).as_str() == "unknown", !known);
+        }
+        assert_eq!(FaultCode::default().as_str(), "none");
+        assert_eq!(FaultCode::EStop.as_str(), "estop");
+        assert_eq!(shown(FaultCode::FollowingErrorTilt), "following_error_tilt");
+        assert_eq!(NackCode::NotHomed.as_str(), "not_homed");
+        assert_eq!(shown(NackCode::Unknown(7)), "unknown(0x07)");
+    }
 }
