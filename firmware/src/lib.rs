@@ -112,10 +112,13 @@
     )
 )]
 
+mod axis;
 pub mod config;
 pub mod controller;
+mod homing;
 pub mod hw;
 pub mod link;
+mod plan;
 pub mod trajectory;
 
 pub use config::{AxisConfig, Config, ConfigError, Gains, HomingConfig};
