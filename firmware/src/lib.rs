@@ -123,6 +123,6 @@ pub mod trajectory;
 
 pub use config::{AxisConfig, Config, ConfigError, Gains, HomingConfig};
 pub use controller::{Controller, NoCan};
-pub use hw::{AxisHw, AxisInputs, AxisIo, CanBus, Encoder, Hardware, NoSerial};
+pub use hw::{AxisHw, AxisInputs, AxisIo, CanBus, Encoder, Hardware, NoSerial, QueueSerial};
 pub use link::{Link, LinkStats};
 pub use trajectory::{Reference, Trapezoid};

@@ -19,7 +19,9 @@
 use std::collections::VecDeque;
 use std::convert::Infallible;
 
-use apache_firmware::{AxisHw, CanBus, Config, ConfigError, Controller, Encoder, Hardware};
+use apache_firmware::{
+    AxisHw, CanBus, Config, ConfigError, Controller, Encoder, Hardware, QueueSerial,
+};
 use apache_protocol::can::CanFrame;
 use apache_protocol::ptu::Limits;
 use embedded_hal::digital::{ErrorType as PinErrorType, InputPin, OutputPin};
@@ -31,7 +33,8 @@ use crate::plant::{Plant, PlantConfig};
 const FIRMWARE_DT: f64 = 1e-3;
 /// PWM resolution of the simulated timers.
 const PWM_MAX: u16 = 10_000;
-/// Bytes the simulated UART buffers towards the host before it reports "not ready".
+/// Bytes the simulated UART buffers each way; towards the host, before it reports "not
+/// ready" (only a host that stops draining it fills it).
 const SERIAL_TX_CAP: usize = 1 << 16;
 /// Frames the simulated CAN controller queues towards the host.
 const CAN_TX_CAP: usize = 1024;
@@ -101,51 +104,9 @@ impl Encoder for SimEncoder {
     }
 }
 
-/// The simulated UART (non-blocking: the firmware checks readiness first).
-#[derive(Debug, Clone, Default)]
-pub struct SimSerial {
-    /// Bytes from the host, not yet read by the firmware.
-    pub rx: VecDeque<u8>,
-    /// Bytes from the firmware, not yet drained by the host.
-    pub tx: VecDeque<u8>,
-}
-
-impl embedded_io::ErrorType for SimSerial {
-    type Error = Infallible;
-}
-
-impl embedded_io::Read for SimSerial {
-    fn read(&mut self, buf: &mut [u8]) -> Result<usize, Infallible> {
-        let n = buf.len().min(self.rx.len());
-        for (slot, b) in buf.iter_mut().zip(self.rx.drain(..n)) {
-            *slot = b;
-        }
-        Ok(n)
-    }
-}
-
-impl embedded_io::ReadReady for SimSerial {
-    fn read_ready(&mut self) -> Result<bool, Infallible> {
-        Ok(!self.rx.is_empty())
-    }
-}
-
-impl embedded_io::Write for SimSerial {
-    fn write(&mut self, buf: &[u8]) -> Result<usize, Infallible> {
-        let n = buf.len().min(SERIAL_TX_CAP.saturating_sub(self.tx.len()));
-        self.tx.extend(buf.iter().take(n));
-        Ok(n)
-    }
-    fn flush(&mut self) -> Result<(), Infallible> {
-        Ok(())
-    }
-}
-
-impl embedded_io::WriteReady for SimSerial {
-    fn write_ready(&mut self) -> Result<bool, Infallible> {
-        Ok(self.tx.len() < SERIAL_TX_CAP)
-    }
-}
+/// The simulated UART: the firmware's byte-queue port (non-blocking: the firmware checks
+/// readiness first), holding up to 64 KiB each way.
+pub type SimSerial = QueueSerial<SERIAL_TX_CAP>;
 
 /// The simulated CAN controller (frame queues).
 #[derive(Debug, Clone, Default)]
@@ -321,16 +282,12 @@ impl SimPtu {
 
     /// Queues serial bytes from the host.
     pub fn push_rx(&mut self, bytes: &[u8]) {
-        self.ctl
-            .hardware_mut()
-            .serial
-            .rx
-            .extend(bytes.iter().copied());
+        self.ctl.hardware_mut().serial.rx.extend(bytes);
     }
 
     /// Moves the serial bytes the firmware wrote into `out`.
     pub fn drain_tx(&mut self, out: &mut Vec<u8>) {
-        out.extend(self.ctl.hardware_mut().serial.tx.drain(..));
+        out.extend(self.ctl.hardware_mut().serial.tx.drain());
     }
 
     /// Queues a CAN frame from the host.

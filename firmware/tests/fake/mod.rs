@@ -7,7 +7,7 @@ use core::convert::Infallible;
 use std::collections::VecDeque;
 use std::rc::Rc;
 
-use apache_firmware::{AxisInputs, AxisIo, CanBus, Config, Controller, Hardware};
+use apache_firmware::{AxisInputs, AxisIo, CanBus, Config, Controller, Hardware, QueueSerial};
 use apache_protocol::can::CanFrame;
 
 /// Degrees per second at full duty.
@@ -61,47 +61,9 @@ impl embedded_hal::digital::InputPin for FakeEstop {
     }
 }
 
-#[derive(Debug, Default)]
-pub struct FakeSerial {
-    pub rx: VecDeque<u8>,
-    pub tx: Vec<u8>,
-}
-
-impl embedded_io::ErrorType for FakeSerial {
-    type Error = Infallible;
-}
-
-impl embedded_io::Read for FakeSerial {
-    fn read(&mut self, buf: &mut [u8]) -> Result<usize, Infallible> {
-        let n = buf.len().min(self.rx.len());
-        for (d, s) in buf.iter_mut().zip(self.rx.drain(..n)) {
-            *d = s;
-        }
-        Ok(n)
-    }
-}
-
-impl embedded_io::ReadReady for FakeSerial {
-    fn read_ready(&mut self) -> Result<bool, Infallible> {
-        Ok(!self.rx.is_empty())
-    }
-}
-
-impl embedded_io::Write for FakeSerial {
-    fn write(&mut self, buf: &[u8]) -> Result<usize, Infallible> {
-        self.tx.extend_from_slice(buf);
-        Ok(buf.len())
-    }
-    fn flush(&mut self) -> Result<(), Infallible> {
-        Ok(())
-    }
-}
-
-impl embedded_io::WriteReady for FakeSerial {
-    fn write_ready(&mut self) -> Result<bool, Infallible> {
-        Ok(true)
-    }
-}
+/// The serial port of the tests: the firmware's own byte-queue port, with room for every
+/// byte a test leaves undrained.
+pub type FakeSerial = QueueSerial<{ 1 << 16 }>;
 
 #[derive(Debug, Default)]
 pub struct FakeCan {
