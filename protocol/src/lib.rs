@@ -9,7 +9,9 @@
 //!   detector.
 //! - [`units`]: the fixed-point wire units and their conversions.
 //!
-//! `no_std`, no allocator; no decoder or parser in this crate panics on any input.
+//! `no_std`, no allocator; no decoder or parser in this crate panics on any input. Outside
+//! tests, clippy denies `unwrap`, `expect`, `panic!`, indexing and unchecked arithmetic here,
+//! as in the firmware, so that promise is checked rather than hoped for.
 #![no_std]
 #![deny(missing_docs)]
 #![cfg_attr(
