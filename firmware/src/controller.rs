@@ -1,5 +1,9 @@
 //! The two-axis servo controller: command handling, trajectory execution, feedback,
 //! safety supervision, homing and telemetry, advanced by [`Controller::step`].
+//!
+//! The parts live apart: the links (serial and CAN polling, replies, telemetry) in the
+//! `links` submodule, per-axis state and the servo loop in `axis`, the homing phases in
+//! `homing` and the move and sweep planning in `plan`; this module sequences them.
 
 use apache_protocol::can::{CanFrame, Reassembler};
 use apache_protocol::ptu::{FaultCode, Limits, NackCode, PtuCommand, PtuState, StateFlags, AXES};
