@@ -1,7 +1,6 @@
 //! `apache-head`: the sensor-head daemon and its offline tools (plan, fusion, demo).
 
-mod cli;
-
+use apache_host::cli;
 use clap::{Parser, Subcommand};
 
 /// The Apache gas-inspection head: daemon, planner and fusion tools.
@@ -30,7 +29,7 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    cli::init_tracing();
+    apache_host::init_tracing("warn");
     match cli.command {
         Command::Run(args) => cli::run::run(args),
         Command::Demo(args) => cli::demo::run(args),

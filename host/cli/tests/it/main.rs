@@ -1,7 +1,9 @@
-//! The `apache-head` tools end to end: `plan` on recorded clouds, the thermal chain on
-//! rendered scenes and its confirming gas scan, in one test binary.
+//! The crate's binaries end to end: `apache-head plan` on recorded clouds, the thermal chain
+//! on rendered scenes and its confirming gas scan, and the `hil-sim` simulator's command
+//! line, in one test binary.
 
 mod fusion_cli;
 mod fusion_leak;
+mod hil_sim_cli;
 mod plan_cli;
 mod thermal_confirm;

@@ -181,10 +181,9 @@ fn run(scene: Scene, cli: &Cli) -> Result<()> {
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
-        .init();
+    // Errors only unless RUST_LOG says otherwise: the e2e harness and people running the
+    // simulator by hand ask for more when they want it.
+    apache_host::init_tracing("error");
     let cli = Cli::parse();
     let scene = load_scene(&cli.scene)?;
     if let Some(dir) = &cli.render {

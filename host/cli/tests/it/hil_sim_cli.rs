@@ -25,7 +25,7 @@ fn probe(scene: &str, pan: f64, tilt: f64) -> serde_json::Value {
 }
 
 fn scene(name: &str) -> String {
-    format!("{}/scenes/{name}", env!("CARGO_MANIFEST_DIR"))
+    format!("{}/../../hil-sim/scenes/{name}", env!("CARGO_MANIFEST_DIR"))
 }
 
 fn within(got: &serde_json::Value, want: f64) {
