@@ -7,7 +7,7 @@
 //! them.
 
 pub mod cli;
-
+pub mod ctl;
 
 /// Logs go to stderr (stdout carries JSON for scripts); `RUST_LOG` selects the level, and
 /// `default` (an `EnvFilter` directive such as `"warn"`) applies when it is unset or invalid.

@@ -1,0 +1,249 @@
+//! `apache-ctl`: the mission planner's client of the head daemon, for people and scripts.
+//!
+//! Talks the planner link over a serial port (`--port`, e.g. the PTY `apache-head run
+//! --planner-serial pty` printed) or TCP (`--tcp`). Readable tables by default, one JSON
+//! object per command with `--json`. Exit codes: 0 success, 1 the job failed or was aborted,
+//! 2 the link failed (cannot open, closed, timeout), 3 the daemon refused the request (Nack).
+//!
+//! One module per command; [`names`] holds the names printed for the protocol's codes.
+
+pub mod confirm;
+pub mod inspect;
+pub mod jobs;
+pub mod motion;
+pub mod names;
+pub mod report;
+pub mod status;
+mod wait;
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{bail, Context};
+use apache_client::{ClientError, PlannerClient};
+use clap::{Parser, Subcommand};
+use serde::Serialize;
+
+/// Client of the Apache head daemon's planner link.
+#[derive(Parser, Debug)]
+#[command(name = "apache-ctl", version)]
+pub struct Cli {
+    /// Serial port of the planner link (e.g. the PTY printed by `apache-head run`).
+    #[arg(long, required_unless_present = "tcp", conflicts_with = "tcp")]
+    pub port: Option<PathBuf>,
+    /// Baud rate of the serial port.
+    #[arg(long, default_value_t = 115_200)]
+    pub baud: u32,
+    /// TCP address of the planner link instead of a serial port (development).
+    #[arg(long)]
+    pub tcp: Option<String>,
+    /// Print one JSON object on stdout instead of tables.
+    #[arg(long, global = true)]
+    pub json: bool,
+    /// Request timeout, seconds.
+    #[arg(long, default_value_t = 5.0)]
+    pub timeout: f64,
+    /// The command.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The commands of `apache-ctl`.
+#[derive(Subcommand, Debug)]
+#[command(allow_negative_numbers = true)]
+pub enum Command {
+    /// State, pose, faults and current job.
+    Status,
+    /// Home the PTU.
+    Home,
+    /// Point the head.
+    #[command(allow_negative_numbers = true)]
+    Goto(motion::GotoArgs),
+    /// Run an inspection job and wait for its report.
+    Inspect(inspect::InspectArgs),
+    /// Run a confirming gas scan around a suspected leak.
+    #[command(allow_negative_numbers = true)]
+    Confirm(confirm::ConfirmArgs),
+    /// Fetch a job's report (and its pictures with --out).
+    Report(report::ReportArgs),
+    /// List the daemon's jobs.
+    Jobs,
+    /// Controlled stop of all motion (pauses a running job).
+    Stop,
+    /// Emergency stop.
+    Estop,
+    /// Leave the emergency stop.
+    Clear,
+    /// Resume a paused or interrupted job and wait for it.
+    Resume(jobs::ResumeArgs),
+    /// Abort a job.
+    Abort(jobs::AbortArgs),
+}
+
+/// The link could not be opened (exit code 2, like the other link failures).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct LinkOpenError(String);
+
+/// The documented exit code of a failed command.
+pub fn exit_code(e: &anyhow::Error) -> u8 {
+    match e.downcast_ref::<ClientError>() {
+        Some(ClientError::Nack { .. }) => 3,
+        Some(ClientError::Unexpected { .. } | ClientError::UnknownJob(_)) => 1,
+        Some(_) => 2,
+        None if e.downcast_ref::<LinkOpenError>().is_some() => 2,
+        None => 1,
+    }
+}
+
+/// A failed command as `--json` reports it, on stdout like every other result.
+#[derive(Debug, Serialize)]
+pub struct ErrorJson {
+    /// What went wrong.
+    pub error: String,
+    /// The daemon's refusal code, when it refused.
+    pub nack: Option<String>,
+    /// The process's exit code.
+    pub exit_code: u8,
+}
+
+impl ErrorJson {
+    /// The report of `e`.
+    pub fn new(e: &anyhow::Error) -> Self {
+        let (error, nack) = match e.downcast_ref::<ClientError>() {
+            Some(ClientError::Nack { code, detail }) => (
+                format!("the daemon refused: {code:?}: {detail}"),
+                Some(format!("{code:?}")),
+            ),
+            _ => (format!("{e:#}"), None),
+        };
+        Self {
+            error,
+            nack,
+            exit_code: exit_code(e),
+        }
+    }
+}
+
+/// Opens the planner link the options name.
+async fn connect(cli: &Cli) -> anyhow::Result<PlannerClient> {
+    let timeout = Duration::try_from_secs_f64(cli.timeout)
+        .ok()
+        .filter(|t| !t.is_zero())
+        .context("--timeout must be a positive number of seconds")?;
+    if let Some(addr) = &cli.tcp {
+        let s = tokio::net::TcpStream::connect(addr)
+            .await
+            .map_err(|e| LinkOpenError(format!("cannot connect to {addr}: {e}")))?;
+        return Ok(PlannerClient::with_timeout(s, timeout));
+    }
+    let Some(port) = &cli.port else {
+        bail!("give --port PATH or --tcp ADDR");
+    };
+    let path = port.to_string_lossy().into_owned();
+    let s = tokio_serial::SerialStream::open(&tokio_serial::new(&path, cli.baud))
+        .map_err(|e| LinkOpenError(format!("cannot open {path}: {e}")))?;
+    Ok(PlannerClient::with_timeout(s, timeout))
+}
+
+/// Runs the command; returns the exit code of a command that ran (0, or 1 when its job
+/// did not complete).
+pub async fn run(cli: Cli) -> anyhow::Result<u8> {
+    let client = connect(&cli).await?;
+    let json = cli.json;
+    let c = &client;
+    match cli.command {
+        Command::Status => status::run(c, json).await,
+        Command::Home => motion::home(c, json).await,
+        Command::Goto(args) => motion::goto(c, args, json).await,
+        Command::Stop => motion::stop(c, json).await,
+        Command::Estop => motion::estop(c, json).await,
+        Command::Clear => motion::clear(c, json).await,
+        Command::Jobs => jobs::list(c, json).await,
+        Command::Abort(args) => jobs::abort(c, args, json).await,
+        Command::Resume(args) => jobs::resume(c, args, json).await,
+        Command::Inspect(args) => inspect::run(c, args, json).await,
+        Command::Confirm(args) => confirm::run(c, args, json).await,
+        Command::Report(args) => report::run(c, args, json).await,
+    }
+}
+
+/// `{"ok": true}`.
+#[derive(Debug, Serialize)]
+struct OkJson {
+    ok: bool,
+}
+
+/// The answer of a command without a result: `what` for people, `{"ok": true}` for scripts.
+fn ok(json: bool, what: &str) -> anyhow::Result<u8> {
+    if json {
+        print_json(&OkJson { ok: true })?;
+    } else {
+        println!("{what}");
+    }
+    Ok(0)
+}
+
+/// A result as JSON: through `serde_json::Value`, whose objects keep their keys sorted, so
+/// the output is the same whatever order a struct declares its fields in.
+fn json_value<T: Serialize>(v: &T) -> serde_json::Result<serde_json::Value> {
+    serde_json::to_value(v)
+}
+
+/// Prints a result as one line of JSON on stdout.
+pub fn print_json<T: Serialize>(v: &T) -> anyhow::Result<()> {
+    println!("{}", json_value(v)?);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn confirm_takes_positional_angles_or_a_file() {
+        let c = Cli::try_parse_from(["apache-ctl", "--tcp", "x", "confirm", "-3.5", "2"]).unwrap();
+        assert!(matches!(
+            c.command,
+            Command::Confirm(confirm::ConfirmArgs { pan: Some(p), tilt: Some(t), candidates: None, .. }) if p == -3.5 && t == 2.0
+        ));
+        let c = Cli::try_parse_from([
+            "apache-ctl",
+            "--tcp",
+            "x",
+            "confirm",
+            "--candidates",
+            "c.json",
+        ])
+        .unwrap();
+        assert!(matches!(
+            c.command,
+            Command::Confirm(confirm::ConfirmArgs {
+                pan: None,
+                candidates: Some(_),
+                ..
+            })
+        ));
+        assert!(Cli::try_parse_from(["apache-ctl", "--tcp", "x", "confirm"]).is_err());
+        assert!(Cli::try_parse_from([
+            "apache-ctl",
+            "--tcp",
+            "x",
+            "confirm",
+            "1",
+            "2",
+            "--candidates",
+            "c"
+        ])
+        .is_err());
+    }
+
+    #[test]
+    fn goto_takes_negative_angles() {
+        let c = Cli::try_parse_from(["apache-ctl", "--tcp", "x", "goto", "-10", "-5.5"]).unwrap();
+        assert!(matches!(
+            c.command,
+            Command::Goto(motion::GotoArgs { pan, tilt, speed }) if pan == -10.0 && tilt == -5.5 && speed == 0.0
+        ));
+    }
+}

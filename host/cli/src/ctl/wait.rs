@@ -1,0 +1,147 @@
+//! Waiting for a started job: a progress bar on a terminal, then its summary and report.
+
+use std::io::IsTerminal;
+use std::time::Duration;
+
+use apache_client::{ClientError, PlannerClient, Report};
+use apache_protocol::planner::{Event, HeadState, JobState};
+use apache_protocol::units::{mdeg_to_deg, wire_to_ppm_m};
+use serde::Serialize;
+
+use super::jobs::JobJson;
+use super::names::state_name;
+use super::{print_json, report};
+
+/// A finished job as `--json` shows it: its summary and its report (`null` when the job
+/// ended without one, or it could not be fetched).
+#[derive(Debug, Serialize)]
+struct FinishedJson {
+    #[serde(flatten)]
+    job: JobJson,
+    report: Option<Report>,
+}
+
+/// `--no-wait`: the job started.
+#[derive(Debug, Serialize)]
+struct StartedJson {
+    job_id: u32,
+    state: &'static str,
+}
+
+/// Waits for the job (progress bar on a terminal), then prints its summary and report.
+/// Exit code 0 when the job is done, 1 otherwise.
+pub async fn finish_job(
+    client: &PlannerClient,
+    job: u32,
+    mut events: tokio::sync::broadcast::Receiver<Event>,
+    no_wait: bool,
+    json: bool,
+) -> anyhow::Result<u8> {
+    if no_wait {
+        if json {
+            print_json(&StartedJson {
+                job_id: job,
+                state: "running",
+            })?;
+        } else {
+            println!("job {job} started");
+        }
+        return Ok(0);
+    }
+    let bar = (!json && std::io::stderr().is_terminal()).then(|| {
+        let bar = indicatif::ProgressBar::new(1);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} job {prefix} {msg:<28} [{bar:30}] {pos}/{len} ({elapsed})",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
+        );
+        bar.set_prefix(job.to_string());
+        bar.enable_steady_tick(Duration::from_millis(200));
+        bar
+    });
+    let watch = async {
+        let (mut readings, mut leaks) = (0u64, 0u64);
+        let mut phase = HeadState::Idle;
+        loop {
+            let Ok(ev) = events.recv().await else {
+                // Lagged or closed: the poll in wait_job_done decides; keep the bar alive.
+                if !client.is_open() {
+                    return;
+                }
+                continue;
+            };
+            let Some(bar) = &bar else { continue };
+            match ev {
+                Event::Progress {
+                    job_id,
+                    phase: p,
+                    done,
+                    total,
+                } if job_id == job => {
+                    phase = p;
+                    bar.set_length(u64::from(total.max(1)));
+                    bar.set_position(u64::from(done));
+                }
+                Event::GasReading { job_id, .. } if job_id == job => readings += 1,
+                Event::LeakFound {
+                    job_id,
+                    pose,
+                    peak_ppm_m_x10,
+                    ..
+                } if job_id == job => {
+                    leaks += 1;
+                    bar.println(format!(
+                        "leak at pan {:.2}° tilt {:.2}°, {:.0} ppm·m",
+                        mdeg_to_deg(pose.pan),
+                        mdeg_to_deg(pose.tilt),
+                        wire_to_ppm_m(peak_ppm_m_x10)
+                    ));
+                }
+                Event::Fault { code, detail } => {
+                    bar.println(format!("fault {code:?}: {detail}"));
+                }
+                _ => {}
+            }
+            bar.set_message(format!(
+                "{} {readings} readings {leaks} leaks",
+                state_name(phase)
+            ));
+        }
+    };
+    let summary = tokio::select! {
+        r = client.wait_job_done(job, Duration::from_millis(500)) => r?,
+        _ = watch => return Err(ClientError::Closed.into()),
+    };
+    if let Some(bar) = &bar {
+        bar.finish_and_clear();
+    }
+    let report = if summary.state == JobState::Done || summary.state == JobState::Failed {
+        report::fetch(client, job).await.ok()
+    } else {
+        None
+    };
+    if json {
+        print_json(&FinishedJson {
+            job: JobJson::from(&summary),
+            report,
+        })?;
+    } else {
+        println!(
+            "job {} {}: {} readings, {} leaks",
+            summary.job_id,
+            super::names::job_state_name(summary.state),
+            summary.readings,
+            summary.leaks
+        );
+        if let Some(r) = &report {
+            report::print(r);
+        }
+    }
+    Ok(if summary.state == JobState::Done {
+        0
+    } else {
+        1
+    })
+}
