@@ -8,7 +8,12 @@ use apache_analysis::fusion::images::{
 };
 use apache_analysis::fusion::register::{corner_error, Similarity};
 use apache_analysis::fusion::synth::synth_pair_with;
+use apache_tests::{json_stdout, output_err, output_ok};
 use nalgebra::Matrix4;
+
+fn apache_head() -> std::process::Command {
+    std::process::Command::new(env!("CARGO_BIN_EXE_apache-head"))
+}
 
 /// A depth and a thermal camera 4.5 cm apart (distortion is the mapping tests' concern).
 fn cams() -> (CameraModel, CameraModel, Matrix4<f64>) {
@@ -36,8 +41,7 @@ fn cams() -> (CameraModel, CameraModel, Matrix4<f64>) {
 
 #[test]
 fn project_cli_writes_csv_and_products() {
-    let dir = std::env::temp_dir().join(format!("fusion-project-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = crate::scratch("fusion-project");
     let (dc, tc, t) = cams();
     std::fs::write(dir.join("dc.yaml"), camera_to_opencv_yaml(&dc)).unwrap();
     std::fs::write(dir.join("tc.yaml"), camera_to_opencv_yaml(&tc)).unwrap();
@@ -51,27 +55,22 @@ fn project_cli_writes_csv_and_products() {
     let valid = d.iter().filter(|v| **v != 0).count();
     save_depth_png(&dir.join("d.png"), &DepthImage::new(640, 480, d).unwrap()).unwrap();
     save_thermal_png(&dir.join("t.png"), &ImageF32::filled(382, 288, 31.5)).unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_apache-head"))
-        .args(["project", "--depth"])
-        .arg(dir.join("d.png"))
-        .arg("--depth-camera")
-        .arg(dir.join("dc.yaml"))
-        .arg("--thermal-camera")
-        .arg(dir.join("tc.yaml"))
-        .arg("--extrinsics")
-        .arg(dir.join("e.yaml"))
-        .arg("--thermal")
-        .arg(dir.join("t.png"))
-        .arg("--csv")
-        .arg(dir.join("o.csv"))
-        .arg("--out")
-        .arg(dir.join("out"))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    output_ok(
+        apache_head()
+            .args(["project", "--depth"])
+            .arg(dir.join("d.png"))
+            .arg("--depth-camera")
+            .arg(dir.join("dc.yaml"))
+            .arg("--thermal-camera")
+            .arg(dir.join("tc.yaml"))
+            .arg("--extrinsics")
+            .arg(dir.join("e.yaml"))
+            .arg("--thermal")
+            .arg(dir.join("t.png"))
+            .arg("--csv")
+            .arg(dir.join("o.csv"))
+            .arg("--out")
+            .arg(dir.join("out")),
     );
     let csv = std::fs::read_to_string(dir.join("o.csv")).unwrap();
     let mut lines = csv.lines();
@@ -87,21 +86,20 @@ fn project_cli_writes_csv_and_products() {
     }
     // A bad calibration file is an error, not a panic.
     std::fs::write(dir.join("bad.yaml"), "image_width: 640\n").unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_apache-head"))
-        .args(["project", "--depth"])
-        .arg(dir.join("d.png"))
-        .arg("--depth-camera")
-        .arg(dir.join("bad.yaml"))
-        .arg("--thermal-camera")
-        .arg(dir.join("tc.yaml"))
-        .arg("--extrinsics")
-        .arg(dir.join("e.yaml"))
-        .arg("--thermal")
-        .arg(dir.join("t.png"))
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("image_height"));
+    let err = output_err(
+        apache_head()
+            .args(["project", "--depth"])
+            .arg(dir.join("d.png"))
+            .arg("--depth-camera")
+            .arg(dir.join("bad.yaml"))
+            .arg("--thermal-camera")
+            .arg(dir.join("tc.yaml"))
+            .arg("--extrinsics")
+            .arg(dir.join("e.yaml"))
+            .arg("--thermal")
+            .arg(dir.join("t.png")),
+    );
+    assert!(err.contains("image_height"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -114,8 +112,7 @@ fn register_cli_prints_the_contract_json() {
         scale: 1.0,
     };
     let p = synth_pair_with(7, 640, 480, 382, 288, truth);
-    let dir = std::env::temp_dir().join(format!("fusion-register-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = crate::scratch("fusion-register");
     let to8 = |d: &[f32], lo: f32, hi: f32| -> Vec<u8> {
         d.iter()
             .flat_map(|v| [(((v - lo) / (hi - lo)).clamp(0.0, 1.0) * 255.0) as u8; 3])
@@ -123,21 +120,16 @@ fn register_cli_prints_the_contract_json() {
     };
     save_rgb_png(&dir.join("v.png"), 640, 480, to8(&p.visual.data, 0.0, 1.0)).unwrap();
     apache_analysis::fusion::images::save_thermal_png(&dir.join("t.png"), &p.thermal).unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_apache-head"))
-        .args(["register", "--json", "--init", "128,93,0,1", "--visual"])
-        .arg(dir.join("v.png"))
-        .arg("--thermal")
-        .arg(dir.join("t.png"))
-        .arg("--out")
-        .arg(&dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = output_ok(
+        apache_head()
+            .args(["register", "--json", "--init", "128,93,0,1", "--visual"])
+            .arg(dir.join("v.png"))
+            .arg("--thermal")
+            .arg(dir.join("t.png"))
+            .arg("--out")
+            .arg(&dir),
     );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = json_stdout(&out);
     let h = v["homography"].as_array().unwrap();
     assert_eq!(h.len(), 3);
     let m = nalgebra::Matrix3::from_fn(|r, c| h[r][c].as_f64().unwrap());
@@ -148,13 +140,12 @@ fn register_cli_prints_the_contract_json() {
     assert!(v["time_ms"].as_f64().unwrap() > 0.0);
     assert!(dir.join("overlay.png").exists());
     // Bad --init is a clean error.
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_apache-head"))
-        .args(["register", "--init", "1,2,3", "--visual"])
-        .arg(dir.join("v.png"))
-        .arg("--thermal")
-        .arg(dir.join("t.png"))
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
+    output_err(
+        apache_head()
+            .args(["register", "--init", "1,2,3", "--visual"])
+            .arg(dir.join("v.png"))
+            .arg("--thermal")
+            .arg(dir.join("t.png")),
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

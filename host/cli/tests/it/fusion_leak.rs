@@ -54,7 +54,7 @@ ppm = 15000.0
 "#;
 
 fn run(scene: &Scene, name: &str) -> (RenderOutput, Vec<apache_analysis::fusion::LeakCandidate>) {
-    let dir = std::env::temp_dir().join(format!("fusion-leak-{name}-{}", std::process::id()));
+    let dir = crate::scratch(&format!("fusion-leak-{name}"));
     let out = render_scene(scene, &dir, &RenderConfig::default()).unwrap();
     let view = &out.views[0];
     let dc = load_camera(&out.depth_camera).unwrap();

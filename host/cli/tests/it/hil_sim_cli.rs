@@ -1,31 +1,32 @@
 //! The `hil-sim` binary's probe against hand-computed path integrals (within 0.5 %).
 
 use std::process::Command;
+use std::time::Duration;
+
+use apache_tests::{json_stdout, output_err, output_ok, sim_scene, Proc};
+
+use crate::scratch;
+
+fn hil_sim() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_hil-sim"))
+}
 
 fn probe(scene: &str, pan: f64, tilt: f64) -> serde_json::Value {
-    let out = Command::new(env!("CARGO_BIN_EXE_hil-sim"))
-        .args([
-            "--scene",
-            scene,
-            "--probe",
-            &pan.to_string(),
-            &tilt.to_string(),
-            "--json",
-        ])
-        .output()
-        .expect("run hil-sim");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = String::from_utf8(out.stdout).unwrap();
+    let out = output_ok(hil_sim().args([
+        "--scene",
+        scene,
+        "--probe",
+        &pan.to_string(),
+        &tilt.to_string(),
+        "--json",
+    ]));
+    let text = String::from_utf8_lossy(&out.stdout);
     assert_eq!(text.lines().count(), 1, "{text}");
-    serde_json::from_str(&text).unwrap()
+    json_stdout(&out)
 }
 
 fn scene(name: &str) -> String {
-    format!("{}/../../hil-sim/scenes/{name}", env!("CARGO_MANIFEST_DIR"))
+    sim_scene(name).to_string_lossy().into_owned()
 }
 
 fn within(got: &serde_json::Value, want: f64) {
@@ -82,54 +83,37 @@ fn paper_lab_cell_window_and_pipe() {
 
 #[test]
 fn bad_scene_is_a_clear_error() {
-    let dir = std::env::temp_dir().join(format!("hil-sim-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = scratch("hil-sim-cli");
     let f = dir.join("bad.toml");
     std::fs::write(&f, "name = \"x\"\n[head]\nposition = [0.0, 0.0]\n").unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_hil-sim"))
-        .args([
-            "--scene",
-            f.to_str().unwrap(),
-            "--probe",
-            "0",
-            "0",
-            "--json",
-        ])
-        .env("RUST_BACKTRACE", "0")
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = output_err(
+        hil_sim()
+            .args([
+                "--scene",
+                f.to_str().unwrap(),
+                "--probe",
+                "0",
+                "0",
+                "--json",
+            ])
+            .env("RUST_BACKTRACE", "0"),
+    );
     assert!(err.contains("bad.toml:3"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Kills the simulator even when an assertion fails.
-struct KillOnDrop(std::process::Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 #[test]
 fn binary_prints_its_ptys_and_the_lrf_answers_on_one() {
-    use std::io::{BufRead, Read, Write};
-    let child = Command::new(env!("CARGO_BIN_EXE_hil-sim"))
-        .args(["--scene", "paper-lab", "--seed", "4"])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .expect("start hil-sim");
-    let mut child = KillOnDrop(child);
-    let mut line = String::new();
-    let stdout = child.0.stdout.take().unwrap();
-    std::io::BufReader::new(stdout)
-        .read_line(&mut line)
-        .unwrap();
-    let v: serde_json::Value = serde_json::from_str(&line).expect("one JSON line");
+    use std::io::{Read, Write};
+    let dir = scratch("hil-sim-ptys");
+    let mut cmd = hil_sim();
+    cmd.args(["--scene", "paper-lab", "--seed", "4"]);
+    // Killed when dropped, even when an assertion fails.
+    let mut sim = Proc::spawn("hil-sim", cmd, &dir).expect("start hil-sim");
+    let v = sim
+        .json_line(Duration::from_secs(20))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let line = &v;
     for key in ["ptu_serial", "lrf_serial", "rmld_serial"] {
         assert!(
             v[key].as_str().is_some_and(|p| p.starts_with("/dev/")),
@@ -155,17 +139,10 @@ fn binary_prints_its_ptys_and_the_lrf_answers_on_one() {
 
 #[test]
 fn render_writes_the_camera_views() {
-    let dir = std::env::temp_dir().join(format!("hil-sim-render-{}", std::process::id()));
-    let out = Command::new(env!("CARGO_BIN_EXE_hil-sim"))
-        .args(["--scene", "paper-lab", "--render", dir.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let dir = scratch("hil-sim-render");
+    let out =
+        output_ok(hil_sim().args(["--scene", "paper-lab", "--render", dir.to_str().unwrap()]));
+    let v = json_stdout(&out);
     let depth = v["views"][0]["depth"].as_str().expect("a depth image");
     assert!(std::path::Path::new(depth).is_file());
     let _ = std::fs::remove_dir_all(&dir);
@@ -173,17 +150,14 @@ fn render_writes_the_camera_views() {
 
 #[test]
 fn bad_fault_file_is_a_clear_error() {
-    let dir = std::env::temp_dir().join(format!("hil-sim-faults-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = scratch("hil-sim-faults");
     let f = dir.join("faults.toml");
     std::fs::write(&f, "[rmld]\nloss_rate = 2.0\n").unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_hil-sim"))
-        .args(["--scene", "paper-lab", "--faults", f.to_str().unwrap()])
-        .env("RUST_BACKTRACE", "0")
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = output_err(
+        hil_sim()
+            .args(["--scene", "paper-lab", "--faults", f.to_str().unwrap()])
+            .env("RUST_BACKTRACE", "0"),
+    );
     assert!(err.contains("rmld.loss_rate"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -7,3 +7,8 @@ mod fusion_leak;
 mod hil_sim_cli;
 mod plan_cli;
 mod thermal_confirm;
+
+/// A fresh scratch directory for one test, under `target/tmp/it/`.
+fn scratch(test: &str) -> std::path::PathBuf {
+    apache_tests::scratch(concat!(env!("CARGO_TARGET_TMPDIR"), "/it"), test)
+}

@@ -3,6 +3,8 @@
 use std::io::Write;
 use std::process::Command;
 
+use apache_tests::{json_stdout, output_err, output_ok};
+
 use apache_analysis::planning::synthetic::{paper_lab, scan};
 use apache_analysis::planning::{cloud_from_grid, PlannerConfig, Window};
 
@@ -24,8 +26,7 @@ fn write_binary_ply(path: &std::path::Path, pts: &[[f64; 3]]) {
 
 #[test]
 fn plan_json_from_binary_ply() {
-    let dir = std::env::temp_dir().join(format!("apache-plan-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = crate::scratch("plan-cli");
     let w = Window {
         pan_deg: [-25.0, 25.0],
         tilt_deg: [-25.0, 25.0],
@@ -35,16 +36,15 @@ fn plan_json_from_binary_ply() {
     let ply = dir.join("lab.ply");
     write_binary_ply(&ply, &cloud.points);
     let out = dir.join("out");
-    let o = Command::new(env!("CARGO_BIN_EXE_apache-head"))
-        .args(["plan", "--json", "--cloud"])
-        .arg(&ply)
-        .arg("--out")
-        .arg(&out)
-        .args(["--window", "-25,25,-25,25", "--step", "1"])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let o = output_ok(
+        Command::new(env!("CARGO_BIN_EXE_apache-head"))
+            .args(["plan", "--json", "--cloud"])
+            .arg(&ply)
+            .arg("--out")
+            .arg(&out)
+            .args(["--window", "-25,25,-25,25", "--step", "1"]),
+    );
+    let j = json_stdout(&o);
     for key in [
         "planes",
         "cylinders",
@@ -81,12 +81,11 @@ fn plan_json_from_binary_ply() {
 
     // A corrupt file is a clean error, not a panic.
     std::fs::write(dir.join("bad.ply"), b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n").unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_apache-head"))
-        .args(["plan", "--cloud"])
-        .arg(dir.join("bad.ply"))
-        .output()
-        .unwrap();
-    assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("truncated"));
+    let err = output_err(
+        Command::new(env!("CARGO_BIN_EXE_apache-head"))
+            .args(["plan", "--cloud"])
+            .arg(dir.join("bad.ply")),
+    );
+    assert!(err.contains("truncated"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

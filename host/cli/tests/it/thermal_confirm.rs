@@ -29,16 +29,11 @@ peak_ppm = 3000.0
 const LEAK_CENTER: [f64; 3] = [4.03, -0.2, 0.72];
 
 fn scene_path(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../hil-sim/scenes")
-        .join(format!("{name}.toml"))
+    apache_tests::sim_scene(&format!("{name}.toml"))
 }
 
 fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("thermal-confirm-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    crate::scratch(&format!("thermal-confirm-{name}"))
 }
 
 /// paper-lab with [`LEAK`] added, as a scene file in `dir`.
@@ -157,8 +152,7 @@ fn project_writes_candidates_from_segmentation_or_given_labels() {
             .arg("--candidates")
             .arg(file)
             .args(extra);
-        let o = cmd.output().unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        apache_tests::output_ok(&mut cmd);
         serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap()
     };
     let pose = v.pose_file.as_os_str();
@@ -208,17 +202,16 @@ fn demo_confirms_the_thermal_candidate_on_the_leaking_pipe() {
     let dir = scratch("demo");
     let (path, scene) = leaky_lab(&dir);
     let out = dir.join("out");
-    let o = Command::new(env!("CARGO_BIN_EXE_apache-head"))
-        .arg("demo")
-        .arg("--json")
-        .arg("--scene")
-        .arg(&path)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let o = apache_tests::output_ok(
+        Command::new(env!("CARGO_BIN_EXE_apache-head"))
+            .arg("demo")
+            .arg("--json")
+            .arg("--scene")
+            .arg(&path)
+            .arg("--out")
+            .arg(&out),
+    );
+    let v: Value = apache_tests::json_stdout(&o);
     assert_eq!(v["scene"], "paper-lab-leak");
     let th = &v["thermal"];
     let cands = th["candidates"].as_array().unwrap();

@@ -4,15 +4,15 @@
 //! reading the planner saw (a `GasReading` event is the acknowledgement) is in the final
 //! record, and no reading's pose ever left the PTU's soft limits.
 
-mod common;
-
 use std::collections::BTreeMap;
 use std::time::Duration;
 
 use apache_client::PlannerClient;
 use apache_protocol::planner::{Event, HeadFault, InspectionRequest, RiskParams, Strategy, Window};
 use apache_protocol::units::{mdeg_to_deg, wire_to_ppm_m};
-use common::{ctl_json, scene, scratch, start_head, start_sim};
+use apache_tests::{ctl_json, scene, start_head, start_sim};
+
+use crate::scratch;
 use serde_json::Value;
 
 /// Fault schedule in simulated seconds since hil-sim started (real time: `--realtime`).
@@ -65,6 +65,7 @@ fn record(seen: &mut BTreeMap<u32, Seen>, ev: &Event, job: u32) {
 
 #[test]
 fn inspection_survives_faults_and_a_kill_9() {
+    let _one = crate::one_at_a_time();
     let dir = scratch("faults_and_restart");
     let faults = dir.join("faults.toml");
     std::fs::write(&faults, FAULTS).unwrap();

@@ -2,8 +2,6 @@
 //! under tokio's paused clock (the demo's set-up, on a small scene): a raster job's events,
 //! report and pictures agree with each other and with the simulator's ground truth.
 
-mod common;
-
 use std::cell::Cell;
 use std::time::Duration;
 
@@ -18,13 +16,16 @@ use apache_protocol::planner::{
     PLANNER_LINK_VERSION,
 };
 use apache_protocol::units::mdeg_to_deg;
-use common::{angles_to, has_leak_near, scene, scratch};
+use apache_tests::{angles_to, has_leak_near, scene};
+
+use crate::scratch;
 
 const CELL: [f64; 3] = [4.1, 0.4, 0.815];
 const HEAD: [f64; 3] = [0.0, 0.0, 1.0];
 
 #[test]
 fn client_runs_a_raster_job_against_the_simulated_head() {
+    let _one = crate::one_at_a_time();
     let dir = scratch("in_process");
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -2,8 +2,6 @@
 //! bytes and damaged frames are skipped without killing the link, out-of-range requests
 //! (fuzzed from the message types) all get Nacks, and none of them moves the PTU.
 
-mod common;
-
 use std::time::Duration;
 
 use apache_protocol::frame::{self, Decoder, RawFrame, MAX_PLANNER_FRAME};
@@ -12,7 +10,9 @@ use apache_protocol::planner::{
     ResponseBody, RiskParams, Status, Strategy, Window,
 };
 use apache_protocol::ptu::PanTilt;
-use common::{scene, scratch, start_head, start_sim};
+use apache_tests::{scene, start_head, start_sim};
+
+use crate::scratch;
 use rand::{Rng, SeedableRng};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::time::{timeout, Instant};
@@ -279,8 +279,17 @@ fn assert_same_pose(before: &Status, after: &Status, what: &str) {
     );
 }
 
-#[tokio::test]
-async fn malformed_and_out_of_range_requests_are_refused_and_never_move_the_ptu() {
+#[test]
+fn malformed_and_out_of_range_requests_are_refused_and_never_move_the_ptu() {
+    let _one = crate::one_at_a_time();
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("a tokio runtime")
+        .block_on(malformed_and_out_of_range_requests());
+}
+
+async fn malformed_and_out_of_range_requests() {
     let dir = scratch("malformed_requests");
     // A keep-out box at pan 30..40°, tilt -5..5° (people's side of the lab).
     let cfg = dir.join("head.toml");

@@ -2,12 +2,12 @@
 //! the sample cell, the risk-based scan is at least twice as fast as the raster, and the
 //! thermal stage finds no cold spot (the sealed cell cools nothing).
 
-mod common;
-
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{bin, scratch, Proc};
+use apache_tests::{bin, Proc};
+
+use crate::scratch;
 use serde_json::Value;
 
 /// The sample cell of `paper-lab`, and where the head sees it from.
@@ -18,7 +18,7 @@ const HEAD: [f64; 3] = [0.0, 0.0, 1.0];
 /// leak's position, within 0.6 m of the cell. (The position is the surface the beam hit
 /// behind the gas: the cell sits in front of the wall, 0.4 m nearer than the wall itself.)
 fn finds_cell(run: &Value) -> bool {
-    let (pan, tilt) = common::angles_to(HEAD, CELL);
+    let (pan, tilt) = apache_tests::angles_to(HEAD, CELL);
     run["leaks"].as_array().is_some_and(|ls| {
         ls.iter().any(|l| {
             let near = |k: &str, x: f64| (l[k].as_f64().unwrap_or(f64::NAN) - x).abs() <= 1.0;
@@ -41,6 +41,7 @@ fn finds_cell(run: &Value) -> bool {
 
 #[test]
 fn demo_json_on_paper_lab() {
+    let _one = crate::one_at_a_time();
     let dir = scratch("demo");
     let out = dir.join("out");
     let mut cmd = Command::new(bin("apache-head"));

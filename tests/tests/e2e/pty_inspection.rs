@@ -3,11 +3,11 @@
 //! then `apache-ctl confirm --candidates` (a thermal candidates file) confirms gas at the
 //! cell and not at a bare spot of the wall.
 
-mod common;
-
 use std::time::{Duration, Instant};
 
-use common::{angles_to, ctl_json, has_leak_near, scene, scratch, start_head, start_sim};
+use apache_tests::{angles_to, ctl_json, has_leak_near, scene, start_head, start_sim};
+
+use crate::scratch;
 
 /// The sample cell of `small-lab.toml` and the head it is seen from.
 const CELL: [f64; 3] = [4.1, 0.4, 0.815];
@@ -15,6 +15,7 @@ const HEAD: [f64; 3] = [0.0, 0.0, 1.0];
 
 #[test]
 fn risk_inspection_over_ptys_finds_the_cell() {
+    let _one = crate::one_at_a_time();
     let dir = scratch("pty_inspection");
     let sim = start_sim(&scene("small-lab.toml"), &[], &dir).unwrap();
     let mut head = start_head(&sim, &dir.join("data"), &[], &dir).unwrap();
