@@ -11,7 +11,7 @@ use apache_protocol::units::deg_to_umdeg;
 use serde::Serialize;
 
 use super::jobs::next_job_id;
-use super::names::job_state_name;
+
 use super::{print_json, report, wait};
 
 /// Arguments of `apache-ctl confirm`.
@@ -136,7 +136,7 @@ async fn confirm_candidates(
             );
         }
     }
-    let done = job_state_name(JobState::Done);
+    let done = JobState::Done.as_str();
     Ok(if rows.iter().all(|r| r.state == done) {
         0
     } else {
@@ -173,7 +173,7 @@ async fn run_confirms(
             job_id: job,
             pan_deg: pan,
             tilt_deg: tilt,
-            state: job_state_name(summary.state),
+            state: summary.state.as_str(),
             confirmed,
             peak_ppm_m,
         });

@@ -5,7 +5,6 @@ use apache_client::PlannerClient;
 use apache_protocol::planner::JobSummary;
 use serde::Serialize;
 
-use super::names::job_state_name;
 use super::{ok, print_json, wait};
 
 /// One job as `--json` shows it.
@@ -25,7 +24,7 @@ impl From<&JobSummary> for JobJson {
     fn from(j: &JobSummary) -> Self {
         Self {
             job_id: j.job_id,
-            state: job_state_name(j.state),
+            state: j.state.as_str(),
             readings: j.readings,
             leaks: j.leaks,
         }
@@ -73,7 +72,7 @@ pub async fn list(client: &PlannerClient, json: bool) -> anyhow::Result<u8> {
             println!(
                 "{:>8}  {:<10} {:>9} {:>6}",
                 j.job_id,
-                job_state_name(j.state),
+                j.state.as_str(),
                 j.readings,
                 j.leaks
             );

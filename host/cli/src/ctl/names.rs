@@ -1,33 +1,7 @@
-//! The names `apache-ctl` prints for the protocol's codes (in tables and in `--json`).
-//!
-//! Kept together so that they can give way to the protocol's own names in one place.
+//! The names `apache-ctl` prints for the protocol's fault bits (in tables and in `--json`);
+//! states and job states print their protocol names (`as_str()`).
 
-use apache_protocol::planner::{HeadFault, HeadState, JobState};
-
-/// The name of a daemon state.
-pub fn state_name(s: HeadState) -> &'static str {
-    match s {
-        HeadState::Idle => "idle",
-        HeadState::Homing => "homing",
-        HeadState::DepthScan => "depth_scan",
-        HeadState::Planning => "planning",
-        HeadState::GasScan => "gas_scan",
-        HeadState::Paused => "paused",
-        HeadState::Fault => "fault",
-        HeadState::EStop => "estop",
-    }
-}
-
-/// The name of a job state.
-pub fn job_state_name(s: JobState) -> &'static str {
-    match s {
-        JobState::Running => "running",
-        JobState::Resumable => "resumable",
-        JobState::Done => "done",
-        JobState::Aborted => "aborted",
-        JobState::Failed => "failed",
-    }
-}
+use apache_protocol::planner::HeadFault;
 
 /// The names of the faults set in a `Status::faults` bit set, lowest bit first; bits
 /// without a name are `fault_<code>`.
@@ -36,12 +10,8 @@ pub fn fault_names(bits: u32) -> Vec<String> {
         .map(HeadFault::from_u8)
         .filter(|f| bits & f.bit() != 0)
         .map(|f| match f {
-            HeadFault::PtuLost => "ptu_lost".to_owned(),
-            HeadFault::PtuFault => "ptu_fault".to_owned(),
-            HeadFault::RmldLost => "rmld_lost".to_owned(),
-            HeadFault::LrfLost => "lrf_lost".to_owned(),
-            HeadFault::Journal => "journal".to_owned(),
-            other => format!("fault_{}", other.to_u8()),
+            HeadFault::Unknown(code) => format!("fault_{code}"),
+            known => known.as_str().to_owned(),
         })
         .collect()
 }

@@ -4,7 +4,7 @@ use apache_client::PlannerClient;
 use apache_protocol::units::mdeg_to_deg;
 use serde::Serialize;
 
-use super::names::{fault_names, state_name};
+use super::names::fault_names;
 use super::print_json;
 
 /// `status --json`.
@@ -22,7 +22,7 @@ struct StatusJson {
 pub async fn run(client: &PlannerClient, json: bool) -> anyhow::Result<u8> {
     let s = client.status().await?;
     let out = StatusJson {
-        state: state_name(s.state),
+        state: s.state.as_str(),
         pan_deg: mdeg_to_deg(s.pose.pan),
         tilt_deg: mdeg_to_deg(s.pose.tilt),
         homed: s.homed,

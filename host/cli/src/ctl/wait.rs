@@ -9,7 +9,7 @@ use apache_protocol::units::{mdeg_to_deg, wire_to_ppm_m};
 use serde::Serialize;
 
 use super::jobs::JobJson;
-use super::names::state_name;
+
 use super::{print_json, report};
 
 /// A finished job as `--json` shows it: its summary and its report (`null` when the job
@@ -106,7 +106,7 @@ pub async fn finish_job(
             }
             bar.set_message(format!(
                 "{} {readings} readings {leaks} leaks",
-                state_name(phase)
+                phase.as_str()
             ));
         }
     };
@@ -131,7 +131,7 @@ pub async fn finish_job(
         println!(
             "job {} {}: {} readings, {} leaks",
             summary.job_id,
-            super::names::job_state_name(summary.state),
+            summary.state.as_str(),
             summary.readings,
             summary.leaks
         );
