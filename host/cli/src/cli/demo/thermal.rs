@@ -52,7 +52,8 @@ pub struct Thermal {
 impl Thermal {
     /// Total gas scan time of the confirm jobs, simulated s.
     pub fn confirm_scan_time_s(&self) -> f64 {
-        self.candidates.iter().map(|c| c.scan_time_s).sum()
+        // A fold from +0.0: `sum()` of no floats is -0.0, which prints as "-0.0".
+        self.candidates.iter().fold(0.0, |t, c| t + c.scan_time_s)
     }
 }
 
