@@ -8,6 +8,7 @@
 //! - [`lrf`], [`rmld`]: the ASCII line protocols of the laser range finder and the methane
 //!   detector.
 //! - [`units`]: the fixed-point wire units and their conversions.
+//! - [`sign`]: HMAC-SHA256 frame signatures against forged and replayed frames.
 //!
 //! `no_std`, no allocator; no decoder or parser in this crate panics on any input.
 #![no_std]
@@ -20,4 +21,5 @@ pub mod lrf;
 pub mod planner;
 pub mod ptu;
 pub mod rmld;
+pub mod sign;
 pub mod units;
