@@ -34,7 +34,7 @@ use super::filters::{
 use super::images::{quantile_range, ImageF32};
 use super::mi::JointHistogram;
 use super::powell::{axis_directions, minimize, PowellOptions, PowellResult};
-use crate::parallel::run_parallel;
+use crate::parallel::par_map;
 
 /// Errors of the registration.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -880,30 +880,6 @@ fn build_levels(
         })
         .collect();
     Ok(pyr)
-}
-
-/// `f` of every item, on up to `threads` scoped threads over contiguous chunks. The results
-/// come back in item order and each is computed alone, so they do not depend on `threads`.
-fn par_map<A: Sync, B: Send>(items: &[A], threads: usize, f: impl Fn(&A) -> B + Sync) -> Vec<B> {
-    let threads = threads.clamp(1, items.len().max(1));
-    if threads == 1 {
-        return items.iter().map(&f).collect();
-    }
-    let chunk = items.len().div_ceil(threads);
-    let mut out: Vec<Option<B>> = items.iter().map(|_| None).collect();
-    let parts: Vec<(&[A], &mut [Option<B>])> =
-        items.chunks(chunk).zip(out.chunks_mut(chunk)).collect();
-    run_parallel(parts, |(part, slots)| {
-        for (x, slot) in part.iter().zip(slots) {
-            *slot = Some(f(x));
-        }
-    });
-    // Items whose thread could not be started are computed here.
-    items
-        .iter()
-        .zip(out)
-        .map(|(x, r)| r.unwrap_or_else(|| f(x)))
-        .collect()
 }
 
 /// The best `keep` of `scored` (sorted best first) that differ from every better pick by at

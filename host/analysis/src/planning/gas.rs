@@ -110,8 +110,7 @@ pub fn source_range(
         return None;
     }
     let near = |cell: usize| {
-        let (c, r) = (cell % depth.cols.max(1), cell / depth.cols.max(1));
-        let (p, t) = depth.angles(c, r);
+        let [p, t] = depth.layout().cell_angles(cell);
         (p - pan_deg).hypot(t - tilt_deg) <= reach + 1e-9
     };
     // (surface range, source range on the axis) of the nearest cylinder surface.
@@ -143,6 +142,17 @@ pub fn source_range(
 }
 
 impl GasImage {
+    /// The image's angular layout.
+    fn layout(&self) -> super::grid::AngleGrid {
+        super::grid::AngleGrid {
+            pan0_deg: self.pan0_deg,
+            tilt0_deg: self.tilt0_deg,
+            step_deg: self.step_deg,
+            cols: self.cols,
+            rows: self.rows,
+        }
+    }
+
     /// Builds the image: each reading's excess over background (ambient × range where the depth
     /// is known, else the median reading) is splatted with a Gaussian footprint of the beam's
     /// full angle; hotspots above `cfg.alarm_ppm_m` are clustered (8-connected) into leaks.
@@ -324,16 +334,12 @@ impl GasImage {
                         .total_cmp(&self.excess_ppm_m[b].unwrap_or(f64::MIN))
                 })
                 .unwrap_or(members[0]);
-            let mut pan = self.pan0_deg + (peak % self.cols) as f64 * self.step_deg;
-            let mut tilt = self.tilt0_deg + (peak / self.cols) as f64 * self.step_deg;
+            let [mut pan, mut tilt] = self.layout().cell_angles(peak);
             // Peak value: the strongest single reading that falls into the cluster.
             let mut peak_val = self.excess_ppm_m[peak].unwrap_or(0.0);
             let mut members_r: Vec<(f64, f64, f64)> = Vec::new();
             for (r, &e) in readings.iter().zip(excess) {
-                let c = ((r.pan_deg - self.pan0_deg) / self.step_deg).round();
-                let rr = ((r.tilt_deg - self.tilt0_deg) / self.step_deg).round();
-                if c >= 0.0 && rr >= 0.0 && (c as usize) < self.cols && (rr as usize) < self.rows {
-                    let k = rr as usize * self.cols + c as usize;
+                if let Some(k) = self.layout().index_of(r.pan_deg, r.tilt_deg) {
                     if comp[k] == id {
                         peak_val = peak_val.max(e);
                         members_r.push((r.pan_deg, r.tilt_deg, e));

@@ -18,6 +18,7 @@
 
 pub mod cloud;
 pub mod gas;
+mod grid;
 pub mod path;
 pub mod ply;
 pub mod refine;
@@ -199,10 +200,7 @@ impl DepthGrid {
 
     /// (pan, tilt) in degrees of a cell centre.
     pub fn angles(&self, col: usize, row: usize) -> (f64, f64) {
-        (
-            self.pan0_deg + col as f64 * self.step_deg,
-            self.tilt0_deg + row as f64 * self.step_deg,
-        )
+        self.layout().angles(col, row)
     }
 
     /// Sets the range of a cell; out-of-grid cells are ignored.
@@ -225,27 +223,22 @@ impl DepthGrid {
 
     /// The window spanned by the cell centres.
     pub fn window(&self) -> Window {
-        Window {
-            pan_deg: [
-                self.pan0_deg,
-                self.pan0_deg + (self.cols.max(1) - 1) as f64 * self.step_deg,
-            ],
-            tilt_deg: [
-                self.tilt0_deg,
-                self.tilt0_deg + (self.rows.max(1) - 1) as f64 * self.step_deg,
-            ],
-        }
+        self.layout().window()
     }
 
     /// Nearest cell (col, row) of an angle pair, if inside the grid (half a step tolerance).
     pub fn cell_of(&self, pan_deg: f64, tilt_deg: f64) -> Option<(usize, usize)> {
-        let c = ((pan_deg - self.pan0_deg) / self.step_deg).round();
-        let r = ((tilt_deg - self.tilt0_deg) / self.step_deg).round();
-        if c.is_finite() && r.is_finite() && c >= 0.0 && r >= 0.0 {
-            let (c, r) = (c as usize, r as usize);
-            (c < self.cols && r < self.rows).then_some((c, r))
-        } else {
-            None
+        self.layout().cell_of(pan_deg, tilt_deg)
+    }
+
+    /// The grid's angular layout.
+    pub(crate) fn layout(&self) -> grid::AngleGrid {
+        grid::AngleGrid {
+            pan0_deg: self.pan0_deg,
+            tilt0_deg: self.tilt0_deg,
+            step_deg: self.step_deg,
+            cols: self.cols,
+            rows: self.rows,
         }
     }
 

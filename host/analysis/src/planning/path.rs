@@ -267,7 +267,7 @@ fn rows_of_cells(
     let g = map.step_deg;
     let mut by_row: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
     for &c in cells {
-        let (col, row) = (c % map.cols, c / map.cols);
+        let (col, row) = map.layout().col_row(c);
         let (key, along) = if horizontal { (row, col) } else { (col, row) };
         by_row.entry(key).or_default().push(along);
     }
@@ -639,16 +639,7 @@ pub fn plan_regions(
 ) -> Result<Plan, PlanError> {
     cfg.validate()?;
     limits.validate()?;
-    let window = Window {
-        pan_deg: [
-            map.pan0_deg,
-            map.pan0_deg + (map.cols.max(1) - 1) as f64 * map.step_deg,
-        ],
-        tilt_deg: [
-            map.tilt0_deg,
-            map.tilt0_deg + (map.rows.max(1) - 1) as f64 * map.step_deg,
-        ],
-    };
+    let window = map.window();
     let bounds = window.clipped_to(limits)?;
     let mut regs = Vec::new();
     let mut mask = vec![0u8; map.cells.len()];

@@ -28,16 +28,7 @@ impl Refiner {
         limits: &PtuLimits,
     ) -> Self {
         let m = &risk_plan.risk_map;
-        let window = Window {
-            pan_deg: [
-                m.pan0_deg,
-                m.pan0_deg + (m.cols.max(1) - 1) as f64 * m.step_deg,
-            ],
-            tilt_deg: [
-                m.tilt0_deg,
-                m.tilt0_deg + (m.rows.max(1) - 1) as f64 * m.step_deg,
-            ],
-        };
+        let window = m.window();
         Self::for_window(cfg, &window, depth, limits, risk_plan.plan.regions.len())
     }
 

@@ -2,7 +2,8 @@
 
 use serde::Serialize;
 
-use super::{cloud::in_range, DepthGrid, Label, PlannerConfig, Risk, Segmentation};
+use super::grid::AngleGrid;
+use super::{cloud::in_range, DepthGrid, Label, PlannerConfig, Risk, Segmentation, Window};
 
 /// A connected set of cells of one risk level.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -41,20 +42,30 @@ pub struct RiskMap {
 impl RiskMap {
     /// (pan, tilt) of a cell centre.
     pub fn angles(&self, cell: usize) -> [f64; 2] {
-        [
-            self.pan0_deg + (cell % self.cols.max(1)) as f64 * self.step_deg,
-            self.tilt0_deg + (cell / self.cols.max(1)) as f64 * self.step_deg,
-        ]
+        self.layout().cell_angles(cell)
     }
 
     /// Level at an angle pair (nearest cell; `Out` outside the grid).
     pub fn risk_at(&self, pan_deg: f64, tilt_deg: f64) -> Risk {
-        let c = ((pan_deg - self.pan0_deg) / self.step_deg).round();
-        let r = ((tilt_deg - self.tilt0_deg) / self.step_deg).round();
-        if c >= 0.0 && r >= 0.0 && (c as usize) < self.cols && (r as usize) < self.rows {
-            self.cells[r as usize * self.cols + c as usize]
-        } else {
-            Risk::Out
+        self.layout()
+            .index_of(pan_deg, tilt_deg)
+            .and_then(|k| self.cells.get(k).copied())
+            .unwrap_or(Risk::Out)
+    }
+
+    /// The window spanned by the cell centres.
+    pub fn window(&self) -> Window {
+        self.layout().window()
+    }
+
+    /// The map's angular layout.
+    pub(crate) fn layout(&self) -> AngleGrid {
+        AngleGrid {
+            pan0_deg: self.pan0_deg,
+            tilt0_deg: self.tilt0_deg,
+            step_deg: self.step_deg,
+            cols: self.cols,
+            rows: self.rows,
         }
     }
 
