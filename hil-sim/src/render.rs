@@ -19,16 +19,17 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use thiserror::Error;
 
+use apache_analysis::fusion::calib::{
+    camera_to_opencv_yaml, extrinsics_to_opencv_yaml, opencv_number, rigid_to_opencv_yaml_entry,
+    OPENCV_YAML_HEADER,
+};
+use apache_analysis::fusion::camera::UndistortOptions;
+use apache_analysis::fusion::{CameraModel, Distortion};
+
 use crate::scene::{beam_dir_world, GasVolume, HitKind, Scene};
 
-/// Surface label of pixels that see nothing (also used by the host's leak detector).
-pub const LABEL_NONE: u8 = 0;
-/// Surface label of planes.
-pub const LABEL_PLANE: u8 = 1;
-/// Surface label of cylinders (pipes).
-pub const LABEL_PIPE: u8 = 2;
-/// Surface label of boxes.
-pub const LABEL_BOX: u8 = 3;
+/// The label codes of the label PNGs are the fusion's own, so its leak detector reads them.
+pub use apache_analysis::fusion::leak::{LABEL_BOX, LABEL_NONE, LABEL_PIPE, LABEL_PLANE};
 
 /// Errors of the renderer.
 #[derive(Debug, Error)]
@@ -139,46 +140,28 @@ impl CameraSpec {
         None
     }
 
-    /// OpenCV FileStorage YAML of this camera.
-    pub fn to_opencv_yaml(&self) -> String {
-        let d = self.distortion;
-        format!(
-            "%YAML:1.0\n---\nimage_width: {}\nimage_height: {}\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {}, 0., {}, 0., {}, {}, 0., 0., 1. ]\ndistortion_model: plumb_bob\ndistortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n   data: [ {}, {}, {}, {}, {} ]\n",
-            self.width,
-            self.height,
-            num(self.fx),
-            num(self.cx),
-            num(self.fy),
-            num(self.cy),
-            num(d[0]),
-            num(d[1]),
-            num(d[2]),
-            num(d[3]),
-            num(d[4])
-        )
-    }
-}
-
-/// A number as OpenCV writes it (`3.8e+02`), 17 significant digits so it round-trips.
-fn num(f: f64) -> String {
-    let s = format!("{f:.16e}");
-    match s.split_once('e') {
-        Some((m, e)) => format!("{m}e{:+03}", e.parse::<i32>().unwrap_or(0)),
-        None => s,
-    }
-}
-
-fn matrix_yaml(name: &str, m: &Matrix4<f64>) -> String {
-    let mut data = Vec::with_capacity(16);
-    for r in 0..4 {
-        for c in 0..4 {
-            data.push(num(m[(r, c)]));
+    /// The same intrinsics as the fusion's camera model. Only the calibration files are
+    /// written through it: the renderer projects with its own model above, so the fusion's
+    /// undistortion is checked against an independent implementation.
+    pub fn to_camera_model(&self) -> CameraModel {
+        let [k1, k2, p1, p2, k3] = self.distortion;
+        CameraModel {
+            width: self.width,
+            height: self.height,
+            fx: self.fx,
+            fy: self.fy,
+            cx: self.cx,
+            cy: self.cy,
+            skew: 0.0,
+            distortion: Distortion { k1, k2, p1, p2, k3 },
+            undistort_options: UndistortOptions::default(),
         }
     }
-    format!(
-        "{name}: !!opencv-matrix\n   rows: 4\n   cols: 4\n   dt: d\n   data: [ {} ]\n",
-        data.join(", ")
-    )
+
+    /// OpenCV FileStorage YAML of this camera, as the fusion writes and reads it.
+    pub fn to_opencv_yaml(&self) -> String {
+        camera_to_opencv_yaml(&self.to_camera_model())
+    }
 }
 
 /// Where the cameras look: a PTU pose of the head (degrees, CONTRACTS.md convention).
@@ -425,13 +408,7 @@ pub fn render_scene(
     let out_extr = dir.join("extrinsics.yaml");
     write(&out_depth_cam, &cfg.depth_camera.to_opencv_yaml())?;
     write(&out_thermal_cam, &cfg.thermal_camera.to_opencv_yaml())?;
-    write(
-        &out_extr,
-        &format!(
-            "%YAML:1.0\n---\n{}",
-            matrix_yaml("T_thermal_depth", &cfg.t_thermal_depth)
-        ),
-    )?;
+    write(&out_extr, &extrinsics_to_opencv_yaml(&cfg.t_thermal_depth))?;
 
     let poses = if cfg.poses.is_empty() {
         let i = &scene.inspection;
@@ -587,15 +564,15 @@ pub fn render_scene(
             .ok_or_else(|| size_err(&p_thermal))?
             .save(&p_thermal)
             .map_err(|e| img_err(&p_thermal, e))?;
-        let mut pose_yaml = String::from("%YAML:1.0\n---\n");
+        let mut pose_yaml = String::from(OPENCV_YAML_HEADER);
         let _ = writeln!(
             pose_yaml,
             "pan_deg: {}\ntilt_deg: {}",
-            num(pose.pan_deg),
-            num(pose.tilt_deg)
+            opencv_number(pose.pan_deg),
+            opencv_number(pose.tilt_deg)
         );
-        pose_yaml += &matrix_yaml("T_head_depth", &t_head);
-        pose_yaml += &matrix_yaml("T_world_depth", &t_world);
+        pose_yaml += &rigid_to_opencv_yaml_entry("T_head_depth", &t_head);
+        pose_yaml += &rigid_to_opencv_yaml_entry("T_world_depth", &t_world);
         write(&p_pose, &pose_yaml)?;
         views.push(RenderedView {
             pose: *pose,

@@ -333,9 +333,12 @@ pub fn load_rigid(path: &Path, key: &str) -> Result<Matrix4<f64>, CalibError> {
     rigid_from_yaml_str(&read(path)?, key, &path.display().to_string())
 }
 
+/// The line OpenCV FileStorage YAML files start with, and the document start.
+pub const OPENCV_YAML_HEADER: &str = "%YAML:1.0\n---\n";
+
 /// Formats a number as OpenCV does (`3.8e+02`): a mantissa with a dot and a signed exponent,
 /// which YAML 1.1 readers (PyYAML) also take as a float; 17 digits so it round-trips.
-fn yaml_num(f: f64) -> String {
+pub fn opencv_number(f: f64) -> String {
     if !f.is_finite() {
         return if f.is_nan() {
             ".Nan".into()
@@ -362,29 +365,46 @@ pub fn camera_to_opencv_yaml(cam: &CameraModel) -> String {
         "%YAML:1.0\n---\nimage_width: {}\nimage_height: {}\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {}, {}, {}, 0., {}, {}, 0., 0., 1. ]\ndistortion_model: plumb_bob\ndistortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n   data: [ {}, {}, {}, {}, {} ]\n",
         cam.width,
         cam.height,
-        yaml_num(cam.fx),
-        yaml_num(cam.skew),
-        yaml_num(cam.cx),
-        yaml_num(cam.fy),
-        yaml_num(cam.cy),
-        yaml_num(d.k1),
-        yaml_num(d.k2),
-        yaml_num(d.p1),
-        yaml_num(d.p2),
-        yaml_num(d.k3)
+        opencv_number(cam.fx),
+        opencv_number(cam.skew),
+        opencv_number(cam.cx),
+        opencv_number(cam.fy),
+        opencv_number(cam.cy),
+        opencv_number(d.k1),
+        opencv_number(d.k2),
+        opencv_number(d.p1),
+        opencv_number(d.p2),
+        opencv_number(d.k3)
     )
 }
 
 /// Writes extrinsics as OpenCV FileStorage YAML with `T_thermal_depth`.
 pub fn extrinsics_to_opencv_yaml(t: &Matrix4<f64>) -> String {
+    format!(
+        "{OPENCV_YAML_HEADER}{}",
+        rigid_to_opencv_yaml_entry("T_thermal_depth", t)
+    )
+}
+
+/// One `key: !!opencv-matrix` entry of a 4x4 transform, without the file header, for files
+/// that hold several (a view's pose file); [`rigid_from_yaml_str`] reads it back.
+///
+/// ```
+/// use apache_analysis::fusion::calib::{rigid_from_yaml_str, rigid_to_opencv_yaml_entry};
+/// use apache_analysis::fusion::calib::OPENCV_YAML_HEADER;
+/// let t = nalgebra::Matrix4::new_translation(&nalgebra::Vector3::new(0.1, -0.2, 0.3));
+/// let text = format!("{OPENCV_YAML_HEADER}{}", rigid_to_opencv_yaml_entry("T_head_depth", &t));
+/// assert_eq!(rigid_from_yaml_str(&text, "T_head_depth", "pose").unwrap(), t);
+/// ```
+pub fn rigid_to_opencv_yaml_entry(key: &str, t: &Matrix4<f64>) -> String {
     let mut data = Vec::with_capacity(16);
     for r in 0..4 {
         for c in 0..4 {
-            data.push(yaml_num(t[(r, c)]));
+            data.push(opencv_number(t[(r, c)]));
         }
     }
     format!(
-        "%YAML:1.0\n---\nT_thermal_depth: !!opencv-matrix\n   rows: 4\n   cols: 4\n   dt: d\n   data: [ {} ]\n",
+        "{key}: !!opencv-matrix\n   rows: 4\n   cols: 4\n   dt: d\n   data: [ {} ]\n",
         data.join(", ")
     )
 }
