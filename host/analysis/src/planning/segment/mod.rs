@@ -11,8 +11,8 @@
 //! is elongated and not planar: the axis is the cluster's principal direction and the radius
 //! comes from the visible width, which is only accurate to about one grid footprint.
 //!
-//! The stages are split by layer: [`normals`] estimates the per-point normals both layers
-//! use, [`planes`] is layer 2 and [`cylinders`] is layer 3; the shared pieces (the cell index
+//! The stages are split by layer: `normals` estimates the per-point normals both layers
+//! use, `planes` is layer 2 and `cylinders` is layer 3; the shared pieces (the cell index
 //! and its connected components, the small linear-algebra helpers) live here.
 
 use nalgebra::{Matrix3, Vector3};
