@@ -1,0 +1,376 @@
+//! Regional boustrophedon rasters, region ordering (small TSP) and the PTU time model.
+//!
+//! Time model: each axis moves on a trapezoidal velocity profile (`max_vel_deg_s`,
+//! `max_acc_deg_s2`), both axes at once, so a slew takes the longer axis' time. A sweep is
+//! flown at constant velocity between `from` and `to`; the firmware ramps up before `from` and
+//! down after `to` over `v²/(2a)` each, which costs `2v/a` on top of `length/v`. Every sweep is
+//! preceded by a `Slew` to its ramp-in point `from - dir·v²/(2a)` (inside the soft limits; the
+//! sweep itself lies inside the window).
+//!
+//! A region whose cells run partly along pan (pipes) and partly along tilt (risers, tanks) is
+//! split into those parts when that is faster, so each is swept along its longer extent.
+//! High-risk lines sit on the grid rows, so a pipe one cell across always gets a line through it.
+//!
+//! The parts: `timing` is the time model, `sweeps` turns a region's cells into scan lines
+//! and their traversal variants, `tour` orders the regions; the region planning and the two
+//! planners are here.
+
+use super::{
+    check_positive, LevelParams, Plan, PlanError, PlannerConfig, PtuLimits, RegionSummary, Risk,
+    RiskMap, Segment, Window,
+};
+use sweeps::{build_lines, fit_ramps, rows_of_cells, variants, Traversal};
+use tour::order_regions;
+
+mod sweeps;
+mod timing;
+mod tour;
+
+pub use timing::{axis_time, estimate_time, ramp_deg, ramp_points, slew_time};
+
+struct RegionPlan {
+    summary: RegionSummary,
+    variants: Vec<Traversal>,
+    v: f64,
+    risk: Risk,
+}
+
+fn plan_one_region(
+    map: &RiskMap,
+    cells: &[usize],
+    risk: Risk,
+    lp: LevelParams,
+    limits: &PtuLimits,
+    bounds: &Window,
+) -> Option<RegionPlan> {
+    let mut best: Option<Vec<Traversal>> = None;
+    for horizontal in [true, false] {
+        let rows = rows_of_cells(map, cells, horizontal, bounds);
+        let lines = build_lines(&rows, lp.spacing_deg, risk == Risk::High);
+        let vs = variants(&lines, horizontal, lp.velocity_deg_s, limits, bounds);
+        let t = vs.iter().map(|t| t.time).fold(f64::INFINITY, f64::min);
+        if best
+            .as_ref()
+            .is_none_or(|b| t < b.iter().map(|t| t.time).fold(f64::INFINITY, f64::min))
+        {
+            best = Some(vs);
+        }
+    }
+    let variants = best.filter(|v| !v.is_empty())?;
+    Some(RegionPlan {
+        summary: RegionSummary {
+            risk,
+            spacing_deg: lp.spacing_deg,
+            velocity_deg_s: lp.velocity_deg_s,
+            cells: cells.len(),
+            area_deg2: cells.len() as f64 * map.step_deg * map.step_deg,
+        },
+        variants,
+        v: lp.velocity_deg_s,
+        risk,
+    })
+}
+
+/// Most pieces a region is split into by line direction (see [`split_by_extent`]).
+const MAX_SPLIT_PIECES: usize = 8;
+
+fn best_time(r: &RegionPlan) -> f64 {
+    r.variants
+        .iter()
+        .map(|t| t.time)
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Splits a region's cells into the parts that extend further along pan than along tilt (their
+/// run of region cells in the row is at least the run in the column) and the rest, each part
+/// then into 4-connected pieces. Every cell lands in exactly one piece; no pieces (empty) when
+/// either direction holds under a fifth of the cells.
+/// `mask` is scratch of one flag per map cell, all false on entry and on return.
+fn split_by_extent(map: &RiskMap, cells: &[usize], mask: &mut [u8]) -> Vec<Vec<usize>> {
+    // 0 = not in the region, 1 = runs along tilt, 2 = runs along pan, |4 = visited.
+    let cols = map.cols.max(1);
+    for &c in cells {
+        mask[c] = 1;
+    }
+    // Length of the horizontal and the vertical run of region cells through each cell, from
+    // one pass over the rows and one over the columns (O(cells), not O(cells × run length)).
+    let rows = map.rows;
+    let mut run_pan = vec![0u32; mask.len()];
+    let mut run_tilt = vec![0u32; mask.len()];
+    let fill_runs = |line: &mut dyn Iterator<Item = usize>, out: &mut [u32]| {
+        let mut current: Vec<usize> = Vec::new();
+        for c in line.chain(std::iter::once(usize::MAX)) {
+            if c != usize::MAX && mask.get(c).is_some_and(|&m| m != 0) {
+                current.push(c);
+            } else {
+                let n = current.len() as u32;
+                for &k in &current {
+                    out[k] = n;
+                }
+                current.clear();
+            }
+        }
+    };
+    for row in 0..rows {
+        fill_runs(&mut (row * cols..(row + 1) * cols), &mut run_pan);
+    }
+    for col in 0..cols {
+        fill_runs(&mut (0..rows).map(|r| r * cols + col), &mut run_tilt);
+    }
+    let kinds: Vec<u8> = cells
+        .iter()
+        .map(|&c| if run_pan[c] >= run_tilt[c] { 2 } else { 1 })
+        .collect();
+    for (&c, &k) in cells.iter().zip(&kinds) {
+        mask[c] = k;
+    }
+    let mut out = Vec::new();
+    for &start in cells {
+        if mask[start] & 4 != 0 {
+            continue;
+        }
+        let kind = mask[start];
+        mask[start] |= 4;
+        let mut piece = vec![start];
+        let mut stack = vec![start];
+        while let Some(c) = stack.pop() {
+            let (col, row) = (c % cols, c / cols);
+            let mut nb = Vec::with_capacity(4);
+            if col > 0 {
+                nb.push(c - 1);
+            }
+            if col + 1 < cols {
+                nb.push(c + 1);
+            }
+            if row > 0 {
+                nb.push(c - cols);
+            }
+            if row + 1 < map.rows {
+                nb.push(c + cols);
+            }
+            for n in nb {
+                if mask[n] == kind {
+                    mask[n] |= 4;
+                    piece.push(n);
+                    stack.push(n);
+                }
+            }
+        }
+        piece.sort_unstable();
+        out.push(piece);
+    }
+    // Worth trying only when both directions hold a sizeable share of the region.
+    let along_pan = kinds.iter().filter(|&&k| k == 2).count();
+    let minor = along_pan.min(cells.len() - along_pan);
+    for &c in cells {
+        mask[c] = 0;
+    }
+    if minor * 5 < cells.len() {
+        return Vec::new();
+    }
+    out
+}
+
+fn assemble(regs: Vec<RegionPlan>, start: [f64; 2], limits: &PtuLimits) -> Plan {
+    let (order, choice) = order_regions(&regs, start, limits);
+    let mut segments = Vec::new();
+    let mut summaries = Vec::with_capacity(order.len());
+    let mut lines = 0;
+    for (k, &r) in order.iter().enumerate() {
+        let reg = &regs[r];
+        let id = summaries.len();
+        summaries.push(reg.summary.clone());
+        for &(from, to) in &reg.variants[choice[k]].sweeps {
+            let v = fit_ramps(from, to, reg.v, limits);
+            let (pre, _) = ramp_points(from, to, v, limits);
+            segments.push(Segment::Slew { to: pre });
+            segments.push(Segment::Sweep {
+                from,
+                to,
+                velocity_deg_s: v,
+                risk: reg.risk,
+                region: id,
+            });
+            lines += 1;
+        }
+    }
+    let estimated_time_s = estimate_time(&segments, start, limits);
+    Plan {
+        segments,
+        regions: summaries,
+        lines,
+        estimated_time_s,
+        start,
+    }
+}
+
+/// Plans the regional rasters of a risk map (levels from `cfg`, `Out` skipped), ordered by the
+/// TSP heuristic, starting at the window's (min pan, min tilt) corner.
+pub fn plan_regions(
+    map: &RiskMap,
+    cfg: &PlannerConfig,
+    limits: &PtuLimits,
+) -> Result<Plan, PlanError> {
+    cfg.validate()?;
+    limits.validate()?;
+    let window = map.window();
+    let bounds = window.clipped_to(limits)?;
+    let mut regs = Vec::new();
+    let mut mask = vec![0u8; map.cells.len()];
+    for reg in &map.regions {
+        let Some(lp) = cfg.level(reg.risk) else {
+            continue;
+        };
+        // Cells outside the soft limits cannot be scanned.
+        let cells: Vec<usize> = reg
+            .cells
+            .iter()
+            .copied()
+            .filter(|&c| bounds.contains(map.angles(c), 1e-9))
+            .collect();
+        if cells.is_empty() {
+            continue;
+        }
+        let Some(whole) = plan_one_region(map, &cells, reg.risk, lp, limits, &bounds) else {
+            continue;
+        };
+        // A pipe network is one region (risers cross the horizontal pipes): one line direction
+        // for all of it sweeps risers across and pipes along. Splitting it into the parts that
+        // run along pan and along tilt is kept when its rasters are faster, counting one
+        // typical inter-part transfer (a slew plus a ramp) per extra part.
+        // Only a few large pieces pay off (each costs a transfer), and the region tour's cost
+        // grows with the number of regions, so fragmented splits are not tried.
+        let parts = if cells.len() >= 32 {
+            split_by_extent(map, &cells, &mut mask)
+        } else {
+            Vec::new()
+        };
+        if parts.len() > 1 && parts.len() <= MAX_SPLIT_PIECES {
+            let split: Vec<RegionPlan> = parts
+                .iter()
+                .filter_map(|c| plan_one_region(map, c, reg.risk, lp, limits, &bounds))
+                .collect();
+            let transfer = 2.0 * lp.velocity_deg_s / limits.max_acc_deg_s2
+                + slew_time([0.0, 0.0], [2.0 * lp.spacing_deg, 0.0], limits);
+            let t_split: f64 =
+                split.iter().map(best_time).sum::<f64>() + transfer * (split.len() as f64 - 1.0);
+            if split.len() == parts.len() && t_split < best_time(&whole) {
+                regs.extend(split);
+                continue;
+            }
+        }
+        regs.push(whole);
+    }
+    let start = [bounds.pan_deg[0], bounds.tilt_deg[0]];
+    Ok(assemble(regs, start, limits))
+}
+
+/// The plain raster baseline over the whole window with one level's spacing and velocity,
+/// planned and timed with the same machinery as the risk plan.
+pub fn plan_raster(
+    window: &Window,
+    params: &LevelParams,
+    limits: &PtuLimits,
+) -> Result<Plan, PlanError> {
+    limits.validate()?;
+    check_positive("spacing_deg", params.spacing_deg)?;
+    check_positive("velocity_deg_s", params.velocity_deg_s)?;
+    let bounds = window.clipped_to(limits)?;
+    let mut best: Option<Vec<Traversal>> = None;
+    for horizontal in [true, false] {
+        let (across, along) = if horizontal {
+            (bounds.tilt_deg, bounds.pan_deg)
+        } else {
+            (bounds.pan_deg, bounds.tilt_deg)
+        };
+        // Rows every quarter spacing (and both edges) so the line grouping sees the full span.
+        let q = params.spacing_deg / 4.0;
+        let n = ((across[1] - across[0]) / q).ceil().max(0.0) as usize;
+        let mut rows: Vec<(f64, Vec<[f64; 2]>)> = (0..n)
+            .map(|k| (across[0] + k as f64 * q, vec![along]))
+            .collect();
+        rows.push((across[1], vec![along]));
+        let lines = build_lines(&rows, params.spacing_deg, false);
+        let vs = variants(&lines, horizontal, params.velocity_deg_s, limits, &bounds);
+        let t = vs.iter().map(|t| t.time).fold(f64::INFINITY, f64::min);
+        if best
+            .as_ref()
+            .is_none_or(|b| t < b.iter().map(|t| t.time).fold(f64::INFINITY, f64::min))
+        {
+            best = Some(vs);
+        }
+    }
+    let variants = best.unwrap_or_default();
+    let area = (bounds.pan_deg[1] - bounds.pan_deg[0]) * (bounds.tilt_deg[1] - bounds.tilt_deg[0]);
+    let reg = RegionPlan {
+        summary: RegionSummary {
+            risk: Risk::High,
+            spacing_deg: params.spacing_deg,
+            velocity_deg_s: params.velocity_deg_s,
+            cells: 0,
+            area_deg2: area,
+        },
+        variants,
+        v: params.velocity_deg_s,
+        risk: Risk::High,
+    };
+    let start = [bounds.pan_deg[0], bounds.tilt_deg[0]];
+    let regs = if reg.variants.is_empty() {
+        vec![]
+    } else {
+        vec![reg]
+    };
+    Ok(assemble(regs, start, limits))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trapezoid_and_triangle() {
+        // 60°/s, 120°/s²: ramp reaches full speed after 15°.
+        assert!((axis_time(60.0, 60.0, 120.0) - 1.5).abs() < 1e-12);
+        assert!((axis_time(15.0, 60.0, 120.0) - 2.0 * (15.0f64 / 120.0).sqrt()).abs() < 1e-12);
+        assert_eq!(axis_time(0.0, 60.0, 120.0), 0.0);
+    }
+
+    #[test]
+    fn sweep_time_includes_ramps() {
+        let l = PtuLimits::default();
+        let s = [Segment::Sweep {
+            from: [0.0, 0.0],
+            to: [10.0, 0.0],
+            velocity_deg_s: 10.0,
+            risk: Risk::High,
+            region: 0,
+        }];
+        let pre = ramp_points([0.0, 0.0], [10.0, 0.0], 10.0, &l).0;
+        let t = estimate_time(&s, pre, &l);
+        assert!((t - (1.0 + 2.0 * 10.0 / 120.0)).abs() < 1e-9, "{t}");
+    }
+
+    #[test]
+    fn raster_lines_cover_window() {
+        let w = Window {
+            pan_deg: [-20.0, 20.0],
+            tilt_deg: [-10.0, 10.0],
+        };
+        let lp = LevelParams {
+            spacing_deg: 1.0,
+            velocity_deg_s: 10.0,
+        };
+        let p = plan_raster(&w, &lp, &PtuLimits::default()).unwrap();
+        assert_eq!(p.lines, 20);
+        assert!(p.estimated_time_s > 80.0 && p.estimated_time_s < 120.0);
+        assert!(plan_raster(
+            &Window {
+                pan_deg: [1.0, 0.0],
+                tilt_deg: [0.0, 1.0]
+            },
+            &lp,
+            &PtuLimits::default()
+        )
+        .is_err());
+    }
+}

@@ -1,0 +1,228 @@
+//! Scan lines of a region: rows of its cells, spans merged across short gaps, and the
+//! four ways (direction of the first line, of the first sweep) to fly them.
+
+use super::timing::{axis_time, estimate_time, ramp_deg, ramp_points, sweep_dir};
+use crate::planning::{PtuLimits, Risk, RiskMap, Segment, Window};
+
+/// One scan line: its coordinate across the sweep direction and its intervals along it.
+#[derive(Debug, Clone)]
+pub(super) struct Line {
+    across: f64,
+    spans: Vec<[f64; 2]>,
+}
+
+/// Groups rows (coordinate across, intervals along) into lines `spacing` apart so that every
+/// row lies within half a spacing of its line; each line covers the union of its rows.
+/// With `on_rows` the first line lies on the first row, so when the spacing equals the grid
+/// step every row gets a line through its cell centres (one more line at most): a pipe one
+/// cell across then never falls between two lines half a spacing off its axis.
+pub(super) fn build_lines(rows: &[(f64, Vec<[f64; 2]>)], spacing: f64, on_rows: bool) -> Vec<Line> {
+    if rows.is_empty() {
+        return Vec::new();
+    }
+    let a0 = rows.iter().map(|r| r.0).fold(f64::INFINITY, f64::min);
+    let a1 = rows.iter().map(|r| r.0).fold(f64::NEG_INFINITY, f64::max);
+    let (n, first) = if on_rows {
+        ((((a1 - a0) / spacing) + 1e-9).floor() as usize + 1, a0)
+    } else {
+        let n = (((a1 - a0) / spacing) - 1e-9).ceil().max(1.0) as usize;
+        (n, (a0 + a1) / 2.0 - (n as f64 - 1.0) * spacing / 2.0)
+    };
+    let mut lines: Vec<Line> = (0..n)
+        .map(|k| Line {
+            across: first + k as f64 * spacing,
+            spans: Vec::new(),
+        })
+        .collect();
+    for (y, spans) in rows {
+        let k = ((y - first) / spacing).round().clamp(0.0, (n - 1) as f64) as usize;
+        lines[k].spans.extend_from_slice(spans);
+    }
+    for l in &mut lines {
+        l.spans.sort_by(|a, b| a[0].total_cmp(&b[0]));
+        let mut merged: Vec<[f64; 2]> = Vec::new();
+        for s in l.spans.drain(..) {
+            match merged.last_mut() {
+                Some(m) if s[0] <= m[1] + 1e-9 => m[1] = m[1].max(s[1]),
+                _ => merged.push(s),
+            }
+        }
+        l.spans = merged;
+    }
+    lines.retain(|l| !l.spans.is_empty());
+    lines
+}
+
+/// Joins spans on a line when sweeping through the gap is faster than stopping and starting.
+fn merge_gaps(spans: &[[f64; 2]], v: f64, limits: &PtuLimits) -> Vec<[f64; 2]> {
+    let mut out: Vec<[f64; 2]> = Vec::new();
+    let r = ramp_deg(v, limits);
+    for &s in spans {
+        if let Some(m) = out.last_mut() {
+            let gap = s[0] - m[1];
+            let split = 2.0 * v / limits.max_acc_deg_s2
+                + axis_time(gap - 2.0 * r, limits.max_vel_deg_s, limits.max_acc_deg_s2);
+            if gap / v <= split {
+                m[1] = s[1];
+                continue;
+            }
+        }
+        out.push(s);
+    }
+    out
+}
+
+/// A region's sweeps in one traversal order, with entry/exit points and internal time.
+#[derive(Debug, Clone)]
+pub(super) struct Traversal {
+    pub(super) sweeps: Vec<([f64; 2], [f64; 2])>,
+    pub(super) entry: [f64; 2],
+    pub(super) exit: [f64; 2],
+    pub(super) time: f64,
+}
+
+/// The four boustrophedon variants (line order × first direction) of a region.
+pub(super) fn variants(
+    lines: &[Line],
+    horizontal: bool,
+    v: f64,
+    limits: &PtuLimits,
+    bounds: &Window,
+) -> Vec<Traversal> {
+    let pt = |along: f64, across: f64| {
+        if horizontal {
+            [along, across]
+        } else {
+            [across, along]
+        }
+    };
+    let merged: Vec<(f64, Vec<[f64; 2]>)> = lines
+        .iter()
+        .map(|l| (l.across, merge_gaps(&l.spans, v, limits)))
+        .collect();
+    let mut out = Vec::with_capacity(4);
+    for rev_lines in [false, true] {
+        for first_fwd in [true, false] {
+            let mut sweeps = Vec::new();
+            let order: Vec<usize> = if rev_lines {
+                (0..merged.len()).rev().collect()
+            } else {
+                (0..merged.len()).collect()
+            };
+            for (k, &li) in order.iter().enumerate() {
+                let fwd = first_fwd == (k % 2 == 0);
+                let (across, spans) = (&merged[li].0, &merged[li].1);
+                let mut segs: Vec<([f64; 2], [f64; 2])> = spans
+                    .iter()
+                    .map(|s| (pt(s[0], *across), pt(s[1], *across)))
+                    .collect();
+                if !fwd {
+                    segs.reverse();
+                    for s in &mut segs {
+                        *s = (s.1, s.0);
+                    }
+                }
+                sweeps.extend(
+                    segs.into_iter()
+                        .map(|(a, b)| (bounds.clamp(a), bounds.clamp(b))),
+                );
+            }
+            let Some(first) = sweeps.first() else {
+                continue;
+            };
+            let last = sweeps[sweeps.len() - 1];
+            let entry = ramp_points(first.0, first.1, v, limits).0;
+            let exit = ramp_points(last.0, last.1, v, limits).1;
+            let segs: Vec<Segment> = sweeps
+                .iter()
+                .map(|&(from, to)| Segment::Sweep {
+                    from,
+                    to,
+                    velocity_deg_s: v,
+                    risk: Risk::High,
+                    region: 0,
+                })
+                .collect();
+            let time = estimate_time(&segs, entry, limits);
+            out.push(Traversal {
+                sweeps,
+                entry,
+                exit,
+                time,
+            });
+        }
+    }
+    out
+}
+
+/// Rows (across coordinate, spans along) of a set of grid cells, for one sweep orientation;
+/// spans reach the cell edges (clamped to `bounds`), so a single cell still gets a sweep.
+pub(super) fn rows_of_cells(
+    map: &RiskMap,
+    cells: &[usize],
+    horizontal: bool,
+    bounds: &Window,
+) -> Vec<(f64, Vec<[f64; 2]>)> {
+    use std::collections::BTreeMap;
+    let g = map.step_deg;
+    let mut by_row: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+    for &c in cells {
+        let (col, row) = map.layout().col_row(c);
+        let (key, along) = if horizontal { (row, col) } else { (col, row) };
+        by_row.entry(key).or_default().push(along);
+    }
+    let (lo_b, hi_b) = if horizontal {
+        (bounds.pan_deg[0], bounds.pan_deg[1])
+    } else {
+        (bounds.tilt_deg[0], bounds.tilt_deg[1])
+    };
+    let (along0, across0) = if horizontal {
+        (map.pan0_deg, map.tilt0_deg)
+    } else {
+        (map.tilt0_deg, map.pan0_deg)
+    };
+    by_row
+        .into_iter()
+        .map(|(key, mut idx)| {
+            idx.sort_unstable();
+            let mut spans = Vec::new();
+            let mut start = idx[0];
+            let mut prev = idx[0];
+            for &i in idx.iter().skip(1).chain(std::iter::once(&usize::MAX)) {
+                if i != prev + 1 {
+                    let a = (along0 + start as f64 * g - g / 2.0).clamp(lo_b, hi_b);
+                    let b = (along0 + prev as f64 * g + g / 2.0).clamp(lo_b, hi_b);
+                    spans.push([a, b]);
+                    start = i;
+                }
+                prev = i;
+            }
+            (across0 + key as f64 * g, spans)
+        })
+        .collect()
+}
+
+/// Keeps a sweep's ramps inside the soft limits by lowering its velocity where needed.
+pub(super) fn fit_ramps(from: [f64; 2], to: [f64; 2], v: f64, limits: &PtuLimits) -> f64 {
+    let (dir, _) = sweep_dir(from, to);
+    let room = |p: [f64; 2], sign: f64| -> f64 {
+        let mut r = f64::INFINITY;
+        for ax in 0..2 {
+            let d = dir[ax] * sign;
+            let lim = if ax == 0 {
+                limits.pan_deg
+            } else {
+                limits.tilt_deg
+            };
+            if d > 1e-12 {
+                r = r.min((lim[1] - p[ax]) / d);
+            } else if d < -1e-12 {
+                r = r.min((p[ax] - lim[0]) / -d);
+            }
+        }
+        r.max(0.0)
+    };
+    let room = room(from, -1.0).min(room(to, 1.0));
+    let vmax = (2.0 * limits.max_acc_deg_s2 * room).sqrt();
+    v.min(vmax).max(1e-3)
+}
