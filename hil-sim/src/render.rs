@@ -664,4 +664,53 @@ mod tests {
             .contains("T_thermal_depth: !!opencv-matrix"));
         std::fs::remove_dir_all(&dir).ok();
     }
+
+    #[test]
+    fn written_calibration_reads_back_through_the_fusion_loader() {
+        use apache_analysis::fusion::calib::{load_camera, load_extrinsics, load_rigid};
+        let scene = Scene::from_toml_str(
+            "name = \"wall\"\n[head]\nposition = [0.0, 0.0, 1.0]\nyaw_deg = 0.0\n[inspection]\npan_deg = [-5.0, 5.0]\ntilt_deg = [-5.0, 5.0]\n[[plane]]\ncenter = [3.0, 0.0, 1.0]\nnormal = [-1.0, 0.0, 0.0]\nup = [0.0, 0.0, 1.0]\nsize = [20.0, 20.0]\n",
+            "wall.toml",
+        )
+        .unwrap();
+        let dir = std::env::temp_dir().join(format!("render-calib-{}", std::process::id()));
+        let small = |c: CameraSpec| CameraSpec {
+            width: c.width / 8,
+            height: c.height / 8,
+            fx: c.fx / 8.0,
+            fy: c.fy / 8.0,
+            cx: c.cx / 8.0,
+            cy: c.cy / 8.0,
+            ..c
+        };
+        let def = RenderConfig::default();
+        let cfg = RenderConfig {
+            depth_camera: small(def.depth_camera.clone()),
+            thermal_camera: small(def.thermal_camera.clone()),
+            poses: vec![CameraPose {
+                pan_deg: 1.25,
+                tilt_deg: -2.5,
+            }],
+            ..def
+        };
+        let out = render_scene(&scene, &dir, &cfg).unwrap();
+        // Every value comes back exactly (17 significant digits are written).
+        for (path, spec) in [
+            (&out.depth_camera, &cfg.depth_camera),
+            (&out.thermal_camera, &cfg.thermal_camera),
+        ] {
+            assert_eq!(load_camera(path).unwrap(), spec.to_camera_model());
+        }
+        assert_eq!(
+            load_extrinsics(&out.extrinsics).unwrap(),
+            cfg.t_thermal_depth
+        );
+        let v = &out.views[0];
+        assert_eq!(
+            load_rigid(&v.pose_file, "T_head_depth").unwrap(),
+            v.t_head_depth
+        );
+        assert!(load_rigid(&v.pose_file, "T_world_depth").is_ok());
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }
