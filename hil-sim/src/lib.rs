@@ -1,7 +1,7 @@
 //! Hardware-in-the-loop simulator of the Apache head: scenes, ray casting, gas, the PTU plant
 //! (with the real firmware in the loop), the LRF, the RMLD and the cameras.
 //!
-//! - [`scene`]: the TOML scene format of `CONTRACTS.md`, validation with file/key/line
+//! - [`scene`]: the TOML scene format of `docs/contracts.md`, validation with file/key/line
 //!   errors, ray casting (planes with holes, open cylinders, yawed boxes), gas columns, the
 //!   built-in reference scene [`scene::Scene::paper_lab`]; [`gas`]: the exact path integrals
 //!   of the gas volumes.

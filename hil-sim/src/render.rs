@@ -164,7 +164,7 @@ impl CameraSpec {
     }
 }
 
-/// Where the cameras look: a PTU pose of the head (degrees, CONTRACTS.md convention).
+/// Where the cameras look: a PTU pose of the head (degrees, docs/contracts.md convention).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CameraPose {
     /// Pan, degrees (positive left).

@@ -1,4 +1,4 @@
-//! Scenes: the TOML scene format of `CONTRACTS.md`, its validation, ray casting and the gas
+//! Scenes: the TOML scene format of `docs/contracts.md`, its validation, ray casting and the gas
 //! column along a beam.
 //!
 //! Every vector is a `nalgebra::Vector3<f64>` in the world frame (metres, x forward, y left,
@@ -7,7 +7,7 @@
 //! ([`Scene::planes`], [`Scene::cylinders`], [`Scene::boxes`]).
 //!
 //! Loading never panics: malformed files give a [`SceneError`] naming the file, the key and
-//! the line. Keys are exactly those of `CONTRACTS.md`; `head.yaw_deg` and `box.yaw_deg` may
+//! the line. Keys are exactly those of `docs/contracts.md`; `head.yaw_deg` and `box.yaw_deg` may
 //! be omitted (0), as may `inspection.ambient_ppm` (1.9 ppm) and `plane.holes` (none).
 //! `[[gas]]` tables take `radius` + `ppm` for `kind = "sphere"` and `sigma` + `peak_ppm` for
 //! `kind = "gaussian"`; a key of the other kind is an error.

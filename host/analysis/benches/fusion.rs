@@ -2,7 +2,7 @@
 //! registration, plus the 50-pair seeded accuracy evaluation of EMI against single-level
 //! plain MI (bar: mean corner error < 1 thermal px in ≥ 95 % of pairs, median < 300 ms).
 //!
-//! `cargo bench -p apache-host --bench fusion` runs everything; `-- mapping` only the
+//! `cargo bench -p apache-analysis --bench fusion` runs everything; `-- mapping` only the
 //! criterion part; set `FUSION_EVAL_PAIRS=N` to change the number of evaluated pairs,
 //! `FUSION_EVAL_FIRST=S` to start at seed S, `FUSION_EVAL_SKIP_PLAIN=1` to evaluate EMI
 //! alone and `FUSION_EVAL_VERBOSE=1` for one line per pair.

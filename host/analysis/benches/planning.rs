@@ -1,6 +1,6 @@
 //! Segmentation + planning time on paper-lab-like synthetic scans of ~10k and ~100k points,
 //! with the default threads (normal estimation on every core, up to 4) and on one thread.
-//! Run: `cargo bench -p apache-host --bench planning`.
+//! Run: `cargo bench -p apache-analysis --bench planning`.
 
 // criterion_group! generates an undocumented public function.
 #![allow(missing_docs)]

@@ -1,5 +1,5 @@
 //! Calibration files: intrinsics from ROS `camera_info` YAML or OpenCV FileStorage YAML, and
-//! the `T_thermal_depth` extrinsics (CONTRACTS.md "Images and calibration").
+//! the `T_thermal_depth` extrinsics (docs/contracts.md "Images and calibration").
 //!
 //! OpenCV writes `%YAML:1.0` (not a valid YAML directive) and `!!opencv-matrix` tags; we drop
 //! the directive line before parsing and unwrap tagged values after parsing, so a tag inside

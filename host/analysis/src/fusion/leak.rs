@@ -6,7 +6,7 @@
 //! recomputed without the values already found cold so a large cold spot cannot drag its own
 //! reference down. Pixels colder than that by the threshold form 8-connected cold spots; those
 //! of at least the minimum area become candidates, located at the delta-weighted centroid of
-//! their 3-D points and turned into head-frame pan/tilt (CONTRACTS.md: pan about +z,
+//! their 3-D points and turned into head-frame pan/tilt (docs/contracts.md: pan about +z,
 //! positive left; tilt is elevation).
 //!
 //! The pipe mask is eroded first: at a pipe's silhouette the thermal pixel mixes pipe and

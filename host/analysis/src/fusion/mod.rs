@@ -1,4 +1,4 @@
-//! Thermal, visual and depth fusion (issue 7): camera models and calibration files, the
+//! Thermal, visual and depth fusion: camera models and calibration files, the
 //! depth -> thermal mapping, thermal <-> visual registration by edge-based mutual
 //! information, and thermal leak indication.
 //!

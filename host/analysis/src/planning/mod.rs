@@ -6,7 +6,7 @@
 //! the explicit file writers in [`render`] and [`ply`], no async.
 //!
 //! Angles are degrees, lengths metres, the head frame is x forward, y left, z up, and a beam at
-//! (pan p, tilt t) points along `(cos t cos p, cos t sin p, sin t)` (see CONTRACTS.md).
+//! (pan p, tilt t) points along `(cos t cos p, cos t sin p, sin t)` (see docs/contracts.md).
 //!
 //! ```
 //! use apache_analysis::planning::{plan_raster, LevelParams, PtuLimits, Window};

@@ -1,5 +1,5 @@
 //! EMI registration on seeded synthetic pairs (the fast 5-pair version; the 50-pair
-//! evaluation with figures is `cargo bench -p apache-host --bench fusion -- eval`).
+//! evaluation with figures is `cargo bench -p apache-analysis --bench fusion -- eval`).
 
 use apache_analysis::fusion::register::{
     corner_error, register, RegisterError, RegisterOptions, Similarity, TransformModel,

@@ -1,5 +1,5 @@
-//! `apache-head project`: maps a depth image onto a thermal image (issue 7, part 2) and,
-//! with `--candidates`, looks for cold spots on pipes ("leak suspected", issue 7 part 4): the
+//! `apache-head project`: maps a depth image onto a thermal image and,
+//! with `--candidates`, looks for cold spots on pipes ("leak suspected"): the
 //! pipe pixels come from `--labels` or, without it, from the planning segmentation of the
 //! depth image (docs/thermal.md).
 

@@ -1,5 +1,4 @@
-//! `apache-head register`: thermal <-> visual registration by edge-based mutual information
-//! (issue 7, part 3).
+//! `apache-head register`: thermal <-> visual registration by edge-based mutual information.
 
 use std::path::PathBuf;
 use std::time::Instant;

@@ -101,7 +101,7 @@ fn finds_every_pipe_leak_and_nothing_on_a_clean_scene() {
     assert_eq!(cands.len(), 2, "{cands:?}");
     for c in &cands {
         assert!(c.delta_k > 1.5 && c.area_px >= 20);
-        // Pan/tilt point at the candidate (CONTRACTS.md convention, head frame).
+        // Pan/tilt point at the candidate (docs/contracts.md convention, head frame).
         let [x, y, z] = c.position_head_m;
         assert!((c.pan_deg - y.atan2(x).to_degrees()).abs() < 1e-9);
         assert!((c.tilt_deg - z.atan2(x.hypot(y)).to_degrees()).abs() < 1e-9);

@@ -3,7 +3,7 @@
 //! native period; the bar is 5 ms.
 //!
 //! ```text
-//! cargo test -p apache-host --release --test daemon_rmld_jitter -- --ignored --nocapture
+//! cargo test -p apache-daemon --release --test it rmld_jitter -- --ignored --nocapture
 //! ```
 
 use std::sync::Arc;

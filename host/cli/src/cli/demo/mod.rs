@@ -9,7 +9,7 @@
 //! result does not depend on the machine's load.
 //!
 //! The two runs ([`inspect`]) use fresh worlds with the same seed, so both start from the same
-//! state. The comparison ([`output`]: the JSON of `../shared/CONTRACTS.md` or a table) is
+//! state. The comparison ([`output`]: the JSON of `docs/contracts.md` or a table) is
 //! built from the two jobs' `report.json`, fetched over the planner link like any planner
 //! would.
 //!

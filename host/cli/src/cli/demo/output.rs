@@ -1,4 +1,4 @@
-//! What the demo prints: the JSON object of CONTRACTS.md ("`apache-head demo` JSON") as one
+//! What the demo prints: the JSON object of docs/contracts.md ("`apache-head demo` JSON") as one
 //! typed definition, [`DemoReport`], and the readable tables.
 //!
 //! Extensions to the contract: `seed`, `wall_time_s`, each leak's `nearest_gas_m` (the
