@@ -2,6 +2,7 @@
 //! millisecond with every device streaming, and ten simulated seconds of the in-memory ports
 //! under tokio's paused clock (the demo runs ~15 simulated minutes this way).
 
+use std::hint::black_box;
 use std::time::Duration;
 
 use apache_hil_sim::ports::{self, InMemoryConfig};
@@ -10,7 +11,7 @@ use apache_hil_sim::scene::Scene;
 use apache_hil_sim::world::{Port, World, WorldConfig};
 use apache_protocol::lrf::LrfCommand;
 use apache_protocol::rmld::RmldCommand;
-use criterion::{black_box, criterion_main, Criterion};
+use criterion::{criterion_main, Criterion};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 fn streaming_world() -> World {

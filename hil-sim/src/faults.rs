@@ -31,7 +31,7 @@
 use std::collections::VecDeque;
 use std::path::Path;
 
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -300,13 +300,13 @@ impl LinkInjector {
         let cut = self.cfg.disconnected(t_s);
         let delay = self.cfg.latency_ms / 1000.0;
         for &b in bytes {
-            if cut || (self.cfg.loss_rate > 0.0 && self.rng.gen_bool(self.cfg.loss_rate)) {
+            if cut || (self.cfg.loss_rate > 0.0 && self.rng.random_bool(self.cfg.loss_rate)) {
                 self.dropped += 1;
                 continue;
             }
             let mut b = b;
-            if self.cfg.bit_flip_rate > 0.0 && self.rng.gen_bool(self.cfg.bit_flip_rate) {
-                b ^= 1 << self.rng.gen_range(0..8);
+            if self.cfg.bit_flip_rate > 0.0 && self.rng.random_bool(self.cfg.bit_flip_rate) {
+                b ^= 1 << self.rng.random_range(0..8);
                 self.flipped += 1;
             }
             self.delayed.push_back((t_s + delay, b));

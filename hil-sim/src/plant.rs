@@ -9,7 +9,7 @@
 //!
 //! Units: angles in degrees at the interface, radians inside; load-side torques in N·m.
 
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// Physical parameters of one axis.
@@ -299,8 +299,8 @@ impl Plant {
         for i in 0..2 {
             let noise = if sigma > 0.0 {
                 // Box-Muller keeps the dependency surface small and the stream seeded.
-                let u1: f64 = self.rng.gen_range(f64::EPSILON..1.0);
-                let u2: f64 = self.rng.gen();
+                let u1: f64 = self.rng.random_range(f64::EPSILON..1.0);
+                let u2: f64 = self.rng.random();
                 sigma * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
             } else {
                 0.0

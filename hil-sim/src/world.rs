@@ -22,7 +22,7 @@
 use std::collections::VecDeque;
 
 use apache_protocol::can::CanFrame;
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::faults::{DeviceFault, DeviceFaultSchedule, FaultConfig, LinkFaults, LinkInjector};
@@ -126,7 +126,7 @@ impl Faults {
     /// Whether a CAN frame crossing the PTU link at `t_s` is lost.
     fn can_lost(&mut self, t_s: f64) -> bool {
         let f = self.to_device[Port::Ptu.index()].faults();
-        f.disconnected(t_s) || (f.loss_rate > 0.0 && self.can_rng.gen_bool(f.loss_rate))
+        f.disconnected(t_s) || (f.loss_rate > 0.0 && self.can_rng.random_bool(f.loss_rate))
     }
 }
 

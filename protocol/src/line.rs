@@ -92,7 +92,7 @@ pub(crate) fn write_sentence<const N: usize>(
     body: impl FnOnce(&mut heapless::String<N>) -> fmt::Result,
 ) -> Result<heapless::String<N>, LineError> {
     let mut s = heapless::String::<N>::new();
-    s.push('$').map_err(|()| LineError::BufferTooSmall)?;
+    s.push('$').map_err(|_| LineError::BufferTooSmall)?;
     body(&mut s).map_err(|_| LineError::BufferTooSmall)?;
     let sum = checksum(&s.as_bytes()[1..]);
     write!(s, "*{sum:02X}\r\n").map_err(|_| LineError::BufferTooSmall)?;

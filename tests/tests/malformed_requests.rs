@@ -13,7 +13,7 @@ use apache_protocol::planner::{
 };
 use apache_protocol::ptu::PanTilt;
 use common::{scene, scratch, start_head, start_sim};
-use rand::{Rng, SeedableRng};
+use rand::{Rng, RngExt, SeedableRng};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::time::{timeout, Instant};
 
@@ -90,12 +90,12 @@ fn mdeg(deg: f64) -> i32 {
 
 /// An angle outside `[lo, hi]` degrees, in millidegrees, anywhere up to the i32 range.
 fn outside(rng: &mut impl Rng, lo: f64, hi: f64) -> i32 {
-    let beyond = if rng.gen_bool(0.5) {
-        rng.gen_range(0.01..5.0)
+    let beyond = if rng.random_bool(0.5) {
+        rng.random_range(0.01..5.0)
     } else {
-        rng.gen_range(5.0..2_000_000.0)
+        rng.random_range(5.0..2_000_000.0)
     };
-    if rng.gen_bool(0.5) {
+    if rng.random_bool(0.5) {
         mdeg(hi + beyond)
     } else {
         mdeg(lo - beyond)
@@ -104,15 +104,15 @@ fn outside(rng: &mut impl Rng, lo: f64, hi: f64) -> i32 {
 
 fn pose(rng: &mut impl Rng) -> PanTilt {
     PanTilt {
-        pan: mdeg(rng.gen_range(-20.0..20.0)),
-        tilt: mdeg(rng.gen_range(-20.0..20.0)),
+        pan: mdeg(rng.random_range(-20.0..20.0)),
+        tilt: mdeg(rng.random_range(-20.0..20.0)),
     }
 }
 
 /// A pose outside the soft limits (pan ±170°, tilt ±60°).
 fn beyond_limits(rng: &mut impl Rng) -> PanTilt {
     let mut p = pose(rng);
-    if rng.gen_bool(0.5) {
+    if rng.random_bool(0.5) {
         p.pan = outside(rng, -170.0, 170.0);
     } else {
         p.tilt = outside(rng, -60.0, 60.0);
@@ -122,12 +122,12 @@ fn beyond_limits(rng: &mut impl Rng) -> PanTilt {
 
 /// A pose outside the soft limits or inside the test's keep-out box.
 fn bad_target(rng: &mut impl Rng) -> PanTilt {
-    if rng.gen_bool(0.67) {
+    if rng.random_bool(0.67) {
         beyond_limits(rng)
     } else {
         PanTilt {
-            pan: mdeg(rng.gen_range(31.0..39.0)),
-            tilt: mdeg(rng.gen_range(-4.0..4.0)),
+            pan: mdeg(rng.random_range(31.0..39.0)),
+            tilt: mdeg(rng.random_range(-4.0..4.0)),
         }
     }
 }
@@ -136,19 +136,19 @@ fn bad_target(rng: &mut impl Rng) -> PanTilt {
 /// or an unknown job.
 fn bad_request(rng: &mut impl Rng) -> RequestBody {
     let line = LineParams {
-        spacing: rng.gen_range(500..4000),
-        velocity: rng.gen_range(5_000..40_000),
+        spacing: rng.random_range(500..4000),
+        velocity: rng.random_range(5_000..40_000),
     };
-    let strategy = if rng.gen_bool(0.5) {
+    let strategy = if rng.random_bool(0.5) {
         Strategy::Raster(line)
     } else {
         Strategy::RiskBased(RiskParams::default())
     };
-    let job_id = rng.gen_range(1000..u32::MAX);
-    match rng.gen_range(0..8) {
+    let job_id = rng.random_range(1000..u32::MAX);
+    match rng.random_range(0..8) {
         0 | 1 => RequestBody::GoTo {
             target: bad_target(rng),
-            speed: rng.gen_range(0..60_000),
+            speed: rng.random_range(0..60_000),
         },
         2 => {
             // A window reaching beyond the limits. (One overlapping a keep-out box may
@@ -175,8 +175,8 @@ fn bad_request(rng: &mut impl Rng) -> RequestBody {
         3 => {
             // An inverted window (max below min on at least one axis).
             let a = pose(rng);
-            let w = mdeg(rng.gen_range(1.0..10.0));
-            let window = if rng.gen_bool(0.5) {
+            let w = mdeg(rng.random_range(1.0..10.0));
+            let window = if rng.random_bool(0.5) {
                 Window {
                     min: PanTilt {
                         pan: a.pan + w,
@@ -209,15 +209,15 @@ fn bad_request(rng: &mut impl Rng) -> RequestBody {
         4 => RequestBody::StartConfirm(ConfirmRequest {
             job_id,
             center: beyond_limits(rng),
-            radius: rng.gen_range(0..5000),
+            radius: rng.random_range(0..5000),
         }),
         5 => RequestBody::Resume { job_id },
         6 => RequestBody::Abort { job_id },
         _ => RequestBody::GetReport {
             job_id,
             part: [ReportPart::Json, ReportPart::GasImage, ReportPart::RiskMap]
-                [rng.gen_range(0..3)],
-            offset: rng.gen(),
+                [rng.random_range(0..3)],
+            offset: rng.random(),
         },
     }
 }
@@ -225,8 +225,8 @@ fn bad_request(rng: &mut impl Rng) -> RequestBody {
 /// A frame with a valid CRC and header whose payload is no valid request.
 fn junk_payload_frame(rng: &mut impl Rng) -> Vec<u8> {
     loop {
-        let len = rng.gen_range(1..64);
-        let payload: Vec<u8> = (0..len).map(|_| rng.gen()).collect();
+        let len = rng.random_range(1..64);
+        let payload: Vec<u8> = (0..len).map(|_| rng.random()).collect();
         let raw = RawFrame {
             seq: 0,
             payload: &payload,
@@ -320,7 +320,9 @@ async fn malformed_and_out_of_range_requests_are_refused_and_never_move_the_ptu(
     // 1. Line noise: random bytes (with delimiters), truncated and damaged frames, junk
     //    payloads with valid CRCs, a frame of the wrong protocol version.
     for round in 0..40u32 {
-        let mut noise: Vec<u8> = (0..rng.gen_range(1..300)).map(|_| rng.gen()).collect();
+        let mut noise: Vec<u8> = (0..rng.random_range(1..300))
+            .map(|_| rng.random())
+            .collect();
         match round % 4 {
             0 => {}
             1 => noise = junk_payload_frame(&mut rng),
@@ -332,15 +334,15 @@ async fn malformed_and_out_of_range_requests_are_refused_and_never_move_the_ptu(
                 };
                 let n = frame::encode(7, &req, &mut buf).unwrap();
                 // Flip a byte inside the frame (CRC failure) or cut it short.
-                if rng.gen_bool(0.5) {
-                    let at = rng.gen_range(0..n - 1);
-                    buf[at] ^= rng.gen_range(1..=255u8);
+                if rng.random_bool(0.5) {
+                    let at = rng.random_range(0..n - 1);
+                    buf[at] ^= rng.random_range(1..=255u8);
                     if buf[at] == 0 {
                         buf[at] = 1;
                     }
                     noise = buf[..n].to_vec();
                 } else {
-                    noise = buf[..rng.gen_range(1..n - 1)].to_vec();
+                    noise = buf[..rng.random_range(1..n - 1)].to_vec();
                     noise.push(0);
                 }
             }

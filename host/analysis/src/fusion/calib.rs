@@ -9,7 +9,7 @@
 use std::path::Path;
 
 use nalgebra::Matrix4;
-use serde_yaml::Value;
+use serde_norway::Value;
 use thiserror::Error;
 
 use super::camera::{CameraError, CameraModel, Distortion, UndistortOptions};
@@ -31,7 +31,7 @@ pub enum CalibError {
         /// File (or `"<string>"`).
         context: String,
         /// Parser error.
-        source: serde_yaml::Error,
+        source: serde_norway::Error,
     },
     /// A required key is missing.
     #[error("{context}: missing key `{key}`")]
@@ -75,7 +75,7 @@ fn parse_yaml(text: &str, context: &str) -> Result<Value, CalibError> {
         })
         .collect::<Vec<_>>()
         .join("\n");
-    let v: Value = serde_yaml::from_str(&cleaned).map_err(|source| CalibError::Yaml {
+    let v: Value = serde_norway::from_str(&cleaned).map_err(|source| CalibError::Yaml {
         context: context.to_string(),
         source,
     })?;

@@ -8,7 +8,7 @@
 //! and NETD-like noise, seen through the known similarity. Both are anti-aliased by 2x2
 //! supersampling.
 
-use rand::{Rng, SeedableRng};
+use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::filters::{convolve_separable, gaussian_kernel};
@@ -90,58 +90,58 @@ struct Scene {
 impl Scene {
     fn random(rng: &mut ChaCha8Rng, extent: [f64; 2]) -> Self {
         let mut objects = Vec::new();
-        let n = rng.gen_range(10..18);
+        let n = rng.random_range(10..18);
         for _ in 0..n {
             let c = [
-                rng.gen_range(-40.0..extent[0] + 40.0),
-                rng.gen_range(-40.0..extent[1] + 40.0),
+                rng.random_range(-40.0..extent[0] + 40.0),
+                rng.random_range(-40.0..extent[1] + 40.0),
             ];
-            let shape = match rng.gen_range(0..3) {
+            let shape = match rng.random_range(0..3) {
                 0 => Shape::Rect {
                     c,
-                    half: [rng.gen_range(20.0..110.0), rng.gen_range(15.0..80.0)],
-                    ang: rng.gen_range(-0.6..0.6),
+                    half: [rng.random_range(20.0..110.0), rng.random_range(15.0..80.0)],
+                    ang: rng.random_range(-0.6..0.6),
                 },
                 1 => Shape::Ellipse {
                     c,
-                    r: [rng.gen_range(15.0..70.0), rng.gen_range(15.0..70.0)],
-                    ang: rng.gen_range(0.0..3.1),
+                    r: [rng.random_range(15.0..70.0), rng.random_range(15.0..70.0)],
+                    ang: rng.random_range(0.0..3.1),
                 },
                 _ => {
-                    let ang: f64 = rng.gen_range(0.0..std::f64::consts::PI);
-                    let l = rng.gen_range(120.0..400.0);
+                    let ang: f64 = rng.random_range(0.0..std::f64::consts::PI);
+                    let l = rng.random_range(120.0..400.0);
                     let (s, co) = ang.sin_cos();
                     Shape::Pipe {
                         a: [c[0] - co * l / 2.0, c[1] - s * l / 2.0],
                         b: [c[0] + co * l / 2.0, c[1] + s * l / 2.0],
-                        hw: rng.gen_range(5.0..16.0),
+                        hw: rng.random_range(5.0..16.0),
                     }
                 }
             };
             objects.push(Object {
                 shape,
-                albedo: rng.gen_range(0.08..0.92),
-                texture: if rng.gen_bool(0.5) {
-                    rng.gen_range(0.02..0.1)
+                albedo: rng.random_range(0.08..0.92),
+                texture: if rng.random_bool(0.5) {
+                    rng.random_range(0.02..0.1)
                 } else {
                     0.0
                 },
-                tex_freq: [rng.gen_range(-0.4..0.4), rng.gen_range(-0.4..0.4)],
-                temp: rng.gen_range(12.0..65.0),
-                temp_grad: [rng.gen_range(-2.0..2.0), rng.gen_range(-2.0..2.0)],
+                tex_freq: [rng.random_range(-0.4..0.4), rng.random_range(-0.4..0.4)],
+                temp: rng.random_range(12.0..65.0),
+                temp_grad: [rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0)],
             });
         }
         Self {
             objects,
             wall_albedo: [
-                rng.gen_range(0.3..0.7),
-                rng.gen_range(-0.2..0.2),
-                rng.gen_range(-0.2..0.2),
+                rng.random_range(0.3..0.7),
+                rng.random_range(-0.2..0.2),
+                rng.random_range(-0.2..0.2),
             ],
             wall_temp: [
-                rng.gen_range(18.0..24.0),
-                rng.gen_range(-2.0..2.0),
-                rng.gen_range(-2.0..2.0),
+                rng.random_range(18.0..24.0),
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-2.0..2.0),
             ],
         }
     }
@@ -183,10 +183,10 @@ impl Scene {
 /// scale 0.9-1.1 (about the pixel origin, from identity).
 pub fn random_similarity(rng: &mut impl Rng) -> Similarity {
     Similarity {
-        tx: rng.gen_range(-20.0..20.0),
-        ty: rng.gen_range(-20.0..20.0),
-        rot_deg: rng.gen_range(-5.0..5.0),
-        scale: rng.gen_range(0.9..1.1),
+        tx: rng.random_range(-20.0..20.0),
+        ty: rng.random_range(-20.0..20.0),
+        rot_deg: rng.random_range(-5.0..5.0),
+        scale: rng.random_range(0.9..1.1),
     }
 }
 
@@ -212,7 +212,7 @@ pub fn synth_pair_with(
                     acc += scene.visual([f64::from(x) + dx, f64::from(y) + dy], extent);
                 }
             }
-            let noise: f64 = rng.gen_range(-1.0..1.0) + rng.gen_range(-1.0..1.0);
+            let noise: f64 = rng.random_range(-1.0..1.0) + rng.random_range(-1.0..1.0);
             vis.push((acc / 4.0 + 0.01 * noise) as f32);
         }
     }
@@ -249,7 +249,7 @@ pub fn synth_pair_with(
         data: blurred
             .data
             .iter()
-            .map(|&t| t + 0.1 * (rng.gen_range(-1.0f32..1.0) + rng.gen_range(-1.0f32..1.0)))
+            .map(|&t| t + 0.1 * (rng.random_range(-1.0f32..1.0) + rng.random_range(-1.0f32..1.0)))
             .collect(),
     };
     SynthPair {

@@ -300,13 +300,19 @@ mod tests {
 
     #[test]
     fn inferred_step_of_an_unorganised_cloud_leaves_few_holes() {
-        use rand::{Rng, SeedableRng};
+        use rand::{RngExt, SeedableRng};
         // Points drawn uniformly on a wall (as a mesh sampler makes them): at the median
         // nearest-neighbour spacing a tenth of the cells would be empty, each an "unknown"
         // island in the wall.
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let pts: Vec<[f64; 3]> = (0..20_000)
-            .map(|_| [3.0, rng.gen_range(-1.0..1.0), rng.gen_range(-0.75..0.75)])
+            .map(|_| {
+                [
+                    3.0,
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-0.75..0.75),
+                ]
+            })
             .collect();
         let cfg = PlannerConfig::default();
         let (g, c) = grid_from_points(&pts, None, None, &cfg).unwrap();

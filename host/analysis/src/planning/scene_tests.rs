@@ -234,19 +234,19 @@ proptest! {
 #[test]
 fn irregular_cloud_planes_and_pipe() {
     use crate::planning::{grid_from_points, segment_cloud};
-    use rand::{Rng, SeedableRng};
+    use rand::{RngExt, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     let mut pts = Vec::new();
     let noise = 0.003;
-    let jitter = |rng: &mut rand_chacha::ChaCha8Rng| rng.gen_range(-noise..noise);
+    let jitter = |rng: &mut rand_chacha::ChaCha8Rng| rng.random_range(-noise..noise);
     // Wall x = 4.5 (y -3..3, z -1..1.5) and floor z = -1 (x 1..4.5, y -2..2).
     for _ in 0..30_000 {
-        let (y, z) = (rng.gen_range(-3.0..3.0), rng.gen_range(-1.0..1.5));
+        let (y, z) = (rng.random_range(-3.0..3.0), rng.random_range(-1.0..1.5));
         let j = jitter(&mut rng);
         pts.push([4.5 + j, y, z]);
     }
     for _ in 0..20_000 {
-        let (x, y) = (rng.gen_range(1.0..4.5), rng.gen_range(-2.0..2.0));
+        let (x, y) = (rng.random_range(1.0..4.5), rng.random_range(-2.0..2.0));
         let j = jitter(&mut rng);
         pts.push([x, y, -1.0 + j]);
     }
@@ -254,8 +254,8 @@ fn irregular_cloud_planes_and_pipe() {
     let r = 0.05;
     while pts.len() < 56_000 {
         let (y, a) = (
-            rng.gen_range(-1.5..1.5),
-            rng.gen_range(0.0..std::f64::consts::TAU),
+            rng.random_range(-1.5..1.5),
+            rng.random_range(0.0..std::f64::consts::TAU),
         );
         let n = [a.cos(), 0.0, a.sin()];
         let p = [3.5 + r * n[0], y, -0.3 + r * n[2]];

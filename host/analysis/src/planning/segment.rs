@@ -12,7 +12,7 @@
 //! comes from the visible width, which is only accurate to about one grid footprint.
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -584,7 +584,7 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
         // Score hypotheses on a subsample: exact counts are only needed for the winner.
         let sub: Vec<usize> = if remaining.len() > 3000 {
             (0..3000)
-                .map(|_| remaining[rng.gen_range(0..remaining.len())])
+                .map(|_| remaining[rng.random_range(0..remaining.len())])
                 .collect()
         } else {
             remaining.clone()
@@ -596,12 +596,12 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
         let mut it = 0;
         while it < iters {
             it += 1;
-            let i = remaining[rng.gen_range(0..remaining.len())];
+            let i = remaining[rng.random_range(0..remaining.len())];
             let hyp = if it % 4 == 0 {
                 // Every fourth hypothesis is a classic 3-point sample (no normal needed).
                 let a = pts[i];
-                let b = pts[sub[rng.gen_range(0..sub.len())]];
-                let c = pts[sub[rng.gen_range(0..sub.len())]];
+                let b = pts[sub[rng.random_range(0..sub.len())]];
+                let c = pts[sub[rng.random_range(0..sub.len())]];
                 let n = (v(b) - v(a)).cross(&(v(c) - v(a)));
                 if n.norm() < 1e-9 {
                     continue;
@@ -1029,7 +1029,7 @@ fn ransac_cylinder(
     let cos_a = cp.normal_angle_deg.to_radians().cos();
     let sub: Vec<usize> = if idx.len() > 1500 {
         (0..1500)
-            .map(|_| idx[rng.gen_range(0..idx.len())])
+            .map(|_| idx[rng.random_range(0..idx.len())])
             .collect()
     } else {
         idx.to_vec()
@@ -1039,8 +1039,8 @@ fn ransac_cylinder(
     let mut it = 0;
     while it < iters {
         it += 1;
-        let i = idx[rng.gen_range(0..idx.len())];
-        let j = idx[rng.gen_range(0..idx.len())];
+        let i = idx[rng.random_range(0..idx.len())];
+        let j = idx[rng.random_range(0..idx.len())];
         let (ni, nj) = (v(normals[i]), v(normals[j]));
         let ax = ni.cross(&nj);
         if ax.norm() < 0.1 {
@@ -1256,7 +1256,9 @@ fn ransac_line(
     }
     let step_rad = grid.step_deg.to_radians();
     let sub: Vec<usize> = if idx.len() > 800 {
-        (0..800).map(|_| idx[rng.gen_range(0..idx.len())]).collect()
+        (0..800)
+            .map(|_| idx[rng.random_range(0..idx.len())])
+            .collect()
     } else {
         idx.to_vec()
     };
@@ -1267,8 +1269,8 @@ fn ransac_line(
     };
     let mut best: Option<(usize, V3, V3)> = None;
     for _ in 0..150 {
-        let a = v(pts[sub[rng.gen_range(0..sub.len())]]);
-        let b = v(pts[sub[rng.gen_range(0..sub.len())]]);
+        let a = v(pts[sub[rng.random_range(0..sub.len())]]);
+        let b = v(pts[sub[rng.random_range(0..sub.len())]]);
         let d = b - a;
         if d.norm() < 0.1 {
             continue;

@@ -1,7 +1,7 @@
 //! Synthetic depth scans from an analytic ray caster (rectangles and cylinders), for tests,
 //! benchmarks and demos of the planner without the simulator.
 
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 
 use super::{direction, DepthGrid, Window};
 
@@ -88,7 +88,7 @@ pub fn scan(shapes: &[Shape], w: &Window, step: f64, noise_m: f64, seed: u64) ->
                 .filter_map(|s| hit(s, d))
                 .fold(f64::INFINITY, f64::min);
             if r.is_finite() {
-                let n: f64 = rng.gen_range(-1.0..1.0) * noise_m;
+                let n: f64 = rng.random_range(-1.0..1.0) * noise_m;
                 g.set(col, row, Some(r + n));
             }
         }
