@@ -39,11 +39,11 @@ fn step(c: &mut Criterion) {
     c.bench_function("controller_step_sweep_with_telemetry", |b| {
         b.iter(|| {
             n = n.wrapping_add(1);
-            if n % 100 == 0 {
+            if n.is_multiple_of(100) {
                 ctl.command(PtuCommand::Heartbeat).unwrap();
                 ctl.hardware_mut().serial.tx.clear();
             }
-            if n % 50_000 == 0 {
+            if n.is_multiple_of(50_000) {
                 // Keep the axes moving: sweep back and forth (a sweep takes ~60 s).
                 forward = !forward;
                 let (a, b) = (

@@ -342,7 +342,7 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SimRunner<S> {
             ticks += 1;
             if let Some(max) = self.warn_lag {
                 let lag = tokio::time::Instant::now().saturating_duration_since(due);
-                if lag > max && ticks % 1000 == 0 {
+                if lag > max && ticks.is_multiple_of(1000) {
                     tracing::warn!(
                         lag_ms = lag.as_secs_f64() * 1e3,
                         "simulation behind the wall clock"

@@ -297,7 +297,7 @@ impl SimPtu {
         let n = ((self.carry_s + 1e-12) / h).floor() as u64;
         self.carry_s = (self.carry_s - n as f64 * h).max(0.0);
         for _ in 0..n {
-            if self.substeps % self.sub_per_tick == 0 {
+            if self.substeps.is_multiple_of(self.sub_per_tick) {
                 self.tick();
             }
             self.plant.step();

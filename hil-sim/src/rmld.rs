@@ -239,7 +239,7 @@ impl Rmld {
                     self.acc.n_valid += 1;
                 }
             }
-            if (b + 1) % blur == 0 {
+            if (b + 1).is_multiple_of(blur) {
                 self.finish_sub(t_s);
             }
         }
