@@ -12,7 +12,7 @@
 //! comes from the visible width, which is only accurate to about one grid footprint.
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
-use rand::{RngExt, SeedableRng};
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -532,6 +532,24 @@ fn adaptive_iterations(p: f64, w: f64, n: i32, cap: usize) -> usize {
     (k.ceil() as usize).clamp(1, cap)
 }
 
+/// A uniform index below `n`, drawn as rand 0.8's `gen_range(0..n)` did on 64-bit targets
+/// (widening multiply, rejection zone). rand does not keep its integer sampling stable across
+/// versions; drawing indices here keeps the segmentation (and so the plans and the demo
+/// figures) the same whatever rand does. `n = 0` gives 0.
+fn draw_index<R: Rng + ?Sized>(rng: &mut R, n: usize) -> usize {
+    let range = n as u64;
+    if range == 0 {
+        return 0;
+    }
+    let zone = (range << range.leading_zeros()).wrapping_sub(1);
+    loop {
+        let m = u128::from(rng.next_u64()) * u128::from(range);
+        if (m as u64) <= zone {
+            return (m >> 64) as usize;
+        }
+    }
+}
+
 /// Runs layers 2 and 3 on the in-range cloud.
 pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Segmentation {
     let _span = tracing::debug_span!("segment", points = cloud.points.len()).entered();
@@ -584,7 +602,7 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
         // Score hypotheses on a subsample: exact counts are only needed for the winner.
         let sub: Vec<usize> = if remaining.len() > 3000 {
             (0..3000)
-                .map(|_| remaining[rng.random_range(0..remaining.len())])
+                .map(|_| remaining[draw_index(&mut rng, remaining.len())])
                 .collect()
         } else {
             remaining.clone()
@@ -596,12 +614,12 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
         let mut it = 0;
         while it < iters {
             it += 1;
-            let i = remaining[rng.random_range(0..remaining.len())];
+            let i = remaining[draw_index(&mut rng, remaining.len())];
             let hyp = if it % 4 == 0 {
                 // Every fourth hypothesis is a classic 3-point sample (no normal needed).
                 let a = pts[i];
-                let b = pts[sub[rng.random_range(0..sub.len())]];
-                let c = pts[sub[rng.random_range(0..sub.len())]];
+                let b = pts[sub[draw_index(&mut rng, sub.len())]];
+                let c = pts[sub[draw_index(&mut rng, sub.len())]];
                 let n = (v(b) - v(a)).cross(&(v(c) - v(a)));
                 if n.norm() < 1e-9 {
                     continue;
@@ -1028,9 +1046,7 @@ fn ransac_cylinder(
     let cp = cfg.cylinder;
     let cos_a = cp.normal_angle_deg.to_radians().cos();
     let sub: Vec<usize> = if idx.len() > 1500 {
-        (0..1500)
-            .map(|_| idx[rng.random_range(0..idx.len())])
-            .collect()
+        (0..1500).map(|_| idx[draw_index(rng, idx.len())]).collect()
     } else {
         idx.to_vec()
     };
@@ -1039,8 +1055,8 @@ fn ransac_cylinder(
     let mut it = 0;
     while it < iters {
         it += 1;
-        let i = idx[rng.random_range(0..idx.len())];
-        let j = idx[rng.random_range(0..idx.len())];
+        let i = idx[draw_index(rng, idx.len())];
+        let j = idx[draw_index(rng, idx.len())];
         let (ni, nj) = (v(normals[i]), v(normals[j]));
         let ax = ni.cross(&nj);
         if ax.norm() < 0.1 {
@@ -1256,9 +1272,7 @@ fn ransac_line(
     }
     let step_rad = grid.step_deg.to_radians();
     let sub: Vec<usize> = if idx.len() > 800 {
-        (0..800)
-            .map(|_| idx[rng.random_range(0..idx.len())])
-            .collect()
+        (0..800).map(|_| idx[draw_index(rng, idx.len())]).collect()
     } else {
         idx.to_vec()
     };
@@ -1269,8 +1283,8 @@ fn ransac_line(
     };
     let mut best: Option<(usize, V3, V3)> = None;
     for _ in 0..150 {
-        let a = v(pts[sub[rng.random_range(0..sub.len())]]);
-        let b = v(pts[sub[rng.random_range(0..sub.len())]]);
+        let a = v(pts[sub[draw_index(rng, sub.len())]]);
+        let b = v(pts[sub[draw_index(rng, sub.len())]]);
         let d = b - a;
         if d.norm() < 0.1 {
             continue;
