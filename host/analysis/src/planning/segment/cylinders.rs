@@ -2,7 +2,7 @@
 //! grown over their rims and strays, then under-resolved thin pipes from line fits.
 
 use nalgebra::{SMatrix, SVector};
-use rand::Rng;
+use super::draw_index;
 use rand_chacha::ChaCha8Rng;
 
 use super::planes::fit_plane;
@@ -345,7 +345,7 @@ fn ransac_cylinder(
     let cos_a = cp.normal_angle_deg.to_radians().cos();
     let sub: Vec<usize> = if idx.len() > 1500 {
         (0..1500)
-            .map(|_| idx[rng.gen_range(0..idx.len())])
+            .map(|_| idx[draw_index(rng, idx.len())])
             .collect()
     } else {
         idx.to_vec()
@@ -355,8 +355,8 @@ fn ransac_cylinder(
     let mut it = 0;
     while it < iters {
         it += 1;
-        let i = idx[rng.gen_range(0..idx.len())];
-        let j = idx[rng.gen_range(0..idx.len())];
+        let i = idx[draw_index(rng, idx.len())];
+        let j = idx[draw_index(rng, idx.len())];
         let (ni, nj) = (v(normals[i]), v(normals[j]));
         let ax = ni.cross(&nj);
         if ax.norm() < 0.1 {
@@ -572,7 +572,7 @@ fn ransac_line(
     }
     let step_rad = grid.step_deg.to_radians();
     let sub: Vec<usize> = if idx.len() > 800 {
-        (0..800).map(|_| idx[rng.gen_range(0..idx.len())]).collect()
+        (0..800).map(|_| idx[draw_index(rng, idx.len())]).collect()
     } else {
         idx.to_vec()
     };
@@ -583,8 +583,8 @@ fn ransac_line(
     };
     let mut best: Option<(usize, V3, V3)> = None;
     for _ in 0..150 {
-        let a = v(pts[sub[rng.gen_range(0..sub.len())]]);
-        let b = v(pts[sub[rng.gen_range(0..sub.len())]]);
+        let a = v(pts[sub[draw_index(rng, sub.len())]]);
+        let b = v(pts[sub[draw_index(rng, sub.len())]]);
         let d = b - a;
         if d.norm() < 0.1 {
             continue;

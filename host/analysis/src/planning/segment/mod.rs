@@ -16,7 +16,7 @@
 //! and its connected components, the small linear-algebra helpers) live here.
 
 use nalgebra::{Matrix3, Vector3};
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -292,6 +292,24 @@ struct Segmenter<'a> {
     ci: CellIndex,
     rng: ChaCha8Rng,
     labels: Vec<Label>,
+}
+
+/// A uniform index below `n`, drawn as rand 0.8's `gen_range(0..n)` did on 64-bit targets
+/// (widening multiply, rejection zone). rand does not keep its integer sampling stable across
+/// versions; drawing indices here keeps the segmentation (and so the plans and the demo
+/// figures) the same whatever rand does. `n = 0` gives 0.
+fn draw_index<R: Rng + ?Sized>(rng: &mut R, n: usize) -> usize {
+    let range = n as u64;
+    if range == 0 {
+        return 0;
+    }
+    let zone = (range << range.leading_zeros()).wrapping_sub(1);
+    loop {
+        let m = u128::from(rng.next_u64()) * u128::from(range);
+        if (m as u64) <= zone {
+            return (m >> 64) as usize;
+        }
+    }
 }
 
 /// Runs layers 2 and 3 on the in-range cloud.

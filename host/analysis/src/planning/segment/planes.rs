@@ -1,7 +1,7 @@
 //! Layer 2: iterative RANSAC planes, split into connected patches that must be flat and wide.
 
 use nalgebra::{SMatrix, SVector};
-use rand::Rng;
+use super::draw_index;
 
 use super::{
     adaptive_iterations, arr, eigen_sorted, grid_components, moments, v, Label, PlaneModel,
@@ -31,7 +31,7 @@ impl Segmenter<'_> {
             // Score hypotheses on a subsample: exact counts are only needed for the winner.
             let sub: Vec<usize> = if remaining.len() > 3000 {
                 (0..3000)
-                    .map(|_| remaining[rng.gen_range(0..remaining.len())])
+                    .map(|_| remaining[draw_index(rng, remaining.len())])
                     .collect()
             } else {
                 remaining.clone()
@@ -43,12 +43,12 @@ impl Segmenter<'_> {
             let mut it = 0;
             while it < iters {
                 it += 1;
-                let i = remaining[rng.gen_range(0..remaining.len())];
+                let i = remaining[draw_index(rng, remaining.len())];
                 let hyp = if it % 4 == 0 {
                     // Every fourth hypothesis is a classic 3-point sample (no normal needed).
                     let a = pts[i];
-                    let b = pts[sub[rng.gen_range(0..sub.len())]];
-                    let c = pts[sub[rng.gen_range(0..sub.len())]];
+                    let b = pts[sub[draw_index(rng, sub.len())]];
+                    let c = pts[sub[draw_index(rng, sub.len())]];
                     let n = (v(b) - v(a)).cross(&(v(c) - v(a)));
                     if n.norm() < 1e-9 {
                         continue;
