@@ -1,8 +1,8 @@
 //! Layer 3: cylinders fitted from normals per connected object of the non-planar points,
 //! grown over their rims and strays, then under-resolved thin pipes from line fits.
 
-use nalgebra::{SMatrix, SVector};
 use super::draw_index;
+use nalgebra::{SMatrix, SVector};
 use rand_chacha::ChaCha8Rng;
 
 use super::planes::fit_plane;
@@ -344,9 +344,7 @@ fn ransac_cylinder(
     let cp = cfg.cylinder;
     let cos_a = cp.normal_angle_deg.to_radians().cos();
     let sub: Vec<usize> = if idx.len() > 1500 {
-        (0..1500)
-            .map(|_| idx[draw_index(rng, idx.len())])
-            .collect()
+        (0..1500).map(|_| idx[draw_index(rng, idx.len())]).collect()
     } else {
         idx.to_vec()
     };

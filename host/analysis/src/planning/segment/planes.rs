@@ -1,7 +1,7 @@
 //! Layer 2: iterative RANSAC planes, split into connected patches that must be flat and wide.
 
-use nalgebra::{SMatrix, SVector};
 use super::draw_index;
+use nalgebra::{SMatrix, SVector};
 
 use super::{
     adaptive_iterations, arr, eigen_sorted, grid_components, moments, v, Label, PlaneModel,
