@@ -3,6 +3,7 @@
 //! line, in one test binary.
 
 mod demo_snapshot;
+mod doc_links;
 mod fusion_cli;
 mod fusion_leak;
 mod hil_sim_cli;
