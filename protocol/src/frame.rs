@@ -4,10 +4,16 @@
 //!
 //! ```text
 //! frame    = COBS(raw) ++ [0x00]
-//! raw      = version:u8 ++ seq:u16 LE ++ payload ++ crc:u32 LE
+//! raw      = version:u8 ++ seq:u16 LE ++ payload ++ crc:u32 LE          (version 1)
+//! raw      = version:u8 ++ seq:u16 LE ++ payload ++ signature ++ crc    (version 2, signed)
 //! payload  = postcard(message)
-//! crc      = CRC-32/ISO-HDLC (the zlib/Ethernet CRC-32) over version ++ seq ++ payload
+//! crc      = CRC-32/ISO-HDLC (the zlib/Ethernet CRC-32) over everything before it
 //! ```
+//!
+//! A signed frame ([`encode_signed`], version [`SIGNED_VERSION`]) carries a
+//! [`crate::sign::Signature`] whose tag covers `version ++ seq ++ payload`; a decoder reports
+//! it in [`RawFrame::signature`] and the receiver checks it with [`RawFrame::verify`] (or
+//! [`Decoder::push_verified`]). Unsigned frames are unchanged, byte for byte.
 //!
 //! COBS removes every 0x00 from `raw`, so the single 0x00 after each frame is an unambiguous
 //! delimiter: a receiver that joins mid-stream, or loses bytes, resynchronises at the next
@@ -17,7 +23,8 @@
 //!
 //! # Panics
 //!
-//! Nothing in this module panics on any input: [`encode`], [`FrameDecoder::push`],
+//! Nothing in this module panics on any input: [`encode`], [`encode_signed`],
+//! [`FrameDecoder::push`],
 //! [`FrameDecoder::feed`], [`decode`] and [`Decoder::push`] report every problem as a
 //! [`FrameError`]. Nothing allocates.
 //!
@@ -35,11 +42,17 @@ use core::fmt;
 use core::marker::PhantomData;
 
 use crc::{Crc, CRC_32_ISO_HDLC};
+
+use crate::sign::{SignError, Signature, Signer, Tagger, Verifier, SIGNATURE_LEN};
 use postcard::experimental::max_size::MaxSize;
 use serde::{de::DeserializeOwned, Serialize};
 
-/// Version byte carried in every frame header; a decoder rejects any other value.
+/// Version byte of an unsigned frame; a decoder rejects versions other than this and
+/// [`SIGNED_VERSION`].
 pub const PROTOCOL_VERSION: u8 = 1;
+
+/// Version byte of a signed frame (a signature between payload and CRC).
+pub const SIGNED_VERSION: u8 = 2;
 
 /// Bytes of the header: version (1) + sequence number (2).
 pub const HEADER_LEN: usize = 3;
@@ -61,14 +74,21 @@ pub const fn max_encoded_len(payload_max: usize) -> usize {
     raw.saturating_add(raw / 254).saturating_add(2)
 }
 
+/// Upper bound of a complete signed frame whose postcard payload is at most `payload_max`
+/// bytes.
+pub const fn max_signed_encoded_len(payload_max: usize) -> usize {
+    max_encoded_len(payload_max.saturating_add(SIGNATURE_LEN))
+}
+
 /// Largest frame on the PTU serial link (host <-> firmware), delimiter included.
 pub const MAX_PTU_FRAME: usize = max_encoded_len(max_payload(
     crate::ptu::PtuCommand::POSTCARD_MAX_SIZE,
     crate::ptu::PtuReply::POSTCARD_MAX_SIZE,
 ));
 
-/// Largest frame on the planner link (mission planner <-> host daemon), delimiter included.
-pub const MAX_PLANNER_FRAME: usize = max_encoded_len(max_payload(
+/// Largest frame on the planner link (mission planner <-> host daemon), delimiter included;
+/// signed frames included.
+pub const MAX_PLANNER_FRAME: usize = max_signed_encoded_len(max_payload(
     crate::planner::Request::POSTCARD_MAX_SIZE,
     crate::planner::HeadToPlanner::POSTCARD_MAX_SIZE,
 ));
@@ -100,6 +120,8 @@ pub enum FrameError {
     TooShort,
     /// The caller's output buffer cannot hold the encoded frame.
     BufferTooSmall,
+    /// The frame's signature was refused (absent, forged, replayed).
+    Unauthenticated(SignError),
 }
 
 impl fmt::Display for FrameError {
@@ -112,11 +134,12 @@ impl fmt::Display for FrameError {
             FrameError::UnsupportedVersion(v) => {
                 write!(
                     f,
-                    "unsupported protocol version {v} (expected {PROTOCOL_VERSION})"
+                    "unsupported protocol version {v} (expected {PROTOCOL_VERSION} or {SIGNED_VERSION})"
                 )
             }
             FrameError::TooShort => f.write_str("frame shorter than header and CRC"),
             FrameError::BufferTooSmall => f.write_str("output buffer too small for the frame"),
+            FrameError::Unauthenticated(e) => write!(f, "unauthenticated frame: {e}"),
         }
     }
 }
@@ -137,6 +160,8 @@ struct CobsWriter<'a> {
     /// Current block's code (1 + data bytes so far).
     code: u8,
     crc: crc::Digest<'static, u32>,
+    /// The signature being computed over the same bytes as the CRC (signed frames).
+    tag: Option<Tagger>,
     full: bool,
 }
 
@@ -148,6 +173,7 @@ impl<'a> CobsWriter<'a> {
             code_idx: 0,
             code: 1,
             crc: FRAME_CRC.digest(),
+            tag: None,
             full: false,
         }
     }
@@ -190,11 +216,20 @@ impl<'a> CobsWriter<'a> {
 
     fn push_raw(&mut self, b: u8) -> bool {
         self.crc.update(&[b]);
+        if let Some(t) = &mut self.tag {
+            t.update(&[b]);
+        }
         self.stuff(b)
     }
 
-    /// Appends the CRC, closes the last COBS block and writes the delimiter.
+    /// Appends the CRC (after the signature, for a signed frame), closes the last COBS block
+    /// and writes the delimiter.
     fn finish(mut self) -> Result<usize, FrameError> {
+        if let Some(t) = self.tag.take() {
+            for b in t.finish().to_bytes() {
+                self.push_raw(b);
+            }
+        }
         let crc = core::mem::replace(&mut self.crc, FRAME_CRC.digest()).finalize();
         for b in crc.to_le_bytes() {
             self.stuff(b);
@@ -236,9 +271,50 @@ pub fn encode<T: Serialize + ?Sized>(
     msg: &T,
     out: &mut [u8],
 ) -> Result<usize, FrameError> {
+    encode_with(CobsWriter::new(out), PROTOCOL_VERSION, seq, msg)
+}
+
+/// Encodes `msg` as one signed frame (version [`SIGNED_VERSION`]), signed by `signer` with
+/// its next counter, into `out`; returns the frame's length.
+///
+/// Size `out` with [`max_signed_encoded_len`] (or [`MAX_PLANNER_FRAME`]). A failed encoding
+/// still uses up a counter, which a verifier tolerates (counters need only increase).
+///
+/// ```
+/// use apache_protocol::frame::{encode_signed, Decoder};
+/// use apache_protocol::sign::{Key, Signer, Verifier};
+///
+/// let key = Key::new([5; 32]);
+/// let mut signer = Signer::new(key.clone(), 1, 1_000);
+/// let mut buf = [0u8; 64];
+/// let n = encode_signed(7, &42u32, &mut signer, &mut buf).unwrap();
+/// let mut dec: Decoder<u32, 64> = Decoder::new();
+/// let mut verifier: Verifier<2> = Verifier::new(key, 0);
+/// let got: Vec<_> = buf[..n].iter().filter_map(|b| dec.push_verified(*b, &mut verifier)).collect();
+/// assert_eq!(got, vec![Ok((7, 42u32))]);
+/// // The same bytes again are a replay.
+/// let again: Vec<_> = buf[..n].iter().filter_map(|b| dec.push_verified(*b, &mut verifier)).collect();
+/// assert!(again[0].is_err());
+/// ```
+pub fn encode_signed<T: Serialize + ?Sized>(
+    seq: u16,
+    msg: &T,
+    signer: &mut Signer,
+    out: &mut [u8],
+) -> Result<usize, FrameError> {
     let mut w = CobsWriter::new(out);
+    w.tag = Some(signer.begin());
+    encode_with(w, SIGNED_VERSION, seq, msg)
+}
+
+fn encode_with<T: Serialize + ?Sized>(
+    mut w: CobsWriter<'_>,
+    version: u8,
+    seq: u16,
+    msg: &T,
+) -> Result<usize, FrameError> {
     let [lo, hi] = seq.to_le_bytes();
-    for b in [PROTOCOL_VERSION, lo, hi] {
+    for b in [version, lo, hi] {
         w.push_raw(b);
     }
     match postcard::serialize_with_flavor(msg, w) {
@@ -248,13 +324,16 @@ pub fn encode<T: Serialize + ?Sized>(
     }
 }
 
-/// One validated frame: version checked, CRC checked, payload not yet deserialised.
+/// One validated frame: version checked, CRC checked, payload not yet deserialised, the
+/// signature (if any) not yet verified.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RawFrame<'a> {
     /// Sequence number from the header.
     pub seq: u16,
-    /// Postcard payload (header and CRC stripped).
+    /// Postcard payload (header, signature and CRC stripped).
     pub payload: &'a [u8],
+    /// The signature of a signed frame (version [`SIGNED_VERSION`]); `None` for version 1.
+    pub signature: Option<Signature>,
 }
 
 impl<'a> RawFrame<'a> {
@@ -263,28 +342,101 @@ impl<'a> RawFrame<'a> {
         let Some((body, crc)) = raw.split_last_chunk::<CRC_LEN>() else {
             return Err(FrameError::TooShort);
         };
-        let Some((&[version, seq_lo, seq_hi], payload)) = body.split_first_chunk::<HEADER_LEN>()
+        let Some((&[version, seq_lo, seq_hi], rest)) = body.split_first_chunk::<HEADER_LEN>()
         else {
             return Err(FrameError::TooShort);
         };
         if FRAME_CRC.checksum(body) != u32::from_le_bytes(*crc) {
             return Err(FrameError::BadCrc);
         }
-        if version != PROTOCOL_VERSION {
-            return Err(FrameError::UnsupportedVersion(version));
+        let seq = u16::from_le_bytes([seq_lo, seq_hi]);
+        match version {
+            PROTOCOL_VERSION => Ok(RawFrame {
+                seq,
+                payload: rest,
+                signature: None,
+            }),
+            SIGNED_VERSION => {
+                let Some((payload, sig)) = rest.split_last_chunk::<SIGNATURE_LEN>() else {
+                    return Err(FrameError::TooShort);
+                };
+                Ok(RawFrame {
+                    seq,
+                    payload,
+                    signature: Signature::from_bytes(sig),
+                })
+            }
+            v => Err(FrameError::UnsupportedVersion(v)),
         }
-        Ok(RawFrame {
-            seq: u16::from_le_bytes([seq_lo, seq_hi]),
-            payload,
-        })
+    }
+
+    /// The version byte this frame was sent with.
+    pub fn version(&self) -> u8 {
+        if self.signature.is_some() {
+            SIGNED_VERSION
+        } else {
+            PROTOCOL_VERSION
+        }
+    }
+
+    /// Checks the signature (or its absence) with `verifier`: the tag over
+    /// `version ++ seq ++ payload`, then the counter. An accepted frame moves the verifier's
+    /// counter of its link.
+    pub fn verify<const LINKS: usize>(
+        &self,
+        verifier: &mut Verifier<LINKS>,
+    ) -> Result<(), SignError> {
+        let [lo, hi] = self.seq.to_le_bytes();
+        let header = [self.version(), lo, hi];
+        verifier.verify_parts(&[&header, self.payload], self.signature.as_ref())
     }
 }
 
-/// Deserialises the payload of a validated frame; trailing bytes are an error.
+/// Deserialises the payload of a validated frame; trailing bytes are an error. The signature
+/// is not looked at (see [`decode_verified`]).
 pub fn decode<T: DeserializeOwned>(raw: RawFrame<'_>) -> Result<(u16, T), FrameError> {
     match postcard::take_from_bytes::<T>(raw.payload) {
         Ok((msg, [])) => Ok((raw.seq, msg)),
         _ => Err(FrameError::BadPayload),
+    }
+}
+
+/// Verifies a validated frame's signature with `verifier`, then deserialises its payload; a
+/// refused signature is [`FrameError::Unauthenticated`] and the payload is not looked at.
+pub fn decode_verified<T: DeserializeOwned, const LINKS: usize>(
+    raw: RawFrame<'_>,
+    verifier: &mut Verifier<LINKS>,
+) -> Result<(u16, T), FrameError> {
+    raw.verify(verifier).map_err(FrameError::Unauthenticated)?;
+    decode(raw)
+}
+
+/// The readable header of a frame that failed its CRC ([`FrameDecoder::damaged`]): nothing
+/// in it is trustworthy, but it lets a receiver answer "resend" to the right sender.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DamagedFrame<'a> {
+    /// The version byte (1 or 2; other values give no `DamagedFrame`).
+    pub version: u8,
+    /// The sequence number as received.
+    pub seq: u16,
+    /// The bytes where the payload would be, as received.
+    pub payload: &'a [u8],
+}
+
+impl<'a> DamagedFrame<'a> {
+    fn parse(raw: &'a [u8]) -> Option<Self> {
+        let (body, _crc) = raw.split_last_chunk::<CRC_LEN>()?;
+        let (&[version, lo, hi], rest) = body.split_first_chunk::<HEADER_LEN>()?;
+        let payload = match version {
+            PROTOCOL_VERSION => rest,
+            SIGNED_VERSION => rest.split_last_chunk::<SIGNATURE_LEN>()?.0,
+            _ => return None,
+        };
+        Some(Self {
+            version,
+            seq: u16::from_le_bytes([lo, hi]),
+            payload,
+        })
     }
 }
 
@@ -351,6 +503,9 @@ pub struct FrameDecoder<const N: usize> {
     len: usize,
     /// Set after an overflow: drop bytes until the next delimiter.
     discarding: bool,
+    /// Decoded length of the last frame if it failed its CRC (0 otherwise): its bytes stay
+    /// in `buf` until the next byte arrives.
+    damaged: usize,
 }
 
 impl<const N: usize> Default for FrameDecoder<N> {
@@ -366,6 +521,7 @@ impl<const N: usize> FrameDecoder<N> {
             buf: [0; N],
             len: 0,
             discarding: false,
+            damaged: 0,
         }
     }
 
@@ -373,6 +529,29 @@ impl<const N: usize> FrameDecoder<N> {
     pub fn reset(&mut self) {
         self.len = 0;
         self.discarding = false;
+        self.damaged = 0;
+    }
+
+    /// The header of the frame just reported as [`FrameError::BadCrc`], if its version byte
+    /// and length are plausible; `None` once another byte was fed.
+    pub fn damaged(&self) -> Option<DamagedFrame<'_>> {
+        if self.damaged == 0 {
+            return None;
+        }
+        DamagedFrame::parse(self.buf.get(..self.damaged)?)
+    }
+
+    /// Un-stuffs and validates the `len` bytes accumulated, remembering a bad-CRC frame.
+    fn complete(&mut self, len: usize) -> Result<RawFrame<'_>, FrameError> {
+        // `len <= N` always; an impossible longer length would decode as an empty frame.
+        let frame = self.buf.get_mut(..len).unwrap_or_default();
+        let decoded = cobs_decode_in_place(frame)?;
+        let decoded_len = decoded.len();
+        let parsed = RawFrame::parse(decoded);
+        if parsed == Err(FrameError::BadCrc) {
+            self.damaged = decoded_len;
+        }
+        parsed
     }
 
     /// Feeds one byte; returns a frame or an error when a frame ends (or overflows).
@@ -380,6 +559,7 @@ impl<const N: usize> FrameDecoder<N> {
     /// An overflow is reported once, at the byte that did not fit; the rest of that frame is
     /// then dropped silently up to its delimiter. Empty frames are ignored.
     pub fn push(&mut self, byte: u8) -> Option<Result<RawFrame<'_>, FrameError>> {
+        self.damaged = 0;
         if byte != 0 {
             if self.discarding {
                 return None;
@@ -398,9 +578,7 @@ impl<const N: usize> FrameDecoder<N> {
         if core::mem::replace(&mut self.discarding, false) || len == 0 {
             return None;
         }
-        // `len <= N` always; an impossible longer length would decode as an empty frame.
-        let frame = self.buf.get_mut(..len).unwrap_or_default();
-        Some(cobs_decode_in_place(frame).and_then(RawFrame::parse))
+        Some(self.complete(len))
     }
 
     /// Feeds a chunk, stopping at the first completed frame or error (postcard accumulator
@@ -413,8 +591,7 @@ impl<const N: usize> FrameDecoder<N> {
             // borrow of `self` from inside the loop is only accepted when it is made here.
             if b == 0 && self.len > 0 && !self.discarding {
                 let len = core::mem::replace(&mut self.len, 0);
-                let frame = self.buf.get_mut(..len).unwrap_or_default();
-                return match cobs_decode_in_place(frame).and_then(RawFrame::parse) {
+                return match self.complete(len) {
                     Ok(frame) => FeedResult::Frame { frame, remaining },
                     Err(error) => FeedResult::Error { error, remaining },
                 };
@@ -454,9 +631,27 @@ impl<T: DeserializeOwned, const N: usize> Decoder<T, N> {
         self.inner.reset();
     }
 
-    /// Feeds one byte; returns a decoded message or an error when a frame ends.
+    /// Feeds one byte; returns a decoded message or an error when a frame ends. Signatures
+    /// are not checked (see [`Decoder::push_verified`]).
     pub fn push(&mut self, byte: u8) -> Option<Result<(u16, T), FrameError>> {
         self.inner.push(byte).map(|r| r.and_then(decode::<T>))
+    }
+
+    /// Feeds one byte; returns a message whose signature `verifier` accepted, or an error
+    /// ([`FrameError::Unauthenticated`] for an unsigned, forged or replayed frame).
+    pub fn push_verified<const LINKS: usize>(
+        &mut self,
+        byte: u8,
+        verifier: &mut Verifier<LINKS>,
+    ) -> Option<Result<(u16, T), FrameError>> {
+        self.inner
+            .push(byte)
+            .map(|r| r.and_then(|raw| decode_verified::<T, LINKS>(raw, verifier)))
+    }
+
+    /// The frame decoder underneath (for [`FrameDecoder::damaged`]).
+    pub fn frames(&self) -> &FrameDecoder<N> {
+        &self.inner
     }
 }
 
@@ -543,5 +738,103 @@ mod tests {
             let got: heapless::Vec<_, 2> = buf[..n].iter().filter_map(|b| dec.push(*b)).collect();
             assert_eq!(got.as_slice(), &[Ok((9, v))]);
         }
+    }
+
+    fn signer() -> (crate::sign::Key, Signer) {
+        let key = crate::sign::Key::new([3; 32]);
+        (key.clone(), Signer::new(key, 1, 1_000))
+    }
+
+    fn raw_of(frame: &[u8], out: &mut [u8]) -> usize {
+        out[..frame.len() - 1].copy_from_slice(&frame[..frame.len() - 1]);
+        cobs_decode_in_place(&mut out[..frame.len() - 1])
+            .unwrap()
+            .len()
+    }
+
+    #[test]
+    fn signed_round_trip_layout_and_replay() {
+        let (key, mut s) = signer();
+        let mut buf = [0u8; 64];
+        let n = encode_signed(0x0102, &0xdead_beefu32, &mut s, &mut buf).unwrap();
+        assert!(n <= max_signed_encoded_len(5));
+        let mut raw = [0u8; 64];
+        let len = raw_of(&buf[..n], &mut raw);
+        // version, seq, payload (5-byte varint), signature (17), crc (4).
+        assert_eq!(len, 3 + 5 + SIGNATURE_LEN + 4);
+        assert_eq!(raw[..3], [SIGNED_VERSION, 0x02, 0x01]);
+        let sig = Signature::from_bytes(&raw[8..8 + SIGNATURE_LEN]).unwrap();
+        assert_eq!((sig.link_id, sig.counter), (1, 1_001));
+        assert_eq!(
+            sig.tag,
+            crate::sign::compute_tag(&key, 1, 1_001, &raw[..8]),
+            "the tag covers version ++ seq ++ payload"
+        );
+        let f = RawFrame::parse(&raw[..len]).unwrap();
+        assert_eq!((f.seq, f.signature, f.version()), (0x0102, Some(sig), 2));
+        let mut v: Verifier<2> = Verifier::new(key, 0);
+        assert_eq!(f.verify(&mut v), Ok(()));
+        assert!(matches!(f.verify(&mut v), Err(SignError::Stale { .. })));
+        assert_eq!(decode::<u32>(f), Ok((0x0102, 0xdead_beef)));
+    }
+
+    #[test]
+    fn any_flipped_byte_of_a_signed_frame_is_refused() {
+        let (key, mut s) = signer();
+        let mut buf = [0u8; 64];
+        let n = encode_signed(9, &0x1234_5678u32, &mut s, &mut buf).unwrap();
+        let mut raw = [0u8; 64];
+        let len = raw_of(&buf[..n], &mut raw);
+        for i in 0..len - CRC_LEN {
+            for bit in 0..8 {
+                let mut r = raw;
+                r[i] ^= 1 << bit;
+                // Fix the CRC, so only the signature stands between the change and the receiver.
+                let crc = FRAME_CRC.checksum(&r[..len - CRC_LEN]).to_le_bytes();
+                r[len - CRC_LEN..len].copy_from_slice(&crc);
+                let mut v: Verifier<2> = Verifier::new(key.clone(), 0);
+                let ok = RawFrame::parse(&r[..len]).map(|f| f.verify(&mut v));
+                assert!(!matches!(ok, Ok(Ok(()))), "byte {i} bit {bit}");
+            }
+        }
+    }
+
+    #[test]
+    fn unsigned_frames_are_refused_by_a_verifier_and_damaged_headers_survive() {
+        let (key, _) = signer();
+        let mut buf = [0u8; 32];
+        let n = encode(3, &7u32, &mut buf).unwrap();
+        let mut dec: Decoder<u32, 64> = Decoder::new();
+        let mut v: Verifier<2> = Verifier::new(key, 0);
+        let got: heapless::Vec<_, 2> = buf[..n]
+            .iter()
+            .filter_map(|b| dec.push_verified(*b, &mut v))
+            .collect();
+        assert_eq!(
+            got.as_slice(),
+            &[Err(FrameError::Unauthenticated(SignError::Unsigned))]
+        );
+        // A damaged payload: the CRC fails, the header can still be read.
+        let mut raw = [0u8; 32];
+        let len = raw_of(&buf[..n], &mut raw);
+        raw[3] ^= 0x40;
+        let mut framed = [0u8; 40];
+        let mut w = CobsWriter::new(&mut framed);
+        for &b in &raw[..len] {
+            w.stuff(b);
+        }
+        let (pos, code_idx, code) = (w.pos, w.code_idx, w.code);
+        framed[code_idx] = code;
+        framed[pos] = 0;
+        let mut fd: FrameDecoder<64> = FrameDecoder::new();
+        let errs: heapless::Vec<_, 2> = framed[..=pos]
+            .iter()
+            .filter_map(|b| fd.push(*b).map(|r| r.map(|_| ())))
+            .collect();
+        assert_eq!(errs.as_slice(), &[Err(FrameError::BadCrc)]);
+        let d = fd.damaged().unwrap();
+        assert_eq!((d.version, d.seq, d.payload), (1, 3, &[0x47][..]));
+        let _ = fd.push(0x11);
+        assert_eq!(fd.damaged(), None);
     }
 }

@@ -32,6 +32,14 @@ pub const DETAIL_LEN: usize = 64;
 /// Most jobs listed by one [`ResponseBody::Jobs`].
 pub const JOBS_PER_PAGE: usize = 8;
 
+/// The link id the daemon signs its frames with (see [`crate::sign`]); a daemon refuses
+/// requests signed with it, a planner accepts only frames signed with it.
+pub const DAEMON_LINK_ID: u8 = 0;
+
+/// The link id a planner signs with unless told otherwise (each planner sharing a key and
+/// running at the same time should have its own).
+pub const PLANNER_LINK_ID: u8 = 1;
+
 /// A pan/tilt window, millidegrees, inclusive.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
 pub struct Window {
@@ -178,6 +186,8 @@ pub enum RequestBody {
         /// Index of the first job listed (0 = newest).
         start: u32,
     },
+    /// The planner link's counters (authentication and damaged frames).
+    GetLinkStats,
 }
 
 /// The daemon's state.
@@ -273,6 +283,27 @@ pub struct Status {
     pub job: Option<u32>,
 }
 
+/// `GetLinkStats` result: what the daemon's planner links accepted and refused since start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, MaxSize)]
+pub struct LinkCounters {
+    /// Whether the daemon requires signed frames (a key is configured).
+    pub signed: bool,
+    /// Frames whose signature was accepted (0 without a key).
+    pub accepted: u32,
+    /// Frames refused for carrying no signature.
+    pub unsigned: u32,
+    /// Frames refused for a bad tag (forged, damaged, another key).
+    pub bad_tag: u32,
+    /// Frames refused as replays (counter not newer than the last accepted).
+    pub replayed: u32,
+    /// Frames refused for another reason (the daemon's own link id, too many links).
+    pub refused_other: u32,
+    /// Frames that failed their CRC.
+    pub bad_crc: u32,
+    /// Other damaged frames (COBS, overflow, too short, unknown version).
+    pub bad_frames: u32,
+}
+
 enum_with_unknown! {
     /// Why the daemon refused a request.
     #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -292,6 +323,11 @@ enum_with_unknown! {
         Unsupported = 6 => "unsupported",
         /// A device failed while serving the request.
         DeviceFault = 7 => "device_fault",
+        /// The frame's signature was refused (unsigned, forged or replayed); not executed.
+        Unauthenticated = 8 => "unauthenticated",
+        /// The frame failed its CRC; not executed, resend it. The id is read from the damaged
+        /// frame and may itself be damaged.
+        Corrupted = 9 => "corrupted",
     }
 }
 
@@ -386,6 +422,8 @@ pub enum ResponseBody {
         /// Free-text detail for people.
         detail: String<DETAIL_LEN>,
     },
+    /// Answer to `GetLinkStats`.
+    LinkStats(LinkCounters),
 }
 
 /// Capability: risk-based inspection.

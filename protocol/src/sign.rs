@@ -97,9 +97,10 @@ impl fmt::Debug for Key {
 
 fn hex_value(d: u8) -> Option<u8> {
     match d {
-        b'0'..=b'9' => Some(d - b'0'),
-        b'a'..=b'f' => Some(d - b'a' + 10),
-        b'A'..=b'F' => Some(d - b'A' + 10),
+        // The ranges make every subtraction and addition exact.
+        b'0'..=b'9' => Some(d.wrapping_sub(b'0')),
+        b'a'..=b'f' => Some(d.wrapping_sub(b'a').wrapping_add(10)),
+        b'A'..=b'F' => Some(d.wrapping_sub(b'A').wrapping_add(10)),
         _ => None,
     }
 }
@@ -159,6 +160,8 @@ pub enum SignError {
     },
     /// More distinct senders than the verifier tracks.
     TooManyLinks,
+    /// A link id this verifier does not accept (e.g. its own: a reflected frame).
+    WrongLink(u8),
     /// A key that is not 64 hexadecimal digits.
     BadKey,
 }
@@ -173,6 +176,9 @@ impl fmt::Display for SignError {
                 "stale counter {got} from link {link_id} (last accepted {last}): replay"
             ),
             SignError::TooManyLinks => f.write_str("too many signing links"),
+            SignError::WrongLink(id) => {
+                write!(f, "frames signed as link {id} are not accepted here")
+            }
             SignError::BadKey => f.write_str("a key is 64 hexadecimal digits"),
         }
     }
@@ -236,11 +242,57 @@ impl Signer {
     /// Signs `message` with the next counter. At `u64::MAX` the counter stays there, and a
     /// verifier then refuses every further frame rather than accept a repeat.
     pub fn sign(&mut self, message: &[u8]) -> Signature {
+        let mut t = self.begin();
+        t.update(message);
+        t.finish()
+    }
+
+    /// Starts signing a message that arrives in pieces (the framing streams it), with the
+    /// next counter; see [`Signer::sign`].
+    pub fn begin(&mut self) -> Tagger {
         self.counter = self.counter.saturating_add(1);
+        Tagger {
+            mac: keyed(&self.key, self.link_id, self.counter, &[]),
+            link_id: self.link_id,
+            counter: self.counter,
+        }
+    }
+}
+
+/// A signature being computed over a message fed in pieces ([`Signer::begin`]).
+#[derive(Clone)]
+pub struct Tagger {
+    mac: HmacSha256,
+    link_id: u8,
+    counter: u64,
+}
+
+impl fmt::Debug for Tagger {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Tagger")
+            .field("link_id", &self.link_id)
+            .field("counter", &self.counter)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Tagger {
+    /// Feeds the next bytes of the message.
+    pub fn update(&mut self, bytes: &[u8]) {
+        self.mac.update(bytes);
+    }
+
+    /// The signature of everything fed.
+    pub fn finish(self) -> Signature {
+        let full = self.mac.finalize().into_bytes();
+        let mut tag = [0u8; TAG_LEN];
+        for (t, b) in tag.iter_mut().zip(full.iter()) {
+            *t = *b;
+        }
         Signature {
             link_id: self.link_id,
             counter: self.counter,
-            tag: compute_tag(&self.key, self.link_id, self.counter, message),
+            tag,
         }
     }
 }
@@ -258,6 +310,8 @@ pub struct VerifyStats {
     pub stale: u32,
     /// Frames refused because the link table was full.
     pub too_many_links: u32,
+    /// Frames refused for a link id this verifier does not accept.
+    pub wrong_link: u32,
 }
 
 impl VerifyStats {
@@ -267,7 +321,16 @@ impl VerifyStats {
             .saturating_add(self.bad_tag)
             .saturating_add(self.stale)
             .saturating_add(self.too_many_links)
+            .saturating_add(self.wrong_link)
     }
+}
+
+/// Which link ids a [`Verifier`] accepts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum LinkFilter {
+    Any,
+    Only(u8),
+    Except(u8),
 }
 
 /// Checks incoming frames: tag first, then the counter against the last accepted from the
@@ -276,6 +339,7 @@ impl VerifyStats {
 pub struct Verifier<const LINKS: usize> {
     key: Key,
     floor: u64,
+    filter: LinkFilter,
     last: heapless::Vec<(u8, u64), LINKS>,
     stats: VerifyStats,
 }
@@ -287,9 +351,42 @@ impl<const LINKS: usize> Verifier<LINKS> {
         Self {
             key,
             floor,
+            filter: LinkFilter::Any,
             last: heapless::Vec::new(),
             stats: VerifyStats::default(),
         }
+    }
+
+    /// This verifier accepts frames signed as `link_id` only (a planner accepts the daemon's).
+    pub fn only_from(mut self, link_id: u8) -> Self {
+        self.filter = LinkFilter::Only(link_id);
+        self
+    }
+
+    /// This verifier refuses frames signed as `link_id` (a sender's own id: a frame it sent,
+    /// reflected back at it, must not pass as the other side's).
+    pub fn except_from(mut self, link_id: u8) -> Self {
+        self.filter = LinkFilter::Except(link_id);
+        self
+    }
+
+    /// Starts `link_id` at `counter` (a last counter persisted before a restart): its frames
+    /// must be newer. Never lowers a counter; fails only when the link table is full.
+    pub fn remember(&mut self, link_id: u8, counter: u64) -> Result<(), SignError> {
+        let counter = counter.max(self.floor);
+        match self.last.iter_mut().find(|(id, _)| *id == link_id) {
+            Some((_, last)) => *last = (*last).max(counter),
+            None => self
+                .last
+                .push((link_id, counter))
+                .map_err(|_| SignError::TooManyLinks)?,
+        }
+        Ok(())
+    }
+
+    /// Every link seen (or remembered) with its last accepted counter.
+    pub fn links(&self) -> impl Iterator<Item = (u8, u64)> + '_ {
+        self.last.iter().copied()
     }
 
     /// Accepts `message` with `signature`, or says why not. An accepted counter becomes the
@@ -299,24 +396,45 @@ impl<const LINKS: usize> Verifier<LINKS> {
         message: &[u8],
         signature: Option<&Signature>,
     ) -> Result<(), SignError> {
-        let result = self.check(message, signature);
+        self.verify_parts(&[message], signature)
+    }
+
+    /// [`Verifier::verify`] of a message given in pieces (concatenated in order).
+    pub fn verify_parts(
+        &mut self,
+        parts: &[&[u8]],
+        signature: Option<&Signature>,
+    ) -> Result<(), SignError> {
+        let result = self.check(parts, signature);
         let s = &mut self.stats;
         let slot = match result {
             Ok(()) => &mut s.accepted,
             Err(SignError::Unsigned) => &mut s.unsigned,
             Err(SignError::BadTag) => &mut s.bad_tag,
             Err(SignError::Stale { .. }) => &mut s.stale,
+            Err(SignError::WrongLink(_)) => &mut s.wrong_link,
             Err(SignError::TooManyLinks | SignError::BadKey) => &mut s.too_many_links,
         };
         *slot = slot.saturating_add(1);
         result
     }
 
-    fn check(&mut self, message: &[u8], signature: Option<&Signature>) -> Result<(), SignError> {
+    fn check(&mut self, parts: &[&[u8]], signature: Option<&Signature>) -> Result<(), SignError> {
         let sig = signature.ok_or(SignError::Unsigned)?;
-        keyed(&self.key, sig.link_id, sig.counter, message)
-            .verify_truncated_left(&sig.tag)
+        let mut mac = keyed(&self.key, sig.link_id, sig.counter, &[]);
+        for p in parts {
+            mac.update(p);
+        }
+        mac.verify_truncated_left(&sig.tag)
             .map_err(|_| SignError::BadTag)?;
+        let refused = match self.filter {
+            LinkFilter::Any => false,
+            LinkFilter::Only(id) => sig.link_id != id,
+            LinkFilter::Except(id) => sig.link_id == id,
+        };
+        if refused {
+            return Err(SignError::WrongLink(sig.link_id));
+        }
         let floor = self.floor;
         match self.last.iter_mut().find(|(id, _)| *id == sig.link_id) {
             Some((_, last)) => {
@@ -436,6 +554,44 @@ mod tests {
         assert_eq!(st.too_many_links, 1);
         assert_eq!(st.refused(), 6);
         assert_eq!(v.high_water(), 201);
+    }
+
+    #[test]
+    fn link_filters_and_remembered_counters() {
+        let key = Key::new([4; KEY_LEN]);
+        let mut daemon = Signer::new(key.clone(), 0, 1_000);
+        let mut planner = Signer::new(key.clone(), 1, 1_000);
+        // A daemon refuses its own frames reflected back; a planner accepts only the daemon's.
+        let mut at_daemon: Verifier<4> = Verifier::new(key.clone(), 0).except_from(0);
+        let mut at_planner: Verifier<4> = Verifier::new(key.clone(), 0).only_from(0);
+        let d = daemon.sign(b"resp");
+        let p = planner.sign(b"req");
+        assert_eq!(
+            at_daemon.verify(b"resp", Some(&d)),
+            Err(SignError::WrongLink(0))
+        );
+        assert_eq!(at_daemon.verify(b"req", Some(&p)), Ok(()));
+        assert_eq!(
+            at_planner.verify(b"req", Some(&p)),
+            Err(SignError::WrongLink(1))
+        );
+        assert_eq!(at_planner.verify(b"resp", Some(&d)), Ok(()));
+        assert_eq!(at_daemon.stats().wrong_link, 1);
+        // A persisted counter outlives a restart: the old frame is refused, a newer accepted.
+        let mut restarted: Verifier<4> = Verifier::new(key, 0).except_from(0);
+        restarted.remember(1, 1_001).unwrap();
+        restarted.remember(1, 5).unwrap();
+        assert_eq!(restarted.last_counter(1), Some(1_001));
+        assert!(matches!(
+            restarted.verify(b"req", Some(&p)),
+            Err(SignError::Stale { .. })
+        ));
+        assert_eq!(
+            restarted.verify(b"new", Some(&planner.sign(b"new"))),
+            Ok(())
+        );
+        let links: std::vec::Vec<_> = restarted.links().collect();
+        assert_eq!(links, [(1, 1_002)]);
     }
 
     #[test]

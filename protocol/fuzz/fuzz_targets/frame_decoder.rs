@@ -1,9 +1,12 @@
 //! Fuzzes the COBS/CRC frame decoder: any byte stream, in any chunking, must not panic, and
-//! every message it yields must re-encode to a frame that decodes to the same message.
+//! every message it yields must re-encode (unsigned and signed) to a frame that decodes to
+//! the same message. Signatures found in the input are checked against a fixed key, and
+//! the header of every bad-CRC frame is read back.
 #![no_main]
 
 use apache_protocol::frame::{self, FeedResult, FrameDecoder, MAX_PLANNER_FRAME, MAX_PTU_FRAME};
 use apache_protocol::planner::{HeadToPlanner, Request};
+use apache_protocol::sign::{Key, Signer, Verifier};
 use apache_protocol::ptu::{PtuCommand, PtuReply};
 use libfuzzer_sys::fuzz_target;
 use serde::{de::DeserializeOwned, Serialize};
@@ -27,6 +30,18 @@ fn check_round_trip<T: Serialize + DeserializeOwned + PartialEq + core::fmt::Deb
     let (s, m) = got.expect("the re-encoded frame is complete");
     assert_eq!(s, seq);
     assert_eq!(&m, msg);
+    let key = Key::new([0x42; 32]);
+    let mut signer = Signer::new(key.clone(), 1, 10);
+    let mut verifier: Verifier<2> = Verifier::new(key, 10);
+    let mut buf = [0u8; MAX_PLANNER_FRAME];
+    let n = frame::encode_signed(seq, msg, &mut signer, &mut buf)
+        .expect("a decoded message re-encodes signed");
+    let mut dec = frame::Decoder::<T, MAX_PLANNER_FRAME>::new();
+    let got: Vec<_> = buf[..n]
+        .iter()
+        .filter_map(|b| dec.push_verified(*b, &mut verifier))
+        .collect();
+    assert_eq!(got, vec![Ok((seq, m))]);
 }
 
 fn typed<T, const N: usize>(data: &[u8], chunk: usize)
@@ -34,17 +49,24 @@ where
     T: Serialize + DeserializeOwned + PartialEq + core::fmt::Debug,
 {
     let mut dec = FrameDecoder::<N>::new();
+    let mut verifier: Verifier<4> = Verifier::new(Key::new([0x42; 32]), 0);
     for mut c in data.chunks(chunk.max(1)) {
         loop {
             match dec.feed(c) {
                 FeedResult::Consumed => break,
                 FeedResult::Frame { frame, remaining } => {
+                    let _ = frame.verify(&mut verifier);
                     if let Ok((seq, msg)) = frame::decode::<T>(frame) {
                         check_round_trip(seq, &msg);
                     }
                     c = remaining;
                 }
-                FeedResult::Error { remaining, .. } => c = remaining,
+                FeedResult::Error { remaining, .. } => {
+                    if let Some(d) = dec.damaged() {
+                        assert!(d.version == 1 || d.version == 2);
+                    }
+                    c = remaining;
+                }
             }
         }
     }

@@ -10,8 +10,8 @@ use apache_protocol::frame::{self, Decoder};
 use apache_protocol::lrf::{LrfCommand, LrfReading, LrfSentence, LrfStatus};
 use apache_protocol::planner::{
     truncated, ConfirmRequest, Event, HeadFault, HeadState, HeadToPlanner, InspectionRequest,
-    JobState, JobSummary, LineParams, NackCode as PlannerNack, ReportPart, Request, RequestBody,
-    Response, ResponseBody, RiskParams, Status, Strategy, Window,
+    JobState, JobSummary, LineParams, LinkCounters, NackCode as PlannerNack, ReportPart, Request,
+    RequestBody, Response, ResponseBody, RiskParams, Status, Strategy, Window,
 };
 use apache_protocol::ptu::{
     FaultCode, Limits, NackCode, PanTilt, PtuCommand, PtuReply, PtuState, StateFlags,
@@ -369,6 +369,7 @@ fn requests() -> Vec<(&'static str, Request)> {
             },
         ),
         ("list_jobs", RequestBody::ListJobs { start: 0 }),
+        ("get_link_stats", RequestBody::GetLinkStats),
     ];
     bodies
         .into_iter()
@@ -464,6 +465,42 @@ fn head_to_planner() -> Vec<(&'static str, HeadToPlanner)> {
             ),
         ),
         (
+            "r_nack_unauthenticated",
+            resp(
+                106,
+                ResponseBody::Nack {
+                    code: PlannerNack::Unauthenticated,
+                    detail: truncated("bad signature"),
+                },
+            ),
+        ),
+        (
+            "r_nack_corrupted",
+            resp(
+                107,
+                ResponseBody::Nack {
+                    code: PlannerNack::Corrupted,
+                    detail: truncated(""),
+                },
+            ),
+        ),
+        (
+            "r_link_stats",
+            resp(
+                108,
+                ResponseBody::LinkStats(LinkCounters {
+                    signed: true,
+                    accepted: 300,
+                    unsigned: 1,
+                    bad_tag: 2,
+                    replayed: 3,
+                    refused_other: 4,
+                    bad_crc: 5,
+                    bad_frames: 6,
+                }),
+            ),
+        ),
+        (
             "e_progress",
             HeadToPlanner::Event(Event::Progress {
                 job_id: 4,
@@ -525,6 +562,7 @@ const REQUEST_GOLDEN: &[(&str, &str, &str)] = &[
     ("resume", "70 0b 04", "03 01 01 08 70 0b 04 34 2e 96 f7 00"),
     ("get_report", "71 0c 04 01 80 03", "03 01 01 0b 71 0c 04 01 80 03 87 07 7c 14 00"),
     ("list_jobs", "72 0d 00", "03 01 01 03 72 0d 05 c5 99 25 a5 00"),
+    ("get_link_stats", "73 0e", "03 01 01 07 73 0e fa be 54 a0 00"),
 ];
 
 const HEAD_TO_PLANNER_GOLDEN: &[(&str, &str, &str)] = &[
@@ -537,6 +575,9 @@ const HEAD_TO_PLANNER_GOLDEN: &[(&str, &str, &str)] = &[
     ("r_report_chunk", "00 71 05 04 00 00 05 05 7b 22 61 22 7d", "04 01 34 12 04 71 05 04 01 0c 05 05 7b 22 61 22 7d dd c5 58 02 00"),
     ("r_jobs", "00 72 06 02 03 02 b0 09 02 04 00 11 00 00", "04 01 34 12 0a 72 06 02 03 02 b0 09 02 04 02 11 01 05 d7 06 7e c9 00"),
     ("r_nack", "00 69 07 01 0d 6a 6f 62 20 34 20 72 75 6e 6e 69 6e 67", "04 01 34 12 16 69 07 01 0d 6a 6f 62 20 34 20 72 75 6e 6e 69 6e 67 3d 2d 3d fd 00"),
+    ("r_nack_unauthenticated", "00 6a 07 08 0d 62 61 64 20 73 69 67 6e 61 74 75 72 65", "04 01 34 12 16 6a 07 08 0d 62 61 64 20 73 69 67 6e 61 74 75 72 65 90 1b 35 f3 00"),
+    ("r_nack_corrupted", "00 6b 07 09 00", "04 01 34 12 04 6b 07 09 05 e8 20 10 83 00"),
+    ("r_link_stats", "00 6c 08 01 ac 02 01 02 03 04 05 06", "04 01 34 12 10 6c 08 01 ac 02 01 02 03 04 05 06 14 65 22 0c 00"),
     ("e_progress", "01 00 04 02 0a c8 01", "05 01 34 12 01 0a 04 02 0a c8 01 39 29 46 c1 00"),
     ("e_gas_reading", "01 01 04 4d b9 60 a0 1f ef 2e a4 13", "14 01 34 12 01 01 04 4d b9 60 a0 1f ef 2e a4 13 d7 45 ad 3f 00"),
     ("e_leak_found", "01 02 04 c0 3e d0 0f de 86 03 01 90 35 bf 0c cc 08", "19 01 34 12 01 02 04 c0 3e d0 0f de 86 03 01 90 35 bf 0c cc 08 4c 38 57 ca 00"),
@@ -757,7 +798,52 @@ fn rmld_golden() {
 #[test]
 fn max_sizes_golden() {
     assert_eq!(frame::MAX_PTU_FRAME, 40);
-    assert_eq!(frame::MAX_PLANNER_FRAME, 226);
+    // 226 for an unsigned frame plus the 17-byte signature.
+    assert_eq!(frame::MAX_PLANNER_FRAME, 243);
     assert_eq!(apache_protocol::lrf::MAX_LINE, 38);
     assert_eq!(apache_protocol::rmld::MAX_LINE, 158);
+}
+
+/// A signed frame, byte for byte: version 2, the signature (link id, counter, tag) between
+/// payload and CRC, the tag over version ++ seq ++ payload.
+#[test]
+fn signed_frame_golden() {
+    use apache_protocol::sign::{compute_tag, Key, Signer, Verifier};
+    let key = Key::new(core::array::from_fn(|i| i as u8));
+    let mut signer = Signer::new(key.clone(), 1, 0x0102_0304_0506_0707);
+    let msg = Request {
+        id: 104,
+        body: RequestBody::GoTo {
+            target: PanTilt::new(1_000, -2_000),
+            speed: 15_000,
+        },
+    };
+    let mut buf = [0u8; 64];
+    let n = frame::encode_signed(1, &msg, &mut signer, &mut buf).unwrap();
+    let tag = compute_tag(
+        &key,
+        1,
+        0x0102_0304_0506_0708,
+        &[2, 1, 0, 0x68, 0x04, 0xd0, 0x0f, 0x9f, 0x1f, 0x98, 0x75],
+    );
+    let want = "03 02 01 1e 68 04 d0 0f 9f 1f 98 75 01 08 07 06 05 04 03 02 01 ec 07 0c fe 7f 49 f8 f1 f8 9e b1 bc 00";
+    if hex(&buf[..n]) != want {
+        eprintln!(
+            "GOLDEN signed_go_to frame=\"{}\" tag=\"{}\"",
+            hex(&buf[..n]),
+            hex(&tag)
+        );
+        if printing() {
+            return;
+        }
+    }
+    assert_eq!(hex(&buf[..n]), want);
+    assert_eq!(hex(&tag), "ec 07 0c fe 7f 49 f8 f1");
+    let mut dec: Decoder<Request, 64> = Decoder::new();
+    let mut v: Verifier<2> = Verifier::new(key, 0);
+    let out: Vec<_> = buf[..n]
+        .iter()
+        .filter_map(|b| dec.push_verified(*b, &mut v))
+        .collect();
+    assert_eq!(out, vec![Ok((1, msg))]);
 }

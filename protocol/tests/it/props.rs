@@ -3,7 +3,7 @@
 
 use apache_protocol::can::{self, CanError, CanFrame, CanMessage, Reassembler, I24_MAX, I24_MIN};
 use apache_protocol::frame::{
-    self, max_encoded_len, Decoder, FeedResult, FrameDecoder, FrameError, MAX_PLANNER_FRAME,
+    self, max_signed_encoded_len, Decoder, FeedResult, FrameDecoder, FrameError, MAX_PLANNER_FRAME,
     MAX_PTU_FRAME,
 };
 use apache_protocol::line::LineBuffer;
@@ -18,6 +18,7 @@ use apache_protocol::ptu::{
     FaultCode, Limits, NackCode, PanTilt, PtuCommand, PtuReply, PtuState, StateFlags,
 };
 use apache_protocol::rmld::{self, RmldReading, RmldSentence, RmldStatus, MAX_SUB_READINGS};
+use apache_protocol::sign::{Key, SignError, Signer, Verifier};
 use proptest::collection::vec;
 use proptest::prelude::*;
 use serde::{de::DeserializeOwned, Serialize};
@@ -723,11 +724,79 @@ fn worst_case_messages_fit_the_max_constants() {
         },
     };
     frame::encode(u16::MAX, &hello, &mut buf).unwrap();
-    // A report chunk is the largest planner message; the constant is tight for it.
+    // A signed report chunk is the largest planner frame; the constant is tight for it.
+    let mut signer = Signer::new(Key::new([1; 32]), 1, u64::MAX - 100);
+    for m in &h2p {
+        let n = frame::encode_signed(u16::MAX, m, &mut signer, &mut buf).unwrap();
+        assert!(n <= MAX_PLANNER_FRAME);
+    }
     assert_eq!(
         MAX_PLANNER_FRAME,
-        max_encoded_len(
+        max_signed_encoded_len(
             <HeadToPlanner as postcard::experimental::max_size::MaxSize>::POSTCARD_MAX_SIZE
         )
     );
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// Signed planner frames: every frame of a stream round-trips through a verifier, the same
+    /// stream again is refused frame by frame (replay), and a frame with any one byte flipped
+    /// (CRC fixed up by the attacker) never passes.
+    #[test]
+    fn signed_frames_round_trip_and_refuse_replays_and_flips(
+        reqs in vec((any::<u16>(), request()), 1..4),
+        start in 0u64..u64::MAX / 2,
+        flip in any::<prop::sample::Index>(),
+        bit in 0u8..8,
+    ) {
+        let key = Key::new([0x5a; 32]);
+        let mut signer = Signer::new(key.clone(), 1, start);
+        let mut stream = Vec::new();
+        let mut frames = Vec::new();
+        for (seq, m) in &reqs {
+            let mut buf = [0u8; MAX_PLANNER_FRAME];
+            let n = frame::encode_signed(*seq, m, &mut signer, &mut buf).unwrap();
+            stream.extend_from_slice(&buf[..n]);
+            frames.push(buf[..n].to_vec());
+        }
+        let mut v: Verifier<2> = Verifier::new(key.clone(), start);
+        let mut dec: Decoder<Request, MAX_PLANNER_FRAME> = Decoder::new();
+        let got: Vec<_> = stream.iter().filter_map(|b| dec.push_verified(*b, &mut v)).collect();
+        prop_assert_eq!(got, reqs.iter().cloned().map(Ok).collect::<Vec<_>>());
+        let again: Vec<_> = stream.iter().filter_map(|b| dec.push_verified(*b, &mut v)).collect();
+        prop_assert_eq!(again.len(), reqs.len());
+        for r in again {
+            prop_assert!(
+                matches!(r, Err(FrameError::Unauthenticated(SignError::Stale { .. }))),
+                "{:?}", r
+            );
+        }
+        // Flip one bit of the un-stuffed frame, fix its CRC, stuff it again.
+        let mut fd = FrameDecoder::<MAX_PLANNER_FRAME>::new();
+        let raw: Vec<u8> = {
+            let f = &frames[0];
+            let mut out = None;
+            for &b in f {
+                if let Some(Ok(r)) = fd.push(b) {
+                    let [lo, hi] = r.seq.to_le_bytes();
+                    let mut v = vec![frame::SIGNED_VERSION, lo, hi];
+                    v.extend_from_slice(r.payload);
+                    v.extend_from_slice(&r.signature.unwrap().to_bytes());
+                    out = Some(v);
+                }
+            }
+            out.unwrap()
+        };
+        let mut bad = raw.clone();
+        let i = flip.index(bad.len());
+        bad[i] ^= 1 << bit;
+        let crc = frame::FRAME_CRC.checksum(&bad).to_le_bytes();
+        bad.extend_from_slice(&crc);
+        let mut fresh: Verifier<2> = Verifier::new(key, start);
+        if let Ok(r) = frame::RawFrame::parse(&bad) {
+            prop_assert!(r.verify(&mut fresh).is_err());
+        }
+    }
 }

@@ -230,6 +230,7 @@ fn junk_payload_frame(rng: &mut impl Rng) -> Vec<u8> {
         let raw = RawFrame {
             seq: 0,
             payload: &payload,
+            signature: None,
         };
         // Random bytes can spell a real request (postcard is compact); never send one.
         if frame::decode::<Request>(raw).is_ok() {
