@@ -8,6 +8,11 @@
 //! responses may arrive in any order. Damaged frames (line noise, a daemon restarting
 //! mid-frame) are counted and skipped: the framing resynchronises at the next delimiter.
 //!
+//! With [`PlannerClient::with_signing`] every request is signed with a shared [`Key`] and
+//! every frame from the daemon must carry the daemon's valid, newer signature: a refused
+//! frame is counted and dropped (and fails the request it claims to answer with
+//! [`ClientError::Unauthenticated`]), so a forged daemon cannot answer for the real one.
+//!
 //! ```no_run
 //! # async fn demo() -> Result<(), apache_client::ClientError> {
 //! let (ours, _theirs) = tokio::io::duplex(4096);
@@ -31,10 +36,12 @@ use std::time::Duration;
 use apache_protocol::frame::{self, FeedResult, FrameDecoder, MAX_PLANNER_FRAME};
 use apache_protocol::planner::{
     ConfirmRequest, Event, HeadState, HeadToPlanner, InspectionRequest, JobState, JobSummary,
-    NackCode, ReportPart, Request, RequestBody, Response, ResponseBody, Status,
-    PLANNER_LINK_VERSION,
+    LinkCounters, NackCode, ReportPart, Request, RequestBody, Response, ResponseBody, Status,
+    DAEMON_LINK_ID, PLANNER_LINK_ID, PLANNER_LINK_VERSION,
 };
 use apache_protocol::ptu::PanTilt;
+pub use apache_protocol::sign::Key;
+use apache_protocol::sign::{SignError, Signer, Verifier};
 use apache_protocol::units::{deg_to_mdeg, deg_to_umdeg};
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::sync::{broadcast, oneshot};
@@ -94,6 +101,63 @@ pub enum ClientError {
     /// The daemon does not list the job.
     #[error("the daemon does not know job {0}")]
     UnknownJob(u32),
+    /// The frame answering the request failed verification (a signing client only).
+    #[error("the daemon's answer failed verification: {0} (is the daemon using the same key?)")]
+    Unauthenticated(SignError),
+    /// A key file could not be read or holds no key.
+    #[error("key file {file}: {reason}")]
+    KeyFile {
+        /// The file.
+        file: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+}
+
+/// How a client signs its requests and checks the daemon's frames.
+#[derive(Debug, Clone)]
+pub struct Signing {
+    /// The key shared with the daemon.
+    pub key: Key,
+    /// The link id this client signs as ([`PLANNER_LINK_ID`] by default; give concurrent
+    /// planners their own).
+    pub link_id: u8,
+    /// How far the daemon's clock may lag ours: daemon frames older than our start minus
+    /// this are refused.
+    pub clock_tolerance: Duration,
+}
+
+impl Signing {
+    /// Signing with `key` as [`PLANNER_LINK_ID`], with a 60 s clock tolerance.
+    pub fn new(key: Key) -> Self {
+        Self {
+            key,
+            link_id: PLANNER_LINK_ID,
+            clock_tolerance: Duration::from_secs(60),
+        }
+    }
+
+    /// Reads the key from a key file (64 hexadecimal digits).
+    pub fn from_key_file(path: &std::path::Path) -> Result<Self, ClientError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ClientError::KeyFile {
+            file: file.clone(),
+            reason: e.to_string(),
+        })?;
+        let key = Key::from_hex(&text).map_err(|e| ClientError::KeyFile {
+            file,
+            reason: e.to_string(),
+        })?;
+        Ok(Self::new(key))
+    }
+}
+
+/// Microseconds since the Unix epoch (0 for a clock before 1970).
+fn now_us() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| u64::try_from(d.as_micros()).unwrap_or(u64::MAX))
+        .unwrap_or(0)
 }
 
 /// Link counters, for diagnostics.
@@ -105,9 +169,15 @@ pub struct LinkStats {
     pub bad_frames: u64,
     /// Responses whose id matched no pending request (late after a timeout, or spurious).
     pub unmatched: u64,
+    /// Frames refused by signature verification (unsigned, forged, replayed).
+    pub unauthenticated: u64,
 }
 
-type Pending = HashMap<u32, oneshot::Sender<ResponseBody>>;
+/// What a pending request receives: its response, or why a frame claiming to be it was
+/// refused.
+type Delivery = Result<ResponseBody, SignError>;
+
+type Pending = HashMap<u32, oneshot::Sender<Delivery>>;
 
 /// State shared between the client and its reader task.
 struct Shared {
@@ -117,6 +187,7 @@ struct Shared {
     frames: AtomicU64,
     bad_frames: AtomicU64,
     unmatched: AtomicU64,
+    unauthenticated: AtomicU64,
 }
 
 impl Shared {
@@ -132,7 +203,7 @@ impl Shared {
                 let tx = self.lock().as_mut().and_then(|p| p.remove(&id));
                 match tx {
                     // The caller may have timed out and gone; that is not an error here.
-                    Some(tx) => drop(tx.send(body)),
+                    Some(tx) => drop(tx.send(Ok(body))),
                     None => {
                         self.unmatched.fetch_add(1, Ordering::Relaxed);
                         tracing::debug!(id, "response matches no pending request");
@@ -142,6 +213,20 @@ impl Shared {
             HeadToPlanner::Event(ev) => {
                 // No subscriber is fine: events are advisory.
                 let _ = self.events.send(ev);
+            }
+        }
+    }
+
+    /// A frame that failed verification: counted; if it reads as the response to a pending
+    /// request, that request fails (an attacker can jam a link anyway, but not answer it).
+    fn refused(&self, frame: frame::RawFrame<'_>, e: SignError) {
+        self.unauthenticated.fetch_add(1, Ordering::Relaxed);
+        tracing::warn!(error = %e, "unauthenticated frame from the daemon's side dropped");
+        if let Ok((_, HeadToPlanner::Response(Response { id, .. }))) =
+            frame::decode::<HeadToPlanner>(frame)
+        {
+            if let Some(tx) = self.lock().as_mut().and_then(|p| p.remove(&id)) {
+                drop(tx.send(Err(e)));
             }
         }
     }
@@ -166,6 +251,8 @@ pub struct PlannerClient {
 struct Writer {
     io: Box<dyn AsyncWrite + Send + Unpin>,
     seq: u16,
+    /// Signs every request (a signing client).
+    signer: Option<Signer>,
     /// Whether the leading delimiter (flushing any partial frame at the far end) went out.
     primed: bool,
     buf: Vec<u8>,
@@ -204,6 +291,33 @@ impl PlannerClient {
     where
         S: AsyncRead + AsyncWrite + Send + 'static,
     {
+        Self::build(stream, timeout, None)
+    }
+
+    /// A client that signs its requests and accepts only frames the daemon signed (with
+    /// the same key, its own link id, counters newer than the last and than our start minus
+    /// the clock tolerance).
+    pub fn with_signing<S>(stream: S, timeout: Duration, signing: Signing) -> Self
+    where
+        S: AsyncRead + AsyncWrite + Send + 'static,
+    {
+        Self::build(stream, timeout, Some(signing))
+    }
+
+    fn build<S>(stream: S, timeout: Duration, signing: Option<Signing>) -> Self
+    where
+        S: AsyncRead + AsyncWrite + Send + 'static,
+    {
+        let now = now_us();
+        let (signer, verifier) = match signing {
+            None => (None, None),
+            Some(s) => {
+                let tol = u64::try_from(s.clock_tolerance.as_micros()).unwrap_or(u64::MAX);
+                let v =
+                    Verifier::new(s.key.clone(), now.saturating_sub(tol)).only_from(DAEMON_LINK_ID);
+                (Some(Signer::new(s.key, s.link_id, now)), Some(v))
+            }
+        };
         let (read, write) = tokio::io::split(stream);
         let (events, _) = broadcast::channel(EVENT_CAPACITY);
         let shared = Arc::new(Shared {
@@ -212,13 +326,15 @@ impl PlannerClient {
             frames: AtomicU64::new(0),
             bad_frames: AtomicU64::new(0),
             unmatched: AtomicU64::new(0),
+            unauthenticated: AtomicU64::new(0),
         });
-        let reader = tokio::spawn(read_loop(read, shared.clone()));
+        let reader = tokio::spawn(read_loop(read, shared.clone(), verifier));
         PlannerClient {
             shared,
             writer: tokio::sync::Mutex::new(Writer {
                 io: Box::new(write),
                 seq: SEQ_SEED.fetch_add(0x1000, Ordering::Relaxed),
+                signer,
                 primed: false,
                 buf: vec![0; MAX_PLANNER_FRAME + 1],
             }),
@@ -249,6 +365,7 @@ impl PlannerClient {
             frames: self.shared.frames.load(Ordering::Relaxed),
             bad_frames: self.shared.bad_frames.load(Ordering::Relaxed),
             unmatched: self.shared.unmatched.load(Ordering::Relaxed),
+            unauthenticated: self.shared.unauthenticated.load(Ordering::Relaxed),
         }
     }
 
@@ -275,7 +392,8 @@ impl PlannerClient {
             return Err(e);
         }
         let body = match tokio::time::timeout(timeout, rx).await {
-            Ok(Ok(body)) => body,
+            Ok(Ok(Ok(body))) => body,
+            Ok(Ok(Err(e))) => return Err(ClientError::Unauthenticated(e)),
             Ok(Err(_)) => return Err(ClientError::Closed),
             Err(_) => {
                 self.forget(id);
@@ -309,7 +427,15 @@ impl PlannerClient {
         // daemon's decoder holds from an earlier client or from line noise.
         let start = usize::from(!w.primed);
         w.buf[0] = 0;
-        let n = frame::encode(w.seq, req, &mut w.buf[1..]).map_err(ClientError::Encode)?;
+        let n = match &mut w.signer {
+            None => frame::encode(w.seq, req, &mut w.buf[1..]),
+            Some(s) => {
+                // Counters tied to the clock keep concurrent clients of one link id ordered.
+                s.advance_to(now_us());
+                frame::encode_signed(w.seq, req, s, &mut w.buf[1..])
+            }
+        }
+        .map_err(ClientError::Encode)?;
         w.io.write_all(&w.buf[1 - start..1 + n]).await?;
         w.io.flush().await?;
         w.primed = true;
@@ -345,6 +471,14 @@ impl PlannerClient {
         match self.call(RequestBody::GetStatus).await? {
             ResponseBody::Status(s) => Ok(s),
             other => Err(unexpected("GetStatus", &other)),
+        }
+    }
+
+    /// The daemon's planner link counters (signatures accepted and refused, damaged frames).
+    pub async fn link_stats(&self) -> Result<LinkCounters, ClientError> {
+        match self.call(RequestBody::GetLinkStats).await? {
+            ResponseBody::LinkStats(c) => Ok(c),
+            other => Err(unexpected("GetLinkStats", &other)),
         }
     }
 
@@ -579,10 +713,15 @@ fn request_name(body: &RequestBody) -> &'static str {
         RequestBody::Resume { .. } => "Resume",
         RequestBody::GetReport { .. } => "GetReport",
         RequestBody::ListJobs { .. } => "ListJobs",
+        RequestBody::GetLinkStats => "GetLinkStats",
     }
 }
 
-async fn read_loop<R: AsyncRead + Unpin>(mut io: R, shared: Arc<Shared>) {
+async fn read_loop<R: AsyncRead + Unpin>(
+    mut io: R,
+    shared: Arc<Shared>,
+    mut verifier: Option<Verifier<1>>,
+) {
     let mut dec = FrameDecoder::<MAX_PLANNER_FRAME>::new();
     let mut buf = vec![0u8; 4096];
     loop {
@@ -599,9 +738,13 @@ async fn read_loop<R: AsyncRead + Unpin>(mut io: R, shared: Arc<Shared>) {
             match dec.feed(rest) {
                 FeedResult::Consumed => break,
                 FeedResult::Frame { frame, remaining } => {
-                    match frame::decode::<HeadToPlanner>(frame) {
-                        Ok((_, msg)) => shared.dispatch(msg),
-                        Err(e) => bad_frame(&shared, e),
+                    let verdict = verifier.as_mut().map_or(Ok(()), |v| frame.verify(v));
+                    match verdict {
+                        Err(e) => shared.refused(frame, e),
+                        Ok(()) => match frame::decode::<HeadToPlanner>(frame) {
+                            Ok((_, msg)) => shared.dispatch(msg),
+                            Err(e) => bad_frame(&shared, e),
+                        },
                     }
                     rest = remaining;
                 }
@@ -979,5 +1122,75 @@ mod tests {
             (JobState::Done, 42, 1)
         );
         t.await.unwrap();
+    }
+
+    #[tokio::test]
+    async fn a_signing_client_signs_and_refuses_unsigned_and_replayed_answers() {
+        let key = Key::new([8; 32]);
+        let (a, b) = tokio::io::duplex(1 << 16);
+        let mut server = FakeServer {
+            io: b,
+            dec: FrameDecoder::new(),
+            queue: Default::default(),
+        };
+        let client = PlannerClient::with_signing(a, DEFAULT_TIMEOUT, Signing::new(key.clone()));
+        let mut daemon = Signer::new(key.clone(), DAEMON_LINK_ID, now_us());
+        let mut at_daemon: Verifier<2> = Verifier::new(key.clone(), 0);
+        let t = tokio::spawn(async move {
+            // The request arrives signed as the planner.
+            let mut buf = [0u8; 512];
+            let req = loop {
+                let n = server.io.read(&mut buf).await.unwrap();
+                let got = buf[..n].iter().find_map(|&b| match server.dec.push(b) {
+                    Some(Ok(raw)) => {
+                        assert_eq!(raw.signature.map(|s| s.link_id), Some(PLANNER_LINK_ID));
+                        raw.verify(&mut at_daemon).unwrap();
+                        Some(frame::decode::<Request>(raw).unwrap().1)
+                    }
+                    _ => None,
+                });
+                if let Some(r) = got {
+                    break r;
+                }
+            };
+            let msg = HeadToPlanner::Response(Response {
+                id: req.id,
+                body: ResponseBody::Ok,
+            });
+            let mut out = vec![0u8; MAX_PLANNER_FRAME];
+            // An unsigned answer fails the call.
+            let n = frame::encode(0, &msg, &mut out).unwrap();
+            server.io.write_all(&out[..n]).await.unwrap();
+            let req = server.next().await;
+            let msg = HeadToPlanner::Response(Response {
+                id: req.id,
+                body: ResponseBody::Ok,
+            });
+            let n = frame::encode_signed(0, &msg, &mut daemon, &mut out).unwrap();
+            let good = out[..n].to_vec();
+            server.io.write_all(&good).await.unwrap();
+            // The same signed answer replayed for the next request is refused.
+            let req = server.next().await;
+            assert!(req.id > 0);
+            server.io.write_all(&good).await.unwrap();
+            server
+        });
+        let err = client.stop().await.unwrap_err();
+        assert!(
+            matches!(err, ClientError::Unauthenticated(SignError::Unsigned)),
+            "{err}"
+        );
+        client.stop().await.unwrap();
+        let c2 = Arc::new(client);
+        let c3 = c2.clone();
+        let pending = tokio::spawn(async move {
+            c3.call_with_timeout(RequestBody::Stop, Duration::from_secs(2))
+                .await
+        });
+        let _server = t.await.unwrap();
+        let err = pending.await.unwrap().unwrap_err();
+        // The replay answers an older id: dropped, so the call times out.
+        assert!(matches!(err, ClientError::Timeout { .. }), "{err}");
+        assert_eq!(c2.stats().unauthenticated, 2);
     }
 }

@@ -97,6 +97,27 @@ impl Default for PortsConfig {
     }
 }
 
+/// Authentication of the planner link (see `docs/safety.md`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlannerLinkConfig {
+    /// File holding the shared key as 64 hexadecimal digits; without it the link is
+    /// unauthenticated (anyone who can write the port commands motion).
+    pub key_file: Option<PathBuf>,
+    /// How far a planner's clock may lag the daemon's, s: after a restart, signed frames
+    /// whose counter (µs since the Unix epoch) is older than the start minus this are refused.
+    pub clock_tolerance_s: f64,
+}
+
+impl Default for PlannerLinkConfig {
+    fn default() -> Self {
+        Self {
+            key_file: None,
+            clock_tolerance_s: 60.0,
+        }
+    }
+}
+
 /// Everything the daemon needs to know.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -139,6 +160,8 @@ pub struct DaemonConfig {
     pub journal_batch: usize,
     /// Ports.
     pub ports: PortsConfig,
+    /// Authentication of the planner link.
+    pub planner_link: PlannerLinkConfig,
 }
 
 impl Default for DaemonConfig {
@@ -166,6 +189,7 @@ impl Default for DaemonConfig {
             confirm_radius_deg: 3.0,
             journal_batch: 10,
             ports: PortsConfig::default(),
+            planner_link: PlannerLinkConfig::default(),
         }
     }
 }
@@ -273,6 +297,10 @@ impl DaemonConfig {
         if self.journal_batch == 0 {
             return bad("journal_batch must be positive");
         }
+        let tol = self.planner_link.clock_tolerance_s;
+        if !(tol.is_finite() && (0.0..=86_400.0).contains(&tol)) {
+            return bad("planner_link.clock_tolerance_s must be in [0, 86400]");
+        }
         Ok(())
     }
 
@@ -359,6 +387,16 @@ mod tests {
         assert_eq!(c.planner.high.spacing_deg, 0.5);
         assert_eq!(c.ports.ptu_serial.as_deref(), Some("/dev/ttyUSB0"));
         assert_eq!(c.keep_out.len(), 1);
+        apply_override(&mut t, "planner_link.key_file=/etc/apache/planner.key").unwrap();
+        let c: DaemonConfig = t.try_into().unwrap();
+        assert_eq!(
+            c.planner_link.key_file.as_deref(),
+            Some(std::path::Path::new("/etc/apache/planner.key"))
+        );
+        assert_eq!(c.planner_link.clock_tolerance_s, 60.0);
+        assert!(
+            DaemonConfig::from_toml_str("[planner_link]\nclock_tolerance_s = -1.0\n", "f").is_err()
+        );
         assert!(DaemonConfig::from_toml_str("bogus = 1", "f.toml")
             .unwrap_err()
             .to_string()

@@ -43,7 +43,9 @@ use tokio::io::{AsyncRead, AsyncWrite};
 use tokio::task::JoinHandle;
 
 pub use self::core::DaemonError;
-pub use config::{ConfigError, DaemonConfig, HeadGeometry, KeepOut, PortsConfig};
+pub use config::{
+    ConfigError, DaemonConfig, HeadGeometry, KeepOut, PlannerLinkConfig, PortsConfig,
+};
 pub use journal::{JobKind, JobSpec};
 pub use safety::{Safety, SafetyError};
 

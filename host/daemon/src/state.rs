@@ -177,6 +177,8 @@ pub(crate) struct Inner {
     pub events: broadcast::Sender<Event>,
     pub st: Mutex<CoreState>,
     pub tasks: Mutex<Vec<AbortHandle>>,
+    /// Authentication and damage counters of the planner links.
+    pub link: std::sync::Arc<crate::link::LinkGuard>,
 }
 
 impl Drop for Inner {
@@ -187,7 +189,13 @@ impl Drop for Inner {
 
 impl Inner {
     /// An `Idle` daemon knowing `jobs` (starts no task).
-    pub fn new(cfg: DaemonConfig, devices: Devices, motion: Motion, jobs: JobTable) -> Self {
+    pub fn new(
+        cfg: DaemonConfig,
+        devices: Devices,
+        motion: Motion,
+        jobs: JobTable,
+        link: std::sync::Arc<crate::link::LinkGuard>,
+    ) -> Self {
         let (events, _) = broadcast::channel(1 << 16);
         Self {
             cfg,
@@ -202,6 +210,7 @@ impl Inner {
                 manual: None,
             }),
             tasks: Mutex::new(Vec::new()),
+            link,
         }
     }
 

@@ -20,7 +20,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{bail, Context};
-use apache_client::{ClientError, PlannerClient};
+use apache_client::{ClientError, PlannerClient, Signing};
 use clap::{Parser, Subcommand};
 use serde::Serialize;
 
@@ -43,6 +43,14 @@ pub struct Cli {
     /// Request timeout, seconds.
     #[arg(long, default_value_t = 5.0)]
     pub timeout: f64,
+    /// Sign requests with the key in this file (64 hex digits, as the daemon's
+    /// `planner_link.key_file`) and accept only frames the daemon signed with it.
+    /// `APACHE_KEY_FILE` in the environment stands for it when the flag is absent.
+    #[arg(long, global = true, value_name = "PATH")]
+    pub key_file: Option<PathBuf>,
+    /// Link id to sign as (give planners that run at the same time their own).
+    #[arg(long, global = true, default_value_t = apache_protocol::planner::PLANNER_LINK_ID)]
+    pub link_id: u8,
     /// The command.
     #[command(subcommand)]
     pub command: Command,
@@ -131,11 +139,27 @@ async fn connect(cli: &Cli) -> anyhow::Result<PlannerClient> {
         .ok()
         .filter(|t| !t.is_zero())
         .context("--timeout must be a positive number of seconds")?;
+    let key_file = cli
+        .key_file
+        .clone()
+        .or_else(|| std::env::var_os("APACHE_KEY_FILE").map(PathBuf::from));
+    let signing = match &key_file {
+        None => None,
+        Some(path) => {
+            let mut s = Signing::from_key_file(path).map_err(|e| LinkOpenError(e.to_string()))?;
+            s.link_id = cli.link_id;
+            Some(s)
+        }
+    };
+    let client = |s| match signing {
+        None => PlannerClient::with_timeout(s, timeout),
+        Some(signing) => PlannerClient::with_signing(s, timeout, signing),
+    };
     if let Some(addr) = &cli.tcp {
         let s = tokio::net::TcpStream::connect(addr)
             .await
             .map_err(|e| LinkOpenError(format!("cannot connect to {addr}: {e}")))?;
-        return Ok(PlannerClient::with_timeout(s, timeout));
+        return Ok(client(Box::new(s) as Box<dyn Stream>));
     }
     let Some(port) = &cli.port else {
         bail!("give --port PATH or --tcp ADDR");
@@ -143,8 +167,12 @@ async fn connect(cli: &Cli) -> anyhow::Result<PlannerClient> {
     let path = port.to_string_lossy().into_owned();
     let s = tokio_serial::SerialStream::open(&tokio_serial::new(&path, cli.baud))
         .map_err(|e| LinkOpenError(format!("cannot open {path}: {e}")))?;
-    Ok(PlannerClient::with_timeout(s, timeout))
+    Ok(client(Box::new(s)))
 }
+
+/// A byte stream of either transport.
+trait Stream: tokio::io::AsyncRead + tokio::io::AsyncWrite + Send + Unpin {}
+impl<T: tokio::io::AsyncRead + tokio::io::AsyncWrite + Send + Unpin> Stream for T {}
 
 /// Runs the command; returns the exit code of a command that ran (0, or 1 when its job
 /// did not complete).
@@ -236,6 +264,25 @@ mod tests {
             "c"
         ])
         .is_err());
+    }
+
+    #[test]
+    fn key_file_and_link_id_are_global_flags() {
+        let c = Cli::try_parse_from([
+            "apache-ctl",
+            "--tcp",
+            "x",
+            "status",
+            "--key-file",
+            "k.hex",
+            "--link-id",
+            "3",
+        ])
+        .unwrap();
+        assert_eq!(c.key_file.as_deref(), Some(std::path::Path::new("k.hex")));
+        assert_eq!(c.link_id, 3);
+        let c = Cli::try_parse_from(["apache-ctl", "--tcp", "x", "status"]).unwrap();
+        assert_eq!((c.key_file, c.link_id), (None, 1));
     }
 
     #[test]

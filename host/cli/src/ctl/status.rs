@@ -16,11 +16,37 @@ struct StatusJson {
     homed: bool,
     faults: Vec<String>,
     job: Option<u32>,
+    /// The planner link's counters; absent from a daemon that does not report them.
+    link: Option<LinkJson>,
+}
+
+/// The planner link counters in `status --json`.
+#[derive(Debug, Serialize)]
+struct LinkJson {
+    signed: bool,
+    accepted: u32,
+    unsigned: u32,
+    bad_tag: u32,
+    replayed: u32,
+    refused_other: u32,
+    bad_crc: u32,
+    bad_frames: u32,
 }
 
 /// Runs `apache-ctl status`.
 pub async fn run(client: &PlannerClient, json: bool) -> anyhow::Result<u8> {
     let s = client.status().await?;
+    // A daemon without the request answers with a Nack; the status stands without it.
+    let link = client.link_stats().await.ok().map(|c| LinkJson {
+        signed: c.signed,
+        accepted: c.accepted,
+        unsigned: c.unsigned,
+        bad_tag: c.bad_tag,
+        replayed: c.replayed,
+        refused_other: c.refused_other,
+        bad_crc: c.bad_crc,
+        bad_frames: c.bad_frames,
+    });
     let out = StatusJson {
         state: s.state.as_str(),
         pan_deg: mdeg_to_deg(s.pose.pan),
@@ -28,6 +54,7 @@ pub async fn run(client: &PlannerClient, json: bool) -> anyhow::Result<u8> {
         homed: s.homed,
         faults: fault_names(s.faults),
         job: s.job,
+        link,
     };
     if json {
         print_json(&out)?;
@@ -47,5 +74,23 @@ pub async fn run(client: &PlannerClient, json: bool) -> anyhow::Result<u8> {
     println!("homed   {}", if out.homed { "yes" } else { "no" });
     println!("faults  {faults}");
     println!("job     {job}");
+    if let Some(l) = &out.link {
+        println!(
+            "link    {}  accepted {}  refused: unsigned {} bad tag {} replayed {} other {}  \
+             damaged: crc {} other {}",
+            if l.signed {
+                "signed"
+            } else {
+                "UNAUTHENTICATED"
+            },
+            l.accepted,
+            l.unsigned,
+            l.bad_tag,
+            l.replayed,
+            l.refused_other,
+            l.bad_crc,
+            l.bad_frames
+        );
+    }
     Ok(0)
 }

@@ -52,7 +52,10 @@ pub(crate) async fn start(cfg: DaemonConfig, devices: Devices) -> Result<Arc<Inn
         keep_out: cfg.keep_out.clone(),
     };
     let motion = Motion::new(devices.ptu.clone(), safety);
-    let inner = Arc::new(Inner::new(cfg, devices, motion, jobs));
+    let link = Arc::new(crate::link::LinkGuard::load(&cfg)?);
+    let inner = Arc::new(Inner::new(cfg, devices, motion, jobs, link.clone()));
+    let persist = tokio::spawn(crate::link::persist_loop(link));
+    inner.track(persist.abort_handle());
     let weak = Arc::downgrade(&inner);
     let monitor = tokio::spawn(crate::monitor::run(
         weak,
@@ -102,6 +105,7 @@ impl Inner {
     /// Stops every task, then the PTU.
     pub async fn shutdown(&self) {
         self.abort_all();
+        self.link.persist();
         let _ = self.motion.stop().await;
         tracing::info!("daemon stopped");
     }
@@ -155,6 +159,7 @@ impl Inner {
                 offset,
             } => self.report_chunk(job_id, part, offset),
             R::ListJobs { start } => self.list_jobs(start),
+            R::GetLinkStats => ResponseBody::LinkStats(self.link.counters()),
         }
     }
 
