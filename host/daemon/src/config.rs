@@ -383,7 +383,7 @@ mod tests {
         apply_override(&mut t, "planner.high.spacing_deg=0.5").unwrap();
         apply_override(&mut t, "ports.ptu_serial=/dev/ttyUSB0").unwrap();
         apply_override(&mut t, "keep_out=[{pan_deg=[1.0,2.0],tilt_deg=[0.0,1.0]}]").unwrap();
-        let c: DaemonConfig = t.try_into().unwrap();
+        let c: DaemonConfig = t.clone().try_into().unwrap();
         assert_eq!(c.planner.high.spacing_deg, 0.5);
         assert_eq!(c.ports.ptu_serial.as_deref(), Some("/dev/ttyUSB0"));
         assert_eq!(c.keep_out.len(), 1);

@@ -1,6 +1,6 @@
 //! End-to-end tests across processes and pseudo-terminals, in one test binary (each links
 //! the whole stack): the demo, the simulator + daemon + client over real PTYs (an inspection,
-//! faults and a `kill -9`, malformed requests), and the client against the daemon in this
+//! faults and a `kill -9`, malformed requests, the signed link), and the client against the daemon in this
 //! process. The harness is the crate's library, [`apache_tests`].
 
 mod demo;
@@ -8,6 +8,7 @@ mod faults_and_restart;
 mod in_process;
 mod malformed_requests;
 mod pty_inspection;
+mod signed_link;
 
 use std::path::PathBuf;
 use std::sync::{Mutex, MutexGuard};

@@ -355,7 +355,7 @@ async fn malformed_and_out_of_range_requests() {
                 }
             }
             _ => {
-                let mut raw = vec![frame::PROTOCOL_VERSION + 1, 0, 0, 0x01, 0x03];
+                let mut raw = vec![frame::SIGNED_VERSION + 1, 0, 0, 0x01, 0x03];
                 let crc = frame::FRAME_CRC.checksum(&raw).to_le_bytes();
                 raw.extend_from_slice(&crc);
                 noise = cobs(&raw);
