@@ -131,7 +131,11 @@ async fn signed_link() {
 
     // Without the key, apache-ctl is refused.
     let (code, v) = ctl_json(&head.planner, &["status"], t, &dir).unwrap();
-    assert_eq!((code, v["nack"].as_str()), (3, Some("Unauthenticated")), "{v}");
+    assert_eq!(
+        (code, v["nack"].as_str()),
+        (3, Some("Unauthenticated")),
+        "{v}"
+    );
 
     // With it, it works.
     let (code, v) = ctl(&head.planner, &["home"]);
