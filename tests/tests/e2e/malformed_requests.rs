@@ -230,6 +230,7 @@ fn junk_payload_frame(rng: &mut impl Rng) -> Vec<u8> {
         let raw = RawFrame {
             seq: 0,
             payload: &payload,
+            signature: None,
         };
         // Random bytes can spell a real request (postcard is compact); never send one.
         if frame::decode::<Request>(raw).is_ok() {
@@ -356,7 +357,7 @@ async fn malformed_and_out_of_range_requests() {
                 }
             }
             _ => {
-                let mut raw = vec![frame::PROTOCOL_VERSION + 1, 0, 0, 0x01, 0x03];
+                let mut raw = vec![frame::SIGNED_VERSION + 1, 0, 0, 0x01, 0x03];
                 let crc = frame::FRAME_CRC.checksum(&raw).to_le_bytes();
                 raw.extend_from_slice(&crc);
                 noise = cobs(&raw);
