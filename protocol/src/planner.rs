@@ -230,6 +230,9 @@ pub enum JobState {
     Aborted,
     /// Failed; the report says why.
     Failed,
+    /// Finished, but part of the planned work was dropped (unsafe under the limits and
+    /// keep-outs in force, or refused); the report's faults say what.
+    Incomplete,
 }
 
 impl JobState {
@@ -241,6 +244,7 @@ impl JobState {
             Self::Done => "done",
             Self::Aborted => "aborted",
             Self::Failed => "failed",
+            Self::Incomplete => "incomplete",
         }
     }
 }

@@ -544,7 +544,10 @@ impl PlannerClient {
 
 /// Whether a job in this state will not change any more.
 pub fn is_terminal(state: JobState) -> bool {
-    matches!(state, JobState::Done | JobState::Aborted | JobState::Failed)
+    matches!(
+        state,
+        JobState::Done | JobState::Aborted | JobState::Failed | JobState::Incomplete
+    )
 }
 
 /// A wire pose from degrees.

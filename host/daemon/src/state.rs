@@ -89,6 +89,7 @@ impl JobTable {
                 Some("done") => JobState::Done,
                 Some("aborted") => JobState::Aborted,
                 Some("failed") => JobState::Failed,
+                Some("incomplete") => JobState::Incomplete,
                 _ => JobState::Resumable,
             };
             let leaks = std::fs::read(e.path().join("report.json"))

@@ -454,6 +454,22 @@ fn head_to_planner() -> Vec<(&'static str, HeadToPlanner)> {
             ),
         ),
         (
+            "r_jobs_incomplete",
+            resp(
+                115,
+                ResponseBody::Jobs {
+                    jobs: heapless::Vec::from_slice(&[JobSummary {
+                        job_id: 5,
+                        state: JobState::Incomplete,
+                        readings: 27,
+                        leaks: 0,
+                    }])
+                    .unwrap(),
+                    more: false,
+                },
+            ),
+        ),
+        (
             "r_nack",
             resp(
                 105,
@@ -536,6 +552,7 @@ const HEAD_TO_PLANNER_GOLDEN: &[(&str, &str, &str)] = &[
     ("r_job_started", "00 6c 04 03", "04 01 34 12 08 6c 04 03 69 f3 78 02 00"),
     ("r_report_chunk", "00 71 05 04 00 00 05 05 7b 22 61 22 7d", "04 01 34 12 04 71 05 04 01 0c 05 05 7b 22 61 22 7d dd c5 58 02 00"),
     ("r_jobs", "00 72 06 02 03 02 b0 09 02 04 00 11 00 00", "04 01 34 12 0a 72 06 02 03 02 b0 09 02 04 02 11 01 05 d7 06 7e c9 00"),
+    ("r_jobs_incomplete", "00 73 06 01 05 05 1b 00 00", "04 01 34 12 07 73 06 01 05 05 1b 01 05 74 a0 86 3e 00"),
     ("r_nack", "00 69 07 01 0d 6a 6f 62 20 34 20 72 75 6e 6e 69 6e 67", "04 01 34 12 16 69 07 01 0d 6a 6f 62 20 34 20 72 75 6e 6e 69 6e 67 3d 2d 3d fd 00"),
     ("e_progress", "01 00 04 02 0a c8 01", "05 01 34 12 01 0a 04 02 0a c8 01 39 29 46 c1 00"),
     ("e_gas_reading", "01 01 04 4d b9 60 a0 1f ef 2e a4 13", "14 01 34 12 01 01 04 4d b9 60 a0 1f ef 2e a4 13 d7 45 ad 3f 00"),
