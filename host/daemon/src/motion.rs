@@ -7,22 +7,26 @@
 //! those methods (keep-outs at command time, the E-stop latch, a signed plan) therefore
 //! covers every path below.
 //!
-//! Paths that move the head, and what they pass today:
+//! Paths that move the head, and what they pass (every one of them uses the limits and
+//! keep-outs of the configuration the daemon runs with now, not those a job started with):
 //! - fresh jobs (risk, raster, confirm): the plan through `secure` from the current pose,
 //!   journaled, then each segment flown with `route` + `move_to` / `sweep`;
 //! - the depth scan of a risk job: its rows through `secure` (not journaled as a plan);
-//! - refinement: the refiner's segments through `secure` from the last sample's pose;
+//! - resume: the part of the journaled plan not yet flown (splices included) through
+//!   `secure` again from the pose the head is at, journaled as a splice; sweep length the
+//!   current limits and keep-outs remove is work dropped, and the job ends `incomplete`;
+//! - the remainder of an interrupted sweep: through `secure` before it is spliced in;
+//! - refinement: the refiner's segments through `secure` from the last sample's pose; one
+//!   that cannot be made safe is dropped and noted (the job ends `incomplete`);
 //! - `GoTo`: the target through [`Safety::check_point`] and `route`, then `move_to` per leg;
-//! - homing (the `Home` request, a job that finds the PTU unhomed): `home`.
+//! - homing (the `Home` request, a job that finds the PTU unhomed): `home`. The firmware
+//!   picks the path (each axis seeks its home flag); before homing the pose is not known, so
+//!   no keep-out check can apply to it.
 //!
-//! Paths that bypass `secure` today, for the safety work to close:
-//! - resume: the journaled plan, with its splices, is flown as it was secured when the job
-//!   began (keep-outs added to the configuration since are not applied to it);
-//! - the remainder of an interrupted sweep is spliced in unchecked, as a piece of a sweep
-//!   that was secured (its ramp-in is routed when it is flown);
-//! - a refinement that cannot be made safe is dropped without a fault;
-//! - `GoTo` checks its target and routes its slew but never calls `secure`;
-//! - homing moves to the index whatever the keep-outs (the firmware picks the path).
+//! On top of the plan checks, [`Motion::move_to`] and [`Motion::sweep`] check each command
+//! as it leaves (target and straight leg for a move; the whole sweep, ramps included, and
+//! the leg to its ramp-in): a command that would enter a keep-out or leave the limits is
+//! refused with [`MotionError::Unsafe`] and never reaches the PTU, whatever the caller.
 //!
 //! No command checks the daemon's E-stop latch itself: requests that move the head are
 //! refused unless the head is `Idle`, a job pauses at its checkpoint before each segment and
@@ -30,13 +34,24 @@
 
 use std::time::Duration;
 
-use apache_analysis::planning::{PtuLimits, Segment};
+use apache_analysis::planning::{path, PtuLimits, Segment};
 use apache_protocol::ptu::{PanTilt, PtuCommand, PtuState, StateFlags};
 use apache_protocol::units::deg_to_umdeg;
 use tokio::time::Instant;
 
 use crate::devices::{Ptu, PtuError};
 use crate::safety::{dist, Safety, SafetyError};
+
+/// Why the gate did not pass a motion command on.
+#[derive(Debug, thiserror::Error)]
+pub(crate) enum MotionError {
+    /// The PTU (or its link) failed the command.
+    #[error(transparent)]
+    Ptu(#[from] PtuError),
+    /// The command would leave the limits or enter a keep-out; it was not sent.
+    #[error("refused by the motion gate: {0}")]
+    Unsafe(#[from] SafetyError),
+}
 
 /// How long homing may take before it counts as failed.
 pub(crate) const HOMING_TIMEOUT: Duration = Duration::from_secs(180);
@@ -108,34 +123,57 @@ impl Motion {
         self.ptu.command(PtuCommand::Home).await
     }
 
+    /// Checks a straight leg from the current pose to `p`: `p` inside the limits and out
+    /// of every box, the leg crossing no box (a head already inside one may leave it).
+    fn check_leg(&self, p: [f64; 2]) -> Result<(), SafetyError> {
+        self.safety.check_point(p)?;
+        match self.pose() {
+            Some(here) if !self.safety.leg_clear(here, p) => {
+                Err(SafetyError::InKeepOut(p[0], p[1]))
+            }
+            _ => Ok(()),
+        }
+    }
+
     /// Commands a synchronised move to `p` at up to `max_vel` µ°/s and the limit's
-    /// acceleration.
-    pub async fn move_to(&self, p: [f64; 2], max_vel: u32) -> Result<(), PtuError> {
-        self.ptu
+    /// acceleration, once the target and the straight leg there are checked.
+    pub async fn move_to(&self, p: [f64; 2], max_vel: u32) -> Result<(), MotionError> {
+        self.check_leg(p)?;
+        Ok(self
+            .ptu
             .command(PtuCommand::MoveTo {
                 target: PanTilt::from_deg(p[0], p[1]),
                 max_vel,
                 max_acc: deg_to_umdeg(self.safety.limits.max_acc_deg_s2),
                 sync: true,
             })
-            .await
+            .await?)
     }
 
     /// Commands a constant-velocity sweep `from`→`to` at `velocity_deg_s` (the firmware
-    /// adds the ramps).
+    /// adds the ramps) once the whole flight, ramps and the leg to the ramp-in included, is
+    /// checked.
     pub async fn sweep(
         &self,
         from: [f64; 2],
         to: [f64; 2],
         velocity_deg_s: f64,
-    ) -> Result<(), PtuError> {
-        self.ptu
+    ) -> Result<(), MotionError> {
+        let v = velocity_deg_s.min(self.safety.limits.max_vel_deg_s);
+        let (ramp_in, ramp_out) = path::ramp_points(from, to, v, &self.safety.limits);
+        self.check_leg(ramp_in)?;
+        self.safety.check_point(ramp_out)?;
+        if !self.safety.leg_clear(ramp_in, ramp_out) {
+            return Err(SafetyError::InKeepOut(from[0], from[1]).into());
+        }
+        Ok(self
+            .ptu
             .command(PtuCommand::Sweep {
                 from: PanTilt::from_deg(from[0], from[1]),
                 to: PanTilt::from_deg(to[0], to[1]),
                 velocity: deg_to_umdeg(velocity_deg_s),
             })
-            .await
+            .await?)
     }
 
     /// Stops any motion (never refused by the gate).

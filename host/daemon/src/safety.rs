@@ -107,6 +107,23 @@ impl Safety {
                 .all(|k| clip_box(k, a, b, 0.0).is_none())
     }
 
+    /// Whether the straight path `a`→`b` crosses no keep-out box, boxes that contain `a`
+    /// excepted (a head already inside one may leave it). Limits are not checked.
+    pub fn leg_clear(&self, a: [f64; 2], b: [f64; 2]) -> bool {
+        self.keep_out
+            .iter()
+            .filter(|k| !in_box(k, a, 0.0))
+            .all(|k| clip_box(k, a, b, 0.0).is_none())
+    }
+
+    /// Whether `p` lies inside the soft limits (keep-outs not considered).
+    pub fn within_limits(&self, p: [f64; 2]) -> bool {
+        !matches!(
+            self.check_point(p),
+            Err(SafetyError::OutsideLimits(..) | SafetyError::NotFinite)
+        )
+    }
+
     /// Waypoints from `a` to `b` (excluding `a`, ending at `b`) whose straight legs avoid every
     /// keep-out zone: `[b]` when the direct path is clear, else a shortest route through the
     /// boxes' (slightly grown) corners.

@@ -18,6 +18,21 @@ impl Inner {
         if let Err(n) = self.require_idle() {
             return n.into();
         }
+        if let Some(p) = self.motion.pose() {
+            if !self.motion.safety().within_limits(p) {
+                // Narrowed limits at a restart: no job flies from outside them; the operator
+                // brings the head back (GoTo inside, or Home) and starts or resumes again.
+                tracing::warn!(
+                    pan_deg = p[0],
+                    tilt_deg = p[1],
+                    "head outside the soft limits in force; jobs refused until it is moved inside"
+                );
+                return nack(
+                    NackCode::OutOfLimits,
+                    "head outside the soft limits; GoTo a pose inside them (or Home) first",
+                );
+            }
+        }
         let id = spec.job_id;
         let fresh = replay.spec.is_none();
         let opened = Journal::open(&self.job_dir(id)).and_then(|mut j| {
@@ -122,8 +137,8 @@ impl Inner {
                 let Some(spec) = replay.spec.clone() else {
                     return nack(NackCode::DeviceFault, "journal has no start record");
                 };
-                // The replay carries the journaled plan: the job flies it without securing
-                // it again (see `crate::motion`).
+                // The replay carries the journaled plan: the job secures what is left of it
+                // again under the limits and keep-outs in force (see `crate::motion`).
                 match self.start_job(spec, replay) {
                     ResponseBody::JobStarted { .. } => ok(),
                     other => other,

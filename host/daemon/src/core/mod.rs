@@ -16,9 +16,9 @@ use apache_protocol::planner::{
 use apache_protocol::ptu::StateFlags;
 
 use crate::config::DaemonConfig;
-use crate::devices::{Devices, PtuError};
+use crate::devices::Devices;
 use crate::journal::Replay;
-use crate::motion::Motion;
+use crate::motion::{Motion, MotionError};
 use crate::safety::Safety;
 use crate::state::{Inner, JobTable};
 
@@ -60,8 +60,35 @@ pub(crate) async fn start(cfg: DaemonConfig, devices: Devices) -> Result<Arc<Inn
         inner.cfg.limits,
     ));
     inner.track(monitor.abort_handle());
+    let check = tokio::spawn(warn_if_outside_limits(Arc::downgrade(&inner)));
+    inner.track(check.abort_handle());
     tracing::info!(data_dir = %inner.cfg.data_dir.display(), "daemon started");
     Ok(inner)
+}
+
+/// Warns once, at the first telemetry, when the head is outside the soft limits in force (a
+/// restart with narrowed limits): jobs are refused until an operator moves it inside.
+async fn warn_if_outside_limits(inner: std::sync::Weak<Inner>) {
+    let Some(ptu) = inner.upgrade().map(|i| i.devices.ptu.clone()) else {
+        return;
+    };
+    let t0 = tokio::time::Instant::now();
+    let Ok(s) = ptu
+        .wait_for(t0, std::time::Duration::from_secs(3600), |_| true)
+        .await
+    else {
+        return;
+    };
+    let Some(inner) = inner.upgrade() else { return };
+    let p = crate::motion::pose_of(&s);
+    if !inner.motion.safety().within_limits(p) {
+        tracing::warn!(
+            pan_deg = p[0],
+            tilt_deg = p[1],
+            "head outside the soft limits in force (narrowed since it moved there?): jobs are \
+             refused until it is moved inside with GoTo or Home"
+        );
+    }
 }
 
 fn ok() -> ResponseBody {
@@ -88,9 +115,12 @@ impl From<Refusal> for ResponseBody {
     }
 }
 
-/// The Nack for a PTU command that failed.
-fn ptu_nack(e: PtuError) -> ResponseBody {
-    nack(NackCode::DeviceFault, &e.to_string())
+/// The Nack for a motion command that failed: refused by the gate or by the PTU.
+fn ptu_nack(e: impl Into<MotionError>) -> ResponseBody {
+    match e.into() {
+        MotionError::Ptu(e) => nack(NackCode::DeviceFault, &e.to_string()),
+        MotionError::Unsafe(e) => nack(NackCode::OutOfLimits, &e.to_string()),
+    }
 }
 
 /// The Nack for a poisoned state lock.

@@ -12,7 +12,7 @@ use tokio::time::Instant;
 use super::{Job, Phase, Stop};
 use crate::devices::{LrfSample, PtuError, RmldSample, Stamped};
 use crate::journal::Record;
-use crate::motion::Motion;
+use crate::motion::{Motion, MotionError};
 use crate::safety::{dist, SafetyError};
 
 /// Why one segment did not complete.
@@ -28,6 +28,16 @@ pub(super) enum SegError {
 impl From<PtuError> for SegError {
     fn from(e: PtuError) -> Self {
         SegError::Ptu(e)
+    }
+}
+
+impl From<MotionError> for SegError {
+    fn from(e: MotionError) -> Self {
+        match e {
+            MotionError::Ptu(e) => SegError::Ptu(e),
+            // Refused by the gate at command time: as unreachable as a failed route.
+            MotionError::Unsafe(e) => SegError::Route(e),
+        }
     }
 }
 
@@ -86,7 +96,12 @@ impl Job {
                     }
                 }
                 _ = tick.tick() => {
-                    if self.maybe_flush().is_err() || self.pause_reason(Some(phase)).is_some() {
+                    if self.maybe_flush().is_err() {
+                        return Err(Interrupt::Pause);
+                    }
+                    if self.pause_reason(Some(phase)).is_some() {
+                        // Shown at once: the recovery that follows may wait on a dead link.
+                        self.mark_paused();
                         return Err(Interrupt::Pause);
                     }
                 }

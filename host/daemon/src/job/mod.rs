@@ -29,6 +29,24 @@ use apache_analysis::planning::{
     self, path, DepthGrid, LevelParams, Reading, Refiner, Risk, RiskPlan, Segment,
 };
 
+/// The prefix of a fault that records planned work the job did not fly: a job with one
+/// (journaled, so it survives a restart) ends `incomplete`, never `done`.
+pub(crate) const DROPPED: &str = "dropped: ";
+
+/// Telemetry older than this means the PTU link is lost: the job pauses (100 Hz telemetry,
+/// so 20 samples missing; with the 50 ms poll the job is paused within 250 ms).
+const TELEMETRY_STALE: Duration = Duration::from_millis(200);
+
+/// Total sweep length of `segs`, degrees (what the job measures along).
+fn sweep_len(segs: &[Segment]) -> f64 {
+    segs.iter()
+        .map(|s| match *s {
+            Segment::Sweep { from, to, .. } => crate::safety::dist(from, to),
+            Segment::Slew { .. } => 0.0,
+        })
+        .sum()
+}
+
 /// Why the job stopped early.
 enum Stop {
     Abort,
@@ -71,6 +89,8 @@ struct Job {
     lrf_rx: broadcast::Receiver<Stamped<LrfSample>>,
     segments_done: usize,
     segments_total: usize,
+    /// Planned work was dropped (see [`DROPPED`]).
+    dropped: bool,
 }
 
 /// Runs one job to its end (or until the task is aborted, which leaves it resumable).
@@ -121,6 +141,7 @@ pub(crate) async fn run(
             last_sample_pose: None,
             segments_done: replay.segments_done,
             segments_total: 0,
+            dropped: replay.faults.iter().any(|f| f.starts_with(DROPPED)),
             spec,
         };
         let result = job.execute(&replay).await;
@@ -147,6 +168,12 @@ impl Job {
         tracing::warn!("{detail}");
         self.faults.push(detail.clone());
         self.journal(&Record::Fault { detail })
+    }
+
+    /// Notes planned work that will not be flown: the job ends `incomplete`.
+    fn drop_work(&mut self, what: String) -> Result<(), Stop> {
+        self.dropped = true;
+        self.note_fault(format!("{DROPPED}{what}"))
     }
 
     /// Announces that `done` of `total` segments of `phase` are flown.
@@ -188,8 +215,7 @@ impl Job {
                     ));
                 }
                 let segs = match &replay.segments {
-                    // Resumed: the journaled plan, not secured again.
-                    Some(s) => s.clone(),
+                    Some(s) => self.resecure(s)?,
                     None => self.secure(&rp.plan.segments, rp.plan.estimated_time_s)?,
                 };
                 self.grid = Some(grid);
@@ -219,23 +245,52 @@ impl Job {
         };
         self.enter(HeadState::GasScan, "gas_scan")?;
         self.gas_scan(segments, risk_plan.as_ref()).await?;
-        self.report(risk_plan.as_ref(), "done").await;
+        let end = if self.dropped { "incomplete" } else { "done" };
+        self.report(risk_plan.as_ref(), end).await;
         Ok(())
     }
 
     fn raster_plan(&mut self, replay: &Replay, p: &LevelParams) -> Result<Vec<Segment>, Stop> {
         if let Some(s) = &replay.segments {
-            // Resumed: the journaled plan, not secured again.
-            return Ok(s.clone());
+            return self.resecure(s);
         }
         let plan = planning::plan_raster(&self.spec.window, p, self.motion.limits())
             .map_err(|e| Stop::Fail(format!("planning failed: {e}")))?;
         self.secure(&plan.segments, plan.estimated_time_s)
     }
 
+    /// Makes the part of a journaled plan not yet flown safe again, under the limits and
+    /// keep-outs in force now (the configuration may have changed since the job began),
+    /// from the current pose; journals it as a splice so a later resume replays it. Sweep
+    /// length lost to the current limits is dropped work.
+    fn resecure(&mut self, segs: &[Segment]) -> Result<Vec<Segment>, Stop> {
+        let done = self.segments_done.min(segs.len());
+        let rest = &segs[done..];
+        let start = self.motion.pose().unwrap_or([0.0, 0.0]);
+        let safe = self
+            .motion
+            .secure(rest, start)
+            .map_err(|e| Stop::Fail(format!("resumed plan cannot be made safe: {e}")))?;
+        let lost = sweep_len(rest) - sweep_len(&safe);
+        if lost > 0.05 {
+            self.drop_work(format!(
+                "resume: {lost:.1} deg of the remaining sweeps lie outside the limits or in \
+                 keep-outs in force now"
+            ))?;
+        }
+        self.journal(&Record::Splice {
+            at: done,
+            remove: rest.len(),
+            insert: safe.clone(),
+        })?;
+        let mut out = segs[..done].to_vec();
+        out.extend(safe);
+        Ok(out)
+    }
+
     /// Makes a fresh gas-scan plan safe (keep-outs, limits) from the current pose through the
     /// motion gate and journals it. The depth scan and refinement call [`Motion::secure`]
-    /// themselves; a resumed job flies its journaled plan without coming here.
+    /// themselves; a resumed job's plan goes through [`Job::resecure`].
     fn secure(&mut self, segs: &[Segment], planned: f64) -> Result<Vec<Segment>, Stop> {
         let start = self.motion.pose().unwrap_or([0.0, 0.0]);
         let safe = self
@@ -285,7 +340,7 @@ impl Job {
         let fresh = d
             .ptu
             .latest()
-            .is_some_and(|(t, _)| Instant::now() - t < Duration::from_millis(500));
+            .is_some_and(|(t, _)| Instant::now() - t < TELEMETRY_STALE);
         if d.ptu.link_state() != LinkState::Up || !fresh {
             return Some("PTU link down");
         }
@@ -333,10 +388,10 @@ impl Job {
                         if why != "requested" && self.scan_started_or_depth() {
                             self.faults.push(format!("paused: {why}"));
                         }
+                        // Paused before the stop: over a lost link the stop waits out
+                        // its retries, and the state must not.
+                        self.mark_paused();
                         let _ = self.motion.stop().await;
-                        if !matches!(self.inner.state(), HeadState::EStop | HeadState::Fault) {
-                            self.inner.set_state(HeadState::Paused);
-                        }
                     }
                 }
             }
@@ -344,6 +399,13 @@ impl Job {
                 _ = self.control.changed() => {}
                 _ = tokio::time::sleep(Duration::from_millis(50)) => {}
             }
+        }
+    }
+
+    /// Shows the job paused (an E-stop or fault latched stays as it is).
+    pub(super) fn mark_paused(&self) {
+        if !matches!(self.inner.state(), HeadState::EStop | HeadState::Fault) {
+            self.inner.set_state(HeadState::Paused);
         }
     }
 
@@ -392,6 +454,7 @@ impl Job {
     async fn finish(&mut self, result: Result<(), Stop>) {
         let _ = self.flush();
         let (state, js) = match result {
+            Ok(()) if self.dropped => ("incomplete", JobState::Incomplete),
             Ok(()) => ("done", JobState::Done),
             Err(Stop::Abort) => {
                 let _ = self.motion.stop().await;

@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use apache_analysis::planning::{DepthGrid, Risk, RiskPlan, Segment};
+use apache_analysis::planning::{path, DepthGrid, Risk, RiskPlan, Segment};
 use apache_protocol::planner::HeadState;
 use tokio::time::Instant;
 
@@ -129,11 +129,15 @@ impl Job {
                     let _ = self.motion.stop().await;
                     self.flush()?;
                     let here = self.last_sample_pose.unwrap_or([0.0, 0.0]);
-                    // A refinement that cannot be made safe is dropped (no fault noted).
-                    let safe = self.motion.secure(&new, here).unwrap_or_default();
-                    let mut insert = safe;
+                    let mut insert = match self.motion.secure(&new, here) {
+                        Ok(safe) => safe,
+                        Err(e) => {
+                            self.drop_work(format!("refinement at segment {i} not flown ({e})"))?;
+                            Vec::new()
+                        }
+                    };
                     if let Some(rest) = self.remainder(segs[i]) {
-                        insert.push(rest);
+                        insert.extend(self.secure_piece(rest, i)?);
                     }
                     tracing::info!(inserted = insert.len(), "refinement inserted");
                     self.splice(&mut segs, i, insert)?;
@@ -180,9 +184,41 @@ impl Job {
         Ok(())
     }
 
+    /// The remainder `rest` of segment `i` made safe under the limits and keep-outs in
+    /// force: a sweep is secured from its own ramp-in (so no slew is added), a slew is
+    /// routed when it is flown. Sweep length lost is dropped work.
+    fn secure_piece(&mut self, rest: Segment, i: usize) -> Result<Vec<Segment>, Stop> {
+        let Segment::Sweep {
+            from,
+            to,
+            velocity_deg_s,
+            ..
+        } = rest
+        else {
+            return Ok(vec![rest]);
+        };
+        let l = *self.motion.limits();
+        let v = velocity_deg_s.min(l.max_vel_deg_s);
+        let (ramp_in, _) = path::ramp_points(from, to, v, &l);
+        let safe = match self.motion.secure(&[rest], ramp_in) {
+            Ok(s) => s,
+            Err(e) => {
+                self.drop_work(format!("remainder of segment {i} not flown ({e})"))?;
+                return Ok(Vec::new());
+            }
+        };
+        let lost = dist(from, to) - super::sweep_len(&safe);
+        if lost > 0.05 {
+            self.drop_work(format!(
+                "{lost:.1} deg of the remainder of segment {i} outside the limits or in keep-outs"
+            ))?;
+        }
+        Ok(safe)
+    }
+
     /// What is left of a sweep after an interruption: from the last good sample's pose
-    /// (backed off a little for overlap) to its end. `None` when nothing is left. A piece of
-    /// a secured sweep, it is spliced in without passing `Motion::secure` again.
+    /// (backed off a little for overlap) to its end. `None` when nothing is left. It is
+    /// made safe again by [`Job::secure_piece`] before it is spliced in.
     fn remainder(&self, seg: Segment) -> Option<Segment> {
         match seg {
             Segment::Slew { .. } => Some(seg),
@@ -232,7 +268,15 @@ impl Job {
             | Interrupt::Seg(SegError::Ptu(PtuError::Timeout | PtuError::Disconnected))
             | Interrupt::Seg(SegError::NotThere | SegError::NoTelemetry) => {
                 match self.remainder(seg) {
-                    Some(rest) if rest != seg => self.splice(segs, i, vec![rest])?,
+                    Some(rest) if rest != seg => {
+                        let pieces = self.secure_piece(rest, i)?;
+                        let empty = pieces.is_empty();
+                        self.splice(segs, i, pieces)?;
+                        if empty {
+                            // Nothing of it is left to fly: the next segment is at `i` now.
+                            return Ok(false);
+                        }
+                    }
                     Some(_) => {}
                     None => return Ok(true),
                 }
@@ -259,7 +303,7 @@ impl Job {
                         Ok(false)
                     }
                     other => {
-                        self.note_fault(format!(
+                        self.drop_work(format!(
                             "segment {i} refused by the PTU ({other:?}); skipped"
                         ))?;
                         Ok(true)
@@ -270,7 +314,7 @@ impl Job {
                 Err(Stop::Fail("PTU driver stopped".into()))
             }
             Interrupt::Seg(SegError::Route(e)) => {
-                self.note_fault(format!("segment {i} unreachable ({e}); skipped"))?;
+                self.drop_work(format!("segment {i} unreachable ({e}); skipped"))?;
                 Ok(true)
             }
             Interrupt::Refine(_) => Ok(false),

@@ -4,6 +4,7 @@
 mod common;
 mod faults;
 mod jobs;
+mod motion_safety;
 mod paperlab;
 mod plan_paperlab;
 mod requests;
