@@ -3,6 +3,10 @@
 //! Every configuration key can be overridden: the named flags below for the ports and the
 //! data dir, and `--set key.path=value` for anything else (e.g.
 //! `--set planner.high.spacing_deg=0.5`, `--set 'keep_out=[{pan_deg=[-5,5],tilt_deg=[0,10]}]'`).
+//!
+//! Besides the planner link, the daemon always serves `<data_dir>/control.sock` (a Unix
+//! socket, mode 0600) with the same requests: `apache-ctl --socket` reaches it while another
+//! client holds the (exclusive) serial link. The line printed at start-up names it.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -131,6 +135,7 @@ async fn serve(cfg: DaemonConfig) -> anyhow::Result<()> {
     let planner_serial = p.planner_serial.clone();
     let planner_baud = p.planner_baud;
     let planner_tcp = p.planner_tcp.clone();
+    let data_dir = cfg.data_dir.clone();
     let daemon = Daemon::start(cfg, devices).await?;
 
     // The planner link: a pty we create, or a serial port we open.
@@ -158,42 +163,79 @@ async fn serve(cfg: DaemonConfig) -> anyhow::Result<()> {
         }
         None => None,
     };
-    if let Some(addr) = planner_tcp {
-        let listener = tokio::net::TcpListener::bind(&addr)
+    if shown.is_none() && planner_tcp.is_none() {
+        bail!("no planner link: pass --planner-serial PATH|pty or --planner-tcp ADDR");
+    }
+    let daemon = Arc::new(daemon);
+    let mut accepts = Vec::new();
+    let sock = data_dir.join(CONTROL_SOCKET);
+    accepts.push(control_socket(&sock, daemon.clone())?);
+    if let Some(addr) = &planner_tcp {
+        let listener = tokio::net::TcpListener::bind(addr)
             .await
             .with_context(|| format!("binding {addr}"))?;
         if !listener.local_addr()?.ip().is_loopback() {
             bail!("--planner-tcp must be a loopback address (development only)");
         }
-        let inner = Arc::new(daemon);
-        let d = inner.clone();
-        let accept = tokio::spawn(async move {
+        let d = daemon.clone();
+        accepts.push(tokio::spawn(async move {
             while let Ok((s, peer)) = listener.accept().await {
                 tracing::info!(%peer, "planner connected over TCP");
                 d.serve_planner(s);
             }
-        });
-        announce(shown.as_deref(), Some(&addr))?;
-        wait_for_signal().await;
-        accept.abort();
-        let _ = accept.await;
-        if let Ok(d) = Arc::try_unwrap(inner) {
-            d.shutdown().await;
-        }
-        return Ok(());
+        }));
     }
-    if shown.is_none() {
-        bail!("no planner link: pass --planner-serial PATH|pty or --planner-tcp ADDR");
-    }
-    announce(shown.as_deref(), None)?;
+    announce(shown.as_deref(), planner_tcp.as_deref(), &sock)?;
     wait_for_signal().await;
-    daemon.shutdown().await;
+    for a in &accepts {
+        a.abort();
+    }
+    for a in accepts {
+        let _ = a.await;
+    }
+    let _ = std::fs::remove_file(&sock);
+    if let Ok(d) = Arc::try_unwrap(daemon) {
+        d.shutdown().await;
+    }
     drop(keep_open);
     Ok(())
 }
 
-fn announce(serial: Option<&str>, tcp: Option<&str>) -> anyhow::Result<()> {
-    let mut line = serde_json::json!({ "planner_serial": serial });
+/// The control socket's name in the data dir.
+const CONTROL_SOCKET: &str = "control.sock";
+
+/// Serves the planner link on the Unix socket `path` (mode 0600: only the daemon's user),
+/// one link per connection, so a second client (an operator's `apache-ctl --socket ...
+/// estop`) is heard while another holds the serial link.
+fn control_socket(
+    path: &std::path::Path,
+    daemon: Arc<apache_daemon::DaemonHandle>,
+) -> anyhow::Result<tokio::task::JoinHandle<()>> {
+    use std::os::unix::fs::PermissionsExt;
+    // A socket left by a daemon that was killed: nobody serves it any more.
+    match std::fs::remove_file(path) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => return Err(e).with_context(|| format!("removing {}", path.display())),
+    }
+    let listener = tokio::net::UnixListener::bind(path)
+        .with_context(|| format!("binding the control socket {}", path.display()))?;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))
+        .with_context(|| format!("restricting {}", path.display()))?;
+    tracing::info!(path = %path.display(), "control socket");
+    Ok(tokio::spawn(async move {
+        while let Ok((s, _)) = listener.accept().await {
+            tracing::info!("planner connected over the control socket");
+            daemon.serve_planner(s);
+        }
+    }))
+}
+
+fn announce(serial: Option<&str>, tcp: Option<&str>, sock: &std::path::Path) -> anyhow::Result<()> {
+    let mut line = serde_json::json!({
+        "planner_serial": serial,
+        "control_socket": sock.display().to_string(),
+    });
     if let Some(t) = tcp {
         line["planner_tcp"] = serde_json::Value::String(t.to_string());
     }

@@ -36,6 +36,10 @@ pub struct ConfirmArgs {
     /// Return once the job started.
     #[arg(long)]
     pub no_wait: bool,
+    /// Ctrl-C while waiting leaves the job running (by default it stops the motion and
+    /// pauses the job before exiting).
+    #[arg(long)]
+    pub detach: bool,
 }
 
 /// The outcome of one candidate's confirm job.
@@ -68,7 +72,8 @@ pub async fn run(client: &PlannerClient, args: ConfirmArgs, json: bool) -> anyho
             bail!("--candidates runs the jobs one after another; it cannot --no-wait");
         }
         let list = read_candidates(path)?;
-        return confirm_candidates(client, &list, args.radius, args.job, json).await;
+        let all = confirm_candidates(client, &list, args.radius, args.job, json);
+        return wait::stop_on_interrupt(client, args.detach, all).await;
     }
     let (Some(pan), Some(tilt)) = (args.pan, args.tilt) else {
         bail!("give PAN TILT or --candidates FILE");
@@ -81,7 +86,8 @@ pub async fn run(client: &PlannerClient, args: ConfirmArgs, json: bool) -> anyho
     let job = client
         .confirm(confirm_request(job_id, pan, tilt, args.radius))
         .await?;
-    wait::finish_job(client, job, events, args.no_wait, json).await
+    let finish = wait::finish_job(client, job, events, args.no_wait, json);
+    wait::stop_on_interrupt(client, args.detach, finish).await
 }
 
 /// A confirm job around `pan`/`tilt` (degrees) of half-width `radius` (degrees, 0 = the

@@ -33,6 +33,10 @@ pub struct InspectArgs {
     /// Return once the job started.
     #[arg(long)]
     pub no_wait: bool,
+    /// Ctrl-C while waiting leaves the job running (by default it stops the motion and
+    /// pauses the job before exiting).
+    #[arg(long)]
+    pub detach: bool,
 }
 
 /// `--strategy`.
@@ -106,5 +110,6 @@ pub async fn run(client: &PlannerClient, args: InspectArgs, json: bool) -> anyho
     };
     let events = client.subscribe();
     let job = client.inspect(req).await?;
-    wait::finish_job(client, job, events, args.no_wait, json).await
+    let finish = wait::finish_job(client, job, events, args.no_wait, json);
+    wait::stop_on_interrupt(client, args.detach, finish).await
 }

@@ -1,9 +1,10 @@
 //! `apache-ctl`: the mission planner's client of the head daemon, for people and scripts.
 //!
 //! Talks the planner link over a serial port (`--port`, e.g. the PTY `apache-head run
-//! --planner-serial pty` printed) or TCP (`--tcp`). Readable tables by default, one JSON
+//! --planner-serial pty` printed), the daemon's control socket (`--socket`) or TCP (`--tcp`). Readable tables by default, one JSON
 //! object per command with `--json`. Exit codes: 0 success, 1 the job failed or was aborted,
-//! 2 the link failed (cannot open, closed, timeout), 3 the daemon refused the request (Nack).
+//! 2 the link failed (cannot open, closed, timeout), 3 the daemon refused the request (Nack),
+//! 130 a foreground wait was ended by Ctrl-C (the motion was stopped first, unless `--detach`).
 //!
 //! One module per command; [`names`] holds the names printed for the protocol's codes.
 
@@ -29,8 +30,12 @@ use serde::Serialize;
 #[command(name = "apache-ctl", version)]
 pub struct Cli {
     /// Serial port of the planner link (e.g. the PTY printed by `apache-head run`).
-    #[arg(long, required_unless_present = "tcp", conflicts_with = "tcp")]
+    #[arg(long, required_unless_present_any = ["tcp", "socket"], conflicts_with_all = ["tcp", "socket"])]
     pub port: Option<PathBuf>,
+    /// The daemon's local control socket (`<data_dir>/control.sock`) instead of a serial
+    /// port: usable while another client holds the serial link (e.g. for `estop`).
+    #[arg(long, value_name = "PATH", conflicts_with = "tcp")]
+    pub socket: Option<PathBuf>,
     /// Baud rate of the serial port.
     #[arg(long, default_value_t = 115_200)]
     pub baud: u32,
@@ -137,8 +142,14 @@ async fn connect(cli: &Cli) -> anyhow::Result<PlannerClient> {
             .map_err(|e| LinkOpenError(format!("cannot connect to {addr}: {e}")))?;
         return Ok(PlannerClient::with_timeout(s, timeout));
     }
+    if let Some(path) = &cli.socket {
+        let s = tokio::net::UnixStream::connect(path)
+            .await
+            .map_err(|e| LinkOpenError(format!("cannot connect to {}: {e}", path.display())))?;
+        return Ok(PlannerClient::with_timeout(s, timeout));
+    }
     let Some(port) = &cli.port else {
-        bail!("give --port PATH or --tcp ADDR");
+        bail!("give --port PATH, --socket PATH or --tcp ADDR");
     };
     let path = port.to_string_lossy().into_owned();
     let s = tokio_serial::SerialStream::open(&tokio_serial::new(&path, cli.baud))

@@ -3,6 +3,7 @@
 use std::io::IsTerminal;
 use std::time::Duration;
 
+use anyhow::Context;
 use apache_client::{ClientError, PlannerClient, Report};
 use apache_protocol::planner::{Event, HeadState, JobState};
 use apache_protocol::units::{mdeg_to_deg, wire_to_ppm_m};
@@ -28,8 +29,36 @@ struct StartedJson {
     state: &'static str,
 }
 
+/// The exit code of a wait ended by Ctrl-C (128 + SIGINT, as shells report it).
+pub const INTERRUPTED: u8 = 130;
+
+/// Runs `wait` (a foreground wait for a job); Ctrl-C stops the head's motion (a `Stop`:
+/// the running job pauses and stays resumable) before exiting with [`INTERRUPTED`], unless
+/// `detach`, where Ctrl-C only ends the client as it always did and the job keeps moving.
+pub async fn stop_on_interrupt(
+    client: &PlannerClient,
+    detach: bool,
+    wait: impl std::future::Future<Output = anyhow::Result<u8>>,
+) -> anyhow::Result<u8> {
+    if detach {
+        return wait.await;
+    }
+    tokio::select! {
+        r = wait => r,
+        r = tokio::signal::ctrl_c() => {
+            r.context("listening for Ctrl-C")?;
+            client.stop().await.context("Ctrl-C: stopping the head")?;
+            eprintln!(
+                "apache-ctl: interrupted: motion stopped, the job is paused \
+                 (apache-ctl resume JOB to go on, abort JOB to end it)"
+            );
+            Ok(INTERRUPTED)
+        }
+    }
+}
+
 /// Waits for the job (progress bar on a terminal), then prints its summary and report.
-/// Exit code 0 when the job is done, 1 otherwise.
+/// Exit code 0 when the job is done, 1 otherwise (`incomplete` included).
 pub async fn finish_job(
     client: &PlannerClient,
     job: u32,
@@ -117,7 +146,10 @@ pub async fn finish_job(
     if let Some(bar) = &bar {
         bar.finish_and_clear();
     }
-    let report = if summary.state == JobState::Done || summary.state == JobState::Failed {
+    let report = if matches!(
+        summary.state,
+        JobState::Done | JobState::Failed | JobState::Incomplete
+    ) {
         report::fetch(client, job).await.ok()
     } else {
         None
