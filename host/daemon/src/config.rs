@@ -137,6 +137,9 @@ pub struct DaemonConfig {
     pub confirm_radius_deg: f64,
     /// Readings per journal fsync batch (events wait for the fsync).
     pub journal_batch: usize,
+    /// Silence of the planner link that started the running job after which the job pauses
+    /// (dead-man), s; a waiting client keeps the link alive by polling. 0 disables it.
+    pub planner_silence_timeout_s: f64,
     /// Ports.
     pub ports: PortsConfig,
 }
@@ -165,6 +168,7 @@ impl Default for DaemonConfig {
             default_window: None,
             confirm_radius_deg: 3.0,
             journal_batch: 10,
+            planner_silence_timeout_s: 5.0,
             ports: PortsConfig::default(),
         }
     }
@@ -272,6 +276,10 @@ impl DaemonConfig {
         }
         if self.journal_batch == 0 {
             return bad("journal_batch must be positive");
+        }
+        let t = self.planner_silence_timeout_s;
+        if !(t.is_finite() && (0.0..=3600.0).contains(&t)) {
+            return bad("planner_silence_timeout_s must be in [0, 3600] (0: off)");
         }
         Ok(())
     }

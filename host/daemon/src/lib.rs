@@ -16,6 +16,7 @@
 //!   requests, `jobs`: start, abort, resume, reports, listing).
 //! - `job`: the executor of one job (phases and checkpoints, the `scan`s, `fly`ing one
 //!   segment, the `report`); owns the job's journal while it runs.
+//! - `heartbeat`: when each planner link was last heard, and which one owns the running job.
 //! - `monitor`: device links, PTU faults and E-stops latched into the state machine.
 //! - `state`: owns the state machine, latched faults, the job table, the active job's
 //!   control, the event broadcast and the background tasks.
@@ -30,6 +31,7 @@ pub mod journal;
 pub mod safety;
 
 mod core;
+mod heartbeat;
 mod job;
 mod link;
 mod monitor;

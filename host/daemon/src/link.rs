@@ -11,6 +11,7 @@ use apache_protocol::planner::{nack, HeadToPlanner, NackCode, Request, Response}
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::sync::{broadcast, mpsc};
 
+use crate::heartbeat::Heartbeat;
 use crate::state::Inner;
 
 /// The request id at the start of a postcard `Request` payload (a varint `u32`).
@@ -29,7 +30,8 @@ pub(crate) async fn serve<S: AsyncRead + AsyncWrite + Send + Unpin + 'static>(
     let events = inner.events.subscribe();
     let writer = tokio::spawn(write_loop(wr, rx, events));
     inner.track(writer.abort_handle());
-    tracing::info!("planner connected");
+    let link = inner.heartbeat.open();
+    tracing::info!(link, "planner connected");
     let mut dec: Box<FrameDecoder<MAX_PLANNER_FRAME>> = Box::new(FrameDecoder::new());
     let mut buf = vec![0u8; 1024];
     'outer: loop {
@@ -44,13 +46,17 @@ pub(crate) async fn serve<S: AsyncRead + AsyncWrite + Send + Unpin + 'static>(
                     tracing::debug!(error = %e, "bad planner frame");
                     continue;
                 }
-                Some(Ok(raw)) => match frame::decode::<Request>(raw) {
-                    Ok((_, r)) => Ok(r),
-                    Err(_) => Err(leading_id(raw.payload)),
-                },
+                Some(Ok(raw)) => {
+                    // Any good frame is a sign of life (the planner heartbeat).
+                    inner.heartbeat.heard(link);
+                    match frame::decode::<Request>(raw) {
+                        Ok((_, r)) => Ok(r),
+                        Err(_) => Err(leading_id(raw.payload)),
+                    }
+                }
             };
             let resp = match req {
-                Ok(r) => inner.clone().handle(r).await,
+                Ok(r) => Heartbeat::scope(link, inner.clone().handle(r)).await,
                 Err(Some(id)) => Response {
                     id,
                     body: nack(NackCode::InvalidArgument, "malformed request"),
@@ -62,6 +68,7 @@ pub(crate) async fn serve<S: AsyncRead + AsyncWrite + Send + Unpin + 'static>(
             }
         }
     }
+    inner.heartbeat.close(link);
     drop(tx);
     let _ = writer.await;
     tracing::info!("planner disconnected");

@@ -178,6 +178,8 @@ pub(crate) struct Inner {
     pub events: broadcast::Sender<Event>,
     pub st: Mutex<CoreState>,
     pub tasks: Mutex<Vec<AbortHandle>>,
+    /// Planner links last heard, and the running job's owner.
+    pub heartbeat: crate::heartbeat::Heartbeat,
 }
 
 impl Drop for Inner {
@@ -203,6 +205,7 @@ impl Inner {
                 manual: None,
             }),
             tasks: Mutex::new(Vec::new()),
+            heartbeat: Default::default(),
         }
     }
 

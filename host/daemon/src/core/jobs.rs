@@ -61,6 +61,8 @@ impl Inner {
         }
         let task = tokio::spawn(crate::job::run(me, spec, replay, journal, control_rx));
         self.track(task.abort_handle());
+        // The link that started the job owns it: its silence pauses the job.
+        self.heartbeat.adopt();
         st.active = Some(ActiveJob {
             id,
             control,
@@ -119,6 +121,10 @@ impl Inner {
                     return nack(NackCode::InvalidState, "clear the E-stop or fault first");
                 }
                 let changed = a.switch(Control::Pause, Control::Run);
+                if changed {
+                    // Whoever resumes a paused job owns it from now on.
+                    self.heartbeat.adopt();
+                }
                 return if changed || state != HeadState::Paused {
                     ok()
                 } else {

@@ -329,6 +329,13 @@ impl Job {
 
     /// Whether the job must pause now (and why).
     fn pause_reason(&self, phase: Option<Phase>) -> Option<&'static str> {
+        let silence = Duration::from_secs_f64(self.inner.cfg.planner_silence_timeout_s);
+        if *self.control.borrow() == Control::Run && self.inner.heartbeat.owner_silent(silence) {
+            // Dead-man: the planner that runs the job is gone. The job waits for an
+            // explicit Resume (from any link), not merely for that planner to speak again.
+            self.inner.pause_job();
+            return Some("planner silent");
+        }
         let c = *self.control.borrow();
         if c != Control::Run {
             return Some("requested");

@@ -28,7 +28,9 @@ fn inside(k: &KeepOut, (p, t): (f64, f64), margin: f64) -> bool {
 
 #[tokio::test(start_paused = true)]
 async fn resumed_job_never_enters_a_new_keep_out_and_ends_incomplete() {
-    let (dir, h, runner, cfg) = rig("resume-keepout", WorldConfig::default());
+    let (dir, h, runner, mut cfg) = rig("resume-keepout", WorldConfig::default());
+    // This client only listens while the job runs: no dead-man pause.
+    cfg.planner_silence_timeout_s = 0.0;
     let control = h.control.clone();
     let restarted = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let flag = restarted.clone();
@@ -124,13 +126,15 @@ async fn lost_ptu_link_pauses_the_job_within_300_ms() {
         },
         ..Default::default()
     };
-    let (dir, h, runner, cfg) = rig(
+    let (dir, h, runner, mut cfg) = rig(
         "link-loss",
         WorldConfig {
             faults,
             ..Default::default()
         },
     );
+    // This client only listens while the job runs: no dead-man pause.
+    cfg.planner_silence_timeout_s = 0.0;
     let control = h.control.clone();
     let test = async {
         let (d, mut c) = start(h, &cfg).await;
@@ -160,6 +164,53 @@ async fn lost_ptu_link_pauses_the_job_within_300_ms() {
         // The job goes on when the link is back, and ends.
         assert!(
             c.wait_job(1, JobState::Done, Duration::from_secs(300))
+                .await
+        );
+        d.shutdown().await;
+    };
+    drive(runner, &dir, test).await;
+}
+
+#[tokio::test(start_paused = true)]
+async fn silent_planner_pauses_its_job_until_resumed() {
+    let (dir, h, runner, mut cfg) = rig("heartbeat", WorldConfig::default());
+    cfg.planner_silence_timeout_s = 2.0;
+    let test = async {
+        let (d, mut c) = start(h, &cfg).await;
+        assert_eq!(
+            c.request(raster(1)).await,
+            ResponseBody::JobStarted { job_id: 1 }
+        );
+        let t0 = tokio::time::Instant::now();
+        // Only listen: no request, so the link that started the job is silent.
+        let paused_after = loop {
+            match tokio::time::timeout(Duration::from_secs(10), c.next()).await {
+                Ok(Some(HeadToPlanner::Event(Event::StateChanged {
+                    to: HeadState::Paused,
+                    ..
+                }))) => break tokio::time::Instant::now() - t0,
+                Ok(Some(_)) => {}
+                other => panic!("no pause: {:?}", other.is_ok()),
+            }
+        };
+        assert!(
+            paused_after >= Duration::from_secs(2) && paused_after < Duration::from_millis(2_400),
+            "paused {paused_after:?} after the last request"
+        );
+        // Speaking again does not resume it: an explicit Resume does (here from another link).
+        assert!(matches!(
+            c.request(RequestBody::GetStatus).await,
+            ResponseBody::Status(s) if s.state == HeadState::Paused
+        ));
+        c.drain_for(Duration::from_secs(1)).await;
+        let mut other = Client::connect(&d);
+        assert_eq!(
+            other.request(RequestBody::Resume { job_id: 1 }).await,
+            ResponseBody::Ok
+        );
+        assert!(
+            other
+                .wait_job(1, JobState::Done, Duration::from_secs(300))
                 .await
         );
         d.shutdown().await;

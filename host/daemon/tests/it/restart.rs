@@ -10,7 +10,9 @@ use apache_protocol::planner::{Event, JobState, RequestBody, ResponseBody};
 
 #[tokio::test(start_paused = true)]
 async fn resume_after_kill_keeps_every_acknowledged_reading() {
-    let (dir, h, runner, cfg) = rig("restart", WorldConfig::default());
+    let (dir, h, runner, mut cfg) = rig("restart", WorldConfig::default());
+    // The client only listens until the kill: no dead-man pause.
+    cfg.planner_silence_timeout_s = 0.0;
     let test = async {
         let devices = Devices::from_streams(h.ptu, h.lrf, h.rmld, &cfg);
         let (d, mut c) = start_with(&cfg, devices.clone()).await;
