@@ -406,6 +406,18 @@ mod tests {
     }
 
     #[test]
+    fn legs_may_leave_a_box_but_never_cross_one() {
+        let s = safety();
+        assert!(!s.leg_clear([-10.0, 0.0], [10.0, 0.0]));
+        assert!(s.leg_clear([-10.0, 8.0], [10.0, 8.0]));
+        // Inside the box (the configuration changed): leaving it is allowed.
+        assert!(s.leg_clear([0.0, 0.0], [0.0, 10.0]));
+        assert!(s.within_limits([0.0, 0.0]), "a keep-out is not a limit");
+        assert!(!s.within_limits([200.0, 0.0]));
+        assert!(!s.within_limits([f64::NAN, 0.0]));
+    }
+
+    #[test]
     fn sweeps_are_clipped_with_their_ramps() {
         let s = safety();
         let parts = s.clip_sweep([-20.0, 0.0], [20.0, 0.0], 1.0, 0.1);

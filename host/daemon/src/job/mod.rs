@@ -5,7 +5,9 @@
 //! This module runs a job from start (or from its replayed journal) to its end: the phases
 //! and checkpoints. The scans over a list of segments are in [`scan`], flying one segment and
 //! taking its samples in [`fly`], the report in [`report`]. Every plan a job flies is made
-//! safe in [`Job::secure`] except a resumed one (see [`crate::motion`]).
+//! safe under the limits and keep-outs in force: a fresh one in [`Job::secure`], a resumed
+//! one in [`Job::resecure`] (see [`crate::motion`]). Work dropped for safety ends the job
+//! `incomplete`.
 
 mod fly;
 mod report;
