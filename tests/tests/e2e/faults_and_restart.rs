@@ -102,16 +102,23 @@ fn inspection_survives_faults_and_a_kill_9() {
         };
         assert_eq!(client.inspect(req).await.expect("StartInspection"), job);
         let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
+        // The daemon pauses a job whose planner goes silent: keep the link alive.
+        let mut keepalive = tokio::time::interval(Duration::from_secs(1));
         while seen.len() < 15 {
-            let ev = tokio::time::timeout_at(deadline, events.recv())
-                .await
-                .unwrap_or_else(|_| {
-                    panic!(
-                        "only {} readings within 60 s\n{}",
-                        seen.len(),
-                        head.proc.log_tail()
-                    )
-                });
+            let ev = tokio::select! {
+                ev = tokio::time::timeout_at(deadline, events.recv()) => ev,
+                _ = keepalive.tick() => {
+                    let _ = client.status().await;
+                    continue;
+                }
+            };
+            let ev = ev.unwrap_or_else(|_| {
+                panic!(
+                    "only {} readings within 60 s\n{}",
+                    seen.len(),
+                    head.proc.log_tail()
+                )
+            });
             match ev {
                 Ok(Event::Fault { code, .. }) => faults_seen.push(code),
                 Ok(ev) => record(&mut seen, &ev, job),
