@@ -240,6 +240,9 @@ pub enum JobState {
     Aborted,
     /// Failed; the report says why.
     Failed,
+    /// Finished, but part of the planned work was dropped (unsafe under the limits and
+    /// keep-outs in force, or refused); the report's faults say what.
+    Incomplete,
 }
 
 impl JobState {
@@ -251,6 +254,7 @@ impl JobState {
             Self::Done => "done",
             Self::Aborted => "aborted",
             Self::Failed => "failed",
+            Self::Incomplete => "incomplete",
         }
     }
 }

@@ -27,6 +27,7 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::sync::{broadcast, mpsc};
 
 use crate::config::{ConfigError, DaemonConfig};
+use crate::heartbeat::Heartbeat;
 use crate::state::Inner;
 
 /// Distinct planner link ids the daemon tracks (each needs its own counter).
@@ -264,7 +265,8 @@ pub(crate) async fn serve<S: AsyncRead + AsyncWrite + Send + Unpin + 'static>(
     let events = inner.events.subscribe();
     let writer = tokio::spawn(write_loop(wr, rx, events, guard.clone()));
     inner.track(writer.abort_handle());
-    tracing::info!("planner connected");
+    let link = inner.heartbeat.open();
+    tracing::info!(link, "planner connected");
     let mut dec: Box<FrameDecoder<MAX_PLANNER_FRAME>> = Box::new(FrameDecoder::new());
     let mut buf = vec![0u8; 1024];
     'outer: loop {
@@ -309,8 +311,11 @@ pub(crate) async fn serve<S: AsyncRead + AsyncWrite + Send + Unpin + 'static>(
                             body: nack(NackCode::Unauthenticated, &e.to_string()),
                         }
                     } else {
+                        // Any admitted frame is a sign of life (the planner heartbeat); a
+                        // refused one must not keep a job alive.
+                        inner.heartbeat.heard(link);
                         match frame::decode::<Request>(raw) {
-                            Ok((_, r)) => inner.clone().handle(r).await,
+                            Ok((_, r)) => Heartbeat::scope(link, inner.clone().handle(r)).await,
                             Err(_) => match leading_id(raw.payload) {
                                 Some(id) => Response {
                                     id,
@@ -327,6 +332,7 @@ pub(crate) async fn serve<S: AsyncRead + AsyncWrite + Send + Unpin + 'static>(
             }
         }
     }
+    inner.heartbeat.close(link);
     drop(tx);
     let _ = writer.await;
     tracing::info!("planner disconnected");

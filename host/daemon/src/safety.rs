@@ -107,6 +107,23 @@ impl Safety {
                 .all(|k| clip_box(k, a, b, 0.0).is_none())
     }
 
+    /// Whether the straight path `a`→`b` crosses no keep-out box, boxes that contain `a`
+    /// excepted (a head already inside one may leave it). Limits are not checked.
+    pub fn leg_clear(&self, a: [f64; 2], b: [f64; 2]) -> bool {
+        self.keep_out
+            .iter()
+            .filter(|k| !in_box(k, a, 0.0))
+            .all(|k| clip_box(k, a, b, 0.0).is_none())
+    }
+
+    /// Whether `p` lies inside the soft limits (keep-outs not considered).
+    pub fn within_limits(&self, p: [f64; 2]) -> bool {
+        !matches!(
+            self.check_point(p),
+            Err(SafetyError::OutsideLimits(..) | SafetyError::NotFinite)
+        )
+    }
+
     /// Waypoints from `a` to `b` (excluding `a`, ending at `b`) whose straight legs avoid every
     /// keep-out zone: `[b]` when the direct path is clear, else a shortest route through the
     /// boxes' (slightly grown) corners.
@@ -386,6 +403,18 @@ mod tests {
         }
         assert!(s.route([0.0, 0.0], [1.0, 1.0]).is_err());
         assert!(s.route([0.0, 0.0], [200.0, 1.0]).is_err());
+    }
+
+    #[test]
+    fn legs_may_leave_a_box_but_never_cross_one() {
+        let s = safety();
+        assert!(!s.leg_clear([-10.0, 0.0], [10.0, 0.0]));
+        assert!(s.leg_clear([-10.0, 8.0], [10.0, 8.0]));
+        // Inside the box (the configuration changed): leaving it is allowed.
+        assert!(s.leg_clear([0.0, 0.0], [0.0, 10.0]));
+        assert!(s.within_limits([0.0, 0.0]), "a keep-out is not a limit");
+        assert!(!s.within_limits([200.0, 0.0]));
+        assert!(!s.within_limits([f64::NAN, 0.0]));
     }
 
     #[test]

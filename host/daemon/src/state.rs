@@ -89,6 +89,7 @@ impl JobTable {
                 Some("done") => JobState::Done,
                 Some("aborted") => JobState::Aborted,
                 Some("failed") => JobState::Failed,
+                Some("incomplete") => JobState::Incomplete,
                 _ => JobState::Resumable,
             };
             let leaks = std::fs::read(e.path().join("report.json"))
@@ -179,6 +180,8 @@ pub(crate) struct Inner {
     pub tasks: Mutex<Vec<AbortHandle>>,
     /// Authentication and damage counters of the planner links.
     pub link: std::sync::Arc<crate::link::LinkGuard>,
+    /// Planner links last heard, and the running job's owner.
+    pub heartbeat: crate::heartbeat::Heartbeat,
 }
 
 impl Drop for Inner {
@@ -211,6 +214,7 @@ impl Inner {
             }),
             tasks: Mutex::new(Vec::new()),
             link,
+            heartbeat: Default::default(),
         }
     }
 

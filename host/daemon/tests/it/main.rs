@@ -5,6 +5,7 @@ mod common;
 mod faults;
 mod jobs;
 mod link_auth;
+mod motion_safety;
 mod paperlab;
 mod plan_paperlab;
 mod requests;
