@@ -23,8 +23,8 @@ fn step(c: &mut Criterion) {
     // Make the serial link active so telemetry is encoded at 100 Hz during the benchmark.
     ctl.hardware_mut().serial.rx.extend([0u8]);
     let sweep = PtuCommand::Sweep {
-        from: PanTilt::from_deg(-150.0, -20.0),
-        to: PanTilt::from_deg(150.0, 20.0),
+        from: PanTilt::from_deg(-150.0, -20.0).unwrap(),
+        to: PanTilt::from_deg(150.0, 20.0).unwrap(),
         velocity: 5_000,
     };
     ctl.command(sweep).unwrap();
@@ -47,8 +47,8 @@ fn step(c: &mut Criterion) {
                 // Keep the axes moving: sweep back and forth (a sweep takes ~60 s).
                 forward = !forward;
                 let (a, b) = (
-                    PanTilt::from_deg(-150.0, -20.0),
-                    PanTilt::from_deg(150.0, 20.0),
+                    PanTilt::from_deg(-150.0, -20.0).unwrap(),
+                    PanTilt::from_deg(150.0, 20.0).unwrap(),
                 );
                 let (from, to) = if forward { (a, b) } else { (b, a) };
                 ctl.command(PtuCommand::Sweep {

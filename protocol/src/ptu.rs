@@ -33,12 +33,13 @@ impl PanTilt {
         Self { pan, tilt }
     }
 
-    /// A pair from degrees, rounded and saturated to millidegrees.
-    pub fn from_deg(pan_deg: f64, tilt_deg: f64) -> Self {
-        Self {
-            pan: crate::units::deg_to_mdeg(pan_deg),
-            tilt: crate::units::deg_to_mdeg(tilt_deg),
-        }
+    /// A pair from degrees, rounded to millidegrees; NaN, infinities and angles beyond the
+    /// `i32` millidegree range are refused.
+    pub fn from_deg(pan_deg: f64, tilt_deg: f64) -> Result<Self, crate::units::UnitError> {
+        Ok(Self {
+            pan: crate::units::deg_to_mdeg(pan_deg)?,
+            tilt: crate::units::deg_to_mdeg(tilt_deg)?,
+        })
     }
 
     /// The pair in degrees, `(pan, tilt)`.

@@ -113,7 +113,7 @@ impl Host {
 
     fn move_to(&mut self, pan: f64, tilt: f64) -> Result<(), NackCode> {
         self.call(PtuCommand::MoveTo {
-            target: PanTilt::from_deg(pan, tilt),
+            target: PanTilt::from_deg(pan, tilt).unwrap(),
             max_vel: 60_000,
             max_acc: 120_000,
             sync: true,
@@ -205,7 +205,10 @@ fn thirty_degree_move_settles_without_overshoot() {
 
 fn sweep_tracking(vel_deg_s: f64) -> f64 {
     let mut h = homed_host();
-    let (from, to) = (PanTilt::from_deg(-20.0, 5.0), PanTilt::from_deg(25.0, 5.0));
+    let (from, to) = (
+        PanTilt::from_deg(-20.0, 5.0).unwrap(),
+        PanTilt::from_deg(25.0, 5.0).unwrap(),
+    );
     let cmd = PtuCommand::Sweep {
         from,
         to,
@@ -450,8 +453,8 @@ fn bad_frames_are_nacked_or_dropped_and_counted() {
     // Typed Nacks for refused commands.
     assert_eq!(h.move_to(171.0, 0.0), Err(NackCode::OutOfLimits));
     let sweep = PtuCommand::Sweep {
-        from: PanTilt::from_deg(150.0, 0.0),
-        to: PanTilt::from_deg(169.0, 0.0),
+        from: PanTilt::from_deg(150.0, 0.0).unwrap(),
+        to: PanTilt::from_deg(169.0, 0.0).unwrap(),
         velocity: 40_000,
     };
     assert_eq!(
@@ -460,8 +463,8 @@ fn bad_frames_are_nacked_or_dropped_and_counted() {
         "ramp-out would pass 170°"
     );
     let zero = PtuCommand::Sweep {
-        from: PanTilt::from_deg(0.0, 0.0),
-        to: PanTilt::from_deg(10.0, 0.0),
+        from: PanTilt::from_deg(0.0, 0.0).unwrap(),
+        to: PanTilt::from_deg(10.0, 0.0).unwrap(),
         velocity: 0,
     };
     assert_eq!(h.call(zero), Err(NackCode::InvalidArgument));
@@ -519,7 +522,7 @@ fn can_link_carries_the_same_commands() {
     let s_move = send(
         &mut ptu,
         PtuCommand::MoveTo {
-            target: PanTilt::from_deg(-20.0, 10.0),
+            target: PanTilt::from_deg(-20.0, 10.0).unwrap(),
             max_vel: 60_000,
             max_acc: 120_000,
             sync: true,
@@ -546,8 +549,8 @@ fn identical_seeds_give_identical_runs() {
     let run = || {
         let mut h = homed_host();
         let cmd = PtuCommand::Sweep {
-            from: PanTilt::from_deg(-10.0, 3.0),
-            to: PanTilt::from_deg(10.0, -3.0),
+            from: PanTilt::from_deg(-10.0, 3.0).unwrap(),
+            to: PanTilt::from_deg(10.0, -3.0).unwrap(),
             velocity: 20_000,
         };
         assert_eq!(h.call(cmd), Ok(()));
@@ -568,8 +571,8 @@ fn soak_fifteen_minutes_of_scanning() {
     let mut forward = true;
     while h.ptu.time_s() - sim0 < 900.0 {
         let (a, b) = (
-            PanTilt::from_deg(-25.0, -20.0),
-            PanTilt::from_deg(25.0, 20.0),
+            PanTilt::from_deg(-25.0, -20.0).unwrap(),
+            PanTilt::from_deg(25.0, 20.0).unwrap(),
         );
         let (from, to) = if forward { (a, b) } else { (b, a) };
         forward = !forward;

@@ -6,6 +6,7 @@
 //! libraries report typed errors and emit `tracing` events; the binaries decide how to show
 //! them.
 
+pub mod args;
 pub mod cli;
 pub mod ctl;
 

@@ -28,7 +28,7 @@ enum Command {
 }
 
 fn main() -> anyhow::Result<()> {
-    let cli = Cli::parse();
+    let cli: Cli = apache_host::args::parse("apache-head");
     apache_host::init_tracing("warn");
     match cli.command {
         Command::Run(args) => cli::run::run(args),

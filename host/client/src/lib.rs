@@ -19,6 +19,7 @@
 
 pub mod candidates;
 pub mod report;
+pub mod validate;
 
 pub use candidates::{Candidate, CandidatesFile};
 pub use report::Report;
@@ -35,7 +36,6 @@ use apache_protocol::planner::{
     PLANNER_LINK_VERSION,
 };
 use apache_protocol::ptu::PanTilt;
-use apache_protocol::units::{deg_to_mdeg, deg_to_umdeg};
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::sync::{broadcast, oneshot};
 
@@ -94,6 +94,17 @@ pub enum ClientError {
     /// The daemon does not list the job.
     #[error("the daemon does not know job {0}")]
     UnknownJob(u32),
+    /// A number of the request is not one it can carry (NaN, infinite, negative rate,
+    /// beyond the wire unit): refused before anything was sent.
+    #[error("invalid {field} {value}: {reason}")]
+    Invalid {
+        /// The request field (`pan`, `speed`, ...).
+        field: &'static str,
+        /// The value given.
+        value: f64,
+        /// Why it was refused.
+        reason: String,
+    },
 }
 
 /// Link counters, for diagnostics.
@@ -354,6 +365,8 @@ impl PlannerClient {
     }
 
     /// Points the head at (`pan_deg`, `tilt_deg`); `speed_deg_s` 0 means full speed.
+    /// NaN, infinite or out-of-range angles and negative speeds are refused
+    /// ([`ClientError::Invalid`]) before anything is sent.
     pub async fn goto(
         &self,
         pan_deg: f64,
@@ -361,8 +374,8 @@ impl PlannerClient {
         speed_deg_s: f64,
     ) -> Result<(), ClientError> {
         let body = RequestBody::GoTo {
-            target: pan_tilt(pan_deg, tilt_deg),
-            speed: deg_to_umdeg(speed_deg_s),
+            target: pan_tilt(pan_deg, tilt_deg)?,
+            speed: validate::rate("speed", speed_deg_s)?,
         };
         self.expect_ok(body, "GoTo").await
     }
@@ -547,12 +560,9 @@ pub fn is_terminal(state: JobState) -> bool {
     matches!(state, JobState::Done | JobState::Aborted | JobState::Failed)
 }
 
-/// A wire pose from degrees.
-pub fn pan_tilt(pan_deg: f64, tilt_deg: f64) -> PanTilt {
-    PanTilt {
-        pan: deg_to_mdeg(pan_deg),
-        tilt: deg_to_mdeg(tilt_deg),
-    }
+/// A wire pose from degrees (see [`validate::pose`]).
+pub fn pan_tilt(pan_deg: f64, tilt_deg: f64) -> Result<PanTilt, ClientError> {
+    validate::pose(pan_deg, tilt_deg)
 }
 
 fn unexpected(request: &'static str, got: &ResponseBody) -> ClientError {
@@ -676,7 +686,7 @@ mod tests {
     fn status(job: Option<u32>) -> Status {
         Status {
             state: HeadState::Idle,
-            pose: pan_tilt(1.0, -2.0),
+            pose: pan_tilt(1.0, -2.0).unwrap(),
             homed: true,
             faults: 0,
             job,
@@ -696,7 +706,7 @@ mod tests {
         });
         let s = client.status().await.unwrap();
         assert_eq!(s.job, Some(4));
-        assert_eq!(s.pose, pan_tilt(1.0, -2.0));
+        assert_eq!(s.pose, pan_tilt(1.0, -2.0).unwrap());
         task.await.unwrap();
     }
 
@@ -960,8 +970,8 @@ mod tests {
         let req = InspectionRequest {
             job_id: 7,
             window: Window {
-                min: pan_tilt(-5.0, -5.0),
-                max: pan_tilt(5.0, 5.0),
+                min: pan_tilt(-5.0, -5.0).unwrap(),
+                max: pan_tilt(5.0, 5.0).unwrap(),
             },
             strategy: Strategy::Raster(LineParams {
                 spacing: 1000,

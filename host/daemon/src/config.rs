@@ -137,6 +137,10 @@ pub struct DaemonConfig {
     pub confirm_radius_deg: f64,
     /// Readings per journal fsync batch (events wait for the fsync).
     pub journal_batch: usize,
+    /// Finest line spacing a request may ask for, degrees.
+    pub min_spacing_deg: f64,
+    /// Longest job a request may start, seconds of estimated plan time.
+    pub max_job_s: f64,
     /// Ports.
     pub ports: PortsConfig,
 }
@@ -165,6 +169,8 @@ impl Default for DaemonConfig {
             default_window: None,
             confirm_radius_deg: 3.0,
             journal_batch: 10,
+            min_spacing_deg: 0.05,
+            max_job_s: 4.0 * 3600.0,
             ports: PortsConfig::default(),
         }
     }
@@ -272,6 +278,15 @@ impl DaemonConfig {
         }
         if self.journal_batch == 0 {
             return bad("journal_batch must be positive");
+        }
+        if !pos(self.min_spacing_deg) || self.min_spacing_deg > 45.0 {
+            return bad("min_spacing_deg must be in (0, 45]");
+        }
+        if !pos(self.max_job_s) {
+            return bad("max_job_s must be positive");
+        }
+        if crate::monitor::wire_limits(&self.limits).is_none() {
+            return bad("limits do not fit the PTU's wire units");
         }
         Ok(())
     }

@@ -16,25 +16,25 @@ use crate::state::Inner;
 /// How long devices may take to come up before their absence is reported.
 const STARTUP_GRACE: Duration = Duration::from_secs(2);
 
-/// The soft limits as the PTU takes them.
-fn wire_limits(limits: &PtuLimits) -> Limits {
-    Limits {
-        min: PanTilt::new(
-            deg_to_mdeg(limits.pan_deg[0]),
-            deg_to_mdeg(limits.tilt_deg[0]),
-        ),
-        max: PanTilt::new(
-            deg_to_mdeg(limits.pan_deg[1]),
-            deg_to_mdeg(limits.tilt_deg[1]),
-        ),
-        max_vel: deg_to_umdeg(limits.max_vel_deg_s),
-        max_acc: deg_to_umdeg(limits.max_acc_deg_s2),
-    }
+/// The soft limits as the PTU takes them; `None` for limits with no wire form (the
+/// configuration's validation refuses those before the daemon starts).
+pub(crate) fn wire_limits(limits: &PtuLimits) -> Option<Limits> {
+    let a = |d: f64| deg_to_mdeg(d).ok();
+    let r = |d: f64| deg_to_umdeg(d).ok();
+    Some(Limits {
+        min: PanTilt::new(a(limits.pan_deg[0])?, a(limits.tilt_deg[0])?),
+        max: PanTilt::new(a(limits.pan_deg[1])?, a(limits.tilt_deg[1])?),
+        max_vel: r(limits.max_vel_deg_s)?,
+        max_acc: r(limits.max_acc_deg_s2)?,
+    })
 }
 
 /// Runs until the daemon is gone (it holds only a weak reference).
 pub(crate) async fn run(inner: Weak<Inner>, devices: Devices, limits: PtuLimits) {
     let wire = wire_limits(&limits);
+    if wire.is_none() {
+        tracing::error!("soft limits have no wire form; the PTU keeps its own");
+    }
     let mut limits_sent = false;
     let mut tick = tokio::time::interval(Duration::from_millis(50));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -62,7 +62,7 @@ pub(crate) async fn run(inner: Weak<Inner>, devices: Devices, limits: PtuLimits)
             limits_sent = false;
             continue;
         }
-        if !limits_sent {
+        if let (false, Some(wire)) = (limits_sent, wire) {
             match devices.ptu.command(PtuCommand::SetLimits(wire)).await {
                 Ok(()) => limits_sent = true,
                 Err(PtuError::Nack(c)) => {

@@ -31,8 +31,8 @@
 use std::time::Duration;
 
 use apache_analysis::planning::{PtuLimits, Segment};
-use apache_protocol::ptu::{PanTilt, PtuCommand, PtuState, StateFlags};
-use apache_protocol::units::deg_to_umdeg;
+use apache_protocol::ptu::{NackCode, PanTilt, PtuCommand, PtuState, StateFlags};
+use apache_protocol::units::{deg_to_umdeg, UnitError};
 use tokio::time::Instant;
 
 use crate::devices::{Ptu, PtuError};
@@ -45,6 +45,13 @@ pub(crate) const HOMING_TIMEOUT: Duration = Duration::from_secs(180);
 pub(crate) fn pose_of(s: &PtuState) -> [f64; 2] {
     let (p, t) = s.position.to_deg();
     [p, t]
+}
+
+/// A value with no wire form (NaN, beyond the wire unit) is refused here, before the wire,
+/// as the firmware would refuse an impossible target.
+fn unrepresentable(e: UnitError) -> PtuError {
+    tracing::warn!(error = %e, "motion value has no wire form; refused");
+    PtuError::Nack(NackCode::OutOfLimits)
 }
 
 /// The PTU seen through the safety limits (cheap to clone: a handle and the limits).
@@ -70,9 +77,10 @@ impl Motion {
         &self.safety.limits
     }
 
-    /// The PTU's speed limit on the wire, µ°/s.
+    /// The PTU's speed limit on the wire, µ°/s (the configuration's validation checked that
+    /// it fits; `u32::MAX` would only ever pass the firmware's own limit check).
     pub fn max_vel(&self) -> u32 {
-        deg_to_umdeg(self.safety.limits.max_vel_deg_s)
+        deg_to_umdeg(self.safety.limits.max_vel_deg_s).unwrap_or(u32::MAX)
     }
 
     /// The newest pose, degrees (`None` before the first telemetry).
@@ -111,14 +119,13 @@ impl Motion {
     /// Commands a synchronised move to `p` at up to `max_vel` µ°/s and the limit's
     /// acceleration.
     pub async fn move_to(&self, p: [f64; 2], max_vel: u32) -> Result<(), PtuError> {
-        self.ptu
-            .command(PtuCommand::MoveTo {
-                target: PanTilt::from_deg(p[0], p[1]),
-                max_vel,
-                max_acc: deg_to_umdeg(self.safety.limits.max_acc_deg_s2),
-                sync: true,
-            })
-            .await
+        let cmd = PtuCommand::MoveTo {
+            target: PanTilt::from_deg(p[0], p[1]).map_err(unrepresentable)?,
+            max_vel,
+            max_acc: deg_to_umdeg(self.safety.limits.max_acc_deg_s2).map_err(unrepresentable)?,
+            sync: true,
+        };
+        self.ptu.command(cmd).await
     }
 
     /// Commands a constant-velocity sweep `from`→`to` at `velocity_deg_s` (the firmware
@@ -129,13 +136,12 @@ impl Motion {
         to: [f64; 2],
         velocity_deg_s: f64,
     ) -> Result<(), PtuError> {
-        self.ptu
-            .command(PtuCommand::Sweep {
-                from: PanTilt::from_deg(from[0], from[1]),
-                to: PanTilt::from_deg(to[0], to[1]),
-                velocity: deg_to_umdeg(velocity_deg_s),
-            })
-            .await
+        let cmd = PtuCommand::Sweep {
+            from: PanTilt::from_deg(from[0], from[1]).map_err(unrepresentable)?,
+            to: PanTilt::from_deg(to[0], to[1]).map_err(unrepresentable)?,
+            velocity: deg_to_umdeg(velocity_deg_s).map_err(unrepresentable)?,
+        };
+        self.ptu.command(cmd).await
     }
 
     /// Stops any motion (never refused by the gate).

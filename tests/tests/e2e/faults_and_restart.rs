@@ -91,8 +91,8 @@ fn inspection_survives_faults_and_a_kill_9() {
         let req = InspectionRequest {
             job_id: job,
             window: Window {
-                min: apache_client::pan_tilt(0.0, -8.0),
-                max: apache_client::pan_tilt(12.0, 3.0),
+                min: apache_client::pan_tilt(0.0, -8.0).unwrap(),
+                max: apache_client::pan_tilt(12.0, 3.0).unwrap(),
             },
             strategy: Strategy::RiskBased(RiskParams {
                 adaptive: true,

@@ -71,8 +71,8 @@ fn client_runs_a_raster_job_against_the_simulated_head() {
         let req = InspectionRequest {
             job_id: 5,
             window: Window {
-                min: pan_tilt(3.0, -5.0),
-                max: pan_tilt(9.0, 0.0),
+                min: pan_tilt(3.0, -5.0).unwrap(),
+                max: pan_tilt(9.0, 0.0).unwrap(),
             },
             strategy: Strategy::Raster(LineParams {
                 spacing: 1000,

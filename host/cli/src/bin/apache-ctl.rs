@@ -3,10 +3,9 @@
 use std::process::ExitCode;
 
 use apache_host::ctl::{self, Cli, ErrorJson};
-use clap::Parser;
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli: Cli = apache_host::args::parse("apache-ctl");
     apache_host::init_tracing("warn");
     let rt = match tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -47,7 +47,7 @@ struct Cli {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Probe the noise-free centre ray at PAN TILT (degrees) and exit.
-    #[arg(long, num_args = 2, value_names = ["PAN", "TILT"], allow_negative_numbers = true)]
+    #[arg(long, num_args = 2, value_names = ["PAN", "TILT"], allow_negative_numbers = true, value_parser = apache_host::args::angle)]
     probe: Option<Vec<f64>>,
     /// Print the probe as one JSON object.
     #[arg(long)]

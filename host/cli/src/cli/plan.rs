@@ -26,7 +26,7 @@ pub struct Args {
     #[arg(long, value_parser = parse_window, allow_hyphen_values = true)]
     pub window: Option<Window>,
     /// Grid step in degrees (default: inferred from the cloud's angular spacing).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::args::positive)]
     pub step: Option<f64>,
     /// Planner configuration (TOML, `PlannerConfig` fields; missing keys take defaults).
     #[arg(long)]
@@ -34,16 +34,10 @@ pub struct Args {
 }
 
 fn parse_window(s: &str) -> Result<Window, String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|x| x.trim().parse::<f64>().map_err(|e| format!("{x:?}: {e}")))
-        .collect::<Result<_, _>>()?;
-    if v.len() != 4 {
-        return Err("expected pan0,pan1,tilt0,tilt1".into());
-    }
+    let [p0, p1, t0, t1] = crate::args::window(s)?;
     let w = Window {
-        pan_deg: [v[0], v[1]],
-        tilt_deg: [v[2], v[3]],
+        pan_deg: [p0, p1],
+        tilt_deg: [t0, t1],
     };
     w.validate().map_err(|e| e.to_string())?;
     Ok(w)

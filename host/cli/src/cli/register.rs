@@ -32,8 +32,8 @@ pub struct Args {
     #[arg(long, value_enum, default_value_t = Model::Similarity)]
     pub model: Model,
     /// Initial similarity `tx,ty,rot_deg,scale`: u_visual = scale·R(rot)·u_thermal + (tx, ty).
-    #[arg(long, allow_hyphen_values = true)]
-    pub init: Option<String>,
+    #[arg(long, allow_hyphen_values = true, value_parser = parse_init)]
+    pub init: Option<Similarity>,
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -42,28 +42,22 @@ pub struct Args {
     pub out: Option<PathBuf>,
 }
 
-fn parse_init(s: &str) -> anyhow::Result<Similarity> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|x| x.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .with_context(|| format!("--init `{s}`: expected tx,ty,rot_deg,scale"))?;
-    if v.len() != 4 || v.iter().any(|x| !x.is_finite()) || v[3] <= 0.0 {
-        anyhow::bail!(
-            "--init `{s}`: expected four finite numbers tx,ty,rot_deg,scale with scale > 0"
-        );
+fn parse_init(s: &str) -> Result<Similarity, String> {
+    let [tx, ty, rot_deg, scale] = crate::args::finite_list::<4>(s, "tx,ty,rot_deg,scale")?;
+    if scale <= 0.0 {
+        return Err("the scale must be above zero".into());
     }
     Ok(Similarity {
-        tx: v[0],
-        ty: v[1],
-        rot_deg: v[2],
-        scale: v[3],
+        tx,
+        ty,
+        rot_deg,
+        scale,
     })
 }
 
 /// Runs `apache-head register`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let init = args.init.as_deref().map(parse_init).transpose()?;
+    let init = args.init;
     let visual = load_gray(&args.visual).context("reading the visual image")?;
     let thermal = load_gray(&args.thermal).context("reading the thermal image")?;
     let opts = RegisterOptions {

@@ -5,10 +5,11 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{bail, Context};
-use apache_client::{pan_tilt, CandidatesFile, PlannerClient};
+use apache_client::{pan_tilt, validate, CandidatesFile, ClientError, PlannerClient};
 use apache_protocol::planner::{ConfirmRequest, JobState};
-use apache_protocol::units::deg_to_umdeg;
 use serde::Serialize;
+
+use crate::args;
 
 use super::jobs::next_job_id;
 
@@ -18,18 +19,22 @@ use super::{print_json, report, wait};
 #[derive(clap::Args, Debug)]
 pub struct ConfirmArgs {
     /// Pan of the suspected leak, degrees.
-    #[arg(required_unless_present = "candidates", conflicts_with = "candidates")]
+    #[arg(
+        required_unless_present = "candidates",
+        conflicts_with = "candidates",
+        value_parser = args::angle
+    )]
     pub pan: Option<f64>,
     /// Tilt of the suspected leak, degrees.
-    #[arg(required_unless_present = "candidates")]
+    #[arg(required_unless_present = "candidates", value_parser = args::angle)]
     pub tilt: Option<f64>,
     /// Candidates file (`apache-head project --candidates`, or a demo's
     /// thermal/candidates.json): one confirm job per candidate, in order.
     #[arg(long)]
     pub candidates: Option<PathBuf>,
-    /// Half-width of the scanned window, degrees (default: the daemon's).
-    #[arg(long, default_value_t = 0.0)]
-    pub radius: f64,
+    /// Half-width of the scanned window, degrees, above zero (default: the daemon's).
+    #[arg(long, value_parser = args::positive)]
+    pub radius: Option<f64>,
     /// Job id (default: one above the highest the daemon lists).
     #[arg(long)]
     pub job: Option<u32>,
@@ -68,7 +73,7 @@ pub async fn run(client: &PlannerClient, args: ConfirmArgs, json: bool) -> anyho
             bail!("--candidates runs the jobs one after another; it cannot --no-wait");
         }
         let list = read_candidates(path)?;
-        return confirm_candidates(client, &list, args.radius, args.job, json).await;
+        return confirm_candidates(client, &list, radius(&args), args.job, json).await;
     }
     let (Some(pan), Some(tilt)) = (args.pan, args.tilt) else {
         bail!("give PAN TILT or --candidates FILE");
@@ -78,20 +83,29 @@ pub async fn run(client: &PlannerClient, args: ConfirmArgs, json: bool) -> anyho
         None => next_job_id(client).await?,
     };
     let events = client.subscribe();
-    let job = client
-        .confirm(confirm_request(job_id, pan, tilt, args.radius))
-        .await?;
+    let req = confirm_request(job_id, pan, tilt, radius(&args))?;
+    let job = client.confirm(req).await?;
     wait::finish_job(client, job, events, args.no_wait, json).await
 }
 
+/// `--radius`, or 0 for the daemon's default.
+fn radius(args: &ConfirmArgs) -> f64 {
+    args.radius.unwrap_or(0.0)
+}
+
 /// A confirm job around `pan`/`tilt` (degrees) of half-width `radius` (degrees, 0 = the
-/// daemon's default).
-fn confirm_request(job_id: u32, pan: f64, tilt: f64, radius: f64) -> ConfirmRequest {
-    ConfirmRequest {
+/// daemon's default); a candidate with a bad number is refused here.
+fn confirm_request(
+    job_id: u32,
+    pan: f64,
+    tilt: f64,
+    radius: f64,
+) -> Result<ConfirmRequest, ClientError> {
+    Ok(ConfirmRequest {
         job_id,
-        center: pan_tilt(pan, tilt),
-        radius: deg_to_umdeg(radius),
-    }
+        center: pan_tilt(pan, tilt)?,
+        radius: validate::rate("radius", radius)?,
+    })
 }
 
 /// Head-frame pan/tilt (degrees) of every candidate in a candidates file: an object with a
@@ -158,7 +172,7 @@ async fn run_confirms(
     let mut rows = Vec::new();
     for &[pan, tilt] in list {
         let job = client
-            .confirm(confirm_request(job_id, pan, tilt, radius))
+            .confirm(confirm_request(job_id, pan, tilt, radius)?)
             .await?;
         let summary = client
             .wait_job_done(job, Duration::from_millis(500))

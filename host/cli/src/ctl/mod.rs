@@ -3,7 +3,9 @@
 //! Talks the planner link over a serial port (`--port`, e.g. the PTY `apache-head run
 //! --planner-serial pty` printed) or TCP (`--tcp`). Readable tables by default, one JSON
 //! object per command with `--json`. Exit codes: 0 success, 1 the job failed or was aborted,
-//! 2 the link failed (cannot open, closed, timeout), 3 the daemon refused the request (Nack).
+//! 2 the link failed (cannot open, closed, timeout) or an argument was refused (NaN, ±inf,
+//! negative, zero or out of range: one line on stderr, nothing sent), 3 the daemon refused
+//! the request (Nack).
 //!
 //! One module per command; [`names`] holds the names printed for the protocol's codes.
 
@@ -41,7 +43,7 @@ pub struct Cli {
     #[arg(long, global = true)]
     pub json: bool,
     /// Request timeout, seconds.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 5.0, value_parser = crate::args::positive)]
     pub timeout: f64,
     /// The command.
     #[command(subcommand)]
@@ -89,6 +91,8 @@ pub struct LinkOpenError(String);
 pub fn exit_code(e: &anyhow::Error) -> u8 {
     match e.downcast_ref::<ClientError>() {
         Some(ClientError::Nack { .. }) => 3,
+        // A number the request cannot carry: a usage error, like clap's.
+        Some(ClientError::Invalid { .. }) => 2,
         Some(ClientError::Unexpected { .. } | ClientError::UnknownJob(_)) => 1,
         Some(_) => 2,
         None if e.downcast_ref::<LinkOpenError>().is_some() => 2,
@@ -243,7 +247,52 @@ mod tests {
         let c = Cli::try_parse_from(["apache-ctl", "--tcp", "x", "goto", "-10", "-5.5"]).unwrap();
         assert!(matches!(
             c.command,
-            Command::Goto(motion::GotoArgs { pan, tilt, speed }) if pan == -10.0 && tilt == -5.5 && speed == 0.0
+            Command::Goto(motion::GotoArgs { pan, tilt, speed: None }) if pan == -10.0 && tilt == -5.5
         ));
+    }
+
+    #[test]
+    fn bad_numbers_are_usage_errors() {
+        use clap::error::ErrorKind;
+        let refused = |argv: &[&str]| {
+            let mut full = vec!["apache-ctl", "--tcp", "x"];
+            full.extend_from_slice(argv);
+            let e = Cli::try_parse_from(full).unwrap_err();
+            assert_eq!(e.kind(), ErrorKind::ValueValidation, "{argv:?}: {e}");
+            assert_eq!(e.exit_code(), 2);
+            let line = crate::args::one_line(&e);
+            assert!(
+                !line.contains('\n') && line.starts_with("invalid value"),
+                "{line}"
+            );
+        };
+        refused(&["goto", "nan", "nan"]);
+        refused(&["goto", "inf", "0"]);
+        refused(&["goto", "0", "-inf"]);
+        refused(&["goto", "1e9", "0"]);
+        refused(&["goto", "0", "0", "--speed=-5"]);
+        refused(&["goto", "0", "0", "--speed", "0"]);
+        refused(&["goto", "0", "0", "--speed", "nan"]);
+        refused(&["inspect", "--spacing=-1"]);
+        refused(&["inspect", "--spacing", "0"]);
+        refused(&["inspect", "--velocity", "inf"]);
+        refused(&["inspect", "--depth-resolution", "nan"]);
+        refused(&["inspect", "--window", "-inf,inf,-10,10"]);
+        refused(&["inspect", "--window", "nan,1,0,1"]);
+        refused(&["confirm", "nan", "0"]);
+        refused(&["confirm", "1", "2", "--radius", "0"]);
+        refused(&["confirm", "1", "2", "--radius=-3"]);
+        refused(&["--timeout", "nan", "status"]);
+        assert!(Cli::try_parse_from([
+            "apache-ctl",
+            "--tcp",
+            "x",
+            "goto",
+            "1",
+            "2",
+            "--speed",
+            "5"
+        ])
+        .is_ok());
     }
 }

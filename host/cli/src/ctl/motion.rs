@@ -3,17 +3,20 @@
 use apache_client::PlannerClient;
 
 use super::ok;
+use crate::args;
 
 /// Arguments of `apache-ctl goto`.
 #[derive(clap::Args, Debug)]
 pub struct GotoArgs {
     /// Pan, degrees (positive = left).
+    #[arg(value_parser = args::angle)]
     pub pan: f64,
     /// Tilt, degrees (positive = up).
+    #[arg(value_parser = args::angle)]
     pub tilt: f64,
-    /// Speed, degrees per second (default: full speed).
-    #[arg(long, default_value_t = 0.0)]
-    pub speed: f64,
+    /// Speed, degrees per second, above zero (default: full speed).
+    #[arg(long, value_parser = args::positive)]
+    pub speed: Option<f64>,
 }
 
 /// Runs `apache-ctl home`.
@@ -24,7 +27,10 @@ pub async fn home(client: &PlannerClient, json: bool) -> anyhow::Result<u8> {
 
 /// Runs `apache-ctl goto`.
 pub async fn goto(client: &PlannerClient, args: GotoArgs, json: bool) -> anyhow::Result<u8> {
-    client.goto(args.pan, args.tilt, args.speed).await?;
+    // 0 on the wire asks for the PTU's full speed.
+    client
+        .goto(args.pan, args.tilt, args.speed.unwrap_or(0.0))
+        .await?;
     ok(json, "moving")
 }
 

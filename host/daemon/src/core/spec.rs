@@ -1,8 +1,14 @@
 //! Request validation: an inspection or confirm request becomes a [`JobSpec`] (window,
 //! depth step, planner settings with the request's overrides) or a refusal. Nothing here
 //! moves the head or touches the journal.
+//!
+//! The numbers arrive as wire integers, so NaN cannot reach here; what is checked is their
+//! range: rates above zero and within the PTU's limit, spacings at least
+//! `min_spacing_deg`, windows non-empty and inside the soft limits, and the estimated time
+//! of the job at most `max_job_s` (rasters and confirms from their plan, risk jobs from
+//! their depth scan here and from their gas-scan plan once it is made).
 
-use apache_analysis::planning::{LevelParams, Window};
+use apache_analysis::planning::{self, LevelParams, PtuLimits, Window};
 use apache_protocol::planner::{self as pl, NackCode};
 use apache_protocol::ptu::PanTilt;
 use apache_protocol::units::{mdeg_to_deg, umdeg_to_deg};
@@ -27,6 +33,14 @@ fn angle_param(
     }
 }
 
+/// A lower bound of the depth scan's time, seconds: one sweep per grid row at the speed
+/// that gives one LRF reading per cell (as the job's depth scan flies it), slews left out.
+fn depth_scan_time(w: &Window, step: f64, lrf_rate_hz: f64, l: &PtuLimits) -> f64 {
+    let rows = ((w.tilt_deg[1] - w.tilt_deg[0]) / step).floor() + 1.0;
+    let v = (step * lrf_rate_hz * 0.8).min(l.max_vel_deg_s * 0.9);
+    rows * (w.pan_deg[1] - w.pan_deg[0]) / v
+}
+
 /// The request's window in degrees.
 fn window_deg(w: &pl::Window) -> Window {
     let (p0, t0) = w.min.to_deg();
@@ -49,10 +63,13 @@ impl Inner {
         } else {
             umdeg_to_deg(p.velocity)
         };
-        if !(0.01..=45.0).contains(&spacing) {
+        if !(self.cfg.min_spacing_deg..=45.0).contains(&spacing) {
             return Err(refuse(
                 NackCode::InvalidArgument,
-                "line spacing must be 0.01..45 deg",
+                &format!(
+                    "line spacing must be {}..45 deg (min_spacing_deg)",
+                    self.cfg.min_spacing_deg
+                ),
             ));
         }
         if velocity > self.cfg.limits.max_vel_deg_s {
@@ -71,6 +88,29 @@ impl Inner {
             spacing_deg: spacing,
             velocity_deg_s: velocity,
         })
+    }
+
+    /// Refuses a job whose estimated time `t` (seconds) is above `max_job_s`.
+    fn check_duration(&self, what: &str, t: f64) -> Result<(), Refusal> {
+        let cap = self.cfg.max_job_s;
+        if t.is_finite() && t <= cap {
+            return Ok(());
+        }
+        Err(refuse(
+            NackCode::InvalidArgument,
+            &format!(
+                "{what} would take {:.1} h, above max_job_s = {:.1} h",
+                t / 3600.0,
+                cap / 3600.0
+            ),
+        ))
+    }
+
+    /// The estimated time of a raster of `window` with `p`, checked against the cap.
+    fn check_raster_time(&self, window: &Window, p: &LevelParams) -> Result<(), Refusal> {
+        let plan = planning::plan_raster(window, p, &self.cfg.limits)
+            .map_err(|e| refuse(NackCode::InvalidArgument, &format!("cannot plan: {e}")))?;
+        self.check_duration("the raster", plan.estimated_time_s)
     }
 
     fn check_job_id(&self, id: u32) -> Result<(), Refusal> {
@@ -124,6 +164,7 @@ impl Inner {
             pl::Strategy::Raster(p) => {
                 let l = self.level(p, self.cfg.raster)?;
                 self.check_window(&window, l.spacing_deg.min(step).max(0.05))?;
+                self.check_raster_time(&window, &l)?;
                 JobKind::Raster {
                     spacing_deg: l.spacing_deg,
                     velocity_deg_s: l.velocity_deg_s,
@@ -147,6 +188,8 @@ impl Inner {
                     planner.margin_deg = m;
                 }
                 self.check_window(&window, step)?;
+                let t = depth_scan_time(&window, step, self.cfg.lrf_rate_hz, &self.cfg.limits);
+                self.check_duration("the depth scan", t)?;
                 JobKind::Risk {
                     adaptive: p.adaptive,
                 }
@@ -187,6 +230,9 @@ impl Inner {
         self.check_window(&window, 0.1)?;
         let mut planner = self.cfg.planner.clone();
         planner.rmld_rate_hz = self.cfg.rmld_rate_hz;
+        if let Some(high) = planner.level(planning::Risk::High) {
+            self.check_raster_time(&window, &high)?;
+        }
         Ok(JobSpec {
             job_id: r.job_id,
             kind: JobKind::Confirm { center: c },

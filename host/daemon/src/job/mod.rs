@@ -243,6 +243,14 @@ impl Job {
             .secure(segs, start)
             .map_err(|e| Stop::Fail(format!("plan cannot be made safe: {e}")))?;
         self.planned_time_s = path::estimate_time(&safe, start, self.motion.limits()).max(planned);
+        let cap = self.inner.cfg.max_job_s;
+        if self.planned_time_s.is_nan() || self.planned_time_s > cap {
+            return Err(Stop::Fail(format!(
+                "the plan would take {:.1} h, above max_job_s = {:.1} h",
+                self.planned_time_s / 3600.0,
+                cap / 3600.0
+            )));
+        }
         self.journal(&Record::Plan {
             segments: safe.clone(),
             planned_time_s: self.planned_time_s,
@@ -363,12 +371,21 @@ impl Job {
         }
         for index in self.flushed..self.readings.len() {
             let r = self.readings[index];
+            // A reading with no wire form (NaN from a damaged sample) stays in the journal
+            // and the report but is not announced.
+            let (Ok(pose), Ok(ppm_m_x10)) = (
+                PanTilt::from_deg(r.pan_deg, r.tilt_deg),
+                ppm_m_to_wire(r.ppm_m),
+            ) else {
+                tracing::warn!(index, "gas reading has no wire form; event skipped");
+                continue;
+            };
             self.inner.event(Event::GasReading {
                 job_id: self.spec.job_id,
                 index: self.index_offset.saturating_add(index as u32),
                 time_ms: (r.time_s.max(0.0) * 1000.0).round() as u32,
-                pose: PanTilt::from_deg(r.pan_deg, r.tilt_deg),
-                ppm_m_x10: ppm_m_to_wire(r.ppm_m),
+                pose,
+                ppm_m_x10,
             });
         }
         self.flushed = self.readings.len();

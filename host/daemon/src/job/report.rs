@@ -36,13 +36,26 @@ impl Job {
             })
             .collect();
         for l in &leaks {
+            let (Ok(pose), Ok(peak_ppm_m_x10)) = (
+                PanTilt::from_deg(l.pan_deg, l.tilt_deg),
+                ppm_m_to_wire(l.peak_ppm_m),
+            ) else {
+                tracing::warn!("leak has no wire form; event skipped (it stays in the report)");
+                continue;
+            };
+            // A position beyond ±2147 km (a ray nearly parallel to a surface) is left out.
+            let position_mm = l.position_m.and_then(|p| {
+                Some([
+                    m_to_mm(p[0]).ok()?,
+                    m_to_mm(p[1]).ok()?,
+                    m_to_mm(p[2]).ok()?,
+                ])
+            });
             self.inner.event(Event::LeakFound {
                 job_id: self.id(),
-                pose: PanTilt::from_deg(l.pan_deg, l.tilt_deg),
-                peak_ppm_m_x10: ppm_m_to_wire(l.peak_ppm_m),
-                position_mm: l
-                    .position_m
-                    .map(|p| [m_to_mm(p[0]), m_to_mm(p[1]), m_to_mm(p[2])]),
+                pose,
+                peak_ppm_m_x10,
+                position_mm,
             });
         }
         let n_leaks = leaks.len() as u16;

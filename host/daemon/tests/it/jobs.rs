@@ -88,7 +88,7 @@ async fn risk_job_finds_the_cell_and_confirm_confirms_it() {
         let req = apache_protocol::planner::RequestBody::StartConfirm(
             apache_protocol::planner::ConfirmRequest {
                 job_id: 3,
-                center: apache_protocol::ptu::PanTilt::from_deg(p, t),
+                center: apache_protocol::ptu::PanTilt::from_deg(p, t).unwrap(),
                 radius: 2_000,
             },
         );

@@ -8,14 +8,13 @@ use std::time::Duration;
 use anyhow::{bail, Context};
 use apache_analysis::planning::Risk;
 use apache_client::report::Report;
-use apache_client::PlannerClient;
+use apache_client::{validate, PlannerClient};
 use apache_daemon::devices::Devices;
 use apache_daemon::{Daemon, DaemonConfig, DaemonHandle};
 use apache_hil_sim::scene::Scene;
 use apache_protocol::planner::{
     InspectionRequest, JobState, LineParams, ReportPart, RiskParams, Strategy, Window,
 };
-use apache_protocol::units::deg_to_umdeg;
 use tracing::Instrument;
 
 use super::Args;
@@ -148,8 +147,8 @@ async fn inspect(
 
     let strategy = match kind {
         Kind::Raster => Strategy::Raster(LineParams {
-            spacing: deg_to_umdeg(high.spacing_deg),
-            velocity: deg_to_umdeg(high.velocity_deg_s),
+            spacing: validate::positive_rate("spacing", high.spacing_deg)?,
+            velocity: validate::positive_rate("velocity", high.velocity_deg_s)?,
         }),
         Kind::Risk => Strategy::RiskBased(RiskParams {
             adaptive: true,
@@ -160,11 +159,14 @@ async fn inspect(
     let req = InspectionRequest {
         job_id: 1,
         window: Window {
-            min: apache_client::pan_tilt(w.pan_deg[0], w.tilt_deg[0]),
-            max: apache_client::pan_tilt(w.pan_deg[1], w.tilt_deg[1]),
+            min: apache_client::pan_tilt(w.pan_deg[0], w.tilt_deg[0])?,
+            max: apache_client::pan_tilt(w.pan_deg[1], w.tilt_deg[1])?,
         },
         strategy,
-        depth_resolution: deg_to_umdeg(depth_resolution_deg.unwrap_or(high.spacing_deg)),
+        depth_resolution: validate::positive_rate(
+            "depth resolution",
+            depth_resolution_deg.unwrap_or(high.spacing_deg),
+        )?,
     };
     let job = client
         .inspect(req)

@@ -50,7 +50,7 @@ pub struct Args {
     pub seed: u64,
     /// Grid step of the risk run's LRF depth scan, degrees. Default: the high-risk line
     /// spacing (1° by default), so the risk map is as fine as the finest scan it selects.
-    #[arg(long)]
+    #[arg(long, value_parser = crate::args::positive)]
     pub depth_resolution: Option<f64>,
 }
 

@@ -179,7 +179,7 @@ async fn confirm_all(
             let job = client
                 .confirm(ConfirmRequest {
                     job_id,
-                    center: apache_client::pan_tilt(c.pan_deg, c.tilt_deg),
+                    center: apache_client::pan_tilt(c.pan_deg, c.tilt_deg)?,
                     // 0: the daemon's configured confirm radius.
                     radius: 0,
                 })

@@ -1,0 +1,90 @@
+//! The numbers a request carries, checked before it is sent: every angle and rate the
+//! client puts on the wire passes through here, so NaN, infinities, negative rates and
+//! values beyond the wire units are refused as [`ClientError::Invalid`] on the planner's side
+//! and never reach the daemon as 0 or as a saturated extreme.
+//!
+//! The daemon checks again (ranges, soft limits, PTU limits): these checks are about what a
+//! number can mean at all, not about what the head can do.
+//!
+//! ```
+//! use apache_client::validate;
+//! assert_eq!(validate::angle("pan", 12.5).unwrap(), 12_500);
+//! assert!(validate::angle("pan", f64::NAN).is_err());
+//! assert!(validate::rate("speed", -5.0).is_err());
+//! assert_eq!(validate::rate("speed", 0.0).unwrap(), 0); // 0 asks for the daemon's default
+//! ```
+
+use apache_protocol::ptu::PanTilt;
+use apache_protocol::units::{deg_to_mdeg, deg_to_umdeg, UnitError};
+
+use crate::ClientError;
+
+fn invalid(field: &'static str, value: f64, reason: impl Into<String>) -> ClientError {
+    ClientError::Invalid {
+        field,
+        value,
+        reason: reason.into(),
+    }
+}
+
+fn unit(field: &'static str, value: f64) -> impl Fn(UnitError) -> ClientError {
+    move |e| invalid(field, value, e.to_string())
+}
+
+/// An angle in degrees as wire millidegrees: finite and within the `i32` range.
+pub fn angle(field: &'static str, deg: f64) -> Result<i32, ClientError> {
+    deg_to_mdeg(deg).map_err(unit(field, deg))
+}
+
+/// A pose in degrees as a wire pan/tilt pair.
+pub fn pose(pan_deg: f64, tilt_deg: f64) -> Result<PanTilt, ClientError> {
+    Ok(PanTilt::new(
+        angle("pan", pan_deg)?,
+        angle("tilt", tilt_deg)?,
+    ))
+}
+
+/// A rate, step or radius in degrees (per second) as wire millidegrees, where 0 asks for
+/// the daemon's default: finite, not negative, within the `u32` range.
+pub fn rate(field: &'static str, deg: f64) -> Result<u32, ClientError> {
+    if deg < 0.0 {
+        return Err(invalid(field, deg, "must not be negative"));
+    }
+    deg_to_umdeg(deg).map_err(unit(field, deg))
+}
+
+/// A rate, step or radius that must be given (no default): as [`rate`], and above zero
+/// once rounded to the wire's millidegrees.
+pub fn positive_rate(field: &'static str, deg: f64) -> Result<u32, ClientError> {
+    match rate(field, deg)? {
+        0 => Err(invalid(field, deg, "must be positive (at least 0.001)")),
+        r => Ok(r),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_numbers_are_refused_with_their_field() {
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 3e6] {
+            let e = angle("tilt", bad).unwrap_err();
+            assert!(
+                matches!(e, ClientError::Invalid { field: "tilt", .. }),
+                "{e}"
+            );
+        }
+        assert!(pose(f64::NAN, 0.0).is_err());
+        assert!(pose(0.0, f64::NAN).is_err());
+        assert_eq!(pose(-10.0, 5.5).unwrap(), PanTilt::new(-10_000, 5_500));
+        let e = rate("speed", -5.0).unwrap_err();
+        assert_eq!(e.to_string(), "invalid speed -5: must not be negative");
+        assert!(rate("speed", f64::NAN).is_err());
+        assert!(rate("speed", f64::INFINITY).is_err());
+        assert_eq!(rate("speed", 12.0).unwrap(), 12_000);
+        assert!(positive_rate("spacing", 0.0).is_err());
+        assert!(positive_rate("spacing", 0.0001).is_err());
+        assert_eq!(positive_rate("spacing", 0.5).unwrap(), 500);
+    }
+}
