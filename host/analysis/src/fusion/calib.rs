@@ -12,7 +12,7 @@ use nalgebra::Matrix4;
 use serde_yaml::Value;
 use thiserror::Error;
 
-use super::camera::{CameraError, CameraModel, Distortion, UndistortOptions};
+use super::camera::{CameraError, CameraModel, Distortion, UndistortOptions, MAX_IMAGE_SIDE};
 
 /// Errors while reading calibration files.
 #[derive(Debug, Error)]
@@ -141,7 +141,8 @@ fn matrix(v: &Value, key: &str, context: &str) -> Result<(usize, usize, Vec<f64>
             };
             let (rows, cols) = (dim("rows")?, dim("cols")?);
             if let (Some(r), Some(c)) = (rows, cols) {
-                if r * c != data.len() {
+                // Checked: `rows`/`cols` come from the file and their product can wrap.
+                if r.checked_mul(c) != Some(data.len()) {
                     return Err(bad(format!(
                         "rows x cols = {r}x{c} but data has {} entries",
                         data.len()
@@ -175,16 +176,24 @@ fn get<'a>(root: &'a Value, key: &str, context: &str) -> Result<&'a Value, Calib
     })
 }
 
+/// An image side: a whole number in `1..=MAX_IMAGE_SIDE`, checked before any buffer of
+/// that size exists (the product is checked by the camera's validation).
 fn dimension(root: &Value, key: &str, context: &str) -> Result<u32, CalibError> {
     let v = get(root, key, context)?;
-    number(v)
-        .filter(|n| *n >= 1.0 && n.fract() == 0.0 && *n <= f64::from(u32::MAX))
-        .map(|n| n as u32)
-        .ok_or_else(|| CalibError::BadValue {
-            context: context.to_string(),
-            key: key.to_string(),
-            message: format!("expected a positive integer, got {v:?}"),
-        })
+    let bad = |message: String| CalibError::BadValue {
+        context: context.to_string(),
+        key: key.to_string(),
+        message,
+    };
+    let n = number(v)
+        .filter(|n| *n >= 1.0 && n.fract() == 0.0)
+        .ok_or_else(|| bad(format!("expected a positive integer, got {v:?}")))?;
+    if n > f64::from(MAX_IMAGE_SIDE) {
+        return Err(bad(format!(
+            "{n} pixels is above the limit of {MAX_IMAGE_SIDE}"
+        )));
+    }
+    Ok(n as u32)
 }
 
 /// Reads intrinsics from YAML text (ROS `camera_info` or OpenCV FileStorage).
@@ -453,5 +462,45 @@ mod tests {
         assert!(extrinsics_from_yaml_str(y, "t").is_err());
         let y = "T_thermal_depth: [1, 0, 0]\n";
         assert!(extrinsics_from_yaml_str(y, "t").is_err());
+    }
+
+    #[test]
+    fn image_sizes_are_bounded_before_allocation() {
+        // 4294967295 per side used to panic ("capacity overflow"), 40000 to abort on a
+        // 25.6 GB ray table: both are refused naming the file and the key.
+        for (w, h, key) in [
+            ("4294967295", "4294967295", "image_width"),
+            ("40000", "40000", "image_width"),
+            ("640", "16385", "image_height"),
+            ("1e300", "480", "image_width"),
+        ] {
+            let y = OPENCV
+                .replace("image_width: 382", &format!("image_width: {w}"))
+                .replace("image_height: 288", &format!("image_height: {h}"));
+            match camera_from_yaml_str(&y, "cam.yaml") {
+                Err(e @ CalibError::BadValue { .. }) => {
+                    let m = e.to_string();
+                    assert!(m.contains("cam.yaml") && m.contains(key), "{m}");
+                }
+                other => panic!("{w}x{h}: {other:?}"),
+            }
+        }
+        // Both sides allowed, the product not.
+        let y = OPENCV
+            .replace("image_width: 382", "image_width: 16384")
+            .replace("image_height: 288", "image_height: 16384");
+        assert!(matches!(
+            camera_from_yaml_str(&y, "cam.yaml"),
+            Err(CalibError::Camera { .. })
+        ));
+        // rows x cols that wraps in usize is a mismatch, not a match by accident.
+        let wrap = OPENCV.replace(
+            "rows: 1\n   cols: 5",
+            "rows: 4294967296\n   cols: 4294967296",
+        );
+        assert!(matches!(
+            camera_from_yaml_str(&wrap, "cam.yaml"),
+            Err(CalibError::BadValue { .. })
+        ));
     }
 }

@@ -14,6 +14,34 @@
 
 use thiserror::Error;
 
+/// Largest image side a camera may have, pixels (the largest thermal and depth sensors
+/// are a few thousand pixels wide).
+pub const MAX_IMAGE_SIDE: u32 = 16_384;
+
+/// Most pixels a camera image may have (64 Mpx: the ray table is then 1 GiB).
+pub const MAX_IMAGE_PIXELS: usize = 1 << 26;
+
+/// Checks an image size before anything of that size is allocated: both sides in
+/// `1..=MAX_IMAGE_SIDE` and at most [`MAX_IMAGE_PIXELS`] pixels; returns the pixel count.
+pub fn check_image_size(width: u32, height: u32) -> Result<usize, CameraError> {
+    let too_large = || CameraError::ImageTooLarge { width, height };
+    if width == 0 || height == 0 {
+        return Err(CameraError::InvalidIntrinsics("zero image size".into()));
+    }
+    if width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE {
+        return Err(too_large());
+    }
+    let n = usize::try_from(width)
+        .ok()
+        .zip(usize::try_from(height).ok())
+        .and_then(|(w, h)| w.checked_mul(h))
+        .ok_or_else(too_large)?;
+    if n > MAX_IMAGE_PIXELS {
+        return Err(too_large());
+    }
+    Ok(n)
+}
+
 /// Errors of the camera model.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum CameraError {
@@ -32,6 +60,16 @@ pub enum CameraError {
     /// Intrinsic parameters that cannot describe a camera (zero focal length, NaN, ...).
     #[error("invalid intrinsics: {0}")]
     InvalidIntrinsics(String),
+    /// The image size is beyond [`MAX_IMAGE_SIDE`] per side or [`MAX_IMAGE_PIXELS`] in all.
+    #[error(
+        "image size {width}x{height} is too large (at most {MAX_IMAGE_SIDE} per side and {MAX_IMAGE_PIXELS} pixels)"
+    )]
+    ImageTooLarge {
+        /// Width, pixels.
+        width: u32,
+        /// Height, pixels.
+        height: u32,
+    },
 }
 
 /// OpenCV plumb_bob distortion coefficients (k1, k2, p1, p2, k3).
@@ -257,9 +295,7 @@ impl CameraModel {
                 self.fx, self.fy
             )));
         }
-        if self.width == 0 || self.height == 0 {
-            return Err(CameraError::InvalidIntrinsics("zero image size".into()));
-        }
+        check_image_size(self.width, self.height)?;
         Ok(())
     }
 
@@ -301,7 +337,7 @@ impl CameraModel {
     /// Normalised rays of every pixel, row-major; computed once per camera because the
     /// inverse distortion is the expensive part of the depth mapping.
     pub fn ray_table(&self) -> Result<Vec<[f64; 2]>, CameraError> {
-        let mut out = Vec::with_capacity(self.width as usize * self.height as usize);
+        let mut out = Vec::with_capacity(check_image_size(self.width, self.height)?);
         for v in 0..self.height {
             for u in 0..self.width {
                 out.push(self.pixel_to_normalized(f64::from(u), f64::from(v))?);
@@ -364,6 +400,37 @@ mod tests {
                 assert!((ux - x).abs() < 1e-9 && (uy - y).abs() < 1e-9, "{x} {y}");
             }
         }
+    }
+
+    #[test]
+    fn image_size_is_checked_before_the_ray_table() {
+        assert_eq!(check_image_size(640, 480), Ok(640 * 480));
+        assert!(check_image_size(0, 480).is_err());
+        for (w, h) in [
+            (u32::MAX, u32::MAX),
+            (40_000, 40_000),
+            (16_385, 1),
+            (16_384, 16_384),
+        ] {
+            assert_eq!(
+                check_image_size(w, h),
+                Err(CameraError::ImageTooLarge {
+                    width: w,
+                    height: h
+                })
+            );
+        }
+        // A model built field by field is checked too, before the allocation.
+        let mut cam =
+            CameraModel::new(64, 48, 50.0, 50.0, 31.5, 23.5, Distortion::default()).unwrap();
+        assert_eq!(cam.ray_table().unwrap().len(), 64 * 48);
+        cam.width = u32::MAX;
+        cam.height = u32::MAX;
+        assert!(matches!(
+            cam.ray_table(),
+            Err(CameraError::ImageTooLarge { .. })
+        ));
+        assert!(cam.validate().is_err());
     }
 
     #[test]

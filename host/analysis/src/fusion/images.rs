@@ -2,13 +2,17 @@
 //! 16-bit PNG in the Optris PI convention (°C = (raw − 1000) / 10) or 32-bit float TIFF in
 //! °C, grey images of any common format for registration, and PNG/TIFF writers.
 //!
-//! Every reader returns a typed error on unsupported or damaged files; nothing panics.
+//! Every reader returns a typed error on unsupported or damaged files; nothing panics. The
+//! dimensions a file declares are checked before its pixels are decoded: at most
+//! [`MAX_IMAGE_SIDE`] per side and [`MAX_IMAGE_PIXELS`] in all ([`ImageError::TooLarge`]).
 
 use std::fs::File;
 use std::io::{BufReader, BufWriter};
 use std::path::Path;
 
 use thiserror::Error;
+
+pub use super::camera::{MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE};
 
 /// Errors of image I/O.
 #[derive(Debug, Error)]
@@ -36,6 +40,16 @@ pub enum ImageError {
         path: String,
         /// What was expected.
         message: String,
+    },
+    /// The file declares an image larger than the readers accept.
+    #[error("{path}: image size {width}x{height} is too large (at most {MAX_IMAGE_SIDE} per side and {MAX_IMAGE_PIXELS} pixels)")]
+    TooLarge {
+        /// File.
+        path: String,
+        /// Declared width.
+        width: u32,
+        /// Declared height.
+        height: u32,
     },
     /// A buffer does not match its stated size.
     #[error("image buffer of {len} values does not match {width}x{height}")]
@@ -151,6 +165,38 @@ fn codec(path: &Path, e: impl std::fmt::Display) -> ImageError {
     }
 }
 
+/// Refuses a declared size above the limits, before anything of that size is allocated.
+fn check_size(path: &Path, width: u32, height: u32) -> Result<(), ImageError> {
+    let pixels = u64::from(width) * u64::from(height);
+    if width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE || pixels > MAX_IMAGE_PIXELS as u64 {
+        return Err(ImageError::TooLarge {
+            path: path.display().to_string(),
+            width,
+            height,
+        });
+    }
+    Ok(())
+}
+
+/// `image::open` with the size checked first: the header is read for the dimensions, then
+/// the pixels are decoded under `image`'s own limits as well.
+fn open_image(path: &Path) -> Result<image::DynamicImage, ImageError> {
+    let reader = || {
+        image::ImageReader::open(path).map_err(|source| ImageError::Io {
+            path: path.display().to_string(),
+            source,
+        })
+    };
+    let (w, h) = reader()?.into_dimensions().map_err(|e| codec(path, e))?;
+    check_size(path, w, h)?;
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_IMAGE_SIDE);
+    limits.max_image_height = Some(MAX_IMAGE_SIDE);
+    let mut r = reader()?;
+    r.limits(limits);
+    r.decode().map_err(|e| codec(path, e))
+}
+
 fn is_tiff(path: &Path) -> bool {
     path.extension()
         .and_then(|e| e.to_str())
@@ -159,7 +205,7 @@ fn is_tiff(path: &Path) -> bool {
 
 /// Reads a 16-bit greyscale depth PNG (mm).
 pub fn load_depth_png(path: &Path) -> Result<DepthImage, ImageError> {
-    let img = image::open(path).map_err(|e| codec(path, e))?;
+    let img = open_image(path)?;
     match img {
         image::DynamicImage::ImageLuma16(b) => {
             let (w, h) = b.dimensions();
@@ -211,6 +257,7 @@ fn read_tiff(
     })?;
     let mut dec = tiff::decoder::Decoder::new(BufReader::new(f)).map_err(|e| codec(path, e))?;
     let (w, h) = dec.dimensions().map_err(|e| codec(path, e))?;
+    check_size(path, w, h)?;
     let ct = dec.colortype().map_err(|e| codec(path, e))?;
     let data = dec.read_image().map_err(|e| codec(path, e))?;
     Ok((w, h, ct, data))
@@ -239,7 +286,7 @@ pub fn load_thermal(path: &Path) -> Result<ImageF32, ImageError> {
         };
         return ImageF32::new(w, h, vals);
     }
-    let img = image::open(path).map_err(|e| codec(path, e))?;
+    let img = open_image(path)?;
     match img {
         image::DynamicImage::ImageLuma16(b) => {
             let (w, h) = b.dimensions();
@@ -293,7 +340,7 @@ pub fn load_gray(path: &Path) -> Result<ImageF32, ImageError> {
             return ImageF32::new(w, h, v.clone());
         }
     }
-    let img = image::open(path).map_err(|e| codec(path, e))?;
+    let img = open_image(path)?;
     let (w, h) = (img.width(), img.height());
     let data: Vec<f32> = match img {
         image::DynamicImage::ImageLuma8(b) => b.into_raw().into_iter().map(f32::from).collect(),
@@ -381,6 +428,56 @@ mod tests {
         assert_eq!(optris_raw_to_celsius(1250), 25.0);
         assert_eq!(celsius_to_optris_raw(25.0), 1250);
         assert_eq!(celsius_to_optris_raw(-200.0), 0);
+    }
+
+    /// CRC-32 (IEEE) of PNG chunks, for patching a header by hand.
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut c = !0u32;
+        for &b in bytes {
+            c ^= u32::from(b);
+            for _ in 0..8 {
+                c = if c & 1 != 0 {
+                    0xEDB8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
+            }
+        }
+        !c
+    }
+
+    #[test]
+    fn declared_sizes_are_refused_before_decoding() {
+        let dir = std::env::temp_dir().join(format!("fusion-img-big-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // A 1x1 16-bit PNG whose header is patched to claim 40000x40000 (3.2 GB of pixels).
+        let p = dir.join("big.png");
+        save_depth_png(&p, &DepthImage::new(1, 1, vec![1000]).unwrap()).unwrap();
+        let mut png = std::fs::read(&p).unwrap();
+        assert_eq!(&png[12..16], b"IHDR");
+        png[16..20].copy_from_slice(&40_000u32.to_be_bytes());
+        png[20..24].copy_from_slice(&40_000u32.to_be_bytes());
+        let crc = crc32(&png[12..29]);
+        png[29..33].copy_from_slice(&crc.to_be_bytes());
+        std::fs::write(&p, &png).unwrap();
+        for r in [
+            load_depth_png(&p).map(|_| ()),
+            load_thermal(&p).map(|_| ()),
+            load_gray(&p).map(|_| ()),
+        ] {
+            match r {
+                Err(e @ ImageError::TooLarge { .. }) => {
+                    assert!(e.to_string().contains("big.png"), "{e}");
+                }
+                other => panic!("{other:?}"),
+            }
+        }
+        // One side too long, as a TIFF (small on disk: 16385 x 1).
+        let p = dir.join("wide.tiff");
+        save_f32_tiff(&p, &ImageF32::filled(MAX_IMAGE_SIDE + 1, 1, 20.0)).unwrap();
+        assert!(matches!(load_thermal(&p), Err(ImageError::TooLarge { .. })));
+        assert!(matches!(load_gray(&p), Err(ImageError::TooLarge { .. })));
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

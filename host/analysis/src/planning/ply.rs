@@ -1,7 +1,11 @@
 //! PLY point clouds: reader (ascii and binary little-endian, vertex x/y/z of any numeric type,
 //! other properties and elements skipped) and the labelled-cloud writer.
 //!
-//! The reader never panics: truncated or malformed files give a [`PlyError`].
+//! The reader never panics: truncated or malformed files give a [`PlyError`]. Every count the
+//! header declares is bounded by what the body can hold before anything is allocated or
+//! looped over: a binary element of `n` items of at least `b` bytes needs `n · b` bytes, an
+//! ascii item at least two bytes per property (a digit and a separator), and an element
+//! without properties may not declare items at all.
 
 use std::io::Write;
 use std::path::Path;
@@ -38,6 +42,16 @@ pub enum PlyError {
         element: String,
         /// Item index.
         index: usize,
+    },
+    /// An element declares more items than the rest of the file can hold.
+    #[error("PLY element {element} declares {count} items: {message}")]
+    TooLarge {
+        /// Element name.
+        element: String,
+        /// The declared count.
+        count: usize,
+        /// Why it cannot be.
+        message: String,
     },
     /// An ascii value did not parse.
     #[error("bad ascii value {value:?} in element {element} item {index}")]
@@ -112,6 +126,50 @@ struct Element {
     name: String,
     count: usize,
     props: Vec<Prop>,
+}
+
+/// Checks every element's count against the `body` bytes (see the module docs).
+fn check_counts(elements: &[Element], binary: bool, body: usize) -> Result<(), PlyError> {
+    let mut need: usize = 0;
+    for el in elements {
+        let too_large = |message: String| PlyError::TooLarge {
+            element: el.name.clone(),
+            count: el.count,
+            message,
+        };
+        if el.count == 0 {
+            continue;
+        }
+        if el.props.is_empty() {
+            return Err(too_large(
+                "an element without properties holds no items".into(),
+            ));
+        }
+        // Least bytes one item takes: its scalars and list counts (empty lists).
+        let per_item: usize = if binary {
+            el.props
+                .iter()
+                .map(|p| match p {
+                    Prop::Scalar(_, t) | Prop::List(t, _) => t.size(),
+                })
+                .sum()
+        } else {
+            2 * el.props.len()
+        };
+        need = el
+            .count
+            .checked_mul(per_item)
+            .and_then(|n| need.checked_add(n))
+            .ok_or_else(|| too_large("more than any file can hold".into()))?;
+        // The last ascii token may end the file without a separator.
+        let room = if binary { body } else { body.saturating_add(1) };
+        if need > room {
+            return Err(too_large(format!(
+                "needs at least {need} bytes but the body has {body}"
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// Reads the vertex positions of a PLY file.
@@ -234,6 +292,7 @@ pub fn parse_ply(data: &[u8]) -> Result<Vec<[f64; 3]>, PlyError> {
         })
         .collect();
     let body = &data[pos..];
+    check_counts(&elements, binary, body.len())?;
     let mut out = Vec::with_capacity(elements[vi].count.min(body.len() / 3 + 1));
     if binary {
         let mut off = 0;
@@ -377,8 +436,21 @@ mod tests {
             bin.extend_from_slice(&(p[2] as f32).to_le_bytes());
         }
         assert_eq!(parse_ply(&bin).unwrap(), a);
-        bin.truncate(bin.len() - 3);
-        assert!(matches!(parse_ply(&bin), Err(PlyError::Truncated { .. })));
+        let mut short = bin.clone();
+        short.truncate(bin.len() - 3);
+        // The header's count alone shows the body is too short.
+        assert!(matches!(parse_ply(&short), Err(PlyError::TooLarge { .. })));
+        // A list longer than the body is found while reading.
+        let mut lists = bin.clone();
+        let at = lists.windows(10).position(|w| w == b"end_header").unwrap();
+        lists.splice(
+            at..at,
+            b"element face 1\nproperty list uchar int vertex_indices\n"
+                .iter()
+                .copied(),
+        );
+        lists.extend_from_slice(&[3, 0, 0, 0, 0]);
+        assert!(matches!(parse_ply(&lists), Err(PlyError::Truncated { .. })));
     }
 
     #[test]
@@ -403,5 +475,53 @@ mod tests {
             parse_ply(b"ply\nformat ascii 1.0\nelement vertex x\n"),
             Err(PlyError::BadHeader { .. })
         ));
+    }
+
+    const XYZ: &str = "property float x\nproperty float y\nproperty float z\n";
+
+    fn too_large(data: &[u8]) -> bool {
+        matches!(parse_ply(data), Err(PlyError::TooLarge { .. }))
+    }
+
+    #[test]
+    fn declared_counts_are_bounded_by_the_file() {
+        // An element without properties and a count near usize::MAX used to loop forever.
+        let pad = format!(
+            "ply\nformat binary_little_endian 1.0\nelement vertex 1\n{XYZ}element pad 18446744073709551615\nend_header\n"
+        );
+        let mut bin = pad.into_bytes();
+        bin.extend_from_slice(&[0u8; 12]);
+        assert!(too_large(&bin));
+        let ascii = format!(
+            "ply\nformat ascii 1.0\nelement vertex 1\n{XYZ}element pad 18446744073709551615\nend_header\n1 2 3\n"
+        );
+        assert!(too_large(ascii.as_bytes()));
+        // A vertex count the body cannot hold, binary (12 bytes each) and ascii.
+        for n in ["2", "1000000000000", "18446744073709551615"] {
+            let mut bin = format!(
+                "ply\nformat binary_little_endian 1.0\nelement vertex {n}\n{XYZ}end_header\n"
+            )
+            .into_bytes();
+            bin.extend_from_slice(&[0u8; 12]);
+            assert!(too_large(&bin), "{n}");
+            let ascii =
+                format!("ply\nformat ascii 1.0\nelement vertex {n}\n{XYZ}end_header\n1 2 3\n");
+            assert!(too_large(ascii.as_bytes()), "{n}");
+        }
+        // Overflowing count × size across elements is refused, not wrapped.
+        let mut bin = format!(
+            "ply\nformat binary_little_endian 1.0\nelement vertex 1\n{XYZ}element face 9223372036854775807\nproperty list uchar int vertex_indices\nend_header\n"
+        )
+        .into_bytes();
+        bin.extend_from_slice(&[0u8; 12]);
+        assert!(too_large(&bin));
+        // Exactly enough is fine; the tightest ascii body (no trailing newline) too.
+        let mut bin =
+            format!("ply\nformat binary_little_endian 1.0\nelement vertex 1\n{XYZ}end_header\n")
+                .into_bytes();
+        bin.extend_from_slice(&[0u8; 12]);
+        assert_eq!(parse_ply(&bin).unwrap(), vec![[0.0; 3]]);
+        let ascii = format!("ply\nformat ascii 1.0\nelement vertex 1\n{XYZ}end_header\n1 2 3");
+        assert_eq!(parse_ply(ascii.as_bytes()).unwrap(), vec![[1.0, 2.0, 3.0]]);
     }
 }
