@@ -7,7 +7,9 @@
 //! ([`Scene::planes`], [`Scene::cylinders`], [`Scene::boxes`]).
 //!
 //! Loading never panics: malformed files give a [`SceneError`] naming the file, the key and
-//! the line. Keys are exactly those of `CONTRACTS.md`; `head.yaw_deg` and `box.yaw_deg` may
+//! the line. Sizes are bounded before they cost anything: a scene file is at most
+//! [`MAX_SCENE_BYTES`], each kind of object at most [`MAX_OBJECTS`] (every beam is cast
+//! against every object) and each plane at most [`MAX_HOLES`] holes. Keys are exactly those of `CONTRACTS.md`; `head.yaw_deg` and `box.yaw_deg` may
 //! be omitted (0), as may `inspection.ambient_ppm` (1.9 ppm) and `plane.holes` (none).
 //! `[[gas]]` tables take `radius` + `ppm` for `kind = "sphere"` and `sigma` + `peak_ppm` for
 //! `kind = "gaussian"`; a key of the other kind is an error.
@@ -32,6 +34,15 @@ use serde::Deserialize;
 use toml::Spanned;
 
 pub use crate::gas::GasVolume;
+
+/// Largest scene file read, bytes.
+pub const MAX_SCENE_BYTES: u64 = 4 << 20;
+
+/// Most objects of one kind (`plane`, `cylinder`, `box`, `gas`) in a scene.
+pub const MAX_OBJECTS: usize = 1024;
+
+/// Most holes in one plane.
+pub const MAX_HOLES: usize = 64;
 
 /// Default maximum range of the beams (LRF and RMLD), m.
 pub const DEFAULT_MAX_RANGE_M: f64 = 30.0;
@@ -69,6 +80,14 @@ pub enum SceneError {
         key: Option<String>,
         /// What is wrong.
         message: String,
+    },
+    /// The file, or a list in it, is larger than a scene may be.
+    #[error("{file}: {what}")]
+    TooLarge {
+        /// The file.
+        file: String,
+        /// What is too large, and the limit.
+        what: String,
     },
     /// The values parse but make no physical sense (zero normal, negative radius, ...).
     #[error("{file}:{line}: key `{key}`: {message}")]
@@ -240,6 +259,12 @@ pub fn beam_dir_world(yaw_deg: f64, pan_deg: f64, tilt_deg: f64) -> Vector3<f64>
 impl Scene {
     /// Parses and validates a scene; `file_name` appears in errors.
     pub fn from_toml_str(text: &str, file_name: &str) -> Result<Scene, SceneError> {
+        if text.len() as u64 > MAX_SCENE_BYTES {
+            return Err(SceneError::TooLarge {
+                file: file_name.to_string(),
+                what: format!("the scene file is larger than {MAX_SCENE_BYTES} bytes"),
+            });
+        }
         let raw: RawScene = toml::from_str(text).map_err(|e| parse_error(text, file_name, &e))?;
         Validator {
             text,
@@ -255,10 +280,15 @@ impl Scene {
         if file == "paper-lab" && !path.exists() {
             return Ok(Scene::paper_lab());
         }
-        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
+        let io = |source| SceneError::Io {
             file: file.clone(),
             source,
-        })?;
+        };
+        let f = std::fs::File::open(path).map_err(io)?;
+        let mut text = String::new();
+        // One byte past the limit tells a file at the limit from a longer one.
+        std::io::Read::read_to_string(&mut std::io::Read::take(f, MAX_SCENE_BYTES + 1), &mut text)
+            .map_err(io)?;
         Scene::from_toml_str(&text, &file)
     }
 
@@ -702,7 +732,22 @@ impl Validator<'_> {
         }
     }
 
+    /// Refuses a list of more than `max` `what`.
+    fn count(&self, what: &str, n: usize, max: usize) -> Result<(), SceneError> {
+        if n <= max {
+            return Ok(());
+        }
+        Err(SceneError::TooLarge {
+            file: self.file.to_string(),
+            what: format!("{n} {what}, at most {max}"),
+        })
+    }
+
     fn scene(&self, raw: RawScene) -> Result<Scene, SceneError> {
+        self.count("[[plane]] tables", raw.plane.len(), MAX_OBJECTS)?;
+        self.count("[[cylinder]] tables", raw.cylinder.len(), MAX_OBJECTS)?;
+        self.count("[[box]] tables", raw.boxes.len(), MAX_OBJECTS)?;
+        self.count("[[gas]] tables", raw.gas.len(), MAX_OBJECTS)?;
         let name = raw.name.get_ref().trim().to_string();
         if name.is_empty() {
             return Err(self.err(raw.name.span(), "name", "must not be empty"));
@@ -778,6 +823,11 @@ impl Validator<'_> {
             })?;
         let right = up.cross(&normal);
         let size = self.positive_n(&p.size, &k("size"))?;
+        self.count(
+            &format!("holes in {}", k("holes")),
+            p.holes.len(),
+            MAX_HOLES,
+        )?;
         let mut holes = Vec::with_capacity(p.holes.len());
         for (j, h) in p.holes.iter().enumerate() {
             let key = k(&format!("holes[{j}]"));

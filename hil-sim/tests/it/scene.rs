@@ -292,3 +292,43 @@ fn errors_name_file_key_and_line() {
         Err(SceneError::Io { .. })
     ));
 }
+
+#[test]
+fn sizes_are_bounded() {
+    use apache_hil_sim::scene::{MAX_HOLES, MAX_OBJECTS, MAX_SCENE_BYTES};
+    let box_ = "[[box]]\ncenter = [3.0, 0.0, 1.0]\nsize = [0.1, 0.1, 0.1]\n";
+    let at_limit = format!("{HEADER}{}", box_.repeat(MAX_OBJECTS));
+    assert_eq!(
+        Scene::from_toml_str(&at_limit, "ok.toml")
+            .unwrap()
+            .boxes
+            .len(),
+        MAX_OBJECTS
+    );
+    let e = load_err(&format!("{HEADER}{}", box_.repeat(MAX_OBJECTS + 1)));
+    assert!(
+        matches!(&e, SceneError::TooLarge { file, what } if file == "bad.toml" && what.contains("[[box]]")),
+        "{e:?}"
+    );
+    let hole = "{ offset = [0.0, 0.0], size = [0.01, 0.01] }, ";
+    let plane = |n: usize| {
+        format!(
+            "{HEADER}[[plane]]\ncenter = [3.0, 0.0, 1.0]\nnormal = [-1.0, 0.0, 0.0]\nup = [0.0, 0.0, 1.0]\nsize = [2.0, 2.0]\nholes = [{}]\n",
+            hole.repeat(n)
+        )
+    };
+    assert!(Scene::from_toml_str(&plane(MAX_HOLES), "ok.toml").is_ok());
+    let e = load_err(&plane(MAX_HOLES + 1));
+    assert!(
+        matches!(&e, SceneError::TooLarge { what, .. } if what.contains("plane[0].holes")),
+        "{e:?}"
+    );
+    // A file past the byte limit is refused before it is parsed (a comment is enough).
+    let big = format!("{HEADER}#{}\n", "x".repeat(MAX_SCENE_BYTES as usize));
+    assert!(matches!(load_err(&big), SceneError::TooLarge { .. }));
+    let path = std::env::temp_dir().join(format!("big-scene-{}.toml", std::process::id()));
+    std::fs::write(&path, &big).unwrap();
+    let e = Scene::load(&path).unwrap_err();
+    std::fs::remove_file(&path).ok();
+    assert!(matches!(e, SceneError::TooLarge { .. }), "{e:?}");
+}
