@@ -1,6 +1,7 @@
 //! The daemon against the simulated head (in memory, paused clock) and over PTYs: jobs,
 //! requests, faults, restarts and RMLD timing, in one test binary.
 
+mod bad_numbers;
 mod common;
 mod faults;
 mod jobs;
