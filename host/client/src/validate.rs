@@ -66,6 +66,28 @@ pub fn positive_rate(field: &'static str, deg: f64) -> Result<u32, ClientError> 
 mod tests {
     use super::*;
 
+    /// `goto(NaN, NaN)` used to send pan = tilt = 0 and the head drove to 0°/0°; now the
+    /// client refuses and not one byte reaches the link.
+    #[tokio::test(start_paused = true)]
+    async fn goto_with_bad_numbers_sends_nothing() {
+        use tokio::io::AsyncReadExt;
+        let (ours, mut theirs) = tokio::io::duplex(4096);
+        let client = crate::PlannerClient::new(ours);
+        for (p, t, s) in [
+            (f64::NAN, f64::NAN, 0.0),
+            (f64::INFINITY, 0.0, 0.0),
+            (0.0, 1e12, 0.0),
+            (10.0, 5.0, -5.0),
+            (10.0, 5.0, f64::NAN),
+        ] {
+            let e = client.goto(p, t, s).await.unwrap_err();
+            assert!(matches!(e, ClientError::Invalid { .. }), "{e}");
+        }
+        let mut buf = [0u8; 64];
+        let read = tokio::time::timeout(std::time::Duration::from_secs(1), theirs.read(&mut buf));
+        assert!(read.await.is_err(), "the client wrote to the link");
+    }
+
     #[test]
     fn bad_numbers_are_refused_with_their_field() {
         for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 3e6] {

@@ -22,11 +22,16 @@ pub struct ConfirmArgs {
     #[arg(
         required_unless_present = "candidates",
         conflicts_with = "candidates",
-        value_parser = args::angle
+        value_parser = args::angle,
+        allow_hyphen_values = true
     )]
     pub pan: Option<f64>,
     /// Tilt of the suspected leak, degrees.
-    #[arg(required_unless_present = "candidates", value_parser = args::angle)]
+    #[arg(
+        required_unless_present = "candidates",
+        value_parser = args::angle,
+        allow_hyphen_values = true
+    )]
     pub tilt: Option<f64>,
     /// Candidates file (`apache-head project --candidates`, or a demo's
     /// thermal/candidates.json): one confirm job per candidate, in order.

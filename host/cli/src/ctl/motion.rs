@@ -9,10 +9,10 @@ use crate::args;
 #[derive(clap::Args, Debug)]
 pub struct GotoArgs {
     /// Pan, degrees (positive = left).
-    #[arg(value_parser = args::angle)]
+    #[arg(value_parser = args::angle, allow_hyphen_values = true)]
     pub pan: f64,
     /// Tilt, degrees (positive = up).
-    #[arg(value_parser = args::angle)]
+    #[arg(value_parser = args::angle, allow_hyphen_values = true)]
     pub tilt: f64,
     /// Speed, degrees per second, above zero (default: full speed).
     #[arg(long, value_parser = args::positive)]

@@ -2,6 +2,7 @@
 //! on rendered scenes and its confirming gas scan, and the `hil-sim` simulator's command
 //! line, in one test binary.
 
+mod bad_args;
 mod demo_snapshot;
 mod fusion_cli;
 mod fusion_leak;
