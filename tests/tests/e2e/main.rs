@@ -3,6 +3,7 @@
 //! faults and a `kill -9`, malformed requests), and the client against the daemon in this
 //! process. The harness is the crate's library, [`apache_tests`].
 
+mod bad_numbers;
 mod demo;
 mod faults_and_restart;
 mod in_process;
