@@ -97,9 +97,9 @@ impl fmt::Debug for Key {
 
 fn hex_value(d: u8) -> Option<u8> {
     match d {
-        b'0'..=b'9' => Some(d - b'0'),
-        b'a'..=b'f' => Some(d - b'a' + 10),
-        b'A'..=b'F' => Some(d - b'A' + 10),
+        b'0'..=b'9' => Some(d.wrapping_sub(b'0')),
+        b'a'..=b'f' => Some(d.wrapping_sub(b'a').wrapping_add(10)),
+        b'A'..=b'F' => Some(d.wrapping_sub(b'A').wrapping_add(10)),
         _ => None,
     }
 }
