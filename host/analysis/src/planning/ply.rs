@@ -165,7 +165,7 @@ fn check_counts(elements: &[Element], binary: bool, body: usize) -> Result<(), P
         let room = if binary { body } else { body.saturating_add(1) };
         if need > room {
             return Err(too_large(format!(
-                "needs at least {need} bytes but the body has {body}"
+                "the body is truncated or the count is wrong: it needs at least {need} bytes but has {body}"
             )));
         }
     }
