@@ -161,6 +161,10 @@ pub struct DaemonConfig {
     /// Silence of the planner link that started the running job after which the job pauses
     /// (dead-man), s; a waiting client keeps the link alive by polling. 0 disables it.
     pub planner_silence_timeout_s: f64,
+    /// Finest line spacing a request may ask for, degrees.
+    pub min_spacing_deg: f64,
+    /// Longest job a request may start, seconds of estimated plan time.
+    pub max_job_s: f64,
     /// Ports.
     pub ports: PortsConfig,
     /// Authentication of the planner link.
@@ -192,6 +196,8 @@ impl Default for DaemonConfig {
             confirm_radius_deg: 3.0,
             journal_batch: 10,
             planner_silence_timeout_s: 5.0,
+            min_spacing_deg: 0.05,
+            max_job_s: 4.0 * 3600.0,
             ports: PortsConfig::default(),
             planner_link: PlannerLinkConfig::default(),
         }
@@ -308,6 +314,15 @@ impl DaemonConfig {
         let t = self.planner_silence_timeout_s;
         if !(t.is_finite() && (0.0..=3600.0).contains(&t)) {
             return bad("planner_silence_timeout_s must be in [0, 3600] (0: off)");
+        }
+        if !pos(self.min_spacing_deg) || self.min_spacing_deg > 45.0 {
+            return bad("min_spacing_deg must be in (0, 45]");
+        }
+        if !pos(self.max_job_s) {
+            return bad("max_job_s must be positive");
+        }
+        if crate::monitor::wire_limits(&self.limits).is_none() {
+            return bad("limits do not fit the PTU's wire units");
         }
         Ok(())
     }

@@ -35,8 +35,8 @@
 use std::time::Duration;
 
 use apache_analysis::planning::{path, PtuLimits, Segment};
-use apache_protocol::ptu::{PanTilt, PtuCommand, PtuState, StateFlags};
-use apache_protocol::units::deg_to_umdeg;
+use apache_protocol::ptu::{NackCode, PanTilt, PtuCommand, PtuState, StateFlags};
+use apache_protocol::units::{deg_to_umdeg, UnitError};
 use tokio::time::Instant;
 
 use crate::devices::{Ptu, PtuError};
@@ -62,6 +62,13 @@ pub(crate) fn pose_of(s: &PtuState) -> [f64; 2] {
     [p, t]
 }
 
+/// A value with no wire form (NaN, beyond the wire unit) is refused here, before the wire,
+/// as the firmware would refuse an impossible target.
+fn unrepresentable(e: UnitError) -> PtuError {
+    tracing::warn!(error = %e, "motion value has no wire form; refused");
+    PtuError::Nack(NackCode::OutOfLimits)
+}
+
 /// The PTU seen through the safety limits (cheap to clone: a handle and the limits).
 #[derive(Clone)]
 pub(crate) struct Motion {
@@ -85,9 +92,10 @@ impl Motion {
         &self.safety.limits
     }
 
-    /// The PTU's speed limit on the wire, µ°/s.
+    /// The PTU's speed limit on the wire, µ°/s (the configuration's validation checked that
+    /// it fits; `u32::MAX` would only ever pass the firmware's own limit check).
     pub fn max_vel(&self) -> u32 {
-        deg_to_umdeg(self.safety.limits.max_vel_deg_s)
+        deg_to_umdeg(self.safety.limits.max_vel_deg_s).unwrap_or(u32::MAX)
     }
 
     /// The newest pose, degrees (`None` before the first telemetry).
@@ -139,15 +147,13 @@ impl Motion {
     /// acceleration, once the target and the straight leg there are checked.
     pub async fn move_to(&self, p: [f64; 2], max_vel: u32) -> Result<(), MotionError> {
         self.check_leg(p)?;
-        Ok(self
-            .ptu
-            .command(PtuCommand::MoveTo {
-                target: PanTilt::from_deg(p[0], p[1]),
-                max_vel,
-                max_acc: deg_to_umdeg(self.safety.limits.max_acc_deg_s2),
-                sync: true,
-            })
-            .await?)
+        let cmd = PtuCommand::MoveTo {
+            target: PanTilt::from_deg(p[0], p[1]).map_err(unrepresentable)?,
+            max_vel,
+            max_acc: deg_to_umdeg(self.safety.limits.max_acc_deg_s2).map_err(unrepresentable)?,
+            sync: true,
+        };
+        Ok(self.ptu.command(cmd).await?)
     }
 
     /// Commands a constant-velocity sweep `from`→`to` at `velocity_deg_s` (the firmware
@@ -166,14 +172,12 @@ impl Motion {
         if !self.safety.leg_clear(ramp_in, ramp_out) {
             return Err(SafetyError::InKeepOut(from[0], from[1]).into());
         }
-        Ok(self
-            .ptu
-            .command(PtuCommand::Sweep {
-                from: PanTilt::from_deg(from[0], from[1]),
-                to: PanTilt::from_deg(to[0], to[1]),
-                velocity: deg_to_umdeg(velocity_deg_s),
-            })
-            .await?)
+        let cmd = PtuCommand::Sweep {
+            from: PanTilt::from_deg(from[0], from[1]).map_err(unrepresentable)?,
+            to: PanTilt::from_deg(to[0], to[1]).map_err(unrepresentable)?,
+            velocity: deg_to_umdeg(velocity_deg_s).map_err(unrepresentable)?,
+        };
+        Ok(self.ptu.command(cmd).await?)
     }
 
     /// Stops any motion (never refused by the gate).
