@@ -14,7 +14,7 @@ fn step(c: &mut Criterion) {
     ctl.command(PtuCommand::Home).unwrap();
     for _ in 0..10_000 {
         fake::tick(&mut ctl);
-        ctl.command(PtuCommand::Heartbeat).unwrap();
+        ctl.command(PtuCommand::Heartbeat { session: 1 }).unwrap();
         if ctl.homed() {
             break;
         }
@@ -40,7 +40,7 @@ fn step(c: &mut Criterion) {
         b.iter(|| {
             n = n.wrapping_add(1);
             if n % 100 == 0 {
-                ctl.command(PtuCommand::Heartbeat).unwrap();
+                ctl.command(PtuCommand::Heartbeat { session: 1 }).unwrap();
                 ctl.hardware_mut().serial.tx.clear();
             }
             if n % 50_000 == 0 {
@@ -74,7 +74,7 @@ fn step(c: &mut Criterion) {
 
 fn push_heartbeat(ctl: &mut fake::FakeController) {
     let mut buf = [0u8; apache_protocol::frame::MAX_PTU_FRAME];
-    let k = apache_protocol::frame::encode(1, &PtuCommand::Heartbeat, &mut buf).unwrap();
+    let k = apache_protocol::frame::encode(1, &PtuCommand::Heartbeat { session: 1 }, &mut buf).unwrap();
     ctl.hardware_mut().serial.rx.extend(&buf[..k]);
 }
 

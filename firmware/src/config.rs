@@ -134,7 +134,12 @@ impl AxisConfig {
 pub struct Config {
     /// Pan (index 0) and tilt (index 1).
     pub axes: [AxisConfig; AXES],
-    /// Soft and motion limits at start-up (the host may replace them with `SetLimits`).
+    /// The envelope fixed at build (flash) time: the widest soft limits and the highest
+    /// speed and acceleration the firmware ever allows. No link message widens it;
+    /// `SetLimits` may only narrow within it.
+    pub envelope: Limits,
+    /// Soft and motion limits at start-up, within `envelope` (the host may narrow them
+    /// with `SetLimits`).
     pub limits: Limits,
     /// Deceleration of controlled stops (`Stop`, watchdog, pre-empted moves), degrees/s².
     pub stop_decel: f32,
@@ -160,6 +165,7 @@ impl Default for Config {
     fn default() -> Self {
         Self {
             axes: [AxisConfig::pan(), AxisConfig::tilt()],
+            envelope: Limits::default(),
             limits: Limits::default(),
             stop_decel: 1000.0,
             watchdog_ms: 250,
@@ -184,6 +190,8 @@ pub enum ConfigError {
     Parameter,
     /// The soft limits are empty or lie outside the mechanical range.
     Limits,
+    /// The limits are wider (or faster) than the build-time envelope.
+    Envelope,
 }
 
 impl fmt::Display for ConfigError {
@@ -192,6 +200,7 @@ impl fmt::Display for ConfigError {
             ConfigError::CountsPerDeg => f.write_str("encoder counts per degree must be positive"),
             ConfigError::Parameter => f.write_str("a gain, speed or threshold is invalid"),
             ConfigError::Limits => f.write_str("soft limits empty or outside the mechanical range"),
+            ConfigError::Envelope => f.write_str("limits wider than the build-time envelope"),
         }
     }
 }
@@ -247,12 +256,35 @@ impl Config {
         if !ok {
             return Err(ConfigError::Parameter);
         }
+        self.check_mechanical(&self.envelope)?;
+        // The keep-out guard brakes at `stop_decel`; it must out-brake every planned move.
+        if umdeg(self.envelope.max_acc) > self.stop_decel {
+            return Err(ConfigError::Parameter);
+        }
         self.check_limits(&self.limits)
+    }
+
+    /// Checks that `limits` are non-empty, inside the mechanical range, have non-zero
+    /// motion limits and lie within the build-time envelope.
+    pub fn check_limits(&self, limits: &Limits) -> Result<(), ConfigError> {
+        self.check_mechanical(limits)?;
+        let e = &self.envelope;
+        let within = limits.min.pan >= e.min.pan
+            && limits.min.tilt >= e.min.tilt
+            && limits.max.pan <= e.max.pan
+            && limits.max.tilt <= e.max.tilt
+            && limits.max_vel <= e.max_vel
+            && limits.max_acc <= e.max_acc;
+        if within {
+            Ok(())
+        } else {
+            Err(ConfigError::Envelope)
+        }
     }
 
     /// Checks that `limits` are non-empty, inside the mechanical range and have non-zero
     /// motion limits.
-    pub fn check_limits(&self, limits: &Limits) -> Result<(), ConfigError> {
+    fn check_mechanical(&self, limits: &Limits) -> Result<(), ConfigError> {
         let [pan, tilt] = &self.axes;
         let inside = |lo: i32, hi: i32, ax: &AxisConfig| {
             let (lo, hi) = (mdeg(lo), mdeg(hi));

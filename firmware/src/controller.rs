@@ -6,7 +6,9 @@
 //! `homing` and the move and sweep planning in `plan`; this module sequences them.
 
 use apache_protocol::can::{CanFrame, Reassembler};
-use apache_protocol::ptu::{FaultCode, Limits, NackCode, PtuCommand, PtuState, StateFlags, AXES};
+use apache_protocol::ptu::{
+    FaultCode, KeepOut, Limits, NackCode, PtuCommand, PtuState, StateFlags, AXES, KEEP_OUT_SLOTS,
+};
 use embedded_hal::digital::InputPin;
 use embedded_io::{Read, ReadReady, Write, WriteReady};
 use libm::fabsf;
@@ -14,6 +16,7 @@ use libm::fabsf;
 use crate::axis::{AxisMotion, AxisState};
 use crate::config::{axis_limits, mdeg, pan_tilt, umdeg, Config, ConfigError};
 use crate::homing::{self, HomePhase};
+use crate::keepout::{at, Zone};
 use crate::hw::{AxisIo, CanBus, Hardware};
 use crate::link::LinkStats;
 use crate::plan::{self, Plan};
@@ -22,6 +25,9 @@ use crate::trajectory::{ramp_step, Reference};
 mod links;
 
 use links::SerialState;
+
+/// Largest gap between a sweep's approach end and its pass start that still joins, degrees.
+const PLAN_JOIN_TOL_DEG: f32 = 0.01;
 
 /// Highest telemetry rate accepted, Hz (one `State` per control step at 1 kHz).
 const MAX_TELEMETRY_HZ: u16 = 1000;
@@ -51,8 +57,17 @@ pub struct Controller<PAN, TILT, ESTOP, SER, CAN> {
     mode: Mode,
     homed: bool,
     fault: FaultCode,
+    /// The E-stop input was seen pressed (cleared with the fault by `ClearFault`).
     estop_latched: bool,
+    /// An `EStop` command latched; only `ClearEStop` clears it.
+    estop_cmd: bool,
     watchdog_tripped: bool,
+    /// The controller session whose heartbeats feed the watchdog (`None`: none open).
+    session: Option<u32>,
+    /// Keep-out boxes, by slot.
+    keep_out: [Option<KeepOut>; KEEP_OUT_SLOTS],
+    /// The keep-out guard braked the head at a box's edge (until the next motion command).
+    guard_stop: bool,
     since_command_us: u32,
     time_us: u64,
     /// Time of the last input sample (telemetry timestamps).
@@ -102,7 +117,11 @@ where
             homed: false,
             fault: FaultCode::None,
             estop_latched: false,
+            estop_cmd: false,
             watchdog_tripped: false,
+            session: None,
+            keep_out: [None; KEEP_OUT_SLOTS],
+            guard_stop: false,
             since_command_us: 0,
             time_us: 0,
             sample_us: 0,
@@ -155,6 +174,21 @@ where
     /// The soft and motion limits in force.
     pub fn limits(&self) -> &Limits {
         &self.limits
+    }
+
+    /// The keep-out boxes in force, by slot.
+    pub fn keep_out(&self) -> &[Option<KeepOut>; KEEP_OUT_SLOTS] {
+        &self.keep_out
+    }
+
+    /// Whether an `EStop` command is latched.
+    pub fn estop_latched(&self) -> bool {
+        self.estop_cmd
+    }
+
+    /// The open controller session, if any.
+    pub fn session(&self) -> Option<u32> {
+        self.session
     }
 
     /// Whether both axes are homed.
@@ -243,10 +277,11 @@ where
             .with(StateFlags::AT_TARGET, at_target)
             .with(StateFlags::LIMIT, limit)
             .with(StateFlags::FAULT, self.fault != FaultCode::None)
-            .with(StateFlags::ESTOP, self.estop_latched)
+            .with(StateFlags::ESTOP, self.estop_latched || self.estop_cmd)
             .with(StateFlags::WATCHDOG, self.watchdog_tripped)
             .with(StateFlags::HOMING, homing)
             .with(StateFlags::IN_SEGMENT, in_segment)
+            .with(StateFlags::KEEP_OUT, self.guard_stop)
     }
 
     /// One control period of `dt_s` seconds: sample inputs, poll the links, supervise,
@@ -309,11 +344,49 @@ where
 
     fn handle(&mut self, cmd: PtuCommand) -> Result<(), NackCode> {
         self.stats.commands = self.stats.commands.saturating_add(1);
-        // Any valid command proves the host alive: it feeds the watchdog and clears its flag.
-        self.since_command_us = 0;
-        self.watchdog_tripped = false;
+        // Only the open session's heartbeats feed the watchdog: a frame from anyone else
+        // (a GetState, a stray command) proves nothing about the controller.
         match cmd {
-            PtuCommand::Heartbeat | PtuCommand::GetState => Ok(()),
+            PtuCommand::Heartbeat { session } => {
+                match self.session {
+                    None => self.session = Some(session),
+                    Some(s) if s == session => {}
+                    Some(_) => return Err(NackCode::NoSession),
+                }
+                self.since_command_us = 0;
+                self.watchdog_tripped = false;
+                Ok(())
+            }
+            PtuCommand::GetState => Ok(()),
+            PtuCommand::EStop => {
+                self.estop_cmd = true;
+                self.controlled_stop();
+                Ok(())
+            }
+            PtuCommand::ClearEStop => {
+                self.estop_cmd = false;
+                Ok(())
+            }
+            PtuCommand::SetKeepOut { slot, area } => {
+                let slot = self
+                    .keep_out
+                    .get_mut(usize::from(slot))
+                    .ok_or(NackCode::InvalidArgument)?;
+                if let Some(k) = area {
+                    if k.min.pan >= k.max.pan || k.min.tilt >= k.max.tilt {
+                        return Err(NackCode::InvalidArgument);
+                    }
+                }
+                // The plans in flight were checked against the old boxes.
+                let moving = self.axes.iter().any(|a| !a.idle())
+                    || self.pending.is_some()
+                    || self.next.is_some();
+                if moving {
+                    return Err(NackCode::Busy);
+                }
+                *slot = area;
+                Ok(())
+            }
             PtuCommand::SetTelemetryRate { hz } => {
                 if hz > MAX_TELEMETRY_HZ {
                     return Err(NackCode::InvalidArgument);
@@ -326,10 +399,16 @@ where
                 if self.estop_pressed() {
                     return Err(NackCode::FaultActive);
                 }
-                self.fault = FaultCode::None;
-                self.estop_latched = false;
-                for ax in &mut self.axes {
-                    ax.reset_to_measured();
+                // Without a fault there is nothing to clear: the motion goes on untouched
+                // (snapping a moving reference onto the measurement would orphan a sweep's
+                // pass, which then flew from the wrong place).
+                if self.fault != FaultCode::None || self.estop_latched {
+                    self.fault = FaultCode::None;
+                    self.estop_latched = false;
+                    self.abandon_motion();
+                    for ax in &mut self.axes {
+                        ax.reset_to_measured();
+                    }
                 }
                 Ok(())
             }
@@ -347,9 +426,11 @@ where
                 Ok(())
             }
             PtuCommand::SetLimits(l) => {
-                self.cfg
-                    .check_limits(&l)
-                    .map_err(|_| NackCode::InvalidArgument)?;
+                self.cfg.check_limits(&l).map_err(|e| match e {
+                    // Wider or faster than the build-time envelope: refused whole.
+                    ConfigError::Envelope => NackCode::OutOfLimits,
+                    _ => NackCode::InvalidArgument,
+                })?;
                 if self.axes.iter().any(|a| !a.idle()) || self.pending.is_some() {
                     return Err(NackCode::Busy);
                 }
@@ -378,6 +459,7 @@ where
                 let v = self.max_vel;
                 let acc = self.max_acc;
                 self.abandon_motion();
+                self.guard_stop = false;
                 for (ax, rate) in self.axes.iter_mut().zip([pan, tilt]) {
                     ax.motion = AxisMotion::Ramp {
                         target: mdeg(rate).clamp(-v, v),
@@ -387,25 +469,20 @@ where
                 Ok(())
             }
             PtuCommand::MoveTo {
-                target,
-                max_vel,
-                max_acc,
-                ..
+                max_vel, max_acc, ..
             } => {
                 self.motion_allowed(true)?;
                 if max_vel == 0 || max_acc == 0 {
                     return Err(NackCode::InvalidArgument);
                 }
-                if !self.limits.contains(target) {
-                    return Err(NackCode::OutOfLimits);
-                }
+                self.check_path(cmd, self.rest_position())?;
                 self.begin(cmd);
                 Ok(())
             }
-            PtuCommand::Sweep { from, to, velocity } => {
+            PtuCommand::Sweep { .. } => {
                 self.motion_allowed(true)?;
                 // Validate now (the Ack promises the whole sweep fits); plan when at rest.
-                plan::sweep(from, to, velocity, [0.0; AXES], &self.limits)?;
+                self.check_path(cmd, self.rest_position())?;
                 self.begin(cmd);
                 Ok(())
             }
@@ -418,8 +495,15 @@ where
     }
 
     fn motion_allowed(&self, need_homed: bool) -> Result<(), NackCode> {
+        if self.estop_cmd {
+            return Err(NackCode::EStopLatched);
+        }
         if self.fault != FaultCode::None || self.estop_latched {
             return Err(NackCode::FaultActive);
+        }
+        // Motion needs a live controller: one whose heartbeats would stop it if it died.
+        if self.cfg.watchdog_ms > 0 && self.session.is_none() {
+            return Err(NackCode::NoSession);
         }
         if matches!(self.mode, Mode::Homing(_)) {
             return Err(NackCode::Busy);
@@ -434,21 +518,110 @@ where
     fn begin(&mut self, cmd: PtuCommand) {
         // Callers checked `motion_allowed`: no homing to abandon, and `pending` is set below.
         self.abandon_motion();
+        self.guard_stop = false;
         if self.axes.iter().all(|a| a.idle()) {
             self.pending = None;
             self.start(cmd);
         } else {
-            let acc = self.cfg.stop_decel;
-            for ax in &mut self.axes {
-                ax.motion = AxisMotion::Ramp { target: 0.0, acc };
-            }
+            self.brake();
             self.pending = Some(cmd);
+        }
+    }
+
+    /// Where the references come to rest if they brake now (see [`Self::brake`]).
+    fn rest_position(&self) -> [f32; AXES] {
+        let [p, t] = &self.axes;
+        let vmax = fabsf(p.reference.vel).max(fabsf(t.reference.vel));
+        let half_t = vmax / (2.0 * self.cfg.stop_decel);
+        [
+            p.reference.pos + p.reference.vel * half_t,
+            t.reference.pos + t.reference.vel * half_t,
+        ]
+    }
+
+    /// The keep-out zones in force.
+    fn zones(&self) -> impl Iterator<Item = Zone> + '_ {
+        self.keep_out.iter().flatten().filter_map(Zone::new)
+    }
+
+    /// How far past a point on its path the guard's braking check reaches at most, per
+    /// axis, degrees: a step at top speed plus the stop from it.
+    fn guard_reach(&self) -> f32 {
+        let dt = (self.last_dt_us.max(1000)) as f32 * 1e-6;
+        self.max_vel * (dt + self.max_vel / (2.0 * self.cfg.stop_decel))
+    }
+
+    /// Checks a `MoveTo` or `Sweep` starting at rest at `from` against the soft limits and
+    /// the keep-out boxes (a box the head starts inside is ignored, so it can leave it).
+    fn check_path(&self, cmd: PtuCommand, from: [f32; AXES]) -> Result<(), NackCode> {
+        let zones = || self.zones().filter(|z| !z.contains(from));
+        match cmd {
+            PtuCommand::MoveTo { target, sync, .. } => {
+                if !self.limits.contains(target) {
+                    return Err(NackCode::OutOfLimits);
+                }
+                let to = [mdeg(target.pan), mdeg(target.tilt)];
+                // A synchronised move is a straight line. Unsynchronised, each axis runs its
+                // own profile: the path is only known to stay in the rectangle of its ends,
+                // grown by what the guard looks ahead so the guard never brakes it.
+                let m = self.guard_reach();
+                let crosses = zones().any(|z| {
+                    if sync {
+                        z.meets_segment(from, to)
+                    } else {
+                        z.meets_rect(from, to, m)
+                    }
+                });
+                if crosses {
+                    return Err(NackCode::KeepOut);
+                }
+                Ok(())
+            }
+            PtuCommand::Sweep { from: a, to: b, velocity } => {
+                let (_, pass) = plan::sweep(a, b, velocity, from, &self.limits)?;
+                let ends = |p: &plan::Plan, t: f32| {
+                    let [pa, pt] = p.axes;
+                    let sample = |ax: Option<crate::trajectory::ScaledProfile>, i: usize| {
+                        ax.map_or(at(from, i), |s| s.sample(t).pos)
+                    };
+                    [sample(pa, 0), sample(pt, 1)]
+                };
+                let p0 = ends(&pass, 0.0);
+                let p3 = ends(&pass, f32::MAX);
+                if zones().any(|z| z.meets_segment(from, p0) || z.meets_segment(p0, p3)) {
+                    return Err(NackCode::KeepOut);
+                }
+                Ok(())
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// Brakes both axes to rest at `stop_decel` along the current direction of motion:
+    /// the faster axis at `stop_decel`, the other in proportion, so both stop together and
+    /// the head stops on the line it was moving along (never off it, towards a box).
+    fn brake(&mut self) {
+        let [p, t] = &self.axes;
+        let vmax = fabsf(p.reference.vel).max(fabsf(t.reference.vel));
+        let d = self.cfg.stop_decel;
+        for ax in &mut self.axes {
+            let acc = if vmax > 0.0 {
+                (d * fabsf(ax.reference.vel) / vmax).max(1e-3)
+            } else {
+                d
+            };
+            ax.motion = AxisMotion::Ramp { target: 0.0, acc };
         }
     }
 
     /// Plans `cmd` from the current (resting) references and starts it.
     fn start(&mut self, cmd: PtuCommand) {
         let from = self.reference_deg();
+        // A command accepted while moving was checked against the predicted rest position;
+        // check again from the actual one (dropped, the head holding, if it now fails).
+        if self.check_path(cmd, from).is_err() {
+            return;
+        }
         let plan = match cmd {
             PtuCommand::MoveTo {
                 target,
@@ -515,10 +688,7 @@ where
     /// Brakes both axes to rest at `stop_decel`, abandoning any motion.
     fn controlled_stop(&mut self) {
         self.abandon_motion();
-        let acc = self.cfg.stop_decel;
-        for ax in &mut self.axes {
-            ax.motion = AxisMotion::Ramp { target: 0.0, acc };
-        }
+        self.brake();
     }
 
     fn start_homing(&mut self) {
@@ -608,6 +778,8 @@ where
             && self.since_command_us > self.cfg.watchdog_ms.saturating_mul(1000)
         {
             self.watchdog_tripped = true;
+            // The controller is gone: the next heartbeat, whoever sends it, opens a session.
+            self.session = None;
             self.controlled_stop();
         }
     }
@@ -619,6 +791,7 @@ where
             self.homing(phases);
         }
         let homing = matches!(self.mode, Mode::Homing(_));
+        let before = self.reference();
         let mut all_done = true;
         for (i, ax) in self.axes.iter_mut().enumerate() {
             // Soft limits apply once the position means something.
@@ -657,13 +830,64 @@ where
                 }
             }
         }
+        if self.homed && !homing && self.guard(before, dt) {
+            return;
+        }
         if all_done {
             if let Some(cmd) = self.pending.take() {
                 self.start(cmd);
             } else if let Some(plan) = self.next.take() {
-                self.run_plan(plan);
+                // A pass only flies from where its approach ended; anything else (the
+                // approach cut short) would put the whole pass in the wrong place.
+                let here = self.reference_deg();
+                let fits = plan.axes.iter().enumerate().all(|(i, p)| {
+                    p.is_none_or(|p| fabsf(p.start - at(here, i)) <= PLAN_JOIN_TOL_DEG)
+                });
+                if fits {
+                    self.run_plan(plan);
+                }
             }
         }
+    }
+
+    /// The keep-out guard, after the references advanced from `before`: if braking from
+    /// the new references (one more period of motion, then the straight stop of
+    /// [`Self::brake`]) would enter a keep-out box or leave the soft limits, the step is
+    /// undone and the axes brake from `before`, whose own stop was checked clear one
+    /// period ago. Whether it braked.
+    fn guard(&mut self, before: [Reference; AXES], dt: f32) -> bool {
+        let [p, t] = &self.axes;
+        let (r0, r1) = (p.reference, t.reference);
+        let vmax = fabsf(r0.vel).max(fabsf(r1.vel));
+        let reach = dt + vmax / (2.0 * self.cfg.stop_decel);
+        let from = [before[0].pos, before[1].pos];
+        let stop = [r0.pos + r0.vel * reach, r1.pos + r1.vel * reach];
+        let tol = crate::keepout::EDGE_TOL_DEG;
+        let outside_limits = (0..AXES).any(|i| {
+            let (lo, hi) = axis_limits(&self.limits, i);
+            let x = at(stop, i);
+            let v = if i == 0 { r0.vel } else { r1.vel };
+            (x > hi + tol && v > 0.0) || (x < lo - tol && v < 0.0)
+        });
+        let enters = self
+            .zones()
+            .any(|z| !z.contains(from) && z.meets_segment(from, stop));
+        if !(enters || outside_limits) {
+            return false;
+        }
+        self.abandon_motion();
+        for (ax, r) in self.axes.iter_mut().zip(before) {
+            ax.reference = r;
+        }
+        self.brake();
+        for (i, ax) in self.axes.iter_mut().enumerate() {
+            let (lo, hi) = axis_limits(&self.limits, i);
+            if let AxisMotion::Ramp { target, acc } = ax.motion {
+                ramp_step(&mut ax.reference, target, acc, lo, hi, dt);
+            }
+        }
+        self.guard_stop |= enters;
+        true
     }
 
     fn homing(&mut self, mut phases: [HomePhase; AXES]) {

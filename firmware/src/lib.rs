@@ -50,6 +50,9 @@
 //! let hw = Hardware { pan: Still, tilt: Still, estop: Released, serial: NoSerial, can: NoCan };
 //! let mut ctl = Controller::new(Config::default(), hw).unwrap();
 //! ctl.step(0.001);
+//! // No motion without a controller session feeding the watchdog, nor before homing.
+//! assert_eq!(ctl.command(PtuCommand::Velocity { pan: 1000, tilt: 0 }), Err(NackCode::NoSession));
+//! ctl.command(PtuCommand::Heartbeat { session: 7 }).unwrap();
 //! assert_eq!(ctl.command(PtuCommand::Velocity { pan: 1000, tilt: 0 }), Err(NackCode::NotHomed));
 //! let _hw = ctl.release();
 //! ```
@@ -116,6 +119,7 @@ mod axis;
 pub mod config;
 pub mod controller;
 mod homing;
+mod keepout;
 pub mod hw;
 pub mod link;
 mod plan;

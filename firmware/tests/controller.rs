@@ -33,10 +33,11 @@ fn replies(c: &mut FakeController) -> Vec<PtuReply> {
 }
 
 fn home(c: &mut FakeController) {
+    c.command(PtuCommand::Heartbeat { session: 1 }).unwrap();
     assert_eq!(c.command(PtuCommand::Home), Ok(()));
     for _ in 0..5000 {
         tick(c);
-        c.command(PtuCommand::Heartbeat).unwrap();
+        c.command(PtuCommand::Heartbeat { session: 1 }).unwrap();
         if c.homed() {
             return;
         }
@@ -48,6 +49,12 @@ fn home(c: &mut FakeController) {
 fn homing_latches_the_switch_edge_from_either_side() {
     for start in [12.0, -30.0] {
         let (mut c, _) = controller(start, 4.0);
+        assert_eq!(
+            c.command(PtuCommand::Velocity { pan: 1, tilt: 0 }),
+            Err(NackCode::NoSession),
+            "no motion before a controller session is open"
+        );
+        c.command(PtuCommand::Heartbeat { session: 1 }).unwrap();
         assert_eq!(
             c.command(PtuCommand::Velocity { pan: 1, tilt: 0 }),
             Err(NackCode::NotHomed)
@@ -74,6 +81,7 @@ fn serial_commands_are_acked_nacked_or_dropped() {
         replies(&mut c).is_empty(),
         "no telemetry before the host speaks"
     );
+    push_frame(&mut c, 6, &PtuCommand::Heartbeat { session: 1 });
     push_frame(
         &mut c,
         7,
@@ -84,12 +92,13 @@ fn serial_commands_are_acked_nacked_or_dropped() {
             sync: true,
         },
     );
-    push_frame(&mut c, 8, &PtuCommand::Heartbeat);
+    push_frame(&mut c, 8, &PtuCommand::Heartbeat { session: 1 });
     tick(&mut c);
     let r = replies(&mut c);
     assert_eq!(
         r,
         vec![
+            PtuReply::Ack { seq: 6 },
             PtuReply::Nack {
                 seq: 7,
                 code: NackCode::NotHomed
@@ -134,11 +143,11 @@ fn serial_commands_are_acked_nacked_or_dropped() {
 #[test]
 fn can_commands_are_answered_on_can() {
     let (mut c, _) = controller(5.0, 0.0);
-    for f in encode_command(1, 3, &PtuCommand::Heartbeat).unwrap() {
+    for f in encode_command(1, 3, &PtuCommand::Heartbeat { session: 1 }).unwrap() {
         c.hardware_mut().can.rx.push_back(f);
     }
     // Another node's command is not ours.
-    for f in encode_command(2, 4, &PtuCommand::Heartbeat).unwrap() {
+    for f in encode_command(2, 4, &PtuCommand::Heartbeat { session: 1 }).unwrap() {
         c.hardware_mut().can.rx.push_back(f);
     }
     tick(&mut c);
@@ -185,7 +194,7 @@ fn estop_latches_and_watchdog_stops() {
     // Stopped (the servo may still be trimming the last hundredths of a degree).
     assert!(c.state().velocity.pan.abs() < 500, "{:?}", c.state());
     assert!(!c.state().flags.has(StateFlags::MOVING));
-    assert_eq!(c.command(PtuCommand::Heartbeat), Ok(()));
+    assert_eq!(c.command(PtuCommand::Heartbeat { session: 1 }), Ok(()));
     assert!(!c.state().flags.has(StateFlags::WATCHDOG));
 
     estop.set(true);

@@ -11,7 +11,7 @@
 //!
 //! | fc | name        | dir | data (little-endian)                                  | len |
 //! |----|-------------|-----|-------------------------------------------------------|-----|
-//! | 1  | `STOP`      | h>p | seq u16                                               | 2   |
+//! | 1  | `STOP`      | h>p | seq u16 (Stop), or seq u16 + 0x01 (EStop)             | 2 / 3 |
 //! | 2  | `MOVE_A`    | h>p | seq u16, target pan i24, target tilt i24              | 8   |
 //! | 3  | `MOVE_B`    | h>p | tag u8, max_vel u24, max_acc u24, flags u8 (bit0 sync)| 8   |
 //! | 4  | `SWEEP_A`   | h>p | seq u16, from pan i24, from tilt i24                  | 8   |
@@ -21,11 +21,16 @@
 //! | 8  | `LIMITS_A`  | h>p | seq u16, min pan i24, min tilt i24                    | 8   |
 //! | 9  | `LIMITS_B`  | h>p | tag u8, max pan i24, max tilt i24                     | 7   |
 //! | 10 | `LIMITS_C`  | h>p | tag u8, max_vel u24, max_acc u24                      | 7   |
-//! | 11 | `CONTROL`   | h>p | seq u16, op u8 (1 Home, 2 ClearFault, 3 Heartbeat, 4 GetState, 5 SetTelemetryRate), [hz u16 for op 5] | 3 or 5 |
+//! | 11 | `CONTROL`   | h>p | seq u16, op u8 (1 Home, 2 ClearFault, 3 Heartbeat, 4 GetState, 5 SetTelemetryRate, 6 ClearEStop, 7 SetKeepOut), then: op 3 session u32; op 5 hz u16; op 7 slot u8, present u8 (0/1) | 3, 5 or 7 |
 //! | 12 | `ACK`       | p>h | seq u16 (Ack), or seq u16 + NackCode u8 (Nack)        | 2 / 3 |
 //! | 13 | `STATE_A`   | p>h | time_us u32, flags u16, FaultCode u8                  | 7   |
 //! | 14 | `STATE_B`   | p>h | position pan i32, position tilt i32                   | 8   |
 //! | 15 | `STATE_C`   | p>h | velocity pan i32, velocity tilt i32                   | 8   |
+//!
+//! `EStop` shares the `STOP` id, the highest-priority one, so it pre-empts everything on
+//! the bus; `ClearEStop` is a `CONTROL` op of ordinary priority. `SetKeepOut` with a box
+//! is `CONTROL` op 7 (present = 1) followed by two `LIMITS_B`-shaped frames (tag u8, pan
+//! i24, tilt i24): the box's min, then its max; with present = 0 it is the one frame.
 //!
 //! # Units and ranges
 //!
@@ -38,7 +43,8 @@
 //!
 //! # Multi-frame sequences
 //!
-//! `MoveTo` (A, B), `Sweep` (A, B, C), `SetLimits` (A, B, C) and `State` (A, B, C) span
+//! `MoveTo` (A, B), `Sweep` (A, B, C), `SetLimits` (A, B, C), `SetKeepOut` with a box
+//! (`CONTROL`, `LIMITS_B`, `LIMITS_B`) and `State` (A, B, C) span
 //! several frames sent back to back in that order by one sender; CAN keeps the order of one
 //! sender's frames. Continuation frames of commands carry `tag` = the low byte of the
 //! command's `seq`, so a continuation is never joined to a stale first frame. A
@@ -68,7 +74,7 @@ use core::fmt;
 use embedded_can::{Id, StandardId};
 
 use crate::ptu::{
-    FaultCode, Limits, NackCode, PanTilt, PtuCommand, PtuReply, PtuState, StateFlags,
+    FaultCode, KeepOut, Limits, NackCode, PanTilt, PtuCommand, PtuReply, PtuState, StateFlags,
 };
 
 /// Highest node id (7 bits).
@@ -111,7 +117,12 @@ mod op {
     pub const HEARTBEAT: u8 = 3;
     pub const GET_STATE: u8 = 4;
     pub const SET_TELEMETRY_RATE: u8 = 5;
+    pub const CLEAR_ESTOP: u8 = 6;
+    pub const SET_KEEP_OUT: u8 = 7;
 }
+
+/// The `STOP` frame's kind byte of an `EStop`.
+const STOP_KIND_ESTOP: u8 = 1;
 
 /// Everything that can go wrong mapping the PTU link onto CAN.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -433,6 +444,29 @@ pub fn encode_command(node: u8, seq: u16, cmd: &PtuCommand) -> Result<Frames, Ca
     let control = |op: u8| frames([W::new().u16(seq).u8(op).frame(CONTROL, node)]);
     Ok(match *cmd {
         PtuCommand::Stop => frames([W::new().u16(seq).frame(STOP, node)]),
+        PtuCommand::EStop => frames([W::new().u16(seq).u8(STOP_KIND_ESTOP).frame(STOP, node)]),
+        PtuCommand::ClearEStop => control(op::CLEAR_ESTOP),
+        PtuCommand::SetKeepOut { slot, area } => {
+            let head = W::new()
+                .u16(seq)
+                .u8(op::SET_KEEP_OUT)
+                .u8(slot)
+                .u8(u8::from(area.is_some()))
+                .frame(CONTROL, node);
+            match area {
+                None => frames([head]),
+                Some(k) => {
+                    let point = |p: PanTilt| -> Result<CanFrame, CanError> {
+                        Ok(W::new()
+                            .u8(tag)
+                            .i24(p.pan)?
+                            .i24(p.tilt)?
+                            .frame(LIMITS_B, node))
+                    };
+                    frames([head, point(k.min)?, point(k.max)?])
+                }
+            }
+        }
         PtuCommand::MoveTo {
             target,
             max_vel,
@@ -474,7 +508,11 @@ pub fn encode_command(node: u8, seq: u16, cmd: &PtuCommand) -> Result<Frames, Ca
         ]),
         PtuCommand::Home => control(op::HOME),
         PtuCommand::ClearFault => control(op::CLEAR_FAULT),
-        PtuCommand::Heartbeat => control(op::HEARTBEAT),
+        PtuCommand::Heartbeat { session } => frames([W::new()
+            .u16(seq)
+            .u8(op::HEARTBEAT)
+            .u32(session)
+            .frame(CONTROL, node)]),
         PtuCommand::GetState => control(op::GET_STATE),
         PtuCommand::SetTelemetryRate { hz } => frames([W::new()
             .u16(seq)
@@ -535,6 +573,15 @@ enum Partial {
         seq: u16,
         min: PanTilt,
         max: PanTilt,
+    },
+    KeepOutA {
+        seq: u16,
+        slot: u8,
+    },
+    KeepOutB {
+        seq: u16,
+        slot: u8,
+        min: PanTilt,
     },
     StateA {
         time_us: u32,
@@ -643,7 +690,12 @@ fn decode_alone(frame: &CanFrame) -> Result<Step, CanError> {
     let cmd = |seq, command| Step::Done(CanMessage::Command { node, seq, command });
     let reply = |reply| Step::Done(CanMessage::Reply { node, reply });
     Ok(match frame.function() {
-        STOP => cmd(R::new(data, 2)?.u16(), PtuCommand::Stop),
+        STOP => match data {
+            [a, b] => cmd(u16::from_le_bytes([*a, *b]), PtuCommand::Stop),
+            [a, b, STOP_KIND_ESTOP] => cmd(u16::from_le_bytes([*a, *b]), PtuCommand::EStop),
+            [_, _, _] => return Err(CanError::BadData),
+            _ => return Err(CanError::BadLength),
+        },
         MOVE_A | SWEEP_A | LIMITS_A | VELOCITY => {
             let mut r = R::new(data, 8)?;
             let seq = r.u16();
@@ -677,7 +729,24 @@ fn decode_alone(frame: &CanFrame) -> Result<Step, CanError> {
             match op {
                 op::HOME => simple(PtuCommand::Home)?,
                 op::CLEAR_FAULT => simple(PtuCommand::ClearFault)?,
-                op::HEARTBEAT => simple(PtuCommand::Heartbeat)?,
+                op::HEARTBEAT => {
+                    let mut r = R::new(data, 7)?;
+                    let seq = r.u16();
+                    let _op = r.u8();
+                    cmd(seq, PtuCommand::Heartbeat { session: r.u32() })
+                }
+                op::CLEAR_ESTOP => simple(PtuCommand::ClearEStop)?,
+                op::SET_KEEP_OUT => {
+                    let mut r = R::new(data, 5)?;
+                    let seq = r.u16();
+                    let _op = r.u8();
+                    let slot = r.u8();
+                    match r.u8() {
+                        0 => cmd(seq, PtuCommand::SetKeepOut { slot, area: None }),
+                        1 => Step::Start(Partial::KeepOutA { seq, slot }),
+                        _ => return Err(CanError::BadData),
+                    }
+                }
                 op::GET_STATE => simple(PtuCommand::GetState)?,
                 op::SET_TELEMETRY_RATE => {
                     let mut r = R::new(data, 5)?;
@@ -768,6 +837,20 @@ fn continue_with(p: Partial, frame: &CanFrame) -> Result<Result<CanMessage, Part
         (Partial::LimitsA { seq, min }, LIMITS_B) => {
             let max = tagged(seq, 7)?.pan_tilt24();
             Ok(Err(Partial::LimitsB { seq, min, max }))
+        }
+        (Partial::KeepOutA { seq, slot }, LIMITS_B) => {
+            let min = tagged(seq, 7)?.pan_tilt24();
+            Ok(Err(Partial::KeepOutB { seq, slot, min }))
+        }
+        (Partial::KeepOutB { seq, slot, min }, LIMITS_B) => {
+            let max = tagged(seq, 7)?.pan_tilt24();
+            done(
+                seq,
+                PtuCommand::SetKeepOut {
+                    slot,
+                    area: Some(KeepOut { min, max }),
+                },
+            )
         }
         (Partial::LimitsB { seq, min, max }, LIMITS_C) => {
             let mut r = tagged(seq, 7)?;

@@ -94,6 +94,25 @@ impl Limits {
     }
 }
 
+/// Number of keep-out slots of the firmware ([`PtuCommand::SetKeepOut`]).
+pub const KEEP_OUT_SLOTS: usize = 4;
+
+/// A keep-out box in joint space: the head's reference never enters its interior.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
+pub struct KeepOut {
+    /// Lowest corner (pan, tilt), millidegrees.
+    pub min: PanTilt,
+    /// Highest corner (pan, tilt), millidegrees.
+    pub max: PanTilt,
+}
+
+impl KeepOut {
+    /// Whether `p` lies strictly inside the box (its edges are allowed).
+    pub const fn contains(&self, p: PanTilt) -> bool {
+        p.pan > self.min.pan && p.pan < self.max.pan && p.tilt > self.min.tilt && p.tilt < self.max.tilt
+    }
+}
+
 /// A command from the host to the PTU firmware.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
 pub enum PtuCommand {
@@ -130,12 +149,19 @@ pub enum PtuCommand {
     Stop,
     /// Run the homing sequence (seek home switch, back off, index).
     Home,
-    /// Replace the soft and motion limits (must lie within the mechanical range).
+    /// Narrow the soft and motion limits within the envelope fixed in the firmware's
+    /// build configuration; a request wider than the envelope is refused (`OutOfLimits`).
     SetLimits(Limits),
-    /// Clear a latched fault or E-stop (refused while the cause is still present).
+    /// Clear a latched fault, including a released E-stop input (refused while the cause is
+    /// still present); never clears the latch of an [`PtuCommand::EStop`] command.
     ClearFault,
-    /// Keeps the host watchdog fed; no other effect.
-    Heartbeat,
+    /// Feeds the host watchdog of controller session `session`: the first heartbeat after
+    /// power-up or after the watchdog tripped opens the session; later heartbeats with
+    /// another id are refused (`NoSession`) and feed nothing.
+    Heartbeat {
+        /// Session id the controller picked at start.
+        session: u32,
+    },
     /// Ask for one `State` reply now.
     GetState,
     /// Set the `State` telemetry rate in Hz (0 = only on `GetState`).
@@ -143,6 +169,19 @@ pub enum PtuCommand {
         /// Telemetry rate, Hz.
         hz: u16,
     },
+    /// Set (`Some`) or clear (`None`) keep-out slot `slot` (`0..KEEP_OUT_SLOTS`); refused
+    /// while moving (`Busy`).
+    SetKeepOut {
+        /// Slot index.
+        slot: u8,
+        /// The box, or `None` to clear the slot.
+        area: Option<KeepOut>,
+    },
+    /// Latch the E-stop: brake both axes at once and refuse motion (`EStopLatched`) until
+    /// [`PtuCommand::ClearEStop`]; reported as `StateFlags::ESTOP`.
+    EStop,
+    /// Clear the latch of [`PtuCommand::EStop`] (the only command that does).
+    ClearEStop,
 }
 
 enum_with_unknown! {
@@ -162,6 +201,12 @@ enum_with_unknown! {
         InvalidArgument = 5 => "invalid_argument",
         /// The command cannot be executed in the current state (e.g. homing in progress).
         Busy = 6 => "busy",
+        /// The E-stop latch is set; send `ClearEStop` first.
+        EStopLatched = 7 => "estop_latched",
+        /// No controller session feeds the watchdog (or a heartbeat named another one).
+        NoSession = 8 => "no_session",
+        /// The path of the move or sweep crosses a keep-out box.
+        KeepOut = 9 => "keep_out",
     }
 }
 
@@ -207,7 +252,7 @@ impl StateFlags {
     pub const LIMIT: u16 = 1 << 3;
     /// A fault is latched (see the fault code).
     pub const FAULT: u16 = 1 << 4;
-    /// The E-stop is latched.
+    /// The E-stop is latched: by the E-stop input or by an `EStop` command.
     pub const ESTOP: u16 = 1 << 5;
     /// The host watchdog expired (no heartbeat); the axes were stopped.
     pub const WATCHDOG: u16 = 1 << 6;
@@ -215,6 +260,8 @@ impl StateFlags {
     pub const HOMING: u16 = 1 << 7;
     /// A sweep's constant-velocity segment is being flown right now.
     pub const IN_SEGMENT: u16 = 1 << 8;
+    /// The keep-out guard braked the head at the edge of a keep-out box.
+    pub const KEEP_OUT: u16 = 1 << 9;
 
     /// Whether every bit of `mask` is set.
     pub const fn has(self, mask: u16) -> bool {
@@ -290,6 +337,7 @@ mod tests {
         assert_eq!(FaultCode::EStop.as_str(), "estop");
         assert_eq!(shown(FaultCode::FollowingErrorTilt), "following_error_tilt");
         assert_eq!(NackCode::NotHomed.as_str(), "not_homed");
-        assert_eq!(shown(NackCode::Unknown(7)), "unknown(0x07)");
+        assert_eq!(shown(NackCode::Unknown(0x70)), "unknown(0x70)");
+        assert_eq!(NackCode::from(7), NackCode::EStopLatched);
     }
 }

@@ -14,7 +14,7 @@ use apache_protocol::planner::{
     Response, ResponseBody, RiskParams, Status, Strategy, Window,
 };
 use apache_protocol::ptu::{
-    FaultCode, Limits, NackCode, PanTilt, PtuCommand, PtuReply, PtuState, StateFlags,
+    FaultCode, KeepOut, Limits, NackCode, PanTilt, PtuCommand, PtuReply, PtuState, StateFlags,
 };
 use apache_protocol::rmld::{RmldCommand, RmldReading, RmldSentence, RmldStatus};
 use serde::{de::DeserializeOwned, Serialize};
@@ -168,12 +168,33 @@ fn ptu_commands() -> Vec<(&'static str, PtuCommand)> {
         ("home", PtuCommand::Home),
         ("set_limits", PtuCommand::SetLimits(limits())),
         ("clear_fault", PtuCommand::ClearFault),
-        ("heartbeat", PtuCommand::Heartbeat),
+        (
+            "heartbeat",
+            PtuCommand::Heartbeat {
+                session: 0xDEAD_BEEF,
+            },
+        ),
         ("get_state", PtuCommand::GetState),
         (
             "set_telemetry_rate",
             PtuCommand::SetTelemetryRate { hz: 50 },
         ),
+        (
+            "set_keep_out",
+            PtuCommand::SetKeepOut {
+                slot: 2,
+                area: Some(KeepOut {
+                    min: PanTilt::new(-30_000, -10_000),
+                    max: PanTilt::new(-20_000, 15_000),
+                }),
+            },
+        ),
+        (
+            "clear_keep_out",
+            PtuCommand::SetKeepOut { slot: 3, area: None },
+        ),
+        ("estop", PtuCommand::EStop),
+        ("clear_estop", PtuCommand::ClearEStop),
     ]
 }
 
@@ -192,6 +213,13 @@ fn ptu_replies() -> Vec<(&'static str, PtuReply)> {
             PtuReply::Nack {
                 seq: 8,
                 code: NackCode::Unknown(0xEE),
+            },
+        ),
+        (
+            "nack_estop",
+            PtuReply::Nack {
+                seq: 9,
+                code: NackCode::EStopLatched,
             },
         ),
         ("state", PtuReply::State(state())),
@@ -231,13 +259,29 @@ const PTU_COMMAND_GOLDEN: &[(&str, &str, &str)] = &[
         "1b 01 01 02 05 9f e0 14 bf a9 07 a0 e0 14 c0 a9 07 e0 d4 03 c0 a9 07 a9 3f a3 a3 00",
     ),
     ("clear_fault", "06", "09 01 01 02 06 f9 15 6f 43 00"),
-    ("heartbeat", "07", "09 01 01 02 07 6f 25 68 34 00"),
+    (
+        "heartbeat",
+        "07 ef fd b6 f5 0d",
+        "0e 01 01 02 07 ef fd b6 f5 0d 71 54 63 bf 00",
+    ),
     ("get_state", "08", "09 01 01 02 08 fe 38 d7 a4 00"),
     (
         "set_telemetry_rate",
         "09 32",
         "0a 01 01 02 09 32 6f 87 6f 59 00",
     ),
+    (
+        "set_keep_out",
+        "0a 02 01 df d4 03 9f 9c 01 bf b8 02 b0 ea 01",
+        "17 01 01 02 0a 02 01 df d4 03 9f 9c 01 bf b8 02 b0 ea 01 ee a5 bf 15 00",
+    ),
+    (
+        "clear_keep_out",
+        "0a 03 00",
+        "06 01 01 02 0a 03 05 28 45 4d cb 00",
+    ),
+    ("estop", "0b", "09 01 01 02 0b 44 69 de 3d 00"),
+    ("clear_estop", "0c", "09 01 01 02 0c e7 fc ba a3 00"),
 ];
 
 const PTU_REPLY_GOLDEN: &[(&str, &str, &str)] = &[
@@ -249,6 +293,7 @@ const PTU_REPLY_GOLDEN: &[(&str, &str, &str)] = &[
         "01 08 ee",
         "0b 01 ff ff 01 08 ee 3b 9c 56 e0 00",
     ),
+    ("nack_estop", "01 09 07", "0b 01 ff ff 01 09 07 a6 f7 9b 20 00"),
     (
         "state",
         "02 95 9a ef 3a f1 c0 01 8a 6a a0 9c 01 f3 03 83 02 00",
@@ -577,9 +622,16 @@ const CAN_COMMAND_GOLDEN: &[(&str, &str)] = &[
         "405#0102F067FDA015FF 485#0110980260EA00 505#0160EA00C0D401",
     ),
     ("clear_fault", "585#010202"),
-    ("heartbeat", "585#010203"),
+    ("heartbeat", "585#010203EFBEADDE"),
     ("get_state", "585#010204"),
     ("set_telemetry_rate", "585#0102053200"),
+    (
+        "set_keep_out",
+        "585#0102070201 485#01D08AFFF0D8FF 485#01E0B1FF983A00",
+    ),
+    ("clear_keep_out", "585#0102070300"),
+    ("estop", "085#010201"),
+    ("clear_estop", "585#010206"),
 ];
 
 const CAN_REPLY_GOLDEN: &[(&str, &str)] = &[
@@ -587,6 +639,7 @@ const CAN_REPLY_GOLDEN: &[(&str, &str)] = &[
     ("ack", "605#0201"),
     ("nack", "605#070002"),
     ("nack_unknown", "605#0800EE"),
+    ("nack_estop", "605#090007"),
     (
         "state",
         "685#15CD5B07030100 705#C7CFFFFF851A0000 785#1027000006FFFFFF",

@@ -15,7 +15,7 @@ use apache_protocol::planner::{
     JOBS_PER_PAGE, REPORT_CHUNK,
 };
 use apache_protocol::ptu::{
-    FaultCode, Limits, NackCode, PanTilt, PtuCommand, PtuReply, PtuState, StateFlags,
+    FaultCode, KeepOut, Limits, NackCode, PanTilt, PtuCommand, PtuReply, PtuState, StateFlags,
 };
 use apache_protocol::rmld::{self, RmldReading, RmldSentence, RmldStatus, MAX_SUB_READINGS};
 use proptest::collection::vec;
@@ -63,7 +63,7 @@ fn ptu_command(small: bool) -> BoxedStrategy<PtuCommand> {
         }),
         Just(PtuCommand::Stop),
         Just(PtuCommand::Home),
-        (pan_tilt(ang.clone()), pan_tilt(ang), rate.clone(), rate).prop_map(
+        (pan_tilt(ang.clone()), pan_tilt(ang.clone()), rate.clone(), rate).prop_map(
             |(min, max, max_vel, max_acc)| PtuCommand::SetLimits(Limits {
                 min,
                 max,
@@ -72,9 +72,19 @@ fn ptu_command(small: bool) -> BoxedStrategy<PtuCommand> {
             })
         ),
         Just(PtuCommand::ClearFault),
-        Just(PtuCommand::Heartbeat),
+        any::<u32>().prop_map(|session| PtuCommand::Heartbeat { session }),
         Just(PtuCommand::GetState),
         any::<u16>().prop_map(|hz| PtuCommand::SetTelemetryRate { hz }),
+        (
+            any::<u8>(),
+            proptest::option::of((pan_tilt(ang.clone()), pan_tilt(ang.clone())))
+        )
+            .prop_map(|(slot, area)| PtuCommand::SetKeepOut {
+                slot,
+                area: area.map(|(min, max)| KeepOut { min, max })
+            }),
+        Just(PtuCommand::EStop),
+        Just(PtuCommand::ClearEStop),
     ]
     .boxed()
 }
