@@ -863,11 +863,13 @@ where
         let from = [before[0].pos, before[1].pos];
         let stop = [r0.pos + r0.vel * reach, r1.pos + r1.vel * reach];
         let tol = crate::keepout::EDGE_TOL_DEG;
-        let outside_limits = (0..AXES).any(|i| {
+        // Per axis, with the axis's own stop: the ramps' limit caps keep a braking axis
+        // inside its limits, so only a profile running past one needs the guard.
+        let d = self.cfg.stop_decel;
+        let outside_limits = [r0, r1].iter().enumerate().any(|(i, r)| {
             let (lo, hi) = axis_limits(&self.limits, i);
-            let x = at(stop, i);
-            let v = if i == 0 { r0.vel } else { r1.vel };
-            (x > hi + tol && v > 0.0) || (x < lo - tol && v < 0.0)
+            let x = r.pos + r.vel * (dt + fabsf(r.vel) / (2.0 * d));
+            (x > hi + tol && r.vel > 0.0) || (x < lo - tol && r.vel < 0.0)
         });
         let enters = self
             .zones()

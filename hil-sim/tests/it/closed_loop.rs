@@ -6,8 +6,11 @@ use apache_hil_sim::ptu::{SimPtu, SimPtuConfig};
 use apache_protocol::can::{encode_command, CanMessage, Reassembler};
 use apache_protocol::frame::{encode, Decoder, MAX_PTU_FRAME};
 use apache_protocol::ptu::{
-    FaultCode, NackCode, PanTilt, PtuCommand, PtuReply, PtuState, StateFlags,
+    FaultCode, KeepOut, Limits, NackCode, PanTilt, PtuCommand, PtuReply, PtuState, StateFlags,
 };
+
+/// The session id of the test host's heartbeats.
+const SESSION: u32 = 1;
 
 /// A minimal host: frames commands, feeds heartbeats, collects replies and telemetry.
 struct Host {
@@ -25,7 +28,7 @@ struct Host {
 
 impl Host {
     fn new(cfg: SimPtuConfig) -> Self {
-        Self {
+        let mut h = Self {
             ptu: SimPtu::new(cfg),
             seq: 0,
             dec: Decoder::new(),
@@ -35,7 +38,10 @@ impl Host {
             since_hb: 0.0,
             rx: Vec::new(),
             last_sent_s: 0.0,
-        }
+        };
+        // Open the controller session at once, as the daemon does on link-up.
+        h.send(PtuCommand::Heartbeat { session: SESSION });
+        h
     }
 
     fn send(&mut self, cmd: PtuCommand) -> u16 {
@@ -76,7 +82,7 @@ impl Host {
             self.since_hb += 1e-3;
             if self.since_hb >= 0.05 {
                 self.since_hb = 0.0;
-                self.send(PtuCommand::Heartbeat);
+                self.send(PtuCommand::Heartbeat { session: SESSION });
             }
         }
         self.ptu.step(1e-3);
@@ -353,6 +359,7 @@ fn end_of_travel_switch_stops_the_axis() {
     cfg.firmware.axes[0].mech_min_deg = -180.0;
     cfg.firmware.axes[0].mech_max_deg = 180.0;
     cfg.limits.max.pan = 177_500;
+    cfg.firmware.envelope.max.pan = 177_500;
     let mut h = Host::new(cfg);
     h.home();
     assert_eq!(h.move_to(177.0, 0.0), Ok(()));
@@ -501,11 +508,12 @@ fn can_link_carries_the_same_commands() {
                 }
             }
         };
+    send(&mut ptu, PtuCommand::Heartbeat { session: SESSION });
     let s_home = send(&mut ptu, PtuCommand::Home);
     run(&mut ptu, 10, &mut replies, &mut states);
     assert!(replies.contains(&PtuReply::Ack { seq: s_home }));
     for _ in 0..60 {
-        send(&mut ptu, PtuCommand::Heartbeat);
+        send(&mut ptu, PtuCommand::Heartbeat { session: SESSION });
         run(&mut ptu, 50, &mut replies, &mut states);
     }
     let last = *states.last().unwrap();
@@ -526,7 +534,7 @@ fn can_link_carries_the_same_commands() {
         },
     );
     for _ in 0..40 {
-        send(&mut ptu, PtuCommand::Heartbeat);
+        send(&mut ptu, PtuCommand::Heartbeat { session: SESSION });
         run(&mut ptu, 50, &mut replies, &mut states);
     }
     assert!(replies.contains(&PtuReply::Ack { seq: s_move }));
@@ -633,4 +641,169 @@ fn jog_stops_at_the_soft_limit() {
 fn sim_ptu_is_send() {
     fn assert_send<T: Send>() {}
     assert_send::<SimPtu>();
+}
+
+#[test]
+fn a_foreign_set_limits_cannot_raise_the_speed_above_the_envelope() {
+    let mut h = homed_host();
+    let envelope = h.ptu.controller().config().envelope;
+    let foreign = Limits {
+        max_vel: 1_000_000,
+        max_acc: 100_000_000,
+        ..envelope
+    };
+    assert_eq!(
+        h.call(PtuCommand::SetLimits(foreign)),
+        Err(NackCode::OutOfLimits)
+    );
+    assert_eq!(*h.ptu.controller().limits(), envelope);
+    // A jog asking for 1000°/s runs at the envelope's 60°/s.
+    assert_eq!(
+        h.call(PtuCommand::Velocity {
+            pan: 1_000_000,
+            tilt: 0
+        }),
+        Ok(())
+    );
+    let mut peak = 0.0f64;
+    for _ in 0..1500 {
+        h.tick(|p| peak = peak.max(p.velocity_deg_s().0.abs()));
+    }
+    let ceiling = f64::from(envelope.max_vel) / 1000.0;
+    assert!(peak < ceiling * 1.02, "peak {peak} °/s above {ceiling}");
+    assert!(peak > ceiling * 0.95, "ran at the ceiling: {peak}");
+}
+
+/// The property test's failing case, as a regression: a ClearFault right after a sweep
+/// was accepted orphaned the sweep's pass, which then flew from home into the tilt limit
+/// and the plant overshot it by 0.01°.
+#[test]
+fn clear_fault_during_a_sweep_approach_keeps_the_plant_inside_the_limits() {
+    let mut h = homed_host();
+    let sweep = PtuCommand::Sweep {
+        from: PanTilt::new(0, -20_384),
+        to: PanTilt::new(0, 24_647),
+        velocity: 42_381,
+    };
+    h.seq = h.seq.wrapping_add(1);
+    for f in encode_command(1, h.seq, &sweep).unwrap() {
+        h.ptu.push_can_rx(f);
+    }
+    h.run_ms(1);
+    h.send(PtuCommand::ClearFault);
+    let mut max_tilt = f64::MIN;
+    for _ in 0..4000 {
+        h.tick(|p| max_tilt = max_tilt.max(p.pose_deg().1));
+    }
+    // The sweep ran as planned: up to its ramp-out end, far from the 60° limit.
+    let ramp = 42.381f64.powi(2) / (2.0 * 120.0);
+    assert!(
+        (max_tilt - (24.647 + ramp)).abs() < 0.05,
+        "max tilt {max_tilt}"
+    );
+    assert_eq!(h.last_state().fault, FaultCode::None);
+}
+
+#[test]
+fn estop_command_brakes_and_refuses_motion_until_clear_estop() {
+    let mut h = homed_host();
+    assert_eq!(h.move_to(90.0, 0.0), Ok(()));
+    h.run_ms(700);
+    assert_eq!(h.call(PtuCommand::EStop), Ok(()));
+    h.run_ms(300);
+    let s = h.last_state();
+    assert!(s.flags.has(StateFlags::ESTOP) && !s.flags.has(StateFlags::MOVING));
+    assert_eq!(s.fault, FaultCode::None, "a latch, not a fault");
+    let (vp, vt) = h.ptu.velocity_deg_s();
+    assert!(vp.abs() < 0.2 && vt.abs() < 0.2, "braked: {vp} {vt}");
+    let here = h.ptu.pose_deg();
+    assert_eq!(h.move_to(0.0, 0.0), Err(NackCode::EStopLatched));
+    assert_eq!(h.call(PtuCommand::ClearFault), Ok(()));
+    // The controller goes away and comes back: still latched, still still.
+    h.heartbeat = false;
+    h.run_ms(1000);
+    h.heartbeat = true;
+    h.run_ms(100);
+    assert!(h.last_state().flags.has(StateFlags::ESTOP));
+    assert_eq!(h.move_to(0.0, 0.0), Err(NackCode::EStopLatched));
+    let now = h.ptu.pose_deg();
+    assert!((now.0 - here.0).abs() < 0.01 && (now.1 - here.1).abs() < 0.01);
+    assert_eq!(h.call(PtuCommand::ClearEStop), Ok(()));
+    h.run_ms(20);
+    assert!(!h.last_state().flags.has(StateFlags::ESTOP));
+    assert_eq!(h.move_to(0.0, 0.0), Ok(()));
+    h.wait_idle(4.0);
+    assert!(h.ptu.pose_deg().0.abs() < 0.01);
+}
+
+#[test]
+fn a_foreign_heartbeat_or_get_state_does_not_feed_the_watchdog() {
+    let mut h = homed_host();
+    assert_eq!(
+        h.call(PtuCommand::Velocity {
+            pan: 30_000,
+            tilt: 0
+        }),
+        Ok(())
+    );
+    h.heartbeat = false;
+    for _ in 0..15 {
+        h.send(PtuCommand::GetState);
+        h.run_ms(20);
+    }
+    assert_eq!(
+        h.call(PtuCommand::Heartbeat { session: 77 }),
+        Ok(()),
+        "the watchdog tripped, so the first heartbeat opens a new session"
+    );
+    let s = h.last_state();
+    assert!(!s.flags.has(StateFlags::MOVING), "{s:?}");
+    assert_eq!(h.ptu.controller().session(), Some(77));
+    h.heartbeat = true;
+    // Our old session is now the foreign one.
+    assert_eq!(
+        h.call(PtuCommand::Heartbeat { session: SESSION }),
+        Err(NackCode::NoSession)
+    );
+}
+
+#[test]
+fn keep_out_is_enforced_on_the_plant() {
+    let mut h = homed_host();
+    let area = KeepOut {
+        min: PanTilt::new(20_000, -10_000),
+        max: PanTilt::new(40_000, 10_000),
+    };
+    assert_eq!(
+        h.call(PtuCommand::SetKeepOut {
+            slot: 0,
+            area: Some(area)
+        }),
+        Ok(())
+    );
+    assert_eq!(h.move_to(60.0, 0.0), Err(NackCode::KeepOut));
+    assert_eq!(
+        h.call(PtuCommand::Sweep {
+            from: PanTilt::new(0, 0),
+            to: PanTilt::new(60_000, 5_000),
+            velocity: 20_000,
+        }),
+        Err(NackCode::KeepOut)
+    );
+    // A wrong host jogs straight at it: the head stops at its edge.
+    assert_eq!(
+        h.call(PtuCommand::Velocity {
+            pan: 60_000,
+            tilt: 0
+        }),
+        Ok(())
+    );
+    let mut max_pan = f64::MIN;
+    for _ in 0..2000 {
+        h.tick(|p| max_pan = max_pan.max(p.pose_deg().0));
+    }
+    assert!(max_pan < 20.01, "entered the box: {max_pan}");
+    assert!(max_pan > 19.9, "stopped short: {max_pan}");
+    let s = h.last_state();
+    assert!(s.flags.has(StateFlags::KEEP_OUT) && s.fault == FaultCode::None);
 }

@@ -49,6 +49,9 @@ fn command() -> impl Strategy<Value = PtuCommand> {
         Just(PtuCommand::Stop),
         Just(PtuCommand::ClearFault),
         Just(PtuCommand::GetState),
+        Just(PtuCommand::EStop),
+        Just(PtuCommand::ClearEStop),
+        any::<u32>().prop_map(|session| PtuCommand::Heartbeat { session }),
         (0u16..2000).prop_map(|hz| PtuCommand::SetTelemetryRate { hz }),
         (pan_tilt(), pan_tilt(), 0u32..100_000, 0u32..300_000).prop_map(
             |(min, max, max_vel, max_acc)| PtuCommand::SetLimits(Limits {
@@ -115,7 +118,7 @@ fn run(ptu: &mut SimPtu, ms: u32, seq: &mut u16) -> Result<(), TestCaseError> {
     let mut can_sink = Vec::new();
     for i in 0..ms {
         if i % 100 == 0 {
-            send(ptu, seq, &PtuCommand::Heartbeat);
+            send(ptu, seq, &PtuCommand::Heartbeat { session: 1 });
         }
         ptu.step(1e-3);
         sink.clear();
@@ -142,6 +145,7 @@ proptest! {
     fn commands_never_leave_the_soft_limits(ops in proptest::collection::vec(op(), 1..24)) {
         let mut ptu = SimPtu::new(SimPtuConfig::default());
         let mut seq = 0u16;
+        send(&mut ptu, &mut seq, &PtuCommand::Heartbeat { session: 1 });
         send(&mut ptu, &mut seq, &PtuCommand::Home);
         run(&mut ptu, 2500, &mut seq)?;
         prop_assert!(ptu.controller().homed());

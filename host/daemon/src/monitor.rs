@@ -1,15 +1,20 @@
-//! The device monitor: a background task that pushes the soft limits to the PTU whenever
-//! its link comes up, latches PTU faults and E-stops into the state machine (pausing the
-//! running job), and reports devices that are lost or silent.
+//! The device monitor: a background task that pushes the soft limits and the keep-out boxes
+//! to the PTU whenever its link comes up, latches PTU faults and E-stops into the state
+//! machine (pausing the running job), and reports devices that are lost or silent.
+//!
+//! The PTU's E-stop latch lives in the firmware and survives a daemon restart: a daemon
+//! that starts (or reconnects) and sees `ESTOP` in the telemetry goes to `EStop` and
+//! refuses motion until the operator clears it.
 
 use std::sync::Weak;
 use std::time::Duration;
 
 use apache_analysis::planning::PtuLimits;
 use apache_protocol::planner::{HeadFault, HeadState};
-use apache_protocol::ptu::{Limits, PanTilt, PtuCommand, StateFlags};
+use apache_protocol::ptu::{self, Limits, PanTilt, PtuCommand, StateFlags, KEEP_OUT_SLOTS};
 use apache_protocol::units::{deg_to_mdeg, deg_to_umdeg};
 
+use crate::config::KeepOut;
 use crate::devices::{Devices, LinkState, PtuError};
 use crate::state::Inner;
 
@@ -32,9 +37,57 @@ fn wire_limits(limits: &PtuLimits) -> Limits {
     }
 }
 
+/// The keep-out boxes as the PTU takes them, one per slot (`None` clears a slot); boxes
+/// beyond the PTU's slots are left to the daemon's own checks.
+fn wire_keep_out(boxes: &[KeepOut]) -> [Option<ptu::KeepOut>; KEEP_OUT_SLOTS] {
+    if boxes.len() > KEEP_OUT_SLOTS {
+        tracing::warn!(
+            boxes = boxes.len(),
+            slots = KEEP_OUT_SLOTS,
+            "more keep-out boxes than PTU slots; the rest are enforced by the daemon only"
+        );
+    }
+    let mut out = [None; KEEP_OUT_SLOTS];
+    for (slot, k) in out.iter_mut().zip(boxes) {
+        *slot = Some(ptu::KeepOut {
+            min: PanTilt::new(deg_to_mdeg(k.pan_deg[0]), deg_to_mdeg(k.tilt_deg[0])),
+            max: PanTilt::new(deg_to_mdeg(k.pan_deg[1]), deg_to_mdeg(k.tilt_deg[1])),
+        });
+    }
+    out
+}
+
+/// Pushes the limits and every keep-out slot; whether the PTU took all of them.
+async fn push_config(
+    devices: &Devices,
+    limits: Limits,
+    boxes: &[Option<ptu::KeepOut>; KEEP_OUT_SLOTS],
+) -> bool {
+    let mut cmds = vec![PtuCommand::SetLimits(limits)];
+    for (slot, area) in (0u8..).zip(boxes) {
+        cmds.push(PtuCommand::SetKeepOut { slot, area: *area });
+    }
+    for cmd in cmds {
+        match devices.ptu.command(cmd).await {
+            Ok(()) => {}
+            Err(PtuError::Nack(c)) => {
+                // Busy while moving, OutOfLimits outside the new box: retried later.
+                tracing::debug!(?cmd, ?c, "PTU refused its configuration; will retry");
+                return false;
+            }
+            Err(_) => return false,
+        }
+    }
+    true
+}
+
 /// Runs until the daemon is gone (it holds only a weak reference).
 pub(crate) async fn run(inner: Weak<Inner>, devices: Devices, limits: PtuLimits) {
     let wire = wire_limits(&limits);
+    let boxes = match inner.upgrade() {
+        Some(i) => wire_keep_out(&i.cfg.keep_out),
+        None => return,
+    };
     let mut limits_sent = false;
     let mut tick = tokio::time::interval(Duration::from_millis(50));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -63,24 +116,18 @@ pub(crate) async fn run(inner: Weak<Inner>, devices: Devices, limits: PtuLimits)
             continue;
         }
         if !limits_sent {
-            match devices.ptu.command(PtuCommand::SetLimits(wire)).await {
-                Ok(()) => limits_sent = true,
-                Err(PtuError::Nack(c)) => {
-                    // Busy while moving, OutOfLimits outside the new box: retried later.
-                    tracing::debug!(?c, "SetLimits refused; will retry");
-                }
-                Err(_) => {}
-            }
+            limits_sent = push_config(&devices, wire, &boxes).await;
         }
         if let Some((_, s)) = devices.ptu.latest() {
             let estop = s.flags.has(StateFlags::ESTOP);
             let fault = s.flags.has(StateFlags::FAULT);
             if (estop || fault) && !last_ptu_fault {
-                inner.fault(
-                    HeadFault::PtuFault,
-                    true,
-                    &format!("PTU fault {:?}", s.fault),
-                );
+                let detail = if fault {
+                    format!("PTU fault {}", s.fault)
+                } else {
+                    "PTU E-stop latched".to_string()
+                };
+                inner.fault(HeadFault::PtuFault, true, &detail);
                 inner.pause_job();
                 inner.set_state(if estop {
                     HeadState::EStop

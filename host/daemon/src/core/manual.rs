@@ -117,8 +117,11 @@ impl Inner {
     pub(super) async fn estop(self: &Arc<Self>) -> ResponseBody {
         self.halt_and_pause();
         self.set_state(HeadState::EStop);
-        // Latched whatever the link says; the stop is best effort.
-        let _ = self.motion.stop().await;
+        // Latched here whatever the link says, and in the firmware, where it survives this
+        // daemon; a plain stop is the fallback if the latch did not get through.
+        if self.devices.ptu.command(PtuCommand::EStop).await.is_err() {
+            let _ = self.motion.stop().await;
+        }
         ok()
     }
 
@@ -127,8 +130,11 @@ impl Inner {
         if !matches!(s, HeadState::EStop | HeadState::Fault) {
             return nack(NackCode::InvalidState, "no E-stop or fault latched");
         }
-        if let Err(e) = self.devices.ptu.command(PtuCommand::ClearFault).await {
-            return ptu_nack(e);
+        // The firmware's E-stop latch first (only `ClearEStop` clears it), then any fault.
+        for cmd in [PtuCommand::ClearEStop, PtuCommand::ClearFault] {
+            if let Err(e) = self.devices.ptu.command(cmd).await {
+                return ptu_nack(e);
+            }
         }
         self.fault(HeadFault::PtuFault, false, "");
         let paused = self.st.lock().map(|s| s.active.is_some()).unwrap_or(false);

@@ -230,7 +230,7 @@ mod tests {
                         seq,
                         code: NackCode::Busy,
                     },
-                    PtuCommand::Heartbeat => PtuReply::State(PtuState {
+                    PtuCommand::Heartbeat { .. } => PtuReply::State(PtuState {
                         position: PanTilt::new(5, 6),
                         ..Default::default()
                     }),

@@ -5,6 +5,11 @@
 //! byte stream, or CAN frames); [`Ptu`] is the cheap, cloneable handle the daemon uses.
 //! Firmware Nacks come back as [`PtuError::Nack`], kept apart from link failures
 //! ([`PtuError::Timeout`], [`PtuError::Disconnected`]).
+//!
+//! Each driver picks a random controller session id when it starts and sends it in every
+//! heartbeat: the firmware's watchdog is fed only by the session that opened it, so a
+//! restarted daemon takes over once the old session's watchdog has tripped (its heartbeats
+//! are refused with `NoSession` until then).
 
 use std::collections::HashMap;
 use std::future::Future;
@@ -201,9 +206,23 @@ struct Shared {
     ring: Mutex<TelemetryRing>,
 }
 
+/// A random controller session id (std's per-process random hash keys, no extra crate).
+fn random_session() -> u32 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u128(
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or_default(),
+    );
+    h.finish() as u32
+}
+
 /// Handle of the PTU driver (cloneable; the driver stops when every handle is dropped).
 #[derive(Clone)]
 pub struct Ptu {
+    session: u32,
     tx: mpsc::Sender<CmdRequest>,
     shared: Arc<Shared>,
     state: watch::Receiver<Option<(Instant, PtuState)>>,
@@ -229,9 +248,12 @@ impl Ptu {
         let shared = Arc::new(Shared {
             ring: Mutex::new(TelemetryRing::new(cfg.ring_capacity)),
         });
-        let span = tracing::info_span!("ptu", port = %opener.describe());
-        tokio::spawn(driver(opener, cfg, rx, shared.clone(), state_tx, link_tx).instrument(span));
+        let session = random_session();
+        let span = tracing::info_span!("ptu", port = %opener.describe(), session);
+        let links = (state_tx, link_tx);
+        tokio::spawn(driver(opener, cfg, session, rx, shared.clone(), links).instrument(span));
         Self {
+            session,
             tx,
             shared,
             state,
@@ -247,6 +269,11 @@ impl Ptu {
             .await
             .map_err(|_| PtuError::DriverGone)?;
         rx.await.unwrap_or(Err(PtuError::DriverGone))
+    }
+
+    /// The controller session id this driver's heartbeats carry.
+    pub fn session(&self) -> u32 {
+        self.session
     }
 
     /// The newest telemetry sample and its arrival time.
@@ -300,13 +327,19 @@ impl Ptu {
     }
 }
 
+/// Where the driver publishes telemetry and the link's state.
+type Publish = (
+    watch::Sender<Option<(Instant, PtuState)>>,
+    watch::Sender<LinkState>,
+);
+
 async fn driver<O: PtuOpener>(
     opener: O,
     cfg: PtuConfig,
+    session_id: u32,
     mut rx: mpsc::Receiver<CmdRequest>,
     shared: Arc<Shared>,
-    state_tx: watch::Sender<Option<(Instant, PtuState)>>,
-    link_tx: watch::Sender<LinkState>,
+    (state_tx, link_tx): Publish,
 ) {
     let mut backoff = Backoff::default();
     let mut seq: u16 = 0;
@@ -345,6 +378,7 @@ async fn driver<O: PtuOpener>(
         match session(
             &mut transport,
             &cfg,
+            session_id,
             &mut rx,
             &shared,
             &state_tx,
@@ -365,9 +399,11 @@ enum SessionEnd {
     HandlesGone,
 }
 
+#[allow(clippy::too_many_arguments)] // one session's context, passed once
 async fn session<T: PtuTransport>(
     t: &mut T,
     cfg: &PtuConfig,
+    session_id: u32,
     rx: &mut mpsc::Receiver<CmdRequest>,
     shared: &Shared,
     state_tx: &watch::Sender<Option<(Instant, PtuState)>>,
@@ -417,6 +453,10 @@ async fn session<T: PtuTransport>(
                             if let Some(p) = pending.remove(&s) {
                                 tracing::debug!(cmd = ?p.cmd, ?code, "PTU nack");
                                 let _ = p.reply.send(Err(PtuError::Nack(code)));
+                            } else if code == NackCode::NoSession {
+                                // A heartbeat: another session still holds the watchdog
+                                // (a previous daemon); ours opens once that one trips.
+                                tracing::debug!("PTU held by another controller session");
                             }
                         }
                         PtuReply::State(s) => {
@@ -442,7 +482,8 @@ async fn session<T: PtuTransport>(
             },
             _ = heartbeat.tick() => {
                 *seq = seq.wrapping_add(1);
-                if let Err(e) = t.send(*seq, &PtuCommand::Heartbeat).await {
+                let hb = PtuCommand::Heartbeat { session: session_id };
+                if let Err(e) = t.send(*seq, &hb).await {
                     break SessionEnd::Lost(e);
                 }
             }
@@ -514,7 +555,7 @@ mod tests {
                         dropped = true;
                         continue;
                     }
-                    PtuCommand::Heartbeat => {
+                    PtuCommand::Heartbeat { .. } => {
                         t += 50_000;
                         PtuReply::State(PtuState {
                             time_us: t,
