@@ -2,6 +2,7 @@
 //! requests, faults, restarts and RMLD timing, in one test binary.
 
 mod common;
+mod estop_restart;
 mod faults;
 mod jobs;
 mod paperlab;
