@@ -74,7 +74,8 @@ fn step(c: &mut Criterion) {
 
 fn push_heartbeat(ctl: &mut fake::FakeController) {
     let mut buf = [0u8; apache_protocol::frame::MAX_PTU_FRAME];
-    let k = apache_protocol::frame::encode(1, &PtuCommand::Heartbeat { session: 1 }, &mut buf).unwrap();
+    let k =
+        apache_protocol::frame::encode(1, &PtuCommand::Heartbeat { session: 1 }, &mut buf).unwrap();
     ctl.hardware_mut().serial.rx.extend(&buf[..k]);
 }
 

@@ -16,8 +16,8 @@ use libm::fabsf;
 use crate::axis::{AxisMotion, AxisState};
 use crate::config::{axis_limits, mdeg, pan_tilt, umdeg, Config, ConfigError};
 use crate::homing::{self, HomePhase};
-use crate::keepout::{at, Zone};
 use crate::hw::{AxisIo, CanBus, Hardware};
+use crate::keepout::{at, Zone};
 use crate::link::LinkStats;
 use crate::plan::{self, Plan};
 use crate::trajectory::{ramp_step, Reference};
@@ -182,7 +182,7 @@ where
     }
 
     /// Whether an `EStop` command is latched.
-    pub fn estop_latched(&self) -> bool {
+    pub fn estop_command_latched(&self) -> bool {
         self.estop_cmd
     }
 
@@ -577,7 +577,11 @@ where
                 }
                 Ok(())
             }
-            PtuCommand::Sweep { from: a, to: b, velocity } => {
+            PtuCommand::Sweep {
+                from: a,
+                to: b,
+                velocity,
+            } => {
                 let (_, pass) = plan::sweep(a, b, velocity, from, &self.limits)?;
                 let ends = |p: &plan::Plan, t: f32| {
                     let [pa, pt] = p.axes;

@@ -26,7 +26,8 @@ fn run(c: &mut FakeController, ms: u32) {
 
 fn homed() -> FakeController {
     let (mut c, _) = controller(3.0, -2.0);
-    c.command(PtuCommand::Heartbeat { session: SESSION }).unwrap();
+    c.command(PtuCommand::Heartbeat { session: SESSION })
+        .unwrap();
     c.command(PtuCommand::Home).unwrap();
     for _ in 0..5000 {
         run(&mut c, 1);
@@ -87,7 +88,11 @@ fn set_limits_only_narrows_within_the_envelope() {
 #[test]
 fn estop_command_latches_until_clear_estop() {
     let mut c = homed();
-    c.command(PtuCommand::Velocity { pan: 30_000, tilt: 0 }).unwrap();
+    c.command(PtuCommand::Velocity {
+        pan: 30_000,
+        tilt: 0,
+    })
+    .unwrap();
     run(&mut c, 300);
     assert_eq!(c.command(PtuCommand::EStop), Ok(()));
     run(&mut c, 200);
@@ -124,7 +129,11 @@ fn estop_command_latches_until_clear_estop() {
 #[test]
 fn only_the_session_heartbeat_feeds_the_watchdog() {
     let mut c = homed();
-    c.command(PtuCommand::Velocity { pan: 20_000, tilt: 0 }).unwrap();
+    c.command(PtuCommand::Velocity {
+        pan: 20_000,
+        tilt: 0,
+    })
+    .unwrap();
     // Telemetry requests and a foreign heartbeat do not keep the head moving.
     let mut ms = 0;
     while !c.state().flags.has(StateFlags::WATCHDOG) {
@@ -159,7 +168,10 @@ fn only_the_session_heartbeat_feeds_the_watchdog() {
         c.command(PtuCommand::Heartbeat { session: SESSION }),
         Err(NackCode::NoSession)
     );
-    assert_eq!(c.command(PtuCommand::Velocity { pan: 1000, tilt: 0 }), Ok(()));
+    assert_eq!(
+        c.command(PtuCommand::Velocity { pan: 1000, tilt: 0 }),
+        Ok(())
+    );
 }
 
 fn keep_out(c: &mut FakeController) {
@@ -204,8 +216,11 @@ fn moves_and_sweeps_across_a_keep_out_are_refused() {
     run(&mut c, 1500);
     assert!((c.position_deg()[0] - 30.0).abs() < 0.05);
     // Clearing the slot lifts the ban.
-    c.command(PtuCommand::SetKeepOut { slot: 1, area: None })
-        .unwrap();
+    c.command(PtuCommand::SetKeepOut {
+        slot: 1,
+        area: None,
+    })
+    .unwrap();
     assert_eq!(c.command(move_to(0, 0)), Ok(()));
 }
 
@@ -214,14 +229,21 @@ fn a_jog_into_a_keep_out_stops_at_its_edge() {
     let mut c = homed();
     keep_out(&mut c);
     // The host is wrong: it jogs straight at the box.
-    c.command(PtuCommand::Velocity { pan: 60_000, tilt: 0 }).unwrap();
+    c.command(PtuCommand::Velocity {
+        pan: 60_000,
+        tilt: 0,
+    })
+    .unwrap();
     let mut max_pan = f32::MIN;
     for _ in 0..1500 {
         run(&mut c, 1);
         max_pan = max_pan.max(c.reference_deg()[0]);
     }
     assert!(max_pan <= 10.0, "reference entered the box: {max_pan}");
-    assert!(max_pan > 9.9, "stopped at the edge, not short of it: {max_pan}");
+    assert!(
+        max_pan > 9.9,
+        "stopped at the edge, not short of it: {max_pan}"
+    );
     assert!(c.position_deg()[0] <= 10.01, "{:?}", c.position_deg());
     let s = c.state();
     assert!(s.flags.has(StateFlags::KEEP_OUT) && !s.flags.has(StateFlags::MOVING));

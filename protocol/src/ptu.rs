@@ -109,7 +109,10 @@ pub struct KeepOut {
 impl KeepOut {
     /// Whether `p` lies strictly inside the box (its edges are allowed).
     pub const fn contains(&self, p: PanTilt) -> bool {
-        p.pan > self.min.pan && p.pan < self.max.pan && p.tilt > self.min.tilt && p.tilt < self.max.tilt
+        p.pan > self.min.pan
+            && p.pan < self.max.pan
+            && p.tilt > self.min.tilt
+            && p.tilt < self.max.tilt
     }
 }
 

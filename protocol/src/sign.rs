@@ -95,6 +95,8 @@ impl fmt::Debug for Key {
     }
 }
 
+// Each arm's range guarantees the subtraction cannot wrap.
+#[allow(clippy::arithmetic_side_effects)]
 fn hex_value(d: u8) -> Option<u8> {
     match d {
         b'0'..=b'9' => Some(d - b'0'),

@@ -191,7 +191,10 @@ fn ptu_commands() -> Vec<(&'static str, PtuCommand)> {
         ),
         (
             "clear_keep_out",
-            PtuCommand::SetKeepOut { slot: 3, area: None },
+            PtuCommand::SetKeepOut {
+                slot: 3,
+                area: None,
+            },
         ),
         ("estop", PtuCommand::EStop),
         ("clear_estop", PtuCommand::ClearEStop),
@@ -293,7 +296,11 @@ const PTU_REPLY_GOLDEN: &[(&str, &str, &str)] = &[
         "01 08 ee",
         "0b 01 ff ff 01 08 ee 3b 9c 56 e0 00",
     ),
-    ("nack_estop", "01 09 07", "0b 01 ff ff 01 09 07 a6 f7 9b 20 00"),
+    (
+        "nack_estop",
+        "01 09 07",
+        "0b 01 ff ff 01 09 07 a6 f7 9b 20 00",
+    ),
     (
         "state",
         "02 95 9a ef 3a f1 c0 01 8a 6a a0 9c 01 f3 03 83 02 00",

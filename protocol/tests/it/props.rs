@@ -63,14 +63,20 @@ fn ptu_command(small: bool) -> BoxedStrategy<PtuCommand> {
         }),
         Just(PtuCommand::Stop),
         Just(PtuCommand::Home),
-        (pan_tilt(ang.clone()), pan_tilt(ang.clone()), rate.clone(), rate).prop_map(
-            |(min, max, max_vel, max_acc)| PtuCommand::SetLimits(Limits {
-                min,
-                max,
-                max_vel,
-                max_acc
-            })
-        ),
+        (
+            pan_tilt(ang.clone()),
+            pan_tilt(ang.clone()),
+            rate.clone(),
+            rate
+        )
+            .prop_map(
+                |(min, max, max_vel, max_acc)| PtuCommand::SetLimits(Limits {
+                    min,
+                    max,
+                    max_vel,
+                    max_acc
+                })
+            ),
         Just(PtuCommand::ClearFault),
         any::<u32>().prop_map(|session| PtuCommand::Heartbeat { session }),
         Just(PtuCommand::GetState),

@@ -61,7 +61,10 @@ async fn estop_survives_a_daemon_restart() {
         assert_eq!(c.request(goto).await, ResponseBody::Ok);
         tokio::time::sleep(Duration::from_secs(3)).await;
         let p = control.pose_deg();
-        assert!((p.0 - 10.0).abs() < 0.05 && (p.1 - 5.0).abs() < 0.05, "{p:?}");
+        assert!(
+            (p.0 - 10.0).abs() < 0.05 && (p.1 - 5.0).abs() < 0.05,
+            "{p:?}"
+        );
         d.shutdown().await;
     };
     drive(runner, &dir, test).await;
