@@ -68,9 +68,13 @@
 //! - Every command gets an `Ack` or a typed `Nack` on the link it came from; an intact frame
 //!   whose payload is not a command gets `Nack(BadFrame)`; frames with a bad CRC or COBS are
 //!   dropped and counted.
-//! - Any valid command feeds the host watchdog (default 250 ms) and clears its flag; when
-//!   it expires the axes make a controlled stop at [`Config::stop_decel`] and `WATCHDOG` is
-//!   set.
+//! - Only heartbeats of the open controller session feed the host watchdog (default
+//!   250 ms) and clear its flag: the first `Heartbeat { session }` after power-up or after
+//!   the watchdog tripped opens the session, a heartbeat with another id is
+//!   `Nack(NoSession)`, and no other frame (not even `GetState`) feeds it. When it expires
+//!   the axes make a controlled stop, `WATCHDOG` is set and the session closes. Motion
+//!   commands need an open session (`NoSession` otherwise), so nothing moves the head
+//!   unless a live controller would be stopped by its death.
 //! - `State` telemetry goes out at the configured rate (default 100 Hz) on each link that
 //!   has received at least one valid frame; its `time_us` is the instant the inputs were
 //!   sampled.
@@ -86,6 +90,28 @@
 //! homing is refused with `NotHomed` until then. A stall fault unhomes the axes (counts may
 //! have been lost); the other faults keep the position.
 //!
+//! # Safety owned by the device
+//!
+//! - [`Config::envelope`] is fixed at build (flash) time: the widest soft limits and the
+//!   highest speed and acceleration. `SetLimits` can only narrow within it; a request that
+//!   is wider anywhere is refused whole with `OutOfLimits` and the limits stay as they
+//!   were.
+//! - `EStop` latches: the axes brake at `stop_decel` and hold, every motion command
+//!   (`MoveTo`, `Sweep`, `Velocity`, `Home`) is `EStopLatched`, `ESTOP` is set in the
+//!   telemetry, and only `ClearEStop` clears it (not `ClearFault`, not a new session). The
+//!   latch is RAM: a reset starts unlatched but unhomed, and the E-stop input, the
+//!   hardware loop, is latched again at the first step if it is still pressed.
+//! - Keep-out boxes (`SetKeepOut`, [`apache_protocol::ptu::KEEP_OUT_SLOTS`] slots): a
+//!   synchronised move or a sweep (approach, ramps and segment) whose straight path
+//!   enters a box is `KeepOut`; an unsynchronised move is refused if the rectangle of its
+//!   ends, grown by the guard's reach, meets a box. A box the head starts inside is
+//!   ignored, so it can be driven out. At run time a guard looks one period ahead and
+//!   brakes (straight, at `stop_decel`) when stopping from there would enter a box or
+//!   pass a soft limit, so the reference stops at a box's edge whatever the host sent
+//!   (`KEEP_OUT` is set until the next motion command).
+//! - Controlled stops (`Stop`, watchdog, `EStop`, pre-empted moves, the guard) brake along
+//!   the line of motion: the faster axis at `stop_decel`, the other in proportion.
+//!
 //! # Commands in detail
 //!
 //! - `MoveTo` with `sync` moves on a straight line in joint space (one trapezoid scaled
@@ -100,7 +126,10 @@
 //! - A motion command that arrives while moving is acknowledged at once, then the axes
 //!   brake at `stop_decel` and the new motion starts from rest; `Velocity` blends directly.
 //! - `SetLimits` is `Busy` while moving and `OutOfLimits` if the axes would end up outside
-//!   the new limits (before homing: if a home position lies outside them). Homing ends with
+//!   the new limits (before homing: if a home position lies outside them) or the limits
+//!   are wider than the envelope. `SetKeepOut` is `Busy` while moving.
+//! - `ClearFault` clears a latched fault (and a released E-stop input) and leaves the
+//!   motion alone when there is none. Homing ends with
 //!   the reference inside the soft limits even when the home position is on one of them.
 #![no_std]
 #![deny(missing_docs)]
