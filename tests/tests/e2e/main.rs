@@ -4,6 +4,7 @@
 //! process. The harness is the crate's library, [`apache_tests`].
 
 mod demo;
+mod estop_kill9;
 mod faults_and_restart;
 mod in_process;
 mod malformed_requests;
