@@ -141,7 +141,9 @@ pub type SimController = Controller<SimAxisHw, SimAxisHw, SimPin, SimSerial, Sim
 pub struct SimPtuConfig {
     /// Seed of the plant's random streams (encoder noise).
     pub seed: u64,
-    /// Soft and motion limits at power-up (override `firmware.limits`).
+    /// Soft and motion limits at power-up (override `firmware.limits`); they must lie
+    /// within `firmware.envelope`, the simulated PTU's build-time envelope (by default the
+    /// Apache PTU's: pan ±170°, tilt ±60°, 60 °/s, 120 °/s²), which no link message widens.
     pub limits: Limits,
     /// CAN node id (overrides `firmware.node_id`).
     pub node_id: u8,
