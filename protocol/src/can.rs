@@ -974,6 +974,29 @@ mod tests {
     }
 
     #[test]
+    fn stop_kinds_and_heartbeat_lengths_are_checked() {
+        let f = |id: u16, d: &[u8]| CanFrame::from_parts(id, d).unwrap();
+        let stop = CanFrame::make_id(function::STOP, 1);
+        let control = CanFrame::make_id(function::CONTROL, 1);
+        let mut rx: Reassembler<1> = Reassembler::new();
+        assert!(matches!(
+            rx.push(&f(stop, &[1, 0, 1])),
+            Ok(Some(CanMessage::Command {
+                command: PtuCommand::EStop,
+                ..
+            }))
+        ));
+        // An unknown stop kind is not silently taken for a plain Stop.
+        assert_eq!(rx.push(&f(stop, &[1, 0, 2])), Err(CanError::BadData));
+        // A heartbeat without its session id is refused, not read as session 0.
+        assert_eq!(rx.push(&f(control, &[1, 0, 3])), Err(CanError::BadLength));
+        assert_eq!(
+            rx.push(&f(control, &[1, 0, 7, 0, 2])),
+            Err(CanError::BadData)
+        );
+    }
+
+    #[test]
     fn too_many_nodes() {
         let a = encode_reply(1, &PtuReply::State(PtuState::default())).unwrap();
         let b = encode_reply(2, &PtuReply::State(PtuState::default())).unwrap();

@@ -59,12 +59,21 @@ fn estop_survives_kill_9_of_the_daemon() {
     let v = wait_status(&head, &dir, Duration::from_secs(10), |v| {
         v["state"] == "estop"
     });
-    let before = (v["pan_deg"].as_f64().unwrap(), v["tilt_deg"].as_f64().unwrap());
+    let before = (
+        v["pan_deg"].as_f64().unwrap(),
+        v["tilt_deg"].as_f64().unwrap(),
+    );
     let (code, refused) = ctl(&head, &["goto", "10", "5"]);
-    assert_ne!(code, 0, "goto accepted while the PTU's E-stop is latched: {refused}");
+    assert_ne!(
+        code, 0,
+        "goto accepted while the PTU's E-stop is latched: {refused}"
+    );
     std::thread::sleep(Duration::from_secs(2));
     let v = status(&head, &dir);
-    let after = (v["pan_deg"].as_f64().unwrap(), v["tilt_deg"].as_f64().unwrap());
+    let after = (
+        v["pan_deg"].as_f64().unwrap(),
+        v["tilt_deg"].as_f64().unwrap(),
+    );
     assert!(
         (after.0 - before.0).abs() < 0.01 && (after.1 - before.1).abs() < 0.01,
         "moved from {before:?} to {after:?}"
