@@ -57,14 +57,17 @@ fn wire_keep_out(boxes: &[KeepOut]) -> [Option<ptu::KeepOut>; KEEP_OUT_SLOTS] {
     out
 }
 
-/// Pushes the limits and every keep-out slot; whether the PTU took all of them.
+/// Pushes the limits and the configured keep-out boxes; whether the PTU took all of them.
+/// Unused slots are left alone (the firmware starts with none, and a box an earlier
+/// configuration left is only more restrictive, gone at the PTU's next reset): clearing
+/// them at every link-up would shift the start of everything after it.
 async fn push_config(
     devices: &Devices,
     limits: Limits,
     boxes: &[Option<ptu::KeepOut>; KEEP_OUT_SLOTS],
 ) -> bool {
     let mut cmds = vec![PtuCommand::SetLimits(limits)];
-    for (slot, area) in (0u8..).zip(boxes) {
+    for (slot, area) in (0u8..).zip(boxes).filter(|(_, a)| a.is_some()) {
         cmds.push(PtuCommand::SetKeepOut { slot, area: *area });
     }
     for cmd in cmds {
