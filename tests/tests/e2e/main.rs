@@ -6,6 +6,7 @@
 mod bad_numbers;
 mod control_socket;
 mod demo;
+mod estop_kill9;
 mod faults_and_restart;
 mod in_process;
 mod malformed_requests;

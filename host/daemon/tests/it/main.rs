@@ -3,6 +3,7 @@
 
 mod bad_numbers;
 mod common;
+mod estop_restart;
 mod faults;
 mod jobs;
 mod link_auth;
