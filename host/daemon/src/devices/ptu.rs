@@ -200,6 +200,8 @@ struct Pending {
     reply: oneshot::Sender<Result<(), PtuError>>,
     deadline: Instant,
     tries_left: u32,
+    /// Sent again once after a `NoSession` refusal (the watchdog tripped on a link loss).
+    session_retried: bool,
 }
 
 struct Shared {
@@ -450,7 +452,31 @@ async fn session<T: PtuTransport>(
                             if let Some(p) = pending.remove(&s) { let _ = p.reply.send(Ok(())); }
                         }
                         PtuReply::Nack { seq: s, code } => {
-                            if let Some(p) = pending.remove(&s) {
+                            let reopen = code == NackCode::NoSession
+                                && pending.get(&s).is_some_and(|p| !p.session_retried);
+                            if let Some(mut p) = reopen.then(|| pending.remove(&s)).flatten() {
+                                // The firmware's watchdog tripped (a link loss) and closed our
+                                // session: a heartbeat reopens it, and the refused (so never
+                                // executed) command goes once more. Held by another session,
+                                // the second try is refused too and the caller hears it.
+                                p.session_retried = true;
+                                tracing::info!(cmd = ?p.cmd, "PTU session closed; reopening it");
+                                let hb = PtuCommand::Heartbeat { session: session_id };
+                                *seq = seq.wrapping_add(1);
+                                let sent = match t.send(*seq, &hb).await {
+                                    Ok(()) => {
+                                        *seq = seq.wrapping_add(1);
+                                        t.send(*seq, &p.cmd).await
+                                    }
+                                    Err(e) => Err(e),
+                                };
+                                if let Err(e) = sent {
+                                    let _ = p.reply.send(Err(PtuError::Disconnected));
+                                    break SessionEnd::Lost(e);
+                                }
+                                p.deadline = Instant::now() + cfg.command_timeout;
+                                pending.insert(*seq, p);
+                            } else if let Some(p) = pending.remove(&s) {
                                 tracing::debug!(cmd = ?p.cmd, ?code, "PTU nack");
                                 let _ = p.reply.send(Err(PtuError::Nack(code)));
                             } else if code == NackCode::NoSession {
@@ -476,7 +502,7 @@ async fn session<T: PtuTransport>(
                         break SessionEnd::Lost(e);
                     }
                     let tries_left = if is_idempotent(&cmd) { cfg.retries } else { 0 };
-                    pending.insert(*seq, Pending { cmd, reply, deadline: Instant::now() + cfg.command_timeout, tries_left });
+                    pending.insert(*seq, Pending { cmd, reply, deadline: Instant::now() + cfg.command_timeout, tries_left, session_retried: false });
                 }
                 None => break SessionEnd::HandlesGone,
             },
