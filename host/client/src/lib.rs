@@ -24,10 +24,12 @@
 
 pub mod candidates;
 pub mod report;
+mod signing;
 pub mod validate;
 
 pub use candidates::{Candidate, CandidatesFile};
 pub use report::Report;
+pub use signing::Signing;
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU16, AtomicU32, AtomicU64, Ordering};
@@ -38,7 +40,7 @@ use apache_protocol::frame::{self, FeedResult, FrameDecoder, MAX_PLANNER_FRAME};
 use apache_protocol::planner::{
     ConfirmRequest, Event, HeadState, HeadToPlanner, InspectionRequest, JobState, JobSummary,
     LinkCounters, NackCode, ReportPart, Request, RequestBody, Response, ResponseBody, Status,
-    DAEMON_LINK_ID, PLANNER_LINK_ID, PLANNER_LINK_VERSION,
+    DAEMON_LINK_ID, PLANNER_LINK_VERSION,
 };
 use apache_protocol::ptu::PanTilt;
 pub use apache_protocol::sign::Key;
@@ -123,44 +125,6 @@ pub enum ClientError {
         /// What is wrong with it.
         reason: String,
     },
-}
-
-/// How a client signs its requests and checks the daemon's frames.
-#[derive(Debug, Clone)]
-pub struct Signing {
-    /// The key shared with the daemon.
-    pub key: Key,
-    /// The link id this client signs as ([`PLANNER_LINK_ID`] by default; give concurrent
-    /// planners their own).
-    pub link_id: u8,
-    /// How far the daemon's clock may lag ours: daemon frames older than our start minus
-    /// this are refused.
-    pub clock_tolerance: Duration,
-}
-
-impl Signing {
-    /// Signing with `key` as [`PLANNER_LINK_ID`], with a 60 s clock tolerance.
-    pub fn new(key: Key) -> Self {
-        Self {
-            key,
-            link_id: PLANNER_LINK_ID,
-            clock_tolerance: Duration::from_secs(60),
-        }
-    }
-
-    /// Reads the key from a key file (64 hexadecimal digits).
-    pub fn from_key_file(path: &std::path::Path) -> Result<Self, ClientError> {
-        let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ClientError::KeyFile {
-            file: file.clone(),
-            reason: e.to_string(),
-        })?;
-        let key = Key::from_hex(&text).map_err(|e| ClientError::KeyFile {
-            file,
-            reason: e.to_string(),
-        })?;
-        Ok(Self::new(key))
-    }
 }
 
 /// Microseconds since the Unix epoch (0 for a clock before 1970).

@@ -1,5 +1,5 @@
 use super::*;
-use apache_protocol::planner::{nack, LineParams, Strategy, Window, REPORT_CHUNK};
+use apache_protocol::planner::{nack, LineParams, Strategy, Window, PLANNER_LINK_ID, REPORT_CHUNK};
 use tokio::io::DuplexStream;
 
 /// The far end of the link: decodes requests, lets the test answer them.
