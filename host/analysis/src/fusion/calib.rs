@@ -51,6 +51,15 @@ pub enum CalibError {
         /// What is wrong.
         message: String,
     },
+    /// The file is larger, or nests deeper, than any calibration file does (a corrupt or
+    /// hostile file: the YAML parser's time grows with the nesting).
+    #[error("{context}: {what}")]
+    TooLarge {
+        /// File (or `"<string>"`).
+        context: String,
+        /// What is too large.
+        what: String,
+    },
     /// The values parse but do not describe a camera.
     #[error("{context}: {source}")]
     Camera {
@@ -61,8 +70,74 @@ pub enum CalibError {
     },
 }
 
+/// Largest calibration file read, bytes (real ones are a few kB).
+pub const MAX_CALIB_BYTES: usize = 1 << 20;
+
+/// Deepest nesting of mappings and sequences accepted (real files nest two or three deep).
+pub const MAX_CALIB_NESTING: usize = 32;
+
+/// How deep `text` nests: block levels by indentation and `- ` items, plus flow levels
+/// (`[`, `{`) outside quotes. A linear scan, so a hostile file is refused before the
+/// parser spends time on it.
+fn nesting_depth(text: &str) -> usize {
+    let mut max = 0;
+    let mut indents: Vec<usize> = Vec::new();
+    let mut flow = 0usize;
+    for line in text.lines() {
+        let body = line.trim_start();
+        if flow == 0 && (body.is_empty() || body.starts_with('#')) {
+            continue;
+        }
+        let indent = line.len() - body.len();
+        if flow == 0 {
+            while indents.last().is_some_and(|&i| i >= indent) {
+                indents.pop();
+            }
+            indents.push(indent);
+        }
+        let mut dashes = 0;
+        let mut rest = body;
+        while let Some(r) = rest.strip_prefix("- ") {
+            dashes += 1;
+            rest = r.trim_start();
+        }
+        let (mut quote, mut line_max) = (None, flow);
+        for c in rest.chars() {
+            match (quote, c) {
+                (None, '\'' | '"') => quote = Some(c),
+                (Some(q), c) if c == q => quote = None,
+                (None, '#') => break,
+                (None, '[' | '{') => {
+                    flow += 1;
+                    line_max = line_max.max(flow);
+                }
+                (None, ']' | '}') => flow = flow.saturating_sub(1),
+                _ => {}
+            }
+        }
+        max = max.max(indents.len() + dashes + line_max);
+    }
+    max
+}
+
 /// Parses YAML that may be OpenCV FileStorage flavoured.
 fn parse_yaml(text: &str, context: &str) -> Result<Value, CalibError> {
+    let too_large = |what: String| CalibError::TooLarge {
+        context: context.to_string(),
+        what,
+    };
+    if text.len() > MAX_CALIB_BYTES {
+        return Err(too_large(format!(
+            "{} bytes is above the limit of {MAX_CALIB_BYTES}",
+            text.len()
+        )));
+    }
+    let depth = nesting_depth(text);
+    if depth > MAX_CALIB_NESTING {
+        return Err(too_large(format!(
+            "nests {depth} levels deep, above the limit of {MAX_CALIB_NESTING}"
+        )));
+    }
     // Only the directive line goes; everything else is parsed as written.
     let cleaned: String = text
         .lines()
@@ -270,10 +345,19 @@ pub fn camera_from_yaml_str(text: &str, context: &str) -> Result<CameraModel, Ca
 }
 
 fn read(path: &Path) -> Result<String, CalibError> {
-    std::fs::read_to_string(path).map_err(|source| CalibError::Io {
+    let io = |source| CalibError::Io {
         path: path.display().to_string(),
         source,
-    })
+    };
+    // Refused before it is read: a calibration file is a few kB.
+    let len = std::fs::metadata(path).map_err(io)?.len();
+    if len > MAX_CALIB_BYTES as u64 {
+        return Err(CalibError::TooLarge {
+            context: path.display().to_string(),
+            what: format!("{len} bytes is above the limit of {MAX_CALIB_BYTES}"),
+        });
+    }
+    std::fs::read_to_string(path).map_err(io)
 }
 
 /// Reads intrinsics from a YAML file.
@@ -433,6 +517,28 @@ mod tests {
         assert_eq!((c.fx, c.fy, c.cx, c.cy), (380.0, 381.0, 190.5, 143.5));
         assert_eq!(c.distortion.k3, -0.02);
         assert_eq!(c.distortion.p2, -5e-4);
+    }
+
+    #[test]
+    fn deep_or_huge_yaml_is_refused_before_it_is_parsed() {
+        assert!(nesting_depth(OPENCV) <= 3, "{}", nesting_depth(OPENCV));
+        assert!(nesting_depth(ROS) <= 3, "{}", nesting_depth(ROS));
+        let flow = format!("a: {}1{}\n", "[".repeat(100_000), "]".repeat(100_000));
+        let block: String = (0..5_000)
+            .map(|i| format!("{}k{i}:\n", " ".repeat(i)))
+            .collect();
+        let dashes = format!("{}x\n", "- ".repeat(10_000));
+        for text in [flow, block, dashes] {
+            let e = camera_from_yaml_str(&text, "t").unwrap_err();
+            assert!(matches!(e, CalibError::TooLarge { .. }), "{e}");
+        }
+        let big = format!("image_width: 1\n# {}\n", "x".repeat(MAX_CALIB_BYTES));
+        assert!(matches!(
+            camera_from_yaml_str(&big, "t"),
+            Err(CalibError::TooLarge { .. })
+        ));
+        let quoted = "name: \"[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[\"\n";
+        assert!(nesting_depth(quoted) <= 1);
     }
 
     #[test]
