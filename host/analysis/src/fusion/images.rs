@@ -63,6 +63,15 @@ pub enum ImageError {
     },
 }
 
+/// `len` is the pixel count of a `width` x `height` image.
+fn check_len(width: u32, height: u32, len: usize) -> Result<(), ImageError> {
+    if len == width as usize * height as usize {
+        Ok(())
+    } else {
+        Err(ImageError::Size { width, height, len })
+    }
+}
+
 /// A single-channel `f32` image, row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ImageF32 {
@@ -77,13 +86,7 @@ pub struct ImageF32 {
 impl ImageF32 {
     /// Wraps a buffer, checking its length.
     pub fn new(width: u32, height: u32, data: Vec<f32>) -> Result<Self, ImageError> {
-        if data.len() != width as usize * height as usize {
-            return Err(ImageError::Size {
-                width,
-                height,
-                len: data.len(),
-            });
-        }
+        check_len(width, height, data.len())?;
         Ok(Self {
             width,
             height,
@@ -143,13 +146,7 @@ pub struct DepthImage {
 impl DepthImage {
     /// Wraps a buffer, checking its length.
     pub fn new(width: u32, height: u32, data: Vec<u16>) -> Result<Self, ImageError> {
-        if data.len() != width as usize * height as usize {
-            return Err(ImageError::Size {
-                width,
-                height,
-                len: data.len(),
-            });
-        }
+        check_len(width, height, data.len())?;
         Ok(Self {
             width,
             height,

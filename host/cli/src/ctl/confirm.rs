@@ -40,16 +40,9 @@ pub struct ConfirmArgs {
     /// Half-width of the scanned window, degrees, above zero (default: the daemon's).
     #[arg(long, value_parser = args::positive)]
     pub radius: Option<f64>,
-    /// Job id (default: one above the highest the daemon lists).
-    #[arg(long)]
-    pub job: Option<u32>,
-    /// Return once the job started.
-    #[arg(long)]
-    pub no_wait: bool,
-    /// Ctrl-C while waiting leaves the job running (by default it stops the motion and
-    /// pauses the job before exiting).
-    #[arg(long)]
-    pub detach: bool,
+    /// The job id and how to wait for it.
+    #[command(flatten)]
+    pub wait: wait::JobWait,
 }
 
 /// The outcome of one candidate's confirm job.
@@ -78,25 +71,25 @@ struct CandidatesJson<'a> {
 /// Runs `apache-ctl confirm`.
 pub async fn run(client: &PlannerClient, args: ConfirmArgs, json: bool) -> anyhow::Result<u8> {
     if let Some(path) = &args.candidates {
-        if args.no_wait {
+        if args.wait.no_wait {
             bail!("--candidates runs the jobs one after another; it cannot --no-wait");
         }
         let list = read_candidates(path)?;
-        let all = confirm_candidates(client, &list, radius(&args), args.job, json);
-        return wait::stop_on_interrupt(client, args.detach, all).await;
+        let all = confirm_candidates(client, &list, radius(&args), args.wait.job, json);
+        return wait::stop_on_interrupt(client, args.wait.detach, all).await;
     }
     let (Some(pan), Some(tilt)) = (args.pan, args.tilt) else {
         bail!("give PAN TILT or --candidates FILE");
     };
-    let job_id = match args.job {
+    let job_id = match args.wait.job {
         Some(j) => j,
         None => next_job_id(client).await?,
     };
     let events = client.subscribe();
     let req = confirm_request(job_id, pan, tilt, radius(&args))?;
     let job = client.confirm(req).await?;
-    let finish = wait::finish_job(client, job, events, args.no_wait, json);
-    wait::stop_on_interrupt(client, args.detach, finish).await
+    let finish = wait::finish_job(client, job, events, args.wait.no_wait, json);
+    wait::stop_on_interrupt(client, args.wait.detach, finish).await
 }
 
 /// `--radius`, or 0 for the daemon's default.

@@ -28,16 +28,9 @@ pub struct InspectArgs {
     /// Grid step of the depth scan, degrees (default: the daemon's).
     #[arg(long, value_parser = args::positive)]
     pub depth_resolution: Option<f64>,
-    /// Job id (default: one above the highest the daemon lists).
-    #[arg(long)]
-    pub job: Option<u32>,
-    /// Return once the job started.
-    #[arg(long)]
-    pub no_wait: bool,
-    /// Ctrl-C while waiting leaves the job running (by default it stops the motion and
-    /// pauses the job before exiting).
-    #[arg(long)]
-    pub detach: bool,
+    /// The job id and how to wait for it.
+    #[command(flatten)]
+    pub wait: wait::JobWait,
 }
 
 /// `--strategy`.
@@ -71,7 +64,7 @@ fn strategy(args: &InspectArgs) -> Result<Strategy, ClientError> {
 /// Runs `apache-ctl inspect`.
 pub async fn run(client: &PlannerClient, args: InspectArgs, json: bool) -> anyhow::Result<u8> {
     let [p0, p1, t0, t1] = args.window;
-    let job_id = match args.job {
+    let job_id = match args.wait.job {
         Some(j) => j,
         None => next_job_id(client).await?,
     };
@@ -90,6 +83,6 @@ pub async fn run(client: &PlannerClient, args: InspectArgs, json: bool) -> anyho
     };
     let events = client.subscribe();
     let job = client.inspect(req).await?;
-    let finish = wait::finish_job(client, job, events, args.no_wait, json);
-    wait::stop_on_interrupt(client, args.detach, finish).await
+    let finish = wait::finish_job(client, job, events, args.wait.no_wait, json);
+    wait::stop_on_interrupt(client, args.wait.detach, finish).await
 }

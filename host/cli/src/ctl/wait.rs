@@ -13,6 +13,21 @@ use super::jobs::JobJson;
 
 use super::{print_json, report};
 
+/// The job id and how a foreground command waits for it (`inspect`, `confirm`).
+#[derive(clap::Args, Debug)]
+pub struct JobWait {
+    /// Job id (default: one above the highest the daemon lists).
+    #[arg(long)]
+    pub job: Option<u32>,
+    /// Return once the job started.
+    #[arg(long)]
+    pub no_wait: bool,
+    /// Ctrl-C while waiting leaves the job running (by default it stops the motion and
+    /// pauses the job before exiting).
+    #[arg(long)]
+    pub detach: bool,
+}
+
 /// A finished job as `--json` shows it: its summary and its report (`null` when the job
 /// ended without one, or it could not be fetched).
 #[derive(Debug, Serialize)]
