@@ -159,6 +159,26 @@ pub struct Config {
     pub stall_counts: u32,
     /// Position error below which a finished move reports `AT_TARGET`, degrees.
     pub at_target_deg: f32,
+    /// The PTU link's shared key, provisioned at build (flash) time. With a key, every
+    /// serial frame must be signed by the host (`PTU_HOST_LINK_ID`) and newer than the
+    /// last accepted one, and CAN carries only stops and `GetState`; without one, the
+    /// links are open to any writer (today's behaviour).
+    pub link_key: Option<LinkKey>,
+    /// Shortest time between two writes of the signed link's replay floor to the
+    /// non-volatile store, milliseconds (flash wear; frames accepted in the last interval
+    /// before a reset may be accepted once more after it).
+    pub nv_persist_ms: u32,
+}
+
+/// The PTU link's 32-byte shared key as the firmware holds it (plain bytes, so
+/// [`Config`] stays `Copy`); `Debug` does not print it.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct LinkKey(pub [u8; 32]);
+
+impl fmt::Debug for LinkKey {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("LinkKey(<redacted>)")
+    }
 }
 
 impl Default for Config {
@@ -176,6 +196,8 @@ impl Default for Config {
             stall_ms: 100,
             stall_counts: 20,
             at_target_deg: 0.01,
+            link_key: None,
+            nv_persist_ms: 1000,
         }
     }
 }

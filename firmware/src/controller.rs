@@ -20,6 +20,7 @@ use crate::homing::{self, HomePhase};
 use crate::hw::{AxisIo, CanBus, Hardware};
 use crate::keepout::at;
 use crate::link::LinkStats;
+use crate::nv::{NoStore, Nv, NvState, NvStore};
 use crate::plan::Plan;
 use crate::trajectory::{ramp_step, Reference};
 
@@ -46,11 +47,17 @@ enum Mode {
 /// The two-axis PTU servo controller.
 ///
 /// Generic over the [`Hardware`] seam: two [`AxisIo`] axes, an E-stop [`InputPin`]
-/// (active low), a non-blocking serial port and a [`CanBus`]. Call [`Controller::step`]
+/// (active low), a non-blocking serial port and a [`CanBus`], and over the [`NvStore`]
+/// that keeps the E-stop latch and the signed link's replay floor across resets
+/// ([`NoStore`] unless built with [`Controller::with_store`]). Call [`Controller::step`]
 /// from a fixed-rate timer (1 kHz by default); nothing in it reads a clock, blocks or
 /// allocates, and no input (bytes, frames, switch states) can make it panic.
-pub struct Controller<PAN, TILT, ESTOP, SER, CAN> {
+pub struct Controller<PAN, TILT, ESTOP, SER, CAN, NV = NoStore> {
     cfg: Config,
+    /// The non-volatile record (E-stop latch, replay floor).
+    nv: Nv<NV>,
+    /// Time since the replay floor was last written, microseconds.
+    nv_since_us: u32,
     hw: Hardware<PAN, TILT, ESTOP, SER, CAN>,
     limits: Limits,
     max_vel: f32,
@@ -100,16 +107,42 @@ where
     SER: Read + ReadReady + Write + WriteReady,
     CAN: CanBus<Frame = CanFrame>,
 {
-    /// A controller with a validated `config` driving `hw`; the motors start enabled and
-    /// holding, unhomed.
+    /// A controller with a validated `config` driving `hw`, without non-volatile memory;
+    /// the motors start enabled and holding, unhomed.
     pub fn new(
         config: Config,
         hw: Hardware<PAN, TILT, ESTOP, SER, CAN>,
     ) -> Result<Self, ConfigError> {
+        Self::with_store(config, hw, NoStore)
+    }
+}
+
+impl<PAN, TILT, ESTOP, SER, CAN, NV> Controller<PAN, TILT, ESTOP, SER, CAN, NV>
+where
+    PAN: AxisIo,
+    TILT: AxisIo,
+    ESTOP: InputPin,
+    SER: Read + ReadReady + Write + WriteReady,
+    CAN: CanBus<Frame = CanFrame>,
+    NV: NvStore,
+{
+    /// A controller with a validated `config` driving `hw`, keeping its E-stop latch and
+    /// replay floor in `store`: a latch set before a reset is set again (the head starts
+    /// latched and says so in its telemetry), and signed frames at or below the stored
+    /// floor are replays. The motors start enabled and holding, unhomed.
+    pub fn with_store(
+        config: Config,
+        hw: Hardware<PAN, TILT, ESTOP, SER, CAN>,
+        store: NV,
+    ) -> Result<Self, ConfigError> {
         config.validate()?;
         let [pan, tilt] = config.axes;
+        let nv = Nv::open(store);
+        let saved = nv.saved;
         let mut c = Self {
             cfg: config,
+            nv,
+            nv_since_us: 0,
             hw,
             limits: config.limits,
             max_vel: umdeg(config.limits.max_vel),
@@ -119,7 +152,7 @@ where
             homed: false,
             fault: FaultCode::None,
             estop_latched: false,
-            estop_cmd: false,
+            estop_cmd: saved.estop,
             watchdog_tripped: false,
             session: None,
             keep_out: [None; KEEP_OUT_SLOTS],
@@ -134,7 +167,7 @@ where
             pending: None,
             telemetry_hz: config.telemetry_hz.min(MAX_TELEMETRY_HZ),
             telemetry_acc_us: 0,
-            serial: SerialState::new(),
+            serial: SerialState::new(config.link_key, saved.floor),
             can_rx: Reassembler::new(),
             can_active: false,
             stats: LinkStats::default(),
@@ -155,6 +188,39 @@ where
         self.hw.pan.drive(0.0, false);
         self.hw.tilt.drive(0.0, false);
         self.hw
+    }
+
+    /// Stops driving the motors and gives the peripherals and the store back (a simulated
+    /// reset builds a new controller around the same store).
+    pub fn into_parts(mut self) -> (Hardware<PAN, TILT, ESTOP, SER, CAN>, NV) {
+        self.hw.pan.drive(0.0, false);
+        self.hw.tilt.drive(0.0, false);
+        (self.hw, self.nv.into_store())
+    }
+
+    /// The non-volatile store, for diagnostics.
+    pub fn nv_store(&self) -> &NV {
+        self.nv.store()
+    }
+
+    /// The state last written to (or read from) the non-volatile store.
+    pub fn nv_state(&self) -> NvState {
+        self.nv.saved
+    }
+
+    /// Failed reads and writes of the non-volatile store.
+    pub fn nv_errors(&self) -> u32 {
+        self.nv.errors
+    }
+
+    /// Whether a link key is provisioned (serial frames must be signed).
+    pub fn link_signed(&self) -> bool {
+        self.serial.auth.is_some()
+    }
+
+    /// Accepted and refused signed frames (`None` without a key).
+    pub fn link_auth(&self) -> Option<apache_protocol::sign::VerifyStats> {
+        self.serial.auth.as_ref().map(|v| v.stats())
     }
 
     /// The peripherals, for diagnostics (e.g. [`crate::AxisHw::output_errors`]).
@@ -305,6 +371,7 @@ where
         self.sample_inputs();
         self.estimate(dt);
         self.poll_serial();
+        self.persist_floor(dt_us);
         self.poll_can();
         self.supervise(dt_us);
         if self.fault == FaultCode::None {
@@ -339,6 +406,32 @@ where
         let first = core::mem::replace(&mut self.first_step, false);
         for ax in &mut self.axes {
             ax.estimate(dt, first);
+        }
+    }
+
+    // ----- non-volatile state ------------------------------------------------------------
+
+    /// Writes the E-stop latch now (with the replay floor reached so far): a reset right
+    /// after an `EStop` must find it set.
+    pub(super) fn persist_latch(&mut self) {
+        let floor = self.serial.high_water().max(self.nv.saved.floor);
+        if self.nv.saved.estop != self.estop_cmd || self.nv.saved.floor != floor {
+            let boots = self.nv.saved.boots;
+            self.nv.save(NvState {
+                estop: self.estop_cmd,
+                floor,
+                boots,
+            });
+            self.nv_since_us = 0;
+        }
+    }
+
+    /// Writes the replay floor when it has advanced, at most once per `nv_persist_ms`.
+    fn persist_floor(&mut self, dt_us: u32) {
+        self.nv_since_us = self.nv_since_us.saturating_add(dt_us);
+        let due = self.nv_since_us >= self.cfg.nv_persist_ms.saturating_mul(1000);
+        if due && self.serial.high_water() > self.nv.saved.floor {
+            self.persist_latch();
         }
     }
 

@@ -151,11 +151,14 @@ mod homing;
 pub mod hw;
 mod keepout;
 pub mod link;
+pub mod nv;
 mod plan;
 pub mod trajectory;
 
+pub use config::LinkKey;
 pub use config::{AxisConfig, Config, ConfigError, Gains, HomingConfig};
 pub use controller::{Controller, NoCan};
 pub use hw::{AxisHw, AxisInputs, AxisIo, CanBus, Encoder, Hardware, NoSerial, QueueSerial};
 pub use link::{Link, LinkStats};
+pub use nv::{NoStore, NvState, NvStore, RamStore};
 pub use trajectory::{Reference, Trapezoid};

@@ -28,6 +28,12 @@ pub struct LinkStats {
     pub can_tx_overruns: u32,
     /// Serial read or write errors reported by the port.
     pub serial_io_errors: u32,
+    /// Intact serial frames refused because a key is provisioned and their signature is
+    /// absent, forged or replayed (answered with `Unauthenticated`).
+    pub serial_unauthenticated: u32,
+    /// CAN commands refused because a key is provisioned and CAN cannot be signed (only
+    /// stops and `GetState` pass).
+    pub can_unauthenticated: u32,
 }
 
 /// Capacity of the serial transmit ring, bytes (about ten `State` frames).

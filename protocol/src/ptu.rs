@@ -211,8 +211,19 @@ enum_with_unknown! {
         NoSession = 8 => "no_session",
         /// The path of the move or sweep crosses a keep-out box.
         KeepOut = 9 => "keep_out",
+        /// A key is provisioned and the frame is unsigned, forged or replayed (or came on a
+        /// link that cannot be signed, e.g. CAN, and is not a stop): it was not run.
+        Unauthenticated = 10 => "unauthenticated",
     }
 }
+
+/// Link id the host (daemon) signs PTU-link frames with; the firmware accepts no other.
+/// Distinct from the planner link's ids, so a frame signed for one link never passes on
+/// the other even where both share a key.
+pub const PTU_HOST_LINK_ID: u8 = 0x10;
+
+/// Link id the firmware signs its PTU-link frames (replies, telemetry) with.
+pub const PTU_FIRMWARE_LINK_ID: u8 = 0x11;
 
 enum_with_unknown! {
     /// The latched fault of the PTU, if any.

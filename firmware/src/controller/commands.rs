@@ -13,15 +13,17 @@ use crate::config::{axis_limits, mdeg, umdeg, ConfigError};
 use crate::homing::{self, HomePhase};
 use crate::hw::{AxisIo, CanBus};
 use crate::keepout::{at, Zone};
+use crate::nv::NvStore;
 use crate::plan::{self, Plan};
 
-impl<PAN, TILT, ESTOP, SER, CAN> Controller<PAN, TILT, ESTOP, SER, CAN>
+impl<PAN, TILT, ESTOP, SER, CAN, NV> Controller<PAN, TILT, ESTOP, SER, CAN, NV>
 where
     PAN: AxisIo,
     TILT: AxisIo,
     ESTOP: InputPin,
     SER: Read + ReadReady + Write + WriteReady,
     CAN: CanBus<Frame = CanFrame>,
+    NV: NvStore,
 {
     pub(super) fn handle(&mut self, cmd: PtuCommand) -> Result<(), NackCode> {
         self.stats.commands = self.stats.commands.saturating_add(1);
@@ -42,10 +44,12 @@ where
             PtuCommand::EStop => {
                 self.estop_cmd = true;
                 self.controlled_stop();
+                self.persist_latch();
                 Ok(())
             }
             PtuCommand::ClearEStop => {
                 self.estop_cmd = false;
+                self.persist_latch();
                 Ok(())
             }
             PtuCommand::SetKeepOut { slot, area } => {

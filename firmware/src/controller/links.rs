@@ -1,15 +1,25 @@
 //! The controller's links: polling the serial port and the CAN bus, dispatching the
 //! commands they carry, answering on the link each came from, and telemetry.
+//!
+//! With a link key ([`crate::Config::link_key`]) every serial frame must be signed by the
+//! host as [`PTU_HOST_LINK_ID`] with a counter above the last accepted one (and above the
+//! floor kept in the non-volatile store across resets); anything else is answered
+//! `Nack(Unauthenticated)`, counted, and never reaches the command handler, so it neither
+//! moves the head, nor changes its limits, nor feeds the watchdog. CAN frames carry no
+//! signature: with a key, CAN takes only `Stop`, `EStop` and `GetState`.
 
 use apache_protocol::can::{encode_reply, CanFrame, CanMessage};
 use apache_protocol::frame::{self, FrameDecoder, MAX_PTU_FRAME};
-use apache_protocol::ptu::{NackCode, PtuCommand, PtuReply};
+use apache_protocol::ptu::{NackCode, PtuCommand, PtuReply, PTU_HOST_LINK_ID};
+use apache_protocol::sign::{Key, Verifier};
 use embedded_hal::digital::InputPin;
 use embedded_io::{Read, ReadReady, Write, WriteReady};
 
 use super::Controller;
+use crate::config::LinkKey;
 use crate::hw::{AxisIo, CanBus};
 use crate::link::{Link, TxRing};
+use crate::nv::NvStore;
 
 /// Serial bytes read per control step at most (bounds the step's cost; 64 kB/s at 1 kHz).
 const RX_BUDGET: usize = 64;
@@ -24,27 +34,46 @@ pub(super) struct SerialState {
     pub(super) active: bool,
     /// Sequence number of the next outgoing frame.
     pub(super) tx_seq: u16,
+    /// With a link key: the verifier of the host's signatures.
+    pub(super) auth: Option<Verifier<1>>,
 }
 
 impl SerialState {
-    /// Nothing received, nothing to send.
-    pub(super) fn new() -> Self {
+    /// Nothing received, nothing to send; signed frames only if `key` is set, with
+    /// counters above `floor`.
+    pub(super) fn new(key: Option<LinkKey>, floor: u64) -> Self {
         Self {
             decoder: FrameDecoder::new(),
             tx: TxRing::new(),
             active: false,
             tx_seq: 0,
+            auth: key.map(|k| Verifier::new(Key::new(k.0), floor).only_from(PTU_HOST_LINK_ID)),
         }
+    }
+
+    /// The highest counter accepted (0 without a key).
+    pub(super) fn high_water(&self) -> u64 {
+        self.auth.as_ref().map_or(0, |v| v.high_water())
     }
 }
 
-impl<PAN, TILT, ESTOP, SER, CAN> Controller<PAN, TILT, ESTOP, SER, CAN>
+/// Whether `cmd` may run without a signature on a keyed PTU: it only stops the head or
+/// reads its state.
+fn safe_unsigned(cmd: &PtuCommand) -> bool {
+    matches!(
+        cmd,
+        PtuCommand::Stop | PtuCommand::EStop | PtuCommand::GetState
+    )
+}
+
+impl<PAN, TILT, ESTOP, SER, CAN, NV> Controller<PAN, TILT, ESTOP, SER, CAN, NV>
 where
     PAN: AxisIo,
     TILT: AxisIo,
     ESTOP: InputPin,
     SER: Read + ReadReady + Write + WriteReady,
     CAN: CanBus<Frame = CanFrame>,
+    NV: NvStore,
 {
     pub(super) fn poll_serial(&mut self) {
         let mut budget = RX_BUDGET;
@@ -70,10 +99,19 @@ where
             budget = budget.saturating_sub(n);
             for i in 0..n {
                 let Some(&b) = buf.get(i) else { break };
-                let got = match self.serial.decoder.push(b) {
+                let serial = &mut self.serial;
+                let got = match serial.decoder.push(b) {
                     None => continue,
-                    Some(Ok(raw)) => Ok((raw.seq, frame::decode::<PtuCommand>(raw))),
-                    Some(Err(e)) => Err(e),
+                    Some(Ok(raw)) => {
+                        // The signature first: an unauthenticated payload is not even parsed.
+                        let authentic = serial.auth.as_mut().is_none_or(|v| raw.verify(v).is_ok());
+                        if authentic {
+                            Ok((raw.seq, frame::decode::<PtuCommand>(raw)))
+                        } else {
+                            Err(Some(raw.seq))
+                        }
+                    }
+                    Some(Err(_)) => Err(None),
                 };
                 match got {
                     Ok((seq, Ok((_, cmd)))) => self.dispatch(Link::Serial, seq, cmd),
@@ -83,7 +121,13 @@ where
                             self.stats.serial_bad_payload.saturating_add(1);
                         self.refuse_bad_frame(Link::Serial, seq);
                     }
-                    Err(_) => {
+                    Err(Some(seq)) => {
+                        self.stats.serial_unauthenticated =
+                            self.stats.serial_unauthenticated.saturating_add(1);
+                        let code = NackCode::Unauthenticated;
+                        self.send(Link::Serial, PtuReply::Nack { seq, code });
+                    }
+                    Err(None) => {
                         self.stats.serial_dropped = self.stats.serial_dropped.saturating_add(1);
                     }
                 }
@@ -104,7 +148,14 @@ where
                 Ok(Some(CanMessage::Command { node, seq, command }))
                     if node == self.cfg.node_id =>
                 {
-                    self.dispatch(Link::Can, seq, command);
+                    if self.serial.auth.is_some() && !safe_unsigned(&command) {
+                        self.stats.can_unauthenticated =
+                            self.stats.can_unauthenticated.saturating_add(1);
+                        let code = NackCode::Unauthenticated;
+                        self.send(Link::Can, PtuReply::Nack { seq, code });
+                    } else {
+                        self.dispatch(Link::Can, seq, command);
+                    }
                 }
                 Ok(Some(_)) => {
                     // Replies addressed to our id come from another talker; not for us.

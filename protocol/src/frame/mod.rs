@@ -80,8 +80,9 @@ pub const fn max_signed_encoded_len(payload_max: usize) -> usize {
     max_encoded_len(payload_max.saturating_add(SIGNATURE_LEN))
 }
 
-/// Largest frame on the PTU serial link (host <-> firmware), delimiter included.
-pub const MAX_PTU_FRAME: usize = max_encoded_len(max_payload(
+/// Largest frame on the PTU serial link (host <-> firmware), delimiter included; signed
+/// frames included.
+pub const MAX_PTU_FRAME: usize = max_signed_encoded_len(max_payload(
     crate::ptu::PtuCommand::POSTCARD_MAX_SIZE,
     crate::ptu::PtuReply::POSTCARD_MAX_SIZE,
 ));

@@ -225,6 +225,13 @@ fn ptu_replies() -> Vec<(&'static str, PtuReply)> {
                 code: NackCode::EStopLatched,
             },
         ),
+        (
+            "nack_unauthenticated",
+            PtuReply::Nack {
+                seq: 10,
+                code: NackCode::Unauthenticated,
+            },
+        ),
         ("state", PtuReply::State(state())),
         (
             "state_fault",
@@ -300,6 +307,11 @@ const PTU_REPLY_GOLDEN: &[(&str, &str, &str)] = &[
         "nack_estop",
         "01 09 07",
         "0b 01 ff ff 01 09 07 a6 f7 9b 20 00",
+    ),
+    (
+        "nack_unauthenticated",
+        "01 0a 0a",
+        "0b 01 ff ff 01 0a 0a d8 d8 07 75 00",
     ),
     (
         "state",
@@ -705,6 +717,7 @@ const CAN_REPLY_GOLDEN: &[(&str, &str)] = &[
     ("nack", "605#070002"),
     ("nack_unknown", "605#0800EE"),
     ("nack_estop", "605#090007"),
+    ("nack_unauthenticated", "605#0A000A"),
     (
         "state",
         "685#15CD5B07030100 705#C7CFFFFF851A0000 785#1027000006FFFFFF",
@@ -874,7 +887,8 @@ fn rmld_golden() {
 /// The size bounds are part of the wire contract (buffers on both sides are sized by them).
 #[test]
 fn max_sizes_golden() {
-    assert_eq!(frame::MAX_PTU_FRAME, 40);
+    // 40 for an unsigned frame plus the 17-byte signature.
+    assert_eq!(frame::MAX_PTU_FRAME, 57);
     // 226 for an unsigned frame plus the 17-byte signature.
     assert_eq!(frame::MAX_PLANNER_FRAME, 243);
     assert_eq!(apache_protocol::lrf::MAX_LINE, 38);
@@ -923,4 +937,46 @@ fn signed_frame_golden() {
         .filter_map(|b| dec.push_verified(*b, &mut v))
         .collect();
     assert_eq!(out, vec![Ok((1, msg))]);
+}
+
+/// A signed PTU-link frame, byte for byte: a `Heartbeat` signed by the host as
+/// `PTU_HOST_LINK_ID`, accepted by a verifier that takes that link only.
+#[test]
+fn signed_ptu_frame_golden() {
+    use apache_protocol::ptu::{PTU_FIRMWARE_LINK_ID, PTU_HOST_LINK_ID};
+    use apache_protocol::sign::{Key, Signer, Verifier};
+    assert_eq!((PTU_HOST_LINK_ID, PTU_FIRMWARE_LINK_ID), (0x10, 0x11));
+    let key = Key::new([0x5a; 32]);
+    let mut signer = Signer::new(key.clone(), PTU_HOST_LINK_ID, 0x1122_3344_5566_7787);
+    let msg = PtuCommand::Heartbeat {
+        session: 0xDEAD_BEEF,
+    };
+    let mut buf = [0u8; frame::MAX_PTU_FRAME];
+    let n = frame::encode_signed(0x0304, &msg, &mut signer, &mut buf).unwrap();
+    let want = "1f 02 04 03 07 ef fd b6 f5 0d 10 88 77 66 55 44 33 22 11 6d 50 c0 08 43 b8 fa a3 08 e2 c6 2b 00";
+    if hex(&buf[..n]) != want {
+        eprintln!("GOLDEN signed_ptu_heartbeat frame=\"{}\"", hex(&buf[..n]));
+        if printing() {
+            return;
+        }
+    }
+    assert_eq!(hex(&buf[..n]), want);
+    let mut dec: Decoder<PtuCommand, { frame::MAX_PTU_FRAME }> = Decoder::new();
+    let mut v: Verifier<1> = Verifier::new(key.clone(), 0).only_from(PTU_HOST_LINK_ID);
+    let out: Vec<_> = buf[..n]
+        .iter()
+        .filter_map(|b| dec.push_verified(*b, &mut v))
+        .collect();
+    assert_eq!(out, vec![Ok((0x0304, msg))]);
+    // Signed as the firmware (a reflected frame): refused.
+    let mut fw = Signer::new(key, PTU_FIRMWARE_LINK_ID, 0x1122_3344_5566_7790);
+    let n = frame::encode_signed(1, &msg, &mut fw, &mut buf).unwrap();
+    let out: Vec<_> = buf[..n]
+        .iter()
+        .filter_map(|b| dec.push_verified(*b, &mut v))
+        .collect();
+    assert!(matches!(
+        out[..],
+        [Err(frame::FrameError::Unauthenticated(_))]
+    ));
 }
