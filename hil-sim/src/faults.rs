@@ -16,7 +16,7 @@
 //! from_s = 20.0
 //! to_s = 25.0
 //! [[ptu_events]]
-//! kind = "stall"                            # "stall" | "encoder" | "estop"
+//! kind = "stall"                            # "stall" | "encoder" | "estop" | "reset"
 //! axis = 0                                  # 0 = pan, 1 = tilt (stall, encoder)
 //! from_s = 30.0
 //! to_s = 31.0                               # optional: until the end of the run
@@ -127,6 +127,9 @@ pub enum PtuFaultKind {
     Encoder,
     /// The E-stop button is pressed.
     Estop,
+    /// The firmware resets (power cycle of the controller board) at `from_s`; its
+    /// non-volatile store is kept (`to_s` is not used).
+    Reset,
 }
 
 /// A PTU fault over a time window.
@@ -245,7 +248,7 @@ impl FaultConfig {
             }) {
                 return bad(format!("ptu_events[{i}]"), "needs 0 <= from_s <= to_s");
             }
-            if e.kind != PtuFaultKind::Estop && e.axis > 1 {
+            if matches!(e.kind, PtuFaultKind::Stall | PtuFaultKind::Encoder) && e.axis > 1 {
                 return bad(
                     format!("ptu_events[{i}].axis"),
                     "must be 0 (pan) or 1 (tilt)",
@@ -344,6 +347,8 @@ pub enum DeviceFault {
     Encoder(usize, bool),
     /// E-stop pressed/released.
     Estop(bool),
+    /// The PTU firmware resets.
+    Reset,
 }
 
 impl DeviceFaultSchedule {
@@ -370,13 +375,18 @@ impl DeviceFaultSchedule {
             }
         }
         for (e, on) in &mut self.ptu {
-            let now = t_s >= e.from_s && t_s < e.to_s;
+            // A reset is an instant, not a window: once, when its time is reached.
+            let now = match e.kind {
+                PtuFaultKind::Reset => t_s >= e.from_s,
+                _ => t_s >= e.from_s && t_s < e.to_s,
+            };
             if now != *on {
                 *on = now;
                 apply(match e.kind {
                     PtuFaultKind::Stall => DeviceFault::Stall(e.axis, now),
                     PtuFaultKind::Encoder => DeviceFault::Encoder(e.axis, now),
                     PtuFaultKind::Estop => DeviceFault::Estop(now),
+                    PtuFaultKind::Reset => DeviceFault::Reset,
                 });
             }
         }

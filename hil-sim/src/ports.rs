@@ -172,8 +172,38 @@ pub struct SimRunner<S> {
     can: CanEnds,
     tick: Duration,
     warn_lag: Option<Duration>,
+    /// Where the true pose goes after every tick (`--pose-log`).
+    pose_log: Option<PoseLog>,
     /// Kept open so the PTY masters never see a hang-up while no host has the port open.
     _keep: Vec<tokio_serial::SerialStream>,
+}
+
+/// Ticks between two flushes of the pose log (a reader sees it at most 100 ms late).
+const POSE_LOG_FLUSH_TICKS: u64 = 100;
+
+/// The ground-truth pose log: one line `time_s,pan_deg,tilt_deg` per tick.
+struct PoseLog {
+    out: std::io::BufWriter<Box<dyn std::io::Write + Send>>,
+    failed: bool,
+}
+
+impl PoseLog {
+    fn sample(&mut self, w: &World, flush: bool) {
+        use std::io::Write as _;
+        if self.failed {
+            return;
+        }
+        let (pan, tilt) = w.pose_deg();
+        let mut r = writeln!(self.out, "{:.4},{pan:.5},{tilt:.5}", w.time_s());
+        if flush && r.is_ok() {
+            r = self.out.flush();
+        }
+        if let Err(e) = r {
+            // The simulation goes on; only the log stops.
+            tracing::warn!(error = %e, "pose log write failed; logging stops");
+            self.failed = true;
+        }
+    }
 }
 
 /// Builds in-memory ports for `world`; the runner must be polled for anything to happen.
@@ -198,6 +228,7 @@ pub fn in_memory(world: World, cfg: InMemoryConfig) -> (SimHandles, SimRunner<Du
         can: ends,
         tick: cfg.tick,
         warn_lag: None,
+        pose_log: None,
         _keep: Vec::new(),
     };
     (handles, runner)
@@ -300,6 +331,7 @@ pub fn pty(
         can: ends,
         tick: cfg.tick,
         warn_lag: cfg.warn_lag,
+        pose_log: None,
         _keep: slaves,
     };
     Ok((handles, runner))
@@ -314,6 +346,19 @@ pub fn spawn_pty(world: World, cfg: PtyConfig) -> Result<PtyHandles, PortsError>
     let (handles, runner) = pty(world, cfg)?;
     tokio::spawn(runner.run());
     Ok(handles)
+}
+
+impl<S> SimRunner<S> {
+    /// Writes the PTU's true pose after every tick to `out` (one CSV line
+    /// `time_s,pan_deg,tilt_deg`: 1 kHz at the default tick), flushed every 100 ticks; a
+    /// failed write stops the log, not the simulation.
+    pub fn with_pose_log(mut self, out: Box<dyn std::io::Write + Send>) -> Self {
+        self.pose_log = Some(PoseLog {
+            out: std::io::BufWriter::new(out),
+            failed: false,
+        });
+        self
+    }
 }
 
 impl<S: AsyncRead + AsyncWrite + Unpin + Send> SimRunner<S> {
@@ -381,6 +426,9 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SimRunner<S> {
                     w.can_send(f);
                 }
                 w.step_n(steps);
+                if let Some(log) = &mut self.pose_log {
+                    log.sample(&w, ticks.is_multiple_of(POSE_LOG_FLUSH_TICKS));
+                }
                 for port in Port::ALL {
                     w.host_read(port, &mut outbound[port.index()]);
                 }

@@ -20,7 +20,7 @@ use std::collections::VecDeque;
 use std::convert::Infallible;
 
 use apache_firmware::{
-    AxisHw, CanBus, Config, ConfigError, Controller, Encoder, Hardware, QueueSerial,
+    AxisHw, CanBus, Config, ConfigError, Controller, Encoder, Hardware, QueueSerial, RamStore,
 };
 use apache_protocol::can::CanFrame;
 use apache_protocol::ptu::Limits;
@@ -133,8 +133,9 @@ impl CanBus for SimCan {
 
 /// One simulated axis as the firmware sees it.
 pub type SimAxisHw = AxisHw<SimPwm, SimPin, SimEncoder, SimPin>;
-/// The firmware controller instantiated on the simulated peripherals.
-pub type SimController = Controller<SimAxisHw, SimAxisHw, SimPin, SimSerial, SimCan>;
+/// The firmware controller instantiated on the simulated peripherals, with a RAM store
+/// standing in for the board's non-volatile memory (kept across [`SimPtu::reset`]).
+pub type SimController = Controller<SimAxisHw, SimAxisHw, SimPin, SimSerial, SimCan, RamStore>;
 
 /// Configuration of a [`SimPtu`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -149,7 +150,8 @@ pub struct SimPtuConfig {
     pub node_id: u8,
     /// Plant parameters.
     pub plant: PlantConfig,
-    /// Firmware configuration.
+    /// Firmware configuration (its `link_key` is the PTU link's key, provisioned as at
+    /// flash time).
     pub firmware: Config,
 }
 
@@ -166,6 +168,14 @@ impl Default for SimPtuConfig {
     }
 }
 
+impl SimPtuConfig {
+    /// Provisions the PTU link's `key` into the firmware (as a board's flash config would):
+    /// the firmware then runs only frames the host signed with it.
+    pub fn provision_key(&mut self, key: &apache_protocol::sign::Key) {
+        self.firmware.link_key = Some(apache_firmware::LinkKey(*key.as_bytes()));
+    }
+}
+
 /// Why a [`SimPtu`] could not be built.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum SimPtuError {
@@ -178,6 +188,10 @@ pub enum SimPtuError {
 pub struct SimPtu {
     plant: Plant,
     ctl: SimController,
+    /// The firmware configuration, to restart it with after a reset.
+    fw: Config,
+    /// Firmware resets so far.
+    resets: u32,
     /// Plant substeps per firmware step.
     sub_per_tick: u64,
     /// Plant substeps done.
@@ -219,29 +233,15 @@ impl SimPtu {
             },
             cfg.seed,
         );
-        let axis = || {
-            AxisHw::new(
-                SimPwm::default(),
-                SimPin::default(),
-                SimPin::default(),
-                SimEncoder::default(),
-                SimPin::default(),
-                SimPin::default(),
-                SimPin::default(),
-            )
-        };
-        let mut hw = Hardware {
-            pan: axis(),
-            tilt: axis(),
-            estop: SimPin { high: true },
-            serial: SimSerial::default(),
-            can: SimCan::default(),
-        };
+        let mut hw = sim_hardware();
         latch_inputs(&plant, &mut hw);
-        let ctl = Controller::new(fw, hw).map_err(SimPtuError::Firmware)?;
+        let ctl =
+            Controller::with_store(fw, hw, RamStore::default()).map_err(SimPtuError::Firmware)?;
         Ok(Self {
             plant,
             ctl,
+            fw,
+            resets: 0,
             sub_per_tick: sub,
             substeps: 0,
             carry_s: 0.0,
@@ -280,6 +280,37 @@ impl SimPtu {
             ax.duty = if io.dir.high { mag } else { -mag };
             ax.enabled = io.enable.high;
         }
+    }
+
+    /// Resets the firmware (a watchdog reset or power cycle of the controller board): its
+    /// RAM state is lost (unhomed, no session, no keep-outs, limits back to their start-up
+    /// values, the UART and CAN buffers emptied), the non-volatile store is kept. The
+    /// mechanics stay where they are; the motors coast until the new firmware drives them.
+    pub fn reset(&mut self) {
+        let fw = self.fw;
+        // The old controller is consumed; rebuilding it with the configuration it was built
+        // with cannot fail, but if it did the PTU would keep the old one rather than vanish.
+        // The controller is rebuilt by value; a stand-in holds its place meanwhile. The
+        // configuration was validated when the PTU was built, so neither build fails.
+        let Ok(stand_in) = Controller::with_store(fw, sim_hardware(), RamStore::default()) else {
+            return;
+        };
+        let old = std::mem::replace(&mut self.ctl, stand_in);
+        let (old_hw, store) = old.into_parts();
+        // Fresh peripherals (buffers emptied, outputs off), the same store.
+        let mut hw = sim_hardware();
+        hw.estop = old_hw.estop;
+        latch_inputs(&self.plant, &mut hw);
+        match Controller::with_store(fw, hw, store) {
+            Ok(ctl) => self.ctl = ctl,
+            Err(e) => tracing::error!(error = %e, "firmware did not restart after a reset"),
+        }
+        self.resets = self.resets.saturating_add(1);
+    }
+
+    /// Firmware resets so far.
+    pub fn resets(&self) -> u32 {
+        self.resets
     }
 
     /// Queues serial bytes from the host.
@@ -346,6 +377,28 @@ impl SimPtu {
     /// The plant (ground truth).
     pub fn plant(&self) -> &Plant {
         &self.plant
+    }
+}
+
+/// The simulated peripherals of a board at power-up: outputs off, buffers empty.
+fn sim_hardware() -> Hardware<SimAxisHw, SimAxisHw, SimPin, SimSerial, SimCan> {
+    let axis = || {
+        AxisHw::new(
+            SimPwm::default(),
+            SimPin::default(),
+            SimPin::default(),
+            SimEncoder::default(),
+            SimPin::default(),
+            SimPin::default(),
+            SimPin::default(),
+        )
+    };
+    Hardware {
+        pan: axis(),
+        tilt: axis(),
+        estop: SimPin { high: true },
+        serial: SimSerial::default(),
+        can: SimCan::default(),
     }
 }
 

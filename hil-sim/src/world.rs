@@ -288,6 +288,7 @@ impl World {
             DeviceFault::Stall(axis, on) => ptu.set_stall(axis, on),
             DeviceFault::Encoder(axis, on) => ptu.set_encoder_fault(axis, on),
             DeviceFault::Estop(on) => ptu.set_estop(on),
+            DeviceFault::Reset => ptu.reset(),
         });
         self.ptu.step(STEP_S);
         let (pan, tilt) = self.ptu.pose_deg();

@@ -97,6 +97,16 @@ impl Default for PortsConfig {
     }
 }
 
+/// Authentication of the PTU link (see `docs/safety.md`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PtuLinkConfig {
+    /// File holding the PTU link's shared key as 64 hexadecimal digits, the key provisioned
+    /// into the firmware: every frame to the PTU is then signed. Without it the frames go
+    /// unsigned (a firmware with a key refuses them).
+    pub key_file: Option<PathBuf>,
+}
+
 /// Authentication of the planner link (see `docs/safety.md`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -169,6 +179,8 @@ pub struct DaemonConfig {
     pub ports: PortsConfig,
     /// Authentication of the planner link.
     pub planner_link: PlannerLinkConfig,
+    /// Authentication of the PTU link.
+    pub ptu_link: PtuLinkConfig,
 }
 
 impl Default for DaemonConfig {
@@ -200,6 +212,7 @@ impl Default for DaemonConfig {
             max_job_s: 4.0 * 3600.0,
             ports: PortsConfig::default(),
             planner_link: PlannerLinkConfig::default(),
+            ptu_link: PtuLinkConfig::default(),
         }
     }
 }
@@ -324,6 +337,12 @@ impl DaemonConfig {
         if crate::monitor::wire_limits(&self.limits).is_none() {
             return bad("limits do not fit the PTU's wire units");
         }
+        if self.ptu_link.key_file.is_some() && self.ports.ptu_can.is_some() {
+            // A keyed firmware takes only stops and GetState over CAN.
+            return bad(
+                "ptu_link.key_file needs the PTU on its serial port: CAN frames cannot be signed",
+            );
+        }
         Ok(())
     }
 
@@ -335,6 +354,7 @@ impl DaemonConfig {
                 command_timeout: Duration::from_millis(self.command_timeout_ms),
                 retries: self.command_retries,
                 telemetry_hz: self.telemetry_hz,
+                key_file: self.ptu_link.key_file.clone(),
                 ..PtuConfig::default()
             },
             lrf_rate_hz: self.lrf_rate_hz,

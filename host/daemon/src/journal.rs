@@ -430,11 +430,14 @@ impl Replay {
                 Record::Splice { at, remove, insert } => {
                     if let Some(s) = r.segments.as_mut() {
                         let at = (*at).min(s.len());
-                        let end = (at + remove).min(s.len());
+                        // Saturating: a damaged count must not wrap (or panic) the range.
+                        let end = at.saturating_add(*remove).min(s.len());
                         s.splice(at..end, insert.iter().copied());
                     }
                 }
-                Record::SegmentDone { index } => r.segments_done = r.segments_done.max(index + 1),
+                Record::SegmentDone { index } => {
+                    r.segments_done = r.segments_done.max(index.saturating_add(1));
+                }
                 Record::Reading { index, reading } => {
                     // Keyed by index: a duplicate (a batch written twice) keeps the first.
                     readings.entry(*index).or_insert(*reading);

@@ -46,7 +46,7 @@ use tokio::task::JoinHandle;
 
 pub use self::core::DaemonError;
 pub use config::{
-    ConfigError, DaemonConfig, HeadGeometry, KeepOut, PlannerLinkConfig, PortsConfig,
+    ConfigError, DaemonConfig, HeadGeometry, KeepOut, PlannerLinkConfig, PortsConfig, PtuLinkConfig,
 };
 pub use journal::{JobKind, JobSpec};
 pub use safety::{Safety, SafetyError};

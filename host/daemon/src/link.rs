@@ -79,7 +79,7 @@ pub(crate) fn read_key(path: &Path) -> Result<Key, ConfigError> {
                 tracing::warn!(
                     file,
                     mode = format!("{:o}", mode & 0o777),
-                    "the planner link key file is world-readable; chmod 600 it"
+                    "a link key file is world-readable; chmod 600 it"
                 );
             }
         }

@@ -3,9 +3,11 @@
 //!
 //! ```text
 //! hil-sim --scene FILE [--realtime] [--faults FILE] [--seed N] [--vcan IFACE]
+//!         [--ptu-key-file FILE] [--pose-log FILE]
 //!     prints {"ptu_serial": "...", "lrf_serial": "...", "rmld_serial": "..."} and runs
 //!     until killed (the PTYs always run against the wall clock; --realtime additionally
-//!     warns whenever the loop falls more than 5 ms behind it)
+//!     warns whenever the loop falls more than 5 ms behind it); SIGUSR1 resets the PTU's
+//!     firmware (its non-volatile store is kept)
 //! hil-sim --scene FILE --probe PAN TILT [--json]
 //!     the noise-free centre ray at that pose: {"range_m": f|null, "hit": "...",
 //!     "column_ppm_m": f}; the column runs to the first hit within 30 m, or to 30 m when
@@ -59,6 +61,14 @@ struct Cli {
     /// Also bridge the PTU's CAN bus to this SocketCAN interface (e.g. vcan0; Linux only).
     #[arg(long, value_name = "IFACE")]
     vcan: Option<String>,
+    /// The PTU link's key (64 hex digits), provisioned into the simulated firmware: it then
+    /// runs only frames the daemon signed with the same key (`ptu_link.key_file`).
+    #[arg(long, value_name = "FILE")]
+    ptu_key_file: Option<PathBuf>,
+    /// Write the PTU's true pose to FILE at every simulated millisecond, one CSV line
+    /// `time_s,pan_deg,tilt_deg` (flushed every 100 ms).
+    #[arg(long, value_name = "FILE")]
+    pose_log: Option<PathBuf>,
 }
 
 fn load_scene(arg: &str) -> Result<Scene> {
@@ -136,10 +146,24 @@ fn run(scene: Scene, cli: &Cli) -> Result<()> {
         Some(path) => FaultConfig::load(path).context("loading the fault configuration")?,
         None => FaultConfig::default(),
     };
-    let cfg = WorldConfig {
+    let mut cfg = WorldConfig {
         seed: cli.seed,
         faults,
         ..WorldConfig::default()
+    };
+    if let Some(path) = &cli.ptu_key_file {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the PTU key file {}", path.display()))?;
+        let key = apache_protocol::sign::Key::from_hex(&text)
+            .with_context(|| format!("PTU key file {}", path.display()))?;
+        cfg.ptu.provision_key(&key);
+    }
+    let pose_log = match &cli.pose_log {
+        Some(path) => Some(
+            std::fs::File::create(path)
+                .with_context(|| format!("creating the pose log {}", path.display()))?,
+        ),
+        None => None,
     };
     let world = World::try_new(scene, cfg).context("building the simulated world")?;
     let rt = tokio::runtime::Builder::new_current_thread()
@@ -149,7 +173,7 @@ fn run(scene: Scene, cli: &Cli) -> Result<()> {
     let warn_lag = cli.realtime.then(|| Duration::from_millis(5));
     let vcan = cli.vcan.clone();
     rt.block_on(async move {
-        let sim = ports::spawn_pty(
+        let (sim, mut runner) = ports::pty(
             world,
             PtyConfig {
                 warn_lag,
@@ -157,6 +181,23 @@ fn run(scene: Scene, cli: &Cli) -> Result<()> {
             },
         )
         .context("creating the pseudo-terminals")?;
+        if let Some(f) = pose_log {
+            runner = runner.with_pose_log(Box::new(f));
+        }
+        tokio::spawn(runner.run());
+        let control = sim.control.clone();
+        let mut usr1 =
+            tokio::signal::unix::signal(tokio::signal::unix::SignalKind::user_defined1())
+                .context("installing the SIGUSR1 handler")?;
+        tokio::spawn(async move {
+            while usr1.recv().await.is_some() {
+                let n = control.with(|w| {
+                    w.ptu.reset();
+                    w.ptu.resets()
+                });
+                tracing::info!(resets = n, "PTU firmware reset (SIGUSR1)");
+            }
+        });
         let mut out = std::io::stdout().lock();
         writeln!(out, "{}", serde_json::to_string(&sim.paths)?)?;
         out.flush()?;

@@ -53,6 +53,11 @@ pub(crate) async fn start(cfg: DaemonConfig, devices: Devices) -> Result<Arc<Inn
     };
     let motion = Motion::new(devices.ptu.clone(), safety);
     let link = Arc::new(crate::link::LinkGuard::load(&cfg)?);
+    if let Some(path) = &cfg.ptu_link.key_file {
+        // The PTU driver reads it too (and stays closed if it cannot); a bad key file is a
+        // start-up error here rather than a link that never opens.
+        crate::link::read_key(path)?;
+    }
     let inner = Arc::new(Inner::new(cfg, devices, motion, jobs, link.clone()));
     let persist = tokio::spawn(crate::link::persist_loop(link));
     inner.track(persist.abort_handle());

@@ -10,15 +10,24 @@
 //! heartbeat: the firmware's watchdog is fed only by the session that opened it, so a
 //! restarted daemon takes over once the old session's watchdog has tripped (its heartbeats
 //! are refused with `NoSession` until then).
+//!
+//! With a key ([`PtuConfig::key_file`], the daemon's `ptu_link.key_file`) every frame to the
+//! firmware is signed as [`PTU_HOST_LINK_ID`], its counter the wall clock in microseconds
+//! (so a restarted daemon's counters continue above its predecessor's), and a firmware
+//! provisioned with the same key runs nothing else. Refusals (`Nack(Unauthenticated)`:
+//! a key mismatch, or frames a forger sent) are counted and logged at WARN.
 
 use std::collections::HashMap;
 use std::future::Future;
 use std::io;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use apache_protocol::frame::{self, FrameDecoder, MAX_PTU_FRAME};
-use apache_protocol::ptu::{NackCode, PtuCommand, PtuReply, PtuState};
+use apache_protocol::ptu::{NackCode, PtuCommand, PtuReply, PtuState, PTU_HOST_LINK_ID};
+use apache_protocol::sign::{Key, Signer};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::sync::{mpsc, oneshot, watch};
 use tokio::time::{Instant, MissedTickBehavior};
@@ -85,6 +94,8 @@ pub trait PtuOpener: Send + Sync + 'static {
 /// The PTU protocol in COBS frames over a byte stream (serial, pty, in-memory duplex).
 pub struct FramedTransport {
     stream: BoxStream,
+    /// Signs every outgoing frame (a key is configured).
+    signer: Option<Signer>,
     decoder: Box<FrameDecoder<MAX_PTU_FRAME>>,
     pending: std::collections::VecDeque<PtuReply>,
     buf: Box<[u8; 512]>,
@@ -93,10 +104,17 @@ pub struct FramedTransport {
 }
 
 impl FramedTransport {
-    /// Wraps an open stream.
+    /// Wraps an open stream; frames go out unsigned.
     pub fn new(stream: BoxStream) -> Self {
+        Self::signed(stream, None)
+    }
+
+    /// Wraps an open stream; with a `key`, every frame goes out signed as
+    /// [`PTU_HOST_LINK_ID`] with a counter from the wall clock.
+    pub fn signed(stream: BoxStream, key: Option<Key>) -> Self {
         Self {
             stream,
+            signer: key.map(|k| Signer::new(k, PTU_HOST_LINK_ID, now_us())),
             decoder: Box::new(FrameDecoder::new()),
             pending: Default::default(),
             buf: Box::new([0; 512]),
@@ -108,7 +126,15 @@ impl FramedTransport {
 impl PtuTransport for FramedTransport {
     async fn send(&mut self, seq: u16, cmd: &PtuCommand) -> Result<(), LinkError> {
         let mut out = [0u8; MAX_PTU_FRAME];
-        let n = frame::encode(seq, cmd, &mut out).map_err(LinkError::Encode)?;
+        let n = match &mut self.signer {
+            Some(s) => {
+                // Tied to the clock: above every counter an earlier run of the daemon used.
+                s.advance_to(now_us());
+                frame::encode_signed(seq, cmd, s, &mut out)
+            }
+            None => frame::encode(seq, cmd, &mut out),
+        }
+        .map_err(LinkError::Encode)?;
         self.stream.write_all(&out[..n]).await?;
         self.stream.flush().await?;
         Ok(())
@@ -138,15 +164,27 @@ impl PtuTransport for FramedTransport {
     }
 }
 
-/// Opens a [`FramedTransport`] through a [`Connector`].
-pub struct FramedOpener(pub Arc<dyn Connector>);
+/// Microseconds since the Unix epoch (the signing counter's clock).
+fn now_us() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| u64::try_from(d.as_micros()).unwrap_or(u64::MAX))
+        .unwrap_or(0)
+}
+
+/// Opens a [`FramedTransport`] through a [`Connector`], signing with the key if one is
+/// given.
+pub struct FramedOpener(pub Arc<dyn Connector>, pub Option<Key>);
 
 impl PtuOpener for FramedOpener {
     type Transport = FramedTransport;
 
     async fn open(&self) -> io::Result<FramedTransport> {
         // One attempt: the driver's own loop retries with backoff.
-        Ok(FramedTransport::new(self.0.open().await?))
+        Ok(FramedTransport::signed(
+            self.0.open().await?,
+            self.1.clone(),
+        ))
     }
 
     fn describe(&self) -> String {
@@ -169,6 +207,10 @@ pub struct PtuConfig {
     pub silence: Duration,
     /// Samples kept in the telemetry ring.
     pub ring_capacity: usize,
+    /// The PTU link's key file (64 hex digits; `ptu_link.key_file`): frames go out signed.
+    /// A file that cannot be read keeps the link closed (every command fails
+    /// `Disconnected`) rather than fall back to unsigned frames.
+    pub key_file: Option<PathBuf>,
 }
 
 impl Default for PtuConfig {
@@ -180,6 +222,7 @@ impl Default for PtuConfig {
             telemetry_hz: 100,
             silence: Duration::from_millis(500),
             ring_capacity: 8192,
+            key_file: None,
         }
     }
 }
@@ -206,6 +249,8 @@ struct Pending {
 
 struct Shared {
     ring: Mutex<TelemetryRing>,
+    /// Frames the firmware refused as unauthenticated.
+    unauthenticated: AtomicU32,
 }
 
 /// A random controller session id (std's per-process random hash keys, no extra crate).
@@ -232,9 +277,30 @@ pub struct Ptu {
 }
 
 impl Ptu {
-    /// Starts a driver speaking COBS frames over the connector's streams.
+    /// Starts a driver speaking COBS frames over the connector's streams, signed with the
+    /// key of [`PtuConfig::key_file`] if one is set (without one it warns that the link is
+    /// unauthenticated).
     pub fn spawn_framed(connector: Arc<dyn Connector>, cfg: PtuConfig) -> Self {
-        Self::spawn(FramedOpener(connector), cfg)
+        let key = match &cfg.key_file {
+            None => {
+                tracing::warn!(
+                    "the PTU link is unauthenticated: anyone who can write its port commands \
+                     motion (set ptu_link.key_file and provision the key into the firmware)"
+                );
+                None
+            }
+            Some(path) => match crate::link::read_key(path) {
+                Ok(k) => {
+                    tracing::info!(key_file = %path.display(), "PTU link frames are signed");
+                    Some(k)
+                }
+                Err(e) => {
+                    tracing::error!(error = %e, "PTU link key unusable; the PTU link stays closed");
+                    return Self::spawn(KeyMissing(path.display().to_string()), cfg);
+                }
+            },
+        };
+        Self::spawn(FramedOpener(connector, key), cfg)
     }
 
     /// Starts a driver over a CAN bus.
@@ -249,6 +315,7 @@ impl Ptu {
         let (link_tx, link) = watch::channel(LinkState::Connecting);
         let shared = Arc::new(Shared {
             ring: Mutex::new(TelemetryRing::new(cfg.ring_capacity)),
+            unauthenticated: AtomicU32::new(0),
         });
         let session = random_session();
         let span = tracing::info_span!("ptu", port = %opener.describe(), session);
@@ -271,6 +338,12 @@ impl Ptu {
             .await
             .map_err(|_| PtuError::DriverGone)?;
         rx.await.unwrap_or(Err(PtuError::DriverGone))
+    }
+
+    /// Frames the firmware refused as unauthenticated (`Nack(Unauthenticated)`): a key
+    /// mismatch between daemon and firmware, or a forger's frames answered on the line.
+    pub fn unauthenticated_nacks(&self) -> u32 {
+        self.shared.unauthenticated.load(Ordering::Relaxed)
     }
 
     /// The controller session id this driver's heartbeats carry.
@@ -452,6 +525,18 @@ async fn session<T: PtuTransport>(
                             if let Some(p) = pending.remove(&s) { let _ = p.reply.send(Ok(())); }
                         }
                         PtuReply::Nack { seq: s, code } => {
+                            if code == NackCode::Unauthenticated {
+                                let n = shared.unauthenticated.fetch_add(1, Ordering::Relaxed);
+                                // Once per 100: a mismatch Nacks every heartbeat (20 per s).
+                                if n.is_multiple_of(100) {
+                                    tracing::warn!(
+                                        refused = n + 1,
+                                        "the PTU refused a frame as unauthenticated: \
+                                         ptu_link.key_file differs from the firmware's key, \
+                                         or someone else writes the PTU link"
+                                    );
+                                }
+                            }
                             let reopen = code == NackCode::NoSession
                                 && pending.get(&s).is_some_and(|p| !p.session_retried);
                             if let Some(mut p) = reopen.then(|| pending.remove(&s)).flatten() {
@@ -546,6 +631,25 @@ async fn session<T: PtuTransport>(
         let _ = p.reply.send(Err(PtuError::Disconnected));
     }
     end
+}
+
+/// The opener of a PTU link whose key file cannot be used: it never opens, so nothing
+/// goes out unsigned to a firmware that expects signatures (or to one that would run it).
+struct KeyMissing(String);
+
+impl PtuOpener for KeyMissing {
+    type Transport = FramedTransport;
+
+    async fn open(&self) -> io::Result<FramedTransport> {
+        Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("PTU link key file {} is unusable", self.0),
+        ))
+    }
+
+    fn describe(&self) -> String {
+        format!("ptu (no usable key: {})", self.0)
+    }
 }
 
 #[cfg(test)]
