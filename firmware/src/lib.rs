@@ -98,9 +98,14 @@
 //!   were.
 //! - `EStop` latches: the axes brake at `stop_decel` and hold, every motion command
 //!   (`MoveTo`, `Sweep`, `Velocity`, `Home`) is `EStopLatched`, `ESTOP` is set in the
-//!   telemetry, and only `ClearEStop` clears it (not `ClearFault`, not a new session). The
-//!   latch is RAM: a reset starts unlatched but unhomed, and the E-stop input, the
+//!   telemetry, and only `ClearEStop` clears it (not `ClearFault`, not a new session, not
+//!   a reset): the latch is kept in the board's [`NvStore`] ([`Controller::with_store`]),
+//!   so after a reset the controller starts latched (and unhomed). The E-stop input, the
 //!   hardware loop, is latched again at the first step if it is still pressed.
+//! - With a link key ([`Config::link_key`]) the serial link runs only frames the host
+//!   signed (HMAC-SHA256, counters above the last accepted one, whose floor the store keeps
+//!   across resets); anything else is `Unauthenticated` and counted, and CAN carries only
+//!   stops and `GetState`.
 //! - Keep-out boxes (`SetKeepOut`, [`apache_protocol::ptu::KEEP_OUT_SLOTS`] slots): a
 //!   synchronised move or a sweep (approach, ramps and segment) whose straight path
 //!   enters a box is `KeepOut`; an unsynchronised move is refused if the rectangle of its

@@ -258,6 +258,11 @@ impl Proc {
         let _ = self.child.wait();
     }
 
+    /// The process id (for signals other than `kill -9`, e.g. `hil-sim`'s SIGUSR1).
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     /// Whether the process is still running.
     pub fn running(&mut self) -> bool {
         matches!(self.child.try_wait(), Ok(None))

@@ -10,6 +10,7 @@ mod estop_kill9;
 mod faults_and_restart;
 mod in_process;
 mod malformed_requests;
+mod ptu_safety;
 mod pty_inspection;
 mod signed_link;
 
