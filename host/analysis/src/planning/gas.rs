@@ -18,17 +18,42 @@ pub struct Reading {
     pub ppm_m: f64,
 }
 
-/// A localised leak.
+/// A localised leak: one source (a cluster of significant readings, merged across the coarse
+/// lines and the fine rasters flown around them).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Leak {
     /// Pan of the hotspot peak, degrees.
     pub pan_deg: f64,
     /// Tilt of the hotspot peak, degrees.
     pub tilt_deg: f64,
-    /// Head-frame source position along the peak beam (see [`source_range`]), or `None`.
+    /// Head-frame source position along the peak beam (see [`place_source`]); `None` when
+    /// no depth is known or the position along the beam is ambiguous.
     pub position_m: Option<[f64; 3]>,
     /// Peak reading above background, ppm·m.
     pub peak_ppm_m: f64,
+    /// Excess integrated over the source's pixels of the gas image, ppm·m·deg².
+    #[serde(default)]
+    pub integrated_ppm_m_deg2: f64,
+    /// Evidence of the source, in σ of the noise model (see [`super::detect`]).
+    #[serde(default)]
+    pub significance_sigma: f64,
+    /// Significant readings in the source.
+    #[serde(default)]
+    pub readings: usize,
+    /// 1-σ uncertainty of `pan_deg`/`tilt_deg`, degrees.
+    #[serde(default)]
+    pub uncertainty_deg: f64,
+    /// Where along the beam the source may be, `[near, far]` m from the head (`None`
+    /// without depth).
+    #[serde(default)]
+    pub range_m: Option<[f64; 2]>,
+    /// 1-σ uncertainty of `position_m` across the beam, m.
+    #[serde(default)]
+    pub position_sigma_m: Option<f64>,
+    /// No surface or pipe within the footprint explains the source (only a plain wall or
+    /// floor behind it): the gas may be anywhere in `range_m`, so `position_m` is `None`.
+    #[serde(default)]
+    pub ambiguous: bool,
 }
 
 /// Footprint-weighted pan/tilt gas image with background removed.
@@ -48,8 +73,13 @@ pub struct GasImage {
     pub excess_ppm_m: Vec<Option<f64>>,
     /// Background used where no depth is known (median of the readings), ppm·m.
     pub background_ppm_m: f64,
-    /// Alarm threshold above background, ppm·m.
+    /// Leak threshold above a typical background (the leak z × σ at the median reading),
+    /// ppm·m; the test itself is per reading, in σ.
     pub threshold_ppm_m: f64,
+    /// z threshold of a significant reading (the trigger's false-alarm rate).
+    pub alarm_z: f64,
+    /// z threshold of a reported leak's evidence.
+    pub leak_z: f64,
     leaks: Vec<Leak>,
 }
 
@@ -90,20 +120,37 @@ pub fn range_at(depth: &DepthGrid, pan_deg: f64, tilt_deg: f64) -> Option<f64> {
     best.map(|b| b.1)
 }
 
-/// Range along the peak beam at which the source is put. The RMLD integrates along the whole
-/// beam, so the depth at the peak pixel is often the wall behind a plume. Rule: among the depth
-/// cells within the beam's full angle + 1° of the peak (the peak itself is only known to about
-/// a beam width, and the LRF grid is 1° coarse), take the nearest surface labelled
-/// cylinder (gas-carrying equipment) and put the source on its axis (surface range + radius,
-/// radius capped at 0.15 m); without such a surface take the nearest in-range return there.
-pub fn source_range(
+/// Where along a beam a source is put, and how sure that is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Placement {
+    /// Range at which the source is put, m (`None` when ambiguous).
+    pub range_m: Option<f64>,
+    /// Ranges the source may lie in, `[near, far]` m.
+    pub interval_m: [f64; 2],
+    /// No surface or pipe within the footprint explains the source.
+    pub ambiguous: bool,
+}
+
+/// Places a source seen at (pan, tilt) along its beam. The RMLD integrates along the whole
+/// beam, so the depth at the peak is often the wall behind a plume. Among the depth cells
+/// within the beam's full angle + 1° of the peak (the peak is only known to about a beam
+/// width, and the LRF grid is 1° coarse):
+/// - a surface labelled cylinder (gas-carrying equipment): the source is on its axis (surface
+///   range + radius, radius capped at 0.15 m);
+/// - else a structure (unclassified returns: boxes, flanges, clutter; or more than one
+///   surface: an object in front of the wall, an edge): the source is on the nearest return;
+/// - else only one plain surface (a wall or the floor) lies behind the source: nothing there
+///   explains it, so it is `ambiguous`, anywhere from `cfg.min_range_m` to that surface.
+///
+/// `None` when no return lies near the peak.
+pub fn place_source(
     depth: &DepthGrid,
     seg: &Segmentation,
     pan_deg: f64,
     tilt_deg: f64,
     beam_deg: f64,
     cfg: &PlannerConfig,
-) -> Option<f64> {
+) -> Option<Placement> {
     let reach = beam_deg + 1.0;
     let step = depth.step_deg;
     if !(step.is_finite() && step > 0.0 && reach.is_finite()) {
@@ -115,7 +162,9 @@ pub fn source_range(
     };
     // (surface range, source range on the axis) of the nearest cylinder surface.
     let mut best_cyl: Option<(f64, f64)> = None;
-    let mut best_any: Option<f64> = None;
+    let mut nearest: Option<f64> = None;
+    let mut farthest: Option<f64> = None;
+    let mut labels: Vec<Label> = Vec::new();
     for (i, (&cell, p)) in seg.cells.iter().zip(&seg.points).enumerate() {
         if !near(cell) {
             continue;
@@ -124,21 +173,110 @@ pub fn source_range(
         if !in_range(range, cfg) {
             continue;
         }
-        best_any = Some(best_any.map_or(range, |b: f64| b.min(range)));
-        if let Some(Label::Cylinder(k)) = seg.labels.get(i) {
+        nearest = Some(nearest.map_or(range, |b: f64| b.min(range)));
+        farthest = Some(farthest.map_or(range, |b: f64| b.max(range)));
+        let label = seg.labels.get(i).copied().unwrap_or(Label::None);
+        if !labels.contains(&label) {
+            labels.push(label);
+        }
+        if let Label::Cylinder(k) = label {
             let radius = seg
                 .cylinders
-                .get(*k)
+                .get(k)
                 .map_or(0.0, |c| c.radius.clamp(0.0, 0.15));
             if best_cyl.is_none_or(|b| range < b.0) {
                 best_cyl = Some((range, range + radius));
             }
         }
     }
-    best_cyl
-        .map(|b| b.1)
-        .or(best_any)
-        .or_else(|| range_at(depth, pan_deg, tilt_deg))
+    if let Some((surface, axis)) = best_cyl {
+        return Some(Placement {
+            range_m: Some(axis),
+            interval_m: [surface, axis + (axis - surface)],
+            ambiguous: false,
+        });
+    }
+    let near_m = cfg.min_range_m.max(0.0);
+    match (nearest, farthest) {
+        (Some(n), Some(f)) => {
+            let structure = labels.len() > 1 || labels.contains(&Label::None);
+            Some(if structure {
+                Placement {
+                    range_m: Some(n),
+                    interval_m: [n, f],
+                    ambiguous: false,
+                }
+            } else {
+                Placement {
+                    range_m: None,
+                    interval_m: [near_m.min(n), n],
+                    ambiguous: true,
+                }
+            })
+        }
+        _ => range_at(depth, pan_deg, tilt_deg).map(|r| Placement {
+            range_m: None,
+            interval_m: [near_m.min(r), r],
+            ambiguous: true,
+        }),
+    }
+}
+
+/// Sources found in scored readings, before localisation.
+struct Cluster {
+    members: Vec<usize>,
+    evidence: f64,
+}
+
+/// Evidence of a cluster in σ: the best of its strongest reading, its strongest
+/// neighbourhood score and the Stouffer sums of its k strongest readings (k ≤ 9, the
+/// footprints a compact source can touch at the finest spacing).
+fn evidence(members: &[usize], z: &[f64], nz: &[f64]) -> f64 {
+    let mut zs: Vec<f64> = members.iter().map(|&i| z[i]).collect();
+    zs.sort_by(|a, b| b.total_cmp(a));
+    let mut best = members
+        .iter()
+        .map(|&i| nz[i])
+        .fold(f64::NEG_INFINITY, f64::max);
+    let mut sum = 0.0;
+    for (k, v) in zs.iter().take(9).enumerate() {
+        sum += v;
+        best = best.max(sum / ((k + 1) as f64).sqrt());
+    }
+    best
+}
+
+/// Single-linkage clusters of the significant readings (link `link_deg`).
+fn clusters(readings: &[&Reading], significant: &[bool], link_deg: f64) -> Vec<Vec<usize>> {
+    let mut idx = super::detect::Neighbours::new(link_deg);
+    let ids: Vec<usize> = (0..readings.len()).filter(|&i| significant[i]).collect();
+    for &i in &ids {
+        idx.push([readings[i].pan_deg, readings[i].tilt_deg]);
+    }
+    let mut comp = vec![usize::MAX; ids.len()];
+    let mut out = Vec::new();
+    for s in 0..ids.len() {
+        if comp[s] != usize::MAX {
+            continue;
+        }
+        let id = out.len();
+        comp[s] = id;
+        let mut stack = vec![s];
+        let mut members = Vec::new();
+        while let Some(k) = stack.pop() {
+            members.push(ids[k]);
+            let r = readings[ids[k]];
+            for j in idx.within([r.pan_deg, r.tilt_deg], link_deg) {
+                if comp[j] == usize::MAX {
+                    comp[j] = id;
+                    stack.push(j);
+                }
+            }
+        }
+        members.sort_unstable();
+        out.push(members);
+    }
+    out
 }
 
 impl GasImage {
@@ -153,9 +291,11 @@ impl GasImage {
         }
     }
 
-    /// Builds the image: each reading's excess over background (ambient × range where the depth
-    /// is known, else the median reading) is splatted with a Gaussian footprint of the beam's
-    /// full angle; hotspots above `cfg.alarm_ppm_m` are clustered (8-connected) into leaks.
+    /// Builds the image: each reading is scored against its background and noise (see
+    /// [`super::detect`]); its excess is splatted with a Gaussian footprint of the beam's
+    /// full angle. Readings that alarm (alone or with their neighbours) are linked into
+    /// sources; a source whose evidence passes the leak threshold is a leak, placed along its
+    /// beam by [`place_source`].
     ///
     /// ```
     /// use apache_analysis::planning::{GasImage, PlannerConfig, Reading, Window};
@@ -205,17 +345,20 @@ impl GasImage {
             .filter(|r| r.pan_deg.is_finite() && r.tilt_deg.is_finite() && r.ppm_m.is_finite())
             .collect();
         let background = median(valid.iter().map(|r| r.ppm_m).collect()).unwrap_or(0.0);
-        let bg_of = |r: &Reading| -> f64 {
-            depth
-                .and_then(|d| range_at(d, r.pan_deg, r.tilt_deg))
-                .map_or(background, |range| cfg.ambient_ppm * range)
-        };
-        let excess: Vec<f64> = valid.iter().map(|r| r.ppm_m - bg_of(r)).collect();
         let beam = if cfg.beam_full_angle_deg.is_finite() && cfg.beam_full_angle_deg > 0.0 {
             cfg.beam_full_angle_deg
         } else {
             1.05
         };
+        let owned: Vec<Reading> = valid.iter().map(|r| **r).collect();
+        let det = &cfg.detect;
+        let scores = super::detect::score_all(det, &owned, depth, beam, cfg.ambient_ppm);
+        let excess: Vec<f64> = scores.iter().map(|s| s.excess_ppm_m).collect();
+        let z: Vec<f64> = scores
+            .iter()
+            .map(|s| if s.z.is_finite() { s.z } else { 0.0 })
+            .collect();
+        let nz = super::detect::neighbourhood_scores(&owned, &z, det.combine_radius_deg);
         // Full angle taken as the FWHM of a Gaussian footprint, truncated at the full angle.
         let sigma = beam / 2.355;
         let reach = beam;
@@ -249,6 +392,9 @@ impl GasImage {
             .zip(&vsum)
             .map(|(&ws, &vs)| (ws > 1e-3).then(|| vs / ws))
             .collect();
+        let alarm_z = det.alarm_z();
+        let leak_z = det.leak_z();
+        let typical_sigma = det.sigma(background);
         let mut img = GasImage {
             pan0_deg: w.pan_deg[0],
             tilt0_deg: w.tilt_deg[0],
@@ -257,115 +403,127 @@ impl GasImage {
             rows,
             excess_ppm_m,
             background_ppm_m: background,
-            threshold_ppm_m: cfg.alarm_ppm_m,
+            threshold_ppm_m: leak_z * typical_sigma,
+            alarm_z,
+            leak_z,
             leaks: Vec::new(),
         };
-        // Segment the depth grid once (only when there is a hotspot) so sources can be put on
-        // gas-carrying equipment rather than the wall behind the plume.
-        let seg = depth
-            .filter(|_| {
-                img.excess_ppm_m
-                    .iter()
-                    .flatten()
-                    .any(|&e| e > img.threshold_ppm_m)
+        let significant: Vec<bool> = z
+            .iter()
+            .zip(&nz)
+            .map(|(&a, &b)| a > alarm_z || b > alarm_z)
+            .collect();
+        let found: Vec<Cluster> = clusters(&valid, &significant, det.cluster_link_deg.max(0.0))
+            .into_iter()
+            .map(|members| Cluster {
+                evidence: evidence(&members, &z, &nz),
+                members,
             })
-            .map(|d| {
-                let cloud = super::cloud_from_grid(d, cfg);
-                (cloud.points.is_empty())
-                    .then(Segmentation::default)
-                    .unwrap_or_else(|| super::segment_cloud(&cloud, d, cfg))
-            });
-        img.leaks = img.find_leaks(&valid, &excess, depth.zip(seg.as_ref()), beam, cfg);
+            .filter(|c| c.evidence >= leak_z)
+            .collect();
+        // Segment the depth grid once (only when there is a source) so sources can be put on
+        // gas-carrying equipment rather than the wall behind the plume.
+        let seg = depth.filter(|_| !found.is_empty()).map(|d| {
+            let cloud = super::cloud_from_grid(d, cfg);
+            (cloud.points.is_empty())
+                .then(Segmentation::default)
+                .unwrap_or_else(|| super::segment_cloud(&cloud, d, cfg))
+        });
+        img.leaks = img.localise(&found, &valid, &excess, depth.zip(seg.as_ref()), beam, cfg);
         img
     }
 
-    fn find_leaks(
+    fn localise(
         &self,
+        found: &[Cluster],
         readings: &[&Reading],
         excess: &[f64],
         depth: Option<(&DepthGrid, &Segmentation)>,
         beam_deg: f64,
         cfg: &PlannerConfig,
     ) -> Vec<Leak> {
-        let n = self.cols * self.rows;
-        let hot: Vec<bool> = self
-            .excess_ppm_m
-            .iter()
-            .map(|e| e.is_some_and(|e| e > self.threshold_ppm_m))
-            .collect();
-        let mut comp = vec![usize::MAX; n];
-        let mut clusters: Vec<Vec<usize>> = Vec::new();
-        let mut stack = Vec::new();
-        for s in 0..n {
-            if !hot[s] || comp[s] != usize::MAX {
-                continue;
-            }
-            let id = clusters.len();
-            comp[s] = id;
-            stack.push(s);
-            let mut members = Vec::new();
-            while let Some(c) = stack.pop() {
-                members.push(c);
-                let (col, row) = ((c % self.cols) as i64, (c / self.cols) as i64);
-                for dr in -1..=1i64 {
-                    for dc in -1..=1i64 {
-                        let (c2, r2) = (col + dc, row + dr);
-                        if c2 < 0 || r2 < 0 || c2 >= self.cols as i64 || r2 >= self.rows as i64 {
+        // Pixels of the image belong to the first source with a member within a beam width.
+        let mut owner = vec![usize::MAX; self.cols * self.rows];
+        let k = (beam_deg / self.step_deg).ceil() as i64;
+        for (id, c) in found.iter().enumerate() {
+            for &m in &c.members {
+                let r = readings[m];
+                let Some(center) = self.layout().index_of(r.pan_deg, r.tilt_deg) else {
+                    continue;
+                };
+                let (c0, r0) = ((center % self.cols) as i64, (center / self.cols) as i64);
+                for dr in -k..=k {
+                    for dc in -k..=k {
+                        let (cc, rr) = (c0 + dc, r0 + dr);
+                        if cc < 0 || rr < 0 || cc >= self.cols as i64 || rr >= self.rows as i64 {
                             continue;
                         }
-                        let k = r2 as usize * self.cols + c2 as usize;
-                        if hot[k] && comp[k] == usize::MAX {
-                            comp[k] = id;
-                            stack.push(k);
+                        let i = rr as usize * self.cols + cc as usize;
+                        let [p, t] = self.layout().cell_angles(i);
+                        if owner[i] == usize::MAX
+                            && (p - r.pan_deg).hypot(t - r.tilt_deg) <= beam_deg + 1e-9
+                        {
+                            owner[i] = id;
                         }
                     }
                 }
             }
-            clusters.push(members);
         }
-        let mut leaks = Vec::new();
-        for (id, members) in clusters.iter().enumerate() {
-            let peak = members
-                .iter()
-                .copied()
-                .max_by(|&a, &b| {
-                    self.excess_ppm_m[a]
-                        .unwrap_or(f64::MIN)
-                        .total_cmp(&self.excess_ppm_m[b].unwrap_or(f64::MIN))
-                })
-                .unwrap_or(members[0]);
-            let [mut pan, mut tilt] = self.layout().cell_angles(peak);
-            // Peak value: the strongest single reading that falls into the cluster.
-            let mut peak_val = self.excess_ppm_m[peak].unwrap_or(0.0);
-            let mut members_r: Vec<(f64, f64, f64)> = Vec::new();
-            for (r, &e) in readings.iter().zip(excess) {
-                if let Some(k) = self.layout().index_of(r.pan_deg, r.tilt_deg) {
-                    if comp[k] == id {
-                        peak_val = peak_val.max(e);
-                        members_r.push((r.pan_deg, r.tilt_deg, e));
-                    }
-                }
+        let mut integrated = vec![0.0; found.len()];
+        for (i, &o) in owner.iter().enumerate() {
+            if let (Some(sum), Some(e)) = (integrated.get_mut(o), self.excess_ppm_m[i]) {
+                *sum += e.max(0.0) * self.step_deg * self.step_deg;
             }
+        }
+        let beam_sigma = beam_deg / 2.355;
+        let mut leaks = Vec::new();
+        for (c, &integrated) in found.iter().zip(&integrated) {
+            let peak_val = c
+                .members
+                .iter()
+                .map(|&m| excess[m])
+                .fold(f64::NEG_INFINITY, f64::max);
             // Location: excess-weighted centroid of the strong readings (beam positions are
             // exact; the splatted image is flat between sparse lines, so its argmax is not).
-            let strong: Vec<&(f64, f64, f64)> =
-                members_r.iter().filter(|m| m.2 >= 0.5 * peak_val).collect();
+            let strong: Vec<(f64, f64, f64)> = c
+                .members
+                .iter()
+                .filter(|&&m| excess[m] >= 0.5 * peak_val)
+                .map(|&m| (readings[m].pan_deg, readings[m].tilt_deg, excess[m]))
+                .collect();
             let wsum: f64 = strong.iter().map(|m| m.2).sum();
-            if wsum > 0.0 {
-                pan = strong.iter().map(|m| m.0 * m.2).sum::<f64>() / wsum;
-                tilt = strong.iter().map(|m| m.1 * m.2).sum::<f64>() / wsum;
+            if !(wsum > 0.0) {
+                continue;
             }
-            let position_m = depth
-                .and_then(|(d, seg)| source_range(d, seg, pan, tilt, beam_deg, cfg))
-                .map(|range| {
-                    let dv = direction(pan, tilt);
-                    [dv[0] * range, dv[1] * range, dv[2] * range]
-                });
+            let pan = strong.iter().map(|m| m.0 * m.2).sum::<f64>() / wsum;
+            let tilt = strong.iter().map(|m| m.1 * m.2).sum::<f64>() / wsum;
+            let var = strong
+                .iter()
+                .map(|m| m.2 * ((m.0 - pan).powi(2) + (m.1 - tilt).powi(2)))
+                .sum::<f64>()
+                / wsum;
+            let uncertainty_deg = ((var + beam_sigma * beam_sigma) / strong.len() as f64).sqrt();
+            let placement =
+                depth.and_then(|(d, seg)| place_source(d, seg, pan, tilt, beam_deg, cfg));
+            let dv = direction(pan, tilt);
+            let position_m = placement
+                .and_then(|p| p.range_m)
+                .map(|range| [dv[0] * range, dv[1] * range, dv[2] * range]);
+            let position_sigma_m = placement
+                .and_then(|p| p.range_m)
+                .map(|range| range * uncertainty_deg.to_radians());
             leaks.push(Leak {
                 pan_deg: pan,
                 tilt_deg: tilt,
                 position_m,
                 peak_ppm_m: peak_val,
+                integrated_ppm_m_deg2: integrated,
+                significance_sigma: c.evidence,
+                readings: c.members.len(),
+                uncertainty_deg,
+                range_m: placement.map(|p| p.interval_m),
+                position_sigma_m,
+                ambiguous: placement.is_none_or(|p| p.ambiguous),
             });
         }
         leaks.sort_by(|a, b| b.peak_ppm_m.total_cmp(&a.peak_ppm_m));
@@ -389,50 +547,152 @@ impl GasImage {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
 
-    #[test]
-    fn one_hotspot_one_leak_at_its_peak() {
-        let w = Window {
-            pan_deg: [-10.0, 10.0],
-            tilt_deg: [-5.0, 5.0],
-        };
-        let mut depth = DepthGrid::for_window(&w, 1.0);
+    /// Standard normal draws (Box-Muller).
+    fn normal(rng: &mut ChaCha8Rng) -> f64 {
+        let u: f64 = rng.random_range(1e-12..1.0);
+        let v: f64 = rng.random_range(0.0..1.0);
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+
+    /// Readings of a boustrophedon at `spacing` (1 sample per `spacing` along the lines)
+    /// over a flat scene at 4 m with ambient 1.9 ppm, noise of the RMLD model, plus `gas`.
+    fn scan(w: &Window, spacing: f64, seed: u64, gas: impl Fn(f64, f64) -> f64) -> Vec<Reading> {
+        let cfg = PlannerConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut out = Vec::new();
+        let mut tilt = w.tilt_deg[0];
+        while tilt <= w.tilt_deg[1] + 1e-9 {
+            let mut pan = w.pan_deg[0];
+            while pan <= w.pan_deg[1] + 1e-9 {
+                let c = 1.9 * 4.0 + gas(pan, tilt);
+                out.push(Reading {
+                    time_s: out.len() as f64 * 0.1,
+                    pan_deg: pan,
+                    tilt_deg: tilt,
+                    ppm_m: c + cfg.detect.sigma(c) * normal(&mut rng),
+                });
+                pan += spacing;
+            }
+            tilt += spacing;
+        }
+        out
+    }
+
+    fn flat(w: &Window) -> DepthGrid {
+        let mut depth = DepthGrid::for_window(w, 1.0);
         for r in depth.ranges_m.iter_mut() {
             *r = Some(4.0);
         }
+        depth
+    }
+
+    const W: Window = Window {
+        pan_deg: [-10.0, 10.0],
+        tilt_deg: [-5.0, 5.0],
+    };
+
+    #[test]
+    fn one_hotspot_one_leak_at_its_peak() {
+        let depth = flat(&W);
         let cfg = PlannerConfig::default();
-        let mut readings = Vec::new();
-        let mut t = 0.0;
-        for k in 0..=10 {
-            let tilt = -5.0 + k as f64;
-            for j in 0..=200 {
-                let pan = -10.0 + j as f64 * 0.1;
-                let d2 = (pan - 3.0).powi(2) + (tilt - 1.0).powi(2);
-                let gas = 800.0 * (-d2 / 2.0).exp();
-                readings.push(Reading {
-                    time_s: t,
-                    pan_deg: pan,
-                    tilt_deg: tilt,
-                    ppm_m: 1.9 * 4.0 + gas,
-                });
-                t += 0.1;
-            }
-        }
-        let img = GasImage::build(&readings, &w, &cfg, Some(&depth));
-        assert_eq!(img.leaks().len(), 1);
+        let readings = scan(&W, 0.5, 1, |pan, tilt| {
+            800.0 * (-((pan - 3.0).powi(2) + (tilt - 1.0).powi(2)) / 2.0).exp()
+        });
+        let img = GasImage::build(&readings, &W, &cfg, Some(&depth));
+        assert_eq!(img.leaks().len(), 1, "{:?}", img.leaks());
         let l = img.leaks()[0];
         assert!(
             (l.pan_deg - 3.0).abs() < 0.3 && (l.tilt_deg - 1.0).abs() < 0.3,
             "{l:?}"
         );
-        assert!((l.peak_ppm_m - 800.0).abs() < 20.0);
-        let p = l.position_m.unwrap();
-        assert!(((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - 4.0).abs() < 1e-9);
-        // Background only: nothing.
-        let quiet: Vec<Reading> = readings
-            .iter()
-            .map(|r| Reading { ppm_m: 7.6, ..*r })
-            .collect();
-        assert!(GasImage::build(&quiet, &w, &cfg, None).leaks().is_empty());
+        assert!((l.peak_ppm_m - 800.0).abs() < 60.0, "{l:?}");
+        assert!(l.significance_sigma > 10.0 && l.readings > 4, "{l:?}");
+        // ∫ 800 exp(-d²/2) dA = 800 · 2π deg² (the image is cut at 5° tilt, little lost).
+        let want = 800.0 * std::f64::consts::TAU;
+        assert!((l.integrated_ppm_m_deg2 / want - 1.0).abs() < 0.25, "{l:?}");
+        // Only a flat wall behind the plume: nothing explains where along the beam it is.
+        assert!(l.ambiguous && l.position_m.is_none(), "{l:?}");
+        let [near, far] = l.range_m.unwrap();
+        assert!((near - cfg.min_range_m).abs() < 1e-9 && (far - 4.0).abs() < 0.2);
+    }
+
+    #[test]
+    fn gas_free_scans_give_no_leak() {
+        let depth = flat(&W);
+        let cfg = PlannerConfig::default();
+        for seed in 0..20 {
+            let readings = scan(&W, 0.5, seed, |_, _| 0.0);
+            let img = GasImage::build(&readings, &W, &cfg, Some(&depth));
+            assert!(img.leaks().is_empty(), "seed {seed}: {:?}", img.leaks());
+            // Without depth the median of the readings is the background.
+            let img = GasImage::build(&readings, &W, &cfg, None);
+            assert!(img.leaks().is_empty(), "seed {seed}: {:?}", img.leaks());
+        }
+    }
+
+    #[test]
+    fn two_plumes_stay_two_and_one_coarse_plume_stays_one() {
+        let depth = flat(&W);
+        let cfg = PlannerConfig::default();
+        let blob = |p0: f64, t0: f64, pan: f64, tilt: f64| {
+            300.0 * (-((pan - p0).powi(2) + (tilt - t0).powi(2)) / (2.0 * 0.8f64.powi(2))).exp()
+        };
+        let two = scan(&W, 1.0, 2, |p, t| {
+            blob(-5.0, 0.0, p, t) + blob(5.0, 0.0, p, t)
+        });
+        assert_eq!(
+            GasImage::build(&two, &W, &cfg, Some(&depth)).leaks().len(),
+            2
+        );
+        // A wide plume over 2° lines: many separate hot readings, one source.
+        let wide = scan(&W, 2.0, 3, |p, t| {
+            60.0 * (-((p - 1.0).powi(2) + t.powi(2)) / (2.0 * 2.5f64.powi(2))).exp()
+        });
+        let leaks = GasImage::build(&wide, &W, &cfg, Some(&depth))
+            .leaks()
+            .to_vec();
+        assert_eq!(leaks.len(), 1, "{leaks:?}");
+    }
+
+    #[test]
+    fn a_source_on_a_pipe_is_placed_a_plume_in_free_air_is_ambiguous() {
+        let w = Window {
+            pan_deg: [-25.0, 25.0],
+            tilt_deg: [-25.0, 25.0],
+        };
+        let depth =
+            super::super::synthetic::scan(&super::super::synthetic::paper_lab(), &w, 1.0, 0.002, 1);
+        let cfg = PlannerConfig::default();
+        let cloud = super::super::cloud_from_grid(&depth, &cfg);
+        let seg = super::super::segment_cloud(&cloud, &depth, &cfg);
+        // Find a pipe cell and a cell of the bare wall (only plane points around it).
+        let mut pipe = None;
+        for (i, l) in seg.labels.iter().enumerate() {
+            if matches!(l, Label::Cylinder(_)) {
+                pipe = Some(depth.layout().cell_angles(seg.cells[i]));
+                break;
+            }
+        }
+        let [pp, pt] = pipe.expect("paper-lab has pipes");
+        let on_pipe = place_source(&depth, &seg, pp, pt, 1.05, &cfg).unwrap();
+        assert!(
+            !on_pipe.ambiguous && on_pipe.range_m.is_some(),
+            "{on_pipe:?}"
+        );
+        let bare = (0..seg.cells.len()).find_map(|i| {
+            let [p, t] = depth.layout().cell_angles(seg.cells[i]);
+            let all_one_plane = seg.cells.iter().zip(&seg.labels).all(|(&c, l)| {
+                let [p2, t2] = depth.layout().cell_angles(c);
+                (p2 - p).hypot(t2 - t) > 2.5 || *l == seg.labels[i]
+            });
+            (matches!(seg.labels[i], Label::Plane(_)) && all_one_plane).then_some([p, t])
+        });
+        let [bp, bt] = bare.expect("a bare stretch of wall or floor");
+        let free = place_source(&depth, &seg, bp, bt, 1.05, &cfg).unwrap();
+        assert!(free.ambiguous && free.range_m.is_none(), "{free:?}");
+        assert!(free.interval_m[0] < free.interval_m[1]);
     }
 }

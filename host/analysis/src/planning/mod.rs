@@ -17,6 +17,8 @@
 //! ```
 
 pub mod cloud;
+pub mod coverage;
+pub mod detect;
 pub mod gas;
 mod grid;
 pub mod path;
@@ -485,8 +487,11 @@ pub struct PlannerConfig {
     pub margin_deg: f64,
     /// Blobs of fewer cells are merged into their neighbours.
     pub min_blob_cells: usize,
-    /// Alarm threshold above background, ppm·m.
+    /// Deprecated absolute trigger: an excess above this (ppm·m) always triggers a
+    /// refinement whatever the noise model says. Detection is statistical (see `detect`).
     pub alarm_ppm_m: f64,
+    /// Statistical detection: noise model and false-alarm rates.
+    pub detect: detect::DetectConfig,
     /// Half-width of the adaptive fine raster, degrees.
     pub refine_radius_deg: f64,
     /// RMLD reading rate, Hz (caps sweep velocities).
@@ -528,6 +533,7 @@ impl Default for PlannerConfig {
             margin_deg: 1.0,
             min_blob_cells: 4,
             alarm_ppm_m: 50.0,
+            detect: detect::DetectConfig::default(),
             refine_radius_deg: 3.0,
             rmld_rate_hz: 10.0,
             ambient_ppm: 1.9,

@@ -1,10 +1,11 @@
-//! Adaptive refinement: an alarm in a coarsely scanned (medium/low) region triggers a local
-//! fine raster at the high-risk spacing, once per location.
+//! Adaptive refinement: a significant excess in a coarsely scanned (medium/low) region
+//! triggers a local fine raster at the high-risk spacing, once per location. Significance is
+//! statistical ([`super::detect::OnlineDetector`]): a weak excess of a few σ triggers, so a
+//! plume that only grazes a coarse line is looked at closely; the fine raster's readings then
+//! confirm it (a leak in the report) or clear it.
 
-use super::{
-    gas::range_at, path, DepthGrid, PlannerConfig, PtuLimits, Reading, Risk, RiskPlan, Segment,
-    Window,
-};
+use super::detect::OnlineDetector;
+use super::{path, DepthGrid, PlannerConfig, PtuLimits, Reading, Risk, RiskPlan, Segment, Window};
 
 /// Pure online refinement: feed readings, get the segments to insert now.
 #[derive(Debug, Clone)]
@@ -12,8 +13,7 @@ pub struct Refiner {
     cfg: PlannerConfig,
     limits: PtuLimits,
     window: Window,
-    depth: Option<DepthGrid>,
-    recent: Vec<f64>,
+    detector: OnlineDetector,
     done: Vec<[f64; 2]>,
     region_id: usize,
 }
@@ -44,8 +44,13 @@ impl Refiner {
             cfg: cfg.clone(),
             limits: *limits,
             window: window.clipped_to(limits).unwrap_or(*window),
-            depth: depth.cloned(),
-            recent: Vec::new(),
+            detector: OnlineDetector::new(
+                &cfg.detect,
+                depth,
+                cfg.beam_full_angle_deg,
+                cfg.ambient_ppm,
+                cfg.alarm_ppm_m,
+            ),
             done: Vec::new(),
             region_id,
         }
@@ -56,23 +61,6 @@ impl Refiner {
         &self.done
     }
 
-    fn background(&self, r: &Reading) -> f64 {
-        if let Some(range) = self
-            .depth
-            .as_ref()
-            .and_then(|d| range_at(d, r.pan_deg, r.tilt_deg))
-        {
-            return self.cfg.ambient_ppm * range;
-        }
-        let mut v = self.recent.clone();
-        if v.is_empty() {
-            return 0.0;
-        }
-        let m = v.len() / 2;
-        v.select_nth_unstable_by(m, f64::total_cmp);
-        v[m]
-    }
-
     /// Handles one reading taken while scanning a region of level `current_risk`; returns the
     /// fine raster to fly now (ending with a slew back to the reading's position so the
     /// interrupted sweep can resume), or nothing.
@@ -80,16 +68,8 @@ impl Refiner {
         if !(r.pan_deg.is_finite() && r.tilt_deg.is_finite() && r.ppm_m.is_finite()) {
             return Vec::new();
         }
-        let bg = self.background(r);
-        // Running window of readings for the median background (alarm values excluded).
-        let alarm = r.ppm_m - bg > self.cfg.alarm_ppm_m;
-        if !alarm {
-            self.recent.push(r.ppm_m);
-            if self.recent.len() > 256 {
-                self.recent.remove(0);
-            }
-        }
-        if !alarm || !matches!(current_risk, Risk::Medium | Risk::Low) {
+        let verdict = self.detector.observe(r);
+        if !verdict.alarm || !matches!(current_risk, Risk::Medium | Risk::Low) {
             return Vec::new();
         }
         let rad = self.cfg.refine_radius_deg.max(0.0);
@@ -144,7 +124,9 @@ impl Refiner {
             pan = here[0],
             tilt = here[1],
             ppm_m = r.ppm_m,
-            "refining around alarm"
+            z = verdict.score.z,
+            neighbourhood_z = verdict.neighbourhood_z,
+            "refining around a significant excess"
         );
         segs
     }
@@ -201,5 +183,37 @@ mod tests {
             "once per location"
         );
         assert_eq!(rf.refined().len(), 1);
+    }
+
+    #[test]
+    fn a_weak_but_significant_excess_on_a_coarse_line_refines() {
+        // Background 1.9 ppm × 4.2 m ≈ 8 ppm·m, σ ≈ 2.2: 17.8 ppm·m is ~4.5 σ, far below the
+        // old fixed 50 ppm·m.
+        let cfg = PlannerConfig::default();
+        let w = Window {
+            pan_deg: [-20.0, 20.0],
+            tilt_deg: [-10.0, 10.0],
+        };
+        let mut depth = DepthGrid::for_window(&w, 1.0);
+        depth.ranges_m.iter_mut().for_each(|r| *r = Some(4.2));
+        let mut rf = Refiner::for_window(&cfg, &w, Some(&depth), &PtuLimits::default(), 0);
+        let wiggle = [0.3, -0.8, 1.1, -0.2, 0.6, -1.4, 0.1, 0.9, -0.5, 0.4];
+        for (k, dz) in (0..10).zip(wiggle) {
+            let quiet = Reading {
+                time_s: k as f64 * 0.1,
+                pan_deg: -20.0 + 4.0 * k as f64,
+                tilt_deg: 2.0,
+                ppm_m: 1.9 * 4.2 + 2.2 * dz,
+            };
+            assert!(rf.on_reading(&quiet, Risk::Low).is_empty(), "{quiet:?}");
+        }
+        let weak = Reading {
+            time_s: 2.0,
+            pan_deg: 18.0,
+            tilt_deg: 2.0,
+            ppm_m: 17.8,
+        };
+        assert!(!rf.on_reading(&weak, Risk::Low).is_empty());
+        assert_eq!(rf.refined(), &[[18.0, 2.0]]);
     }
 }

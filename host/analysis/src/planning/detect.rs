@@ -1,0 +1,527 @@
+//! Statistical detection: each RMLD reading's expected background (ambient × path length),
+//! its noise (the RMLD's σ = a + b·column), its excess scored in σ, and the alarm thresholds
+//! derived from false-alarm rates instead of a fixed ppm·m.
+//!
+//! A TDLAS reading is the column from the head to the first return, so without gas it reads
+//! `ambient × range`. The range comes from the depth grid (the depth scan or the co-aligned
+//! LRF's ranges), averaged over the cells inside the beam footprint; the spread of those
+//! ranges (an edge between a pipe and the wall behind it) widens σ, since the footprint's
+//! true mean range is only known to within it. The ambient concentration itself is refined
+//! by a robust estimate: the median of `reading / range` over readings without an alarm
+//! (online a running window, offline all readings). Readings with no range known (a cell the
+//! depth grid missed) are scored against the median of recent readings, with σ widened by
+//! their spread.
+//!
+//! Weak excesses that are spatially consistent add up: a reading's neighbourhood score is
+//! the Stouffer sum `Σ z / √n` over the readings within `combine_radius_deg` of it (a matched
+//! filter for the beam footprint, covering neighbouring samples and the next line of a
+//! medium-spaced region). A reading alarms when its own z or its neighbourhood score passes
+//! the threshold of [`DetectConfig::false_alarm_rate`] (split between the two tests). A leak
+//! is reported only when a cluster's evidence passes the stricter
+//! [`DetectConfig::leak_false_alarm_rate`]: the trigger flies a fine raster, whose readings
+//! then confirm or clear the place.
+
+use std::collections::HashMap;
+
+use serde::{Deserialize, Serialize};
+
+use super::{DepthGrid, Reading};
+
+/// Detector settings; embedded in [`super::PlannerConfig`] as `[planner.detect]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct DetectConfig {
+    /// False alarms per gas-free reading accepted for the trigger that flies a refinement.
+    pub false_alarm_rate: f64,
+    /// False alarms per gas-free reading accepted for a reported leak (much stricter: a
+    /// report is read by people, a refinement costs seconds).
+    pub leak_false_alarm_rate: f64,
+    /// Constant part of the RMLD noise σ, ppm·m (the simulator's spec by default).
+    pub noise_abs_ppm_m: f64,
+    /// Proportional part of the RMLD noise σ (fraction of the column).
+    pub noise_rel: f64,
+    /// Readings within this angle of each other add their evidence, degrees.
+    pub combine_radius_deg: f64,
+    /// Significant readings within this angle of each other belong to the same source.
+    pub cluster_link_deg: f64,
+    /// Readings in the running background window of the online detector.
+    pub background_window: usize,
+}
+
+impl Default for DetectConfig {
+    fn default() -> Self {
+        DetectConfig {
+            false_alarm_rate: 1e-4,
+            leak_false_alarm_rate: 1e-6,
+            noise_abs_ppm_m: 2.0,
+            noise_rel: 0.02,
+            combine_radius_deg: 2.1,
+            cluster_link_deg: 2.1,
+            background_window: 256,
+        }
+    }
+}
+
+impl DetectConfig {
+    /// z threshold of one test at the trigger's false-alarm rate, split (Bonferroni) between
+    /// the single-reading and the neighbourhood test.
+    pub fn alarm_z(&self) -> f64 {
+        z_for_rate(self.false_alarm_rate / 2.0)
+    }
+
+    /// z threshold of a reported leak's evidence.
+    pub fn leak_z(&self) -> f64 {
+        z_for_rate(self.leak_false_alarm_rate / 2.0)
+    }
+
+    /// Noise σ of a reading whose expected column is `column_ppm_m`.
+    pub fn sigma(&self, column_ppm_m: f64) -> f64 {
+        let a = if self.noise_abs_ppm_m.is_finite() && self.noise_abs_ppm_m > 0.0 {
+            self.noise_abs_ppm_m
+        } else {
+            2.0
+        };
+        let b = if self.noise_rel.is_finite() && self.noise_rel >= 0.0 {
+            self.noise_rel
+        } else {
+            0.0
+        };
+        a + b * column_ppm_m.max(0.0)
+    }
+}
+
+/// The one-sided standard normal quantile for a tail probability `p` (z with
+/// `P(Z > z) = p`); `p` is clamped to `[1e-300, 0.5]`, so the result is in `[0, 37]`.
+///
+/// ```
+/// use apache_analysis::planning::detect::z_for_rate;
+/// assert!((z_for_rate(1e-4) - 3.719).abs() < 1e-3);
+/// assert!((z_for_rate(0.5)).abs() < 1e-9);
+/// ```
+pub fn z_for_rate(p: f64) -> f64 {
+    let p = if p.is_nan() {
+        1e-4
+    } else {
+        p.clamp(1e-300, 0.5)
+    };
+    // Acklam's rational approximation of the lower tail (relative error < 1.2e-9).
+    const C: [f64; 6] = [
+        -7.784_894_002_430_293e-3,
+        -3.223_964_580_411_365e-1,
+        -2.400_758_277_161_838,
+        -2.549_732_539_343_734,
+        4.374_664_141_464_968,
+        2.938_163_982_698_783,
+    ];
+    const D: [f64; 4] = [
+        7.784_695_709_041_462e-3,
+        3.224_671_290_700_398e-1,
+        2.445_134_137_142_996,
+        3.754_408_661_907_416,
+    ];
+    const A: [f64; 6] = [
+        -3.969_683_028_665_376e1,
+        2.209_460_984_245_205e2,
+        -2.759_285_104_469_687e2,
+        1.383_577_518_672_69e2,
+        -3.066_479_806_614_716e1,
+        2.506_628_277_459_239,
+    ];
+    const B: [f64; 5] = [
+        -5.447_609_879_822_406e1,
+        1.615_858_368_580_409e2,
+        -1.556_989_798_598_866e2,
+        6.680_131_188_771_972e1,
+        -1.328_068_155_288_572e1,
+    ];
+    let lower = if p < 0.02425 {
+        let q = (-2.0 * p.ln()).sqrt();
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    } else {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    };
+    (-lower).max(0.0)
+}
+
+/// Mean and half-spread of the depth-grid ranges inside the beam footprint around an angle
+/// (the nearest return within one cell when none lies inside), or `None` without a return.
+pub fn footprint_range(
+    depth: &DepthGrid,
+    pan_deg: f64,
+    tilt_deg: f64,
+    beam_deg: f64,
+) -> Option<(f64, f64)> {
+    let step = depth.step_deg;
+    if !(step.is_finite() && step > 0.0 && pan_deg.is_finite() && tilt_deg.is_finite()) {
+        return None;
+    }
+    let reach = (beam_deg.max(0.0) / 2.0 + step / 2.0).max(step / 2.0);
+    let k = (reach / step).ceil() as i64;
+    let c0 = ((pan_deg - depth.pan0_deg) / step).round() as i64;
+    let r0 = ((tilt_deg - depth.tilt0_deg) / step).round() as i64;
+    let (mut sum, mut n, mut lo, mut hi) = (0.0, 0usize, f64::INFINITY, f64::NEG_INFINITY);
+    for dr in -k..=k {
+        for dc in -k..=k {
+            let (c, r) = (c0 + dc, r0 + dr);
+            if c < 0 || r < 0 {
+                continue;
+            }
+            let (p, t) = depth.angles(c as usize, r as usize);
+            if (p - pan_deg).hypot(t - tilt_deg) > reach + 1e-9 {
+                continue;
+            }
+            if let Some(x) = depth.get(c as usize, r as usize) {
+                sum += x;
+                n += 1;
+                lo = lo.min(x);
+                hi = hi.max(x);
+            }
+        }
+    }
+    if n == 0 {
+        return super::gas::range_at(depth, pan_deg, tilt_deg).map(|x| (x, 0.0));
+    }
+    Some((sum / n as f64, (hi - lo) / 2.0))
+}
+
+/// A reading scored against its background.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Score {
+    /// Expected gas-free column, ppm·m.
+    pub background_ppm_m: f64,
+    /// σ of the reading under no gas, ppm·m.
+    pub sigma_ppm_m: f64,
+    /// Excess above background, ppm·m.
+    pub excess_ppm_m: f64,
+    /// Excess in σ.
+    pub z: f64,
+    /// Range of the footprint (mean of the depth cells), m, when known.
+    pub range_m: Option<f64>,
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let m = v.len() / 2;
+    v.select_nth_unstable_by(m, f64::total_cmp);
+    Some(v[m])
+}
+
+/// Scores a reading given the ambient estimate and, for readings without a range, the
+/// median and robust spread of the recent gas-free readings.
+fn score_with(
+    cfg: &DetectConfig,
+    r: &Reading,
+    range: Option<(f64, f64)>,
+    ambient_ppm: f64,
+    fallback: Option<(f64, f64)>,
+) -> Score {
+    let (bg, sigma, range_m) = match (range, fallback) {
+        (Some((range, spread)), _) => {
+            let bg = ambient_ppm * range;
+            let s = cfg.sigma(bg).hypot(ambient_ppm * spread);
+            (bg, s, Some(range))
+        }
+        (None, Some((med, spread))) => (med, cfg.sigma(med).max(spread), None),
+        // Nothing to compare with yet (the first readings of a scan without depth): no
+        // evidence either way.
+        (None, None) => (r.ppm_m, cfg.sigma(r.ppm_m), None),
+    };
+    let excess = r.ppm_m - bg;
+    Score {
+        background_ppm_m: bg,
+        sigma_ppm_m: sigma,
+        excess_ppm_m: excess,
+        z: excess / sigma,
+        range_m,
+    }
+}
+
+/// Median and 1.4826 × MAD of a set of readings (a robust mean and σ).
+fn robust(v: &[f64]) -> Option<(f64, f64)> {
+    let med = median(v.to_vec())?;
+    let mad = median(v.iter().map(|x| (x - med).abs()).collect()).unwrap_or(0.0);
+    Some((med, 1.4826 * mad))
+}
+
+/// Offline scoring of a whole job's readings (the report's gas image): the ambient
+/// concentration is the median of `reading / range` over all readings with a range (robust
+/// to gas in under half of them), readings without one use the median of all readings.
+pub fn score_all(
+    cfg: &DetectConfig,
+    readings: &[Reading],
+    depth: Option<&DepthGrid>,
+    beam_deg: f64,
+    ambient_ppm: f64,
+) -> Vec<Score> {
+    let ranges: Vec<Option<(f64, f64)>> = readings
+        .iter()
+        .map(|r| {
+            depth
+                .and_then(|d| footprint_range(d, r.pan_deg, r.tilt_deg, beam_deg))
+                .filter(|x| x.0 > 0.0)
+        })
+        .collect();
+    let ratios: Vec<f64> = readings
+        .iter()
+        .zip(&ranges)
+        .filter_map(|(r, g)| g.map(|g| r.ppm_m / g.0))
+        .collect();
+    let ambient = ambient_estimate(&ratios, ambient_ppm);
+    let all: Vec<f64> = readings.iter().map(|r| r.ppm_m).collect();
+    let fallback = robust(&all);
+    readings
+        .iter()
+        .zip(&ranges)
+        .map(|(r, g)| score_with(cfg, r, *g, ambient, fallback))
+        .collect()
+}
+
+/// The ambient estimate from `reading / range` ratios: their median once there are enough
+/// (16) to trust, else the configured value.
+fn ambient_estimate(ratios: &[f64], configured: f64) -> f64 {
+    if ratios.len() >= 16 {
+        if let Some(m) = median(ratios.to_vec()) {
+            if m.is_finite() && m > 0.0 {
+                return m;
+            }
+        }
+    }
+    configured
+}
+
+/// Spatial index of scored readings on a grid of `cell_deg` cells.
+#[derive(Debug, Clone, Default)]
+pub struct Neighbours {
+    cell_deg: f64,
+    buckets: HashMap<(i64, i64), Vec<usize>>,
+    points: Vec<[f64; 2]>,
+}
+
+impl Neighbours {
+    /// An empty index with cells of `cell_deg` (the search radius is best).
+    pub fn new(cell_deg: f64) -> Self {
+        Neighbours {
+            cell_deg: if cell_deg.is_finite() && cell_deg > 0.0 {
+                cell_deg
+            } else {
+                1.0
+            },
+            ..Default::default()
+        }
+    }
+
+    fn key(&self, p: [f64; 2]) -> (i64, i64) {
+        (
+            (p[0] / self.cell_deg).floor() as i64,
+            (p[1] / self.cell_deg).floor() as i64,
+        )
+    }
+
+    /// Adds a point; returns its index.
+    pub fn push(&mut self, p: [f64; 2]) -> usize {
+        let i = self.points.len();
+        self.points.push(p);
+        let k = self.key(p);
+        self.buckets.entry(k).or_default().push(i);
+        i
+    }
+
+    /// Indices of the points within `radius` of `p` (radius at most one cell is exact).
+    pub fn within(&self, p: [f64; 2], radius: f64) -> Vec<usize> {
+        let (kx, ky) = self.key(p);
+        let span = (radius / self.cell_deg).ceil().max(1.0) as i64;
+        let mut out = Vec::new();
+        for dx in -span..=span {
+            for dy in -span..=span {
+                if let Some(b) = self.buckets.get(&(kx + dx, ky + dy)) {
+                    for &i in b {
+                        let q = self.points[i];
+                        if (q[0] - p[0]).hypot(q[1] - p[1]) <= radius {
+                            out.push(i);
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Stouffer sums of every reading's neighbourhood (readings within `radius`, itself
+/// included): `Σ z / √n`.
+pub fn neighbourhood_scores(readings: &[Reading], z: &[f64], radius: f64) -> Vec<f64> {
+    let mut idx = Neighbours::new(radius);
+    for r in readings {
+        idx.push([r.pan_deg, r.tilt_deg]);
+    }
+    readings
+        .iter()
+        .map(|r| {
+            let n = idx.within([r.pan_deg, r.tilt_deg], radius);
+            let s: f64 = n.iter().map(|&i| z[i]).sum();
+            s / (n.len().max(1) as f64).sqrt()
+        })
+        .collect()
+}
+
+/// The online detector of a running gas scan: scores each reading as it arrives against a
+/// running ambient estimate, and says whether it (or its neighbourhood) alarms.
+#[derive(Debug, Clone)]
+pub struct OnlineDetector {
+    cfg: DetectConfig,
+    beam_deg: f64,
+    ambient_ppm: f64,
+    absolute_ppm_m: f64,
+    depth: Option<DepthGrid>,
+    ratios: Vec<f64>,
+    recent: Vec<f64>,
+    index: Neighbours,
+    z: Vec<f64>,
+}
+
+/// The online verdict on one reading.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Verdict {
+    /// The reading's own score.
+    pub score: Score,
+    /// The Stouffer score of its neighbourhood.
+    pub neighbourhood_z: f64,
+    /// Whether it alarms.
+    pub alarm: bool,
+}
+
+impl OnlineDetector {
+    /// A detector; `absolute_ppm_m` is an excess that alarms whatever σ says (the older fixed
+    /// threshold, kept as a backstop for a wrong noise model).
+    pub fn new(
+        cfg: &DetectConfig,
+        depth: Option<&DepthGrid>,
+        beam_deg: f64,
+        ambient_ppm: f64,
+        absolute_ppm_m: f64,
+    ) -> Self {
+        OnlineDetector {
+            cfg: *cfg,
+            beam_deg,
+            ambient_ppm,
+            absolute_ppm_m,
+            depth: depth.cloned(),
+            ratios: Vec::new(),
+            recent: Vec::new(),
+            index: Neighbours::new(cfg.combine_radius_deg),
+            z: Vec::new(),
+        }
+    }
+
+    fn push_window(v: &mut Vec<f64>, x: f64, cap: usize) {
+        v.push(x);
+        if v.len() > cap.max(16) {
+            v.remove(0);
+        }
+    }
+
+    /// Scores one reading and updates the running estimates with it when it does not alarm.
+    pub fn observe(&mut self, r: &Reading) -> Verdict {
+        let range = self
+            .depth
+            .as_ref()
+            .and_then(|d| footprint_range(d, r.pan_deg, r.tilt_deg, self.beam_deg))
+            .filter(|x| x.0 > 0.0);
+        let ambient = ambient_estimate(&self.ratios, self.ambient_ppm);
+        let fallback = robust(&self.recent);
+        let score = score_with(&self.cfg, r, range, ambient, fallback);
+        let z = if score.z.is_finite() { score.z } else { 0.0 };
+        let p = [r.pan_deg, r.tilt_deg];
+        let near = self.index.within(p, self.cfg.combine_radius_deg);
+        let sum: f64 = near.iter().map(|&i| self.z[i]).sum::<f64>() + z;
+        let neighbourhood_z = sum / ((near.len() + 1) as f64).sqrt();
+        self.index.push(p);
+        self.z.push(z);
+        let t = self.cfg.alarm_z();
+        let alarm = z > t || neighbourhood_z > t || score.excess_ppm_m > self.absolute_ppm_m;
+        if !alarm {
+            if let Some((range, _)) = range {
+                Self::push_window(
+                    &mut self.ratios,
+                    r.ppm_m / range,
+                    self.cfg.background_window,
+                );
+            }
+            Self::push_window(&mut self.recent, r.ppm_m, self.cfg.background_window);
+        }
+        Verdict {
+            score,
+            neighbourhood_z,
+            alarm,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// Standard normal draws (Box-Muller), so the test needs no distribution crate.
+    fn normal(rng: &mut ChaCha8Rng) -> f64 {
+        use rand::RngExt;
+        let u: f64 = rng.random_range(1e-12..1.0);
+        let v: f64 = rng.random_range(0.0..1.0);
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+
+    #[test]
+    fn quantiles() {
+        for (p, z) in [(0.5, 0.0), (0.1587, 1.0), (2.275e-2, 2.0), (2.867e-7, 5.0)] {
+            assert!((z_for_rate(p) - z).abs() < 2e-3, "{p}: {}", z_for_rate(p));
+        }
+        assert!(z_for_rate(f64::NAN) > 3.0 && z_for_rate(0.0) < 40.0);
+    }
+
+    #[test]
+    fn gas_free_noise_rarely_alarms_and_the_weak_excess_does() {
+        let cfg = DetectConfig::default();
+        let w = super::super::Window {
+            pan_deg: [-40.0, 40.0],
+            tilt_deg: [-20.0, 20.0],
+        };
+        let mut depth = DepthGrid::for_window(&w, 1.0);
+        for x in depth.ranges_m.iter_mut() {
+            *x = Some(4.2);
+        }
+        let mut det = OnlineDetector::new(&cfg, Some(&depth), 1.05, 1.9, 50.0);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut alarms = 0;
+        let mut n = 0;
+        for line in 0..10 {
+            for k in 0..=80 {
+                let bg = 2.0 * 4.2;
+                let r = Reading {
+                    time_s: n as f64 * 0.1,
+                    pan_deg: -40.0 + k as f64,
+                    tilt_deg: -20.0 + 4.0 * line as f64,
+                    ppm_m: bg + cfg.sigma(bg) * normal(&mut rng),
+                };
+                n += 1;
+                alarms += usize::from(det.observe(&r).alarm);
+            }
+        }
+        assert!(alarms <= 2, "{alarms} alarms in {n} gas-free readings");
+        // The weak excess: 17.8 ppm·m over about 8 is more than 4 σ.
+        let weak = Reading {
+            time_s: 100.0,
+            pan_deg: 0.5,
+            tilt_deg: 18.0,
+            ppm_m: 17.8,
+        };
+        let v = det.observe(&weak);
+        assert!(v.alarm && v.score.z > 4.0, "{v:?}");
+    }
+}
