@@ -19,6 +19,68 @@ pub struct ReportLeak {
     pub position_m: Option<[f64; 3]>,
     /// Peak column above background, ppm·m.
     pub peak_ppm_m: f64,
+    /// Excess integrated over the source's pixels of the gas image, ppm·m·deg².
+    #[serde(default)]
+    pub integrated_ppm_m_deg2: f64,
+    /// Evidence of the source in σ of the RMLD noise model.
+    #[serde(default)]
+    pub significance_sigma: f64,
+    /// Significant readings clustered into this source.
+    #[serde(default)]
+    pub readings: usize,
+    /// 1-σ uncertainty of `pan_deg`/`tilt_deg`, degrees.
+    #[serde(default)]
+    pub uncertainty_deg: f64,
+    /// Where along the beam the source may be, `[near, far]` m from the head; `null` without
+    /// depth.
+    #[serde(default)]
+    pub range_m: Option<[f64; 2]>,
+    /// 1-σ uncertainty of `position_m` across the beam, m.
+    #[serde(default)]
+    pub position_sigma_m: Option<f64>,
+    /// No surface or pipe within the footprint explains the source: the gas may be anywhere
+    /// in `range_m` and `position_m` is `null`.
+    #[serde(default)]
+    pub ambiguous: bool,
+    /// Found (or confirmed) by a fine raster flown around a significant excess on a coarse
+    /// line.
+    #[serde(default)]
+    pub from_refinement: bool,
+}
+
+/// A fine raster flown around a significant excess in a medium or low region.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReportRefinement {
+    /// Where the excess was, `[pan, tilt]` degrees.
+    pub center_deg: [f64; 2],
+    /// Whether a leak was found within the fine raster (else the excess was cleared).
+    pub confirmed: bool,
+}
+
+/// Coverage of one scanned region: the gaps between sampled footprints and the smallest
+/// plume sure to be sampled at least once.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReportCoverage {
+    /// Index of the region (as in `regions`; a raster job has one).
+    pub region: usize,
+    /// `"high"`, `"medium"` or `"low"`.
+    pub risk: String,
+    /// Line spacing, degrees.
+    pub spacing_deg: f64,
+    /// Distance between readings along a line (velocity / RMLD rate), degrees.
+    pub sample_step_deg: f64,
+    /// Beam full angle, degrees.
+    pub beam_deg: f64,
+    /// Largest gap between footprints across the lines, degrees.
+    pub gap_across_deg: f64,
+    /// Largest gap between footprints along a line, degrees.
+    pub gap_along_deg: f64,
+    /// Smallest plume diameter guaranteed to be sampled, degrees.
+    pub min_plume_deg: f64,
+    /// Median range of the region, m (`null` without depth).
+    pub range_m: Option<f64>,
+    /// `min_plume_deg` at `range_m`, m.
+    pub min_plume_m: Option<f64>,
 }
 
 /// One risk region of a risk-based plan.
@@ -82,6 +144,12 @@ pub struct Report {
     /// Segments in the (refined) plan.
     #[serde(default)]
     pub segments_total: usize,
+    /// Coverage per scanned region.
+    #[serde(default)]
+    pub coverage: Vec<ReportCoverage>,
+    /// Fine rasters flown around significant excesses (adaptive risk jobs).
+    #[serde(default)]
+    pub refinements: Vec<ReportRefinement>,
     /// Confirm jobs: whether a leak was confirmed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub confirmed: Option<bool>,

@@ -5,8 +5,8 @@ use std::time::Instant;
 
 use anyhow::Context;
 use apache_analysis::planning::{
-    build_risk_map, grid_from_points, plan_raster, plan_regions, ply, render, segment_cloud,
-    PlannerConfig, PtuLimits, Risk, RiskPlan, Window,
+    build_risk_map, coverage, grid_from_points, plan_raster, plan_regions, ply, render,
+    segment_cloud, PlannerConfig, PtuLimits, Risk, RiskPlan, Window,
 };
 use serde::Serialize;
 
@@ -86,7 +86,15 @@ struct Summary {
     regions: Vec<JRegion>,
     plan: JPlan,
     raster: JPlan,
+    /// Coverage of the risk plan's regions, then of the raster baseline (`"raster"`).
+    coverage: JCoverage,
     timing_ms: JTiming,
+}
+
+#[derive(Serialize)]
+struct JCoverage {
+    regions: Vec<coverage::RegionCoverage>,
+    raster: Vec<coverage::RegionCoverage>,
 }
 
 /// Runs `apache-head plan`.
@@ -170,6 +178,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             lines: raster.lines,
             estimated_time_s: raster.estimated_time_s,
         },
+        coverage: JCoverage {
+            regions: coverage::coverage(&rp.plan, Some(&grid), &cfg),
+            raster: coverage::coverage(&raster, Some(&grid), &cfg),
+        },
         timing_ms: JTiming {
             segmentation: (t1 - t0).as_secs_f64() * 1e3,
             planning: (t2 - t1).as_secs_f64() * 1e3,
@@ -178,6 +190,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         render::write_risk_map_png(&dir.join("risk_map.png"), &rp).context("risk map PNG")?;
+        coverage::write_coverage_png(&dir.join("coverage.png"), &rp.plan, &window, &cfg)
+            .context("coverage PNG")?;
         render::write_labelled_ply(&dir.join("labelled.ply"), &rp).context("labelled PLY")?;
         render::write_json(&dir.join("plan.json"), &rp.plan).context("plan JSON")?;
         render::write_json(&dir.join("raster_plan.json"), &raster).context("raster JSON")?;

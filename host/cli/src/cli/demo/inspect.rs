@@ -24,7 +24,8 @@ use super::Args;
 const JOB_LIMIT: Duration = Duration::from_secs(4 * 3600);
 
 /// Files copied from a job's directory into `--out`, when the job wrote them.
-const PRODUCTS: [&str; 6] = [
+const PRODUCTS: [&str; 7] = [
+    "coverage.png",
     "gas.png",
     "risk.png",
     "cloud.ply",

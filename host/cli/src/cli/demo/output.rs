@@ -73,6 +73,15 @@ pub struct DemoLeak {
     /// Distance from the position to the nearest gas volume's centre, m (`null` without a
     /// position or without gas in the scene).
     pub nearest_gas_m: Option<f64>,
+    /// Evidence of the source in σ of the noise model.
+    #[serde(default)]
+    pub significance_sigma: f64,
+    /// No surface explains the source; its position along the beam is unknown.
+    #[serde(default)]
+    pub ambiguous: bool,
+    /// Found by a fine raster flown around a significant excess on a coarse line.
+    #[serde(default)]
+    pub from_refinement: bool,
 }
 
 /// One risk region of the risk run's plan.
@@ -216,6 +225,9 @@ fn leaks(scene: &Scene, leaks: &[ReportLeak]) -> Vec<DemoLeak> {
             position_m: l.position_m,
             peak_ppm_m: l.peak_ppm_m,
             nearest_gas_m: l.position_m.and_then(|p| nearest_gas_m(scene, p)),
+            significance_sigma: l.significance_sigma,
+            ambiguous: l.ambiguous,
+            from_refinement: l.from_refinement,
         })
         .collect()
 }
