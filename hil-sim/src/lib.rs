@@ -13,6 +13,7 @@
 //! - [`world`]: all of it advanced together in simulated time, with a byte queue per port.
 //! - [`ports`]: a world behind real pseudo-terminals or in-memory streams driven by tokio
 //!   time (works under `tokio::time::pause()`), plus a virtual CAN bus to the PTU.
+//! - [`survey`]: a gas survey along a plan without the daemon (benchmarks of detection).
 //! - [`render`]: synthetic depth, RGB, label and thermal camera views of a scene.
 //!
 //! Vectors are `nalgebra::Vector3<f64>` in the world frame (m; x forward, y left, z up);
@@ -28,4 +29,5 @@ pub mod ptu;
 pub mod render;
 pub mod rmld;
 pub mod scene;
+pub mod survey;
 pub mod world;

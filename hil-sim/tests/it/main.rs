@@ -1,8 +1,9 @@
 //! The simulator's integration tests in one binary: the firmware in the loop (closed loop and
-//! its property test), the ports, the scene loader and ray caster, and the world.
+//! its property test), the detection chain on simulated surveys, the ports, the scene loader and ray caster, and the world.
 
 mod closed_loop;
 mod closed_loop_prop;
+mod detection;
 mod ports;
 mod props;
 mod scene;

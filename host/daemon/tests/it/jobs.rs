@@ -30,6 +30,13 @@ async fn raster_job_finds_the_cell() {
         assert_eq!(r["state"], "done");
         assert!(r["samples"].as_u64().unwrap() > 50, "{r}");
         assert!(finds_cell(&r, 1.5), "{r}");
+        // One cell, one leak: nothing split off it, nothing false elsewhere.
+        assert_eq!(r["leaks"].as_array().unwrap().len(), 1, "{r}");
+        assert_eq!(
+            r["leaks"][0]["ambiguous"], false,
+            "the cell sits on a pipe: {r}"
+        );
+        assert_eq!(r["coverage"].as_array().unwrap().len(), 1, "{r}");
         // No depth scan, but the co-aligned LRF's ranges during the gas scan place the leak.
         let err = cell_error_m(
             &r,
@@ -67,7 +74,19 @@ async fn risk_job_finds_the_cell_and_confirm_confirms_it() {
         assert!(r["depth_scan_time_s"].as_f64().unwrap() > 0.0);
         assert!(!r["regions"].as_array().unwrap().is_empty());
         assert!(finds_cell(&r, 1.5), "{r}");
+        assert_eq!(r["leaks"].as_array().unwrap().len(), 1, "{r}");
         let leak = &r["leaks"][0];
+        assert!(leak["significance_sigma"].as_f64().unwrap() > 10.0, "{r}");
+        assert!(leak["integrated_ppm_m_deg2"].as_f64().unwrap() > 0.0, "{r}");
+        let coverage = r["coverage"].as_array().unwrap();
+        assert_eq!(
+            coverage.len(),
+            r["regions"].as_array().unwrap().len(),
+            "{r}"
+        );
+        assert!(coverage
+            .iter()
+            .all(|c| c["min_plume_deg"].as_f64().unwrap() >= 0.0));
         let err = cell_error_m(&r, "risk jobs know the depth");
         assert!(err < 0.5, "leak {} m from the cell: {r}", err);
         for f in [
@@ -134,6 +153,32 @@ async fn raster_job_with_the_ptu_on_can() {
         c.run_job(raster(1), 1, Duration::from_secs(300)).await;
         let r = report(&dir, 1);
         assert!(finds_cell(&r, 1.5), "{r}");
+        d.shutdown().await;
+    };
+    drive(runner, &dir, test).await;
+}
+
+#[tokio::test(start_paused = true)]
+async fn gas_free_raster_job_reports_no_leak() {
+    let dir = data_dir("gas-free");
+    let mut scene = apache_hil_sim::scene::Scene::paper_lab();
+    scene.gas.clear();
+    let (h, runner) = sim(apache_hil_sim::world::World::new(
+        scene,
+        WorldConfig::default(),
+    ));
+    let cfg = config(&dir);
+    let test = async {
+        let (d, mut c) = start(h, &cfg).await;
+        c.run_job(raster(1), 1, Duration::from_secs(300)).await;
+        let r = report(&dir, 1);
+        assert_eq!(r["state"], "done", "{r}");
+        assert!(r["samples"].as_u64().unwrap() > 50, "{r}");
+        assert_eq!(r["leaks"].as_array().unwrap().len(), 0, "{r}");
+        assert!(!c
+            .events
+            .iter()
+            .any(|e| matches!(e, Event::LeakFound { .. })));
         d.shutdown().await;
     };
     drive(runner, &dir, test).await;

@@ -1,0 +1,164 @@
+//! A gas survey without the daemon: the depth grid an LRF scan gives and RMLD readings along
+//! a plan's sweeps, from the RMLD's own footprint model, for benchmarks and tests of the
+//! detection chain on many scenes (a whole simulated job per scene takes minutes of wall
+//! time; this takes a fraction of a second).
+//!
+//! Readings come at the RMLD rate along every sweep, each the footprint column
+//! ([`Rmld::footprint`]: the cone of rays, ambient + gas) averaged over the configured blur
+//! poses across its interval and tagged with the pose at its middle, plus noise of
+//! σ = a + b·column. A [`Refiner`] may interrupt a line: its fine raster is flown at once and
+//! the rest of the line afterwards, as the daemon does.
+
+use apache_analysis::planning::{path, DepthGrid, PtuLimits, Reading, Refiner, Segment, Window};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use crate::rmld::Rmld;
+use crate::scene::Scene;
+
+/// The depth grid an LRF scan of `window` at `step_deg` would give (Gaussian range noise of
+/// `noise_m`, returns up to 30 m).
+pub fn depth_grid(
+    scene: &Scene,
+    window: &Window,
+    step_deg: f64,
+    noise_m: f64,
+    rng: &mut ChaCha8Rng,
+) -> DepthGrid {
+    let mut g = DepthGrid::for_window(window, step_deg);
+    for r in 0..g.rows {
+        for c in 0..g.cols {
+            let (p, t) = g.angles(c, r);
+            let hit = scene
+                .cast(scene.head.position, scene.beam_dir(p, t))
+                .filter(|h| h.range_m <= 30.0);
+            let n: f64 = StandardNormal.sample(rng);
+            g.set(c, r, hit.map(|h| h.range_m + noise_m * n));
+        }
+    }
+    g
+}
+
+/// A simulated gas scan.
+#[derive(Debug, Clone)]
+pub struct Scan {
+    /// The readings, in the order taken.
+    pub readings: Vec<Reading>,
+    /// The planner's estimate of the segments flown (refinements included), s.
+    pub time_s: f64,
+    /// Fine rasters flown.
+    pub refinements: usize,
+    /// Largest noise-free excess of a reading over its gas-free column, in σ.
+    pub best_z: f64,
+}
+
+/// Flies `segments` from pan = tilt = 0 over `scene` (`clean`: the same scene without gas, for
+/// the noise-free excess) (readings at the RMLD rate along every sweep, blurred over the reading
+/// interval, noise of the RMLD model); with a refiner, fine rasters it asks for are flown at
+/// once and the interrupted line is finished afterwards.
+pub fn fly(
+    scene: &Scene,
+    clean: &Scene,
+    rmld: &Rmld,
+    segments: &[Segment],
+    mut refiner: Option<Refiner>,
+    limits: &PtuLimits,
+    rng: &mut ChaCha8Rng,
+) -> Scan {
+    let cfg = rmld.config();
+    let dt = 1.0 / cfg.rate_hz;
+    let mut queue: Vec<Segment> = segments.iter().rev().copied().collect();
+    let mut flown = Vec::new();
+    let mut readings = Vec::new();
+    let mut best_z = 0.0f64;
+    let mut refinements = 0;
+    let mut t = 0.0;
+    while let Some(seg) = queue.pop() {
+        let Segment::Sweep {
+            from,
+            to,
+            velocity_deg_s,
+            risk,
+            region,
+        } = seg
+        else {
+            flown.push(seg);
+            continue;
+        };
+        let len = (to[0] - from[0]).hypot(to[1] - from[1]);
+        let v = velocity_deg_s.min(limits.max_vel_deg_s).max(1e-3);
+        let n = (len / v / dt).floor() as usize;
+        let mut interrupted = false;
+        for k in 0..n {
+            // The reading integrates over [k dt, (k+1) dt]; it is tagged at the middle.
+            let at = |f: f64| {
+                let s = ((k as f64 + f) * dt * v / len.max(1e-9)).min(1.0);
+                [
+                    from[0] + s * (to[0] - from[0]),
+                    from[1] + s * (to[1] - from[1]),
+                ]
+            };
+            let blur = cfg.blur_samples.max(1);
+            let mut sum = (0.0, 0.0, 0usize);
+            for b in 0..blur {
+                let p = at((b as f64 + 0.5) / blur as f64);
+                let (g, c) = (
+                    rmld.footprint(p[0], p[1], scene).column_ppm_m,
+                    rmld.footprint(p[0], p[1], clean).column_ppm_m,
+                );
+                if let (Some(g), Some(c)) = (g, c) {
+                    sum = (sum.0 + g, sum.1 + c, sum.2 + 1);
+                }
+            }
+            if sum.2 == 0 {
+                continue;
+            }
+            let (col, bg) = (sum.0 / sum.2 as f64, sum.1 / sum.2 as f64);
+            let sigma = cfg.noise_abs_ppm_m + cfg.noise_rel * col;
+            best_z = best_z.max((col - bg) / sigma);
+            let noise: f64 = StandardNormal.sample(rng);
+            let p = at(0.5);
+            let r = Reading {
+                time_s: t,
+                pan_deg: p[0],
+                tilt_deg: p[1],
+                ppm_m: col + sigma * noise,
+            };
+            t += dt;
+            readings.push(r);
+            if let Some(rf) = refiner.as_mut() {
+                let fine = rf.on_reading(&r, risk);
+                if !fine.is_empty() {
+                    refinements += 1;
+                    let here = at(1.0);
+                    flown.push(Segment::Sweep {
+                        from,
+                        to: here,
+                        velocity_deg_s,
+                        risk,
+                        region,
+                    });
+                    queue.push(Segment::Sweep {
+                        from: here,
+                        to,
+                        velocity_deg_s,
+                        risk,
+                        region,
+                    });
+                    queue.extend(fine.into_iter().rev());
+                    interrupted = true;
+                    break;
+                }
+            }
+        }
+        if !interrupted {
+            flown.push(seg);
+        }
+    }
+    Scan {
+        readings,
+        time_s: path::estimate_time(&flown, [0.0, 0.0], limits),
+        refinements,
+        best_z,
+    }
+}
