@@ -1,6 +1,7 @@
 //! Detection benchmark: randomised plant-like scenes with one gas source each (compact cells
 //! and Gaussian plumes on pipes, boxes, walls or in free air) and gas-free scenes, each scanned
-//! by the raster, the risk strategy without refinement and the adaptive risk strategy.
+//! by the raster, the risk strategy without refinement, the adaptive risk strategy, and the
+//! adaptive risk strategy with the low-risk level as dense as the medium one (2°, 20 °/s).
 //!
 //! It runs the analysis chain, not whole daemon jobs (a job per scene takes minutes of wall
 //! time here): a depth grid cast from the scene at 1° (2 mm range noise), the risk plan,
@@ -193,8 +194,6 @@ struct Outcome {
     loc_err_m: Option<f64>,
     ambiguous: bool,
     honest_interval: bool,
-    time_s: f64,
-    refinements: usize,
 }
 
 fn judge(leaks: &[planning::Leak], src: Option<&Source>, head: Vector3<f64>) -> Outcome {
@@ -269,8 +268,17 @@ fn main() {
     let t0 = Instant::now();
     let cfg = PlannerConfig::default();
     let limits = PtuLimits::default();
-    let names = ["raster 1°", "risk, no refinement", "risk + refinement"];
-    let mut tally: [Tally; 3] = Default::default();
+    let names = [
+        "raster 1°",
+        "risk, no refinement",
+        "risk + refinement",
+        "risk + refinement, low 2° at 20 °/s",
+    ];
+    let mut tally: [Tally; 4] = Default::default();
+    // The same strategy with the low-risk level as dense as the medium one: coverage bought
+    // with time.
+    let mut dense = cfg.clone();
+    dense.low = dense.medium;
     let rmld = Rmld::new(RmldConfig::default(), 0);
     let hi = cfg.level(Risk::High).unwrap_or(LevelParams {
         spacing_deg: 1.0,
@@ -302,18 +310,28 @@ fn main() {
                 eprintln!("scene {seed}/{k}: no risk plan");
                 continue;
             };
-            let plans: [(&[Segment], bool); 3] = [
+            let Ok(rp_dense) = planning::plan_risk(&grid, &dense, &limits) else {
+                eprintln!("scene {seed}/{k}: no dense risk plan");
+                continue;
+            };
+            let plans: [(&[Segment], bool); 4] = [
                 (&raster.segments, false),
                 (&rp.plan.segments, false),
                 (&rp.plan.segments, true),
+                (&rp_dense.plan.segments, true),
             ];
             let mut raster_hit = false;
             let mut raster_time = 0.0;
             let mut detectable = false;
             for (i, (segs, adaptive)) in plans.into_iter().enumerate() {
-                let refiner = adaptive.then(|| Refiner::new(&cfg, &rp, Some(&grid), &limits));
+                let (c, p) = if i == 3 {
+                    (&dense, &rp_dense)
+                } else {
+                    (&cfg, &rp)
+                };
+                let refiner = adaptive.then(|| Refiner::new(c, p, Some(&grid), &limits));
                 let scan = fly(&scene, &clean, &rmld, segs, refiner, &limits, &mut rng);
-                let img = GasImage::build(&scan.readings, &WINDOW, &cfg, Some(&grid));
+                let img = GasImage::build(&scan.readings, &WINDOW, c, Some(&grid));
                 let o = judge(img.leaks(), src.as_ref(), head);
                 let t = &mut tally[i];
                 t.time.push(scan.time_s);
@@ -324,6 +342,23 @@ fn main() {
                     raster_hit = o.matched > 0;
                 } else {
                     t.reduction.push(100.0 * (1.0 - scan.time_s / raster_time));
+                }
+                if let Some(s) = src.filter(|_| {
+                    std::env::var_os("DETECTION_MISSES").is_some()
+                        && detectable
+                        && o.matched == 0
+                        && i == 2
+                }) {
+                    eprintln!(
+                        "missed {} at ({:.1}, {:.1}) {:.1} m, risk {:?}, best {:.1} σ, {} leaks",
+                        s.place.name(),
+                        s.pan_deg,
+                        s.tilt_deg,
+                        s.range_m,
+                        rp.risk_map.risk_at(s.pan_deg, s.tilt_deg),
+                        scan.best_z,
+                        img.leaks().len()
+                    );
                 }
                 match src {
                     None => {

@@ -4,7 +4,8 @@
 //!
 //! A TDLAS reading is the column from the head to the first return, so without gas it reads
 //! `ambient × range`. The range comes from the depth grid (the depth scan or the co-aligned
-//! LRF's ranges), averaged over the cells inside the beam footprint; the spread of those
+//! LRF's ranges), averaged over the cells inside the beam footprint as it sweeps during the
+//! reading interval (4° at the low-risk level's 40 °/s); the spread of those
 //! ranges (an edge between a pipe and the wall behind it) widens σ, since the footprint's
 //! true mean range is only known to within it. The ambient concentration itself is refined
 //! by a robust estimate: the median of `reading / range` over readings without an alarm
@@ -188,6 +189,63 @@ pub fn footprint_range(
     Some((sum / n as f64, (hi - lo) / 2.0))
 }
 
+/// The ranges a moving reading integrates over: the footprint swept from `from` to `to` (the
+/// beam moves during the reading interval, 4° at the low-risk level's 40 °/s), as the mean
+/// and half-spread of the depth cells it covers.
+pub fn swept_range(
+    depth: &DepthGrid,
+    from: [f64; 2],
+    to: [f64; 2],
+    beam_deg: f64,
+) -> Option<(f64, f64)> {
+    let len = (to[0] - from[0]).hypot(to[1] - from[1]);
+    let step = if depth.step_deg.is_finite() && depth.step_deg > 0.0 {
+        depth.step_deg
+    } else {
+        1.0
+    };
+    let n = ((len / (step / 2.0)).ceil() as usize).clamp(0, 64);
+    let (mut sum, mut k, mut lo, mut hi) = (0.0, 0usize, f64::INFINITY, f64::NEG_INFINITY);
+    for i in 0..=n {
+        let f = if n == 0 { 0.5 } else { i as f64 / n as f64 };
+        let p = [
+            from[0] + f * (to[0] - from[0]),
+            from[1] + f * (to[1] - from[1]),
+        ];
+        if let Some((m, h)) = footprint_range(depth, p[0], p[1], beam_deg) {
+            sum += m;
+            k += 1;
+            lo = lo.min(m - h);
+            hi = hi.max(m + h);
+        }
+    }
+    (k > 0).then(|| (sum / k as f64, (hi - lo) / 2.0))
+}
+
+/// The stretch of the line a reading may have integrated over: from the previous reading to
+/// half a step ahead (whether a reading is tagged at the end or the middle of its interval,
+/// that covers it), when the previous one is on the same line (within `max_gap_deg` and half a
+/// second), else the point itself.
+fn blur_span(prev: Option<&Reading>, r: &Reading, max_gap_deg: f64) -> ([f64; 2], [f64; 2]) {
+    let here = [r.pan_deg, r.tilt_deg];
+    match prev {
+        Some(q)
+            if (r.time_s - q.time_s).abs() <= 0.5
+                && (q.pan_deg - r.pan_deg).hypot(q.tilt_deg - r.tilt_deg) <= max_gap_deg =>
+        {
+            let h = [
+                (r.pan_deg - q.pan_deg) / 2.0,
+                (r.tilt_deg - q.tilt_deg) / 2.0,
+            ];
+            ([q.pan_deg, q.tilt_deg], [here[0] + h[0], here[1] + h[1]])
+        }
+        _ => (here, here),
+    }
+}
+
+/// Largest distance between consecutive readings of one line that still counts as blur, °.
+const MAX_BLUR_DEG: f64 = 8.0;
+
 /// A reading scored against its background.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Score {
@@ -261,9 +319,12 @@ pub fn score_all(
 ) -> Vec<Score> {
     let ranges: Vec<Option<(f64, f64)>> = readings
         .iter()
-        .map(|r| {
+        .enumerate()
+        .map(|(i, r)| {
+            let prev = i.checked_sub(1).and_then(|j| readings.get(j));
+            let (a, b) = blur_span(prev, r, MAX_BLUR_DEG);
             depth
-                .and_then(|d| footprint_range(d, r.pan_deg, r.tilt_deg, beam_deg))
+                .and_then(|d| swept_range(d, a, b, beam_deg))
                 .filter(|x| x.0 > 0.0)
         })
         .collect();
@@ -383,6 +444,7 @@ pub struct OnlineDetector {
     recent: Vec<f64>,
     index: Neighbours,
     z: Vec<f64>,
+    last: Option<Reading>,
 }
 
 /// The online verdict on one reading.
@@ -416,6 +478,7 @@ impl OnlineDetector {
             recent: Vec::new(),
             index: Neighbours::new(cfg.combine_radius_deg),
             z: Vec::new(),
+            last: None,
         }
     }
 
@@ -428,10 +491,12 @@ impl OnlineDetector {
 
     /// Scores one reading and updates the running estimates with it when it does not alarm.
     pub fn observe(&mut self, r: &Reading) -> Verdict {
+        let (a, b) = blur_span(self.last.as_ref(), r, MAX_BLUR_DEG);
+        self.last = Some(*r);
         let range = self
             .depth
             .as_ref()
-            .and_then(|d| footprint_range(d, r.pan_deg, r.tilt_deg, self.beam_deg))
+            .and_then(|d| swept_range(d, a, b, self.beam_deg))
             .filter(|x| x.0 > 0.0);
         let ambient = ambient_estimate(&self.ratios, self.ambient_ppm);
         let fallback = robust(&self.recent);
