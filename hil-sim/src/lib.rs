@@ -9,6 +9,8 @@
 //!   `apache-firmware` controller running on them.
 //! - [`lrf`], [`rmld`]: the range finder and the methane detector, speaking the line
 //!   protocols of `apache_protocol::{lrf, rmld}`.
+//! - [`depthcam`]: the RGB-D camera's depth stream (a RealSense D435's behaviour), answering
+//!   grab requests of `apache_protocol::depthcam`.
 //! - [`faults`]: seeded fault injection per port and device.
 //! - [`world`]: all of it advanced together in simulated time, with a byte queue per port.
 //! - [`ports`]: a world behind real pseudo-terminals or in-memory streams driven by tokio
@@ -19,6 +21,7 @@
 //! angles are degrees at every public interface.
 #![warn(missing_docs)]
 
+pub mod depthcam;
 pub mod faults;
 pub mod gas;
 pub mod lrf;

@@ -45,6 +45,13 @@ use crate::world::{Port, World, STEP_S};
 /// Device output bytes buffered per port while the host does not read, before dropping.
 pub const MAX_PENDING: usize = 64 * 1024;
 
+/// The same for the depth camera's port, whose frames are tens of kilobytes each: a few
+/// frames.
+pub const MAX_PENDING_DEPTHCAM: usize = 1 << 20;
+
+/// Number of byte-stream ports (PTU, LRF, RMLD, depth camera).
+const PORTS: usize = Port::ALL.len();
+
 /// Frames buffered each way on the virtual CAN bus.
 const CAN_QUEUE: usize = 1024;
 
@@ -159,6 +166,8 @@ pub struct SimHandles {
     pub lrf: DuplexStream,
     /// The RMLD's serial link.
     pub rmld: DuplexStream,
+    /// The depth camera's link (grab requests and depth frames).
+    pub depthcam: DuplexStream,
     /// The PTU's virtual CAN bus.
     pub can: SimCan,
     /// Fault injection and ground truth.
@@ -168,7 +177,7 @@ pub struct SimHandles {
 /// The simulation loop; poll [`SimRunner::run`] (or let the `spawn_*` functions do it).
 pub struct SimRunner<S> {
     world: Arc<Mutex<World>>,
-    ports: [S; 3],
+    ports: [S; PORTS],
     can: CanEnds,
     tick: Duration,
     warn_lag: Option<Duration>,
@@ -182,11 +191,13 @@ pub fn in_memory(world: World, cfg: InMemoryConfig) -> (SimHandles, SimRunner<Du
     let (ptu_h, ptu_s) = tokio::io::duplex(cfg.buffer);
     let (lrf_h, lrf_s) = tokio::io::duplex(cfg.buffer);
     let (rmld_h, rmld_s) = tokio::io::duplex(cfg.buffer);
+    let (cam_h, cam_s) = tokio::io::duplex(cfg.buffer);
     let (can, ends) = can_bus();
     let handles = SimHandles {
         ptu: ptu_h,
         lrf: lrf_h,
         rmld: rmld_h,
+        depthcam: cam_h,
         can,
         control: SimControl {
             world: world.clone(),
@@ -194,7 +205,7 @@ pub fn in_memory(world: World, cfg: InMemoryConfig) -> (SimHandles, SimRunner<Du
     };
     let runner = SimRunner {
         world,
-        ports: [ptu_s, lrf_s, rmld_s],
+        ports: [ptu_s, lrf_s, rmld_s, cam_s],
         can: ends,
         tick: cfg.tick,
         warn_lag: None,
@@ -223,6 +234,9 @@ pub struct PtyPaths {
     pub lrf_serial: String,
     /// The RMLD's serial port.
     pub rmld_serial: String,
+    /// The depth camera's port (empty from a simulator without one).
+    #[serde(default)]
+    pub depthcam_serial: String,
 }
 
 /// Configuration of the pseudo-terminal ports.
@@ -279,11 +293,13 @@ pub fn pty(
     let (m0, s0, ptu_serial) = open(Port::Ptu)?;
     let (m1, s1, lrf_serial) = open(Port::Lrf)?;
     let (m2, s2, rmld_serial) = open(Port::Rmld)?;
-    let slaves = vec![s0, s1, s2];
+    let (m3, s3, depthcam_serial) = open(Port::DepthCam)?;
+    let slaves = vec![s0, s1, s2, s3];
     let paths = PtyPaths {
         ptu_serial,
         lrf_serial,
         rmld_serial,
+        depthcam_serial,
     };
     let world = Arc::new(Mutex::new(world));
     let (can, ends) = can_bus();
@@ -296,7 +312,7 @@ pub fn pty(
     };
     let runner = SimRunner {
         world,
-        ports: [m0, m1, m2],
+        ports: [m0, m1, m2, m3],
         can: ends,
         tick: cfg.tick,
         warn_lag: cfg.warn_lag,
@@ -331,11 +347,11 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SimRunner<S> {
         interval.set_missed_tick_behavior(MissedTickBehavior::Burst);
         let start = tokio::time::Instant::now();
         let mut rbuf = vec![0u8; 4096];
-        let mut inbound: [Vec<u8>; 3] = Default::default();
-        let mut outbound: [Vec<u8>; 3] = Default::default();
+        let mut inbound: [Vec<u8>; PORTS] = Default::default();
+        let mut outbound: [Vec<u8>; PORTS] = Default::default();
         let mut can_out = Vec::new();
-        let mut closed = [false; 3];
-        let mut dropped = [0u64; 3];
+        let mut closed = [false; PORTS];
+        let mut dropped = [0u64; PORTS];
         let mut ticks: u64 = 0;
         loop {
             let due = interval.tick().await;
@@ -409,8 +425,13 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> SimRunner<S> {
                     if closed[i] {
                         outbound[i].clear();
                     }
-                    if outbound[i].len() > MAX_PENDING {
-                        let excess = outbound[i].len() - MAX_PENDING;
+                    let cap = if i == Port::DepthCam.index() {
+                        MAX_PENDING_DEPTHCAM
+                    } else {
+                        MAX_PENDING
+                    };
+                    if outbound[i].len() > cap {
+                        let excess = outbound[i].len() - cap;
                         outbound[i].drain(..excess);
                         dropped[i] += excess as u64;
                     }

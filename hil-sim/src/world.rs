@@ -1,5 +1,5 @@
-//! The simulated world: a scene, the PTU (real firmware on the simulated plant), the LRF and
-//! the RMLD, the fault injectors, and one byte queue per serial port, advanced together in
+//! The simulated world: a scene, the PTU (real firmware on the simulated plant), the LRF,
+//! the RMLD and the depth camera, the fault injectors, and one byte queue per serial port, advanced together in
 //! simulated time.
 //!
 //! [`World::step`] advances in fixed 1 ms substeps: host bytes enter the devices through the
@@ -25,6 +25,7 @@ use apache_protocol::can::CanFrame;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::depthcam::{DepthCam, DepthCamConfig};
 use crate::faults::{DeviceFault, DeviceFaultSchedule, FaultConfig, LinkFaults, LinkInjector};
 use crate::lrf::{Lrf, LrfConfig};
 use crate::ptu::{SimPtu, SimPtuConfig, SimPtuError};
@@ -43,23 +44,26 @@ pub enum Port {
     Lrf,
     /// The methane detector (`apache_protocol::rmld` lines).
     Rmld,
+    /// The depth camera (binary frames of `apache_protocol::depthcam`).
+    DepthCam,
 }
 
 impl Port {
     /// All ports, in index order.
-    pub const ALL: [Port; 3] = [Port::Ptu, Port::Lrf, Port::Rmld];
+    pub const ALL: [Port; 4] = [Port::Ptu, Port::Lrf, Port::Rmld, Port::DepthCam];
 
-    /// Index 0..3.
+    /// Index 0..4.
     pub const fn index(self) -> usize {
         self as usize
     }
 
-    /// Lower-case name (`ptu`, `lrf`, `rmld`).
+    /// Lower-case name (`ptu`, `lrf`, `rmld`, `depthcam`).
     pub const fn name(self) -> &'static str {
         match self {
             Port::Ptu => "ptu",
             Port::Lrf => "lrf",
             Port::Rmld => "rmld",
+            Port::DepthCam => "depthcam",
         }
     }
 }
@@ -75,6 +79,8 @@ pub struct WorldConfig {
     pub lrf: LrfConfig,
     /// The RMLD.
     pub rmld: RmldConfig,
+    /// The depth camera; `None` takes the scene's `[depth_camera]` table (or its defaults).
+    pub depthcam: Option<DepthCamConfig>,
     /// Injected faults.
     pub faults: FaultConfig,
 }
@@ -92,9 +98,9 @@ pub(crate) fn derive_seed(seed: u64, stream: u64) -> u64 {
 #[derive(Debug, Clone)]
 pub struct Faults {
     /// Host -> device injector per port (index [`Port::index`]).
-    pub to_device: [LinkInjector; 3],
+    pub to_device: [LinkInjector; 4],
     /// Device -> host injector per port.
-    pub to_host: [LinkInjector; 3],
+    pub to_host: [LinkInjector; 4],
     /// Scheduled device faults.
     pub schedule: DeviceFaultSchedule,
     can_rng: ChaCha8Rng,
@@ -103,7 +109,9 @@ pub struct Faults {
 impl Faults {
     fn new(cfg: &FaultConfig, world_seed: u64) -> Self {
         let seed = cfg.seed.unwrap_or_else(|| derive_seed(world_seed, 4));
-        let links = [&cfg.ptu, &cfg.lrf, &cfg.rmld];
+        // The camera's link has no faults of its own in the fault file (yet): a clean link.
+        let clean = LinkFaults::default();
+        let links = [&cfg.ptu, &cfg.lrf, &cfg.rmld, &clean];
         let inj = |dir: u64| {
             std::array::from_fn(|i| {
                 LinkInjector::new(links[i].clone(), derive_seed(seed, 16 + 2 * i as u64 + dir))
@@ -140,12 +148,14 @@ pub struct World {
     pub lrf: Lrf,
     /// The methane detector.
     pub rmld: Rmld,
+    /// The depth camera.
+    pub depthcam: DepthCam,
     /// The fault injectors.
     pub faults: Faults,
     steps: u64,
     carry_s: f64,
-    host_in: [Vec<u8>; 3],
-    host_out: [Vec<u8>; 3],
+    host_in: [Vec<u8>; 4],
+    host_out: [Vec<u8>; 4],
     scratch: Vec<u8>,
     dev_in: Vec<u8>,
     can_in: VecDeque<CanFrame>,
@@ -185,6 +195,12 @@ impl World {
         Ok(World {
             lrf: Lrf::new(cfg.lrf, derive_seed(cfg.seed, 1)),
             rmld: Rmld::new(cfg.rmld, derive_seed(cfg.seed, 2)),
+            depthcam: DepthCam::new(
+                cfg.depthcam
+                    .or_else(|| scene.depth_camera.clone())
+                    .unwrap_or_default(),
+                derive_seed(cfg.seed, 5),
+            ),
             faults: Faults::new(&cfg.faults, cfg.seed),
             scene,
             ptu,
@@ -274,6 +290,7 @@ impl World {
                     Port::Ptu => self.ptu.push_rx(&self.dev_in),
                     Port::Lrf => self.lrf.push_rx(&self.dev_in),
                     Port::Rmld => self.rmld.push_rx(&self.dev_in),
+                    Port::DepthCam => self.depthcam.push_rx(&self.dev_in),
                 }
             }
         }
@@ -293,6 +310,7 @@ impl World {
         let (pan, tilt) = self.ptu.pose_deg();
         self.lrf.step(t, pan, tilt, &self.scene);
         self.rmld.step(t, pan, tilt, &self.scene);
+        self.depthcam.step(t, pan, tilt, &self.scene);
         // Devices -> host.
         for port in Port::ALL {
             let i = port.index();
@@ -301,6 +319,7 @@ impl World {
                 Port::Ptu => self.ptu.drain_tx(&mut self.scratch),
                 Port::Lrf => self.lrf.drain_tx(&mut self.scratch),
                 Port::Rmld => self.rmld.drain_tx(&mut self.scratch),
+                Port::DepthCam => self.depthcam.drain_tx(&mut self.scratch),
             }
             self.faults.to_host[i].pass(t, &self.scratch, &mut self.host_out[i]);
         }

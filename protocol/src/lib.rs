@@ -7,6 +7,7 @@
 //! - [`can`]: the PTU link mapped onto classic CAN 2.0 frames.
 //! - [`lrf`], [`rmld`]: the ASCII line protocols of the laser range finder and the methane
 //!   detector.
+//! - [`depthcam`]: the depth camera's grab request and binary depth frame.
 //! - [`units`]: the fixed-point wire units and their conversions.
 //! - [`sign`]: HMAC-SHA256 frame signatures against forged and replayed frames.
 //!
@@ -30,6 +31,7 @@
 mod macros;
 
 pub mod can;
+pub mod depthcam;
 pub mod frame;
 pub mod line;
 pub mod lrf;

@@ -28,6 +28,7 @@ struct RawScene {
     boxes: Vec<RawBox>,
     #[serde(default)]
     gas: Vec<RawGas>,
+    depth_camera: Option<S<crate::depthcam::DepthCamConfig>>,
 }
 
 #[derive(Deserialize)]
@@ -278,6 +279,20 @@ impl Validator<'_> {
             .enumerate()
             .map(|(i, g)| self.gas(i, g))
             .collect::<Result<_, _>>()?;
+        let depth_camera = match &raw.depth_camera {
+            Some(c) => {
+                let cam = c.get_ref();
+                let objects = [
+                    ("plane", raw.plane.len()),
+                    ("cylinder", raw.cylinder.len()),
+                    ("box", raw.boxes.len()),
+                ];
+                cam.validate(&objects)
+                    .map_err(|(key, m)| self.err(c.span(), format!("depth_camera.{key}"), m))?;
+                Some(cam.clone())
+            }
+            None => None,
+        };
         Ok(Scene {
             name,
             description: raw.description,
@@ -287,6 +302,7 @@ impl Validator<'_> {
             cylinders,
             boxes,
             gas,
+            depth_camera,
         })
     }
 

@@ -195,6 +195,8 @@ pub struct Scene {
     pub boxes: Vec<BoxObj>,
     /// Gas volumes, in file order.
     pub gas: Vec<GasVolume>,
+    /// The depth camera's parameters (`[depth_camera]`), `None` for the defaults.
+    pub depth_camera: Option<crate::depthcam::DepthCamConfig>,
 }
 
 /// Which kind of object a ray hit.

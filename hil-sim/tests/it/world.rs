@@ -34,13 +34,13 @@ fn start_streaming(w: &mut World) {
 }
 
 /// All bytes of every port over `seconds` of a streaming run.
-fn record(cfg: WorldConfig, seconds: f64) -> [Vec<u8>; 3] {
+fn record(cfg: WorldConfig, seconds: f64) -> [Vec<u8>; 4] {
     let mut w = World::new(Scene::paper_lab(), cfg);
     start_streaming(&mut w);
     let mut frame = [0u8; MAX_PTU_FRAME];
     let n = encode(1, &PtuCommand::GetState, &mut frame).unwrap();
     w.host_write(Port::Ptu, &frame[..n]);
-    let mut out: [Vec<u8>; 3] = Default::default();
+    let mut out: [Vec<u8>; 4] = Default::default();
     let steps = (seconds * 1000.0).round() as u64;
     for _ in 0..steps / 10 {
         w.step(0.01);

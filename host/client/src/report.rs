@@ -46,6 +46,29 @@ pub struct ReportWindow {
     pub tilt_deg: [f64; 2],
 }
 
+/// How a risk job's depth map was made.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ReportDepth {
+    /// `"camera"`, `"lrf"` or `"camera+lrf"` (camera frames, LRF rows for their gaps).
+    pub source: String,
+    /// Camera part: slews to the poses, settling, frames, s.
+    pub camera_time_s: f64,
+    /// LRF part: the rows swept, s.
+    pub lrf_time_s: f64,
+    /// Camera poses flown.
+    pub poses: usize,
+    /// Camera frames fused.
+    pub frames: usize,
+    /// Grid cells ranged by the camera.
+    pub camera_cells: usize,
+    /// LRF rows swept (whole rows, or the spans of a row the camera left without range).
+    pub lrf_rows: usize,
+    /// Grid cells ranged by the LRF.
+    pub lrf_cells: usize,
+    /// Grid cells without a range before the LRF part.
+    pub gap_cells: usize,
+}
+
 /// `report.json` of one job.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
@@ -60,6 +83,9 @@ pub struct Report {
     /// The depth scan the risk strategy needs first, s (0 for other jobs).
     #[serde(default)]
     pub depth_scan_time_s: f64,
+    /// How the depth map was made (risk jobs): source and the time of each part.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth: Option<ReportDepth>,
     /// The plan's estimated time, s.
     #[serde(default)]
     pub planned_time_s: f64,

@@ -65,6 +65,8 @@ pub struct PortsConfig {
     pub rmld_serial: Option<String>,
     /// LRF serial port path.
     pub lrf_serial: Option<String>,
+    /// Depth camera port path (a simulator pty or a camera bridge); none: no camera.
+    pub depthcam_serial: Option<String>,
     /// Planner serial port path, or `pty` to create a pseudo-terminal.
     pub planner_serial: Option<String>,
     /// Optional loopback TCP address for a development planner link.
@@ -87,6 +89,7 @@ impl Default for PortsConfig {
             ptu_can_node: 1,
             rmld_serial: None,
             lrf_serial: None,
+            depthcam_serial: None,
             planner_serial: None,
             planner_tcp: None,
             ptu_baud: 115_200,
@@ -114,6 +117,68 @@ impl Default for PlannerLinkConfig {
         Self {
             key_file: None,
             clock_tolerance_s: 60.0,
+        }
+    }
+}
+
+/// Where a risk job's depth map comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DepthSource {
+    /// Depth camera frames only; cells it cannot range stay without depth.
+    Camera,
+    /// The LRF, one sweep per grid row (no camera needed).
+    Lrf,
+    /// Depth camera frames, then LRF rows over the cells the camera could not range; the LRF
+    /// alone when the head has no camera.
+    Auto,
+}
+
+impl DepthSource {
+    /// The name used in the configuration and the report.
+    pub fn name(self) -> &'static str {
+        match self {
+            DepthSource::Camera => "camera",
+            DepthSource::Lrf => "lrf",
+            DepthSource::Auto => "auto",
+        }
+    }
+}
+
+/// How the depth camera is used.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DepthCameraConfig {
+    /// The camera's pose on the head (on the tilt stage).
+    pub mount: crate::devices::depthcam::CameraMount,
+    /// Longest wait for one frame, ms.
+    pub timeout_ms: u64,
+    /// Exposure to arrival of a frame, ms.
+    pub latency_ms: f64,
+    /// Wait after the PTU arrives before the first frame, ms (the head rings down).
+    pub settle_ms: u64,
+    /// Frames fused per pose (the per-cell median over all of them averages the noise).
+    pub frames_per_pose: usize,
+    /// Overlap between neighbouring frames and beyond the window's edges, degrees.
+    pub overlap_deg: f64,
+    /// Pixels a cell needs to get a camera range.
+    pub min_points: usize,
+    /// Every how many gap rows the LRF probes a gap first (`auto`): the rows between are
+    /// swept only next to a probe row that found a surface. 1 sweeps every gap row.
+    pub gap_probe_every: usize,
+}
+
+impl Default for DepthCameraConfig {
+    fn default() -> Self {
+        Self {
+            mount: Default::default(),
+            timeout_ms: 2000,
+            latency_ms: 40.0,
+            settle_ms: 150,
+            frames_per_pose: 8,
+            overlap_deg: 2.0,
+            min_points: 2,
+            gap_probe_every: 3,
         }
     }
 }
@@ -152,6 +217,10 @@ pub struct DaemonConfig {
     pub telemetry_hz: u16,
     /// Depth scan grid step, degrees (requests may override it).
     pub depth_resolution_deg: f64,
+    /// Where a risk job's depth map comes from.
+    pub depth_source: DepthSource,
+    /// The depth camera's use.
+    pub depth_camera: DepthCameraConfig,
     /// Window used when a request's window is empty (all zero).
     pub default_window: Option<Window>,
     /// Half-width of a confirm job's window, degrees (requests may override it).
@@ -192,6 +261,8 @@ impl Default for DaemonConfig {
             command_retries: 3,
             telemetry_hz: 100,
             depth_resolution_deg: 0.5,
+            depth_source: DepthSource::Auto,
+            depth_camera: DepthCameraConfig::default(),
             default_window: None,
             confirm_radius_deg: 3.0,
             journal_batch: 10,
@@ -295,6 +366,22 @@ impl DaemonConfig {
         if !pos(self.depth_resolution_deg) || !pos(self.confirm_radius_deg) {
             return bad("depth_resolution_deg and confirm_radius_deg must be positive");
         }
+        let c = &self.depth_camera;
+        if c.timeout_ms == 0
+            || c.frames_per_pose == 0
+            || c.frames_per_pose > 100
+            || c.gap_probe_every == 0
+            || !(c.overlap_deg.is_finite() && (0.0..=20.0).contains(&c.overlap_deg))
+            || !latency_ok(c.latency_ms)
+            || c.settle_ms > 10_000
+            || !c.mount.offset_m.iter().all(|v| v.is_finite() && v.abs() < 2.0)
+        {
+            return bad(
+                "depth_camera: timeout_ms, frames_per_pose (1..=100) and gap_probe_every must be \
+                 positive, overlap_deg in [0, 20], latency_ms in [0, 1000), settle_ms at most \
+                 10000, mount.offset_m within 2 m",
+            );
+        }
         if !pos(self.raster.spacing_deg) || !pos(self.raster.velocity_deg_s) {
             return bad("raster spacing and velocity must be positive");
         }
@@ -360,6 +447,43 @@ impl Devices {
             Arc::new(StreamConnector::new(rmld, "rmld stream")),
             &cfg.driver_settings(),
         )
+    }
+
+    /// The devices of [`Devices::from_streams`] plus a depth camera on its own stream.
+    pub fn from_streams_with_camera<P, L, R, C>(
+        ptu: P,
+        lrf: L,
+        rmld: R,
+        cam: C,
+        cfg: &DaemonConfig,
+    ) -> Self
+    where
+        P: tokio::io::AsyncRead + tokio::io::AsyncWrite + Send + Unpin + 'static,
+        L: tokio::io::AsyncRead + tokio::io::AsyncWrite + Send + Unpin + 'static,
+        R: tokio::io::AsyncRead + tokio::io::AsyncWrite + Send + Unpin + 'static,
+        C: tokio::io::AsyncRead + tokio::io::AsyncWrite + Send + Unpin + 'static,
+    {
+        Self::from_streams(ptu, lrf, rmld, cfg).with_depth_camera(cfg.depth_camera(Arc::new(
+            StreamConnector::new(cam, "depthcam stream"),
+        )))
+    }
+}
+
+impl DaemonConfig {
+    /// The depth camera driver on `connector`, with this configuration's settings.
+    pub fn depth_camera(
+        &self,
+        connector: Arc<dyn crate::devices::Connector>,
+    ) -> Arc<dyn crate::devices::DepthCamera> {
+        let c = &self.depth_camera;
+        Arc::new(crate::devices::StreamDepthCamera::new(
+            connector,
+            crate::devices::depthcam::DepthCamDriverConfig {
+                timeout: Duration::from_millis(c.timeout_ms),
+                latency: Duration::from_secs_f64(c.latency_ms / 1000.0),
+                mount: c.mount,
+            },
+        ))
     }
 }
 

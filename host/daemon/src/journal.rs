@@ -89,6 +89,29 @@ pub struct JobSpec {
     pub planner: apache_analysis::planning::PlannerConfig,
 }
 
+/// How a job's depth map was made: which source, how long each part took.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DepthParts {
+    /// `"camera"`, `"lrf"` or `"camera+lrf"`.
+    pub source: String,
+    /// Camera part: slews, settling and frames, s.
+    pub camera_time_s: f64,
+    /// LRF part: the rows swept, s.
+    pub lrf_time_s: f64,
+    /// Camera poses flown.
+    pub poses: usize,
+    /// Frames fused.
+    pub frames: usize,
+    /// Cells ranged by the camera.
+    pub camera_cells: usize,
+    /// LRF rows swept (whole rows or gap spans).
+    pub lrf_rows: usize,
+    /// Cells ranged by the LRF.
+    pub lrf_cells: usize,
+    /// Cells the camera could not range before the LRF part.
+    pub gap_cells: usize,
+}
+
 /// One journal line.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "t", rename_all = "snake_case")]
@@ -109,6 +132,20 @@ pub enum Record {
         row: usize,
         /// `(col, row, range_m)` of every filled cell.
         cells: Vec<(usize, usize, f64)>,
+    },
+    /// The depth camera's frames at one pose were fused; the cells they filled.
+    DepthFrame {
+        /// Index of the pose in the job's list of camera poses.
+        pose: usize,
+        /// The camera's field of view (horizontal, vertical), degrees.
+        fov_deg: [f64; 2],
+        /// `(col, row, range_m)` of every filled cell.
+        cells: Vec<(usize, usize, f64)>,
+    },
+    /// How the depth map was made (written just before [`Record::DepthDone`]).
+    DepthParts {
+        /// The parts.
+        parts: DepthParts,
     },
     /// Depth scan finished after this many simulated seconds.
     DepthDone {
@@ -384,6 +421,14 @@ pub struct Replay {
     pub depth_cells: Vec<(usize, usize, f64)>,
     /// Depth scan duration, if it finished.
     pub depth_time_s: Option<f64>,
+    /// Camera poses whose frames were fused.
+    pub depth_frames: Vec<usize>,
+    /// The cells the camera filled (also in `depth_cells`).
+    pub camera_cells: Vec<(usize, usize, f64)>,
+    /// The camera's field of view, from its first fused frames.
+    pub camera_fov_deg: Option<[f64; 2]>,
+    /// How the depth map was made, if the depth scan finished.
+    pub depth_parts: Option<DepthParts>,
     /// The plan with every splice applied.
     pub segments: Option<Vec<Segment>>,
     /// Planned time of the original plan, s.
@@ -418,6 +463,17 @@ impl Replay {
                     r.depth_rows.push(*row);
                     r.depth_cells.extend_from_slice(cells);
                 }
+                Record::DepthFrame {
+                    pose,
+                    fov_deg,
+                    cells,
+                } => {
+                    r.depth_frames.push(*pose);
+                    r.depth_cells.extend_from_slice(cells);
+                    r.camera_cells.extend_from_slice(cells);
+                    r.camera_fov_deg.get_or_insert(*fov_deg);
+                }
+                Record::DepthParts { parts } => r.depth_parts = Some(parts.clone()),
                 Record::DepthDone { time_s } => r.depth_time_s = Some(*time_s),
                 Record::Plan {
                     segments,

@@ -8,7 +8,9 @@ use serde::Serialize;
 
 use apache_analysis::planning::{ply, render, GasImage, Reading, RegionSummary, RiskPlan, Window};
 
-pub(crate) use apache_client::report::{Report, ReportLeak, ReportRegion, ReportWindow};
+pub(crate) use apache_client::report::{
+    Report, ReportDepth, ReportLeak, ReportRegion, ReportWindow,
+};
 
 /// The report's view of a planned region.
 pub(crate) fn region(r: &RegionSummary) -> ReportRegion {

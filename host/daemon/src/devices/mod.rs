@@ -1,4 +1,5 @@
-//! Device drivers of the head: the PTU (over serial frames or CAN), the LRF and the RMLD.
+//! Device drivers of the head: the PTU (over serial frames or CAN), the LRF, the RMLD and the
+//! depth camera.
 //!
 //! Every driver runs as a background tokio task that owns its port, reopens it with backoff
 //! when it is lost, and hands time-stamped data to the daemon through a small handle
@@ -11,6 +12,7 @@
 //! [`can::CanBus`]).
 
 pub mod can;
+pub mod depthcam;
 pub mod line;
 pub mod lrf;
 pub mod ptu;
@@ -26,6 +28,7 @@ use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncWrite};
 use tokio::sync::mpsc;
 
+pub use depthcam::{DepthCamera, DepthFrame, StreamDepthCamera};
 pub use line::{LineDevice, LineDeviceConfig, LineModel, Stamped};
 pub use lrf::{LrfModel, LrfSample};
 pub use ptu::{Ptu, PtuConfig, PtuError};
@@ -217,6 +220,8 @@ pub struct Devices {
     pub lrf: LineDevice<LrfModel>,
     /// The remote methane leak detector.
     pub rmld: LineDevice<RmldModel>,
+    /// The depth camera, when the head has one.
+    pub depthcam: Option<Arc<dyn DepthCamera>>,
 }
 
 /// Driver settings shared by the three devices, taken from the daemon configuration.
@@ -264,7 +269,14 @@ impl Devices {
                 RmldModel,
                 LineDeviceConfig::for_rate("rmld", s.rmld_rate_hz, s.rmld_latency_s),
             ),
+            depthcam: None,
         }
+    }
+
+    /// The same devices with a depth camera.
+    pub fn with_depth_camera(mut self, cam: Arc<dyn DepthCamera>) -> Self {
+        self.depthcam = Some(cam);
+        self
     }
 
     /// Starts the drivers with the PTU on a CAN bus.

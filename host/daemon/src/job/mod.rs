@@ -79,6 +79,8 @@ struct Job {
     scan_origin: Instant,
     scan_started: bool,
     depth_time_s: f64,
+    /// How the depth map was made (a risk job's depth scan).
+    depth_parts: Option<crate::journal::DepthParts>,
     planned_time_s: f64,
     grid: Option<DepthGrid>,
     filled: Vec<(usize, usize, f64)>,
@@ -135,6 +137,7 @@ pub(crate) async fn run(
             scan_origin: Instant::now(),
             scan_started: false,
             depth_time_s: replay.depth_time_s.unwrap_or(0.0),
+            depth_parts: replay.depth_parts.clone(),
             planned_time_s: replay.planned_time_s,
             grid: None,
             filled: Vec::new(),

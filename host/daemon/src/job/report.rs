@@ -74,6 +74,17 @@ impl Job {
             state: state.to_string(),
             scan_time_s: self.scan_time(),
             depth_scan_time_s: self.depth_time_s,
+            depth: self.depth_parts.as_ref().map(|d| report::ReportDepth {
+                source: d.source.clone(),
+                camera_time_s: d.camera_time_s,
+                lrf_time_s: d.lrf_time_s,
+                poses: d.poses,
+                frames: d.frames,
+                camera_cells: d.camera_cells,
+                lrf_rows: d.lrf_rows,
+                lrf_cells: d.lrf_cells,
+                gap_cells: d.gap_cells,
+            }),
             planned_time_s: self.planned_time_s,
             samples: self.readings.len(),
             regions: rp

@@ -1,4 +1,5 @@
-//! The two scans over a list of segments: the depth scan (one LRF sweep per grid row) and
+//! The two scans over a list of segments: the depth scan (depth camera frames, LRF rows for
+//! what the camera could not range, or one LRF sweep per grid row) and
 //! the gas scan (the plan, with refinements and remainders spliced in as it goes), and the
 //! recovery of a segment that did not complete.
 
@@ -10,13 +11,17 @@ use tokio::time::Instant;
 
 use super::fly::{Interrupt, SegError};
 use super::{Job, Phase, Stop};
-use crate::devices::PtuError;
-use crate::journal::{Record, Replay};
+use crate::config::DepthSource;
+use crate::devices::depthcam::{camera_poses, cells_from_points};
+use crate::devices::{DepthCamera, PtuError};
+use crate::journal::{DepthParts, Record, Replay};
 use crate::safety::dist;
 
 impl Job {
-    /// Sweeps the window row by row with the LRF (rows a replay finished are skipped) and
-    /// returns the filled depth grid.
+    /// Makes the depth grid of the window from the configured source (see
+    /// [`DepthSource`]): depth camera frames at as few poses as its field of view allows,
+    /// then LRF rows where needed. Work a replay finished (camera poses, rows) is not done
+    /// again.
     pub(super) async fn depth_scan(&mut self, replay: &Replay) -> Result<DepthGrid, Stop> {
         let mut grid = DepthGrid::for_window(&self.spec.window, self.spec.depth_step_deg);
         for &(c, r, v) in &replay.depth_cells {
@@ -25,40 +30,335 @@ impl Job {
             }
         }
         if replay.depth_time_s.is_some() {
+            self.depth_parts = replay.depth_parts.clone();
             return Ok(grid);
         }
         self.enter(HeadState::DepthScan, "depth_scan")?;
+        let source = self.inner.cfg.depth_source;
+        let cam = self.inner.devices.depthcam.clone();
+        let mut parts = replay.depth_parts.clone().unwrap_or_default();
+        let t_all = Instant::now();
+        // The camera's cells alone (a resumed job's grid also holds LRF cells).
+        let mut camera_grid = grid.clone();
+        camera_grid.ranges_m.iter_mut().for_each(|v| *v = None);
+        for &(c, r, v) in &replay.camera_cells {
+            camera_grid.set(c, r, Some(v));
+        }
+        let camera_ok = match (source, cam) {
+            (DepthSource::Lrf, _) => false,
+            (DepthSource::Camera, None) => {
+                return Err(Stop::Fail(
+                    "depth_source = camera but the head has no depth camera".into(),
+                ))
+            }
+            (DepthSource::Auto, None) => false,
+            (_, Some(cam)) => {
+                self.grid = Some(grid);
+                let t0 = Instant::now();
+                let ok = self
+                    .camera_scan(cam.as_ref(), replay, &mut camera_grid, &mut parts)
+                    .await?;
+                parts.camera_time_s += (Instant::now() - t0).as_secs_f64();
+                grid = self
+                    .grid
+                    .take()
+                    .ok_or_else(|| Stop::Fail("depth grid lost".into()))?;
+                if !ok && source == DepthSource::Camera {
+                    return Err(Stop::Fail("the depth camera gave no usable frame".into()));
+                }
+                ok
+            }
+        };
+        parts.camera_cells = camera_grid.ranges_m.iter().flatten().count();
+        let lrf_cells_before = grid.ranges_m.iter().flatten().count();
+        let t_lrf = Instant::now();
+        match (source, camera_ok) {
+            (DepthSource::Camera, _) => {}
+            (DepthSource::Auto, true) => {
+                let gaps = gap_spans(&camera_grid);
+                parts.gap_cells = camera_grid.ranges_m.iter().filter(|v| v.is_none()).count();
+                grid = self
+                    .probe_gaps(grid, &gaps, replay, &mut parts)
+                    .await?;
+            }
+            _ => {
+                let all: Vec<(usize, Vec<(usize, usize)>)> = (0..grid.rows)
+                    .map(|r| (r, vec![(0, grid.cols.saturating_sub(1))]))
+                    .collect();
+                parts.gap_cells = grid.ranges_m.iter().filter(|v| v.is_none()).count();
+                grid = self.lrf_rows(grid, &all, replay, &mut parts).await?;
+            }
+        }
+        parts.lrf_time_s += (Instant::now() - t_lrf).as_secs_f64();
+        parts.lrf_cells = grid
+            .ranges_m
+            .iter()
+            .flatten()
+            .count()
+            .saturating_sub(lrf_cells_before);
+        parts.source = match (parts.frames > 0, parts.lrf_rows > 0) {
+            (true, true) => "camera+lrf",
+            (true, false) => "camera",
+            _ => "lrf",
+        }
+        .to_string();
+        self.depth_time_s += (Instant::now() - t_all).as_secs_f64();
+        tracing::info!(
+            source = parts.source,
+            camera_s = parts.camera_time_s,
+            lrf_s = parts.lrf_time_s,
+            poses = parts.poses,
+            lrf_rows = parts.lrf_rows,
+            camera_cells = parts.camera_cells,
+            lrf_cells = parts.lrf_cells,
+            "depth map made"
+        );
+        self.journal(&Record::DepthParts {
+            parts: parts.clone(),
+        })?;
+        self.depth_parts = Some(parts);
+        self.journal(&Record::DepthDone {
+            time_s: self.depth_time_s,
+        })?;
+        Ok(grid)
+    }
+
+    /// Camera frames over the window: the first at its centre (which tells the field of
+    /// view), then at the poses that cover it; every frame at a settled, pose-tagged pose,
+    /// fused into `self.grid` and `camera_grid`. Returns whether any frame was fused.
+    async fn camera_scan(
+        &mut self,
+        cam: &dyn DepthCamera,
+        replay: &Replay,
+        camera_grid: &mut DepthGrid,
+        parts: &mut DepthParts,
+    ) -> Result<bool, Stop> {
+        let w = self.spec.window;
+        let l = *self.motion.limits();
+        let clamp = |p: [f64; 2]| {
+            [
+                p[0].clamp(l.pan_deg[0], l.pan_deg[1]),
+                p[1].clamp(l.tilt_deg[0], l.tilt_deg[1]),
+            ]
+        };
+        let centre = clamp([
+            (w.pan_deg[0] + w.pan_deg[1]) / 2.0,
+            (w.tilt_deg[0] + w.tilt_deg[1]) / 2.0,
+        ]);
+        let mut fov = replay.camera_fov_deg;
+        let mut any = !replay.depth_frames.is_empty();
+        if !replay.depth_frames.contains(&0) {
+            if let Some(f) = self.camera_pose(cam, 0, centre, camera_grid, parts).await? {
+                fov = Some(f);
+                any = true;
+            }
+        }
+        let Some(fov) = fov else {
+            self.note_fault("depth camera: no frame at the window centre".into())?;
+            return Ok(any);
+        };
+        let cfg = self.inner.cfg.depth_camera;
+        let poses = camera_poses(w.pan_deg, w.tilt_deg, (fov[0], fov[1]), cfg.overlap_deg);
+        if poses.len() > 1 {
+            for (k, p) in poses.into_iter().enumerate() {
+                let k = k + 1;
+                if replay.depth_frames.contains(&k) {
+                    continue;
+                }
+                if self
+                    .camera_pose(cam, k, clamp(p), camera_grid, parts)
+                    .await?
+                    .is_some()
+                {
+                    any = true;
+                }
+            }
+        }
+        Ok(any)
+    }
+
+    /// Flies to `pose` through the motion gate, lets it settle, grabs the configured frames
+    /// (each tagged with the PTU pose at its exposure), fuses them and journals the cells.
+    /// Returns the camera's field of view, or `None` when no frame was had there.
+    async fn camera_pose(
+        &mut self,
+        cam: &dyn DepthCamera,
+        index: usize,
+        pose: [f64; 2],
+        camera_grid: &mut DepthGrid,
+        parts: &mut DepthParts,
+    ) -> Result<Option<[f64; 2]>, Stop> {
+        let cfg = self.inner.cfg.depth_camera;
+        let mut attempts = 0;
+        loop {
+            self.checkpoint(HeadState::DepthScan, Some(Phase::Depth))
+                .await?;
+            match self.fly(Segment::Slew { to: pose }, Phase::Depth).await {
+                Ok(()) => break,
+                Err(Interrupt::Seg(SegError::Route(e))) => {
+                    self.note_fault(format!("depth camera pose {index} unreachable ({e})"))?;
+                    return Ok(None);
+                }
+                Err(_) if attempts < 5 => {
+                    attempts += 1;
+                    let _ = self.motion.stop().await;
+                    tokio::time::sleep(Duration::from_millis(100)).await;
+                }
+                Err(_) => {
+                    self.note_fault(format!("depth camera pose {index} not reached"))?;
+                    return Ok(None);
+                }
+            }
+        }
+        parts.poses += 1;
+        tokio::time::sleep(Duration::from_millis(cfg.settle_ms)).await;
+        let mut points = Vec::new();
+        let mut fov = None;
+        let mut failures = 0;
+        let mut got = 0;
+        while got < cfg.frames_per_pose && failures < 3 {
+            match cam.grab().await {
+                Ok(frame) => {
+                    let at = self
+                        .motion
+                        .pose_at(frame.taken)
+                        .or_else(|| self.motion.pose())
+                        .unwrap_or(pose);
+                    if dist(at, pose) > 0.3 {
+                        // The head moved during the exposure: the frame's pose is unsure.
+                        tracing::warn!(?at, ?pose, "depth frame taken away from its pose; dropped");
+                        failures += 1;
+                        continue;
+                    }
+                    let (h, v) = frame.fov_deg();
+                    fov = Some([h, v]);
+                    points.extend(frame.head_points(at));
+                    got += 1;
+                }
+                Err(e) => {
+                    tracing::warn!(error = %e, camera = cam.describe(), "depth frame failed");
+                    failures += 1;
+                }
+            }
+        }
+        parts.frames += got;
+        if got == 0 {
+            self.note_fault(format!("depth camera: no frame at pose {index}"))?;
+            return Ok(None);
+        }
+        let Some(grid) = self.grid.as_mut() else {
+            return Err(Stop::Fail("depth grid lost".into()));
+        };
+        let cells: Vec<(usize, usize, f64)> =
+            cells_from_points(grid, &points, cfg.min_points)
+                .into_iter()
+                .filter(|&(c, r, _)| grid.get(c, r).is_none())
+                .collect();
+        for &(c, r, v) in &cells {
+            grid.set(c, r, Some(v));
+            camera_grid.set(c, r, Some(v));
+        }
+        self.journal(&Record::DepthFrame {
+            pose: index,
+            fov_deg: fov.unwrap_or([0.0, 0.0]),
+            cells,
+        })?;
+        Ok(fov)
+    }
+
+    /// LRF rows over the camera's gaps, coarse to fine: every `gap_probe_every`-th gap row
+    /// (and the last) first; a row between probes only when a probe row within that many
+    /// rows found a surface in its gaps (a gap with nothing at all, such as an open window,
+    /// costs its probe rows only).
+    async fn probe_gaps(
+        &mut self,
+        grid: DepthGrid,
+        gaps: &[(usize, Vec<(usize, usize)>)],
+        replay: &Replay,
+        parts: &mut DepthParts,
+    ) -> Result<DepthGrid, Stop> {
+        let every = self.inner.cfg.depth_camera.gap_probe_every.max(1);
+        let probes: Vec<(usize, Vec<(usize, usize)>)> = gaps
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| k % every == 0 || k + 1 == gaps.len())
+            .map(|(_, g)| g.clone())
+            .collect();
+        let grid = self.lrf_rows(grid, &probes, replay, parts).await?;
+        let found: Vec<usize> = probes
+            .iter()
+            .filter(|(r, spans)| {
+                spans
+                    .iter()
+                    .any(|&(a, b)| (a..=b).any(|c| grid.get(c, *r).is_some()))
+            })
+            .map(|(r, _)| *r)
+            .collect();
+        let rest: Vec<(usize, Vec<(usize, usize)>)> = gaps
+            .iter()
+            .filter(|(r, _)| !probes.iter().any(|(p, _)| p == r))
+            .filter(|(r, _)| {
+                let near = |p: usize| p.abs_diff(*r) <= every;
+                found.iter().any(|&p| near(p)) || !probes.iter().any(|(p, _)| near(*p))
+            })
+            .cloned()
+            .collect();
+        self.lrf_rows(grid, &rest, replay, parts).await
+    }
+
+    /// Sweeps the LRF over `rows` (row index and column spans), boustrophedon; rows a replay
+    /// finished are skipped. Each row's filled cells are journaled when its last span is
+    /// flown.
+    async fn lrf_rows(
+        &mut self,
+        grid: DepthGrid,
+        rows: &[(usize, Vec<(usize, usize)>)],
+        replay: &Replay,
+        parts: &mut DepthParts,
+    ) -> Result<DepthGrid, Stop> {
         let step = grid.step_deg;
         let l = self.motion.limits();
         // One LRF reading per cell along a row: step × rate, with a margin for jitter.
         let v = (step * self.inner.cfg.lrf_rate_hz * 0.8).min(l.max_vel_deg_s * 0.9);
-        let mut rows = Vec::new();
-        for r in 0..grid.rows {
-            if replay.depth_rows.contains(&r) {
+        let mut sweeps = Vec::new();
+        let mut flown_rows = 0;
+        for (r, spans) in rows {
+            let r = *r;
+            if replay.depth_rows.contains(&r) || spans.is_empty() {
                 continue;
             }
-            let (p0, t) = grid.angles(0, r);
-            let (p1, _) = grid.angles(grid.cols.saturating_sub(1), r);
-            let (a, b) = if rows.len() % 2 == 0 {
-                (p0, p1)
-            } else {
-                (p1, p0)
-            };
-            rows.push(Segment::Sweep {
-                from: [a, t],
-                to: [b, t],
-                velocity_deg_s: v,
-                risk: Risk::Medium,
-                region: r,
-            });
+            let forward = flown_rows % 2 == 0;
+            flown_rows += 1;
+            let mut row: Vec<Segment> = spans
+                .iter()
+                .map(|&(a, b)| {
+                    let (p0, t) = grid.angles(a, r);
+                    let (p1, _) = grid.angles(b, r);
+                    let (from, to) = if forward { (p0, p1) } else { (p1, p0) };
+                    Segment::Sweep {
+                        from: [from, t],
+                        to: [to, t],
+                        velocity_deg_s: v,
+                        risk: Risk::Medium,
+                        region: r,
+                    }
+                })
+                .collect();
+            if !forward {
+                row.reverse();
+            }
+            sweeps.extend(row);
+        }
+        parts.lrf_rows += flown_rows;
+        if sweeps.is_empty() {
+            return Ok(grid);
         }
         let start = self.motion.pose().unwrap_or([0.0, 0.0]);
         let segs = self
             .motion
-            .secure(&rows, start)
+            .secure(&sweeps, start)
             .map_err(|e| Stop::Fail(format!("depth scan cannot be made safe: {e}")))?;
         self.grid = Some(grid);
-        let t0 = Instant::now();
         let mut segs = segs;
         let mut i = 0;
         while i < segs.len() {
@@ -85,10 +385,6 @@ impl Job {
                 }
             }
         }
-        self.depth_time_s += (Instant::now() - t0).as_secs_f64();
-        self.journal(&Record::DepthDone {
-            time_s: self.depth_time_s,
-        })?;
         self.grid
             .take()
             .ok_or_else(|| Stop::Fail("depth grid lost".into()))
@@ -319,5 +615,67 @@ impl Job {
             }
             Interrupt::Refine(_) => Ok(false),
         }
+    }
+}
+
+/// The cells without a range, per row: `(row, [(first col, last col)])`, spans closer than
+/// three cells merged (one sweep is cheaper than a stop and a restart) and padded by a cell
+/// on each side so the LRF samples the span's edges at speed.
+pub(super) fn gap_spans(grid: &DepthGrid) -> Vec<(usize, Vec<(usize, usize)>)> {
+    let mut out = Vec::new();
+    for r in 0..grid.rows {
+        let mut spans: Vec<(usize, usize)> = Vec::new();
+        for c in 0..grid.cols {
+            if grid.get(c, r).is_some() {
+                continue;
+            }
+            match spans.last_mut() {
+                Some(last) if c <= last.1 + 3 => last.1 = c,
+                _ => spans.push((c, c)),
+            }
+        }
+        if spans.is_empty() {
+            continue;
+        }
+        let last = grid.cols.saturating_sub(1);
+        let mut padded: Vec<(usize, usize)> = Vec::new();
+        for (a, b) in spans {
+            let (a, b) = (a.saturating_sub(1), (b + 1).min(last));
+            match padded.last_mut() {
+                Some(p) if a <= p.1 => p.1 = b,
+                _ => padded.push((a, b)),
+            }
+        }
+        out.push((r, padded));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use apache_analysis::planning::Window;
+
+    #[test]
+    fn gaps_merge_and_pad() {
+        let w = Window {
+            pan_deg: [0.0, 19.0],
+            tilt_deg: [0.0, 2.0],
+        };
+        let mut g = DepthGrid::for_window(&w, 1.0);
+        for r in 0..g.rows {
+            for c in 0..g.cols {
+                g.set(c, r, Some(3.0));
+            }
+        }
+        // Row 1: holes at 5, 7 (merged) and 15; row 2: a hole at the last column.
+        for c in [5, 7, 15] {
+            g.set(c, 1, None);
+        }
+        g.set(19, 2, None);
+        assert_eq!(
+            gap_spans(&g),
+            vec![(1, vec![(4, 8), (14, 16)]), (2, vec![(18, 19)])]
+        );
     }
 }

@@ -86,7 +86,8 @@ pub(super) fn fresh_setup(
         std::fs::remove_dir_all(&data_dir)
             .with_context(|| format!("cannot clear {}", data_dir.display()))?;
     }
-    let cfg = daemon_config(scene, data_dir);
+    let mut cfg = daemon_config(scene, data_dir);
+    cfg.depth_source = args.depth_source();
     let world_cfg = apache_hil_sim::world::WorldConfig {
         seed: args.seed,
         ..Default::default()
@@ -112,6 +113,7 @@ async fn run_job(scene: &Scene, kind: Kind, args: &Args) -> anyhow::Result<Repor
         sim.ptu,
         sim.lrf,
         sim.rmld,
+        sim.depthcam,
     );
     let (report, bytes, job_id) = tokio::select! {
         r = job => r?,
@@ -137,13 +139,14 @@ async fn inspect(
     ptu: tokio::io::DuplexStream,
     lrf: tokio::io::DuplexStream,
     rmld: tokio::io::DuplexStream,
+    depthcam: tokio::io::DuplexStream,
 ) -> anyhow::Result<(Report, Vec<u8>, u32)> {
     let name = kind.name();
     let high = cfg
         .planner
         .level(Risk::High)
         .context("the planner has no high-risk scan parameters")?;
-    let (daemon, link, client) = start_daemon(cfg, ptu, lrf, rmld, name).await?;
+    let (daemon, link, client) = start_daemon(cfg, ptu, lrf, rmld, Some(depthcam), name).await?;
 
     let strategy = match kind {
         Kind::Raster => Strategy::Raster(LineParams {
@@ -189,16 +192,20 @@ async fn inspect(
     Ok((report, bytes, job))
 }
 
-/// Starts the daemon on the simulator's streams and a planner client on an in-memory link,
-/// and waits until the head is ready.
+/// Starts the daemon on the simulator's streams (with the depth camera when `depthcam` is
+/// given) and a planner client on an in-memory link, and waits until the head is ready.
 pub(super) async fn start_daemon(
     cfg: DaemonConfig,
     ptu: tokio::io::DuplexStream,
     lrf: tokio::io::DuplexStream,
     rmld: tokio::io::DuplexStream,
+    depthcam: Option<tokio::io::DuplexStream>,
     name: &str,
 ) -> anyhow::Result<(DaemonHandle, tokio::task::JoinHandle<()>, PlannerClient)> {
-    let devices = Devices::from_streams(ptu, lrf, rmld, &cfg);
+    let devices = match depthcam {
+        Some(cam) => Devices::from_streams_with_camera(ptu, lrf, rmld, cam, &cfg),
+        None => Devices::from_streams(ptu, lrf, rmld, &cfg),
+    };
     let daemon = Daemon::start(cfg, devices)
         .await
         .context("cannot start the daemon")?;

@@ -1,8 +1,8 @@
 //! `apache-head demo`: the whole inspection of a scene, raster vs. risk-based, in simulated time.
 //!
 //! Everything runs in this process on one current-thread tokio runtime with the clock paused:
-//! the `apache_hil_sim` world (the real PTU firmware on the simulated plant, the LRF and the
-//! RMLD) behind in-memory byte streams that carry exactly the bytes of the serial ports, the
+//! the `apache_hil_sim` world (the real PTU firmware on the simulated plant, the LRF, the
+//! RMLD and the depth camera) behind in-memory byte streams that carry exactly the bytes of the serial ports, the
 //! daemon on top of them, and a [`PlannerClient`](apache_client::PlannerClient) over an
 //! in-memory planner link. With the clock paused, tokio jumps straight to the next timer
 //! whenever every task waits, so a multi-minute inspection takes seconds of wall time and the
@@ -52,6 +52,22 @@ pub struct Args {
     /// spacing (1° by default), so the risk map is as fine as the finest scan it selects.
     #[arg(long, value_parser = crate::args::positive)]
     pub depth_resolution: Option<f64>,
+    /// Where the risk run's depth map comes from: `auto` (depth camera frames, LRF rows for
+    /// what the camera cannot range), `camera` or `lrf` (one LRF sweep per grid row).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "camera", "lrf"])]
+    pub depth_source: String,
+}
+
+impl Args {
+    /// The daemon's depth source for the risk run.
+    pub fn depth_source(&self) -> apache_daemon::config::DepthSource {
+        use apache_daemon::config::DepthSource;
+        match self.depth_source.as_str() {
+            "camera" => DepthSource::Camera,
+            "lrf" => DepthSource::Lrf,
+            _ => DepthSource::Auto,
+        }
+    }
 }
 
 /// Runs `apache-head demo`.

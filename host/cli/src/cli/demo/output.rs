@@ -49,8 +49,19 @@ pub struct RasterRun {
 pub struct RiskRun {
     /// Gas scan: first motion to last reading, simulated s.
     pub scan_time_s: f64,
-    /// The LRF scan that the risk strategy needs first, simulated s.
+    /// The depth scan that the risk strategy needs first (camera frames and LRF rows),
+    /// simulated s.
     pub depth_scan_time_s: f64,
+    /// The same: the whole depth acquisition, simulated s.
+    pub depth_time_s: f64,
+    /// Where the depth map came from: `"camera"`, `"lrf"` or `"camera+lrf"`.
+    pub depth_source: String,
+    /// The depth camera's part of it (slews, settling, frames), simulated s.
+    pub depth_camera_time_s: f64,
+    /// The LRF's part of it (whole rows, or the spans the camera could not range), s.
+    pub depth_lrf_time_s: f64,
+    /// LRF rows swept for the depth map.
+    pub depth_lrf_rows: usize,
     /// RMLD readings taken.
     pub samples: usize,
     /// Leaks found.
@@ -150,6 +161,17 @@ impl DemoReport {
             risk: RiskRun {
                 scan_time_s: risk.scan_time_s,
                 depth_scan_time_s: risk.depth_scan_time_s,
+                depth_time_s: risk.depth_scan_time_s,
+                depth_source: risk
+                    .depth
+                    .as_ref()
+                    .map_or_else(|| "lrf".to_owned(), |d| d.source.clone()),
+                depth_camera_time_s: risk.depth.as_ref().map_or(0.0, |d| d.camera_time_s),
+                depth_lrf_time_s: risk
+                    .depth
+                    .as_ref()
+                    .map_or(risk.depth_scan_time_s, |d| d.lrf_time_s),
+                depth_lrf_rows: risk.depth.as_ref().map_or(0, |d| d.lrf_rows),
                 samples: risk.samples,
                 leaks: leaks(scene, &risk.leaks),
                 regions: risk.regions.iter().map(DemoRegion::from).collect(),
@@ -276,6 +298,21 @@ pub fn table(
             depth,
             r.samples,
             r.leaks.len()
+        );
+    }
+    if let Some(d) = &risk.depth {
+        let _ = writeln!(
+            s,
+            "\ndepth map of the risk run: {}; camera {:.1} s ({} pose(s), {} frames, {} cells), \
+             LRF {:.1} s ({} row(s), {} cells)",
+            d.source,
+            d.camera_time_s,
+            d.poses,
+            d.frames,
+            d.camera_cells,
+            d.lrf_time_s,
+            d.lrf_rows,
+            d.lrf_cells
         );
     }
     let _ = writeln!(s, "\nleaks");

@@ -172,7 +172,7 @@ async fn confirm_all(
     let data_dir = cfg.data_dir.clone();
     let jobs = async {
         let (daemon, link, client) =
-            start_daemon(cfg, sim.ptu, sim.lrf, sim.rmld, "confirm").await?;
+            start_daemon(cfg, sim.ptu, sim.lrf, sim.rmld, None, "confirm").await?;
         let mut reports = Vec::new();
         for (c, job_id) in cands.iter().zip(1u32..) {
             let name = format!("confirm {job_id}");
