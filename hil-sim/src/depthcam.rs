@@ -144,7 +144,10 @@ impl DepthCamConfig {
         for (k, v) in [("hfov_deg", self.hfov_deg), ("vfov_deg", self.vfov_deg)] {
             pos(k, v)?;
             if v >= 170.0 {
-                return Err((k, format!("a pinhole camera sees less than 170 degrees, not {v}")));
+                return Err((
+                    k,
+                    format!("a pinhole camera sees less than 170 degrees, not {v}"),
+                ));
             }
         }
         let max = apache_protocol::depthcam::MAX_WIDTH;
@@ -178,7 +181,10 @@ impl DepthCamConfig {
         prob("flying_prob", self.flying_prob)?;
         prob("dark_dropout", self.dark_dropout)?;
         if !self.mount_m.iter().all(|v| v.is_finite() && v.abs() < 2.0) {
-            return Err(("mount_m", "must be finite and within 2 m of the axes".into()));
+            return Err((
+                "mount_m",
+                "must be finite and within 2 m of the axes".into(),
+            ));
         }
         for (key, list) in [("dark", &self.dark), ("shiny", &self.shiny)] {
             for name in list {
@@ -188,11 +194,17 @@ impl DepthCamConfig {
                     .and_then(|s| s.split_once('['))
                     .and_then(|(kind, i)| {
                         let i: usize = i.parse().ok()?;
-                        objects.iter().find(|(k, _)| *k == kind).map(|(_, n)| i < *n)
+                        objects
+                            .iter()
+                            .find(|(k, _)| *k == kind)
+                            .map(|(_, n)| i < *n)
                     })
                     .unwrap_or(false);
                 if !ok {
-                    return Err((key, format!("{name:?} is not an object of the scene (e.g. \"box[0]\")")));
+                    return Err((
+                        key,
+                        format!("{name:?} is not an object of the scene (e.g. \"box[0]\")"),
+                    ));
                 }
             }
         }
@@ -483,11 +495,47 @@ mod tests {
     }
 
     #[test]
+    fn scene_table_is_read_and_checked() {
+        let base = "name = \"w\"\n[head]\nposition = [0.0, 0.0, 1.0]\n[inspection]\n\
+                    pan_deg = [-10.0, 10.0]\ntilt_deg = [-10.0, 10.0]\n[[box]]\n\
+                    center = [3.0, 0.0, 1.0]\nsize = [1.0, 1.0, 1.0]\n";
+        let ok = Scene::from_toml_str(
+            &format!("{base}[depth_camera]\nmax_range_m = 6.0\ndark = [\"box[0]\"]\n"),
+            "ok.toml",
+        )
+        .unwrap();
+        let cam = ok.depth_camera.unwrap();
+        assert_eq!(cam.max_range_m, 6.0);
+        assert_eq!(cam.hfov_deg, 87.0);
+        for bad in [
+            "dark = [\"box[1]\"]",
+            "shiny = [\"pipe[0]\"]",
+            "min_range_m = 12.0",
+            "flying_prob = 1.5",
+            "width = 0",
+            "bogus = 1",
+        ] {
+            let e = Scene::from_toml_str(&format!("{base}[depth_camera]\n{bad}\n"), "bad.toml");
+            assert!(e.is_err(), "{bad}");
+        }
+        let plant = Scene::load(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/scenes/plant-corner.toml"
+        ))
+        .unwrap();
+        assert_eq!(plant.depth_camera.unwrap().dark, vec!["box[1]".to_string()]);
+        assert!(Scene::paper_lab().depth_camera.is_none());
+    }
+
+    #[test]
     fn dark_and_shiny_objects_drop_returns() {
         let scene = wall(3.0);
         let count = |cfg: DepthCamConfig| {
             let mut c = DepthCam::new(cfg, 4);
-            c.render(20.0, 0.0, &scene).iter().filter(|&&m| m > 0).count()
+            c.render(20.0, 0.0, &scene)
+                .iter()
+                .filter(|&&m| m > 0)
+                .count()
         };
         let plain = count(DepthCamConfig::default());
         let dark = count(DepthCamConfig {

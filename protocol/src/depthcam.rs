@@ -31,7 +31,8 @@ pub const MAX_WIDTH: u16 = 1280;
 /// Tallest image a frame may carry, pixels.
 pub const MAX_HEIGHT: u16 = 800;
 /// Longest frame on the wire, bytes (derived from the largest image).
-pub const MAX_FRAME_LEN: usize = HEADER_LEN + 2 * (MAX_WIDTH as usize) * (MAX_HEIGHT as usize) + CRC_LEN;
+pub const MAX_FRAME_LEN: usize =
+    HEADER_LEN + 2 * (MAX_WIDTH as usize) * (MAX_HEIGHT as usize) + CRC_LEN;
 
 /// Why bytes are not a valid request or frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -242,7 +243,10 @@ pub fn emit_frame(h: &FrameHeader, depth_mm: &[u16], out: &mut [u8]) -> Result<(
             .ok_or(DepthWireError::Buffer)?;
         put(out, at, &d.to_le_bytes())?;
     }
-    let body = out.len().checked_sub(CRC_LEN).ok_or(DepthWireError::Buffer)?;
+    let body = out
+        .len()
+        .checked_sub(CRC_LEN)
+        .ok_or(DepthWireError::Buffer)?;
     let crc = FRAME_CRC.checksum(out.get(..body).ok_or(DepthWireError::Buffer)?);
     put(out, body, &crc.to_le_bytes())
 }

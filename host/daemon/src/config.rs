@@ -77,6 +77,8 @@ pub struct PortsConfig {
     pub rmld_baud: u32,
     /// Baud rate of the LRF port.
     pub lrf_baud: u32,
+    /// Baud rate of the depth camera port (a pty ignores it).
+    pub depthcam_baud: u32,
     /// Baud rate of the planner port.
     pub planner_baud: u32,
 }
@@ -95,6 +97,7 @@ impl Default for PortsConfig {
             ptu_baud: 115_200,
             rmld_baud: 115_200,
             lrf_baud: 115_200,
+            depthcam_baud: 921_600,
             planner_baud: 115_200,
         }
     }
@@ -157,7 +160,7 @@ pub struct DepthCameraConfig {
     pub latency_ms: f64,
     /// Wait after the PTU arrives before the first frame, ms (the head rings down).
     pub settle_ms: u64,
-    /// Frames fused per pose (the per-cell median over all of them averages the noise).
+    /// Frames fused per pose (the per-cell robust mean over all of them averages the noise).
     pub frames_per_pose: usize,
     /// Overlap between neighbouring frames and beyond the window's edges, degrees.
     pub overlap_deg: f64,
@@ -175,7 +178,7 @@ impl Default for DepthCameraConfig {
             timeout_ms: 2000,
             latency_ms: 40.0,
             settle_ms: 150,
-            frames_per_pose: 8,
+            frames_per_pose: 24,
             overlap_deg: 2.0,
             min_points: 2,
             gap_probe_every: 3,
@@ -374,7 +377,11 @@ impl DaemonConfig {
             || !(c.overlap_deg.is_finite() && (0.0..=20.0).contains(&c.overlap_deg))
             || !latency_ok(c.latency_ms)
             || c.settle_ms > 10_000
-            || !c.mount.offset_m.iter().all(|v| v.is_finite() && v.abs() < 2.0)
+            || !c
+                .mount
+                .offset_m
+                .iter()
+                .all(|v| v.is_finite() && v.abs() < 2.0)
         {
             return bad(
                 "depth_camera: timeout_ms, frames_per_pose (1..=100) and gap_probe_every must be \
@@ -463,9 +470,9 @@ impl Devices {
         R: tokio::io::AsyncRead + tokio::io::AsyncWrite + Send + Unpin + 'static,
         C: tokio::io::AsyncRead + tokio::io::AsyncWrite + Send + Unpin + 'static,
     {
-        Self::from_streams(ptu, lrf, rmld, cfg).with_depth_camera(cfg.depth_camera(Arc::new(
-            StreamConnector::new(cam, "depthcam stream"),
-        )))
+        Self::from_streams(ptu, lrf, rmld, cfg).with_depth_camera(
+            cfg.depth_camera(Arc::new(StreamConnector::new(cam, "depthcam stream"))),
+        )
     }
 }
 

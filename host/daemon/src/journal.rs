@@ -139,6 +139,8 @@ pub enum Record {
         pose: usize,
         /// The camera's field of view (horizontal, vertical), degrees.
         fov_deg: [f64; 2],
+        /// Frames fused there.
+        frames: usize,
         /// `(col, row, range_m)` of every filled cell.
         cells: Vec<(usize, usize, f64)>,
     },
@@ -427,6 +429,8 @@ pub struct Replay {
     pub camera_cells: Vec<(usize, usize, f64)>,
     /// The camera's field of view, from its first fused frames.
     pub camera_fov_deg: Option<[f64; 2]>,
+    /// Frames fused at those poses.
+    pub camera_frames: usize,
     /// How the depth map was made, if the depth scan finished.
     pub depth_parts: Option<DepthParts>,
     /// The plan with every splice applied.
@@ -466,9 +470,11 @@ impl Replay {
                 Record::DepthFrame {
                     pose,
                     fov_deg,
+                    frames,
                     cells,
                 } => {
                     r.depth_frames.push(*pose);
+                    r.camera_frames += frames;
                     r.depth_cells.extend_from_slice(cells);
                     r.camera_cells.extend_from_slice(cells);
                     r.camera_fov_deg.get_or_insert(*fov_deg);

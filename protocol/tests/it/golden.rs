@@ -924,3 +924,39 @@ fn signed_frame_golden() {
         .collect();
     assert_eq!(out, vec![Ok((1, msg))]);
 }
+
+#[test]
+fn depthcam_golden() {
+    use apache_protocol::depthcam::{
+        emit_frame, parse_frame, FrameHeader, GrabRequest, Intrinsics, MAX_FRAME_LEN,
+    };
+    let req = GrabRequest { id: 0x0102_0304 };
+    let bytes = req.emit();
+    assert_eq!(hex(&bytes), "44 43 52 51 04 03 02 01 07 48 36 31");
+    assert_eq!(GrabRequest::parse(&bytes), Ok(req));
+    let h = FrameHeader {
+        request_id: 7,
+        seq: 3,
+        time_us: 1_000_000,
+        width: 2,
+        height: 1,
+        intrinsics: Intrinsics {
+            fx: 2.0,
+            fy: 2.0,
+            cx: 1.0,
+            cy: 0.5,
+        },
+    };
+    let mut out = vec![0u8; h.frame_len()];
+    emit_frame(&h, &[1000, 0], &mut out).unwrap();
+    assert_eq!(
+        hex(&out),
+        "44 43 46 52 07 00 00 00 03 00 00 00 40 42 0f 00 00 00 00 00 02 00 01 00 00 00 00 40 \
+         00 00 00 40 00 00 80 3f 00 00 00 3f e8 03 00 00 f7 c4 c0 0f"
+    );
+    let (back, raw) = parse_frame(&out).unwrap();
+    assert_eq!(back, h);
+    assert_eq!(raw, &[0xe8, 0x03, 0x00, 0x00]);
+    // The largest frame: 1280 × 800 depths, the header and the CRC.
+    assert_eq!(MAX_FRAME_LEN, 40 + 2 * 1280 * 800 + 4);
+}

@@ -1,11 +1,12 @@
-//! `hil-sim`: the simulated head (PTU with the real firmware, LRF, RMLD) behind real
-//! pseudo-terminals, or a probe of a scene's physics.
+//! `hil-sim`: the simulated head (PTU with the real firmware, LRF, RMLD, depth camera)
+//! behind real pseudo-terminals, or a probe of a scene's physics.
 //!
 //! ```text
 //! hil-sim --scene FILE [--realtime] [--faults FILE] [--seed N] [--vcan IFACE]
-//!     prints {"ptu_serial": "...", "lrf_serial": "...", "rmld_serial": "..."} and runs
-//!     until killed (the PTYs always run against the wall clock; --realtime additionally
-//!     warns whenever the loop falls more than 5 ms behind it)
+//!     prints {"ptu_serial": "...", "lrf_serial": "...", "rmld_serial": "...",
+//!     "depthcam_serial": "..."} and runs until killed (the PTYs always run against the
+//!     wall clock; --realtime additionally warns whenever the loop falls more than 5 ms
+//!     behind it)
 //! hil-sim --scene FILE --probe PAN TILT [--json]
 //!     the noise-free centre ray at that pose: {"range_m": f|null, "hit": "...",
 //!     "column_ppm_m": f}; the column runs to the first hit within 30 m, or to 30 m when

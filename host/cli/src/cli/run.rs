@@ -132,6 +132,14 @@ async fn serve(cfg: DaemonConfig) -> anyhow::Result<()> {
             Devices::from_connectors(serial(ptu, p.ptu_baud, "ptu")?, lrf, rmld, &settings)
         }
     };
+    // The depth camera is optional: without its port the risk jobs use the LRF.
+    let devices = match &p.depthcam_serial {
+        Some(path) => devices.with_depth_camera(cfg.depth_camera(Arc::new(SerialConnector {
+            path: path.clone(),
+            baud: p.depthcam_baud,
+        }))),
+        None => devices,
+    };
     let planner_serial = p.planner_serial.clone();
     let planner_baud = p.planner_baud;
     let planner_tcp = p.planner_tcp.clone();

@@ -121,9 +121,21 @@ impl DepthFrame {
     }
 }
 
-/// Pan/tilt cells of `grid` measured by `points` (head frame): the median range of the
-/// points in each cell with at least `min_points` of them (the median drops flying pixels
-/// and averages the range noise). Returned as `(col, row, range_m)`, row-major order.
+/// The median of `v` (sorted in place); `v` is not empty.
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Pan/tilt cells of `grid` measured by `points` (head frame): in each cell with at least
+/// `min_points` points, the mean range of the points within 3 robust σ (1.4826 · MAD) of
+/// their median, which drops flying pixels and averages the range noise. Returned as
+/// `(col, row, range_m)`, row-major order.
 pub fn cells_from_points(
     grid: &DepthGrid,
     points: &[[f64; 3]],
@@ -146,14 +158,18 @@ pub fn cells_from_points(
         if b.len() < min_points.max(1) {
             continue;
         }
-        b.sort_by(f64::total_cmp);
-        let n = b.len();
-        let med = if n % 2 == 1 {
-            b[n / 2]
-        } else {
-            0.5 * (b[n / 2 - 1] + b[n / 2])
-        };
-        out.push((i % grid.cols, i / grid.cols, med));
+        let med = median(&mut b);
+        // The mean of the points within 3 robust σ of the median: as robust as the median
+        // (flying pixels and the other side of an edge are dropped) but with the variance of
+        // a mean, which the per-pixel noise of a stereo camera at several metres needs.
+        let mut dev: Vec<f64> = b.iter().map(|r| (r - med).abs()).collect();
+        let sigma = (1.4826 * median(&mut dev)).max(0.005);
+        let (sum, n) = b
+            .iter()
+            .filter(|r| (*r - med).abs() <= 3.0 * sigma)
+            .fold((0.0, 0usize), |(s, n), r| (s + r, n + 1));
+        let range = if n > 0 { sum / n as f64 } else { med };
+        out.push((i % grid.cols, i / grid.cols, range));
     }
     out
 }
@@ -210,7 +226,8 @@ pub enum DepthCamError {
 }
 
 /// The future of a [`DepthCamera::grab`].
-pub type GrabFuture<'a> = Pin<Box<dyn Future<Output = Result<DepthFrame, DepthCamError>> + Send + 'a>>;
+pub type GrabFuture<'a> =
+    Pin<Box<dyn Future<Output = Result<DepthFrame, DepthCamError>> + Send + 'a>>;
 
 /// A depth camera as the job uses it.
 pub trait DepthCamera: Send + Sync {
@@ -314,7 +331,9 @@ impl StreamDepthCamera {
             }
             let n = s.read(&mut chunk).await?;
             if n == 0 {
-                return Err(DepthCamError::Link(std::io::ErrorKind::UnexpectedEof.into()));
+                return Err(DepthCamError::Link(
+                    std::io::ErrorKind::UnexpectedEof.into(),
+                ));
             }
             buf.extend_from_slice(&chunk[..n]);
         }
@@ -419,7 +438,11 @@ mod tests {
         let f = wall_frame(2.0, mount, [10.0, -5.0]);
         let pts = f.head_points([10.0, -5.0]);
         assert_eq!(pts.len(), 64 * 48);
-        assert!(pts.iter().all(|p| (p[0] - 2.0).abs() < 1e-4), "{:?}", pts[0]);
+        assert!(
+            pts.iter().all(|p| (p[0] - 2.0).abs() < 1e-4),
+            "{:?}",
+            pts[0]
+        );
         let w = Window {
             pan_deg: [-10.0, 30.0],
             tilt_deg: [-25.0, 15.0],
@@ -457,16 +480,23 @@ mod tests {
     }
 
     #[test]
-    fn median_drops_a_flying_pixel() {
+    fn robust_mean_drops_a_flying_pixel() {
         let w = Window {
             pan_deg: [0.0, 0.0],
             tilt_deg: [0.0, 0.0],
         };
         let grid = DepthGrid::for_window(&w, 1.0);
-        let pts = [[4.0, 0.0, 0.0], [4.02, 0.0, 0.0], [3.0, 0.0, 0.0], [4.01, 0.0, 0.0]];
+        let pts = [
+            [4.0, 0.0, 0.0],
+            [4.02, 0.0, 0.0],
+            [3.0, 0.0, 0.0],
+            [4.01, 0.0, 0.0],
+            [4.03, 0.0, 0.0],
+        ];
         let c = cells_from_points(&grid, &pts, 1);
         assert_eq!(c.len(), 1);
-        assert!((c[0].2 - 4.005).abs() < 1e-9);
+        // The flyer at 3 m is dropped, the rest averaged.
+        assert!((c[0].2 - 4.015).abs() < 1e-9, "{c:?}");
         assert!(cells_from_points(&grid, &pts[..1], 2).is_empty());
     }
 }

@@ -36,7 +36,12 @@ impl Job {
         self.enter(HeadState::DepthScan, "depth_scan")?;
         let source = self.inner.cfg.depth_source;
         let cam = self.inner.devices.depthcam.clone();
-        let mut parts = replay.depth_parts.clone().unwrap_or_default();
+        // A resumed job counts the camera work its journal holds (its time is not known).
+        let mut parts = DepthParts {
+            poses: replay.depth_frames.len(),
+            frames: replay.camera_frames,
+            ..DepthParts::default()
+        };
         let t_all = Instant::now();
         // The camera's cells alone (a resumed job's grid also holds LRF cells).
         let mut camera_grid = grid.clone();
@@ -78,7 +83,7 @@ impl Job {
                 let gaps = gap_spans(&camera_grid);
                 parts.gap_cells = camera_grid.ranges_m.iter().filter(|v| v.is_none()).count();
                 grid = self
-                    .probe_gaps(grid, &gaps, replay, &mut parts)
+                    .probe_gaps(grid, &camera_grid, &gaps, replay, &mut parts)
                     .await?;
             }
             _ => {
@@ -249,11 +254,10 @@ impl Job {
         let Some(grid) = self.grid.as_mut() else {
             return Err(Stop::Fail("depth grid lost".into()));
         };
-        let cells: Vec<(usize, usize, f64)> =
-            cells_from_points(grid, &points, cfg.min_points)
-                .into_iter()
-                .filter(|&(c, r, _)| grid.get(c, r).is_none())
-                .collect();
+        let cells: Vec<(usize, usize, f64)> = cells_from_points(grid, &points, cfg.min_points)
+            .into_iter()
+            .filter(|&(c, r, _)| grid.get(c, r).is_none())
+            .collect();
         for &(c, r, v) in &cells {
             grid.set(c, r, Some(v));
             camera_grid.set(c, r, Some(v));
@@ -261,6 +265,7 @@ impl Job {
         self.journal(&Record::DepthFrame {
             pose: index,
             fov_deg: fov.unwrap_or([0.0, 0.0]),
+            frames: got,
             cells,
         })?;
         Ok(fov)
@@ -268,11 +273,12 @@ impl Job {
 
     /// LRF rows over the camera's gaps, coarse to fine: every `gap_probe_every`-th gap row
     /// (and the last) first; a row between probes only when a probe row within that many
-    /// rows found a surface in its gaps (a gap with nothing at all, such as an open window,
-    /// costs its probe rows only).
+    /// rows found a surface in its gaps, or none is that near (a gap with nothing at all,
+    /// such as an open window, costs its probe rows only).
     async fn probe_gaps(
         &mut self,
         grid: DepthGrid,
+        camera_grid: &DepthGrid,
         gaps: &[(usize, Vec<(usize, usize)>)],
         replay: &Replay,
         parts: &mut DepthParts,
@@ -285,12 +291,21 @@ impl Job {
             .map(|(_, g)| g.clone())
             .collect();
         let grid = self.lrf_rows(grid, &probes, replay, parts).await?;
+        // A probe found a surface when the LRF ranged a quarter of its gap cells: a few
+        // cells at the rim of an opening (grazing pixels the camera dropped) do not make
+        // the rows around it worth a sweep each.
         let found: Vec<usize> = probes
             .iter()
             .filter(|(r, spans)| {
-                spans
-                    .iter()
-                    .any(|&(a, b)| (a..=b).any(|c| grid.get(c, *r).is_some()))
+                let (mut gaps, mut filled) = (0usize, 0usize);
+                for &(a, b) in spans {
+                    // The padding cells have camera ranges: count the gap cells only.
+                    for c in (a..=b).filter(|&c| camera_grid.get(c, *r).is_none()) {
+                        gaps += 1;
+                        filled += usize::from(grid.get(c, *r).is_some());
+                    }
+                }
+                gaps > 0 && 4 * filled >= gaps
             })
             .map(|(r, _)| *r)
             .collect();

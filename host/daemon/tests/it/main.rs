@@ -3,6 +3,7 @@
 
 mod bad_numbers;
 mod common;
+mod depthcam;
 mod estop_restart;
 mod faults;
 mod jobs;
