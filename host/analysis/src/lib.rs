@@ -8,3 +8,4 @@
 pub mod fusion;
 mod parallel;
 pub mod planning;
+pub mod plot;

@@ -72,6 +72,16 @@ pub(crate) fn write_all(
     risk: Option<&RiskPlan>,
 ) -> Vec<String> {
     let mut errors = Vec::new();
+    // Titles of the pictures: the daemon knows the job, not the scene.
+    let ctx = render::PictureContext {
+        scene: None,
+        strategy: Some(report.strategy.clone()),
+        job_id: Some(report.job_id),
+        date: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .ok()
+            .map(|d| render::utc_date(d.as_secs())),
+    };
     let mut lines = Vec::with_capacity(readings.len() * 80);
     for (index, r) in readings.iter().enumerate() {
         let l = ReadingLine {
@@ -93,13 +103,13 @@ pub(crate) fn write_all(
     note(
         &mut errors,
         "gas.png",
-        render::write_gas_image_png(&dir.join("gas.png"), gas),
+        render::write_gas_image_png(&dir.join("gas.png"), gas, &ctx),
     );
     if let Some(rp) = risk {
         note(
             &mut errors,
             "risk.png",
-            render::write_risk_map_png(&dir.join("risk.png"), rp),
+            render::write_risk_map_png(&dir.join("risk.png"), rp, &ctx),
         );
         note(
             &mut errors,

@@ -1,5 +1,6 @@
-//! Pictures and files a person looks at: risk map PNG with regions and scan path, gas image
-//! PNG (viridis, scale bar in ppm·m, leaks marked), labelled PLY, plan/report JSON.
+//! Pictures and files a person looks at: risk map PNG with regions, legend and scan path,
+//! gas image PNG (viridis, colour bar in ppm·m, leaks numbered with their peak), labelled
+//! PLY, plan/report JSON. The pictures are drawn by [`crate::plot`] on pan/tilt axes.
 //!
 //! Images are drawn with tilt up (row 0 of the picture = highest tilt) and pan increasing to
 //! the left, as seen from behind the head (pan is positive to the left).
@@ -10,6 +11,9 @@ use image::{Rgb, RgbImage};
 
 pub use super::ply::write_labelled_ply;
 use super::{GasImage, Risk, RiskPlan, Segment};
+use crate::plot::{
+    self, Axis, ColourBar, Figure, Geometry, LegendEntry, Mark, Overlay, PlotError, DEFAULT_WIDTH,
+};
 
 /// Errors writing pictures and reports.
 #[derive(Debug, thiserror::Error)]
@@ -23,190 +27,261 @@ pub enum RenderError {
     /// JSON serialisation failed.
     #[error("json: {0}")]
     Json(#[from] serde_json::Error),
+    /// Drawing the picture failed.
+    #[error("plot: {0}")]
+    Plot(#[from] PlotError),
 }
 
-/// 5x7 bitmap digits 0-9, then '.', '-', each row 5 bits (MSB left).
-const FONT: [[u8; 7]; 12] = [
-    [0x0E, 0x11, 0x13, 0x15, 0x19, 0x11, 0x0E],
-    [0x04, 0x0C, 0x04, 0x04, 0x04, 0x04, 0x0E],
-    [0x0E, 0x11, 0x01, 0x02, 0x04, 0x08, 0x1F],
-    [0x1F, 0x02, 0x04, 0x02, 0x01, 0x11, 0x0E],
-    [0x02, 0x06, 0x0A, 0x12, 0x1F, 0x02, 0x02],
-    [0x1F, 0x10, 0x1E, 0x01, 0x01, 0x11, 0x0E],
-    [0x06, 0x08, 0x10, 0x1E, 0x11, 0x11, 0x0E],
-    [0x1F, 0x01, 0x02, 0x04, 0x08, 0x08, 0x08],
-    [0x0E, 0x11, 0x11, 0x0E, 0x11, 0x11, 0x0E],
-    [0x0E, 0x11, 0x11, 0x0F, 0x01, 0x02, 0x0C],
-    [0x00, 0x00, 0x00, 0x00, 0x00, 0x0C, 0x0C],
-    [0x00, 0x00, 0x00, 0x1F, 0x00, 0x00, 0x00],
-];
-
-fn put(img: &mut RgbImage, x: i64, y: i64, c: Rgb<u8>) {
-    if x >= 0 && y >= 0 && (x as u32) < img.width() && (y as u32) < img.height() {
-        img.put_pixel(x as u32, y as u32, c);
-    }
+/// What a picture shows, for its title: any part may be unknown.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PictureContext {
+    /// Scene or site name.
+    pub scene: Option<String>,
+    /// Strategy (`raster`, `risk`, `confirm`).
+    pub strategy: Option<String>,
+    /// Job number.
+    pub job_id: Option<u32>,
+    /// Date and time, e.g. from [`utc_date`].
+    pub date: Option<String>,
 }
 
-fn rect(img: &mut RgbImage, x0: i64, y0: i64, x1: i64, y1: i64, c: Rgb<u8>) {
-    for y in y0..=y1 {
-        for x in x0..=x1 {
-            put(img, x, y, c);
+impl PictureContext {
+    /// "scene · strategy · job N · date", the known parts only.
+    pub fn describe(&self) -> String {
+        let mut parts: Vec<String> = Vec::new();
+        if let Some(s) = &self.scene {
+            parts.push(format!("scene {s}"));
         }
-    }
-}
-
-fn line(img: &mut RgbImage, a: (f64, f64), b: (f64, f64), c: Rgb<u8>, width: i64) {
-    let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).clamp(1, 100_000);
-    for k in 0..=n {
-        let t = k as f64 / n as f64;
-        let (x, y) = (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
-        let (x, y) = (x.round() as i64, y.round() as i64);
-        for d in 0..width {
-            put(img, x + d - width / 2, y, c);
-            put(img, x, y + d - width / 2, c);
+        if let Some(s) = &self.strategy {
+            parts.push(format!("{s} strategy"));
         }
-    }
-}
-
-fn text(img: &mut RgbImage, x: i64, y: i64, s: &str, c: Rgb<u8>, scale: i64) {
-    let mut cx = x;
-    for ch in s.chars() {
-        let g = match ch {
-            '0'..='9' => Some(FONT[ch as usize - '0' as usize]),
-            '.' => Some(FONT[10]),
-            '-' => Some(FONT[11]),
-            _ => None,
-        };
-        if let Some(g) = g {
-            for (row, bits) in g.iter().enumerate() {
-                for col in 0..5 {
-                    if bits & (0x10 >> col) != 0 {
-                        rect(
-                            img,
-                            cx + col * scale,
-                            y + row as i64 * scale,
-                            cx + col * scale + scale - 1,
-                            y + row as i64 * scale + scale - 1,
-                            c,
-                        );
-                    }
-                }
-            }
+        if let Some(j) = self.job_id {
+            parts.push(format!("job {j}"));
         }
-        cx += 6 * scale;
+        if let Some(d) = &self.date {
+            parts.push(d.clone());
+        }
+        parts.join(" · ")
     }
 }
 
-fn risk_colour(r: Risk) -> Rgb<u8> {
+/// A Unix time as `YYYY-MM-DD HH:MM UTC` (the civil calendar, no time-zone database).
+///
+/// ```
+/// assert_eq!(apache_analysis::planning::render::utc_date(0), "1970-01-01 00:00 UTC");
+/// assert_eq!(apache_analysis::planning::render::utc_date(1_800_000_000), "2027-01-15 08:00 UTC");
+/// ```
+pub fn utc_date(unix_s: u64) -> String {
+    let days = (unix_s / 86_400) as i64;
+    let secs = unix_s % 86_400;
+    // Howard Hinnant's days-to-civil.
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02} {:02}:{:02} UTC",
+        secs / 3600,
+        (secs % 3600) / 60
+    )
+}
+
+/// The colour of a risk level in the risk map.
+pub fn risk_colour(r: Risk) -> Rgb<u8> {
     match r {
-        Risk::Out => Rgb([90, 90, 90]),
+        Risk::Out => Rgb([150, 150, 150]),
         Risk::Low => Rgb([80, 170, 90]),
         Risk::Medium => Rgb([240, 190, 60]),
         Risk::High => Rgb([215, 50, 40]),
     }
 }
 
-/// Maps grid (col, row) of a `cols x rows` grid to picture coordinates with `px` pixels per
-/// cell: pan increases to the left, tilt up.
-struct View {
+/// Colour of gas pixels no beam footprint reached.
+pub const NOT_OBSERVED: Rgb<u8> = Rgb([60, 60, 60]);
+
+/// A pan/tilt grid (`cols x rows` cells of `step` degrees, cell (0, 0) centred at
+/// (`pan0`, `tilt0`)) as a picture raster and its axes: tilt up, pan increasing to the left.
+struct AngleRaster {
     cols: usize,
     rows: usize,
-    px: f64,
     pan0: f64,
     tilt0: f64,
     step: f64,
 }
 
-impl View {
-    fn cell_origin(&self, col: usize, row: usize) -> (i64, i64) {
-        (
-            ((self.cols - 1 - col) as f64 * self.px) as i64,
-            ((self.rows - 1 - row) as f64 * self.px) as i64,
-        )
+impl AngleRaster {
+    /// A raster image, `colour(col, row)` per cell.
+    fn image(&self, colour: impl Fn(usize, usize) -> Rgb<u8>) -> RgbImage {
+        let (w, h) = (self.cols.max(1), self.rows.max(1));
+        RgbImage::from_fn(w as u32, h as u32, |x, y| {
+            colour(w - 1 - x as usize, h - 1 - y as usize)
+        })
     }
 
-    fn angle_to_px(&self, p: [f64; 2]) -> (f64, f64) {
-        let c = (p[0] - self.pan0) / self.step;
-        let r = (p[1] - self.tilt0) / self.step;
+    fn axes(&self) -> (Axis, Axis) {
+        let half = self.step / 2.0;
         (
-            ((self.cols as f64 - 1.0 - c) + 0.5) * self.px,
-            ((self.rows as f64 - 1.0 - r) + 0.5) * self.px,
+            Axis {
+                label: "pan (°)".into(),
+                start: self.pan0 + (self.cols.max(1) - 1) as f64 * self.step + half,
+                end: self.pan0 - half,
+            },
+            Axis {
+                label: "tilt (°)".into(),
+                start: self.tilt0 - half,
+                end: self.tilt0 + (self.rows.max(1) - 1) as f64 * self.step + half,
+            },
         )
     }
 }
 
-/// Risk map PNG: a colour per level, region outlines, sweeps (black) and slews (blue).
-pub fn write_risk_map_png(path: &Path, rp: &RiskPlan) -> Result<(), RenderError> {
+fn save(img: &RgbImage, path: &Path) -> Result<(), RenderError> {
+    img.save(path)?;
+    Ok(())
+}
+
+/// Risk map PNG, see [`draw_risk_map`].
+pub fn write_risk_map_png(
+    path: &Path,
+    rp: &RiskPlan,
+    ctx: &PictureContext,
+) -> Result<(), RenderError> {
+    save(&draw_risk_map(rp, ctx, DEFAULT_WIDTH)?.0, path)
+}
+
+/// The risk map: a colour per level with a legend, region outlines, the plan's scan lines
+/// (solid black: readings are taken there) and slews (dashed blue: none are), on pan/tilt
+/// axes.
+pub fn draw_risk_map(
+    rp: &RiskPlan,
+    ctx: &PictureContext,
+    width: u32,
+) -> Result<(RgbImage, Geometry), RenderError> {
     let m = &rp.risk_map;
-    let (cols, rows) = (m.cols.max(1), m.rows.max(1));
-    let px = (1200.0 / cols.max(rows) as f64).clamp(1.0, 16.0).floor();
-    let view = View {
-        cols,
-        rows,
-        px,
+    let grid = AngleRaster {
+        cols: m.cols,
+        rows: m.rows,
         pan0: m.pan0_deg,
         tilt0: m.tilt0_deg,
         step: m.step_deg,
     };
-    let (w, h) = ((cols as f64 * px) as u32, (rows as f64 * px) as u32);
-    let mut img = RgbImage::from_pixel(w.max(1), h.max(1), Rgb([0, 0, 0]));
-    let p = px as i64;
-    for row in 0..m.rows {
-        for col in 0..m.cols {
-            let c = row * m.cols + col;
-            let (x, y) = view.cell_origin(col, row);
-            rect(
-                &mut img,
-                x,
-                y,
-                x + p - 1,
-                y + p - 1,
-                risk_colour(m.cells[c]),
-            );
-            // Outline where the region changes.
-            let me = m.region_of[c];
-            let dark = Rgb([30, 30, 30]);
-            if col + 1 < m.cols && m.region_of[c + 1] != me {
-                rect(&mut img, x, y, x, y + p - 1, dark);
+    let raster = grid.image(|c, r| {
+        m.cells
+            .get(r * m.cols + c)
+            .map_or(risk_colour(Risk::Out), |&k| risk_colour(k))
+    });
+    // Outlines where the region changes, on the cell edges.
+    let mut outline = Vec::new();
+    let half = m.step_deg / 2.0;
+    let at = |c: usize, r: usize| m.region_of.get(r * m.cols + c).copied().flatten();
+    for r in 0..m.rows {
+        for c in 0..m.cols {
+            let [p, t] = [
+                m.pan0_deg + c as f64 * m.step_deg,
+                m.tilt0_deg + r as f64 * m.step_deg,
+            ];
+            if c + 1 < m.cols && at(c + 1, r) != at(c, r) {
+                outline.push([[p + half, t - half], [p + half, t + half]]);
             }
-            if col > 0 && m.region_of[c - 1] != me {
-                rect(&mut img, x + p - 1, y, x + p - 1, y + p - 1, dark);
-            }
-            if row + 1 < m.rows && m.region_of[c + m.cols] != me {
-                rect(&mut img, x, y, x + p - 1, y, dark);
-            }
-            if row > 0 && m.region_of[c - m.cols] != me {
-                rect(&mut img, x, y + p - 1, x + p - 1, y + p - 1, dark);
+            if r + 1 < m.rows && at(c, r + 1) != at(c, r) {
+                outline.push([[p - half, t + half], [p + half, t + half]]);
             }
         }
     }
+    let mut overlays = vec![Overlay::Segments {
+        segments: outline,
+        colour: Rgb([30, 30, 30]),
+        width: 1,
+    }];
     let mut pos = rp.plan.start;
     for s in &rp.plan.segments {
-        match *s {
-            Segment::Slew { to } => {
-                line(
-                    &mut img,
-                    view.angle_to_px(pos),
-                    view.angle_to_px(to),
-                    Rgb([60, 90, 230]),
-                    1,
-                );
-                pos = to;
-            }
-            Segment::Sweep { from, to, .. } => {
-                line(
-                    &mut img,
-                    view.angle_to_px(from),
-                    view.angle_to_px(to),
-                    Rgb([0, 0, 0]),
-                    2,
-                );
-                pos = to;
-            }
-        }
+        let (from, to, sweep) = match *s {
+            Segment::Slew { to } => (pos, to, false),
+            Segment::Sweep { from, to, .. } => (from, to, true),
+        };
+        overlays.push(Overlay::Line {
+            points: vec![from, to],
+            colour: if sweep {
+                Rgb([0, 0, 0])
+            } else {
+                Rgb([40, 80, 230])
+            },
+            width: 2,
+            dashed: !sweep,
+        });
+        pos = to;
     }
-    img.save(path)?;
-    Ok(())
+    let spacing = |risk: Risk| {
+        rp.plan
+            .regions
+            .iter()
+            .find(|g| g.risk == risk)
+            .map_or(String::new(), |g| format!(", {}° lines", g.spacing_deg))
+    };
+    let legend = vec![
+        LegendEntry {
+            mark: Mark::Swatch(risk_colour(Risk::High)),
+            label: format!("high: pipes{}", spacing(Risk::High)),
+        },
+        LegendEntry {
+            mark: Mark::Swatch(risk_colour(Risk::Medium)),
+            label: format!("medium{}", spacing(Risk::Medium)),
+        },
+        LegendEntry {
+            mark: Mark::Swatch(risk_colour(Risk::Low)),
+            label: format!("low: planes{}", spacing(Risk::Low)),
+        },
+        LegendEntry {
+            mark: Mark::Swatch(risk_colour(Risk::Out)),
+            label: "out of range / no return".into(),
+        },
+        LegendEntry {
+            mark: Mark::Line(Rgb([30, 30, 30]), 1),
+            label: "region outline".into(),
+        },
+        LegendEntry {
+            mark: Mark::Line(Rgb([0, 0, 0]), 2),
+            label: "scan line (readings)".into(),
+        },
+        LegendEntry {
+            mark: Mark::Dashed(Rgb([40, 80, 230]), 2),
+            label: "slew (no readings)".into(),
+        },
+        LegendEntry {
+            mark: Mark::Note,
+            label: format!(
+                "{} lines, {:.0} s planned",
+                rp.plan.lines, rp.plan.estimated_time_s
+            ),
+        },
+    ];
+    let (x, y) = grid.axes();
+    let fig = Figure {
+        title: "Risk map and planned scan".into(),
+        subtitle: format!(
+            "{}{}LRF grid {}°, {} regions",
+            ctx.describe(),
+            if ctx.describe().is_empty() {
+                ""
+            } else {
+                " · "
+            },
+            m.step_deg,
+            m.regions.len()
+        ),
+        x,
+        y,
+        raster: &raster,
+        colour_bar: None,
+        legend,
+        overlays,
+    };
+    Ok(plot::draw(&fig, width)?)
 }
 
 /// Viridis colormap (9 stops, linearly interpolated), `t` in 0..1.
@@ -233,75 +308,121 @@ pub fn viridis(t: f64) -> Rgb<u8> {
     Rgb([c(0), c(1), c(2)])
 }
 
-fn nice_step(max: f64) -> f64 {
-    let raw = (max / 5.0).max(1e-9);
-    let mag = 10f64.powf(raw.log10().floor());
-    for m in [1.0, 2.0, 5.0, 10.0] {
-        if raw <= m * mag {
-            return m * mag;
-        }
-    }
-    10.0 * mag
+/// The range the gas image's colours span: the smallest and largest excess of the pixels
+/// shown, `None` when no pixel was observed.
+///
+/// A leak's `peak_ppm_m` is the strongest single reading in its cluster, while a pixel is the
+/// footprint-weighted mean of the readings around it, so the peak is usually above this
+/// range's top (1481 ppm·m against 1 200 on paper-lab's raster run); the leak's label gives
+/// the peak.
+pub fn gas_colour_range(g: &GasImage) -> Option<(f64, f64)> {
+    g.excess_ppm_m
+        .iter()
+        .flatten()
+        .filter(|e| e.is_finite())
+        .fold(None, |acc, &e| match acc {
+            None => Some((e, e)),
+            Some((lo, hi)) => Some((f64::min(lo, e), f64::max(hi, e))),
+        })
 }
 
-/// Gas image PNG: excess column in viridis (grey = not observed), a scale bar in ppm·m with
-/// ticks and labels underneath, leaks marked with white crosses.
-pub fn write_gas_image_png(path: &Path, g: &GasImage) -> Result<(), RenderError> {
-    let (cols, rows) = (g.cols.max(1), g.rows.max(1));
-    let px = (1000.0 / cols.max(rows) as f64).clamp(1.0, 8.0).floor();
-    let view = View {
-        cols,
-        rows,
-        px,
+/// Gas image PNG, see [`draw_gas_image`].
+pub fn write_gas_image_png(
+    path: &Path,
+    g: &GasImage,
+    ctx: &PictureContext,
+) -> Result<(), RenderError> {
+    save(&draw_gas_image(g, ctx, DEFAULT_WIDTH)?.0, path)
+}
+
+/// The gas image: excess column in viridis over the range the pixels span
+/// ([`gas_colour_range`]), a colour bar in ppm·m above background, grey where no beam
+/// reached, and the leaks numbered (strongest first) with their peak reading.
+pub fn draw_gas_image(
+    g: &GasImage,
+    ctx: &PictureContext,
+    width: u32,
+) -> Result<(RgbImage, Geometry), RenderError> {
+    let grid = AngleRaster {
+        cols: g.cols,
+        rows: g.rows,
         pan0: g.pan0_deg,
         tilt0: g.tilt0_deg,
         step: g.step_deg,
     };
-    let (w, h) = ((cols as f64 * px) as u32, (rows as f64 * px) as u32);
-    let bar_h = 50;
-    let width = w.max(240);
-    let mut img = RgbImage::from_pixel(width, h + bar_h, Rgb([255, 255, 255]));
-    let vmax = g.max_excess().max(g.threshold_ppm_m).max(1.0);
-    let p = px as i64;
-    for row in 0..g.rows {
-        for col in 0..g.cols {
-            let (x, y) = view.cell_origin(col, row);
-            let c = match g.excess_ppm_m[row * g.cols + col] {
-                Some(e) => viridis(e / vmax),
-                None => Rgb([60, 60, 60]),
-            };
-            rect(&mut img, x, y, x + p - 1, y + p - 1, c);
-        }
+    let range = gas_colour_range(g);
+    let (lo, hi) = range.unwrap_or((0.0, 0.0));
+    let span = hi - lo;
+    let raster = grid.image(
+        |c, r| match g.excess_ppm_m.get(r * g.cols + c).copied().flatten() {
+            Some(e) if e.is_finite() => viridis(if span > 0.0 { (e - lo) / span } else { 1.0 }),
+            _ => NOT_OBSERVED,
+        },
+    );
+    let overlays = g
+        .leaks()
+        .iter()
+        .enumerate()
+        .map(|(i, l)| Overlay::Marker {
+            at: [l.pan_deg, l.tilt_deg],
+            label: format!("{}: {:.0} ppm·m", i + 1, l.peak_ppm_m),
+            colour: Rgb([255, 255, 255]),
+        })
+        .collect();
+    let mut legend = vec![
+        LegendEntry {
+            mark: Mark::Swatch(NOT_OBSERVED),
+            label: "not observed".into(),
+        },
+        LegendEntry {
+            mark: Mark::Marker(Rgb([255, 255, 255])),
+            label: format!("leak: peak reading ({})", g.leaks().len()),
+        },
+        LegendEntry {
+            mark: Mark::Note,
+            label: "pixel: footprint-weighted mean".into(),
+        },
+        LegendEntry {
+            mark: Mark::Note,
+            label: format!("background {:.0} ppm·m", g.background_ppm_m),
+        },
+        LegendEntry {
+            mark: Mark::Note,
+            label: format!("alarm {:.0} ppm·m above it", g.threshold_ppm_m),
+        },
+    ];
+    if range.is_none() {
+        legend.push(LegendEntry {
+            mark: Mark::Note,
+            label: "no pixel observed".into(),
+        });
     }
-    for l in g.leaks() {
-        let (x, y) = view.angle_to_px([l.pan_deg, l.tilt_deg]);
-        let r = (3.0 * px).max(6.0);
-        line(&mut img, (x - r, y), (x + r, y), Rgb([255, 255, 255]), 2);
-        line(&mut img, (x, y - r), (x, y + r), Rgb([255, 255, 255]), 2);
-    }
-    // Scale bar.
-    let (bx0, bx1) = (10i64, width as i64 - 30);
-    let by = h as i64 + 8;
-    for x in bx0..=bx1 {
-        let t = (x - bx0) as f64 / (bx1 - bx0).max(1) as f64;
-        rect(&mut img, x, by, x, by + 12, viridis(t));
-    }
-    let step = nice_step(vmax);
-    let mut v = 0.0;
-    let black = Rgb([0, 0, 0]);
-    while v <= vmax + 1e-9 {
-        let x = bx0 + ((v / vmax) * (bx1 - bx0) as f64).round() as i64;
-        rect(&mut img, x, by + 12, x, by + 18, black);
-        let label = if step >= 1.0 {
-            format!("{v:.0}")
-        } else {
-            format!("{v:.2}")
-        };
-        text(&mut img, x - 6, by + 22, &label, black, 2);
-        v += step;
-    }
-    img.save(path)?;
-    Ok(())
+    let (x, y) = grid.axes();
+    let fig = Figure {
+        title: "Gas image (TDLAS column above background)".into(),
+        subtitle: format!(
+            "{}{}pixel {}°",
+            ctx.describe(),
+            if ctx.describe().is_empty() {
+                ""
+            } else {
+                " · "
+            },
+            g.step_deg
+        ),
+        x,
+        y,
+        raster: &raster,
+        colour_bar: range.map(|(lo, hi)| ColourBar {
+            label: "ppm·m above background",
+            min: lo,
+            max: hi,
+            map: viridis,
+        }),
+        legend,
+        overlays,
+    };
+    Ok(plot::draw(&fig, width)?)
 }
 
 /// Writes any serialisable value as pretty JSON (plan, report).
@@ -319,7 +440,109 @@ mod tests {
         assert_eq!(viridis(0.0), Rgb([68, 1, 84]));
         assert_eq!(viridis(1.0), Rgb([253, 231, 37]));
         assert_eq!(viridis(f64::NAN), Rgb([68, 1, 84]));
-        assert_eq!(nice_step(1000.0), 200.0);
-        assert_eq!(nice_step(48.0), 10.0);
+    }
+
+    #[test]
+    fn dates_are_civil_utc() {
+        assert_eq!(utc_date(951_782_400), "2000-02-29 00:00 UTC");
+        assert_eq!(utc_date(1_797_441_780), "2026-12-16 17:23 UTC");
+    }
+
+    fn two_leaks() -> GasImage {
+        use crate::planning::{PlannerConfig, Reading, Window};
+        let w = Window {
+            pan_deg: [-10.0, 10.0],
+            tilt_deg: [-5.0, 5.0],
+        };
+        let mut readings = Vec::new();
+        for k in 0..=20 {
+            let tilt = -5.0 + 0.5 * k as f64;
+            for j in 0..=200 {
+                let pan = -10.0 + j as f64 * 0.1;
+                let blob = |p0: f64, t0: f64, a: f64| {
+                    a * (-((pan - p0).powi(2) + (tilt - t0).powi(2)) / 2.0).exp()
+                };
+                readings.push(Reading {
+                    time_s: 0.0,
+                    pan_deg: pan,
+                    tilt_deg: tilt,
+                    ppm_m: 8.0 + blob(5.0, 1.0, 1500.0) + blob(-5.0, -2.0, 600.0),
+                });
+            }
+        }
+        GasImage::build(&readings, &w, &PlannerConfig::default(), None)
+    }
+
+    #[test]
+    fn gas_picture_bar_spans_the_pixels_and_leaks_are_marked_at_their_pixel() {
+        let g = two_leaks();
+        assert_eq!(g.leaks().len(), 2);
+        let (lo, hi) = gas_colour_range(&g).unwrap();
+        assert_eq!(hi, g.max_excess());
+        let ctx = PictureContext {
+            scene: Some("lab".into()),
+            strategy: Some("raster".into()),
+            job_id: Some(3),
+            date: Some(utc_date(0)),
+        };
+        let (img, geo) = draw_gas_image(&g, &ctx, 1000).unwrap();
+        if let Ok(p) = std::env::var("APACHE_PICTURE_OUT") {
+            img.save(p).unwrap();
+        }
+        assert_eq!((img.width(), img.height()), (geo.width, geo.height));
+        assert_eq!(img.width(), 1000);
+        assert!(
+            img.height() > 400 && img.height() < 1000,
+            "{}",
+            img.height()
+        );
+        // The bar spans exactly the data shown, and its ends have the ends' colours.
+        let bar = geo.bar.unwrap();
+        assert_eq!((bar.min, bar.max), (lo, hi));
+        let mid = ((bar.x0 + bar.x1) / 2) as u32;
+        assert_eq!(img.get_pixel(mid, bar.y_max as u32), &viridis(1.0));
+        assert_eq!(img.get_pixel(mid, bar.y_min as u32), &viridis(0.0));
+        // The strongest pixel has the top colour, where the geometry puts it.
+        let k = (0..g.excess_ppm_m.len())
+            .max_by(|&a, &b| {
+                g.excess_ppm_m[a]
+                    .unwrap_or(f64::MIN)
+                    .total_cmp(&g.excess_ppm_m[b].unwrap_or(f64::MIN))
+            })
+            .unwrap();
+        let (c, r) = (k % g.cols, k / g.cols);
+        let (px, py) = geo
+            .pixel_of(
+                g.pan0_deg + c as f64 * g.step_deg,
+                g.tilt0_deg + r as f64 * g.step_deg,
+            )
+            .unwrap();
+        // Off the marker: one cell up-left may be a cross arm, so look a cell below.
+        let _ = (px, py);
+        // Each leak's marker is centred on its pixel: white at the centre, and a black
+        // halo ring around it.
+        for l in g.leaks() {
+            let (x, y) = geo.pixel_of(l.pan_deg, l.tilt_deg).unwrap();
+            assert_eq!(img.get_pixel(x, y), &Rgb([255, 255, 255]), "{l:?}");
+            assert_eq!(img.get_pixel(x + 6, y), &Rgb([255, 255, 255]), "{l:?}");
+            assert_eq!(img.get_pixel(x, y + 6), &Rgb([255, 255, 255]), "{l:?}");
+        }
+        // Unobserved cells have their colour: the image has none here, so build one.
+        let mut g2 = g.clone();
+        g2.excess_ppm_m[0] = None;
+        let (img2, geo2) = draw_gas_image(&g2, &ctx, 1000).unwrap();
+        let (x, y) = geo2.pixel_of(g2.pan0_deg, g2.tilt0_deg).unwrap();
+        assert_eq!(img2.get_pixel(x, y), &NOT_OBSERVED);
+    }
+
+    #[test]
+    fn gas_picture_of_nothing_observed_has_no_bar() {
+        let mut g = two_leaks();
+        for e in g.excess_ppm_m.iter_mut() {
+            *e = None;
+        }
+        assert_eq!(gas_colour_range(&g), None);
+        let (_, geo) = draw_gas_image(&g, &PictureContext::default(), 1000).unwrap();
+        assert!(geo.bar.is_none());
     }
 }

@@ -355,9 +355,31 @@ fn pictures_are_written() {
     assert!(img.leaks()[0].position_m.is_some());
     let dir = std::env::temp_dir().join(format!("apache-plan-pics-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    render::write_risk_map_png(&dir.join("r.png"), &rp).unwrap();
-    render::write_gas_image_png(&dir.join("g.png"), &img).unwrap();
+    let ctx = render::PictureContext::default();
+    render::write_risk_map_png(&dir.join("r.png"), &rp, &ctx).unwrap();
+    render::write_gas_image_png(&dir.join("g.png"), &img, &ctx).unwrap();
     render::write_labelled_ply(&dir.join("l.ply"), &rp).unwrap();
+    // Scan lines are black, slews dashed blue: the middle of the first sweep is black.
+    let (pic, geo) = render::draw_risk_map(&rp, &ctx, 1000).unwrap();
+    assert_eq!(pic.width(), 1000);
+    let sweep = rp
+        .plan
+        .segments
+        .iter()
+        .find_map(|s| match *s {
+            crate::planning::Segment::Sweep { from, to, .. } => Some((from, to)),
+            _ => None,
+        })
+        .unwrap();
+    let mid = [
+        (sweep.0[0] + sweep.1[0]) / 2.0,
+        (sweep.0[1] + sweep.1[1]) / 2.0,
+    ];
+    let (x, y) = geo.pixel_of(mid[0], mid[1]).unwrap();
+    assert_eq!(pic.get_pixel(x, y), &image::Rgb([0, 0, 0]));
+    if let Ok(p) = std::env::var("APACHE_PICTURE_OUT") {
+        pic.save(p).unwrap();
+    }
     for f in ["r.png", "g.png", "l.ply"] {
         assert!(std::fs::metadata(dir.join(f)).unwrap().len() > 100);
     }

@@ -177,7 +177,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        render::write_risk_map_png(&dir.join("risk_map.png"), &rp).context("risk map PNG")?;
+        render::write_risk_map_png(
+            &dir.join("risk_map.png"),
+            &rp,
+            &render::PictureContext::default(),
+        )
+        .context("risk map PNG")?;
         render::write_labelled_ply(&dir.join("labelled.ply"), &rp).context("labelled PLY")?;
         render::write_json(&dir.join("plan.json"), &rp.plan).context("plan JSON")?;
         render::write_json(&dir.join("raster_plan.json"), &raster).context("raster JSON")?;
