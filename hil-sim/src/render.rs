@@ -153,7 +153,14 @@ impl CameraSpec {
             cx: self.cx,
             cy: self.cy,
             skew: 0.0,
-            distortion: Distortion { k1, k2, p1, p2, k3 },
+            distortion: Distortion {
+                k1,
+                k2,
+                p1,
+                p2,
+                k3,
+                ..Distortion::NONE
+            },
             undistort_options: UndistortOptions::default(),
         }
     }

@@ -31,6 +31,7 @@ fn cameras() -> (CameraModel, CameraModel, Matrix4<f64>) {
             p1: 0.001,
             p2: -0.0005,
             k3: 0.02,
+            ..Distortion::NONE
         },
     )
     .expect("valid depth camera");
@@ -47,6 +48,7 @@ fn cameras() -> (CameraModel, CameraModel, Matrix4<f64>) {
             p1: 0.001,
             p2: -0.0005,
             k3: -0.02,
+            ..Distortion::NONE
         },
     )
     .expect("valid thermal camera");

@@ -219,7 +219,7 @@ impl Geometry {
             && py >= 0.0
             && px < f64::from(self.width)
             && py < f64::from(self.height))
-        .then(|| (px as u32, py as u32))
+        .then_some((px as u32, py as u32))
     }
 }
 

@@ -1,5 +1,6 @@
-//! Calibration files: intrinsics from ROS `camera_info` YAML or OpenCV FileStorage YAML, and
-//! the `T_thermal_depth` extrinsics (docs/contracts.md "Images and calibration").
+//! Calibration files: intrinsics from ROS CameraInfo (echoed by ROS 1 or ROS 2), the
+//! `camera_calibration` ost.yaml, OpenCV FileStorage or a Kalibr camchain, and extrinsics
+//! as a 4x4 matrix, R/T or a ROS TF (docs/contracts.md "Images and calibration").
 //!
 //! OpenCV writes `%YAML:1.0` (not a valid YAML directive) and `!!opencv-matrix` tags; we drop
 //! the directive line before parsing and unwrap tagged values after parsing, so a tag inside
@@ -59,6 +60,16 @@ pub enum CalibError {
         context: String,
         /// What is too large.
         what: String,
+    },
+    /// The keys match no calibration layout this reader knows.
+    #[error("{context}: not a calibration layout this reader knows; expected {expected}; found keys: {found}")]
+    UnknownLayout {
+        /// File (or `"<string>"`).
+        context: String,
+        /// The layouts and keys looked for.
+        expected: &'static str,
+        /// The file's top-level keys.
+        found: String,
     },
     /// The values parse but do not describe a camera.
     #[error("{context}: {source}")]
@@ -138,18 +149,29 @@ fn parse_yaml(text: &str, context: &str) -> Result<Value, CalibError> {
             "nests {depth} levels deep, above the limit of {MAX_CALIB_NESTING}"
         )));
     }
-    // Only the directive line goes; everything else is parsed as written.
-    let cleaned: String = text
-        .lines()
-        .map(|l| {
-            if l.trim_start().starts_with("%YAML") {
-                ""
-            } else {
-                l
+    // Only the directive line goes; everything else is parsed as written. `ros2 topic echo`
+    // separates messages by `---`: the first document is the calibration.
+    let mut started = false;
+    let mut kept = Vec::new();
+    for l in text.lines() {
+        let t = l.trim_end();
+        if t.trim_start().starts_with("%YAML") {
+            kept.push("");
+            continue;
+        }
+        if t == "---" || t == "..." {
+            if started {
+                break;
             }
-        })
-        .collect::<Vec<_>>()
-        .join("\n");
+            kept.push("");
+            continue;
+        }
+        if !t.trim().is_empty() && !t.trim_start().starts_with('#') {
+            started = true;
+        }
+        kept.push(l);
+    }
+    let cleaned = kept.join("\n");
     let v: Value = serde_norway::from_str(&cleaned).map_err(|source| CalibError::Yaml {
         context: context.to_string(),
         source,
@@ -271,7 +293,165 @@ fn dimension(root: &Value, key: &str, context: &str) -> Result<u32, CalibError> 
     Ok(n as u32)
 }
 
-/// Reads intrinsics from YAML text (ROS `camera_info` or OpenCV FileStorage).
+/// What [`CalibError::UnknownLayout`] lists.
+const CAMERA_LAYOUTS: &str = "ROS CameraInfo as echoed (`width`, `height`, `K`/`k`, `D`/`d`, `distortion_model`; `R`/`r`, `P`/`p` optional), camera_calibration ost.yaml or OpenCV FileStorage (`image_width`, `image_height`, `camera_matrix`/`K`/`cameraMatrix`, `distortion_coefficients`/`dist_coeffs`/`distCoeffs`/`D`, optional `distortion_model`), or a Kalibr camchain (`cam0` with `intrinsics`, `resolution`, `distortion_model`, `distortion_coeffs`)";
+
+/// The first of `keys` present in `root`.
+fn get_any<'a>(
+    root: &'a Value,
+    keys: &[&'static str],
+    context: &str,
+) -> Result<(&'static str, &'a Value), CalibError> {
+    keys.iter()
+        .find_map(|&k| root.get(k).map(|v| (k, v)))
+        .ok_or_else(|| CalibError::MissingKey {
+            context: context.to_string(),
+            key: keys.join("` or `"),
+        })
+}
+
+fn top_keys(root: &Value) -> String {
+    root.as_mapping()
+        .map(|m| {
+            m.keys()
+                .map(|k| k.as_str().map_or_else(|| format!("{k:?}"), str::to_string))
+                .collect::<Vec<_>>()
+                .join(", ")
+        })
+        .unwrap_or_default()
+}
+
+/// The intrinsics' parts, however the file spells them.
+struct Intrinsics {
+    width: u32,
+    height: u32,
+    k: Vec<f64>,
+    k_key: &'static str,
+    model: Option<String>,
+    dist: Vec<f64>,
+}
+
+/// ROS CameraInfo, ost.yaml, OpenCV FileStorage: a 3x3 `K` and a coefficient list.
+fn pinhole_layout(root: &Value, ros: bool, context: &str) -> Result<Intrinsics, CalibError> {
+    let (wk, hk): (&[&str], &[&str]) = if ros {
+        (&["width"], &["height"])
+    } else {
+        (&["image_width"], &["image_height"])
+    };
+    let width = dimension(root, get_any(root, wk, context)?.0, context)?;
+    let height = dimension(root, get_any(root, hk, context)?.0, context)?;
+    let k_keys: &[&str] = if ros {
+        &["K", "k"]
+    } else {
+        &["camera_matrix", "K", "cameraMatrix"]
+    };
+    let (k_key, kv) = get_any(root, k_keys, context)?;
+    let (_, _, k) = matrix(kv, k_key, context)?;
+    let d_keys: &[&str] = &[
+        "distortion_coefficients",
+        "dist_coeffs",
+        "distCoeffs",
+        "D",
+        "d",
+    ];
+    let dist = match get_any(root, d_keys, context) {
+        Ok((key, v)) => matrix(v, key, context)?.2,
+        Err(_) => Vec::new(),
+    };
+    // R and P are read only to check their shape: the head works on raw images, so K and
+    // D describe them; a rectified stream would need P instead.
+    for (keys, n) in [(["R", "r"], 9), (["P", "p"], 12)] {
+        if let Ok((key, v)) = get_any(root, &keys, context) {
+            let (_, _, m) = matrix(v, key, context)?;
+            if !m.is_empty() && m.len() != n {
+                return Err(CalibError::BadValue {
+                    context: context.to_string(),
+                    key: key.into(),
+                    message: format!("expected {n} entries, got {}", m.len()),
+                });
+            }
+        }
+    }
+    Ok(Intrinsics {
+        width,
+        height,
+        k,
+        k_key,
+        model: root
+            .get("distortion_model")
+            .and_then(Value::as_str)
+            .map(str::to_string),
+        dist,
+    })
+}
+
+/// A Kalibr camchain: the first camera (`cam0`), pinhole projection.
+fn kalibr_layout(cam: &Value, context: &str) -> Result<Intrinsics, CalibError> {
+    let bad = |key: &str, message: String| CalibError::BadValue {
+        context: context.to_string(),
+        key: key.to_string(),
+        message,
+    };
+    if let Some(m) = cam.get("camera_model").and_then(Value::as_str) {
+        if m.trim() != "pinhole" {
+            return Err(bad(
+                "camera_model",
+                format!("`{m}` is not supported (pinhole only)"),
+            ));
+        }
+    }
+    let (_, _, i) = matrix(get(cam, "intrinsics", context)?, "intrinsics", context)?;
+    let [fx, fy, cx, cy] = i[..] else {
+        return Err(bad(
+            "intrinsics",
+            format!("expected [fu, fv, pu, pv], got {} entries", i.len()),
+        ));
+    };
+    let (_, _, r) = matrix(get(cam, "resolution", context)?, "resolution", context)?;
+    let side = |v: f64| -> Result<u32, CalibError> {
+        if v >= 1.0 && v.fract() == 0.0 && v <= f64::from(MAX_IMAGE_SIDE) {
+            Ok(v as u32)
+        } else {
+            Err(bad(
+                "resolution",
+                format!("{v} is not a side of at most {MAX_IMAGE_SIDE} pixels"),
+            ))
+        }
+    };
+    let [w, h] = r[..] else {
+        return Err(bad(
+            "resolution",
+            format!("expected [width, height], got {} entries", r.len()),
+        ));
+    };
+    let dist = match cam.get("distortion_coeffs") {
+        Some(v) => matrix(v, "distortion_coeffs", context)?.2,
+        None => Vec::new(),
+    };
+    Ok(Intrinsics {
+        width: side(w)?,
+        height: side(h)?,
+        k: vec![fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+        k_key: "intrinsics",
+        model: cam
+            .get("distortion_model")
+            .and_then(Value::as_str)
+            .map(str::to_string),
+        dist,
+    })
+}
+
+/// Reads intrinsics from YAML text: ROS 1 / ROS 2 CameraInfo as `rostopic echo` /
+/// `ros2 topic echo` print it, the `camera_calibration` ost.yaml, OpenCV FileStorage
+/// (`camera_matrix`, `K` or `cameraMatrix`) or a Kalibr camchain (`cam0`); distortion
+/// plumb_bob, rational_polynomial or equidistant (docs/contracts.md).
+///
+/// ```
+/// use apache_analysis::fusion::calib::camera_from_yaml_str;
+/// let echo = "height: 480\nwidth: 640\ndistortion_model: plumb_bob\nD: [0.1, 0.0, 0.0, 0.0, 0.0]\nK: [500.0, 0.0, 319.5, 0.0, 500.0, 239.5, 0.0, 0.0, 1.0]\n";
+/// let cam = camera_from_yaml_str(echo, "camera_info").unwrap();
+/// assert_eq!((cam.width, cam.fx, cam.distortion.k1), (640, 500.0, 0.1));
+/// ```
 pub fn camera_from_yaml_str(text: &str, context: &str) -> Result<CameraModel, CalibError> {
     let root = parse_yaml(text, context)?;
     if !root.is_mapping() {
@@ -281,54 +461,60 @@ pub fn camera_from_yaml_str(text: &str, context: &str) -> Result<CameraModel, Ca
             message: "expected a mapping".into(),
         });
     }
-    let width = dimension(&root, "image_width", context)?;
-    let height = dimension(&root, "image_height", context)?;
-    let (_, _, k) = matrix(
-        get(&root, "camera_matrix", context)?,
+    let has = |k: &str| root.get(k).is_some();
+    let kalibr = root
+        .as_mapping()
+        .and_then(|m| {
+            m.iter()
+                .filter(|(k, _)| k.as_str().is_some_and(|k| k.starts_with("cam")))
+                .map(|(_, v)| v)
+                .find(|v| v.get("intrinsics").is_some())
+        })
+        .or_else(|| has("intrinsics").then_some(&root));
+    let parts = if [
+        "image_width",
+        "image_height",
         "camera_matrix",
-        context,
-    )?;
+        "cameraMatrix",
+    ]
+    .iter()
+    .any(|k| has(k))
+    {
+        pinhole_layout(&root, false, context)?
+    } else if ["width", "height", "K", "k"].iter().any(|k| has(k)) {
+        pinhole_layout(&root, true, context)?
+    } else if let Some(cam) = kalibr {
+        kalibr_layout(cam, context)?
+    } else {
+        return Err(CalibError::UnknownLayout {
+            context: context.to_string(),
+            expected: CAMERA_LAYOUTS,
+            found: top_keys(&root),
+        });
+    };
+    let k = &parts.k;
     if k.len() != 9 {
         return Err(CalibError::BadValue {
             context: context.to_string(),
-            key: "camera_matrix".into(),
+            key: parts.k_key.into(),
             message: format!("expected 9 entries, got {}", k.len()),
         });
     }
     if k[3] != 0.0 || k[6] != 0.0 || k[7] != 0.0 || (k[8] - 1.0).abs() > 1e-9 {
         return Err(CalibError::BadValue {
             context: context.to_string(),
-            key: "camera_matrix".into(),
+            key: parts.k_key.into(),
             message: "not an upper-triangular camera matrix with K[2][2] = 1".into(),
         });
     }
-    if let Some(model) = root.get("distortion_model").and_then(Value::as_str) {
-        let m = model.trim().to_ascii_lowercase();
-        if !matches!(
-            m.as_str(),
-            "plumb_bob" | "radtan" | "rational_polynomial" | ""
-        ) {
-            return Err(CalibError::BadValue {
-                context: context.to_string(),
-                key: "distortion_model".into(),
-                message: format!("unsupported model `{model}` (plumb_bob only)"),
-            });
-        }
-    }
-    let dist = match root
-        .get("distortion_coefficients")
-        .or_else(|| root.get("D"))
-    {
-        Some(v) => matrix(v, "distortion_coefficients", context)?.2,
-        None => Vec::new(),
-    };
-    let distortion = Distortion::from_coefficients(&dist).map_err(|source| CalibError::Camera {
-        context: context.to_string(),
-        source,
-    })?;
+    let distortion = Distortion::from_model(parts.model.as_deref().unwrap_or(""), &parts.dist)
+        .map_err(|source| CalibError::Camera {
+            context: context.to_string(),
+            source,
+        })?;
     let cam = CameraModel {
-        width,
-        height,
+        width: parts.width,
+        height: parts.height,
         fx: k[0],
         fy: k[4],
         cx: k[2],
@@ -365,36 +551,155 @@ pub fn load_camera(path: &Path) -> Result<CameraModel, CalibError> {
     camera_from_yaml_str(&read(path)?, &path.display().to_string())
 }
 
-/// Reads `T_thermal_depth` (4x4, opencv-matrix or row-major list of 16, or 4 rows) from YAML
-/// text and checks it is a rigid transform.
+/// Reads `T_thermal_depth` (depth-camera points to thermal-camera points) from YAML text in
+/// the forms [`rigid_from_yaml_str`] takes, and checks it is a rigid transform.
 pub fn extrinsics_from_yaml_str(text: &str, context: &str) -> Result<Matrix4<f64>, CalibError> {
     rigid_from_yaml_str(text, "T_thermal_depth", context)
 }
 
-/// Reads the rigid 4x4 transform under `key` (e.g. `T_head_depth` of a hil-sim pose file),
-/// in the forms [`extrinsics_from_yaml_str`] takes.
+/// Reads the rigid transform under `key` (e.g. `T_head_depth` of a hil-sim pose file) in
+/// any of the forms the field writes:
+/// - a 4x4 matrix (opencv-matrix, a row-major list of 16, or 4 rows of 4);
+/// - `R` (3x3) and `T` (3), as OpenCV's `stereoCalibrate` files hold them;
+/// - a ROS TF: `translation: {x, y, z}` and `rotation: {x, y, z, w}` (a
+///   `geometry_msgs/Transform`, also nested under `transform:` as `TransformStamped`
+///   echoes it).
+///
+/// Without `key`, the file's top level is read in the last two forms, and a Kalibr
+/// camchain's `cam1.T_cn_cnm1` (camera 0 to camera 1) is taken.
+///
+/// ```
+/// use apache_analysis::fusion::calib::rigid_from_yaml_str;
+/// let tf = "transform:\n  translation: {x: 0.05, y: 0.0, z: 0.0}\n  rotation: {x: 0.0, y: 0.0, z: 0.0, w: 1.0}\n";
+/// let t = rigid_from_yaml_str(tf, "T_thermal_depth", "tf").unwrap();
+/// assert_eq!(t[(0, 3)], 0.05);
+/// ```
 pub fn rigid_from_yaml_str(
     text: &str,
     key: &str,
     context: &str,
 ) -> Result<Matrix4<f64>, CalibError> {
     let root = parse_yaml(text, context)?;
-    let (r, c, d) = matrix(get(&root, key, context)?, key, context)?;
+    let (v, name) = match root.get(key) {
+        Some(v) => (v, key.to_string()),
+        None => {
+            let kalibr = root.get("cam1").and_then(|c| c.get("T_cn_cnm1"));
+            if let Some(v) = kalibr {
+                (v, "cam1.T_cn_cnm1".to_string())
+            } else if is_rt(&root) || is_tf(&root) {
+                (&root, key.to_string())
+            } else {
+                return Err(CalibError::MissingKey {
+                    context: context.to_string(),
+                    key: format!(
+                        "{key}` (a 4x4 matrix, `R` + `T`, or a TF `translation` + `rotation`), top-level `R` + `T`, `transform`, or a Kalibr `cam1.T_cn_cnm1"
+                    ),
+                });
+            }
+        }
+    };
+    rigid_value(v, &name, context)
+}
+
+fn is_rt(v: &Value) -> bool {
+    v.get("R").is_some() && (v.get("T").is_some() || v.get("t").is_some())
+}
+
+fn is_tf(v: &Value) -> bool {
+    v.get("transform").is_some() || (v.get("translation").is_some() && v.get("rotation").is_some())
+}
+
+/// Three or four numbers from `{x, y, z[, w]}` or a list.
+fn vector(v: &Value, key: &str, names: &[&str], context: &str) -> Result<Vec<f64>, CalibError> {
     let bad = |message: String| CalibError::BadValue {
         context: context.to_string(),
         key: key.to_string(),
         message,
     };
-    if d.len() != 16 || !(r == 0 || (r == 4 && c == 4)) {
+    let out: Vec<f64> = if v.is_mapping() {
+        names
+            .iter()
+            .map(|n| {
+                v.get(*n)
+                    .and_then(number)
+                    .ok_or_else(|| bad(format!("missing number `{n}`")))
+            })
+            .collect::<Result<_, _>>()?
+    } else {
+        matrix(v, key, context)?.2
+    };
+    if out.len() != names.len() {
         return Err(bad(format!(
-            "expected a 4x4 matrix, got {} entries",
-            d.len()
+            "expected {} numbers ({}), got {}",
+            names.len(),
+            names.join(", "),
+            out.len()
         )));
     }
-    if d.iter().any(|v| !v.is_finite()) {
+    Ok(out)
+}
+
+fn rigid_value(v: &Value, key: &str, context: &str) -> Result<Matrix4<f64>, CalibError> {
+    let bad = |message: String| CalibError::BadValue {
+        context: context.to_string(),
+        key: key.to_string(),
+        message,
+    };
+    let t = if let Some(inner) = v.get("transform") {
+        return rigid_value(inner, &format!("{key}.transform"), context);
+    } else if is_tf(v) {
+        let tr = vector(
+            get(v, "translation", context)?,
+            "translation",
+            &["x", "y", "z"],
+            context,
+        )?;
+        let q = vector(
+            get(v, "rotation", context)?,
+            "rotation",
+            &["x", "y", "z", "w"],
+            context,
+        )?;
+        let n = q.iter().map(|c| c * c).sum::<f64>().sqrt();
+        if !n.is_finite() || (n - 1.0).abs() > 1e-3 {
+            return Err(bad(format!("rotation quaternion has norm {n}, not 1")));
+        }
+        let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            q[3], q[0], q[1], q[2],
+        ));
+        let mut m = q.to_homogeneous();
+        m[(0, 3)] = tr[0];
+        m[(1, 3)] = tr[1];
+        m[(2, 3)] = tr[2];
+        m
+    } else if is_rt(v) {
+        let (_, _, r) = matrix(get(v, "R", context)?, "R", context)?;
+        let tk = if v.get("T").is_some() { "T" } else { "t" };
+        let (_, _, tr) = matrix(get(v, tk, context)?, tk, context)?;
+        if r.len() != 9 || tr.len() != 3 {
+            return Err(bad(format!(
+                "expected R with 9 entries and {tk} with 3, got {} and {}",
+                r.len(),
+                tr.len()
+            )));
+        }
+        Matrix4::new(
+            r[0], r[1], r[2], tr[0], r[3], r[4], r[5], tr[1], r[6], r[7], r[8], tr[2], 0.0, 0.0,
+            0.0, 1.0,
+        )
+    } else {
+        let (r, c, d) = matrix(v, key, context)?;
+        if d.len() != 16 || !(r == 0 || (r == 4 && c == 4)) {
+            return Err(bad(format!(
+                "expected a 4x4 matrix, got {} entries",
+                d.len()
+            )));
+        }
+        Matrix4::from_row_slice(&d)
+    };
+    if t.iter().any(|v| !v.is_finite()) {
         return Err(bad("non-finite entry".into()));
     }
-    let t = Matrix4::from_row_slice(&d);
     rigid_check(&t).map_err(bad)?;
     Ok(t)
 }
@@ -451,11 +756,12 @@ pub fn opencv_number(f: f64) -> String {
     }
 }
 
-/// Writes a camera as OpenCV FileStorage YAML (what `cv::FileStorage` writes).
+/// Writes a camera as OpenCV FileStorage YAML (what `cv::FileStorage` writes), with its
+/// `distortion_model` and that model's coefficients (5 for plumb_bob).
 pub fn camera_to_opencv_yaml(cam: &CameraModel) -> String {
-    let d = cam.distortion;
+    let d = cam.distortion.coefficients();
     format!(
-        "%YAML:1.0\n---\nimage_width: {}\nimage_height: {}\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {}, {}, {}, 0., {}, {}, 0., 0., 1. ]\ndistortion_model: plumb_bob\ndistortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n   data: [ {}, {}, {}, {}, {} ]\n",
+        "%YAML:1.0\n---\nimage_width: {}\nimage_height: {}\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {}, {}, {}, 0., {}, {}, 0., 0., 1. ]\ndistortion_model: {}\ndistortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: {}\n   dt: d\n   data: [ {} ]\n",
         cam.width,
         cam.height,
         opencv_number(cam.fx),
@@ -463,11 +769,9 @@ pub fn camera_to_opencv_yaml(cam: &CameraModel) -> String {
         opencv_number(cam.cx),
         opencv_number(cam.fy),
         opencv_number(cam.cy),
-        opencv_number(d.k1),
-        opencv_number(d.k2),
-        opencv_number(d.p1),
-        opencv_number(d.p2),
-        opencv_number(d.k3)
+        cam.distortion.model.name(),
+        d.len(),
+        d.iter().map(|&c| opencv_number(c)).collect::<Vec<_>>().join(", ")
     )
 }
 

@@ -1,4 +1,5 @@
-//! Pinhole camera with OpenCV's plumb_bob (Brown-Conrady) distortion.
+//! Camera with OpenCV's distortion models: plumb_bob (Brown-Conrady), the 8-coefficient
+//! rational model and the equidistant fisheye of `cv::fisheye`.
 //!
 //! Written here rather than taken from `opencv-ros-camera` / `cam-geom` because the fusion
 //! needs three things those crates do not give together: OpenCV's exact plumb_bob formula
@@ -72,19 +73,54 @@ pub enum CameraError {
     },
 }
 
-/// OpenCV plumb_bob distortion coefficients (k1, k2, p1, p2, k3).
+/// Lens distortion models, by their ROS `distortion_model` names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DistortionModel {
+    /// Brown-Conrady: radial k1, k2, k3 and tangential p1, p2 (OpenCV's 5 coefficients).
+    #[default]
+    PlumbBob,
+    /// OpenCV's rational model: plumb_bob with the radial factor divided by
+    /// `1 + k4 r² + k5 r⁴ + k6 r⁶` (8 coefficients).
+    RationalPolynomial,
+    /// Equidistant fisheye (`cv::fisheye`, Kannala-Brandt): `θd = θ (1 + k1 θ² + k2 θ⁴ +
+    /// k3 θ⁶ + k4 θ⁸)` with θ the angle from the optical axis (4 coefficients).
+    Equidistant,
+}
+
+impl DistortionModel {
+    /// The ROS `distortion_model` name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::PlumbBob => "plumb_bob",
+            Self::RationalPolynomial => "rational_polynomial",
+            Self::Equidistant => "equidistant",
+        }
+    }
+}
+
+/// Distortion coefficients in OpenCV's order. For plumb_bob and rational_polynomial
+/// `[k1, k2, p1, p2, k3, k4, k5, k6]` (k4..k6 zero for plumb_bob); for equidistant the four
+/// fisheye coefficients are `k1..k4` and `p1`, `p2`, `k5`, `k6` are zero.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Distortion {
-    /// Radial r² coefficient.
+    /// Which formula the coefficients belong to.
+    pub model: DistortionModel,
+    /// Radial r² (fisheye: θ³) coefficient.
     pub k1: f64,
-    /// Radial r⁴ coefficient.
+    /// Radial r⁴ (fisheye: θ⁵) coefficient.
     pub k2: f64,
     /// First tangential coefficient.
     pub p1: f64,
     /// Second tangential coefficient.
     pub p2: f64,
-    /// Radial r⁶ coefficient.
+    /// Radial r⁶ (fisheye: θ⁷) coefficient.
     pub k3: f64,
+    /// Rational denominator r² (fisheye: θ⁹) coefficient.
+    pub k4: f64,
+    /// Rational denominator r⁴ coefficient.
+    pub k5: f64,
+    /// Rational denominator r⁶ coefficient.
+    pub k6: f64,
 }
 
 /// Settings of the iterative inverse distortion.
@@ -109,23 +145,28 @@ impl Default for UndistortOptions {
 impl Distortion {
     /// No distortion.
     pub const NONE: Self = Self {
+        model: DistortionModel::PlumbBob,
         k1: 0.0,
         k2: 0.0,
         p1: 0.0,
         p2: 0.0,
         k3: 0.0,
+        k4: 0.0,
+        k5: 0.0,
+        k6: 0.0,
     };
 
-    /// Builds from an OpenCV coefficient vector `[k1, k2, p1, p2, k3]` (4 or 5 entries, or
-    /// 8/12/14 with all higher-order terms zero).
+    /// Builds from an OpenCV coefficient vector `[k1, k2, p1, p2, k3, k4, k5, k6]`: 4 or 5
+    /// entries are plumb_bob, 8 the rational model (plumb_bob when k4..k6 are zero); 12 or
+    /// 14 (thin prism, tilt) only with the terms beyond the eighth zero.
     pub fn from_coefficients(c: &[f64]) -> Result<Self, CameraError> {
         let get = |i: usize| c.get(i).copied().unwrap_or(0.0);
         match c.len() {
-            0 | 4 | 5 => {}
-            8 | 12 | 14 if c[5..].iter().all(|v| *v == 0.0) => {}
+            0 | 4 | 5 | 8 => {}
+            12 | 14 if c[8..].iter().all(|v| *v == 0.0) => {}
             n => {
                 return Err(CameraError::InvalidIntrinsics(format!(
-                    "{n} distortion coefficients: only plumb_bob (k1, k2, p1, p2, k3) is supported"
+                    "{n} distortion coefficients: plumb_bob takes 4 or 5 (k1, k2, p1, p2, k3), rational_polynomial 8 (k4, k5, k6 added); thin-prism and tilt terms are not supported"
                 )))
             }
         }
@@ -134,25 +175,117 @@ impl Distortion {
                 "non-finite distortion coefficient".into(),
             ));
         }
+        let rational = get(5) != 0.0 || get(6) != 0.0 || get(7) != 0.0;
         Ok(Self {
+            model: if rational {
+                DistortionModel::RationalPolynomial
+            } else {
+                DistortionModel::PlumbBob
+            },
             k1: get(0),
             k2: get(1),
             p1: get(2),
             p2: get(3),
             k3: get(4),
+            k4: get(5),
+            k5: get(6),
+            k6: get(7),
         })
+    }
+
+    /// Builds from a ROS `distortion_model` name and its coefficients: `plumb_bob`
+    /// (also `radtan`, Kalibr's name), `rational_polynomial`, `equidistant` (also
+    /// `fisheye`, `equi`; exactly 4 coefficients); an empty name reads as plumb_bob.
+    pub fn from_model(name: &str, c: &[f64]) -> Result<Self, CameraError> {
+        match name.trim().to_ascii_lowercase().as_str() {
+            "" | "plumb_bob" | "radtan" | "rational_polynomial" => Self::from_coefficients(c),
+            "equidistant" | "fisheye" | "equi" => {
+                if c.len() != 4 {
+                    return Err(CameraError::InvalidIntrinsics(format!(
+                        "equidistant takes 4 coefficients (k1..k4), got {}",
+                        c.len()
+                    )));
+                }
+                if c.iter().any(|v| !v.is_finite()) {
+                    return Err(CameraError::InvalidIntrinsics(
+                        "non-finite distortion coefficient".into(),
+                    ));
+                }
+                Ok(Self {
+                    model: DistortionModel::Equidistant,
+                    k1: c[0],
+                    k2: c[1],
+                    k3: c[2],
+                    k4: c[3],
+                    ..Self::NONE
+                })
+            }
+            other => Err(CameraError::InvalidIntrinsics(format!(
+                "unsupported distortion model `{other}` (plumb_bob, radtan, rational_polynomial, equidistant)"
+            ))),
+        }
+    }
+
+    /// The coefficients in the order the model's files list them (5, 8 or 4).
+    pub fn coefficients(&self) -> Vec<f64> {
+        match self.model {
+            DistortionModel::PlumbBob => vec![self.k1, self.k2, self.p1, self.p2, self.k3],
+            DistortionModel::RationalPolynomial => vec![
+                self.k1, self.k2, self.p1, self.p2, self.k3, self.k4, self.k5, self.k6,
+            ],
+            DistortionModel::Equidistant => vec![self.k1, self.k2, self.k3, self.k4],
+        }
     }
 
     /// True when every coefficient is zero.
     pub fn is_zero(&self) -> bool {
-        *self == Self::NONE
+        [
+            self.k1, self.k2, self.p1, self.p2, self.k3, self.k4, self.k5, self.k6,
+        ]
+        .iter()
+        .all(|v| *v == 0.0)
+            && self.model != DistortionModel::Equidistant
     }
 
-    /// Applies the distortion to a normalised point (x/z, y/z).
+    /// Radial factor of the pinhole models and its derivative by r².
+    #[inline]
+    fn radial(&self, r2: f64) -> (f64, f64) {
+        let num = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+        let dnum = self.k1 + r2 * (2.0 * self.k2 + 3.0 * self.k3 * r2);
+        if self.model == DistortionModel::PlumbBob {
+            return (num, dnum);
+        }
+        let den = 1.0 + r2 * (self.k4 + r2 * (self.k5 + r2 * self.k6));
+        let dden = self.k4 + r2 * (2.0 * self.k5 + 3.0 * self.k6 * r2);
+        (num / den, (dnum * den - num * dden) / (den * den))
+    }
+
+    /// Fisheye θd(θ) and its derivative.
+    #[inline]
+    fn theta_d(&self, t: f64) -> (f64, f64) {
+        let t2 = t * t;
+        let poly = 1.0 + t2 * (self.k1 + t2 * (self.k2 + t2 * (self.k3 + t2 * self.k4)));
+        let dpoly =
+            t2 * (3.0 * self.k1 + t2 * (5.0 * self.k2 + t2 * (7.0 * self.k3 + t2 * 9.0 * self.k4)));
+        (t * poly, 1.0 + dpoly)
+    }
+
+    /// Applies the distortion to a normalised point (x/z, y/z), as OpenCV's
+    /// `projectPoints` (pinhole models) and `fisheye::projectPoints` (equidistant) do.
     #[inline]
     pub fn distort(&self, x: f64, y: f64) -> (f64, f64) {
         let r2 = x * x + y * y;
-        let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+        if self.model == DistortionModel::Equidistant {
+            let r = r2.sqrt();
+            // OpenCV's own guard for the optical axis.
+            let scale = if r > 1e-8 {
+                self.theta_d(r.atan()).0 / r
+            } else {
+                1.0
+            };
+            return (x * scale, y * scale);
+        }
+        let (radial, _) = self.radial(r2);
         let xy2 = 2.0 * x * y;
         (
             x * radial + self.p1 * xy2 + self.p2 * (r2 + 2.0 * x * x),
@@ -160,11 +293,11 @@ impl Distortion {
         )
     }
 
-    /// Jacobian of [`Distortion::distort`] as `[[dxd/dx, dxd/dy], [dyd/dx, dyd/dy]]`.
+    /// Jacobian of [`Distortion::distort`] (pinhole models) as
+    /// `[[dxd/dx, dxd/dy], [dyd/dx, dyd/dy]]`.
     fn jacobian(&self, x: f64, y: f64) -> [[f64; 2]; 2] {
         let r2 = x * x + y * y;
-        let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
-        let dradial = self.k1 + r2 * (2.0 * self.k2 + 3.0 * self.k3 * r2);
+        let (radial, dradial) = self.radial(r2);
         [
             [
                 radial + 2.0 * x * x * dradial + 2.0 * self.p1 * y + 6.0 * self.p2 * x,
@@ -189,6 +322,9 @@ impl Distortion {
         if self.is_zero() {
             return Ok((xd, yd));
         }
+        if self.model == DistortionModel::Equidistant {
+            return self.undistort_fisheye(xd, yd, opts);
+        }
         let (mut x, mut y) = (xd, yd);
         let mut residual = f64::INFINITY;
         for it in 0..=opts.max_iterations {
@@ -202,8 +338,7 @@ impl Distortion {
                 // A root where the model folds over (negative radial factor or Jacobian)
                 // is a ray from behind the lens, not the one the pixel saw.
                 let j = self.jacobian(x, y);
-                let r2 = x * x + y * y;
-                let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+                let (radial, _) = self.radial(x * x + y * y);
                 if radial > 0.0 && j[0][0] * j[1][1] - j[0][1] * j[1][0] > 0.0 {
                     return Ok((x, y));
                 }
@@ -232,9 +367,51 @@ impl Distortion {
             residual,
         })
     }
+
+    /// Fisheye inverse: θ from θd by Newton (1-D, monotone where valid), then the pinhole
+    /// radius tan θ. Rays at or beyond 90° from the axis have no pinhole point.
+    fn undistort_fisheye(
+        &self,
+        xd: f64,
+        yd: f64,
+        opts: &UndistortOptions,
+    ) -> Result<(f64, f64), CameraError> {
+        let rd = xd.hypot(yd);
+        if rd <= 1e-12 {
+            return Ok((xd, yd));
+        }
+        let fail = |residual: f64| CameraError::NoConvergence {
+            x: xd,
+            y: yd,
+            iterations: opts.max_iterations,
+            residual,
+        };
+        let mut t = rd.min(1.5);
+        let mut residual = f64::INFINITY;
+        for _ in 0..=opts.max_iterations {
+            let (f, df) = self.theta_d(t);
+            residual = (f - rd).abs();
+            if !residual.is_finite() {
+                break;
+            }
+            if residual <= opts.tolerance {
+                if df > 0.0 && t > 0.0 && t < std::f64::consts::FRAC_PI_2 {
+                    let s = t.tan() / rd;
+                    return Ok((xd * s, yd * s));
+                }
+                break;
+            }
+            if df.abs() < 1e-12 {
+                break;
+            }
+            let step = ((f - rd) / df).clamp(-0.25, 0.25);
+            t -= step;
+        }
+        Err(fail(residual))
+    }
 }
 
-/// A pinhole camera with plumb_bob distortion and its image size.
+/// A camera (pinhole intrinsics and a distortion model) and its image size.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraModel {
     /// Image width in pixels.
@@ -372,6 +549,30 @@ mod tests {
             p1: 0.001,
             p2: -0.0015,
             k3: -0.012,
+            ..Distortion::NONE
+        }
+    }
+
+    #[test]
+    fn undistort_inverts_rational_and_fisheye() {
+        let o = UndistortOptions::default();
+        let rational =
+            Distortion::from_coefficients(&[0.9, 0.3, 0.001, -0.002, 0.01, 1.2, 0.5, 0.05])
+                .unwrap();
+        let fisheye =
+            Distortion::from_model("equidistant", &[-0.02, 0.004, -0.001, 0.0002]).unwrap();
+        for d in [rational, fisheye] {
+            for i in -6..=6 {
+                for j in -5..=5 {
+                    let (x, y) = (f64::from(i) * 0.15, f64::from(j) * 0.15);
+                    let (xd, yd) = d.distort(x, y);
+                    let (ux, uy) = d.undistort(xd, yd, &o).unwrap();
+                    assert!(
+                        (ux - x).abs() < 1e-9 && (uy - y).abs() < 1e-9,
+                        "{d:?} {x} {y}"
+                    );
+                }
+            }
         }
     }
 
@@ -442,6 +643,12 @@ mod tests {
         };
         let err = d.undistort(3.0, 3.0, &UndistortOptions::default());
         assert!(matches!(err, Err(CameraError::NoConvergence { .. })));
+        // A fisheye point 90° or more off the axis has no pinhole point either.
+        let f = Distortion::from_model("equidistant", &[0.0; 4]).unwrap();
+        let err = f.undistort(1.7, 0.0, &UndistortOptions::default());
+        assert!(matches!(err, Err(CameraError::NoConvergence { .. })));
+        let err = d.undistort(3.0, 3.0, &UndistortOptions::default());
+        assert!(matches!(err, Err(CameraError::NoConvergence { .. })));
     }
 
     #[test]
@@ -451,6 +658,13 @@ mod tests {
             CameraModel::new(640, 480, f64::NAN, 500.0, 320.0, 240.0, Distortion::NONE).is_err()
         );
         assert!(Distortion::from_coefficients(&[0.1, 0.0, 0.0]).is_err());
-        assert!(Distortion::from_coefficients(&[0.1, 0.0, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0]).is_err());
+        let r = Distortion::from_coefficients(&[0.1, 0.0, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0]).unwrap();
+        assert_eq!(r.model, DistortionModel::RationalPolynomial);
+        assert!(Distortion::from_coefficients(&[
+            0.1, 0.0, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0
+        ])
+        .is_err());
+        assert!(Distortion::from_model("equidistant", &[0.1, 0.0, 0.0]).is_err());
+        assert!(Distortion::from_model("kannala_brandt_9", &[0.1]).is_err());
     }
 }

@@ -38,7 +38,7 @@ pub mod powell;
 pub mod register;
 pub mod synth;
 
-pub use camera::{CameraError, CameraModel, Distortion};
+pub use camera::{CameraError, CameraModel, Distortion, DistortionModel};
 pub use images::{DepthImage, ImageF32};
 pub use leak::LeakCandidate;
 pub use mapping::{DepthToThermal, ThermalMapping};

@@ -27,7 +27,11 @@ pub(super) struct ProjectConsts {
     pub(super) r: [[f32; 3]; 3],
     /// Translation of `T_thermal_depth`.
     pub(super) t: [f32; 3],
+    /// Radial numerator k1, k2, k3.
     pub(super) k: [f32; 3],
+    /// Rational denominator k4, k5, k6 (zero for plumb_bob: the division is then by 1.0,
+    /// which is exact, so plumb_bob results are unchanged).
+    pub(super) kd: [f32; 3],
     pub(super) p: [f32; 2],
     pub(super) f: [f32; 2],
     pub(super) c: [f32; 2],
@@ -121,6 +125,7 @@ fn project_block(blk: &RayBlock, raw: &[u16; LANES], c: &ProjectConsts) -> Proje
         pix: [0; LANES],
     };
     let [k1, k2, k3] = c.k;
+    let [k4, k5, k6] = c.kd;
     let [p1, p2] = c.p;
     let r = &c.r;
     // One counted loop indexing fixed-size arrays is the form LLVM vectorises best.
@@ -139,7 +144,8 @@ fn project_block(blk: &RayBlock, raw: &[u16; LANES], c: &ProjectConsts) -> Proje
         let inv = if zt > 1e-6 { 1.0 / zt } else { f32::NAN };
         let (xn, yn) = (xt * inv, yt * inv);
         let r2 = xn * xn + yn * yn;
-        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        let radial =
+            (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1.0 + r2 * (k4 + r2 * (k5 + r2 * k6)));
         let xy2 = 2.0 * xn * yn;
         let xdd = xn * radial + p1 * xy2 + p2 * (r2 + 2.0 * xn * xn);
         let ydd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + p2 * xy2;

@@ -58,6 +58,10 @@ pub enum MappingError {
     /// The extrinsics are not a rigid transform.
     #[error("T_thermal_depth: {0}")]
     Extrinsics(String),
+    /// The thermal camera's distortion model is one the projection kernel has no form of
+    /// (fisheye); the depth camera may have any model.
+    #[error("thermal camera: the {0} model is not supported by the depth-to-thermal mapping (plumb_bob and rational_polynomial are); undistort the thermal image first")]
+    ThermalModel(&'static str),
     /// Writing a product failed.
     #[error("{path}: {source}")]
     Io {
@@ -263,6 +267,11 @@ impl DepthToThermal {
     ) -> Result<Self, MappingError> {
         depth_cam.validate()?;
         thermal_cam.validate()?;
+        if thermal_cam.distortion.model == super::camera::DistortionModel::Equidistant {
+            return Err(MappingError::ThermalModel(
+                thermal_cam.distortion.model.name(),
+            ));
+        }
         super::calib::rigid_check(t_thermal_depth).map_err(MappingError::Extrinsics)?;
         let mut t = [[0.0; 4]; 3];
         for (r, row) in t.iter_mut().enumerate() {
@@ -406,6 +415,7 @@ impl DepthToThermal {
             r: [0, 1, 2].map(|r| [t[r][0] as f32, t[r][1] as f32, t[r][2] as f32]),
             t: [t[0][3] as f32, t[1][3] as f32, t[2][3] as f32],
             k: [d.k1 as f32, d.k2 as f32, d.k3 as f32],
+            kd: [d.k4 as f32, d.k5 as f32, d.k6 as f32],
             p: [d.p1 as f32, d.p2 as f32],
             f: [tc.fx as f32, tc.fy as f32],
             c: [tc.cx as f32, tc.cy as f32],
