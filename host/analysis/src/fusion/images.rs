@@ -200,8 +200,51 @@ fn is_tiff(path: &Path) -> bool {
         .is_some_and(|e| e.eq_ignore_ascii_case("tif") || e.eq_ignore_ascii_case("tiff"))
 }
 
-/// Reads a 16-bit greyscale depth PNG (mm).
+/// Metres to the depth image's millimetres: NaN, ±inf, 0, negative and beyond 65.535 m
+/// are no return (0); otherwise rounded to the millimetre (below the depth cameras' noise).
+#[inline]
+pub fn metres_to_depth_mm(m: f64) -> u16 {
+    let mm = (m * 1000.0).round();
+    if mm.is_finite() && mm >= 1.0 && mm <= f64::from(u16::MAX) {
+        mm as u16
+    } else {
+        0
+    }
+}
+
+/// Reads a depth image, by extension: `.tif`/`.tiff` as 32- or 64-bit float in metres
+/// (ROS `32FC1`; NaN or 0 = no return) or 16-bit in mm, anything else as a 16-bit
+/// greyscale PNG in mm (ROS `16UC1`; 0 = no return).
+pub fn load_depth(path: &Path) -> Result<DepthImage, ImageError> {
+    use tiff::decoder::DecodingResult as D;
+    if !is_tiff(path) {
+        return load_depth_png(path);
+    }
+    let (w, h, ct, data) = read_tiff(path)?;
+    let mm = match (ct, data) {
+        (tiff::ColorType::Gray(32), D::F32(v)) => v
+            .into_iter()
+            .map(|m| metres_to_depth_mm(f64::from(m)))
+            .collect(),
+        (tiff::ColorType::Gray(64), D::F64(v)) => v.into_iter().map(metres_to_depth_mm).collect(),
+        (tiff::ColorType::Gray(16), D::U16(v)) => v,
+        (ct, _) => {
+            return Err(ImageError::Format {
+                path: path.display().to_string(),
+                message: format!(
+                    "depth TIFF must be single-channel float in metres (32FC1) or 16-bit in mm (16UC1), got {ct:?}"
+                ),
+            })
+        }
+    };
+    DepthImage::new(w, h, mm)
+}
+
+/// Reads a 16-bit greyscale depth PNG (mm); [`load_depth`] reads TIFF as well.
 pub fn load_depth_png(path: &Path) -> Result<DepthImage, ImageError> {
+    if is_tiff(path) {
+        return load_depth(path);
+    }
     let img = open_image(path)?;
     match img {
         image::DynamicImage::ImageLuma16(b) => {
@@ -211,7 +254,7 @@ pub fn load_depth_png(path: &Path) -> Result<DepthImage, ImageError> {
         other => Err(ImageError::Format {
             path: path.display().to_string(),
             message: format!(
-                "depth must be 16-bit greyscale PNG in mm, got {:?}",
+                "depth must be a 16-bit greyscale PNG in mm (16UC1) or a float TIFF in metres (32FC1), got {:?}",
                 other.color()
             ),
         }),
@@ -475,6 +518,24 @@ mod tests {
         assert!(matches!(load_thermal(&p), Err(ImageError::TooLarge { .. })));
         assert!(matches!(load_gray(&p), Err(ImageError::TooLarge { .. })));
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn float_depth_tiff_in_metres_reads_as_mm() {
+        let dir = std::env::temp_dir().join(format!("apache-depth-tiff-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("depth_32fc1.tiff");
+        let m = ImageF32::new(3, 2, vec![1.2345, f32::NAN, 0.0, 70.0, -1.0, 0.0004]).unwrap();
+        save_f32_tiff(&p, &m).unwrap();
+        let d = load_depth(&p).unwrap();
+        assert_eq!((d.width, d.height), (3, 2));
+        assert_eq!(d.data, vec![1235, 0, 0, 0, 0, 0]);
+        // The old entry point takes it too, and a PNG still reads as mm.
+        assert_eq!(load_depth_png(&p).unwrap(), d);
+        let png = dir.join("depth_16uc1.png");
+        save_depth_png(&png, &d).unwrap();
+        assert_eq!(load_depth(&png).unwrap(), d);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

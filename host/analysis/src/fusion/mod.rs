@@ -34,6 +34,7 @@ pub mod labels;
 pub mod leak;
 pub mod mapping;
 pub mod mi;
+pub mod pictures;
 pub mod powell;
 pub mod register;
 pub mod synth;

@@ -8,7 +8,9 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use apache_analysis::fusion::calib::{load_camera, load_extrinsics, load_rigid};
-use apache_analysis::fusion::images::{load_depth_png, load_thermal, save_f32_tiff, save_rgb_png};
+use apache_analysis::fusion::images::{load_depth, load_thermal, quantile_range, save_f32_tiff};
+use apache_analysis::fusion::pictures::{draw_view, ViewPicture};
+use apache_analysis::plot::DEFAULT_WIDTH;
 use apache_analysis::fusion::labels::{labels_from_points, SegmentLabelOptions};
 use apache_analysis::fusion::leak::{detect_leaks, LeakInput, LeakOptions};
 use apache_analysis::fusion::mapping::{DepthToThermal, MappingOptions};
@@ -18,16 +20,18 @@ use apache_client::{Candidate, CandidatesFile};
 /// Arguments of `apache-head project`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Depth image: 16-bit PNG, z-depth in mm, 0 = invalid.
+    /// Depth image (z-depth): 16-bit PNG in mm (16UC1, 0 = no return) or float TIFF in
+    /// metres (32FC1, NaN or 0 = no return).
     #[arg(long)]
     pub depth: PathBuf,
-    /// Depth camera intrinsics (ROS camera_info or OpenCV FileStorage YAML).
+    /// Depth camera intrinsics: ROS CameraInfo (echoed), ost.yaml, OpenCV FileStorage or
+    /// Kalibr camchain YAML.
     #[arg(long)]
     pub depth_camera: PathBuf,
-    /// Thermal camera intrinsics (ROS camera_info or OpenCV FileStorage YAML).
+    /// Thermal camera intrinsics, in the same layouts.
     #[arg(long)]
     pub thermal_camera: PathBuf,
-    /// Extrinsics YAML with `T_thermal_depth` (p_T = T · p_D).
+    /// Extrinsics YAML: `T_thermal_depth` (p_T = T · p_D) as a 4x4 matrix, R/T or a ROS TF.
     #[arg(long)]
     pub extrinsics: PathBuf,
     /// Thermal image: 16-bit Optris PNG or 32-bit float TIFF in °C.
@@ -73,7 +77,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let dc = load_camera(&args.depth_camera).context("reading the depth camera")?;
     let tc = load_camera(&args.thermal_camera).context("reading the thermal camera")?;
     let t = load_extrinsics(&args.extrinsics).context("reading the extrinsics")?;
-    let depth = load_depth_png(&args.depth).context("reading the depth image")?;
+    let depth = load_depth(&args.depth).context("reading the depth image")?;
     let thermal = load_thermal(&args.thermal).context("reading the thermal image")?;
     let mapper = DepthToThermal::new(&dc, &tc, &t, MappingOptions::default())
         .context("preparing the depth -> thermal mapping")?;
@@ -88,15 +92,50 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .and_then(|_| w.flush())
             .with_context(|| format!("writing {}", path.display()))?;
     }
+    let pose = match &args.camera_pose {
+        Some(p) => load_rigid(p, "T_head_depth").context("reading the camera pose")?,
+        None => LeakOptions::default().camera_pose_head,
+    };
+    let cands = match &args.candidates {
+        Some(_) => Some(candidates(&args, &m, &depth, &pose)?),
+        None => None,
+    };
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         m.write_ply(&dir.join("cloud.ply"))?;
-        save_rgb_png(
-            &dir.join("overlay.png"),
-            depth.width,
-            depth.height,
-            m.overlay_rgb(&depth),
-        )?;
+        let overlay = m.overlay_rgb(&depth);
+        let markers = cands
+            .iter()
+            .flatten()
+            .enumerate()
+            .map(|(i, c)| {
+                (
+                    [c.pan_deg, c.tilt_deg],
+                    format!("{}: ΔT {:.1} K", i + 1, c.delta_k),
+                )
+            })
+            .collect();
+        let picture = ViewPicture {
+            title: "Thermal overlay on the depth view".into(),
+            subtitle: format!("{} · {}", args.depth.display(), args.thermal.display()),
+            rgb: &overlay,
+            camera: &dc,
+            t_head_camera: pose,
+            temperature_c: quantile_range(&m.temp_c, 0.01, 0.99)
+                .map(|(a, b)| (f64::from(a), f64::from(b))),
+            markers,
+            notes: vec![
+                "colours: 1-99 % of the pixels".into(),
+                "grey: depth without temperature".into(),
+                "black: no depth return".into(),
+            ],
+        };
+        let path = dir.join("overlay.png");
+        draw_view(&picture, DEFAULT_WIDTH)
+            .context("drawing the overlay")?
+            .0
+            .save(&path)
+            .with_context(|| format!("writing {}", path.display()))?;
         save_f32_tiff(&dir.join("temperature.tiff"), &m.temperature_image())?;
     }
     println!(
@@ -104,54 +143,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         m.valid_count(),
         m.mapped_count()
     );
-    if let Some(path) = &args.candidates {
-        let pose = match &args.camera_pose {
-            Some(p) => load_rigid(p, "T_head_depth").context("reading the camera pose")?,
-            None => LeakOptions::default().camera_pose_head,
-        };
-        let labels = match &args.labels {
-            Some(p) => {
-                let img = image::open(p)
-                    .with_context(|| format!("reading the labels {}", p.display()))?
-                    .into_luma8();
-                if img.dimensions() != (depth.width, depth.height) {
-                    anyhow::bail!(
-                        "labels {} are {}x{}, the depth image {}x{}",
-                        p.display(),
-                        img.width(),
-                        img.height(),
-                        depth.width,
-                        depth.height
-                    );
-                }
-                img.into_raw()
-            }
-            None => {
-                labels_from_points(
-                    m.width,
-                    m.height,
-                    &m.point_d,
-                    &pose,
-                    &SegmentLabelOptions::default(),
-                )
-                .context("labelling the depth image by segmentation")?
-                .0
-            }
-        };
-        let opts = LeakOptions {
-            camera_pose_head: pose,
-            ..LeakOptions::default()
-        };
-        let cands = detect_leaks(&LeakInput::from_mapping(&m, &labels), &opts)
-            .context("looking for cold spots")?;
-        let text = serde_json::to_string_pretty(&candidates_file(&cands))? + "\n";
+    if let (Some(path), Some(cands)) = (&args.candidates, &cands) {
+        let text = serde_json::to_string_pretty(&candidates_file(cands))? + "\n";
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
         println!(
             "{} leak candidate(s) written to {}",
             cands.len(),
             path.display()
         );
-        for c in &cands {
+        for c in cands {
             println!(
                 "  pan {:8.3}°  tilt {:8.3}°  ΔT {:5.2} K  {} px",
                 c.pan_deg, c.tilt_deg, c.delta_k, c.area_px
@@ -159,4 +159,47 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// Cold spots on pipes (`--candidates`), pipes from `--labels` or the segmentation.
+fn candidates(
+    args: &Args,
+    m: &apache_analysis::fusion::mapping::ThermalMapping,
+    depth: &apache_analysis::fusion::DepthImage,
+    pose: &nalgebra::Matrix4<f64>,
+) -> anyhow::Result<Vec<LeakCandidate>> {
+    let labels = match &args.labels {
+        Some(p) => {
+            let img = image::open(p)
+                .with_context(|| format!("reading the labels {}", p.display()))?
+                .into_luma8();
+            if img.dimensions() != (depth.width, depth.height) {
+                anyhow::bail!(
+                    "labels {} are {}x{}, the depth image {}x{}",
+                    p.display(),
+                    img.width(),
+                    img.height(),
+                    depth.width,
+                    depth.height
+                );
+            }
+            img.into_raw()
+        }
+        None => {
+            labels_from_points(
+                m.width,
+                m.height,
+                &m.point_d,
+                pose,
+                &SegmentLabelOptions::default(),
+            )
+            .context("labelling the depth image by segmentation")?
+            .0
+        }
+    };
+    let opts = LeakOptions {
+        camera_pose_head: *pose,
+        ..LeakOptions::default()
+    };
+    detect_leaks(&LeakInput::from_mapping(m, &labels), &opts).context("looking for cold spots")
 }

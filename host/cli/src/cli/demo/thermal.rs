@@ -4,10 +4,14 @@
 
 use anyhow::{bail, Context};
 use apache_analysis::fusion::calib::{load_camera, load_extrinsics};
-use apache_analysis::fusion::images::{ironbow, load_depth_png, load_thermal, save_rgb_png};
+use apache_analysis::fusion::images::{
+    ironbow, load_depth_png, load_thermal, quantile_range, save_rgb_png,
+};
+use apache_analysis::fusion::pictures::{draw_view, ViewPicture};
+use apache_analysis::plot::DEFAULT_WIDTH;
 use apache_analysis::fusion::labels::{labels_from_points, SegmentLabelOptions};
 use apache_analysis::fusion::leak::{
-    detect_leaks_detailed, LeakDetection, LeakInput, LeakOptions, LABEL_PIPE, LABEL_PLANE,
+    detect_leaks_detailed, LeakInput, LeakOptions, LABEL_PIPE, LABEL_PLANE,
 };
 use apache_analysis::fusion::mapping::{DepthToThermal, MappingOptions};
 use apache_analysis::fusion::LeakCandidate;
@@ -101,26 +105,62 @@ pub fn run(scene: &Scene, args: &Args) -> anyhow::Result<Thermal> {
         let det = detect_leaks_detailed(&LeakInput::from_mapping(&m, &labels), &opts)
             .context("thermal leak indication")?;
         let stem = format!("view{vi}");
-        let mut overlay = m.overlay_rgb(&depth);
-        mark(&mut overlay, m.width, m.height, &det);
-        save_rgb_png(
-            &dir.join(format!("{stem}_overlay.png")),
-            m.width,
-            m.height,
-            overlay,
-        )?;
+        let markers: Vec<([f64; 2], String)> = det
+            .iter()
+            .enumerate()
+            .map(|(i, d)| {
+                (
+                    [d.candidate.pan_deg, d.candidate.tilt_deg],
+                    format!("{}: ΔT {:.1} K", i + 1, d.candidate.delta_k),
+                )
+            })
+            .collect();
+        let range = |v: &[f32]| quantile_range(v, 0.01, 0.99).map(|(a, b)| (f64::from(a), f64::from(b)));
+        let overlay = m.overlay_rgb(&depth);
+        let picture = ViewPicture {
+            title: "Thermal overlay on the depth view".into(),
+            subtitle: format!("scene {} · view {vi} · seed {}", scene.name, args.seed),
+            rgb: &overlay,
+            camera: &dc,
+            t_head_camera: view.t_head_depth,
+            temperature_c: range(&m.temp_c),
+            markers: markers.clone(),
+            notes: vec![
+                "colours: 1-99 % of the pixels".into(),
+                "grey: depth without temperature".into(),
+                "black: no depth return".into(),
+            ],
+        };
+        draw_view(&picture, DEFAULT_WIDTH)
+            .context("drawing the thermal overlay")?
+            .0
+            .save(dir.join(format!("{stem}_overlay.png")))
+            .context("writing the thermal overlay")?;
         save_rgb_png(
             &dir.join(format!("{stem}_segmentation.png")),
             m.width,
             m.height,
             label_rgb(&labels),
         )?;
-        save_rgb_png(
-            &dir.join(format!("{stem}_thermal_ironbow.png")),
-            thermal.width,
-            thermal.height,
-            ironbow_rgb(&thermal.data),
-        )?;
+        let ironbow_img = ironbow_rgb(&thermal.data);
+        let t_head_thermal = view.t_head_depth
+            * t.try_inverse()
+                .context("the extrinsics have no inverse")?;
+        let picture = ViewPicture {
+            title: "Thermal image (ironbow)".into(),
+            subtitle: format!("scene {} · view {vi} · seed {}", scene.name, args.seed),
+            rgb: &ironbow_img,
+            camera: &tc,
+            t_head_camera: t_head_thermal,
+            temperature_c: range(&thermal.data),
+            markers,
+            notes: vec!["colours: 1-99 % of the pixels".into()],
+        };
+        draw_view(&picture, DEFAULT_WIDTH)
+            .context("drawing the ironbow image")?
+            .0
+            .save(dir.join(format!("{stem}_thermal_ironbow.png")))
+            .context("writing the ironbow image")?;
         found.extend(det.into_iter().map(|d| (vi, d.candidate)));
     }
     let cands: Vec<LeakCandidate> = found.iter().map(|(_, c)| c.clone()).collect();
@@ -207,27 +247,6 @@ async fn confirm_all(
     Ok(reports)
 }
 
-/// White crosses at the candidates' centroids, so the overlay shows what was found.
-fn mark(rgb: &mut [u8], width: u32, height: u32, det: &[LeakDetection]) {
-    let (w, h) = (width as i64, height as i64);
-    for d in det {
-        let (cu, cv) = (
-            d.centroid_px[0].round() as i64,
-            d.centroid_px[1].round() as i64,
-        );
-        for k in -10i64..=10 {
-            for (u, v) in [(cu + k, cv), (cu, cv + k)] {
-                if (0..w).contains(&u) && (0..h).contains(&v) {
-                    let i = 3 * (v * w + u) as usize;
-                    if let Some(px) = rgb.get_mut(i..i + 3) {
-                        px.copy_from_slice(&[255, 255, 255]);
-                    }
-                }
-            }
-        }
-    }
-}
-
 /// Segmentation labels as colours: pipes yellow, planes grey, nothing black.
 fn label_rgb(labels: &[u8]) -> Vec<u8> {
     labels
@@ -242,8 +261,7 @@ fn label_rgb(labels: &[u8]) -> Vec<u8> {
 
 /// A thermal image in the ironbow palette, scaled to its 1-99 % range.
 fn ironbow_rgb(temp_c: &[f32]) -> Vec<u8> {
-    let (lo, hi) =
-        apache_analysis::fusion::images::quantile_range(temp_c, 0.01, 0.99).unwrap_or((0.0, 1.0));
+    let (lo, hi) = quantile_range(temp_c, 0.01, 0.99).unwrap_or((0.0, 1.0));
     let span = (hi - lo).max(1e-3);
     temp_c
         .iter()
