@@ -57,7 +57,10 @@ pub fn draw_view(v: &ViewPicture, width: u32) -> Result<(RgbImage, Geometry), Pl
         return Err(PlotError::EmptyRaster);
     }
     // Extent: the angles of the border pixels.
-    let (mut pan, mut tilt) = ([f64::INFINITY, f64::NEG_INFINITY], [f64::INFINITY, f64::NEG_INFINITY]);
+    let (mut pan, mut tilt) = (
+        [f64::INFINITY, f64::NEG_INFINITY],
+        [f64::INFINITY, f64::NEG_INFINITY],
+    );
     let (wf, hf) = (f64::from(w) - 1.0, f64::from(h) - 1.0);
     let steps = 64;
     for k in 0..=steps {
@@ -75,7 +78,10 @@ pub fn draw_view(v: &ViewPicture, width: u32) -> Result<(RgbImage, Geometry), Pl
     let step = (1.0 / cam.fx.max(cam.fy)).atan().to_degrees().max(1e-3);
     let cols = (((pan[1] - pan[0]) / step).ceil() as u32).clamp(1, 2000);
     let rows = (((tilt[1] - tilt[0]) / step).ceil() as u32).clamp(1, 2000);
-    let (sp, st) = ((pan[1] - pan[0]) / f64::from(cols), (tilt[1] - tilt[0]) / f64::from(rows));
+    let (sp, st) = (
+        (pan[1] - pan[0]) / f64::from(cols),
+        (tilt[1] - tilt[0]) / f64::from(rows),
+    );
     let inv = v.t_head_camera.fixed_view::<3, 3>(0, 0).transpose();
     let raster = RgbImage::from_fn(cols, rows, |x, y| {
         // Column 0 is the left edge: the largest pan.

@@ -284,3 +284,33 @@ fn threads_and_simd_builds_give_the_same_result_bit_for_bit() {
         assert!(bits(&out) == want, "{threads} threads, SSE2 build, differ");
     }
 }
+
+#[test]
+fn rational_thermal_camera_maps_as_its_model_projects() {
+    // The kernel's rational denominator against the f64 model (itself checked against
+    // OpenCV's projectPoints in calib_layouts.rs), and an equidistant thermal camera refused.
+    let (dc, _, t) = cams();
+    let d =
+        Distortion::from_coefficients(&[0.9, 0.3, 0.001, -0.002, 0.01, 1.2, 0.5, 0.05]).unwrap();
+    let tc = CameraModel::new(382, 288, KT[0], KT[1], KT[2], KT[3], d).unwrap();
+    let map = DepthToThermal::new(&dc, &tc, &t, MappingOptions::default()).unwrap();
+    let depth = DepthImage::new(640, 480, vec![2500; 640 * 480]).unwrap();
+    let thermal = ImageF32::filled(382, 288, 20.0);
+    let m = map.map(&depth, &thermal).unwrap();
+    let mut worst: f64 = 0.0;
+    for i in (0..640 * 480).step_by(997) {
+        let p = m.point_d[i].map(f64::from);
+        let q: Vec<f64> = (0..3)
+            .map(|r| t[(r, 0)] * p[0] + t[(r, 1)] * p[1] + t[(r, 2)] * p[2] + t[(r, 3)])
+            .collect();
+        let [eu, ev] = tc.project([q[0], q[1], q[2]]).unwrap();
+        let [u, v] = m.uv_t[i];
+        worst = worst
+            .max((f64::from(u) - eu).abs())
+            .max((f64::from(v) - ev).abs());
+    }
+    assert!(worst < 0.01, "worst deviation {worst} px");
+    let fisheye = Distortion::from_model("equidistant", &[0.01, 0.0, 0.0, 0.0]).unwrap();
+    let fc = CameraModel::new(382, 288, KT[0], KT[1], KT[2], KT[3], fisheye).unwrap();
+    assert!(DepthToThermal::new(&dc, &fc, &t, MappingOptions::default()).is_err());
+}

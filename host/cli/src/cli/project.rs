@@ -9,12 +9,12 @@ use std::path::PathBuf;
 use anyhow::Context;
 use apache_analysis::fusion::calib::{load_camera, load_extrinsics, load_rigid};
 use apache_analysis::fusion::images::{load_depth, load_thermal, quantile_range, save_f32_tiff};
-use apache_analysis::fusion::pictures::{draw_view, ViewPicture};
-use apache_analysis::plot::DEFAULT_WIDTH;
 use apache_analysis::fusion::labels::{labels_from_points, SegmentLabelOptions};
 use apache_analysis::fusion::leak::{detect_leaks, LeakInput, LeakOptions};
 use apache_analysis::fusion::mapping::{DepthToThermal, MappingOptions};
+use apache_analysis::fusion::pictures::{draw_view, ViewPicture};
 use apache_analysis::fusion::LeakCandidate;
+use apache_analysis::plot::DEFAULT_WIDTH;
 use apache_client::{Candidate, CandidatesFile};
 
 /// Arguments of `apache-head project`.

@@ -7,14 +7,14 @@ use apache_analysis::fusion::calib::{load_camera, load_extrinsics};
 use apache_analysis::fusion::images::{
     ironbow, load_depth_png, load_thermal, quantile_range, save_rgb_png,
 };
-use apache_analysis::fusion::pictures::{draw_view, ViewPicture};
-use apache_analysis::plot::DEFAULT_WIDTH;
 use apache_analysis::fusion::labels::{labels_from_points, SegmentLabelOptions};
 use apache_analysis::fusion::leak::{
     detect_leaks_detailed, LeakInput, LeakOptions, LABEL_PIPE, LABEL_PLANE,
 };
 use apache_analysis::fusion::mapping::{DepthToThermal, MappingOptions};
+use apache_analysis::fusion::pictures::{draw_view, ViewPicture};
 use apache_analysis::fusion::LeakCandidate;
+use apache_analysis::plot::DEFAULT_WIDTH;
 use apache_hil_sim::render::{render_scene, RenderConfig};
 use apache_hil_sim::scene::Scene;
 use apache_protocol::planner::ConfirmRequest;
@@ -115,7 +115,8 @@ pub fn run(scene: &Scene, args: &Args) -> anyhow::Result<Thermal> {
                 )
             })
             .collect();
-        let range = |v: &[f32]| quantile_range(v, 0.01, 0.99).map(|(a, b)| (f64::from(a), f64::from(b)));
+        let range =
+            |v: &[f32]| quantile_range(v, 0.01, 0.99).map(|(a, b)| (f64::from(a), f64::from(b)));
         let overlay = m.overlay_rgb(&depth);
         let picture = ViewPicture {
             title: "Thermal overlay on the depth view".into(),
@@ -143,9 +144,8 @@ pub fn run(scene: &Scene, args: &Args) -> anyhow::Result<Thermal> {
             label_rgb(&labels),
         )?;
         let ironbow_img = ironbow_rgb(&thermal.data);
-        let t_head_thermal = view.t_head_depth
-            * t.try_inverse()
-                .context("the extrinsics have no inverse")?;
+        let t_head_thermal =
+            view.t_head_depth * t.try_inverse().context("the extrinsics have no inverse")?;
         let picture = ViewPicture {
             title: "Thermal image (ironbow)".into(),
             subtitle: format!("scene {} · view {vi} · seed {}", scene.name, args.seed),
