@@ -23,6 +23,8 @@ enum Command {
     Project(cli::project::Args),
     /// Register a thermal image to a visual image by edge-based mutual information.
     Register(cli::register::Args),
+    /// Rebuild a job's gas image, leaks and report from its recording (MCAP).
+    Replay(cli::replay::Args),
     /// Print or check the daemon configuration.
     Config(cli::config::Args),
 }
@@ -36,6 +38,7 @@ fn main() -> anyhow::Result<()> {
         Command::Plan(args) => cli::plan::run(args),
         Command::Project(args) => cli::project::run(args),
         Command::Register(args) => cli::register::run(args),
+        Command::Replay(args) => cli::replay::run(args),
         Command::Config(args) => cli::config::run(args),
     }
 }

@@ -169,6 +169,8 @@ pub struct DaemonConfig {
     pub ports: PortsConfig,
     /// Authentication of the planner link.
     pub planner_link: PlannerLinkConfig,
+    /// Job recordings (`recording.mcap`) and the live Foxglove view.
+    pub recording: crate::record::RecordingConfig,
 }
 
 impl Default for DaemonConfig {
@@ -200,6 +202,7 @@ impl Default for DaemonConfig {
             max_job_s: 4.0 * 3600.0,
             ports: PortsConfig::default(),
             planner_link: PlannerLinkConfig::default(),
+            recording: Default::default(),
         }
     }
 }
@@ -291,6 +294,14 @@ impl DaemonConfig {
         }
         if self.command_timeout_ms == 0 {
             return bad("command_timeout_ms must be positive");
+        }
+        if self.recording.queue == 0 {
+            return bad("recording.queue must be positive");
+        }
+        if let Some(a) = &self.recording.foxglove {
+            if a.parse::<std::net::SocketAddr>().is_err() {
+                return bad("recording.foxglove must be host:port (an IP address and a port)");
+            }
         }
         if !pos(self.depth_resolution_deg) || !pos(self.confirm_radius_deg) {
             return bad("depth_resolution_deg and confirm_radius_deg must be positive");

@@ -466,6 +466,21 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_reading_record_without_context_still_parses() {
+        // As written before readings carried the LRF range and the RMLD's status.
+        let line = br#"{"t":"reading","index":4,"reading":{"time_s":0.5,"pan_deg":1.5,"tilt_deg":-2.0,"ppm_m":9.5}}"#;
+        let Some(Record::Reading { index, reading }) = decode(line) else {
+            panic!("not read");
+        };
+        assert_eq!(index, 4);
+        assert_eq!(reading, Reading::at(0.5, 1.5, -2.0, 9.5));
+        assert_eq!(
+            (reading.range_m, reading.rmld_status, reading.reflection_pct),
+            (None, 0, 0)
+        );
+    }
+
+    #[test]
     fn replays_and_skips_a_torn_tail() {
         let dir = std::env::temp_dir().join(format!("apache-journal-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
@@ -490,12 +505,7 @@ mod tests {
         })
         .unwrap();
         for i in 0..3 {
-            let reading = Reading {
-                time_s: i as f64,
-                pan_deg: 0.0,
-                tilt_deg: 0.0,
-                ppm_m: 5.0,
-            };
+            let reading = Reading::at(i as f64, 0.0, 0.0, 5.0);
             j.append(&Record::Reading { index: i, reading }).unwrap();
         }
         j.append(&Record::SegmentDone { index: 0 }).unwrap();
@@ -552,12 +562,12 @@ mod tests {
         for i in 0..4u32 {
             v.push(Record::Reading {
                 index: i,
-                reading: Reading {
-                    time_s: f64::from(i) * 0.1,
-                    pan_deg: f64::from(i) - 2.0,
-                    tilt_deg: -1.0,
-                    ppm_m: 3.5 + f64::from(i),
-                },
+                reading: Reading::at(
+                    f64::from(i) * 0.1,
+                    f64::from(i) - 2.0,
+                    -1.0,
+                    3.5 + f64::from(i),
+                ),
             });
         }
         v.push(Record::SegmentDone { index: 0 });

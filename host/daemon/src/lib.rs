@@ -28,6 +28,8 @@
 pub mod config;
 pub mod devices;
 pub mod journal;
+pub mod record;
+pub mod report;
 pub mod safety;
 
 mod core;
@@ -36,7 +38,6 @@ mod job;
 mod link;
 mod monitor;
 mod motion;
-mod report;
 mod state;
 
 use std::sync::Arc;
@@ -102,6 +103,15 @@ impl DaemonHandle {
     /// The configuration in effect.
     pub fn config(&self) -> &DaemonConfig {
         &self.inner.cfg
+    }
+
+    /// The port of the live Foxglove server, when one runs (`recording.foxglove`).
+    pub fn foxglove_port(&self) -> Option<u16> {
+        self.inner
+            .live
+            .lock()
+            .ok()
+            .and_then(|l| l.as_ref().map(|s| s.port()))
     }
 
     /// Stops the running job (it stays resumable), the PTU and every planner link.

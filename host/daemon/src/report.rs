@@ -1,14 +1,21 @@
-//! Job products in `<data_dir>/jobs/<job_id>/`: report.json, readings.jsonl, gas.png and, for
-//! risk jobs, risk.png, cloud.ply and plan.json.
+//! Job products in `<data_dir>/jobs/<job_id>/`: report.json, readings.jsonl with its header
+//! readings.meta.json, gas.png and, for risk jobs, risk.png, cloud.ply and plan.json.
+//!
+//! The report is built by [`build`] from [`ReportInputs`], the readings and the depth grid
+//! alone, so a replayed recording (see [`crate::record`]) rebuilds the same one.
 
 use std::io::Write;
 use std::path::Path;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
-use apache_analysis::planning::{ply, render, GasImage, Reading, RegionSummary, RiskPlan, Window};
+use apache_analysis::planning::{
+    ply, render, DepthGrid, GasImage, PlannerConfig, Reading, RegionSummary, RiskPlan, Window,
+};
 
-pub(crate) use apache_client::report::{Report, ReportLeak, ReportRegion, ReportWindow};
+pub use apache_client::report::{Report, ReportLeak, ReportRegion, ReportWindow};
+
+use crate::config::HeadGeometry;
 
 /// The report's view of a planned region.
 pub(crate) fn region(r: &RegionSummary) -> ReportRegion {
@@ -29,14 +36,101 @@ pub(crate) fn window(w: &Window) -> ReportWindow {
     }
 }
 
+/// Everything a job's report is built from besides its readings and depth grid: what the job
+/// was and how it went. Recorded as the `/apache/outcome` message, so a replay rebuilds the
+/// report from the recording alone.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReportInputs {
+    /// The job.
+    pub job_id: u32,
+    /// `"raster"`, `"risk"` or `"confirm"`.
+    pub strategy: String,
+    /// How the job ended (`"done"`, `"incomplete"`, `"aborted"`, `"failed"`).
+    pub state: String,
+    /// Gas scan time, s.
+    pub scan_time_s: f64,
+    /// Depth scan time, s.
+    pub depth_scan_time_s: f64,
+    /// The plan's estimated time, s.
+    pub planned_time_s: f64,
+    /// Risk regions of the plan (risk jobs).
+    pub regions: Vec<ReportRegion>,
+    /// Faults met during the job.
+    pub faults: Vec<String>,
+    /// Segments flown.
+    pub segments_done: usize,
+    /// Segments in the (refined) plan.
+    pub segments_total: usize,
+    /// Confirm jobs: the centre asked for, `[pan, tilt]` degrees.
+    pub confirm_center_deg: Option<[f64; 2]>,
+    /// The window inspected.
+    pub window: Window,
+    /// Planner settings of the job (background, thresholds, footprint).
+    pub planner: PlannerConfig,
+    /// Where the head sits (leak positions are given in the world frame).
+    pub head: HeadGeometry,
+}
+
+/// The gas image of `readings` and the report: leaks from the image, placed in 3-D through
+/// `depth` and turned into the world frame. The one function the daemon and the replay use.
+pub fn build(
+    inputs: &ReportInputs,
+    readings: &[Reading],
+    depth: Option<&DepthGrid>,
+) -> (GasImage, Report) {
+    let gas = GasImage::build(readings, &inputs.window, &inputs.planner, depth);
+    let head = inputs.head;
+    let leaks: Vec<ReportLeak> = gas
+        .leaks()
+        .iter()
+        .map(|l| ReportLeak {
+            pan_deg: l.pan_deg,
+            tilt_deg: l.tilt_deg,
+            position_m: l.position_m.map(|p| head.to_world(p)),
+            peak_ppm_m: l.peak_ppm_m,
+        })
+        .collect();
+    let confirm = inputs.confirm_center_deg;
+    let peak = leaks
+        .iter()
+        .map(|l| l.peak_ppm_m)
+        .fold(gas.max_excess(), f64::max);
+    let report = Report {
+        job_id: inputs.job_id,
+        strategy: inputs.strategy.clone(),
+        state: inputs.state.clone(),
+        scan_time_s: inputs.scan_time_s,
+        depth_scan_time_s: inputs.depth_scan_time_s,
+        planned_time_s: inputs.planned_time_s,
+        samples: readings.len(),
+        regions: inputs.regions.clone(),
+        confirmed: confirm.map(|_| !leaks.is_empty()),
+        peak_ppm_m: confirm.map(|_| peak),
+        leaks,
+        window: window(&inputs.window),
+        faults: inputs.faults.clone(),
+        segments_done: inputs.segments_done,
+        segments_total: inputs.segments_total,
+        center_deg: confirm,
+    };
+    (gas, report)
+}
+
+/// One line of readings.jsonl.
 #[derive(Serialize)]
 struct ReadingLine {
     index: usize,
     time_s: f64,
     pan_deg: f64,
     tilt_deg: f64,
+    range_m: Option<f64>,
     ppm_m: f64,
+    rmld_status: u8,
+    reflection_pct: u8,
 }
+
+/// Version tag of readings.meta.json.
+pub(crate) const READINGS_FORMAT: &str = "apache-readings/2";
 
 /// Writes `bytes` to `path` atomically (temp file + rename), so a crash never leaves a torn
 /// report behind.
@@ -62,29 +156,75 @@ fn note<E: std::fmt::Display>(errors: &mut Vec<String>, name: &str, r: Result<()
     }
 }
 
+/// The header of readings.jsonl (readings.meta.json) as pretty JSON: units, frames and the
+/// head's pose.
+fn readings_meta(
+    report: &Report,
+    readings: usize,
+    head: &HeadGeometry,
+) -> serde_json::Result<Vec<u8>> {
+    let meta = serde_json::json!({
+        "format": READINGS_FORMAT,
+        "job_id": report.job_id,
+        "readings": readings,
+        "frames": {
+            "head": "origin at the pan/tilt axes; x at pan = tilt = 0, z up; pan positive \
+                     towards +y, tilt positive up",
+            "world": "the head frame turned by head.yaw_deg about z, then moved to \
+                      head.position_m",
+        },
+        "units": {
+            "index": "reading number, 0, 1, 2, ...",
+            "time_s": "s since the job's gas scan began",
+            "pan_deg": "degrees, head frame",
+            "tilt_deg": "degrees, head frame",
+            "range_m": "m along the beam (co-aligned LRF); null without a return",
+            "ppm_m": "ppm·m, path-integrated methane, background included",
+            "rmld_status": "RMLD status bits of the sample: 0x01 no reading, 0x02 over range, \
+                            0x04 warming up, 0x08 fault",
+            "reflection_pct": "percent, RMLD return signal",
+        },
+        "head": head,
+        "window": report.window,
+    });
+    serde_json::to_vec_pretty(&meta)
+}
+
 /// Writes every product; errors are collected as fault strings (a missing picture must not
 /// lose the report).
-pub(crate) fn write_all(
+pub fn write_all(
     dir: &Path,
     report: &Report,
     readings: &[Reading],
+    head: &HeadGeometry,
     gas: &GasImage,
     risk: Option<&RiskPlan>,
 ) -> Vec<String> {
     let mut errors = Vec::new();
-    let mut lines = Vec::with_capacity(readings.len() * 80);
+    let mut lines = Vec::with_capacity(readings.len() * 120);
     for (index, r) in readings.iter().enumerate() {
         let l = ReadingLine {
             index,
             time_s: r.time_s,
             pan_deg: r.pan_deg,
             tilt_deg: r.tilt_deg,
+            range_m: r.range_m,
             ppm_m: r.ppm_m,
+            rmld_status: r.rmld_status,
+            reflection_pct: r.reflection_pct,
         };
         if serde_json::to_writer(&mut lines, &l).is_ok() {
             lines.push(b'\n');
         }
     }
+    // The header first: a reader that finds readings.jsonl finds its units beside it.
+    note(
+        &mut errors,
+        "readings.meta.json",
+        readings_meta(report, readings.len(), head)
+            .map_err(std::io::Error::from)
+            .and_then(|b| write_atomic(&dir.join("readings.meta.json"), &b)),
+    );
     note(
         &mut errors,
         "readings.jsonl",

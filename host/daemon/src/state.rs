@@ -182,6 +182,10 @@ pub(crate) struct Inner {
     pub link: std::sync::Arc<crate::link::LinkGuard>,
     /// Planner links last heard, and the running job's owner.
     pub heartbeat: crate::heartbeat::Heartbeat,
+    /// The Foxglove context every job's recording channels live on (and the live server).
+    pub foxglove: std::sync::Arc<foxglove::Context>,
+    /// The live Foxglove server, when `recording.foxglove` is set.
+    pub live: Mutex<Option<foxglove::WebSocketServerHandle>>,
 }
 
 impl Drop for Inner {
@@ -215,6 +219,8 @@ impl Inner {
             tasks: Mutex::new(Vec::new()),
             link,
             heartbeat: Default::default(),
+            foxglove: foxglove::Context::new(),
+            live: Mutex::new(None),
         }
     }
 

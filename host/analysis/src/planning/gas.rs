@@ -16,6 +16,32 @@ pub struct Reading {
     pub tilt_deg: f64,
     /// Path-integrated concentration, ppm·m.
     pub ppm_m: f64,
+    /// Range of the co-aligned LRF at the reading's time, m (`None`: no return, or no LRF
+    /// sample close enough in time). Absent from older journals.
+    #[serde(default)]
+    pub range_m: Option<f64>,
+    /// The RMLD's status bits of the sample the reading came from (0 in older journals).
+    #[serde(default)]
+    pub rmld_status: u8,
+    /// The RMLD's reflection (return signal) strength, percent 0..=100 (0 in older journals).
+    #[serde(default)]
+    pub reflection_pct: u8,
+}
+
+impl Reading {
+    /// A reading with no context (no LRF range, status 0, reflection 0): what synthetic
+    /// readings and older journals carry.
+    pub fn at(time_s: f64, pan_deg: f64, tilt_deg: f64, ppm_m: f64) -> Self {
+        Self {
+            time_s,
+            pan_deg,
+            tilt_deg,
+            ppm_m,
+            range_m: None,
+            rmld_status: 0,
+            reflection_pct: 0,
+        }
+    }
 }
 
 /// A localised leak.
@@ -164,7 +190,7 @@ impl GasImage {
     ///     .map(|k| {
     ///         let (pan, tilt) = (-5.0 + (k % 11) as f64, -5.0 + (k / 11) as f64);
     ///         let ppm_m = if pan == 2.0 && tilt == 1.0 { 400.0 } else { 8.0 };
-    ///         Reading { time_s: k as f64 * 0.1, pan_deg: pan, tilt_deg: tilt, ppm_m }
+    ///         Reading::at(k as f64 * 0.1, pan, tilt, ppm_m)
     ///     })
     ///     .collect();
     /// let img = GasImage::build(&readings, &w, &PlannerConfig::default(), None);
@@ -409,12 +435,7 @@ mod tests {
                 let pan = -10.0 + j as f64 * 0.1;
                 let d2 = (pan - 3.0).powi(2) + (tilt - 1.0).powi(2);
                 let gas = 800.0 * (-d2 / 2.0).exp();
-                readings.push(Reading {
-                    time_s: t,
-                    pan_deg: pan,
-                    tilt_deg: tilt,
-                    ppm_m: 1.9 * 4.0 + gas,
-                });
+                readings.push(Reading::at(t, pan, tilt, 1.9 * 4.0 + gas));
                 t += 0.1;
             }
         }

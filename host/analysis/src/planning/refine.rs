@@ -162,12 +162,7 @@ mod tests {
             tilt_deg: [-10.0, 10.0],
         };
         let mut rf = Refiner::for_window(&cfg, &w, None, &PtuLimits::default(), 7);
-        let quiet = Reading {
-            time_s: 0.0,
-            pan_deg: 0.0,
-            tilt_deg: 0.0,
-            ppm_m: 8.0,
-        };
+        let quiet = Reading::at(0.0, 0.0, 0.0, 8.0);
         assert!(rf.on_reading(&quiet, Risk::Low).is_empty());
         let hot = Reading {
             ppm_m: 500.0,

@@ -342,12 +342,7 @@ fn pictures_are_written() {
         .map(|k| {
             let (pan, tilt) = (-25.0 + (k % 50) as f64, -25.0 + (k / 50) as f64 * 1.25);
             let hot = (pan - 2.0f64).hypot(tilt + 5.0) < 2.0;
-            Reading {
-                time_s: k as f64 * 0.1,
-                pan_deg: pan,
-                tilt_deg: tilt,
-                ppm_m: if hot { 900.0 } else { 8.0 },
-            }
+            Reading::at(k as f64 * 0.1, pan, tilt, if hot { 900.0 } else { 8.0 })
         })
         .collect();
     let img = GasImage::build(&readings, &lab_window(), &cfg, Some(&g));

@@ -5,4 +5,5 @@ pub mod demo;
 pub mod plan;
 pub mod project;
 pub mod register;
+pub mod replay;
 pub mod run;

@@ -48,6 +48,10 @@ pub struct Args {
     /// Baud rate of every serial port (overrides the per-port settings).
     #[arg(long)]
     pub baud: Option<u32>,
+    /// Serve the live Foxglove view here (WebSocket, e.g. 127.0.0.1:8765; sets
+    /// `recording.foxglove`): open it in Foxglove with "Open connection".
+    #[arg(long, value_name = "HOST:PORT")]
+    pub foxglove: Option<String>,
     /// Override any configuration key: `key.path=value` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
@@ -76,6 +80,7 @@ fn load(args: &Args) -> anyhow::Result<DaemonConfig> {
     port("ports.lrf_serial", &args.lrf_serial);
     port("ports.planner_serial", &args.planner_serial);
     port("ports.planner_tcp", &args.planner_tcp);
+    port("recording.foxglove", &args.foxglove);
     port(
         "data_dir",
         &args.data_dir.as_ref().map(|d| d.display().to_string()),
@@ -136,6 +141,7 @@ async fn serve(cfg: DaemonConfig) -> anyhow::Result<()> {
     let planner_baud = p.planner_baud;
     let planner_tcp = p.planner_tcp.clone();
     let data_dir = cfg.data_dir.clone();
+    let foxglove_host = cfg.recording.foxglove.clone();
     let daemon = Daemon::start(cfg, devices).await?;
 
     // The planner link: a pty we create, or a serial port we open.
@@ -185,7 +191,17 @@ async fn serve(cfg: DaemonConfig) -> anyhow::Result<()> {
             }
         }));
     }
-    announce(shown.as_deref(), planner_tcp.as_deref(), &sock)?;
+    // The port the server got (the configuration may ask for port 0).
+    let live = daemon
+        .foxglove_port()
+        .zip(foxglove_host.and_then(|h| h.parse::<std::net::SocketAddr>().ok()))
+        .map(|(port, a)| format!("ws://{}", std::net::SocketAddr::new(a.ip(), port)));
+    announce(
+        shown.as_deref(),
+        planner_tcp.as_deref(),
+        live.as_deref(),
+        &sock,
+    )?;
     wait_for_signal().await;
     for a in &accepts {
         a.abort();
@@ -231,13 +247,21 @@ fn control_socket(
     }))
 }
 
-fn announce(serial: Option<&str>, tcp: Option<&str>, sock: &std::path::Path) -> anyhow::Result<()> {
+fn announce(
+    serial: Option<&str>,
+    tcp: Option<&str>,
+    foxglove: Option<&str>,
+    sock: &std::path::Path,
+) -> anyhow::Result<()> {
     let mut line = serde_json::json!({
         "planner_serial": serial,
         "control_socket": sock.display().to_string(),
     });
     if let Some(t) = tcp {
         line["planner_tcp"] = serde_json::Value::String(t.to_string());
+    }
+    if let Some(f) = foxglove {
+        line["foxglove"] = serde_json::Value::String(f.to_string());
     }
     let mut out = std::io::stdout().lock();
     writeln!(out, "{line}")?;

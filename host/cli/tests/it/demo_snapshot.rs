@@ -134,6 +134,8 @@ fn run_demo() -> Value {
         obj.remove("wall_time_s").is_some_and(|w| w.is_number()),
         "wall_time_s missing"
     );
+    // Each strategy's recording replays to its report (recording leaves the figures alone).
+    crate::replay_cli::check_demo_recordings(&out);
     let _ = std::fs::remove_dir_all(&out);
     v
 }

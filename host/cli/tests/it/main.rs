@@ -9,6 +9,7 @@ mod fusion_cli;
 mod fusion_leak;
 mod hil_sim_cli;
 mod plan_cli;
+mod replay_cli;
 mod thermal_confirm;
 
 /// A fresh scratch directory for one test, under `target/tmp/it/`.

@@ -36,6 +36,14 @@ pub enum DaemonError {
         /// The I/O error.
         source: std::io::Error,
     },
+    /// The live Foxglove server could not start (address in use, ...).
+    #[error("foxglove live server on {addr}: {source}")]
+    Live {
+        /// The address asked for.
+        addr: String,
+        /// Why.
+        source: foxglove::FoxgloveError,
+    },
 }
 
 /// Validates the configuration, loads the job table and starts the device monitor.
@@ -54,6 +62,9 @@ pub(crate) async fn start(cfg: DaemonConfig, devices: Devices) -> Result<Arc<Inn
     let motion = Motion::new(devices.ptu.clone(), safety);
     let link = Arc::new(crate::link::LinkGuard::load(&cfg)?);
     let inner = Arc::new(Inner::new(cfg, devices, motion, jobs, link.clone()));
+    if let Some(addr) = inner.cfg.recording.foxglove.clone() {
+        start_live(&inner, &addr).await?;
+    }
     let persist = tokio::spawn(crate::link::persist_loop(link));
     inner.track(persist.abort_handle());
     let weak = Arc::downgrade(&inner);
@@ -67,6 +78,32 @@ pub(crate) async fn start(cfg: DaemonConfig, devices: Devices) -> Result<Arc<Inn
     inner.track(check.abort_handle());
     tracing::info!(data_dir = %inner.cfg.data_dir.display(), "daemon started");
     Ok(inner)
+}
+
+/// Starts the live Foxglove server on `addr` (checked by the configuration's validation),
+/// serving every job's recording channels.
+async fn start_live(inner: &Inner, addr: &str) -> Result<(), DaemonError> {
+    let live = |source| DaemonError::Live {
+        addr: addr.to_string(),
+        source,
+    };
+    let sa: std::net::SocketAddr = addr.parse().map_err(|_| {
+        live(foxglove::FoxgloveError::ValueError(format!(
+            "{addr} is not host:port"
+        )))
+    })?;
+    let server = foxglove::WebSocketServer::new()
+        .name("apache-head")
+        .bind(sa.ip().to_string(), sa.port())
+        .context(&inner.foxglove)
+        .start()
+        .await
+        .map_err(live)?;
+    tracing::info!(port = server.port(), "foxglove live view serving");
+    if let Ok(mut l) = inner.live.lock() {
+        *l = Some(server);
+    }
+    Ok(())
 }
 
 /// Warns once, at the first telemetry, when the head is outside the soft limits in force (a
@@ -135,6 +172,10 @@ impl Inner {
     /// Stops every task, then the PTU.
     pub async fn shutdown(&self) {
         self.abort_all();
+        let live = self.live.lock().ok().and_then(|mut l| l.take());
+        if let Some(server) = live {
+            server.stop().wait().await;
+        }
         self.link.persist();
         let _ = self.motion.stop().await;
         tracing::info!("daemon stopped");

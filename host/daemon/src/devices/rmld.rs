@@ -20,6 +20,8 @@ pub struct RmldSample {
     pub valid: bool,
     /// Reflection strength, percent.
     pub reflection: u8,
+    /// The sample's status bits as sent (see [`RmldStatus`]).
+    pub status: u8,
     /// The laser is still warming up (no reading is valid yet).
     pub warming_up: bool,
 }
@@ -71,6 +73,7 @@ impl LineModel for RmldModel {
             },
             valid,
             reflection: r.reflection,
+            status: r.status.0,
             warming_up: r.status.has(RmldStatus::WARMING_UP),
         })
     }

@@ -13,7 +13,12 @@ use super::{Job, Phase, Stop};
 use crate::devices::{LrfSample, PtuError, RmldSample, Stamped};
 use crate::journal::Record;
 use crate::motion::{Motion, MotionError};
+use crate::record::Item;
 use crate::safety::{dist, SafetyError};
+
+/// LRF samples kept for tagging readings with a range: 320 ms at the default 100 Hz, more
+/// than one RMLD period (the span of one sample's sub-readings).
+const RECENT_RANGES: usize = 32;
 
 /// Why one segment did not complete.
 #[derive(Debug)]
@@ -84,18 +89,23 @@ impl Job {
                         continue;
                     }
                     if let Some(refine) = self.on_rmld(&s, risk).map_err(|_| Interrupt::Pause)? {
+                        self.record(Item::Plan { segments: refine.clone(), refinement: true });
                         return Err(Interrupt::Refine(refine));
                     }
                 }
-                s = self.lrf_rx.recv(), if phase == Phase::Depth || self.beam_depth.is_some() => {
+                s = self.lrf_rx.recv() => {
                     let Ok(s) = s else { continue };
                     if phase == Phase::Gas {
+                        self.note_range(&s);
                         self.on_beam_range(&s);
                     } else if sweeping.load(Ordering::Relaxed) {
                         self.on_lrf(&s);
                     }
                 }
                 _ = tick.tick() => {
+                    if let Some(p) = self.motion.pose() {
+                        self.record(Item::Pose(p));
+                    }
                     if self.maybe_flush().is_err() {
                         return Err(Interrupt::Pause);
                     }
@@ -124,6 +134,30 @@ impl Job {
                 self.filled.push((c, r, range));
             }
         }
+    }
+
+    /// Keeps the LRF's recent ranges of a gas scan, so each RMLD reading carries the range
+    /// of its own instant (the LRF is co-aligned with the RMLD beam).
+    fn note_range(&mut self, s: &Stamped<LrfSample>) {
+        if self.recent_ranges.len() >= RECENT_RANGES {
+            self.recent_ranges.pop_front();
+        }
+        self.recent_ranges.push_back((s.taken, s.sample.range_m));
+    }
+
+    /// The LRF range nearest in time to `t`, if one was taken within an LRF period of it.
+    fn range_near(&self, t: Instant) -> Option<f64> {
+        let tolerance = self.inner.devices.lrf.config().period() + Duration::from_millis(1);
+        let gap = |taken: Instant| {
+            taken
+                .saturating_duration_since(t)
+                .max(t.saturating_duration_since(taken))
+        };
+        self.recent_ranges
+            .iter()
+            .min_by_key(|(taken, _)| gap(*taken))
+            .filter(|(taken, _)| gap(*taken) <= tolerance)
+            .and_then(|(_, r)| *r)
     }
 
     /// Bins one LRF range taken during a gas scan into `beam_depth` (first range per cell).
@@ -165,12 +199,16 @@ impl Job {
                 pan_deg: p[0],
                 tilt_deg: p[1],
                 ppm_m: v,
+                range_m: self.range_near(t),
+                rmld_status: s.sample.status,
+                reflection_pct: s.sample.reflection,
             };
             let index = self.index_offset.saturating_add(self.readings.len() as u32);
             self.journal
                 .append(&Record::Reading { index, reading: r })
                 .map_err(|e| Stop::Fail(e.to_string()))?;
             self.readings.push(r);
+            self.record(Item::Reading { index, reading: r });
             self.batch_since.get_or_insert_with(Instant::now);
             self.last_sample_pose = Some(p);
             if let Some(rf) = self.refiner.as_mut() {

@@ -26,6 +26,7 @@ use tracing::Instrument;
 use crate::devices::{LinkState, LrfSample, PtuError, RmldSample, Stamped};
 use crate::journal::{JobKind, JobSpec, Journal, Record, Replay};
 use crate::motion::{Motion, HOMING_TIMEOUT};
+use crate::record::{Item, LogLevel, Recorder, RECORDING_FILE};
 use crate::state::{Control, Inner};
 use apache_analysis::planning::{
     self, path, DepthGrid, LevelParams, Reading, Refiner, Risk, RiskPlan, Segment,
@@ -86,6 +87,8 @@ struct Job {
     /// (raster, confirm), so its leaks can still be placed in 3-D.
     beam_depth: Option<DepthGrid>,
     refiner: Option<Refiner>,
+    /// The LRF's latest ranges during a gas scan, oldest first (see [`Job::range_near`]).
+    recent_ranges: std::collections::VecDeque<(Instant, Option<f64>)>,
     last_sample_pose: Option<[f64; 2]>,
     rmld_rx: broadcast::Receiver<Stamped<RmldSample>>,
     lrf_rx: broadcast::Receiver<Stamped<LrfSample>>,
@@ -93,6 +96,8 @@ struct Job {
     segments_total: usize,
     /// Planned work was dropped (see [`DROPPED`]).
     dropped: bool,
+    /// The job's recording (`None`: disabled, or the file could not be created).
+    recorder: Option<Recorder>,
 }
 
 /// Runs one job to its end (or until the task is aborted, which leaves it resumable).
@@ -107,6 +112,7 @@ pub(crate) async fn run(
     async move {
         let resumed = replay.spec.is_some();
         tracing::info!(resumed, readings = replay.readings.len(), "job started");
+        let recorder = start_recorder(&inner, &spec);
         let mut job = Job {
             motion: inner.motion.clone(),
             rmld_rx: inner.devices.rmld.subscribe(),
@@ -140,12 +146,24 @@ pub(crate) async fn run(
             filled: Vec::new(),
             beam_depth: None,
             refiner: None,
+            recent_ranges: std::collections::VecDeque::new(),
             last_sample_pose: None,
             segments_done: replay.segments_done,
             segments_total: 0,
             dropped: replay.faults.iter().any(|f| f.starts_with(DROPPED)),
             spec,
+            recorder,
         };
+        // A resumed job's recording starts afresh: it gets the journaled readings first
+        // (before any motion, so waiting for room in the queue is harmless).
+        if let Some(rec) = job.recorder.as_ref() {
+            for (i, r) in job.readings.iter().enumerate() {
+                rec.send_final(Item::Reading {
+                    index: job.index_offset.saturating_add(i as u32),
+                    reading: *r,
+                });
+            }
+        }
         let result = job.execute(&replay).await;
         job.finish(result).await;
     }
@@ -158,6 +176,13 @@ impl Job {
         self.spec.job_id
     }
 
+    /// Hands `item` to the recording (never waits; see [`Recorder::send`]).
+    fn record(&self, item: Item) {
+        if let Some(rec) = self.recorder.as_ref() {
+            rec.send(item);
+        }
+    }
+
     fn journal(&mut self, r: &Record) -> Result<(), Stop> {
         self.journal.commit(r).map_err(|e| {
             self.inner.fault(HeadFault::Journal, true, &e.to_string());
@@ -168,6 +193,10 @@ impl Job {
     /// Logs, keeps (for the report) and journals a fault of the job.
     fn note_fault(&mut self, detail: String) -> Result<(), Stop> {
         tracing::warn!("{detail}");
+        self.record(Item::Log {
+            level: LogLevel::Warning,
+            text: detail.clone(),
+        });
         self.faults.push(detail.clone());
         self.journal(&Record::Fault { detail })
     }
@@ -192,6 +221,10 @@ impl Job {
         self.journal(&Record::Phase {
             phase: phase.to_string(),
         })?;
+        self.record(Item::Log {
+            level: LogLevel::Info,
+            text: format!("phase {phase}"),
+        });
         self.inner.set_state(state);
         Ok(())
     }
@@ -216,6 +249,10 @@ impl Job {
                         self.motion.limits(),
                     ));
                 }
+                self.record(Item::Cloud {
+                    grid: Box::new(grid.clone()),
+                    risk: Some(Box::new(rp.risk_map.clone())),
+                });
                 let segs = match &replay.segments {
                     Some(s) => self.resecure(s)?,
                     None => self.secure(&rp.plan.segments, rp.plan.estimated_time_s)?,
@@ -287,6 +324,10 @@ impl Job {
         })?;
         let mut out = segs[..done].to_vec();
         out.extend(safe);
+        self.record(Item::Plan {
+            segments: out.clone(),
+            refinement: false,
+        });
         Ok(out)
     }
 
@@ -312,6 +353,10 @@ impl Job {
             segments: safe.clone(),
             planned_time_s: self.planned_time_s,
         })?;
+        self.record(Item::Plan {
+            segments: safe.clone(),
+            refinement: false,
+        });
         Ok(safe)
     }
 
@@ -499,7 +544,36 @@ impl Job {
             state: state.to_string(),
         });
         tracing::info!(state, readings = self.readings.len(), "job ended");
+        if let Some(rec) = self.recorder.take() {
+            // Once the job has stopped moving: finishing the file waits for the writer.
+            match blocking(move || rec.finish()) {
+                Ok(s) if s.dropped > 0 => tracing::warn!(
+                    written = s.written,
+                    dropped = s.dropped,
+                    "recording finished; messages dropped (queue full)"
+                ),
+                Ok(s) => tracing::info!(written = s.written, "recording finished"),
+                Err(e) => tracing::warn!(error = %e, "recording not finished"),
+            }
+        }
         self.inner.job_finished(self.id(), js);
+    }
+}
+
+/// The job's recording in `<job dir>/recording.mcap`, unless disabled; a recording that
+/// cannot be started is logged and the job runs without one.
+fn start_recorder(inner: &Inner, spec: &JobSpec) -> Option<Recorder> {
+    let cfg = &inner.cfg.recording;
+    if !cfg.enabled {
+        return None;
+    }
+    let path = inner.job_dir(spec.job_id).join(RECORDING_FILE);
+    match Recorder::start(&inner.foxglove, &path, cfg.queue, spec, inner.cfg.head) {
+        Ok(r) => Some(r),
+        Err(e) => {
+            tracing::warn!(error = %e, "job runs without a recording");
+            None
+        }
     }
 }
 

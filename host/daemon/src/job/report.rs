@@ -2,14 +2,15 @@
 //! `LeakFound`, placed in 3-D from the depth grid when there is one) and the products written
 //! by [`crate::report`].
 
-use apache_analysis::planning::{DepthGrid, GasImage, RiskPlan};
+use apache_analysis::planning::{DepthGrid, RiskPlan};
 use apache_protocol::planner::Event;
 use apache_protocol::ptu::PanTilt;
 use apache_protocol::units::{m_to_mm, ppm_m_to_wire};
 
 use super::{blocking, Job};
 use crate::journal::JobKind;
-use crate::report::{self, Report, ReportLeak};
+use crate::record::Item;
+use crate::report::{self, ReportInputs};
 
 impl Job {
     pub(super) async fn report(&mut self, rp: Option<&RiskPlan>, state: &str) {
@@ -20,22 +21,55 @@ impl Job {
             .or_else(|| {
                 rp.map(|_| DepthGrid::for_window(&self.spec.window, self.spec.depth_step_deg))
             });
-        let cfg = self.spec.planner.clone();
-        let window = self.spec.window;
+        if self.grid.is_none() {
+            // A raster or confirm job's cloud is the LRF's ranges along its gas scan.
+            if let Some(g) = self.beam_depth.as_ref() {
+                self.record(Item::Cloud {
+                    grid: Box::new(g.clone()),
+                    risk: None,
+                });
+            }
+        }
+        let mut faults = self.faults.clone();
+        if let Some(n) = self
+            .recorder
+            .as_ref()
+            .map(|r| r.dropped())
+            .filter(|&n| n > 0)
+        {
+            faults.push(format!(
+                "recording: {n} message(s) dropped (the writer fell behind)"
+            ));
+        }
+        let inputs = ReportInputs {
+            job_id: self.id(),
+            strategy: self.spec.kind.strategy().to_owned(),
+            state: state.to_string(),
+            scan_time_s: self.scan_time(),
+            depth_scan_time_s: self.depth_time_s,
+            planned_time_s: self.planned_time_s,
+            regions: rp
+                .map(|rp| rp.plan.regions.iter().map(report::region).collect())
+                .unwrap_or_default(),
+            faults,
+            segments_done: self.segments_done,
+            segments_total: self.segments_total,
+            confirm_center_deg: match self.spec.kind {
+                JobKind::Confirm { center } => Some(center),
+                _ => None,
+            },
+            window: self.spec.window,
+            planner: self.spec.planner.clone(),
+            head: self.inner.cfg.head,
+        };
+        // What the replay needs, recorded before the report is built from the same values.
+        if let Some(rec) = self.recorder.as_ref() {
+            rec.send_final(Item::Depth(depth.clone()));
+            rec.send_final(Item::Outcome(Box::new(inputs.clone())));
+        }
         let readings = self.readings.clone();
-        let gas = blocking(move || GasImage::build(&readings, &window, &cfg, depth.as_ref()));
-        let head = self.inner.cfg.head;
-        let leaks: Vec<ReportLeak> = gas
-            .leaks()
-            .iter()
-            .map(|l| ReportLeak {
-                pan_deg: l.pan_deg,
-                tilt_deg: l.tilt_deg,
-                position_m: l.position_m.map(|p| head.to_world(p)),
-                peak_ppm_m: l.peak_ppm_m,
-            })
-            .collect();
-        for l in &leaks {
+        let (gas, report) = blocking(move || report::build(&inputs, &readings, depth.as_ref()));
+        for l in &report.leaks {
             let (Ok(pose), Ok(peak_ppm_m_x10)) = (
                 PanTilt::from_deg(l.pan_deg, l.tilt_deg),
                 ppm_m_to_wire(l.peak_ppm_m),
@@ -58,40 +92,19 @@ impl Job {
                 position_mm,
             });
         }
-        let n_leaks = leaks.len() as u16;
+        if let Some(rec) = self.recorder.as_ref() {
+            rec.send_final(Item::Leaks {
+                leaks: gas.leaks().to_vec(),
+                image: Box::new(gas.clone()),
+            });
+        }
+        let n_leaks = report.leaks.len() as u16;
         self.inner.update_job(self.id(), |j| j.leaks = n_leaks);
-        let confirm = match self.spec.kind {
-            JobKind::Confirm { center } => Some(center),
-            _ => None,
-        };
-        let peak = leaks
-            .iter()
-            .map(|l| l.peak_ppm_m)
-            .fold(gas.max_excess(), f64::max);
-        let report = Report {
-            job_id: self.id(),
-            strategy: self.spec.kind.strategy().to_owned(),
-            state: state.to_string(),
-            scan_time_s: self.scan_time(),
-            depth_scan_time_s: self.depth_time_s,
-            planned_time_s: self.planned_time_s,
-            samples: self.readings.len(),
-            regions: rp
-                .map(|rp| rp.plan.regions.iter().map(report::region).collect())
-                .unwrap_or_default(),
-            leaks,
-            window: report::window(&self.spec.window),
-            faults: self.faults.clone(),
-            segments_done: self.segments_done,
-            segments_total: self.segments_total,
-            confirmed: confirm.map(|_| n_leaks > 0),
-            peak_ppm_m: confirm.map(|_| peak),
-            center_deg: confirm,
-        };
         let errors = report::write_all(
             &self.inner.job_dir(self.id()),
             &report,
             &self.readings,
+            &self.inner.cfg.head,
             &gas,
             rp,
         );

@@ -10,6 +10,7 @@ mod link_auth;
 mod motion_safety;
 mod paperlab;
 mod plan_paperlab;
+mod recording;
 mod requests;
 mod restart;
 mod rmld_jitter;

@@ -30,12 +30,12 @@ fn fly(
                     from[1] + (to[1] - from[1]) * f,
                 );
                 let p = scene.probe(pan, tilt, 30.0);
-                out.push(apache_analysis::planning::Reading {
-                    time_s: t,
-                    pan_deg: pan,
-                    tilt_deg: tilt,
-                    ppm_m: p.column_ppm_m,
-                });
+                out.push(apache_analysis::planning::Reading::at(
+                    t,
+                    pan,
+                    tilt,
+                    p.column_ppm_m,
+                ));
                 t += 1.0 / rate_hz;
             }
         }

@@ -24,13 +24,15 @@ use super::Args;
 const JOB_LIMIT: Duration = Duration::from_secs(4 * 3600);
 
 /// Files copied from a job's directory into `--out`, when the job wrote them.
-const PRODUCTS: [&str; 6] = [
+const PRODUCTS: [&str; 8] = [
     "gas.png",
     "risk.png",
     "cloud.ply",
     "plan.json",
     "report.json",
     "readings.jsonl",
+    "readings.meta.json",
+    "recording.mcap",
 ];
 
 /// Which strategy a run uses.
