@@ -2,11 +2,12 @@
 //! `<data_dir>/jobs/<id>/recording.mcap` and, with `recording.foxglove` set, served live to
 //! the Foxglove app over its WebSocket protocol (the `foxglove` SDK does both).
 //!
-//! The job never waits for either: it hands small [`Item`]s to a bounded queue
-//! ([`Recorder::send`] is a `try_send`) and a writer thread of its own turns them into
+//! The job never waits for either: it hands small items (a pose, a reading, the plan, ...)
+//! to a bounded queue with a `try_send`, and a writer thread of its own turns them into
 //! Foxglove messages, rebuilds the growing gas image and writes the file. A full queue drops
-//! the item and counts it ([`Recorder::dropped`]; the report lists the count among its
-//! faults), so motion is never blocked by a slow disk or a slow viewer.
+//! the item and counts it (the report lists the count among its faults), so motion is never
+//! blocked by a slow disk or a slow viewer. Only what the job sends once its motion has
+//! ended (the replay's inputs) waits for room.
 //!
 //! The topics and their schemas are listed in `docs/foxglove.md`; [`read`] reads a recording
 //! back (the replay, the tests).
@@ -261,4 +262,54 @@ fn write_loop(mut writer: scene::Writer, rx: Receiver<(u64, Item)>) -> Result<u6
     }
     writer.close()?;
     Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::journal::JobKind;
+    use apache_analysis::planning::{PlannerConfig, Window};
+
+    fn spec() -> JobSpec {
+        JobSpec {
+            job_id: 9,
+            kind: JobKind::Raster {
+                spacing_deg: 1.0,
+                velocity_deg_s: 10.0,
+            },
+            window: Window {
+                pan_deg: [-2.0, 2.0],
+                tilt_deg: [-1.0, 1.0],
+            },
+            depth_step_deg: 1.0,
+            planner: PlannerConfig::default(),
+        }
+    }
+
+    #[test]
+    fn a_full_queue_drops_and_counts_instead_of_waiting() {
+        let dir = std::env::temp_dir().join(format!("apache-record-full-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(RECORDING_FILE);
+        let ctx = foxglove::Context::new();
+        let rec = Recorder::start(&ctx, &path, 1, &spec(), HeadGeometry::default()).unwrap();
+        // Far faster than the writer can encode and write: most of these find the
+        // one-item queue full.
+        let sent = 20_000u64;
+        for k in 0..sent {
+            rec.send(Item::Pose([k as f64 * 1e-4, 0.0]));
+        }
+        let stats = rec.finish().unwrap();
+        assert!(stats.dropped > 0, "{stats:?}");
+        // Every item is either written or counted (the start record included).
+        assert_eq!(stats.written + stats.dropped, sent + 1, "{stats:?}");
+        let back = read::Recording::read(&path).unwrap();
+        assert_eq!(
+            back.poses.len() as u64,
+            stats.written - 1,
+            "every written pose is in the file"
+        );
+        assert!(back.job.is_some());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -171,10 +171,8 @@ async fn the_live_server_speaks_the_foxglove_websocket_protocol() {
         let mut req = format!("ws://127.0.0.1:{port}")
             .into_client_request()
             .unwrap();
-        req.headers_mut().insert(
-            "Sec-WebSocket-Protocol",
-            "foxglove.sdk.v1".parse().unwrap(),
-        );
+        req.headers_mut()
+            .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
         let (mut ws, resp) = tokio_tungstenite::connect_async(req).await.unwrap();
         assert_eq!(
             resp.headers()
@@ -193,7 +191,8 @@ async fn the_live_server_speaks_the_foxglove_websocket_protocol() {
             ResponseBody::JobStarted { job_id: 1 }
         );
         let mut channels: BTreeMap<String, u64> = BTreeMap::new();
-        while !channels.contains_key(topics::READING) {
+        let mut schemas: BTreeMap<String, (String, String)> = BTreeMap::new();
+        while !TOPICS.iter().all(|(t, _, _)| channels.contains_key(*t)) {
             let m = tokio::time::timeout(Duration::from_secs(60), ws.next())
                 .await
                 .expect("advertised in time")
@@ -201,17 +200,23 @@ async fn the_live_server_speaks_the_foxglove_websocket_protocol() {
                 .unwrap();
             if let Some(v) = op_of(&m).filter(|v| v["op"] == "advertise") {
                 for ch in v["channels"].as_array().unwrap() {
-                    channels.insert(
-                        ch["topic"].as_str().unwrap().to_string(),
-                        ch["id"].as_u64().unwrap(),
+                    let topic = ch["topic"].as_str().unwrap().to_string();
+                    channels.insert(topic.clone(), ch["id"].as_u64().unwrap());
+                    schemas.insert(
+                        topic,
+                        (
+                            ch["schemaName"].as_str().unwrap_or_default().to_string(),
+                            ch["encoding"].as_str().unwrap_or_default().to_string(),
+                        ),
                     );
                 }
             }
         }
-        for (topic, _, _) in TOPICS {
-            assert!(
-                channels.contains_key(topic),
-                "{topic} not advertised: {channels:?}"
+        for (topic, schema, encoding) in TOPICS {
+            assert_eq!(
+                schemas[topic],
+                (schema.to_string(), encoding.to_string()),
+                "{topic}"
             );
         }
         let sub = serde_json::json!({
