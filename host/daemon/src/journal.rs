@@ -468,7 +468,8 @@ mod tests {
     #[test]
     fn a_reading_record_without_context_still_parses() {
         // As written before readings carried the LRF range and the RMLD's status.
-        let line = br#"{"t":"reading","index":4,"reading":{"time_s":0.5,"pan_deg":1.5,"tilt_deg":-2.0,"ppm_m":9.5}}"#;
+        let line =
+            br#"{"t":"reading","index":4,"time_s":0.5,"pan_deg":1.5,"tilt_deg":-2.0,"ppm_m":9.5}"#;
         let Some(Record::Reading { index, reading }) = decode(line) else {
             panic!("not read");
         };
