@@ -118,12 +118,7 @@ pub fn fly(
             best_z = best_z.max((col - bg) / sigma);
             let noise: f64 = StandardNormal.sample(rng);
             let p = at(0.5);
-            let r = Reading {
-                time_s: t,
-                pan_deg: p[0],
-                tilt_deg: p[1],
-                ppm_m: col + sigma * noise,
-            };
+            let r = Reading::at(t, p[0], p[1], col + sigma * noise);
             t += dt;
             readings.push(r);
             if let Some(rf) = refiner.as_mut() {

@@ -253,6 +253,8 @@ pub struct DaemonConfig {
     pub planner_link: PlannerLinkConfig,
     /// Authentication of the PTU link.
     pub ptu_link: PtuLinkConfig,
+    /// Job recordings (`recording.mcap`) and the live Foxglove view.
+    pub recording: crate::record::RecordingConfig,
 }
 
 impl Default for DaemonConfig {
@@ -287,6 +289,7 @@ impl Default for DaemonConfig {
             ports: PortsConfig::default(),
             planner_link: PlannerLinkConfig::default(),
             ptu_link: PtuLinkConfig::default(),
+            recording: Default::default(),
         }
     }
 }
@@ -378,6 +381,14 @@ impl DaemonConfig {
         }
         if self.command_timeout_ms == 0 {
             return bad("command_timeout_ms must be positive");
+        }
+        if self.recording.queue == 0 {
+            return bad("recording.queue must be positive");
+        }
+        if let Some(a) = &self.recording.foxglove {
+            if a.parse::<std::net::SocketAddr>().is_err() {
+                return bad("recording.foxglove must be host:port (an IP address and a port)");
+            }
         }
         if !pos(self.depth_resolution_deg) || !pos(self.confirm_radius_deg) {
             return bad("depth_resolution_deg and confirm_radius_deg must be positive");

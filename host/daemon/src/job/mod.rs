@@ -26,6 +26,7 @@ use tracing::Instrument;
 use crate::devices::{LinkState, LrfSample, PtuError, RmldSample, Stamped};
 use crate::journal::{JobKind, JobSpec, Journal, Record, Replay};
 use crate::motion::{Motion, HOMING_TIMEOUT};
+use crate::record::{Item, LogLevel, Recorder, RECORDING_FILE};
 use crate::state::{Control, Inner};
 use apache_analysis::planning::{
     self, path, DepthGrid, LevelParams, Reading, Refiner, Risk, RiskPlan, Segment,
@@ -88,6 +89,8 @@ struct Job {
     /// (raster, confirm), so its leaks can still be placed in 3-D.
     beam_depth: Option<DepthGrid>,
     refiner: Option<Refiner>,
+    /// The LRF's latest ranges during a gas scan, oldest first (see [`Job::range_near`]).
+    recent_ranges: std::collections::VecDeque<(Instant, Option<f64>)>,
     last_sample_pose: Option<[f64; 2]>,
     rmld_rx: broadcast::Receiver<Stamped<RmldSample>>,
     lrf_rx: broadcast::Receiver<Stamped<LrfSample>>,
@@ -95,6 +98,8 @@ struct Job {
     segments_total: usize,
     /// Planned work was dropped (see [`DROPPED`]).
     dropped: bool,
+    /// The job's recording (`None`: disabled, or the file could not be created).
+    recorder: Option<Recorder>,
 }
 
 /// Runs one job to its end (or until the task is aborted, which leaves it resumable).
@@ -109,6 +114,7 @@ pub(crate) async fn run(
     async move {
         let resumed = replay.spec.is_some();
         tracing::info!(resumed, readings = replay.readings.len(), "job started");
+        let recorder = start_recorder(&inner, &spec);
         let mut job = Job {
             motion: inner.motion.clone(),
             rmld_rx: inner.devices.rmld.subscribe(),
@@ -143,12 +149,24 @@ pub(crate) async fn run(
             filled: Vec::new(),
             beam_depth: None,
             refiner: None,
+            recent_ranges: std::collections::VecDeque::new(),
             last_sample_pose: None,
             segments_done: replay.segments_done,
             segments_total: 0,
             dropped: replay.faults.iter().any(|f| f.starts_with(DROPPED)),
             spec,
+            recorder,
         };
+        // A resumed job's recording starts afresh: it gets the journaled readings first
+        // (before any motion, so waiting for room in the queue is harmless).
+        if let Some(rec) = job.recorder.as_ref() {
+            for (i, r) in job.readings.iter().enumerate() {
+                rec.send_final(Item::Reading {
+                    index: job.index_offset.saturating_add(i as u32),
+                    reading: *r,
+                });
+            }
+        }
         let result = job.execute(&replay).await;
         job.finish(result).await;
     }
@@ -161,6 +179,13 @@ impl Job {
         self.spec.job_id
     }
 
+    /// Hands `item` to the recording (never waits; see [`Recorder::send`]).
+    fn record(&self, item: Item) {
+        if let Some(rec) = self.recorder.as_ref() {
+            rec.send(item);
+        }
+    }
+
     fn journal(&mut self, r: &Record) -> Result<(), Stop> {
         self.journal.commit(r).map_err(|e| {
             self.inner.fault(HeadFault::Journal, true, &e.to_string());
@@ -171,6 +196,10 @@ impl Job {
     /// Logs, keeps (for the report) and journals a fault of the job.
     fn note_fault(&mut self, detail: String) -> Result<(), Stop> {
         tracing::warn!("{detail}");
+        self.record(Item::Log {
+            level: LogLevel::Warning,
+            text: detail.clone(),
+        });
         self.faults.push(detail.clone());
         self.journal(&Record::Fault { detail })
     }
@@ -195,6 +224,10 @@ impl Job {
         self.journal(&Record::Phase {
             phase: phase.to_string(),
         })?;
+        self.record(Item::Log {
+            level: LogLevel::Info,
+            text: format!("phase {phase}"),
+        });
         self.inner.set_state(state);
         Ok(())
     }
@@ -219,6 +252,10 @@ impl Job {
                         self.motion.limits(),
                     ));
                 }
+                self.record(Item::Cloud {
+                    grid: Box::new(grid.clone()),
+                    risk: Some(Box::new(rp.risk_map.clone())),
+                });
                 let segs = match &replay.segments {
                     Some(s) => self.resecure(s)?,
                     None => self.secure(&rp.plan.segments, rp.plan.estimated_time_s)?,
@@ -290,6 +327,10 @@ impl Job {
         })?;
         let mut out = segs[..done].to_vec();
         out.extend(safe);
+        self.record(Item::Plan {
+            segments: out.clone(),
+            refinement: false,
+        });
         Ok(out)
     }
 
@@ -315,6 +356,10 @@ impl Job {
             segments: safe.clone(),
             planned_time_s: self.planned_time_s,
         })?;
+        self.record(Item::Plan {
+            segments: safe.clone(),
+            refinement: false,
+        });
         Ok(safe)
     }
 
@@ -502,7 +547,36 @@ impl Job {
             state: state.to_string(),
         });
         tracing::info!(state, readings = self.readings.len(), "job ended");
+        if let Some(rec) = self.recorder.take() {
+            // Once the job has stopped moving: finishing the file waits for the writer.
+            match blocking(move || rec.finish()) {
+                Ok(s) if s.dropped > 0 => tracing::warn!(
+                    written = s.written,
+                    dropped = s.dropped,
+                    "recording finished; messages dropped (queue full)"
+                ),
+                Ok(s) => tracing::info!(written = s.written, "recording finished"),
+                Err(e) => tracing::warn!(error = %e, "recording not finished"),
+            }
+        }
         self.inner.job_finished(self.id(), js);
+    }
+}
+
+/// The job's recording in `<job dir>/recording.mcap`, unless disabled; a recording that
+/// cannot be started is logged and the job runs without one.
+fn start_recorder(inner: &Inner, spec: &JobSpec) -> Option<Recorder> {
+    let cfg = &inner.cfg.recording;
+    if !cfg.enabled {
+        return None;
+    }
+    let path = inner.job_dir(spec.job_id).join(RECORDING_FILE);
+    match Recorder::start(&inner.foxglove, &path, cfg.queue, spec, inner.cfg.head) {
+        Ok(r) => Some(r),
+        Err(e) => {
+            tracing::warn!(error = %e, "job runs without a recording");
+            None
+        }
     }
 }
 

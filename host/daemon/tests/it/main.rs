@@ -12,6 +12,7 @@ mod motion_safety;
 mod paperlab;
 mod plan_paperlab;
 mod ptu_link;
+mod recording;
 mod requests;
 mod restart;
 mod rmld_jitter;

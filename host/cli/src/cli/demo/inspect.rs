@@ -24,7 +24,7 @@ use super::Args;
 const JOB_LIMIT: Duration = Duration::from_secs(4 * 3600);
 
 /// Files copied from a job's directory into `--out`, when the job wrote them.
-const PRODUCTS: [&str; 7] = [
+const PRODUCTS: [&str; 9] = [
     "coverage.png",
     "gas.png",
     "risk.png",
@@ -32,6 +32,8 @@ const PRODUCTS: [&str; 7] = [
     "plan.json",
     "report.json",
     "readings.jsonl",
+    "readings.meta.json",
+    "recording.mcap",
 ];
 
 /// Which strategy a run uses.
