@@ -246,5 +246,15 @@ fn demo_confirms_the_thermal_candidate_on_the_leaking_pipe() {
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
+    // The plotted pictures are 1000 px wide and carry the candidate's marker colour.
+    for f in [
+        "thermal/view0_overlay.png",
+        "thermal/view0_thermal_ironbow.png",
+    ] {
+        let img = image::open(out.join(f)).unwrap().into_rgb8();
+        assert_eq!(img.width(), 1000, "{f}");
+        let marker = img.pixels().filter(|p| p.0 == [80, 200, 255]).count();
+        assert!(marker > 20, "{f}: {marker} marker pixels");
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
