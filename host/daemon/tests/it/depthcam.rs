@@ -62,6 +62,8 @@ async fn wait_depth_done(c: &mut Client, dir: &Path, job: u32, limit: Duration) 
 async fn depth_of(name: &str, source: DepthSource, world: WorldConfig) -> (f64, Value, Vec<Value>) {
     let (dir, h, runner, mut cfg) = rig(name, world);
     cfg.depth_source = source;
+    // The client only watches the journal: no dead-man pause.
+    cfg.planner_silence_timeout_s = 0.0;
     let mut out = None;
     let d2 = dir.clone();
     drive(runner, &dir, async {
