@@ -110,10 +110,12 @@ async fn run_job(scene: &Scene, kind: Kind, args: &Args) -> anyhow::Result<Repor
         kind,
         cfg,
         args.depth_resolution,
-        sim.ptu,
-        sim.lrf,
-        sim.rmld,
-        sim.depthcam,
+        Streams {
+            ptu: sim.ptu,
+            lrf: sim.lrf,
+            rmld: sim.rmld,
+            depthcam: sim.depthcam,
+        },
     );
     let (report, bytes, job_id) = tokio::select! {
         r = job => r?,
@@ -129,6 +131,14 @@ async fn run_job(scene: &Scene, kind: Kind, args: &Args) -> anyhow::Result<Repor
     Ok(report)
 }
 
+/// The simulator's device streams a run's daemon opens.
+struct Streams {
+    ptu: tokio::io::DuplexStream,
+    lrf: tokio::io::DuplexStream,
+    rmld: tokio::io::DuplexStream,
+    depthcam: tokio::io::DuplexStream,
+}
+
 /// Starts the daemon on the simulator's streams, runs one job through a planner client and
 /// returns its parsed report, the report's bytes and the job id.
 async fn inspect(
@@ -136,17 +146,15 @@ async fn inspect(
     kind: Kind,
     cfg: DaemonConfig,
     depth_resolution_deg: Option<f64>,
-    ptu: tokio::io::DuplexStream,
-    lrf: tokio::io::DuplexStream,
-    rmld: tokio::io::DuplexStream,
-    depthcam: tokio::io::DuplexStream,
+    io: Streams,
 ) -> anyhow::Result<(Report, Vec<u8>, u32)> {
     let name = kind.name();
     let high = cfg
         .planner
         .level(Risk::High)
         .context("the planner has no high-risk scan parameters")?;
-    let (daemon, link, client) = start_daemon(cfg, ptu, lrf, rmld, Some(depthcam), name).await?;
+    let (daemon, link, client) =
+        start_daemon(cfg, io.ptu, io.lrf, io.rmld, Some(io.depthcam), name).await?;
 
     let strategy = match kind {
         Kind::Raster => Strategy::Raster(LineParams {
