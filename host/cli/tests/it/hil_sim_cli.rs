@@ -135,6 +135,30 @@ fn binary_prints_its_ptys_and_the_lrf_answers_on_one() {
     }
     let reading = apache_protocol::lrf::LrfReading::parse(&got).expect("an LRF reading");
     assert!(reading.valid_range_m().is_some(), "{reading:?}");
+    // The depth camera answers a grab request on its own PTY with a whole frame.
+    use apache_protocol::depthcam::{parse_frame, FrameHeader, GrabRequest, HEADER_LEN};
+    let path = v["depthcam_serial"].as_str().expect("a depth camera PTY");
+    let mut cam = tokio_serial::new(path, 921_600)
+        .timeout(std::time::Duration::from_millis(200))
+        .open()
+        .expect("open the depth camera's PTY");
+    cam.write_all(&GrabRequest { id: 42 }.emit()).unwrap();
+    let mut got = Vec::new();
+    let mut buf = vec![0u8; 8192];
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    let mut want = usize::MAX;
+    while got.len() < want && std::time::Instant::now() < deadline {
+        if let Ok(n) = cam.read(&mut buf) {
+            got.extend_from_slice(&buf[..n]);
+        }
+        if want == usize::MAX && got.len() >= HEADER_LEN {
+            want = FrameHeader::parse(&got)
+                .expect("a frame header")
+                .frame_len();
+        }
+    }
+    let (h, _) = parse_frame(&got).expect("a whole depth frame");
+    assert_eq!((h.request_id, h.width, h.height), (42, 212, 120));
 }
 
 #[test]
