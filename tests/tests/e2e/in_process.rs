@@ -139,7 +139,7 @@ fn client_runs_a_raster_job_against_the_simulated_head() {
             "reading events are not 0..{}",
             summary.readings
         );
-        assert!(leaks >= 1, "no LeakFound event");
+        assert_eq!(leaks, 1, "one cell, one LeakFound event");
 
         // The report, fetched in chunks, matches the summary and names the cell.
         let bytes = client.fetch_report(5, ReportPart::Json).await.unwrap();
@@ -152,6 +152,12 @@ fn client_runs_a_raster_job_against_the_simulated_head() {
         let (pan, tilt) = angles_to(HEAD, CELL);
         assert!(
             has_leak_near(&report["leaks"], pan, tilt, 1.0),
+            "{}",
+            report["leaks"]
+        );
+        assert_eq!(
+            report["leaks"].as_array().map(Vec::len),
+            Some(1),
             "{}",
             report["leaks"]
         );

@@ -48,6 +48,12 @@ fn risk_inspection_over_ptys_finds_the_cell() {
         "no leak within 1.5° of the cell at pan {pan:.2}° tilt {tilt:.2}°: {}",
         report["leaks"]
     );
+    assert_eq!(
+        report["leaks"].as_array().map(Vec::len),
+        Some(1),
+        "one cell, one leak: {}",
+        report["leaks"]
+    );
 
     // A candidates file as `apache-head project --candidates` writes it: one candidate on
     // the cell, one on the wall 8° to its right, where there is no gas.

@@ -492,7 +492,7 @@ impl GasImage {
                 .map(|&m| (readings[m].pan_deg, readings[m].tilt_deg, excess[m]))
                 .collect();
             let wsum: f64 = strong.iter().map(|m| m.2).sum();
-            if !(wsum > 0.0) {
+            if wsum.is_nan() || wsum <= 0.0 {
                 continue;
             }
             let pan = strong.iter().map(|m| m.0 * m.2).sum::<f64>() / wsum;
