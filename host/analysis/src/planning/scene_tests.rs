@@ -338,16 +338,18 @@ fn pictures_are_written() {
     let g = scan(&paper_lab(), &lab_window(), 1.0, 0.002);
     let cfg = PlannerConfig::default();
     let rp = plan_risk(&g, &cfg, &PtuLimits::default()).unwrap();
+    // Gas-free readings are ambient × range, as the detector expects (no return, no reading).
     let readings: Vec<Reading> = (0..2000)
-        .map(|k| {
+        .filter_map(|k| {
             let (pan, tilt) = (-25.0 + (k % 50) as f64, -25.0 + (k / 50) as f64 * 1.25);
             let hot = (pan - 2.0f64).hypot(tilt + 5.0) < 2.0;
-            Reading {
+            let range = crate::planning::gas::range_at(&g, pan, tilt)?;
+            Some(Reading {
                 time_s: k as f64 * 0.1,
                 pan_deg: pan,
                 tilt_deg: tilt,
-                ppm_m: if hot { 900.0 } else { 8.0 },
-            }
+                ppm_m: 1.9 * range + if hot { 900.0 } else { 0.0 },
+            })
         })
         .collect();
     let img = GasImage::build(&readings, &lab_window(), &cfg, Some(&g));
