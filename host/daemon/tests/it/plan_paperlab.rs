@@ -30,6 +30,11 @@ fn fly(
                     from[1] + (to[1] - from[1]) * f,
                 );
                 let p = scene.probe(pan, tilt, 30.0);
+                // No surface, no reading (the RMLD needs a return: the window shows nothing).
+                if p.hit.is_none() {
+                    t += 1.0 / rate_hz;
+                    continue;
+                }
                 out.push(apache_analysis::planning::Reading {
                     time_s: t,
                     pan_deg: pan,
