@@ -507,4 +507,19 @@ mod tests {
             ]
         );
     }
+
+    #[test]
+    fn a_reset_fires_once_at_its_time() {
+        let cfg = FaultConfig::from_toml_str(
+            "[[ptu_events]]\nkind = \"reset\"\nfrom_s = 1.0\nto_s = 1.5\n",
+            "f.toml",
+        )
+        .unwrap();
+        let mut s = DeviceFaultSchedule::new(&cfg);
+        let mut seen = Vec::new();
+        for t in [0.5, 1.0, 1.2, 2.0, 3.0] {
+            s.update(t, |f| seen.push((t, f)));
+        }
+        assert_eq!(seen, vec![(1.0, DeviceFault::Reset)]);
+    }
 }

@@ -223,3 +223,22 @@ fn paper_lab_cell_reads_above_1000_ppm_m_on_the_rmld() {
     // The footprint (3.8 cm radius at 4.1 m) averages chords of the 6 cm cell: ~1600.
     assert!(mean > 1000.0 && mean < 1810.0, "{mean}");
 }
+
+/// A firmware reset keeps the non-volatile store: an E-stop latched before it is latched
+/// after it, and the reset forgets homing and the session.
+#[test]
+fn a_firmware_reset_keeps_the_estop_latch() {
+    let mut w = World::new(Scene::paper_lab(), WorldConfig::default());
+    w.ptu.step(0.01);
+    assert!(!w.ptu.controller().estop_command_latched());
+    let mut frame = [0u8; MAX_PTU_FRAME];
+    let n = encode(1, &PtuCommand::EStop, &mut frame).unwrap();
+    w.ptu.push_rx(&frame[..n]);
+    w.ptu.step(0.01);
+    assert!(w.ptu.controller().estop_command_latched());
+    w.ptu.reset();
+    assert_eq!(w.ptu.resets(), 1);
+    assert!(w.ptu.controller().estop_command_latched());
+    assert!(!w.ptu.controller().homed());
+    assert_eq!(w.ptu.controller().nv_state().boots, 2);
+}

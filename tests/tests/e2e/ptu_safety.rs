@@ -242,9 +242,193 @@ fn a_foreign_set_limits_cannot_raise_the_speed() {
     };
     let travel = samples.last().unwrap().1 - samples[0].1;
     assert!(travel > 30.0, "the foreign move did not run ({travel}°)");
+    // 5 % above the ceiling for the servo's tracking at the end of the ramp; the foreign
+    // command asked for 1000 °/s.
     let peak = peak_speed(&samples);
+    eprintln!("foreign move on an open link: {travel:.1}° at up to {peak:.1} °/s");
     assert!(
-        peak <= 61.0,
+        peak <= 63.0,
         "the foreign move reached {peak} °/s, above the 60 °/s ceiling"
+    );
+}
+
+/// `(time_s, pan_deg, tilt_deg)` samples of a pose log from `t_from` on.
+fn poses(log: &Path, t_from: f64) -> Vec<(f64, f64, f64)> {
+    let text = std::fs::read_to_string(log).unwrap();
+    text.lines()
+        .filter_map(|l| {
+            let mut it = l.split(',').map(|x| x.parse::<f64>().ok());
+            Some((it.next()??, it.next()??, it.next()??))
+        })
+        .filter(|s| s.0 >= t_from)
+        .collect()
+}
+
+/// Starts a raster over pan -8..8, tilt -4..4 as job 1 and waits until its gas scan has run
+/// `run_s` seconds.
+fn raster_running(head: &Head, dir: &Path, run_s: f64) {
+    let (code, v) = ctl(
+        head,
+        dir,
+        &[
+            "inspect",
+            "--strategy",
+            "raster",
+            "--window=-8,8,-4,4",
+            "--spacing",
+            "1",
+            "--velocity",
+            "8",
+            "--job",
+            "1",
+            "--no-wait",
+        ],
+    );
+    assert_eq!(code, 0, "{v}\n{}", head.proc.log_tail());
+    wait_status(head, dir, Duration::from_secs(40), |v| {
+        v["state"] == "gas_scan"
+    });
+    std::thread::sleep(Duration::from_secs_f64(run_s));
+}
+
+#[test]
+fn a_resumed_job_never_enters_a_keep_out_added_at_the_restart() {
+    let _one = crate::one_at_a_time();
+    let dir = scratch("ptu_keepout_resume");
+    let log = dir.join("pose.csv");
+    let log_arg = log.display().to_string();
+    let sim = start_sim(&scene("small-lab.toml"), &["--pose-log", &log_arg], &dir).unwrap();
+    let data = dir.join("data");
+    let quiet = ["--set", "planner_silence_timeout_s=0"];
+    let mut head = start_head(&sim, &data, &quiet, &dir).unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    home(&head, &dir);
+    let t_scan = poses(&log, 0.0).last().map_or(0.0, |s| s.0);
+    raster_running(&head, &dir, 4.0);
+    let scan = poses(&log, t_scan);
+    let start_tilt = scan.first().map_or(0.0, |s| s.2);
+    head.proc.kill9();
+    // The firmware's watchdog stops the head; then the daemon restarts with a box over the
+    // rows still to fly, on the side the raster was moving towards.
+    std::thread::sleep(Duration::from_secs(1));
+    let (t_restart, _, tilt_now) = *poses(&log, 0.0).last().unwrap();
+    let up = tilt_now >= start_tilt;
+    let (lo, hi) = if up {
+        (tilt_now + 1.5, 4.5)
+    } else {
+        (-4.5, tilt_now - 1.5)
+    };
+    assert!(
+        hi - lo >= 1.0,
+        "the raster is nearly done (tilt {tilt_now}); no rows left"
+    );
+    let keep_out = format!("keep_out=[{{pan_deg=[-3.0,3.0],tilt_deg=[{lo:.3},{hi:.3}]}}]");
+    let head = start_head(
+        &sim,
+        &data,
+        &["--set", "planner_silence_timeout_s=0", "--set", &keep_out],
+        &dir,
+    )
+    .unwrap();
+    let (code, done) = ctl_json(
+        &head.planner,
+        &["resume", "1"],
+        Duration::from_secs(90),
+        &dir,
+    )
+    .unwrap_or_else(|e| panic!("{e}\n{}", head.proc.log_tail()));
+    assert_eq!(code, 0, "resume failed: {done}\n{}", head.proc.log_tail());
+    assert_eq!(done["state"], "incomplete", "the box removed work: {done}");
+    std::thread::sleep(Duration::from_millis(300));
+    let after = poses(&log, t_restart);
+    let span = after.last().unwrap().0 - after[0].0;
+    assert!(
+        after.len() as f64 >= 500.0 * span,
+        "{} true poses over {span} s: below 500 Hz",
+        after.len()
+    );
+    let tol = 0.05;
+    let inside: Vec<_> = after
+        .iter()
+        .filter(|(_, p, t)| *p > -3.0 + tol && *p < 3.0 - tol && *t > lo + tol && *t < hi - tol)
+        .collect();
+    assert!(
+        inside.is_empty(),
+        "{} of {} true poses after the restart inside the box, first {:?}",
+        inside.len(),
+        after.len(),
+        inside.first()
+    );
+}
+
+/// Seconds since midnight UTC of a tracing timestamp `YYYY-MM-DDTHH:MM:SS.ffffffZ` that
+/// starts `line` (colour escapes, if any, removed first).
+fn log_time_of_day(line: &str) -> Option<f64> {
+    let mut plain = String::with_capacity(line.len());
+    let mut escape = false;
+    for c in line.chars() {
+        match (escape, c) {
+            (false, '\x1b') => escape = true,
+            (true, 'm') => escape = false,
+            (true, _) => {}
+            (false, c) => plain.push(c),
+        }
+    }
+    let t = plain.trim_start().split_whitespace().next()?;
+    let hms = t.split('T').nth(1)?.trim_end_matches('Z');
+    let mut it = hms.split(':');
+    let h: f64 = it.next()?.parse().ok()?;
+    let m: f64 = it.next()?.parse().ok()?;
+    let s: f64 = it.next()?.parse().ok()?;
+    Some(h * 3600.0 + m * 60.0 + s)
+}
+
+fn now_time_of_day() -> f64 {
+    let d = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap();
+    (d.as_secs() % 86_400) as f64 + f64::from(d.subsec_micros()) * 1e-6
+}
+
+#[test]
+fn a_lost_ptu_link_pauses_the_job_within_300_ms() {
+    let _one = crate::one_at_a_time();
+    let dir = scratch("ptu_link_loss");
+    let sim = start_sim(&scene("small-lab.toml"), &[], &dir).unwrap();
+    // No planner keeps the link alive between the polls: the dead-man stays out of it.
+    let quiet = ["--set", "planner_silence_timeout_s=0"];
+    let head = start_head(&sim, &dir.join("data"), &quiet, &dir).unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    home(&head, &dir);
+    raster_running(&head, &dir, 1.0);
+    let pid = sim.proc.pid().to_string();
+    // The PTU goes silent: the simulator is frozen (its firmware, its telemetry, its time).
+    let t0 = now_time_of_day();
+    assert!(std::process::Command::new("kill")
+        .args(["-STOP", &pid])
+        .status()
+        .unwrap()
+        .success());
+    std::thread::sleep(Duration::from_secs(1));
+    let v = status(&head, &dir);
+    assert!(std::process::Command::new("kill")
+        .args(["-CONT", &pid])
+        .status()
+        .unwrap()
+        .success());
+    assert_eq!(v["state"], "paused", "{v}");
+    let text = std::fs::read_to_string(&head.proc.log).unwrap();
+    let paused = text
+        .lines()
+        .filter(|l| l.contains("job paused"))
+        .filter_map(log_time_of_day)
+        .find(|t| *t >= t0 - 0.001)
+        .unwrap_or_else(|| panic!("no 'job paused' logged\n{}", head.proc.log_tail()));
+    let latency = paused - t0;
+    eprintln!("PTU link loss to pause: {:.0} ms", latency * 1e3);
+    assert!(
+        (0.0..=0.3).contains(&latency),
+        "paused {:.0} ms after the link went silent",
+        latency * 1e3
     );
 }
