@@ -21,8 +21,10 @@ use apache_protocol::frame::{self, RawFrame};
 use apache_protocol::planner::Request;
 use libfuzzer_sys::fuzz_target;
 
-/// The keep-out box of the fuzzed daemon, degrees.
-const BOX_PAN: [f64; 2] = [20.0, 30.0];
+/// The keep-out box of the fuzzed daemon, degrees: clear of the simulated PTU's power-up
+/// pose (pan 23.4°, tilt -7.9°) and of the homing paths from it, which no gate can check
+/// (docs/safety.md).
+const BOX_PAN: [f64; 2] = [-30.0, -20.0];
 const BOX_TILT: [f64; 2] = [-10.0, 10.0];
 
 struct Rig {
