@@ -378,7 +378,7 @@ fn log_time_of_day(line: &str) -> Option<f64> {
             (false, c) => plain.push(c),
         }
     }
-    let t = plain.trim_start().split_whitespace().next()?;
+    let t = plain.split_whitespace().next()?;
     let hms = t.split('T').nth(1)?.trim_end_matches('Z');
     let mut it = hms.split(':');
     let h: f64 = it.next()?.parse().ok()?;
