@@ -5,7 +5,7 @@ use libm::fabsf;
 
 use crate::config::AxisConfig;
 use crate::hw::AxisInputs;
-use crate::trajectory::{Reference, ScaledProfile};
+use crate::trajectory::{Blend, Reference, ScaledProfile};
 
 /// Time constant of the velocity estimate's low-pass filter, seconds.
 const VEL_FILTER_TAU: f32 = 0.003;
@@ -19,6 +19,10 @@ pub(crate) enum AxisMotion {
     Profile { p: ScaledProfile, t_us: u32 },
     /// Velocity ramp towards `target` at `acc` (jog, stop, homing seeks).
     Ramp { target: f32, acc: f32 },
+    /// Follow a blended turn between two sweeps; `t_us` is the time since it started. It
+    /// ends moving (at the next sweep's speed), so it holds its end until the next pass
+    /// takes over.
+    Turn { c: Blend, t_us: u32 },
 }
 
 /// Per-axis runtime state.
@@ -77,7 +81,11 @@ impl AxisState {
 
     /// Whether the reference is at rest with nothing planned.
     pub(crate) fn idle(&self) -> bool {
-        self.reference.vel == 0.0 && !matches!(self.motion, AxisMotion::Profile { .. })
+        self.reference.vel == 0.0
+            && !matches!(
+                self.motion,
+                AxisMotion::Profile { .. } | AxisMotion::Turn { .. }
+            )
     }
 
     /// Snaps the reference onto the measurement (after a fault, before re-enabling).

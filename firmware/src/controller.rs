@@ -20,7 +20,7 @@ use crate::homing::{self, HomePhase};
 use crate::hw::{AxisIo, CanBus, Hardware};
 use crate::keepout::at;
 use crate::link::LinkStats;
-use crate::plan::Plan;
+use crate::plan::{Chain, Plan};
 use crate::trajectory::{ramp_step, Reference};
 
 mod commands;
@@ -83,6 +83,8 @@ pub struct Controller<PAN, TILT, ESTOP, SER, CAN> {
     next: Option<Plan>,
     /// A motion command accepted while moving, started once the axes have braked.
     pending: Option<PtuCommand>,
+    /// Sweeps queued behind the one in flight, blended into each other.
+    chain: Chain,
     telemetry_hz: u16,
     telemetry_acc_us: u32,
     serial: SerialState,
@@ -132,6 +134,7 @@ where
             segment: None,
             next: None,
             pending: None,
+            chain: Chain::new(),
             telemetry_hz: config.telemetry_hz.min(MAX_TELEMETRY_HZ),
             telemetry_acc_us: 0,
             serial: SerialState::new(),
@@ -251,8 +254,14 @@ where
     }
 
     fn flags(&self) -> StateFlags {
-        let moving =
-            self.axes.iter().any(|a| !a.idle()) || self.pending.is_some() || self.next.is_some();
+        let moving = self.axes.iter().any(|a| !a.idle())
+            || self.pending.is_some()
+            || self.next.is_some()
+            || self.chain.busy();
+        let turning = self
+            .axes
+            .iter()
+            .any(|a| matches!(a.motion, AxisMotion::Turn { .. }));
         let homing = matches!(self.mode, Mode::Homing(_));
         let at_target = !moving
             && !homing
@@ -284,6 +293,7 @@ where
             .with(StateFlags::HOMING, homing)
             .with(StateFlags::IN_SEGMENT, in_segment)
             .with(StateFlags::KEEP_OUT, self.guard_stop)
+            .with(StateFlags::TURN, turning)
     }
 
     /// One control period of `dt_s` seconds: sample inputs, poll the links, supervise,
@@ -469,14 +479,31 @@ where
                         all_done = false;
                     }
                 }
+                AxisMotion::Turn { c, t_us } => {
+                    // Held at its end (still moving) until `blend` starts the next pass.
+                    let t_us = t_us.saturating_add(dt_us);
+                    let mut r = c.sample(t_us as f32 * 1e-6);
+                    r.pos = r.pos.clamp(lo, hi);
+                    ax.reference = r;
+                    ax.motion = AxisMotion::Turn { c, t_us };
+                    all_done = false;
+                }
             }
         }
+        self.blend(dt_us);
         if self.homed && !homing && self.guard(before, dt) {
             return;
         }
         if all_done {
             if let Some(cmd) = self.pending.take() {
                 self.start(cmd);
+            } else if self.next.is_none() && self.chain.after_turn.is_none() {
+                // A queued sweep whose turn could not be blended (or came too late to be)
+                // flies from rest, checked again from here; with none, the chain is over.
+                match self.chain.queue.pop_front() {
+                    Some(q) => self.start(q.cmd),
+                    None => self.chain.tail = None,
+                }
             } else if let Some(plan) = self.next.take() {
                 // A pass only flies from where its approach ended; anything else (the
                 // approach cut short) would put the whole pass in the wrong place.

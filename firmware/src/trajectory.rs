@@ -141,6 +141,157 @@ impl ScaledProfile {
     }
 }
 
+/// The path of one axis through a blended turn between two scan lines: from position
+/// `start` at velocity `v0`, constant acceleration `a1` for the first half of `duration`
+/// and `a2` for the second, reaching a given end position and velocity. A pan reversal
+/// (same position, opposite velocity) comes out as one constant deceleration, a tilt step
+/// from rest to rest as bang-bang: both time-optimal at the acceleration limit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Blend {
+    /// Position at `t = 0`, degrees.
+    pub start: f32,
+    v0: f32,
+    a1: f32,
+    a2: f32,
+    half: f32,
+}
+
+/// The two accelerations of a [`Blend`] over `d` degrees from `v0` to `v1` with half
+/// duration `h`: `a1 = d/h² − (3v0 + v1)/(2h)`, `a2 = −d/h² + (v0 + 3v1)/(2h)`.
+fn blend_acc(d: f32, v0: f32, v1: f32, h: f32) -> (f32, f32) {
+    let a1 = d / (h * h) - (3.0 * v0 + v1) / (2.0 * h);
+    let a2 = -d / (h * h) + (v0 + 3.0 * v1) / (2.0 * h);
+    (a1, a2)
+}
+
+impl Blend {
+    /// The blend from `(p0, v0)` to `(p1, v1)` in `duration` seconds (`None` unless the
+    /// duration is finite and positive).
+    pub fn new(p0: f32, v0: f32, p1: f32, v1: f32, duration: f32) -> Option<Self> {
+        if !(duration.is_finite() && duration > 0.0) {
+            return None;
+        }
+        let half = 0.5 * duration;
+        let (a1, a2) = blend_acc(p1 - p0, v0, v1, half);
+        Some(Self {
+            start: p0,
+            v0,
+            a1,
+            a2,
+            half,
+        })
+    }
+
+    /// Duration, seconds.
+    pub fn duration(&self) -> f32 {
+        2.0 * self.half
+    }
+
+    /// The reference at time `t`, clamped to the blend's span.
+    pub fn sample(&self, t: f32) -> Reference {
+        let t = t.clamp(0.0, self.duration());
+        if t < self.half {
+            return Reference {
+                pos: self.start + t * (self.v0 + 0.5 * self.a1 * t),
+                vel: self.v0 + self.a1 * t,
+                acc: self.a1,
+            };
+        }
+        let h = self.half;
+        let pm = self.start + h * (self.v0 + 0.5 * self.a1 * h);
+        let vm = self.v0 + self.a1 * h;
+        let r = t - h;
+        Reference {
+            pos: pm + r * (vm + 0.5 * self.a2 * r),
+            vel: vm + self.a2 * r,
+            acc: self.a2,
+        }
+    }
+
+    /// Largest speed over the span (the velocity is piecewise linear: at an end or at the
+    /// switch).
+    pub fn peak_speed(&self) -> f32 {
+        let mid = self.v0 + self.a1 * self.half;
+        let end = mid + self.a2 * self.half;
+        fabsf(self.v0).max(fabsf(mid)).max(fabsf(end))
+    }
+
+    /// Lowest and highest position over the span (at an end, at the switch or where a
+    /// half's velocity crosses zero).
+    pub fn bounds(&self) -> (f32, f32) {
+        let mut lo = f32::INFINITY;
+        let mut hi = f32::NEG_INFINITY;
+        let mut visit = |t: f32| {
+            let p = self.sample(t).pos;
+            lo = lo.min(p);
+            hi = hi.max(p);
+        };
+        visit(0.0);
+        visit(self.half);
+        visit(self.duration());
+        if self.a1 != 0.0 {
+            let t = -self.v0 / self.a1;
+            if t > 0.0 && t < self.half {
+                visit(t);
+            }
+        }
+        if self.a2 != 0.0 {
+            let vm = self.v0 + self.a1 * self.half;
+            let t = -vm / self.a2;
+            if t > 0.0 && t < self.half {
+                visit(self.half + t);
+            }
+        }
+        (lo, hi)
+    }
+}
+
+/// Relative slack of the blend's acceleration check (the shortest duration sits exactly on
+/// a constraint, which rounding may put a hair outside).
+const BLEND_SLACK: f32 = 1e-4;
+
+/// Shortest duration of a blended turn: per axis `(distance, start velocity, end velocity)`,
+/// each axis a [`Blend`] of the same duration whose accelerations never exceed `acc`.
+///
+/// A blend's accelerations are `(±d ∓ k·h)/h²` over the half duration `h`, with
+/// `k = (3v0 + v1)/2` or `(v0 + 3v1)/2`, so each bound `|a| ≤ acc` holds outside the roots
+/// of a quadratic in `h`; the shortest feasible duration is twice the smallest such root at
+/// which every bound holds. `None` if no root works (the caller then stops between the
+/// lines).
+pub fn blend_duration(axes: &[(f32, f32, f32)], acc: f32) -> Option<f32> {
+    if !(acc.is_finite() && acc > 0.0) {
+        return None;
+    }
+    let lim = acc * (1.0 + BLEND_SLACK);
+    let fits = |h: f32| {
+        h.is_finite()
+            && h > 0.0
+            && axes.iter().all(|&(d, v0, v1)| {
+                let (a1, a2) = blend_acc(d, v0, v1, h);
+                fabsf(a1) <= lim && fabsf(a2) <= lim
+            })
+    };
+    let mut best: Option<f32> = None;
+    for &(d, v0, v1) in axes {
+        for k in [0.5 * (3.0 * v0 + v1), 0.5 * (v0 + 3.0 * v1)] {
+            for s in [1.0f32, -1.0] {
+                // acc·h² + s·k·h − s·d ≥ 0: roots (−s·k ± √(k² + 4·s·acc·d)) / (2·acc).
+                let disc = k * k + 4.0 * s * acc * d;
+                if disc < 0.0 {
+                    continue;
+                }
+                let r = sqrtf(disc);
+                for h in [(-s * k - r) / (2.0 * acc), (-s * k + r) / (2.0 * acc)] {
+                    if fits(h) && best.is_none_or(|b| h < b) {
+                        best = Some(h);
+                    }
+                }
+            }
+        }
+    }
+    best.map(|h| 2.0 * h)
+}
+
 /// Advances a velocity-controlled reference by `dt` towards `target_vel` at `acc`, braking
 /// so that it never passes `min`/`max` (the soft limits): the speed towards a limit is capped
 /// at `sqrt(2 · acc · distance)`, and the position is clamped onto the limit.

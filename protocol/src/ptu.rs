@@ -186,6 +186,22 @@ pub enum PtuCommand {
     EStop,
     /// Clear the latch of [`PtuCommand::EStop`] (the only command that does).
     ClearEStop,
+    /// A [`PtuCommand::Sweep`] flown after the sweeps already accepted instead of replacing
+    /// them: the firmware keeps a small queue and joins the end of each line to the start
+    /// of the next with a blended turn (both axes at once, within the acceleration limit),
+    /// so the head does not stop between lines. Each queued sweep passes the checks of a
+    /// single one (soft limits with its ramps, keep-outs on the way from the previous line's
+    /// ramp-out point); a turn that does not fit the limits or meets a keep-out is replaced
+    /// by a stop at the previous line's ramp-out and an approach from rest. With no sweep in
+    /// flight it is a `Sweep`; with the queue full it is refused (`Busy`).
+    QueueSweep {
+        /// Start of the constant-velocity part.
+        from: PanTilt,
+        /// End of the constant-velocity part.
+        to: PanTilt,
+        /// Angular speed along the segment, millidegrees per second.
+        velocity: u32,
+    },
 }
 
 enum_with_unknown! {
@@ -266,6 +282,8 @@ impl StateFlags {
     pub const IN_SEGMENT: u16 = 1 << 8;
     /// The keep-out guard braked the head at the edge of a keep-out box.
     pub const KEEP_OUT: u16 = 1 << 9;
+    /// A blended turn between two queued sweeps is being flown right now.
+    pub const TURN: u16 = 1 << 10;
 
     /// Whether every bit of `mask` is set.
     pub const fn has(self, mask: u16) -> bool {

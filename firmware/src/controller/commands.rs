@@ -61,7 +61,8 @@ where
                 // The plans in flight were checked against the old boxes.
                 let moving = self.axes.iter().any(|a| !a.idle())
                     || self.pending.is_some()
-                    || self.next.is_some();
+                    || self.next.is_some()
+                    || self.chain.busy();
                 if moving {
                     return Err(NackCode::Busy);
                 }
@@ -112,7 +113,10 @@ where
                     ConfigError::Envelope => NackCode::OutOfLimits,
                     _ => NackCode::InvalidArgument,
                 })?;
-                if self.axes.iter().any(|a| !a.idle()) || self.pending.is_some() {
+                if self.axes.iter().any(|a| !a.idle())
+                    || self.pending.is_some()
+                    || self.chain.busy()
+                {
                     return Err(NackCode::Busy);
                 }
                 // Homed, the axes stay where they are; not homed, they will come to rest at
@@ -160,12 +164,25 @@ where
                 self.begin(cmd);
                 Ok(())
             }
-            PtuCommand::Sweep { .. } => {
+            PtuCommand::Sweep { from, to, velocity } => {
                 self.motion_allowed(true)?;
                 // Validate now (the Ack promises the whole sweep fits); plan when at rest.
                 self.check_path(cmd, self.rest_position())?;
+                let line = plan::line(from, to, velocity, &self.limits)?;
                 self.begin(cmd);
+                // Sweeps queued from now on are blended from this one.
+                self.chain.tail = Some(line);
                 Ok(())
+            }
+            PtuCommand::QueueSweep { from, to, velocity } => {
+                let single = PtuCommand::Sweep { from, to, velocity };
+                match self.chain.tail {
+                    None => self.handle(single),
+                    Some(prev) => {
+                        self.motion_allowed(true)?;
+                        self.queue_sweep(prev, single)
+                    }
+                }
             }
         }
     }
@@ -193,6 +210,91 @@ where
             return Err(NackCode::NotHomed);
         }
         Ok(())
+    }
+
+    /// Queues sweep `cmd` behind the chain whose last sweep is `prev`: it passes the checks
+    /// of a single sweep flown from `prev`'s ramp-out point (where the head comes to rest
+    /// if the turn is not blended), and the blended turn into it is kept only when it stays
+    /// inside the soft limits and clear of every keep-out box.
+    fn queue_sweep(&mut self, prev: plan::Line, cmd: PtuCommand) -> Result<(), NackCode> {
+        let PtuCommand::Sweep { from, to, velocity } = cmd else {
+            return Err(NackCode::InvalidArgument);
+        };
+        if self.chain.queue.is_full() {
+            return Err(NackCode::Busy);
+        }
+        self.check_path(cmd, prev.p3)?;
+        let line = plan::line(from, to, velocity, &self.limits)?;
+        let turn = plan::turn(&prev, &line, &self.limits).filter(|t| {
+            let (lo, hi) = t.bounds();
+            !self
+                .zones()
+                .any(|z| !z.contains(prev.b) && z.meets_rect(lo, hi, 0.0))
+        });
+        self.chain
+            .queue
+            .push_back(plan::Queued { cmd, line, turn })
+            .map_err(|_| NackCode::Busy)?;
+        self.chain.tail = Some(line);
+        Ok(())
+    }
+
+    /// Hands a pass over to the next queued sweep's blended turn when its cruise phase
+    /// ended in this period, and a finished turn over to its pass (entered at its cruise
+    /// start, so the line is flown exactly as a single sweep's). `dt_us` is the period; the
+    /// references are for plan time `plan_us`. The time past each hand-over is carried
+    /// into the next part, so a chain takes exactly the sum of its parts.
+    pub(super) fn blend(&mut self, dt_us: u32) {
+        if let Some((_, end)) = self.segment {
+            let end_us = (end * 1e6) as u32;
+            let crossed = self.plan_us.saturating_sub(dt_us) < end_us && self.plan_us >= end_us;
+            let blended = self.chain.queue.front().is_some_and(|q| q.turn.is_some());
+            if crossed && blended {
+                if let Some(plan::Queued {
+                    line,
+                    turn: Some(turn),
+                    ..
+                }) = self.chain.queue.pop_front()
+                {
+                    let Ok(pass) = line.pass() else {
+                        return;
+                    };
+                    let t_us = self.plan_us.saturating_sub(end_us);
+                    let t = t_us as f32 * 1e-6;
+                    for (ax, c) in self.axes.iter_mut().zip(turn.axes) {
+                        ax.reference = c.sample(t);
+                        ax.motion = AxisMotion::Turn { c, t_us };
+                    }
+                    self.segment = None;
+                    self.chain.after_turn = Some(pass);
+                }
+            }
+        }
+        let ended = self.axes.iter().all(|a| match a.motion {
+            AxisMotion::Turn { c, t_us } => t_us as f32 * 1e-6 >= c.duration(),
+            _ => false,
+        });
+        if !ended {
+            return;
+        }
+        let over_us = self.axes.iter().fold(0u32, |m, a| match a.motion {
+            AxisMotion::Turn { c, t_us } => m.max(t_us.saturating_sub((c.duration() * 1e6) as u32)),
+            _ => m,
+        });
+        match self.chain.after_turn.take() {
+            Some(pass) => {
+                let start = pass.segment.map_or(0.0, |(s, _)| s);
+                let t_us = ((start * 1e6) as u32).saturating_add(over_us);
+                self.run_plan_at(pass, t_us);
+            }
+            None => {
+                for ax in &mut self.axes {
+                    ax.reference.vel = 0.0;
+                    ax.reference.acc = 0.0;
+                    ax.motion = AxisMotion::Hold;
+                }
+            }
+        }
     }
 
     /// Starts a motion command now if the axes are at rest, else brakes first.
@@ -259,6 +361,11 @@ where
                 Ok(())
             }
             PtuCommand::Sweep {
+                from: a,
+                to: b,
+                velocity,
+            }
+            | PtuCommand::QueueSweep {
                 from: a,
                 to: b,
                 velocity,
@@ -341,6 +448,27 @@ where
         }
     }
 
+    /// Starts `plan` at its own time `t_us` (a pass entered at its cruise phase after a
+    /// turn), from its own start positions: the turn ended exactly where the plan is then.
+    fn run_plan_at(&mut self, plan: Plan, t_us: u32) {
+        self.plan_us = t_us;
+        self.segment = plan.segment;
+        let t = t_us as f32 * 1e-6;
+        for (ax, p) in self.axes.iter_mut().zip(plan.axes) {
+            match p {
+                Some(p) => {
+                    ax.reference = p.sample(t);
+                    ax.motion = AxisMotion::Profile { p, t_us };
+                }
+                None => {
+                    ax.reference.vel = 0.0;
+                    ax.reference.acc = 0.0;
+                    ax.motion = AxisMotion::Hold;
+                }
+            }
+        }
+    }
+
     pub(super) fn run_plan(&mut self, plan: Plan) {
         self.plan_us = 0;
         self.segment = plan.segment;
@@ -364,6 +492,7 @@ where
         self.pending = None;
         self.next = None;
         self.segment = None;
+        self.chain.clear();
         if matches!(self.mode, Mode::Homing(_)) {
             self.mode = Mode::Run;
             self.homed = false;

@@ -16,7 +16,7 @@
 //! | 3  | `MOVE_B`    | h>p | tag u8, max_vel u24, max_acc u24, flags u8 (bit0 sync)| 8   |
 //! | 4  | `SWEEP_A`   | h>p | seq u16, from pan i24, from tilt i24                  | 8   |
 //! | 5  | `SWEEP_B`   | h>p | tag u8, to pan i24, to tilt i24                       | 7   |
-//! | 6  | `SWEEP_C`   | h>p | tag u8, velocity u32                                  | 5   |
+//! | 6  | `SWEEP_C`   | h>p | tag u8, velocity u32 (Sweep), + 0x01 (QueueSweep)      | 5 / 6 |
 //! | 7  | `VELOCITY`  | h>p | seq u16, pan rate i24, tilt rate i24                  | 8   |
 //! | 8  | `LIMITS_A`  | h>p | seq u16, min pan i24, min tilt i24                    | 8   |
 //! | 9  | `LIMITS_B`  | h>p | tag u8, max pan i24, max tilt i24                     | 7   |
@@ -43,7 +43,7 @@
 //!
 //! # Multi-frame sequences
 //!
-//! `MoveTo` (A, B), `Sweep` (A, B, C), `SetLimits` (A, B, C), `SetKeepOut` with a box
+//! `MoveTo` (A, B), `Sweep` and `QueueSweep` (A, B, C), `SetLimits` (A, B, C), `SetKeepOut` with a box
 //! (`CONTROL`, `LIMITS_B`, `LIMITS_B`) and `State` (A, B, C) span
 //! several frames sent back to back in that order by one sender; CAN keeps the order of one
 //! sender's frames. Continuation frames of commands carry `tag` = the low byte of the
@@ -118,6 +118,9 @@ mod op {
     pub const CLEAR_ESTOP: u8 = 6;
     pub const SET_KEEP_OUT: u8 = 7;
 }
+
+/// The last byte of a six-byte `SWEEP_C` frame: the sweep is a `QueueSweep`.
+const SWEEP_QUEUED: u8 = 1;
 
 /// The `STOP` frame's kind byte of an `EStop`.
 const STOP_KIND_ESTOP: u8 = 1;
@@ -487,6 +490,19 @@ pub fn encode_command(node: u8, seq: u16, cmd: &PtuCommand) -> Result<Frames, Ca
                 .i24(to.tilt)?
                 .frame(SWEEP_B, node),
             W::new().u8(tag).u32(velocity).frame(SWEEP_C, node),
+        ]),
+        PtuCommand::QueueSweep { from, to, velocity } => frames([
+            first(from)?.frame(SWEEP_A, node),
+            W::new()
+                .u8(tag)
+                .i24(to.pan)?
+                .i24(to.tilt)?
+                .frame(SWEEP_B, node),
+            W::new()
+                .u8(tag)
+                .u32(velocity)
+                .u8(SWEEP_QUEUED)
+                .frame(SWEEP_C, node),
         ]),
         PtuCommand::Velocity { pan, tilt } => {
             frames([first(PanTilt::new(pan, tilt))?.frame(VELOCITY, node)])

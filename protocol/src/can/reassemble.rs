@@ -2,7 +2,7 @@
 
 use embedded_can::StandardId;
 
-use super::{function, op, CanError, CanFrame, CanMessage, R, STOP_KIND_ESTOP};
+use super::{function, op, CanError, CanFrame, CanMessage, R, STOP_KIND_ESTOP, SWEEP_QUEUED};
 use crate::ptu::{
     FaultCode, KeepOut, Limits, NackCode, PanTilt, PtuCommand, PtuReply, PtuState, StateFlags,
 };
@@ -289,8 +289,17 @@ fn continue_with(p: Partial, frame: &CanFrame) -> Result<Result<CanMessage, Part
             Ok(Err(Partial::SweepB { seq, from, to }))
         }
         (Partial::SweepB { seq, from, to }, SWEEP_C) => {
-            let velocity = tagged(seq, 5)?.u32();
-            done(seq, PtuCommand::Sweep { from, to, velocity })
+            // Five bytes: a `Sweep`; six, the last a 1: a `QueueSweep`.
+            let queued = data.len() == 6;
+            let mut r = tagged(seq, if queued { 6 } else { 5 })?;
+            let velocity = r.u32();
+            if !queued {
+                return done(seq, PtuCommand::Sweep { from, to, velocity });
+            }
+            match r.u8() {
+                SWEEP_QUEUED => done(seq, PtuCommand::QueueSweep { from, to, velocity }),
+                _ => Err(CanError::BadData),
+            }
         }
         (Partial::LimitsA { seq, min }, LIMITS_B) => {
             let max = tagged(seq, 7)?.pan_tilt24();

@@ -198,6 +198,14 @@ fn ptu_commands() -> Vec<(&'static str, PtuCommand)> {
         ),
         ("estop", PtuCommand::EStop),
         ("clear_estop", PtuCommand::ClearEStop),
+        (
+            "queue_sweep",
+            PtuCommand::QueueSweep {
+                from: PanTilt::new(-25_000, 5_000),
+                to: PanTilt::new(25_000, 5_000),
+                velocity: 20_000,
+            },
+        ),
     ]
 }
 
@@ -285,6 +293,11 @@ const PTU_COMMAND_GOLDEN: &[(&str, &str, &str)] = &[
     ),
     ("estop", "0b", "09 01 01 02 0b 44 69 de 3d 00"),
     ("clear_estop", "0c", "09 01 01 02 0c e7 fc ba a3 00"),
+    (
+        "queue_sweep",
+        "0d cf 86 03 90 4e d0 86 03 90 4e a0 9c 01",
+        "16 01 01 02 0d cf 86 03 90 4e d0 86 03 90 4e a0 9c 01 d5 8c 20 b6 00",
+    ),
 ];
 
 const PTU_REPLY_GOLDEN: &[(&str, &str, &str)] = &[
@@ -697,6 +710,10 @@ const CAN_COMMAND_GOLDEN: &[(&str, &str)] = &[
     ("clear_keep_out", "585#0102070300"),
     ("estop", "085#010201"),
     ("clear_estop", "585#010206"),
+    (
+        "queue_sweep",
+        "205#0102589EFF881300 285#01A86100881300 305#01204E000001",
+    ),
 ];
 
 const CAN_REPLY_GOLDEN: &[(&str, &str)] = &[

@@ -58,6 +58,8 @@ fn ptu_command(small: bool) -> BoxedStrategy<PtuCommand> {
             }),
         (pan_tilt(ang.clone()), pan_tilt(ang.clone()), any::<u32>())
             .prop_map(|(from, to, velocity)| PtuCommand::Sweep { from, to, velocity }),
+        (pan_tilt(ang.clone()), pan_tilt(ang.clone()), any::<u32>())
+            .prop_map(|(from, to, velocity)| PtuCommand::QueueSweep { from, to, velocity }),
         pan_tilt(ang.clone()).prop_map(|p| PtuCommand::Velocity {
             pan: p.pan,
             tilt: p.tilt

@@ -186,8 +186,12 @@ impl Default for PtuConfig {
 
 /// Whether resending `cmd` after a lost Ack is harmless.
 pub fn is_idempotent(cmd: &PtuCommand) -> bool {
-    // A resent Sweep or Home would restart the motion from its beginning.
-    !matches!(cmd, PtuCommand::Sweep { .. } | PtuCommand::Home)
+    // A resent Sweep or Home would restart the motion from its beginning, a resent
+    // QueueSweep would fly its line twice.
+    !matches!(
+        cmd,
+        PtuCommand::Sweep { .. } | PtuCommand::QueueSweep { .. } | PtuCommand::Home
+    )
 }
 
 struct CmdRequest {
