@@ -636,6 +636,27 @@ pub struct Plan {
     pub estimated_time_s: f64,
     /// Where the plan assumes the PTU starts, `[pan, tilt]` degrees.
     pub start: [f64; 2],
+    /// Time spent on the lines themselves, Σ length / velocity, s.
+    #[serde(default)]
+    pub line_time_s: f64,
+    /// A lower bound of the execution time of these lines, each region flown as one block:
+    /// the line time, one ramp in and out, and per change of line within a region the
+    /// unavoidable turn at the PTU's limits (the larger of the pan reversal `2v/a` and the
+    /// tilt step `2√(spacing/a)`), s.
+    #[serde(default)]
+    pub lower_bound_s: f64,
+}
+
+impl Plan {
+    /// Plan efficiency: the share of the predicted time spent on the lines (0 for an
+    /// empty plan).
+    pub fn efficiency(&self) -> f64 {
+        if self.estimated_time_s > 0.0 {
+            self.line_time_s / self.estimated_time_s
+        } else {
+            0.0
+        }
+    }
 }
 
 /// The risk-based plan with the intermediate results that produced it.

@@ -141,9 +141,17 @@ fn check_plan_invariants(g: &DepthGrid, cfg: &PlannerConfig, limits: &PtuLimits)
     let eps = 1e-6;
     for s in &rp.plan.segments {
         match *s {
-            Segment::Sweep { from, to, .. } => {
+            Segment::Sweep {
+                from,
+                to,
+                velocity_deg_s,
+                ..
+            } => {
+                // Inside the window, or moved inwards by at most a ramp where the ramp had no
+                // room beyond a soft limit (the ramp then sweeps the window's edge).
+                let r = crate::planning::path::ramp_deg(velocity_deg_s, limits) + eps;
                 assert!(
-                    w.contains(from, eps) && w.contains(to, eps),
+                    w.contains(from, r) && w.contains(to, r),
                     "{s:?} outside {w:?}"
                 );
             }
@@ -153,7 +161,8 @@ fn check_plan_invariants(g: &DepthGrid, cfg: &PlannerConfig, limits: &PtuLimits)
             }
         }
     }
-    // Coverage: every cell of a scanned region within half a spacing of one of its sweeps.
+    // Coverage: every cell of a scanned region within half a spacing of one of its sweeps'
+    // flown paths (ramps included: a ramp moved inside a line still sweeps its end).
     let m = &rp.risk_map;
     for reg in &m.regions {
         let Some(lp) = cfg.level(reg.risk) else {
@@ -164,7 +173,18 @@ fn check_plan_invariants(g: &DepthGrid, cfg: &PlannerConfig, limits: &PtuLimits)
             .segments
             .iter()
             .filter_map(|s| match *s {
-                Segment::Sweep { from, to, risk, .. } if risk == reg.risk => Some((from, to)),
+                Segment::Sweep {
+                    from,
+                    to,
+                    risk,
+                    velocity_deg_s,
+                    ..
+                } if risk == reg.risk => Some(crate::planning::path::ramp_points(
+                    from,
+                    to,
+                    velocity_deg_s,
+                    limits,
+                )),
                 _ => None,
             })
             .collect();
@@ -287,8 +307,10 @@ fn irregular_cloud_planes_and_pipe() {
 proptest! {
     #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
 
-    /// The raster baseline stays inside the window (ramps inside the soft limits) and covers
-    /// every point of the window within half a spacing.
+    /// The raster baseline stays inside the window (ramps inside the soft limits), flies every
+    /// line at the level's velocity, and its flown path (ramps included: a ramp that has no
+    /// room beyond a soft limit runs over the line's end) covers every point of the window
+    /// within half a spacing.
     #[test]
     fn raster_inside_and_covering(
         pan0 in -180.0f64..170.0, width in 0.0f64..60.0,
@@ -308,11 +330,13 @@ proptest! {
         for s in &p.segments {
             match *s {
                 Segment::Sweep { from, to, velocity_deg_s, .. } => {
-                    prop_assert!(b.contains(from, 1e-9) && b.contains(to, 1e-9));
+                    let r = crate::planning::path::ramp_deg(velocity_deg_s, &limits) + 1e-9;
+                    prop_assert!(b.contains(from, r) && b.contains(to, r));
                     let (pre, post) = crate::planning::path::ramp_points(from, to, velocity_deg_s, &limits);
                     let lim = Window { pan_deg: limits.pan_deg, tilt_deg: limits.tilt_deg };
                     prop_assert!(lim.contains(pre, 1e-6) && lim.contains(post, 1e-6), "{pre:?} {post:?}");
-                    sweeps.push((from, to));
+                    prop_assert!((velocity_deg_s - v).abs() < 1e-12, "velocity {velocity_deg_s} for {v}");
+                    sweeps.push((pre, post));
                 }
                 Segment::Slew { to } => {
                     prop_assert!(to[0].abs() <= 170.0 + 1e-6 && to[1].abs() <= 60.0 + 1e-6);

@@ -26,7 +26,10 @@ mod sweeps;
 mod timing;
 mod tour;
 
-pub use timing::{axis_time, estimate_time, ramp_deg, ramp_points, slew_time};
+use timing::sweep_dir;
+pub use timing::{
+    axis_time, blend_duration, estimate_time, ramp_deg, ramp_points, slew_time, turn_time,
+};
 
 struct RegionPlan {
     summary: RegionSummary,
@@ -43,20 +46,23 @@ fn plan_one_region(
     limits: &PtuLimits,
     bounds: &Window,
 ) -> Option<RegionPlan> {
-    let mut best: Option<Vec<Traversal>> = None;
+    // Both line directions' variants are kept: the tour picks the direction together with
+    // the entry corner and the region order.
+    let mut all = Vec::new();
     for horizontal in [true, false] {
         let rows = rows_of_cells(map, cells, horizontal, bounds);
         let lines = build_lines(&rows, lp.spacing_deg, risk == Risk::High);
-        let vs = variants(&lines, horizontal, lp.velocity_deg_s, limits, bounds);
-        let t = vs.iter().map(|t| t.time).fold(f64::INFINITY, f64::min);
-        if best
-            .as_ref()
-            .is_none_or(|b| t < b.iter().map(|t| t.time).fold(f64::INFINITY, f64::min))
-        {
-            best = Some(vs);
-        }
+        all.extend(variants(
+            &lines,
+            horizontal,
+            lp.velocity_deg_s,
+            limits,
+            bounds,
+        ));
     }
-    let variants = best.filter(|v| !v.is_empty())?;
+    if all.is_empty() {
+        return None;
+    }
     Some(RegionPlan {
         summary: RegionSummary {
             risk,
@@ -65,7 +71,7 @@ fn plan_one_region(
             cells: cells.len(),
             area_deg2: cells.len() as f64 * map.step_deg * map.step_deg,
         },
-        variants,
+        variants: all,
         v: lp.velocity_deg_s,
         risk,
     })
@@ -171,19 +177,51 @@ fn split_by_extent(map: &RiskMap, cells: &[usize], mask: &mut [u8]) -> Vec<Vec<u
     out
 }
 
+/// Lower bound of the time of a region's sweeps (see [`Plan::lower_bound_s`]) without the
+/// plan's one ramp in and out: the line time and the unavoidable turn per change of line.
+fn region_bound(sweeps: &[([f64; 2], [f64; 2], f64)], spacing: f64, limits: &PtuLimits) -> f64 {
+    let a = limits.max_acc_deg_s2;
+    let mut t = 0.0;
+    for w in sweeps.windows(2) {
+        let ((a0, b0, v0), (a1, _, v1)) = (w[0], w[1]);
+        // Lines of one direction share their across coordinate; a change of line steps
+        // across by a spacing at least.
+        let horizontal = (b0[1] - a0[1]).abs() < 1e-9;
+        let across = |p: [f64; 2]| if horizontal { p[1] } else { p[0] };
+        if (across(a1) - across(b0)).abs() > 1e-9 {
+            let v = v0.min(v1);
+            t += (2.0 * v / a).max(2.0 * (spacing / a).sqrt());
+        }
+    }
+    t + sweeps
+        .iter()
+        .map(|&(f, to, v)| sweep_dir(f, to).1 / v)
+        .sum::<f64>()
+}
+
 fn assemble(regs: Vec<RegionPlan>, start: [f64; 2], limits: &PtuLimits) -> Plan {
     let (order, choice) = order_regions(&regs, start, limits);
     let mut segments = Vec::new();
     let mut summaries = Vec::with_capacity(order.len());
     let mut lines = 0;
+    let mut lower_bound_s = 0.0;
+    let mut first_last_v: Option<(f64, f64)> = None;
     for (k, &r) in order.iter().enumerate() {
         let reg = &regs[r];
         let id = summaries.len();
         summaries.push(reg.summary.clone());
+        let mut flown = Vec::new();
         for &(from, to) in &reg.variants[choice[k]].sweeps {
-            let v = fit_ramps(from, to, reg.v, limits);
-            let (pre, _) = ramp_points(from, to, v, limits);
-            segments.push(Segment::Slew { to: pre });
+            let v = reg.v;
+            let Some((from, to)) = fit_ramps(from, to, v, limits) else {
+                continue;
+            };
+            // Sweeps follow each other directly: the PTU queues them and blends each line
+            // into the next; only the first one needs a slew to its ramp-in.
+            if segments.is_empty() {
+                let (pre, _) = ramp_points(from, to, v, limits);
+                segments.push(Segment::Slew { to: pre });
+            }
             segments.push(Segment::Sweep {
                 from,
                 to,
@@ -191,9 +229,29 @@ fn assemble(regs: Vec<RegionPlan>, start: [f64; 2], limits: &PtuLimits) -> Plan 
                 risk: reg.risk,
                 region: id,
             });
+            flown.push((from, to, v));
             lines += 1;
         }
+        lower_bound_s += region_bound(&flown, reg.summary.spacing_deg, limits);
+        if let (Some(f), Some(l)) = (flown.first(), flown.last()) {
+            first_last_v = Some((first_last_v.map_or(f.2, |p| p.0), l.2));
+        }
     }
+    if let Some((v0, v1)) = first_last_v {
+        lower_bound_s += (v0 + v1) / limits.max_acc_deg_s2;
+    }
+    let line_time_s = segments
+        .iter()
+        .map(|s| match *s {
+            Segment::Sweep {
+                from,
+                to,
+                velocity_deg_s,
+                ..
+            } => sweep_dir(from, to).1 / velocity_deg_s,
+            Segment::Slew { .. } => 0.0,
+        })
+        .sum();
     let estimated_time_s = estimate_time(&segments, start, limits);
     Plan {
         segments,
@@ -201,6 +259,8 @@ fn assemble(regs: Vec<RegionPlan>, start: [f64; 2], limits: &PtuLimits) -> Plan 
         lines,
         estimated_time_s,
         start,
+        line_time_s,
+        lower_bound_s,
     }
 }
 
@@ -276,7 +336,7 @@ pub fn plan_raster(
     check_positive("spacing_deg", params.spacing_deg)?;
     check_positive("velocity_deg_s", params.velocity_deg_s)?;
     let bounds = window.clipped_to(limits)?;
-    let mut best: Option<Vec<Traversal>> = None;
+    let mut all = Vec::new();
     for horizontal in [true, false] {
         let (across, along) = if horizontal {
             (bounds.tilt_deg, bounds.pan_deg)
@@ -291,16 +351,15 @@ pub fn plan_raster(
             .collect();
         rows.push((across[1], vec![along]));
         let lines = build_lines(&rows, params.spacing_deg, false);
-        let vs = variants(&lines, horizontal, params.velocity_deg_s, limits, &bounds);
-        let t = vs.iter().map(|t| t.time).fold(f64::INFINITY, f64::min);
-        if best
-            .as_ref()
-            .is_none_or(|b| t < b.iter().map(|t| t.time).fold(f64::INFINITY, f64::min))
-        {
-            best = Some(vs);
-        }
+        all.extend(variants(
+            &lines,
+            horizontal,
+            params.velocity_deg_s,
+            limits,
+            &bounds,
+        ));
     }
-    let variants = best.unwrap_or_default();
+    let variants = all;
     let area = (bounds.pan_deg[1] - bounds.pan_deg[0]) * (bounds.tilt_deg[1] - bounds.tilt_deg[0]);
     let reg = RegionPlan {
         summary: RegionSummary {
@@ -348,6 +407,70 @@ mod tests {
         let pre = ramp_points([0.0, 0.0], [10.0, 0.0], 10.0, &l).0;
         let t = estimate_time(&s, pre, &l);
         assert!((t - (1.0 + 2.0 * 10.0 / 120.0)).abs() < 1e-9, "{t}");
+    }
+
+    #[test]
+    fn a_window_at_the_soft_limit_is_swept_at_its_velocity_not_crawled() {
+        // 2°×2° in the corner of the soft limits: no room for a 40 °/s ramp beyond it.
+        let w = Window {
+            pan_deg: [-170.0, -168.0],
+            tilt_deg: [-60.0, -58.0],
+        };
+        let l = PtuLimits::default();
+        for v in [10.0, 40.0] {
+            let lp = LevelParams {
+                spacing_deg: 1.0,
+                velocity_deg_s: v,
+            };
+            let p = plan_raster(&w, &lp, &l).unwrap();
+            assert!(p.lines >= 2);
+            for s in &p.segments {
+                if let Segment::Sweep {
+                    from,
+                    to,
+                    velocity_deg_s,
+                    ..
+                } = *s
+                {
+                    assert_eq!(velocity_deg_s, v);
+                    let (pre, post) = ramp_points(from, to, v, &l);
+                    for q in [pre, post] {
+                        assert!(q[0] >= -170.0 - 1e-9 && q[1] >= -60.0 - 1e-9, "{q:?}");
+                    }
+                }
+            }
+            // A few lines with their ramps and turns, not the 4000 s of a crawl.
+            assert!(p.estimated_time_s < 10.0, "{} s", p.estimated_time_s);
+        }
+    }
+
+    #[test]
+    fn queued_lines_are_blended_in_the_time_model() {
+        let l = PtuLimits::default();
+        let sweep = |from, to| Segment::Sweep {
+            from,
+            to,
+            velocity_deg_s: 10.0,
+            risk: Risk::High,
+            region: 0,
+        };
+        let segs = [
+            sweep([0.0, 0.0], [20.0, 0.0]),
+            sweep([20.0, 1.0], [0.0, 1.0]),
+        ];
+        let pre = ramp_points([0.0, 0.0], [20.0, 0.0], 10.0, &l).0;
+        let t = estimate_time(&segs, pre, &l);
+        // Two 2 s lines, a ramp in and out, and the turn: the tilt step's bang-bang binds.
+        let turn = 2.0 * (1.0f64 / 120.0).sqrt();
+        assert!((t - (4.0 + 2.0 * 10.0 / 120.0 + turn)).abs() < 1e-6, "{t}");
+        // With a slew between them the head stops: ramp out, slew, ramp in.
+        let post = ramp_points([0.0, 0.0], [20.0, 0.0], 10.0, &l).1;
+        let pre2 = ramp_points([20.0, 1.0], [0.0, 1.0], 10.0, &l).0;
+        let stop = [segs[0], Segment::Slew { to: pre2 }, segs[1]];
+        let t2 = estimate_time(&stop, pre, &l);
+        let expect = 4.0 + 4.0 * 10.0 / 120.0 + slew_time(post, pre2, &l);
+        assert!((t2 - expect).abs() < 1e-6, "{t2}");
+        assert!(t < t2);
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! Scan lines of a region: rows of its cells, spans merged across short gaps, and the
 //! four ways (direction of the first line, of the first sweep) to fly them.
 
-use super::timing::{axis_time, estimate_time, ramp_deg, ramp_points, sweep_dir};
+use super::timing::{axis_time, estimate_time, ramp_deg, ramp_points, sweep_dir, turn_time};
 use crate::planning::{PtuLimits, Risk, RiskMap, Segment, Window};
 
 /// One scan line: its coordinate across the sweep direction and its intervals along it.
@@ -79,6 +79,24 @@ pub(super) struct Traversal {
     pub(super) entry: [f64; 2],
     pub(super) exit: [f64; 2],
     pub(super) time: f64,
+    /// Line velocity.
+    pub(super) v: f64,
+}
+
+impl Traversal {
+    /// Time from the end of `self`'s last line to the start of `next`'s first, on top of
+    /// the two traversals' own times (which start and end at rest): a blended turn in place
+    /// of the ramp-out, the slew and the ramp-in where the PTU flies one (the same rule as
+    /// `estimate_time`), else the slew between the ramp points.
+    pub(super) fn junction(&self, next: &Traversal, limits: &PtuLimits) -> f64 {
+        let (Some(&(a0, b0)), Some(&(a1, b1))) = (self.sweeps.last(), next.sweeps.first()) else {
+            return super::slew_time(self.exit, next.entry, limits);
+        };
+        match turn_time((a0, b0, self.v), (a1, b1, next.v), limits) {
+            Some(t) => t - (self.v + next.v) / limits.max_acc_deg_s2,
+            None => super::slew_time(self.exit, next.entry, limits),
+        }
+    }
 }
 
 /// The four boustrophedon variants (line order × first direction) of a region.
@@ -149,6 +167,7 @@ pub(super) fn variants(
                 entry,
                 exit,
                 time,
+                v,
             });
         }
     }
@@ -202,9 +221,22 @@ pub(super) fn rows_of_cells(
         .collect()
 }
 
-/// Keeps a sweep's ramps inside the soft limits by lowering its velocity where needed.
-pub(super) fn fit_ramps(from: [f64; 2], to: [f64; 2], v: f64, limits: &PtuLimits) -> f64 {
-    let (dir, _) = sweep_dir(from, to);
+/// Shortest constant-velocity part a sweep keeps when its ramps are moved inside it.
+const MIN_SWEEP_DEG: f64 = 0.01;
+
+/// Keeps a sweep's ramps inside the soft limits at its own velocity: an end whose ramp has
+/// no room beyond it is moved inwards until the ramp fits (the ramp then runs over the
+/// line's end, which is still swept, only not at constant speed). A line shorter than what
+/// remains keeps [`MIN_SWEEP_DEG`] of constant speed just inside the moved end. The
+/// velocity is never lowered: a line flown slower than its level would crawl (a ramp that
+/// cannot fit at all, the soft limits narrower than two ramps, gives `None`).
+pub(super) fn fit_ramps(
+    from: [f64; 2],
+    to: [f64; 2],
+    v: f64,
+    limits: &PtuLimits,
+) -> Option<([f64; 2], [f64; 2])> {
+    let (dir, len) = sweep_dir(from, to);
     let room = |p: [f64; 2], sign: f64| -> f64 {
         let mut r = f64::INFINITY;
         for ax in 0..2 {
@@ -222,7 +254,26 @@ pub(super) fn fit_ramps(from: [f64; 2], to: [f64; 2], v: f64, limits: &PtuLimits
         }
         r.max(0.0)
     };
-    let room = room(from, -1.0).min(room(to, 1.0));
-    let vmax = (2.0 * limits.max_acc_deg_s2 * room).sqrt();
-    v.min(vmax).max(1e-3)
+    let ramp = ramp_deg(v, limits);
+    // Ramp plus a hair, so the ramp's end lands inside the limits after rounding.
+    let need = ramp + 1e-6;
+    let in_from = (need - room(from, -1.0)).max(0.0);
+    let in_to = (need - room(to, 1.0)).max(0.0);
+    if in_from == 0.0 && in_to == 0.0 {
+        return Some((from, to));
+    }
+    let at = |s: f64| [from[0] + dir[0] * s, from[1] + dir[1] * s];
+    let (mut s0, mut s1) = (in_from, len - in_to);
+    if s1 - s0 < MIN_SWEEP_DEG {
+        if in_to > 0.0 && in_from > 0.0 {
+            return None;
+        }
+        if in_from > 0.0 {
+            s1 = s0 + MIN_SWEEP_DEG;
+        } else {
+            s0 = s1 - MIN_SWEEP_DEG;
+        }
+    }
+    let (a, b) = (at(s0), at(s1));
+    (room(a, -1.0) >= ramp && room(b, 1.0) >= ramp).then_some((a, b))
 }

@@ -1,4 +1,12 @@
-//! The PTU time model: trapezoidal slews, constant-velocity sweeps with their ramps.
+//! The PTU time model: trapezoidal slews, constant-velocity sweeps with their ramps, and the
+//! blended turns the firmware flies between sweeps queued back to back.
+//!
+//! It follows the firmware's planner (`apache-firmware`'s `plan` and `trajectory`) formula
+//! for formula: a sweep directly followed by another (no slew between them) is queued on the
+//! PTU, which joins the two lines with a blended turn when one fits inside the soft limits
+//! (each axis two constant-acceleration halves of a common duration, as short as the
+//! acceleration limit allows) and otherwise stops at the ramp-out and approaches the next
+//! line from rest.
 
 use crate::planning::{PtuLimits, Segment};
 
@@ -63,15 +71,121 @@ pub fn ramp_points(
     )
 }
 
-/// Predicted execution time of `segments` starting at rest at `start`.
+/// The two accelerations of a blend over `d` from `v0` to `v1` with half duration `h`.
+fn blend_acc(d: f64, v0: f64, v1: f64, h: f64) -> (f64, f64) {
+    (
+        d / (h * h) - (3.0 * v0 + v1) / (2.0 * h),
+        -d / (h * h) + (v0 + 3.0 * v1) / (2.0 * h),
+    )
+}
+
+/// Relative slack of the blend's acceleration check (as the firmware's).
+const BLEND_SLACK: f64 = 1e-4;
+
+/// Shortest duration of a blended turn, per axis `(distance, start velocity, end
+/// velocity)`: every axis runs constant acceleration `a1` for the first half and `a2` for
+/// the second, both within `acc` (see the firmware's `blend_duration`). `None` if none fits.
+pub fn blend_duration(axes: &[(f64, f64, f64)], acc: f64) -> Option<f64> {
+    if !(acc.is_finite() && acc > 0.0) {
+        return None;
+    }
+    let lim = acc * (1.0 + BLEND_SLACK);
+    let fits = |h: f64| {
+        h.is_finite()
+            && h > 0.0
+            && axes.iter().all(|&(d, v0, v1)| {
+                let (a1, a2) = blend_acc(d, v0, v1, h);
+                a1.abs() <= lim && a2.abs() <= lim
+            })
+    };
+    let mut best: Option<f64> = None;
+    for &(d, v0, v1) in axes {
+        for k in [0.5 * (3.0 * v0 + v1), 0.5 * (v0 + 3.0 * v1)] {
+            for s in [1.0f64, -1.0] {
+                let disc = k * k + 4.0 * s * acc * d;
+                if disc < 0.0 {
+                    continue;
+                }
+                let r = disc.sqrt();
+                for h in [(-s * k - r) / (2.0 * acc), (-s * k + r) / (2.0 * acc)] {
+                    if fits(h) && best.is_none_or(|b| h < b) {
+                        best = Some(h);
+                    }
+                }
+            }
+        }
+    }
+    best.map(|h| 2.0 * h)
+}
+
+/// Extremes of one axis's blend from `(p0, v0)` with accelerations `a1`, `a2` over halves
+/// of `h`: lowest position, highest position, peak speed.
+fn blend_extent(p0: f64, v0: f64, (a1, a2): (f64, f64), h: f64) -> (f64, f64, f64) {
+    let at = |t: f64| {
+        if t < h {
+            p0 + t * (v0 + 0.5 * a1 * t)
+        } else {
+            let vm = v0 + a1 * h;
+            let r = t - h;
+            p0 + h * (v0 + 0.5 * a1 * h) + r * (vm + 0.5 * a2 * r)
+        }
+    };
+    let mut ts = vec![0.0, h, 2.0 * h];
+    if a1 != 0.0 && (-v0 / a1) > 0.0 && (-v0 / a1) < h {
+        ts.push(-v0 / a1);
+    }
+    let vm = v0 + a1 * h;
+    if a2 != 0.0 && (-vm / a2) > 0.0 && (-vm / a2) < h {
+        ts.push(h - vm / a2);
+    }
+    let (lo, hi) = ts
+        .iter()
+        .map(|&t| at(t))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p), hi.max(p))
+        });
+    let peak = v0.abs().max(vm.abs()).max((vm + a2 * h).abs());
+    (lo, hi, peak)
+}
+
+/// Duration of the blended turn the firmware flies from the end of sweep `prev` into the
+/// start of sweep `next` (each `(from, to, velocity)`), or `None` when it would stop
+/// between them instead: no duration keeps the accelerations in bounds, an axis would
+/// exceed the speed limit, or the turn would leave the soft limits.
+pub fn turn_time(
+    prev: ([f64; 2], [f64; 2], f64),
+    next: ([f64; 2], [f64; 2], f64),
+    limits: &PtuLimits,
+) -> Option<f64> {
+    let (u0, _) = sweep_dir(prev.0, prev.1);
+    let (u1, _) = sweep_dir(next.0, next.1);
+    let v0 = [u0[0] * prev.2, u0[1] * prev.2];
+    let v1 = [u1[0] * next.2, u1[1] * next.2];
+    let axes = [0, 1].map(|i| (next.0[i] - prev.1[i], v0[i], v1[i]));
+    let t = blend_duration(&axes, limits.max_acc_deg_s2)?;
+    let h = 0.5 * t;
+    for (i, lim) in [limits.pan_deg, limits.tilt_deg].into_iter().enumerate() {
+        let (d, a, b) = axes[i];
+        let (lo, hi, peak) = blend_extent(prev.1[i], a, blend_acc(d, a, b, h), h);
+        if peak > limits.max_vel_deg_s * 1.0001 || lo < lim[0] || hi > lim[1] {
+            return None;
+        }
+    }
+    Some(t)
+}
+
+/// Predicted execution time of `segments` starting at rest at `start`. A sweep right after
+/// a sweep is joined to it by a blended turn where the firmware would fly one.
 pub fn estimate_time(segments: &[Segment], start: [f64; 2], limits: &PtuLimits) -> f64 {
     let mut pos = start;
     let mut t = 0.0;
+    let mut prev: Option<([f64; 2], [f64; 2], f64)> = None;
     for s in segments {
         match *s {
             Segment::Slew { to } => {
                 t += slew_time(pos, to, limits);
                 pos = to;
+                prev = None;
             }
             Segment::Sweep {
                 from,
@@ -80,10 +194,17 @@ pub fn estimate_time(segments: &[Segment], start: [f64; 2], limits: &PtuLimits) 
                 ..
             } => {
                 let v = velocity_deg_s.max(1e-6);
+                let ramp_t = v / limits.max_acc_deg_s2;
                 let (pre, post) = ramp_points(from, to, v, limits);
                 let (_, len) = sweep_dir(from, to);
-                t += slew_time(pos, pre, limits) + len / v + 2.0 * v / limits.max_acc_deg_s2;
+                let line = (from, to, v);
+                match prev.and_then(|p| turn_time(p, line, limits).map(|tt| (p, tt))) {
+                    // The previous line's ramp-out (counted already) is replaced by the turn.
+                    Some((p, tt)) => t += tt - p.2 / limits.max_acc_deg_s2 + len / v + ramp_t,
+                    None => t += slew_time(pos, pre, limits) + len / v + 2.0 * ramp_t,
+                }
                 pos = post;
+                prev = Some(line);
             }
         }
     }

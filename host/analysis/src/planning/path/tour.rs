@@ -28,7 +28,7 @@ fn tour_cost(
         for tb in &b.variants {
             let (mut bi, mut bc) = (0, f64::INFINITY);
             for (ia, ta) in a.variants.iter().enumerate() {
-                let c = cost[ia] + slew_time(ta.exit, tb.entry, limits);
+                let c = cost[ia] + ta.junction(tb, limits);
                 if c < bc {
                     bc = c;
                     bi = ia;
