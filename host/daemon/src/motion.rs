@@ -3,7 +3,8 @@
 //! [`Motion`] holds the PTU handle and the [`Safety`] limits. Plans are made safe by
 //! [`Motion::secure`] (soft limits and keep-outs: sweeps clipped, slews routed), slews flown
 //! later are routed by [`Motion::route`], and every command that moves the head leaves
-//! through [`Motion::home`], [`Motion::move_to`] or [`Motion::sweep`]. A check added to
+//! through [`Motion::home`], [`Motion::move_to`], [`Motion::sweep`] or
+//! [`Motion::queue_sweep`]. A check added to
 //! those methods (keep-outs at command time, the E-stop latch, a signed plan) therefore
 //! covers every path below.
 //!
@@ -23,10 +24,14 @@
 //!   picks the path (each axis seeks its home flag); before homing the pose is not known, so
 //!   no keep-out check can apply to it.
 //!
-//! On top of the plan checks, [`Motion::move_to`] and [`Motion::sweep`] check each command
-//! as it leaves (target and straight leg for a move; the whole sweep, ramps included, and
-//! the leg to its ramp-in): a command that would enter a keep-out or leave the limits is
-//! refused with [`MotionError::Unsafe`] and never reaches the PTU, whatever the caller.
+//! On top of the plan checks, [`Motion::move_to`], [`Motion::sweep`] and
+//! [`Motion::queue_sweep`] check each command as it leaves (target and straight leg for a
+//! move; the whole sweep, ramps included, and the leg to its ramp-in, from the current pose
+//! or, for a queued sweep, from the ramp-out of the sweep before it): a command that would
+//! enter a keep-out or leave the limits is refused with [`MotionError::Unsafe`] and never
+//! reaches the PTU, whatever the caller. The firmware checks a queued sweep the same way
+//! and also the blended turn into it (soft limits, keep-outs), flying a stop instead of a
+//! turn that does not fit.
 //!
 //! No command checks the daemon's E-stop latch itself: requests that move the head are
 //! refused unless the head is `Idle`, a job pauses at its checkpoint before each segment and
@@ -178,6 +183,67 @@ impl Motion {
             velocity: deg_to_umdeg(velocity_deg_s).map_err(unrepresentable)?,
         };
         Ok(self.ptu.command(cmd).await?)
+    }
+
+    /// Queues a constant-velocity sweep `from`→`to` at `velocity_deg_s` behind the sweep in
+    /// flight, whose ramp-out point is `after` (the PTU blends the two lines, or stops at
+    /// `after` and approaches this one from rest): checked as a sweep flown from `after`,
+    /// its ramps and the straight leg from `after` to its ramp-in included.
+    pub async fn queue_sweep(
+        &self,
+        after: [f64; 2],
+        from: [f64; 2],
+        to: [f64; 2],
+        velocity_deg_s: f64,
+    ) -> Result<(), MotionError> {
+        let v = velocity_deg_s.min(self.safety.limits.max_vel_deg_s);
+        let (ramp_in, ramp_out) = path::ramp_points(from, to, v, &self.safety.limits);
+        self.safety.check_point(ramp_in)?;
+        self.safety.check_point(ramp_out)?;
+        if !self.safety.leg_clear(after, ramp_in) || !self.safety.leg_clear(ramp_in, ramp_out) {
+            return Err(SafetyError::InKeepOut(from[0], from[1]).into());
+        }
+        let cmd = PtuCommand::QueueSweep {
+            from: PanTilt::from_deg(from[0], from[1]).map_err(unrepresentable)?,
+            to: PanTilt::from_deg(to[0], to[1]).map_err(unrepresentable)?,
+            velocity: deg_to_umdeg(v).map_err(unrepresentable)?,
+        };
+        Ok(self.ptu.command(cmd).await?)
+    }
+
+    /// Whether the newest telemetry says the PTU is moving.
+    pub fn moving(&self) -> bool {
+        self.ptu
+            .latest()
+            .is_some_and(|(_, s)| s.flags.has(StateFlags::MOVING))
+    }
+
+    /// Whether the newest telemetry says the PTU is in a blended turn between two sweeps.
+    pub fn turning(&self) -> bool {
+        self.ptu
+            .latest()
+            .is_some_and(|(_, s)| s.flags.has(StateFlags::TURN))
+    }
+
+    /// Waits until telemetry newer than `after` shows the head past the end `to` of the
+    /// sweep from `from` (within `tol` degrees along it), or `timeout` passes.
+    pub async fn wait_past(
+        &self,
+        after: Instant,
+        timeout: Duration,
+        from: [f64; 2],
+        to: [f64; 2],
+        tol: f64,
+    ) -> Result<(), PtuError> {
+        let len = dist(from, to).max(1e-9);
+        let u = [(to[0] - from[0]) / len, (to[1] - from[1]) / len];
+        self.ptu
+            .wait_for(after, timeout, |s| {
+                let p = pose_of(s);
+                (p[0] - from[0]) * u[0] + (p[1] - from[1]) * u[1] >= len - tol
+            })
+            .await
+            .map(|_| ())
     }
 
     /// Stops any motion (never refused by the gate).

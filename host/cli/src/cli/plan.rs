@@ -3,10 +3,10 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::Context;
+use anyhow::{bail, Context};
 use apache_analysis::planning::{
-    build_risk_map, grid_from_points, plan_raster, plan_regions, ply, render, segment_cloud,
-    PlannerConfig, PtuLimits, Risk, RiskPlan, Window,
+    angles_of, build_risk_map, grid_from_points, plan_raster, plan_regions, ply, render,
+    segment_cloud, PlannerConfig, PtuLimits, Risk, RiskPlan, Window,
 };
 use serde::Serialize;
 
@@ -69,6 +69,47 @@ struct JRegion {
 struct JPlan {
     lines: usize,
     estimated_time_s: f64,
+    lower_bound_s: f64,
+    plan_efficiency: f64,
+}
+
+impl JPlan {
+    fn of(p: &apache_analysis::planning::Plan) -> Self {
+        Self {
+            lines: p.lines,
+            estimated_time_s: p.estimated_time_s,
+            lower_bound_s: p.lower_bound_s,
+            plan_efficiency: p.efficiency(),
+        }
+    }
+}
+
+/// Pan and tilt extent of the points, degrees.
+fn extent(points: &[[f64; 3]]) -> Option<Window> {
+    let mut w: Option<Window> = None;
+    for &p in points.iter().filter(|p| p.iter().all(|v| v.is_finite())) {
+        let (pan, tilt, r) = angles_of(p);
+        if r <= 1e-9 {
+            continue;
+        }
+        let e = w.get_or_insert(Window {
+            pan_deg: [pan, pan],
+            tilt_deg: [tilt, tilt],
+        });
+        e.pan_deg = [e.pan_deg[0].min(pan), e.pan_deg[1].max(pan)];
+        e.tilt_deg = [e.tilt_deg[0].min(tilt), e.tilt_deg[1].max(tilt)];
+    }
+    w
+}
+
+/// "N % less" or "N % more": a risk plan longer than the raster is never "negative % less".
+fn comparison(plan_s: f64, raster_s: f64) -> String {
+    let pct = 100.0 * (1.0 - plan_s / raster_s.max(1e-9));
+    if pct >= 0.0 {
+        format!("{pct:.0} % less")
+    } else {
+        format!("{:.0} % more", -pct)
+    }
 }
 
 #[derive(Serialize)]
@@ -86,6 +127,9 @@ struct Summary {
     regions: Vec<JRegion>,
     plan: JPlan,
     raster: JPlan,
+    /// Why the raster was planned instead of the risk plan, if it was.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    fallback: Option<String>,
     timing_ms: JTiming,
 }
 
@@ -104,8 +148,44 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let limits = PtuLimits::default();
     let points = ply::read_ply(&args.cloud)
         .with_context(|| format!("reading point cloud {}", args.cloud.display()))?;
+    if let Some(w) = args.window {
+        if w.clipped_to(&limits).is_err() {
+            bail!(
+                "the window pan {:.1}..{:.1}°, tilt {:.1}..{:.1}° lies outside the PTU's soft \
+                 limits (pan {:.0}..{:.0}°, tilt {:.0}..{:.0}°)",
+                w.pan_deg[0],
+                w.pan_deg[1],
+                w.tilt_deg[0],
+                w.tilt_deg[1],
+                limits.pan_deg[0],
+                limits.pan_deg[1],
+                limits.tilt_deg[0],
+                limits.tilt_deg[1]
+            );
+        }
+    }
     let (grid, cloud) = grid_from_points(&points, args.window, args.step, &cfg)
         .context("binning the cloud into a pan/tilt grid")?;
+    if cloud.points.is_empty() {
+        let w = grid.window();
+        let spans = extent(&points).map_or_else(
+            || "has no usable point".to_owned(),
+            |e| {
+                format!(
+                    "spans pan {:.1}..{:.1}°, tilt {:.1}..{:.1}°",
+                    e.pan_deg[0], e.pan_deg[1], e.tilt_deg[0], e.tilt_deg[1]
+                )
+            },
+        );
+        bail!(
+            "the window pan {:.1}..{:.1}°, tilt {:.1}..{:.1}° holds no point of the cloud \
+             (the cloud {spans}): nothing to plan",
+            w.pan_deg[0],
+            w.pan_deg[1],
+            w.tilt_deg[0],
+            w.tilt_deg[1]
+        );
+    }
     tracing::info!(
         points = points.len(),
         in_range = cloud.points.len(),
@@ -123,6 +203,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let window = grid.window();
     let hi = cfg.level(Risk::High).context("high-risk level")?;
     let raster = plan_raster(&window, &hi, &limits).context("raster baseline")?;
+    // A risk plan is never longer than the raster with the high-risk spacing over the same
+    // window: if it would be (labels that fragment the window into many small regions), the
+    // raster is the plan.
+    let mut fallback = None;
+    let plan = if plan.estimated_time_s > raster.estimated_time_s {
+        fallback = Some(format!(
+            "the risk plan ({:.1} s, {} lines over {} regions) would take longer than the \
+             raster ({:.1} s): planning the raster instead",
+            plan.estimated_time_s,
+            plan.lines,
+            plan.regions.len(),
+            raster.estimated_time_s
+        ));
+        raster.clone()
+    } else {
+        plan
+    };
     let rp = RiskPlan {
         plan,
         segmentation,
@@ -162,14 +259,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 area_deg2: r.area_deg2,
             })
             .collect(),
-        plan: JPlan {
-            lines: rp.plan.lines,
-            estimated_time_s: rp.plan.estimated_time_s,
-        },
-        raster: JPlan {
-            lines: raster.lines,
-            estimated_time_s: raster.estimated_time_s,
-        },
+        plan: JPlan::of(&rp.plan),
+        raster: JPlan::of(&raster),
+        fallback: fallback.clone(),
         timing_ms: JTiming {
             segmentation: (t1 - t0).as_secs_f64() * 1e3,
             planning: (t2 - t1).as_secs_f64() * 1e3,
@@ -196,14 +288,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             summary.cylinders.len(),
             summary.regions.len()
         );
+        if let Some(why) = &fallback {
+            println!("{why}");
+        }
         println!(
-            "risk plan: {} lines, {:.1} s; raster: {} lines, {:.1} s ({:.0} % less)",
+            "risk plan: {} lines, {:.1} s (lower bound {:.1} s, efficiency {:.2}); raster: {} \
+             lines, {:.1} s ({})",
             summary.plan.lines,
             summary.plan.estimated_time_s,
+            summary.plan.lower_bound_s,
+            summary.plan.plan_efficiency,
             summary.raster.lines,
             summary.raster.estimated_time_s,
-            100.0
-                * (1.0 - summary.plan.estimated_time_s / summary.raster.estimated_time_s.max(1e-9))
+            comparison(
+                summary.plan.estimated_time_s,
+                summary.raster.estimated_time_s
+            )
         );
     }
     Ok(())

@@ -61,9 +61,28 @@ pub(super) enum Interrupt {
 impl Job {
     /// Flies one segment while collecting the phase's samples.
     pub(super) async fn fly(&mut self, seg: Segment, phase: Phase) -> Result<(), Interrupt> {
+        let queued = self.queued.take();
+        // The direct slew to a sweep already queued on the PTU is the PTU's to fly (a
+        // blended turn, or its stop and approach): a move now would cancel the queue.
+        if let (Segment::Slew { to }, Some(q)) = (seg, queued) {
+            if ramp_in(&q, self.motion.limits()).is_some_and(|p| dist(p, to) < 1e-6)
+                && self.motion.moving()
+            {
+                self.queued = Some(q);
+                return Ok(());
+            }
+        }
+        // Queued and still in flight (a pause or a stop in between cleared the PTU's queue).
+        let in_flight = queued == Some(seg) && self.motion.moving();
+        let next = self.lookahead.take();
         let sweeping = Arc::new(AtomicBool::new(false));
         self.last_sample_pose = None;
-        let flight = fly_motion(self.motion.clone(), seg, sweeping.clone());
+        let flight = fly_motion(
+            self.motion.clone(),
+            seg,
+            sweeping.clone(),
+            Chain { in_flight, next },
+        );
         tokio::pin!(flight);
         // Samples that arrived between segments are stale.
         self.rmld_rx = self.rmld_rx.resubscribe();
@@ -76,7 +95,13 @@ impl Job {
         loop {
             tokio::select! {
                 r = &mut flight => {
-                    return r.map_err(Interrupt::Seg);
+                    return match r {
+                        Ok(queued_next) => {
+                            self.queued = queued_next;
+                            Ok(())
+                        }
+                        Err(e) => Err(Interrupt::Seg(e)),
+                    };
                 }
                 s = self.rmld_rx.recv(), if phase == Phase::Gas => {
                     let Ok(s) = s else { continue };
@@ -153,6 +178,11 @@ impl Job {
         }
         let period = self.inner.devices.rmld.config().period();
         let times = s.sample.sub_times(s.taken, period);
+        if self.motion.turning() {
+            // Taken in a blended turn between two lines: kept (the beam still sweeps the
+            // scene, at the pose telemetry gives) and counted apart.
+            self.turn_readings = self.turn_readings.saturating_add(times.len());
+        }
         let mut refine = None;
         for (t, &v) in times.into_iter().zip(&s.sample.ppm_m) {
             let Some(p) = self.motion.pose_at(t) else {
@@ -197,20 +227,59 @@ async fn move_to(motion: &Motion, p: [f64; 2]) -> Result<(), SegError> {
         .map_err(SegError::arrival)
 }
 
+/// The sweep after segment `i` of `segs` that the PTU can be asked to queue behind it: the
+/// next segment when it is a sweep, or the one after a single slew (the slew to its ramp-in
+/// the plan's securing adds; `fly` leaves that slew to the PTU only when it goes straight to
+/// the queued sweep's ramp-in, a routed detour has several).
+pub(super) fn chained_after(segs: &[Segment], i: usize) -> Option<Segment> {
+    let Segment::Sweep { .. } = segs.get(i)? else {
+        return None;
+    };
+    match (segs.get(i + 1), segs.get(i + 2)) {
+        (Some(s @ Segment::Sweep { .. }), _) => Some(*s),
+        (Some(Segment::Slew { .. }), Some(s @ Segment::Sweep { .. })) => Some(*s),
+        _ => None,
+    }
+}
+
+/// Ramp-in point of a sweep segment.
+fn ramp_in(seg: &Segment, limits: &apache_analysis::planning::PtuLimits) -> Option<[f64; 2]> {
+    match *seg {
+        Segment::Sweep {
+            from,
+            to,
+            velocity_deg_s,
+            ..
+        } => Some(path::ramp_points(from, to, velocity_deg_s.min(limits.max_vel_deg_s), limits).0),
+        Segment::Slew { .. } => None,
+    }
+}
+
+/// How a sweep takes part in a chain of sweeps queued on the PTU.
+struct Chain {
+    /// It was queued behind the sweep before and the PTU is flying the chain.
+    in_flight: bool,
+    /// The sweep to queue behind it.
+    next: Option<Segment>,
+}
+
 /// The PTU motion of one segment (routed around keep-outs); `sweeping` is set while the
-/// constant-velocity pass is being flown.
+/// constant-velocity pass is being flown. A sweep with a successor queues it on the PTU
+/// and ends when the head is past its end (the PTU turns into the next line on its own);
+/// returns the sweep it queued.
 async fn fly_motion(
     motion: Motion,
     seg: Segment,
     sweeping: Arc<AtomicBool>,
-) -> Result<(), SegError> {
+    chain: Chain,
+) -> Result<Option<Segment>, SegError> {
     let here = || motion.pose().ok_or(SegError::NoTelemetry);
     match seg {
         Segment::Slew { to } => {
             for w in motion.route(here()?, to).map_err(SegError::Route)? {
                 move_to(&motion, w).await?;
             }
-            Ok(())
+            Ok(None)
         }
         Segment::Sweep {
             from,
@@ -221,20 +290,44 @@ async fn fly_motion(
             let l = *motion.limits();
             let v = velocity_deg_s.min(l.max_vel_deg_s);
             let (ramp_in, ramp_out) = path::ramp_points(from, to, v, &l);
-            if dist(here()?, ramp_in) > 0.05 {
-                for w in motion.route(here()?, ramp_in).map_err(SegError::Route)? {
-                    move_to(&motion, w).await?;
-                }
-            }
             let t0 = Instant::now();
-            motion.sweep(from, to, v).await?;
+            if !chain.in_flight {
+                if dist(here()?, ramp_in) > 0.05 {
+                    for w in motion.route(here()?, ramp_in).map_err(SegError::Route)? {
+                        move_to(&motion, w).await?;
+                    }
+                }
+                motion.sweep(from, to, v).await?;
+            }
             sweeping.store(true, Ordering::Relaxed);
+            // The next line goes to the PTU now, while this one flies, so the PTU can blend
+            // the two; refused (queue full, unsafe), it is flown on its own after this one.
+            let queued = match chain.next {
+                Some(
+                    n @ Segment::Sweep {
+                        from: nf,
+                        to: nt,
+                        velocity_deg_s: nv,
+                        ..
+                    },
+                ) => match motion.queue_sweep(ramp_out, nf, nt, nv).await {
+                    Ok(()) => Some(n),
+                    Err(e) => {
+                        tracing::debug!(error = %e, "next sweep not queued; flown on its own");
+                        None
+                    }
+                },
+                _ => None,
+            };
             let t = dist(from, to) / v.max(1e-3) + 2.0 * v / l.max_acc_deg_s2;
-            let r = motion
-                .wait_at(t0, Duration::from_secs_f64(t * 1.5 + 3.0), ramp_out, 0.3)
-                .await;
+            let timeout = Duration::from_secs_f64(t * 1.5 + 3.0);
+            let r = if queued.is_some() {
+                motion.wait_past(t0, timeout, from, to, 0.02).await
+            } else {
+                motion.wait_at(t0, timeout, ramp_out, 0.3).await
+            };
             sweeping.store(false, Ordering::Relaxed);
-            r.map_err(SegError::arrival)
+            r.map_err(SegError::arrival).map(|()| queued)
         }
     }
 }

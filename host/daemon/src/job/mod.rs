@@ -93,6 +93,13 @@ struct Job {
     segments_total: usize,
     /// Planned work was dropped (see [`DROPPED`]).
     dropped: bool,
+    /// The sweep the next segment in the plan continues with, if the PTU can queue it
+    /// behind the one being flown (set by the scan loop before each segment).
+    lookahead: Option<Segment>,
+    /// The sweep already queued on the PTU behind the one flown last.
+    queued: Option<Segment>,
+    /// RMLD sub-readings taken during blended turns between lines.
+    turn_readings: usize,
 }
 
 /// Runs one job to its end (or until the task is aborted, which leaves it resumable).
@@ -144,6 +151,9 @@ pub(crate) async fn run(
             segments_done: replay.segments_done,
             segments_total: 0,
             dropped: replay.faults.iter().any(|f| f.starts_with(DROPPED)),
+            lookahead: None,
+            queued: None,
+            turn_readings: 0,
             spec,
         };
         let result = job.execute(&replay).await;

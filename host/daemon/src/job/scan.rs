@@ -114,6 +114,7 @@ impl Job {
         while i < segs.len() {
             self.checkpoint(HeadState::GasScan, Some(Phase::Gas))
                 .await?;
+            self.lookahead = super::fly::chained_after(&segs, i);
             match self.fly(segs[i], Phase::Gas).await {
                 Ok(()) => {
                     self.flush()?;
@@ -156,6 +157,11 @@ impl Job {
         self.journal(&Record::ScanTime {
             time_s: self.scan_time(),
         })?;
+        tracing::info!(
+            readings = self.readings.len(),
+            in_turns = self.turn_readings,
+            "gas scan flown"
+        );
         Ok(())
     }
 

@@ -69,7 +69,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let thermal = thermal::run(&scene, &args)?;
     let wall_s = wall.elapsed().as_secs_f64();
 
-    let doc = DemoReport::new(&scene, &raster, &risk, &thermal, args.seed, wall_s);
+    let mut doc = DemoReport::new(&scene, &raster, &risk, &thermal, args.seed, wall_s);
+    // The risk job's plan as the daemon wrote it (its efficiency and lower bound).
+    let plan_path = args.out.join("risk").join("plan.json");
+    if let Ok(text) = std::fs::read_to_string(&plan_path) {
+        let plan: apache_analysis::planning::Plan = serde_json::from_str(&text)
+            .with_context(|| format!("cannot parse {}", plan_path.display()))?;
+        doc.risk.plan_efficiency = plan.efficiency();
+        doc.risk.lower_bound_s = plan.lower_bound_s;
+    }
     // Through `Value`, whose objects keep their keys sorted: demo.json and stdout list the
     // keys in the same order whatever order the structs declare them in.
     let value = serde_json::to_value(&doc)?;

@@ -2,7 +2,8 @@
 //! typed definition, [`DemoReport`], and the readable tables.
 //!
 //! Extensions to the contract: `seed`, `wall_time_s`, each leak's `nearest_gas_m` (the
-//! ground-truth error of the localisation) and the `thermal` stage.
+//! ground-truth error of the localisation), the risk plan's `plan_efficiency` and
+//! `lower_bound_s`, and the `thermal` stage.
 
 use std::path::Path;
 
@@ -57,6 +58,13 @@ pub struct RiskRun {
     pub leaks: Vec<DemoLeak>,
     /// The risk regions of the plan.
     pub regions: Vec<DemoRegion>,
+    /// The plan's efficiency: time on the lines ÷ predicted time (0 without a plan).
+    #[serde(default)]
+    pub plan_efficiency: f64,
+    /// Lower bound of the plan's time: line time plus the unavoidable turns at the PTU's
+    /// limits, s (0 without a plan).
+    #[serde(default)]
+    pub lower_bound_s: f64,
 }
 
 /// One leak a run found.
@@ -153,6 +161,8 @@ impl DemoReport {
                 samples: risk.samples,
                 leaks: leaks(scene, &risk.leaks),
                 regions: risk.regions.iter().map(DemoRegion::from).collect(),
+                plan_efficiency: 0.0,
+                lower_bound_s: 0.0,
             },
             reduction_pct: reduction_pct(risk.scan_time_s, raster.scan_time_s),
             reduction_incl_depth_pct: reduction_pct(
