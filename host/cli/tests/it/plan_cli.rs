@@ -79,6 +79,26 @@ fn plan_json_from_binary_ply() {
     let back = apache_analysis::planning::ply::read_ply(&out.join("labelled.ply")).unwrap();
     assert_eq!(back.len(), cloud.points.len());
 
+    // The plan carries its lower bound (never above the plan) and efficiency; a window beside the cloud or beyond the soft limits is a clear error.
+    let lb = j["plan"]["lower_bound_s"].as_f64().unwrap();
+    let eff = j["plan"]["plan_efficiency"].as_f64().unwrap();
+    assert!(lb > 0.0 && lb <= plan_t + 1e-9, "{lb} vs {plan_t}");
+    assert!(eff > 0.5 && eff <= 1.0, "{eff}");
+    assert!(j.get("fallback").is_none(), "{j}");
+    for (window, says) in [
+        ("100,120,0,5", "holds no point of the cloud"),
+        ("175,178,0,5", "outside the PTU's soft limits"),
+    ] {
+        let err = output_err(
+            Command::new(env!("CARGO_BIN_EXE_apache-head"))
+                .args(["plan", "--cloud"])
+                .arg(&ply)
+                .args(["--window", window]),
+        );
+        assert!(err.contains(says), "{window}: {err}");
+        assert!(!err.contains("% less"), "{err}");
+    }
+
     // A corrupt file is a clean error, not a panic.
     std::fs::write(dir.join("bad.ply"), b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n").unwrap();
     let err = output_err(

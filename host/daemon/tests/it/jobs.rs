@@ -30,6 +30,16 @@ async fn raster_job_finds_the_cell() {
         assert_eq!(r["state"], "done");
         assert!(r["samples"].as_u64().unwrap() > 50, "{r}");
         assert!(finds_cell(&r, 1.5), "{r}");
+        // The lines are queued on the PTU and blended into each other; the planner's time
+        // model follows the firmware, so the flown time is the planned one.
+        let (planned, flown) = (
+            r["planned_time_s"].as_f64().unwrap(),
+            r["scan_time_s"].as_f64().unwrap(),
+        );
+        assert!(
+            (flown - planned).abs() <= 0.02 * planned,
+            "flown {flown} s, planned {planned} s"
+        );
         // No depth scan, but the co-aligned LRF's ranges during the gas scan place the leak.
         let err = cell_error_m(
             &r,

@@ -463,12 +463,16 @@ mod tests {
         // Two 2 s lines, a ramp in and out, and the turn: the tilt step's bang-bang binds.
         let turn = 2.0 * (1.0f64 / 120.0).sqrt();
         assert!((t - (4.0 + 2.0 * 10.0 / 120.0 + turn)).abs() < 1e-6, "{t}");
-        // With a slew between them the head stops: ramp out, slew, ramp in.
+        // The slew straight to the next ramp-in that securing adds is the PTU's: blended.
         let post = ramp_points([0.0, 0.0], [20.0, 0.0], 10.0, &l).1;
         let pre2 = ramp_points([20.0, 1.0], [0.0, 1.0], 10.0, &l).0;
-        let stop = [segs[0], Segment::Slew { to: pre2 }, segs[1]];
+        let direct = [segs[0], Segment::Slew { to: pre2 }, segs[1]];
+        assert!((estimate_time(&direct, pre, &l) - t).abs() < 1e-12);
+        // A detour between them stops the head: ramp out, slews, ramp in.
+        let w = [pre2[0] + 2.0, pre2[1] + 0.5];
+        let stop = [segs[0], Segment::Slew { to: w }, segs[1]];
         let t2 = estimate_time(&stop, pre, &l);
-        let expect = 4.0 + 4.0 * 10.0 / 120.0 + slew_time(post, pre2, &l);
+        let expect = 4.0 + 4.0 * 10.0 / 120.0 + slew_time(post, w, &l) + slew_time(w, pre2, &l);
         assert!((t2 - expect).abs() < 1e-6, "{t2}");
         assert!(t < t2);
     }

@@ -180,9 +180,28 @@ pub fn estimate_time(segments: &[Segment], start: [f64; 2], limits: &PtuLimits) 
     let mut pos = start;
     let mut t = 0.0;
     let mut prev: Option<([f64; 2], [f64; 2], f64)> = None;
-    for s in segments {
+    for (i, s) in segments.iter().enumerate() {
         match *s {
             Segment::Slew { to } => {
+                // A slew straight from a sweep to the next sweep's ramp-in (what securing a
+                // plan adds) is left to the PTU, which has that sweep queued: the lines are
+                // blended as if the slew were not there (or, with no turn, the PTU flies this
+                // same slew).
+                if let (
+                    Some(_),
+                    Some(Segment::Sweep {
+                        from,
+                        to: end,
+                        velocity_deg_s,
+                        ..
+                    }),
+                ) = (prev, segments.get(i + 1))
+                {
+                    let pre = ramp_points(*from, *end, velocity_deg_s.max(1e-6), limits).0;
+                    if (pre[0] - to[0]).hypot(pre[1] - to[1]) < 1e-6 {
+                        continue;
+                    }
+                }
                 t += slew_time(pos, to, limits);
                 pos = to;
                 prev = None;
