@@ -14,11 +14,14 @@
 //! - [`ports`]: a world behind real pseudo-terminals or in-memory streams driven by tokio
 //!   time (works under `tokio::time::pause()`), plus a virtual CAN bus to the PTU.
 //! - [`render`]: synthetic depth, RGB, label and thermal camera views of a scene.
+//! - [`corpus`]: generated plant-like scenes with ground truth, their LRF, depth-camera and
+//!   sampled clouds, and the scorer of a segmentation against the truth.
 //!
 //! Vectors are `nalgebra::Vector3<f64>` in the world frame (m; x forward, y left, z up);
 //! angles are degrees at every public interface.
 #![warn(missing_docs)]
 
+pub mod corpus;
 pub mod faults;
 pub mod gas;
 pub mod lrf;

@@ -1,0 +1,170 @@
+//! Segmentation and planning on the generated scene corpus, scored against its truth: per
+//! scene and overall cylinder precision/recall, radius error, plane recall, the fraction of
+//! true cylinder area planned high risk and of box/beam area labelled cylinder, for the LRF
+//! scan, the depth camera and uniformly sampled clouds; then segmentation + planning time of
+//! ~10k and ~100k points on one thread (median of 5 runs).
+//!
+//! Run: `cargo bench -p apache-hil-sim --bench segmentation` (whole corpus) or
+//! `cargo bench -p apache-hil-sim --bench segmentation -- --quick` (one scene per theme).
+//! Add `--verbose` for the misses and wrong cylinders of every scene.
+
+use std::time::Instant;
+
+use apache_analysis::planning::{plan_risk, PlannerConfig, PtuLimits, Window};
+use apache_hil_sim::corpus::clouds::{
+    depth_camera, lrf_scan, uniform_samples, DepthCamera, LrfScan,
+};
+use apache_hil_sim::corpus::score::{score_lrf, score_points, SceneScore};
+use apache_hil_sim::corpus::{self, CorpusScene};
+
+/// LRF steps the scenes cycle through, degrees.
+const STEPS: [f64; 4] = [0.15, 0.2, 0.25, 0.3];
+
+fn line(name: &str, s: &SceneScore) -> String {
+    let (med, max, within) = s.radius_summary();
+    format!(
+        "{name:<22} {:>7} {:>5.2} {:>4}/{:<4} {:>6.3} {:>6.3} {:>6.1}/{:<6.1} {:>5.0}% {:>5.3} {:>6.3} {:>6.3} {:>6.3}",
+        s.points,
+        s.step_deg,
+        s.cylinders_found,
+        s.cylinders_resolved,
+        s.recall(),
+        s.precision(),
+        100.0 * med,
+        100.0 * max,
+        100.0 * within,
+        s.plane_recall(),
+        s.cylinder_high(),
+        s.boxy_cylinder(),
+        s.boxy_high(),
+    )
+}
+
+fn header() -> String {
+    format!(
+        "{:<22} {:>7} {:>5} {:>9} {:>6} {:>6} {:>13} {:>6} {:>5} {:>6} {:>6} {:>6}",
+        "scene/cloud",
+        "points",
+        "step",
+        "found/res",
+        "recall",
+        "prec",
+        "r err med/max%",
+        "r<10%",
+        "plane",
+        "cylHi",
+        "boxCyl",
+        "boxHi"
+    )
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let quick = args.iter().any(|a| a == "--quick");
+    let verbose = args.iter().any(|a| a == "--verbose");
+    let cfg = PlannerConfig {
+        threads: 1,
+        ..PlannerConfig::default()
+    };
+    let limits = PtuLimits::default();
+    let entries = if quick {
+        corpus::quick_entries()
+    } else {
+        corpus::entries()
+    };
+    let mut totals = [
+        SceneScore::default(),
+        SceneScore::default(),
+        SceneScore::default(),
+    ];
+    let kinds = ["lrf", "depth-camera", "uniform-80k"];
+    println!("{}", header());
+    let t0 = Instant::now();
+    for (k, e) in entries.iter().enumerate() {
+        let cs = corpus::build(e);
+        let step = STEPS[k % STEPS.len()];
+        let scan = lrf_scan(
+            &cs.scene,
+            &LrfScan {
+                step_deg: step,
+                seed: e.seed,
+                ..LrfScan::default()
+            },
+        );
+        let cam = depth_camera(
+            &cs.scene,
+            &DepthCamera {
+                seed: e.seed,
+                pan_deg: [-10.0, 0.0, 10.0][k % 3],
+                ..DepthCamera::default()
+            },
+        );
+        let uni = uniform_samples(&cs.scene, 80_000, 0.0, cfg.max_range_m, e.seed);
+        let results = [
+            score_lrf(&cs, &scan, &cfg, &limits),
+            score_points(&cs, &cam, &cfg, &limits),
+            score_points(&cs, &uni, &cfg, &limits),
+        ];
+        for (i, r) in results.into_iter().enumerate() {
+            match r {
+                Ok((_, s)) => {
+                    println!("{}", line(&format!("{}/{}", e.name, kinds[i]), &s));
+                    if verbose {
+                        for n in &s.notes {
+                            println!("    {n}");
+                        }
+                    }
+                    totals[i].add(&s);
+                }
+                Err(err) => println!("{}/{}: plan failed: {err}", e.name, kinds[i]),
+            }
+        }
+    }
+    println!();
+    println!("{}", header());
+    let mut all = SceneScore::default();
+    for (i, t) in totals.iter().enumerate() {
+        println!("{}", line(&format!("ALL {}", kinds[i]), t));
+        all.add(t);
+    }
+    println!("{}", line("ALL", &all));
+    println!(
+        "({} scenes, {:.1} s)",
+        entries.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    timing(&cfg, &limits);
+}
+
+/// Segmentation + planning time of ~10k and ~100k LRF points on one thread.
+fn timing(cfg: &PlannerConfig, limits: &PtuLimits) {
+    let cs: CorpusScene = corpus::build(&corpus::entries()[4]);
+    for (label, step) in [("10k", 0.62), ("100k", 0.196)] {
+        let scan = lrf_scan(
+            &cs.scene,
+            &LrfScan {
+                window: Window {
+                    pan_deg: [-35.0, 35.0],
+                    tilt_deg: [-30.0, 25.0],
+                },
+                step_deg: step,
+                ..LrfScan::default()
+            },
+        );
+        let n = scan.grid.ranges_m.iter().filter(|r| r.is_some()).count();
+        let mut times: Vec<f64> = (0..5)
+            .map(|_| {
+                let t = Instant::now();
+                let rp = plan_risk(&scan.grid, cfg, limits);
+                let dt = t.elapsed().as_secs_f64() * 1e3;
+                std::hint::black_box(rp.is_ok());
+                dt
+            })
+            .collect();
+        times.sort_by(f64::total_cmp);
+        println!(
+            "segmentation + planning {label} ({n} points, {} scene, 1 thread): median {:.1} ms (min {:.1}, max {:.1})",
+            cs.entry.name, times[2], times[0], times[4]
+        );
+    }
+}
