@@ -6,16 +6,23 @@
 //!
 //! Run: `cargo bench -p apache-hil-sim --bench segmentation` (whole corpus) or
 //! `cargo bench -p apache-hil-sim --bench segmentation -- --quick` (one scene per theme).
-//! Add `--verbose` for the misses and wrong cylinders of every scene.
+//! Add `--verbose` for the misses and wrong cylinders of every scene, and
+//! `--open3d PYTHON` to write each scene's LRF and sampled clouds with their true plane per
+//! point into `target/segmentation-bench/` and run `scripts/open3d_planes.py` with that
+//! Python (which must have `open3d`) on them: Open3D's `segment_plane` against the same truth.
 
+use std::io::Write;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use apache_analysis::planning::{plan_risk, PlannerConfig, PtuLimits, Window};
+use apache_hil_sim::corpus::clouds::Tag;
 use apache_hil_sim::corpus::clouds::{
     depth_camera, lrf_scan, uniform_samples, DepthCamera, LrfScan,
 };
 use apache_hil_sim::corpus::score::{score_lrf, score_points, SceneScore};
 use apache_hil_sim::corpus::{self, CorpusScene};
+use apache_hil_sim::scene::HitKind;
 
 /// LRF steps the scenes cycle through, degrees.
 const STEPS: [f64; 4] = [0.15, 0.2, 0.25, 0.3];
@@ -62,6 +69,12 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
     let verbose = args.iter().any(|a| a == "--verbose");
+    let open3d = args
+        .iter()
+        .position(|a| a == "--open3d")
+        .and_then(|k| args.get(k + 1).cloned());
+    let export_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/segmentation-bench");
+    let mut exported: Vec<PathBuf> = Vec::new();
     let cfg = PlannerConfig {
         threads: 1,
         ..PlannerConfig::default()
@@ -100,6 +113,24 @@ fn main() {
             },
         );
         let uni = uniform_samples(&cs.scene, 80_000, 0.0, cfg.max_range_m, e.seed);
+        if open3d.is_some() {
+            let _ = std::fs::create_dir_all(&export_dir);
+            let lrf_pts = apache_analysis::planning::cloud_from_grid(&scan.grid, &cfg);
+            let tags: Vec<Option<Tag>> = lrf_pts
+                .cells
+                .iter()
+                .map(|&c| scan.tags.get(c).copied().flatten())
+                .collect();
+            for (kind, pts, tags) in [
+                ("lrf", &lrf_pts.points, &tags),
+                ("uniform", &uni.points, &uni.tags),
+            ] {
+                let path = export_dir.join(format!("{}-{kind}.txt", e.name));
+                if export(&path, pts, tags).is_ok() {
+                    exported.push(path);
+                }
+            }
+        }
         let results = [
             score_lrf(&cs, &scan, &cfg, &limits),
             score_points(&cs, &cam, &cfg, &limits),
@@ -134,6 +165,33 @@ fn main() {
         t0.elapsed().as_secs_f64()
     );
     timing(&cfg, &limits);
+    if let Some(python) = open3d {
+        let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/open3d_planes.py");
+        match std::process::Command::new(&python)
+            .arg(&script)
+            .args(&exported)
+            .output()
+        {
+            Ok(out) => {
+                print!("{}", String::from_utf8_lossy(&out.stdout));
+                eprint!("{}", String::from_utf8_lossy(&out.stderr));
+            }
+            Err(err) => println!("open3d comparison: cannot run {python}: {err}"),
+        }
+    }
+}
+
+/// Writes `x y z truth_plane` per point (`-1` off the true planes).
+fn export(path: &Path, pts: &[[f64; 3]], tags: &[Option<Tag>]) -> std::io::Result<()> {
+    let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
+    for (p, t) in pts.iter().zip(tags) {
+        let plane = match t {
+            Some((HitKind::Plane, i)) => *i as i64,
+            _ => -1,
+        };
+        writeln!(f, "{} {} {} {plane}", p[0], p[1], p[2])?;
+    }
+    f.flush()
 }
 
 /// Segmentation + planning time of ~10k and ~100k LRF points on one thread.

@@ -288,7 +288,7 @@ pub fn uniform_samples(
     }
     let total: f64 = areas.iter().map(|a| a.0).sum();
     let mut out = TaggedPoints::default();
-    if !(total > 0.0) {
+    if total.is_nan() || total <= 0.0 {
         return out;
     }
     let mut cum = Vec::with_capacity(areas.len());

@@ -1,6 +1,33 @@
 //! Depth grid <-> point cloud in the head frame, keeping each point's grid cell.
 
+use std::path::Path;
+
 use super::{angles_of, direction, DepthGrid, PlanError, PlannerConfig, Window};
+
+/// Why a cloud file could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum CloudFileError {
+    /// A PLY file (any extension but `.pcd`).
+    #[error("PLY: {0}")]
+    Ply(#[from] super::ply::PlyError),
+    /// A PCD file (`.pcd`).
+    #[error("PCD: {0}")]
+    Pcd(#[from] super::pcd::PcdError),
+}
+
+/// Reads the points of a cloud file, PCD when its extension is `.pcd` (any case), PLY
+/// otherwise.
+pub fn read_points(path: &Path) -> Result<Vec<[f64; 3]>, CloudFileError> {
+    let pcd = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("pcd"));
+    Ok(if pcd {
+        super::pcd::read_pcd(path)?
+    } else {
+        super::ply::read_ply(path)?
+    })
+}
 
 /// Largest grid an inferred step may produce (cells); the step grows until the grid fits.
 const INFERRED_MAX_CELLS: usize = 250_000;

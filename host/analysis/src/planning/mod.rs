@@ -20,6 +20,7 @@ pub mod cloud;
 pub mod gas;
 mod grid;
 pub mod path;
+pub mod pcd;
 pub mod ply;
 pub mod refine;
 pub mod render;
@@ -31,7 +32,7 @@ pub mod synthetic;
 
 use serde::{Deserialize, Serialize};
 
-pub use cloud::{cloud_from_grid, grid_from_points, Cloud};
+pub use cloud::{cloud_from_grid, grid_from_points, read_points, Cloud, CloudFileError};
 pub use gas::{GasImage, Leak, Reading};
 pub use path::{estimate_time, plan_raster, plan_regions};
 pub use refine::Refiner;

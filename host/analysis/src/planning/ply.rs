@@ -1,5 +1,6 @@
-//! PLY point clouds: reader (ascii and binary little-endian, vertex x/y/z of any numeric type,
-//! other properties and elements skipped) and the labelled-cloud writer.
+//! PLY point clouds: reader (ascii, binary little- and big-endian, vertex x/y/z of any numeric
+//! type, other properties and elements skipped) and the labelled-cloud writer (per-vertex
+//! colour by risk, so CloudCompare and Open3D show it coloured, plus label and risk).
 //!
 //! The reader never panics: truncated or malformed files give a [`PlyError`]. Every count the
 //! header declares is bounded by what the body can hold before anything is allocated or
@@ -29,7 +30,7 @@ pub enum PlyError {
         /// The offending text.
         text: String,
     },
-    /// The format is neither ascii nor binary_little_endian.
+    /// The format is not ascii, binary_little_endian or binary_big_endian.
     #[error("unsupported PLY format {0}")]
     UnsupportedFormat(String),
     /// No vertex element with x, y and z.
@@ -99,6 +100,19 @@ impl Ty {
             Ty::I32 | Ty::U32 | Ty::F32 => 4,
             Ty::F64 => 8,
         }
+    }
+
+    /// The value at the start of `b` (at least [`Ty::size`] bytes), in the file's byte order.
+    fn read(self, b: &[u8], big: bool) -> f64 {
+        if big {
+            let mut r = [0u8; 8];
+            let n = self.size();
+            for (k, x) in b[..n].iter().rev().enumerate() {
+                r[k] = *x;
+            }
+            return self.read_le(&r);
+        }
+        self.read_le(b)
     }
 
     fn read_le(self, b: &[u8]) -> f64 {
@@ -217,6 +231,7 @@ pub fn parse_ply(data: &[u8]) -> Result<Vec<[f64; 3]>, PlyError> {
         return Err(PlyError::NotPly);
     }
     let mut binary = None;
+    let mut big = false;
     let mut elements: Vec<Element> = Vec::new();
     for (i, line) in lines.iter().enumerate().skip(1) {
         let bad = || PlyError::BadHeader {
@@ -229,6 +244,10 @@ pub fn parse_ply(data: &[u8]) -> Result<Vec<[f64; 3]>, PlyError> {
                 binary = Some(match tok.get(1).copied() {
                     Some("ascii") => false,
                     Some("binary_little_endian") => true,
+                    Some("binary_big_endian") => {
+                        big = true;
+                        true
+                    }
                     Some(f) => return Err(PlyError::UnsupportedFormat(f.to_string())),
                     None => return Err(bad()),
                 });
@@ -309,14 +328,14 @@ pub fn parse_ply(data: &[u8]) -> Result<Vec<[f64; 3]>, PlyError> {
                             let b = body.get(off..off + t.size()).ok_or_else(trunc)?;
                             if ei == vi {
                                 if let Some(k) = xyz_idx.iter().position(|&x| x == pi) {
-                                    vals[k] = t.read_le(b);
+                                    vals[k] = t.read(b, big);
                                 }
                             }
                             off += t.size();
                         }
                         Prop::List(ct, it) => {
                             let b = body.get(off..off + ct.size()).ok_or_else(trunc)?;
-                            let n = ct.read_le(b);
+                            let n = ct.read(b, big);
                             if !(0.0..1e7).contains(&n) {
                                 return Err(trunc());
                             }
@@ -383,7 +402,19 @@ pub fn parse_ply(data: &[u8]) -> Result<Vec<[f64; 3]>, PlyError> {
     Ok(out)
 }
 
-/// Writes the segmented cloud as ascii PLY with per-vertex `label` (plane i -> i, cylinder j ->
+/// Display colour of a risk level in the labelled cloud: high red, medium amber, low green,
+/// out grey.
+pub fn risk_colour(risk: super::Risk) -> [u8; 3] {
+    match risk {
+        super::Risk::High => [220, 40, 30],
+        super::Risk::Medium => [240, 170, 0],
+        super::Risk::Low => [40, 160, 70],
+        super::Risk::Out => [128, 128, 128],
+    }
+}
+
+/// Writes the segmented cloud as ascii PLY with per-vertex `red`, `green`, `blue` (uchar, the
+/// risk's [`risk_colour`], so viewers show it coloured), `label` (plane i -> i, cylinder j ->
 /// planes + j, none -> -1) and `risk` (0 out, 1 low, 2 medium, 3 high) properties.
 pub fn write_labelled_ply(path: &Path, rp: &RiskPlan) -> std::io::Result<()> {
     let seg = &rp.segmentation;
@@ -397,11 +428,19 @@ pub fn write_labelled_ply(path: &Path, rp: &RiskPlan) -> std::io::Result<()> {
         "comment label: plane i = i, cylinder j = {} + j, none = -1",
         seg.planes.len()
     )?;
+    writeln!(
+        f,
+        "comment colour: risk high red, medium amber, low green, out grey"
+    )?;
     writeln!(f, "element vertex {}", seg.points.len())?;
     writeln!(f, "property float x\nproperty float y\nproperty float z")?;
+    writeln!(
+        f,
+        "property uchar red\nproperty uchar green\nproperty uchar blue"
+    )?;
     writeln!(f, "property int label\nproperty uchar risk\nend_header")?;
     for (i, p) in seg.points.iter().enumerate() {
-        let label = match seg.labels[i] {
+        let label = match seg.labels.get(i).copied().unwrap_or(Label::None) {
             Label::Plane(k) => k as i64,
             Label::Cylinder(k) => (seg.planes.len() + k) as i64,
             Label::None => -1,
@@ -410,11 +449,16 @@ pub fn write_labelled_ply(path: &Path, rp: &RiskPlan) -> std::io::Result<()> {
             .cells
             .get(i)
             .and_then(|&c| rp.risk_map.cells.get(c))
-            .map_or(0, |r| r.code());
+            .copied()
+            .unwrap_or_default();
+        let [r, g, b] = risk_colour(risk);
         writeln!(
             f,
-            "{} {} {} {} {}",
-            p[0] as f32, p[1] as f32, p[2] as f32, label, risk
+            "{} {} {} {r} {g} {b} {label} {}",
+            p[0] as f32,
+            p[1] as f32,
+            p[2] as f32,
+            risk.code()
         )?;
     }
     f.flush()
@@ -454,11 +498,28 @@ mod tests {
     }
 
     #[test]
+    fn big_endian_binary_reads_like_little_endian() {
+        let pts = [[1.5, -2.0, 3.25], [0.0, 7.0, -1.0]];
+        let mut be = b"ply\nformat binary_big_endian 1.0\ncomment written by hand\nelement vertex 2\nproperty double x\nproperty uchar red\nproperty float y\nproperty short z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n".to_vec();
+        for p in &pts {
+            be.extend_from_slice(&p[0].to_be_bytes());
+            be.push(200);
+            be.extend_from_slice(&(p[1] as f32).to_be_bytes());
+            be.extend_from_slice(&(p[2].round() as i16).to_be_bytes());
+        }
+        be.push(2);
+        be.extend_from_slice(&1i32.to_be_bytes());
+        be.extend_from_slice(&0i32.to_be_bytes());
+        let got = parse_ply(&be).unwrap();
+        assert_eq!(got, vec![[1.5, -2.0, 3.0], [0.0, 7.0, -1.0]]);
+    }
+
+    #[test]
     fn corrupt_files_are_typed_errors() {
         assert!(matches!(parse_ply(b"hello\n"), Err(PlyError::NotPly)));
         assert!(matches!(parse_ply(b""), Err(PlyError::NotPly)));
         assert!(matches!(
-            parse_ply(b"ply\nformat binary_big_endian 1.0\nend_header\n"),
+            parse_ply(b"ply\nformat binary_middle_endian 1.0\nend_header\n"),
             Err(PlyError::UnsupportedFormat(_))
         ));
         assert!(matches!(

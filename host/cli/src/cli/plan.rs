@@ -1,19 +1,20 @@
-//! `apache-head plan`: risk-based scan plan from a recorded point cloud (PLY).
+//! `apache-head plan`: risk-based scan plan from a recorded point cloud (PLY or PCD).
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
 use apache_analysis::planning::{
-    build_risk_map, grid_from_points, plan_raster, plan_regions, ply, render, segment_cloud,
-    PlannerConfig, PtuLimits, Risk, RiskPlan, Window,
+    build_risk_map, grid_from_points, plan_raster, plan_regions, read_points, render,
+    segment_cloud, PlannerConfig, PtuLimits, Risk, RiskPlan, Window,
 };
 use serde::Serialize;
 
 /// Arguments of `apache-head plan`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Point cloud in the head frame (PLY, ascii or binary little-endian).
+    /// Point cloud in the head frame: PCD (`.pcd`: ascii, binary, binary_compressed) or PLY
+    /// (ascii, binary little- or big-endian).
     #[arg(long)]
     pub cloud: PathBuf,
     /// Print the machine-readable summary on stdout.
@@ -102,7 +103,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     cfg.validate().context("planner configuration")?;
     let limits = PtuLimits::default();
-    let points = ply::read_ply(&args.cloud)
+    let points = read_points(&args.cloud)
         .with_context(|| format!("reading point cloud {}", args.cloud.display()))?;
     let (grid, cloud) = grid_from_points(&points, args.window, args.step, &cfg)
         .context("binning the cloud into a pan/tilt grid")?;

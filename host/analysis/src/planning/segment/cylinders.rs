@@ -5,22 +5,29 @@ use super::draw_index;
 use nalgebra::{SMatrix, SVector};
 use rand_chacha::ChaCha8Rng;
 
-use super::planes::fit_plane;
+use super::planes::{fit_plane, local_plane, MAX_LOCAL_PLANES};
 use super::{
-    adaptive_iterations, arr, eigen_sorted, grid_components, moments, v, CylinderModel, Label,
-    PlaneModel, Segmenter, V3,
+    adaptive_iterations, arr, cylinder_tol, eigen_sorted, grid_components, moments, plane_tol, v,
+    CylinderModel, Label, PlaneModel, Segmenter, V3,
 };
 use crate::planning::{CylinderParams, DepthGrid, PlannerConfig};
 
 impl Segmenter<'_> {
     /// Layer 3: fits cylinders on the points the plane layer left and labels their points;
-    /// `planes` are the planes found, whose edge strips are not taken for thin pipes.
-    pub(super) fn cylinders(&mut self, planes: &[PlaneModel]) -> Vec<CylinderModel> {
-        let (pts, cells, normals, grid, cfg) =
-            (self.pts, self.cells, self.normals, self.grid, self.cfg);
+    /// `planes` are the planes found, whose edge strips are not taken for thin pipes. The
+    /// faces of objects too small for the plane layer (boxes, beams) are added to `planes`
+    /// first, object by object, so their edges are not fitted as pipes.
+    pub(super) fn cylinders(&mut self, planes: &mut Vec<PlaneModel>) -> Vec<CylinderModel> {
+        let (pts, cells, normals, grid, cfg, noise) = (
+            self.pts,
+            self.cells,
+            self.normals,
+            self.grid,
+            self.cfg,
+            self.noise,
+        );
         let (ci, rng, labels) = (&mut self.ci, &mut self.rng, &mut self.labels);
         let n_pts = pts.len();
-        let pp = cfg.plane;
         let mut cylinders = Vec::new();
         let cp = cfg.cylinder;
         let rest: Vec<usize> = (0..n_pts).filter(|&i| labels[i] == Label::None).collect();
@@ -44,10 +51,9 @@ impl Segmenter<'_> {
                     continue;
                 }
                 let margin = axial_margin(pts[i]);
-                let found = cylinders
-                    .iter()
-                    .zip(extents)
-                    .position(|(c, &e)| on_cylinder(c, e, 3.0 * cp.distance_m, margin, pts[i]));
+                let found = cylinders.iter().zip(extents).position(|(c, &e)| {
+                    on_cylinder(c, e, 3.0 * cylinder_tol(cfg, noise[i]), margin, pts[i])
+                });
                 if let Some(id) = found {
                     labels[i] = Label::Cylinder(id);
                     cylinders[id].inliers += 1;
@@ -64,13 +70,30 @@ impl Segmenter<'_> {
                 .map(|(k, c)| (c.len(), std::cmp::Reverse(k), c))
                 .collect();
         let mut order = queue.len();
+        let mut local_planes = 0;
         while let Some((_, _, mut left)) = queue.pop() {
             take_strays(&mut left, labels, &mut cylinders, &extents);
             if cylinders.len() >= cp.max_cylinders || left.len() < cp.min_points {
                 pools.push(left);
                 continue;
             }
-            let Some(cyl) = ransac_cylinder(pts, normals, &left, cfg, rng) else {
+            if local_planes < MAX_LOCAL_PLANES {
+                if let Some((plane, comp)) =
+                    local_plane(pts, normals, noise, cells, &left, grid, cfg, rng, ci)
+                {
+                    let id = planes.len();
+                    for &i in &comp {
+                        labels[i] = Label::Plane(id);
+                    }
+                    planes.push(plane);
+                    local_planes += 1;
+                    left.retain(|&i| labels[i] == Label::None);
+                    queue.push((left.len(), std::cmp::Reverse(order), left));
+                    order += 1;
+                    continue;
+                }
+            }
+            let Some(cyl) = ransac_cylinder(pts, normals, noise, &left, cfg, rng) else {
                 pools.push(left);
                 continue;
             };
@@ -79,7 +102,7 @@ impl Segmenter<'_> {
                 axis: canonical_axis(cyl.axis),
                 ..cyl
             };
-            let mut inl = cylinder_inliers(&cyl, pts, normals, &left, &cp, false);
+            let mut inl = cylinder_inliers(&cyl, pts, normals, noise, &left, cfg, false);
             if inl.len() < cp.min_points {
                 pools.push(left);
                 continue;
@@ -103,7 +126,7 @@ impl Segmenter<'_> {
                             && on_cylinder(
                                 &cyl,
                                 extent,
-                                3.0 * cp.distance_m,
+                                3.0 * cylinder_tol(cfg, noise[i]),
                                 axial_margin(pts[i]),
                                 pts[i],
                             )
@@ -146,12 +169,20 @@ impl Segmenter<'_> {
                     let on_plane = sub
                         .iter()
                         .filter(|&&i| {
-                            planes.iter().any(|pl: &PlaneModel| {
-                                (v(pl.normal).dot(&v(pts[i])) + pl.d).abs() < pp.distance_m
+                            planes.iter().any(|pl| {
+                                (v(pl.normal).dot(&v(pts[i])) + pl.d).abs()
+                                    < plane_tol(cfg, noise[i])
                             })
                         })
                         .count();
                     if on_plane * 5 >= sub.len() * 4 {
+                        continue;
+                    }
+                    // The edge band of a flat object (a box's or a beam's faces, too narrow
+                    // here for normals) borders its faces without a depth jump along most of
+                    // its length; a pipe is separated from what is behind it, and one resting
+                    // on the floor touches it along one rim only.
+                    if borders_planes(&sub, pts, cells, labels, ci, grid) * 2 >= sub.len() {
                         continue;
                     }
                     if let Some(c) = thin_cylinder(pts, &sub, grid, cfg) {
@@ -188,6 +219,47 @@ impl Segmenter<'_> {
     }
 }
 
+/// How many of the points `idx` have a point labelled plane in one of the 8 neighbouring
+/// grid cells at nearly the same range (2 cm plus three footprints: the same surface
+/// continuing, not a wall a little behind a pipe).
+fn borders_planes(
+    idx: &[usize],
+    pts: &[[f64; 3]],
+    cells: &[usize],
+    labels: &[Label],
+    ci: &super::CellIndex,
+    grid: &DepthGrid,
+) -> usize {
+    let step_rad = grid.step_deg.to_radians();
+    idx.iter()
+        .filter(|&&i| {
+            let r0 = v(pts[i]).norm();
+            let (col, row) = ((cells[i] % ci.cols) as i64, (cells[i] / ci.cols) as i64);
+            (-1i64..=1).any(|dr| {
+                (-1i64..=1).any(|dc| {
+                    let (c2, r2) = (col + dc, row + dr);
+                    if (dr == 0 && dc == 0)
+                        || c2 < 0
+                        || r2 < 0
+                        || c2 >= ci.cols as i64
+                        || r2 >= ci.rows as i64
+                    {
+                        return false;
+                    }
+                    ci.points_in(r2 as usize * ci.cols + c2 as usize)
+                        .iter()
+                        .any(|&j| {
+                            let j = j as usize;
+                            let r1 = v(pts[j]).norm();
+                            matches!(labels[j], Label::Plane(_))
+                                && (r1 - r0).abs() <= 0.02 + 3.0 * step_rad * r0.min(r1)
+                        })
+                })
+            })
+        })
+        .count()
+}
+
 /// An axis has no sign: report it with its largest component positive, so runs compare.
 fn canonical_axis(a: [f64; 3]) -> [f64; 3] {
     let k = (0..3)
@@ -213,17 +285,18 @@ fn cylinder_inliers(
     c: &CylinderModel,
     pts: &[[f64; 3]],
     normals: &[[f64; 3]],
+    noise: &[f64],
     idx: &[usize],
-    cp: &CylinderParams,
+    cfg: &PlannerConfig,
     strict_normals: bool,
 ) -> Vec<usize> {
-    let cos_a = cp.normal_angle_deg.to_radians().cos();
+    let cos_a = cfg.cylinder.normal_angle_deg.to_radians().cos();
     idx.iter()
         .copied()
         .filter(|&i| {
             let (rho, u) = radial(c, v(pts[i]));
             let nv = v(normals[i]);
-            (rho - c.radius).abs() < cp.distance_m
+            (rho - c.radius).abs() < cylinder_tol(cfg, noise[i])
                 && (!strict_normals || nv.norm() < 0.5 || nv.dot(&u).abs() >= cos_a)
         })
         .collect()
@@ -326,17 +399,28 @@ fn on_cylinder(
     (radial(c, v(p)).0 - c.radius).abs() < band && s >= lo - margin && s <= hi + margin
 }
 
-/// Points of `idx` within `band` of the surface of `c`, whatever their normals.
-fn cylinder_band(c: &CylinderModel, pts: &[[f64; 3]], idx: &[usize], band: f64) -> Vec<usize> {
+/// Points of `idx` within `widen` inlier distances of the surface of `c`, whatever their
+/// normals.
+fn cylinder_band(
+    c: &CylinderModel,
+    pts: &[[f64; 3]],
+    noise: &[f64],
+    idx: &[usize],
+    cfg: &PlannerConfig,
+    widen: f64,
+) -> Vec<usize> {
     idx.iter()
         .copied()
-        .filter(|&i| (radial(c, v(pts[i])).0 - c.radius).abs() < band)
+        .filter(|&i| {
+            (radial(c, v(pts[i])).0 - c.radius).abs() < widen * cylinder_tol(cfg, noise[i])
+        })
         .collect()
 }
 
 fn ransac_cylinder(
     pts: &[[f64; 3]],
     normals: &[[f64; 3]],
+    noise: &[f64],
     idx: &[usize],
     cfg: &PlannerConfig,
     rng: &mut ChaCha8Rng,
@@ -389,11 +473,11 @@ fn ransac_cylinder(
         for &k in &sub {
             let (rho, u) = radial(&model, v(pts[k]));
             let dist = (rho - r).abs();
-            if dist < cp.distance_m {
+            let tol = cylinder_tol(cfg, noise[k]);
+            if dist < tol {
                 let cn = v(normals[k]).dot(&u).abs();
                 if cn >= cos_a {
-                    score += (1.0 - cp.normal_weight) * (1.0 - dist / cp.distance_m)
-                        + cp.normal_weight * cn;
+                    score += (1.0 - cp.normal_weight) * (1.0 - dist / tol) + cp.normal_weight * cn;
                     count += 1;
                 }
             }
@@ -410,13 +494,13 @@ fn ransac_cylinder(
         return None;
     }
     for _ in 0..2 {
-        let inl = cylinder_inliers(&model, pts, normals, idx, &cp, true);
+        let inl = cylinder_inliers(&model, pts, normals, noise, idx, cfg, true);
         if inl.len() < cp.min_points {
             return None;
         }
         model = refine_cylinder(&model, pts, &inl);
     }
-    let mut inl = cylinder_inliers(&model, pts, normals, idx, &cp, true);
+    let mut inl = cylinder_inliers(&model, pts, normals, noise, idx, cfg, true);
     // Normals of a pipe a few grid cells across are averaged over much of its arc, biased
     // towards the view direction, so the hypotheses built from them overestimate the
     // radius; the narrow band of such a model holds only the middle of the arc, which a
@@ -425,13 +509,13 @@ fn ransac_cylinder(
     // it to the true radius; the regrown model is kept when it explains more points.
     let mut grown = model;
     for widen in [3.0, 2.0, 1.5] {
-        let band = cylinder_band(&grown, pts, idx, widen * cp.distance_m);
+        let band = cylinder_band(&grown, pts, noise, idx, cfg, widen);
         if band.len() < cp.min_points {
             break;
         }
         grown = refine_cylinder(&grown, pts, &band);
     }
-    let grown_inl = cylinder_inliers(&grown, pts, normals, idx, &cp, true);
+    let grown_inl = cylinder_inliers(&grown, pts, normals, noise, idx, cfg, true);
     if grown_inl.len() > inl.len() {
         model = grown;
         inl = grown_inl;
@@ -455,14 +539,101 @@ fn ransac_cylinder(
             .sum::<f64>()
             / inl.len() as f64)
             .sqrt();
-        if plane_rms < 1.5 * cyl_rms + 0.2 * cp.distance_m {
+        let tol = inl
+            .iter()
+            .map(|&i| cylinder_tol(cfg, noise[i]))
+            .sum::<f64>()
+            / inl.len().max(1) as f64;
+        if plane_rms < 1.5 * cyl_rms + 0.2 * tol {
             return None;
         }
+    }
+    if !surface_consistent(&model, pts, &inl) {
+        return None;
     }
     Some(CylinderModel {
         inliers: inl.len(),
         ..model
     })
+}
+
+/// Whether the inliers of a cylinder hypothesis are one curved surface and not facets: a
+/// box's or beam's 90° edge, or a wall corner, fits a cylinder through the two faces near
+/// their tangent lines, with a hole in between where the corner bulges out of the band.
+/// Around the axis the inliers must cover the visible arc without a gap (each eighth of the
+/// arc's span holds a tenth of its share of the points at least), and two straight lines
+/// meeting at a corner (the best split of the arc) must not explain the cross-section
+/// clearly better (half the squared residuals) than the circle.
+fn surface_consistent(c: &CylinderModel, pts: &[[f64; 3]], inl: &[usize]) -> bool {
+    let a = v(c.axis).normalize();
+    let centre = v(c.point);
+    let to_sensor = -centre - a * (-centre).dot(&a);
+    let Some(e1) = to_sensor.try_normalize(1e-12) else {
+        return true; // looking down the axis: nothing to tell
+    };
+    let e2 = a.cross(&e1);
+    // Cross-section coordinates and angle around the axis (0 facing the sensor).
+    let mut xs: Vec<(f64, f64, f64)> = inl
+        .iter()
+        .map(|&i| {
+            let d = v(pts[i]) - centre;
+            let (x, y) = (d.dot(&e1), d.dot(&e2));
+            (y.atan2(x), x, y)
+        })
+        .collect();
+    let n = xs.len();
+    if n < 8 {
+        return false;
+    }
+    xs.sort_by(|p, q| p.0.total_cmp(&q.0));
+    let (lo, hi) = (xs[n / 20].0, xs[n - 1 - n / 20].0);
+    let span = hi - lo;
+    if span <= 1e-9 {
+        return false;
+    }
+    const BINS: usize = 8;
+    let mut hist = [0usize; BINS];
+    for p in &xs {
+        if p.0 >= lo && p.0 <= hi {
+            hist[(((p.0 - lo) / span * BINS as f64) as usize).min(BINS - 1)] += 1;
+        }
+    }
+    let share = n as f64 / BINS as f64;
+    if hist.iter().any(|&h| (h as f64) < 0.1 * share) {
+        return false;
+    }
+    // Circle residuals against the best corner of two lines.
+    let circle: f64 = xs
+        .iter()
+        .map(|p| (p.1.hypot(p.2) - c.radius).powi(2))
+        .sum::<f64>();
+    let line_ss = |part: &[(f64, f64, f64)]| -> f64 {
+        let m = part.len() as f64;
+        if part.len() < 3 {
+            return 0.0;
+        }
+        let (mx, my) = part
+            .iter()
+            .fold((0.0, 0.0), |(sx, sy), p| (sx + p.1 / m, sy + p.2 / m));
+        let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+        for p in part {
+            let (dx, dy) = (p.1 - mx, p.2 - my);
+            sxx += dx * dx;
+            sxy += dx * dy;
+            syy += dy * dy;
+        }
+        // Smallest eigenvalue of the 2x2 scatter: the squared residuals of the best line.
+        let tr = sxx + syy;
+        let det = sxx * syy - sxy * sxy;
+        (tr / 2.0 - ((tr * tr / 4.0 - det).max(0.0)).sqrt()).max(0.0)
+    };
+    let best_corner = (5..=15)
+        .map(|k| {
+            let cut = n * k / 20;
+            line_ss(&xs[..cut]) + line_ss(&xs[cut..])
+        })
+        .fold(f64::INFINITY, f64::min);
+    best_corner >= 0.5 * circle
 }
 
 /// Geometric least squares (Levenberg-Marquardt) over axis direction, axis point and radius.
@@ -641,11 +812,27 @@ fn thin_cylinder(
     if !(radius >= cfg.cylinder.min_radius_m && radius <= cfg.cylinder.max_radius_m) {
         return None;
     }
-    // Reject a narrow planar strip (e.g. a board seen edge-on is flat in depth): a pipe's
-    // surface curves away from the sensor, a strip does not, but at 1-3 points across this is
-    // not measurable, so only strips much wider than deep are rejected.
-    if width > 10.0 * footprint {
+    // The fallback is for pipes too thin for normals (under ~5 samples across); a wider
+    // cluster the normal fit did not take is a strip of something else (a beam's flange seen
+    // face on, a box's edge band).
+    if width > 5.0 * footprint {
         return None;
+    }
+    // A strip 3-5 samples wide is flat in depth where a pipe's surface curves away from the
+    // sensor by a quarter of its radius: the best plane's residuals of an arc are about a
+    // tenth of its width, a strip's are the range noise.
+    if width >= 3.0 * footprint {
+        if let Some(h) = fit_plane(pts, idx) {
+            let rms = (idx
+                .iter()
+                .map(|&i| (h.n.dot(&v(pts[i])) + h.d).powi(2))
+                .sum::<f64>()
+                / idx.len() as f64)
+                .sqrt();
+            if rms < 0.05 * width {
+                return None;
+            }
+        }
     }
     let axis_point = c + view * radius;
     Some(CylinderModel {

@@ -284,6 +284,8 @@ fn grid_components(
 /// the state they hand on from one to the next: the cell index, the random stream and the
 /// labels.
 struct Segmenter<'a> {
+    /// Range noise σ at each point (m), from [`noise_model`].
+    noise: &'a [f64],
     pts: &'a [[f64; 3]],
     cells: &'a [usize],
     normals: &'a [[f64; 3]],
@@ -312,6 +314,75 @@ fn draw_index<R: Rng + ?Sized>(rng: &mut R, n: usize) -> usize {
     }
 }
 
+/// Width of a range bin of the noise model, m.
+const NOISE_BIN_M: f64 = 1.0;
+
+/// The range noise σ(R) of the cloud at hand, evaluated at every point (m): per 1 m range
+/// bin, a low quantile of the neighbours' spread along their normal (flat surfaces, the
+/// walls and floors, dominate it; curved and edge points spread more), scaled for the
+/// bias of the smallest eigenvalue of a 12-point neighbourhood; bins without enough points
+/// take their nearest neighbour's value and σ never falls with range. Thresholds then follow
+/// the sensor and the distance instead of one tuned value.
+fn noise_model(pts: &[[f64; 3]], spread: &[f64]) -> Vec<f64> {
+    const BINS: usize = 64;
+    let bin = |p: &[f64; 3]| ((v(*p).norm() / NOISE_BIN_M) as usize).min(BINS - 1);
+    let mut per_bin: Vec<Vec<f64>> = vec![Vec::new(); BINS];
+    for (i, p) in pts.iter().enumerate() {
+        // Every point votes: on a noisy far surface (σ above the footprint) even flat points
+        // look curved, and the low quantile keeps edges and curved points out anyway.
+        if spread[i].is_finite() {
+            per_bin[bin(p)].push(spread[i]);
+        }
+    }
+    let mut sigma: Vec<Option<f64>> = per_bin
+        .iter_mut()
+        .map(|b| {
+            if b.len() < 50 {
+                return None;
+            }
+            let k = b.len() / 4;
+            let (_, q, _) = b.select_nth_unstable_by(k, f64::total_cmp);
+            Some(1.5 * *q)
+        })
+        .collect();
+    // Fill empty bins from the nearest filled one, then make σ non-decreasing with range.
+    let filled: Vec<usize> = (0..BINS).filter(|&b| sigma[b].is_some()).collect();
+    if filled.is_empty() {
+        return vec![0.0; pts.len()];
+    }
+    for b in 0..BINS {
+        if sigma[b].is_none() {
+            let near = filled
+                .iter()
+                .min_by_key(|&&f| f.abs_diff(b))
+                .copied()
+                .unwrap_or(b);
+            sigma[b] = sigma[near];
+        }
+    }
+    let mut run = 0.0f64;
+    let sigma: Vec<f64> = sigma
+        .into_iter()
+        .map(|s| {
+            run = run.max(s.unwrap_or(0.0));
+            run
+        })
+        .collect();
+    pts.iter().map(|p| sigma[bin(p)]).collect()
+}
+
+/// Plane inlier distance at a point: the configured one, or three noise σ where the cloud is
+/// noisier.
+fn plane_tol(cfg: &PlannerConfig, sigma: f64) -> f64 {
+    cfg.plane.distance_m.max(3.0 * sigma)
+}
+
+/// Cylinder inlier distance at a point: the configured one, or 2.5 noise σ where the cloud is
+/// noisier.
+fn cylinder_tol(cfg: &PlannerConfig, sigma: f64) -> f64 {
+    cfg.cylinder.distance_m.max(2.5 * sigma)
+}
+
 /// Runs layers 2 and 3 on the in-range cloud.
 pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Segmentation {
     let _span = tracing::debug_span!("segment", points = cloud.points.len()).entered();
@@ -337,14 +408,16 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
     };
     let pts = &cloud.points;
     let ci = CellIndex::new(grid, &cloud.cells);
-    let (normals, curvature) = normals::estimate_normals(
+    let (normals, curvature, spread) = normals::estimate_normals(
         pts,
         &ci,
         &cloud.cells,
         cfg.cylinder.k_neighbours,
         cfg.threads,
     );
+    let noise = noise_model(pts, &spread);
     let mut seg = Segmenter {
+        noise: &noise,
         pts,
         cells: &cloud.cells,
         normals: &normals,
@@ -354,8 +427,8 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
         rng: ChaCha8Rng::seed_from_u64(cfg.seed),
         labels: vec![Label::None; pts.len()],
     };
-    let planes = seg.planes(&curvature);
-    let cylinders = seg.cylinders(&planes);
+    let mut planes = seg.planes(&curvature);
+    let cylinders = seg.cylinders(&mut planes);
     tracing::debug!(
         planes = planes.len(),
         cylinders = cylinders.len(),

@@ -46,19 +46,21 @@ pub(super) fn smallest_eigvec(m: &Matrix3<f64>) -> Option<(V3, f64)> {
 /// Per-point normals from the k nearest neighbours among the points of the surrounding pan/tilt
 /// cells (an organised neighbour search, as PCL does for organised clouds: 3-D neighbours of a
 /// point seen from the head lie in nearby beams), oriented towards the sensor (origin).
-/// Returns normals and the surface variation `λ0 / (λ0 + λ1 + λ2)`; `threads` as
-/// [`crate::planning::PlannerConfig::threads`].
+/// Returns normals, the surface variation `λ0 / (λ0 + λ1 + λ2)` and the spread of the
+/// neighbours along the normal `sqrt(λ0)` (m; the range noise on a flat surface); `threads`
+/// as [`crate::planning::PlannerConfig::threads`].
 pub(super) fn estimate_normals(
     points: &[[f64; 3]],
     ci: &CellIndex,
     cells: &[usize],
     k: usize,
     threads: usize,
-) -> (Vec<[f64; 3]>, Vec<f64>) {
+) -> (Vec<[f64; 3]>, Vec<f64>, Vec<f64>) {
     let mut normals = vec![[0.0; 3]; points.len()];
     let mut curvature = vec![1.0; points.len()];
+    let mut spread = vec![f64::INFINITY; points.len()];
     if points.len() < 3 || cells.len() != points.len() {
-        return (normals, curvature);
+        return (normals, curvature, spread);
     }
     let k = k.clamp(3, 64);
     let occupied = (0..ci.cols * ci.rows)
@@ -93,13 +95,14 @@ pub(super) fn estimate_normals(
     let parts: Vec<_> = normals
         .chunks_mut(chunk)
         .zip(curvature.chunks_mut(chunk))
+        .zip(spread.chunks_mut(chunk))
         .enumerate()
         .collect();
-    if !run_parallel(parts, |(t, (n, c))| ctx.fill(t * chunk, n, c)) {
+    if !run_parallel(parts, |(t, ((n, c), s))| ctx.fill(t * chunk, n, c, s)) {
         // The OS refused a thread: do it all here (same result).
-        ctx.fill(0, &mut normals, &mut curvature);
+        ctx.fill(0, &mut normals, &mut curvature, &mut spread);
     }
-    (normals, curvature)
+    (normals, curvature, spread)
 }
 
 /// Most threads of the normal estimation (its speed-up flattens beyond a few cores).
@@ -120,12 +123,21 @@ struct NormalCtx<'a> {
 
 impl NormalCtx<'_> {
     /// Normals and surface variation of the points from index `first` on, one per slot.
-    fn fill(&self, first: usize, normals: &mut [[f64; 3]], curvature: &mut [f64]) {
+    fn fill(
+        &self,
+        first: usize,
+        normals: &mut [[f64; 3]],
+        curvature: &mut [f64],
+        spread: &mut [f64],
+    ) {
         let ci = self.ci;
         let (points, reach) = (self.points, self.reach);
         let mut cand: Vec<(f64, u32)> = Vec::with_capacity(64);
-        let slots = normals.iter_mut().zip(curvature.iter_mut());
-        for ((p, &c), (normal, curv)) in points[first.min(points.len())..]
+        let slots = normals
+            .iter_mut()
+            .zip(curvature.iter_mut())
+            .zip(spread.iter_mut());
+        for ((p, &c), ((normal, curv), sp)) in points[first.min(points.len())..]
             .iter()
             .zip(&self.cells[first.min(self.cells.len())..])
             .zip(slots)
@@ -174,6 +186,7 @@ impl NormalCtx<'_> {
                 }
                 *normal = arr(&nv);
                 *curv = cv;
+                *sp = (cv * m.trace() / n).max(0.0).sqrt();
             }
         }
     }

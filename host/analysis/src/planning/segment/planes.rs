@@ -4,8 +4,8 @@ use super::draw_index;
 use nalgebra::{SMatrix, SVector};
 
 use super::{
-    adaptive_iterations, arr, eigen_sorted, grid_components, moments, v, Label, PlaneModel,
-    Segmenter, V3,
+    adaptive_iterations, arr, eigen_sorted, grid_components, moments, plane_tol, v, Label,
+    PlaneModel, Segmenter, V3,
 };
 use crate::planning::{DepthGrid, PlannerConfig};
 
@@ -13,8 +13,14 @@ impl Segmenter<'_> {
     /// Layer 2: extracts planes one at a time and labels their points; the strips it finds
     /// curved or narrow are left unlabelled for the cylinder layer.
     pub(super) fn planes(&mut self, curvature: &[f64]) -> Vec<PlaneModel> {
-        let (pts, cells, normals, grid, cfg) =
-            (self.pts, self.cells, self.normals, self.grid, self.cfg);
+        let (pts, cells, normals, grid, cfg, noise) = (
+            self.pts,
+            self.cells,
+            self.normals,
+            self.grid,
+            self.cfg,
+            self.noise,
+        );
         let (ci, rng, labels) = (&mut self.ci, &mut self.rng, &mut self.labels);
         let n_pts = pts.len();
         let mut planes = Vec::new();
@@ -71,7 +77,7 @@ impl Segmenter<'_> {
                 let score = sub
                     .iter()
                     .filter(|&&j| {
-                        (hyp.n.dot(&v(pts[j])) + hyp.d).abs() < pp.distance_m
+                        (hyp.n.dot(&v(pts[j])) + hyp.d).abs() < plane_tol(cfg, noise[j])
                             && hyp.n.dot(&v(normals[j])).abs() >= cos_plane
                     })
                     .count();
@@ -92,13 +98,27 @@ impl Segmenter<'_> {
             };
             // PCA refit twice on all remaining points.
             let mut h = hyp;
-            let mut inl = plane_inliers(&h, pts, normals, &remaining, pp.distance_m, cos_plane);
+            let mut inl = plane_inliers(
+                &h,
+                pts,
+                normals,
+                &remaining,
+                |i| plane_tol(cfg, noise[i]),
+                cos_plane,
+            );
             for _ in 0..2 {
                 match fit_plane(pts, &inl) {
                     Some(h2) => h = h2,
                     None => break,
                 }
-                inl = plane_inliers(&h, pts, normals, &remaining, pp.distance_m, cos_plane);
+                inl = plane_inliers(
+                    &h,
+                    pts,
+                    normals,
+                    &remaining,
+                    |i| plane_tol(cfg, noise[i]),
+                    cos_plane,
+                );
             }
             if inl.len() < min_support {
                 failures += 1;
@@ -146,6 +166,91 @@ impl Segmenter<'_> {
     }
 }
 
+/// Most planes [`local_plane`] may add in one segmentation.
+pub(super) const MAX_LOCAL_PLANES: usize = 64;
+
+/// The largest flat, wide patch among one object's leftover points `idx` (a face of a box, a
+/// cabinet or a beam too small for the global plane layer's minimum support, which is a
+/// fraction of the whole cloud), as a plane model and its points; `None` when there is none.
+/// The patch must pass the global layer's test (wide and not curved), so a pipe's front
+/// strip or a tank's mantle stay for the cylinder layer.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn local_plane(
+    pts: &[[f64; 3]],
+    normals: &[[f64; 3]],
+    noise: &[f64],
+    cells: &[usize],
+    idx: &[usize],
+    grid: &DepthGrid,
+    cfg: &PlannerConfig,
+    rng: &mut rand_chacha::ChaCha8Rng,
+    ci: &mut super::CellIndex,
+) -> Option<(PlaneModel, Vec<usize>)> {
+    let pp = cfg.plane;
+    if idx.len() < pp.min_points {
+        return None;
+    }
+    let cos_plane = pp.normal_angle_deg.to_radians().cos();
+    let sub: Vec<usize> = if idx.len() > 600 {
+        (0..600).map(|_| idx[draw_index(rng, idx.len())]).collect()
+    } else {
+        idx.to_vec()
+    };
+    let mut best: Option<(usize, PlaneHyp)> = None;
+    for _ in 0..48 {
+        let i = idx[draw_index(rng, idx.len())];
+        let n = v(normals[i]);
+        if n.norm() < 0.5 {
+            continue;
+        }
+        let hyp = PlaneHyp {
+            n,
+            d: -n.dot(&v(pts[i])),
+        };
+        let score = sub
+            .iter()
+            .filter(|&&j| {
+                (hyp.n.dot(&v(pts[j])) + hyp.d).abs() < plane_tol(cfg, noise[j])
+                    && hyp.n.dot(&v(normals[j])).abs() >= cos_plane
+            })
+            .count();
+        if best.as_ref().is_none_or(|b| score > b.0) {
+            best = Some((score, hyp));
+        }
+    }
+    let (score, mut h) = best?;
+    if score * idx.len() < pp.min_points * sub.len() {
+        return None;
+    }
+    let tol = |i: usize| plane_tol(cfg, noise[i]);
+    let mut inl = plane_inliers(&h, pts, normals, idx, tol, cos_plane);
+    for _ in 0..2 {
+        match fit_plane(pts, &inl) {
+            Some(h2) => h = h2,
+            None => return None,
+        }
+        inl = plane_inliers(&h, pts, normals, idx, tol, cos_plane);
+    }
+    let comp = grid_components(ci, grid.step_deg, cells, &inl, pts, false, 1)
+        .into_iter()
+        .max_by_key(Vec::len)?;
+    if comp.len() < pp.min_points {
+        return None;
+    }
+    let hc = fit_plane(pts, &comp)?;
+    if !is_flat_patch(&hc, pts, &comp, grid, cfg) {
+        return None;
+    }
+    Some((
+        PlaneModel {
+            normal: arr(&hc.n),
+            d: hc.d,
+            inliers: comp.len(),
+        },
+        comp,
+    ))
+}
+
 /// A plane hypothesis `n · x + d = 0`, unit normal towards the sensor.
 pub(super) struct PlaneHyp {
     /// Unit normal.
@@ -159,14 +264,14 @@ fn plane_inliers(
     pts: &[[f64; 3]],
     normals: &[[f64; 3]],
     idx: &[usize],
-    thr: f64,
+    thr: impl Fn(usize) -> f64,
     cos_a: f64,
 ) -> Vec<usize> {
     idx.iter()
         .copied()
         .filter(|&i| {
             let p = v(pts[i]);
-            (h.n.dot(&p) + h.d).abs() < thr && h.n.dot(&v(normals[i])).abs() >= cos_a
+            (h.n.dot(&p) + h.d).abs() < thr(i) && h.n.dot(&v(normals[i])).abs() >= cos_a
         })
         .collect()
 }
