@@ -499,7 +499,7 @@ mod tests {
 
     #[test]
     fn big_endian_binary_reads_like_little_endian() {
-        let pts = [[1.5, -2.0, 3.25], [0.0, 7.0, -1.0]];
+        let pts: [[f64; 3]; 2] = [[1.5, -2.0, 3.25], [0.0, 7.0, -1.0]];
         let mut be = b"ply\nformat binary_big_endian 1.0\ncomment written by hand\nelement vertex 2\nproperty double x\nproperty uchar red\nproperty float y\nproperty short z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n".to_vec();
         for p in &pts {
             be.extend_from_slice(&p[0].to_be_bytes());

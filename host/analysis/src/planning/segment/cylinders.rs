@@ -175,7 +175,8 @@ impl Segmenter<'_> {
                             })
                         })
                         .count();
-                    if on_plane * 5 >= sub.len() * 4 {
+                    // A few points are no evidence of a pipe (noise, a mixed pixel's run).
+                    if sub.len() < cp.min_points || on_plane * 5 >= sub.len() * 4 {
                         continue;
                     }
                     // The edge band of a flat object (a box's or a beam's faces, too narrow
