@@ -17,11 +17,14 @@
 //!   time (works under `tokio::time::pause()`), plus a virtual CAN bus to the PTU.
 //! - [`survey`]: a gas survey along a plan without the daemon (benchmarks of detection).
 //! - [`render`]: synthetic depth, RGB, label and thermal camera views of a scene.
+//! - [`corpus`]: generated plant-like scenes with ground truth, their LRF, depth-camera and
+//!   sampled clouds, and the scorer of a segmentation against the truth.
 //!
 //! Vectors are `nalgebra::Vector3<f64>` in the world frame (m; x forward, y left, z up);
 //! angles are degrees at every public interface.
 #![warn(missing_docs)]
 
+pub mod corpus;
 pub mod depthcam;
 pub mod faults;
 pub mod gas;
