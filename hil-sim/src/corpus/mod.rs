@@ -192,6 +192,7 @@ pub fn build(entry: &CorpusEntry) -> CorpusScene {
             cylinders: b.cylinders,
             boxes: b.boxes,
             gas: Vec::new(),
+            depth_camera: None,
         },
         truth: b.truth,
     }

@@ -64,6 +64,7 @@ fn room(cylinders: Vec<(Cylinder, Role)>, boxes: Vec<(BoxObj, Role)>) -> CorpusS
             cylinders: cylinders.into_iter().map(|c| c.0).collect(),
             boxes: boxes.into_iter().map(|b| b.0).collect(),
             gas: Vec::new(),
+            depth_camera: None,
         },
     }
 }

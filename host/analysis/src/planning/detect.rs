@@ -568,24 +568,19 @@ mod tests {
         for line in 0..10 {
             for k in 0..=80 {
                 let bg = 2.0 * 4.2;
-                let r = Reading {
-                    time_s: n as f64 * 0.1,
-                    pan_deg: -40.0 + k as f64,
-                    tilt_deg: -20.0 + 4.0 * line as f64,
-                    ppm_m: bg + cfg.sigma(bg) * normal(&mut rng),
-                };
+                let r = Reading::at(
+                    n as f64 * 0.1,
+                    -40.0 + k as f64,
+                    -20.0 + 4.0 * line as f64,
+                    bg + cfg.sigma(bg) * normal(&mut rng),
+                );
                 n += 1;
                 alarms += usize::from(det.observe(&r).alarm);
             }
         }
         assert!(alarms <= 2, "{alarms} alarms in {n} gas-free readings");
         // The weak excess: 17.8 ppm·m over about 8 is more than 4 σ.
-        let weak = Reading {
-            time_s: 100.0,
-            pan_deg: 0.5,
-            tilt_deg: 18.0,
-            ppm_m: 17.8,
-        };
+        let weak = Reading::at(100.0, 0.5, 18.0, 17.8);
         let v = det.observe(&weak);
         assert!(v.alarm && v.score.z > 4.0, "{v:?}");
     }

@@ -594,12 +594,12 @@ mod tests {
             let mut pan = w.pan_deg[0];
             while pan <= w.pan_deg[1] + 1e-9 {
                 let c = 1.9 * 4.0 + gas(pan, tilt);
-                out.push(Reading {
-                    time_s: out.len() as f64 * 0.1,
-                    pan_deg: pan,
-                    tilt_deg: tilt,
-                    ppm_m: c + cfg.detect.sigma(c) * normal(&mut rng),
-                });
+                out.push(Reading::at(
+                    out.len() as f64 * 0.1,
+                    pan,
+                    tilt,
+                    c + cfg.detect.sigma(c) * normal(&mut rng),
+                ));
                 pan += spacing;
             }
             tilt += spacing;

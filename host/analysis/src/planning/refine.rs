@@ -194,20 +194,15 @@ mod tests {
         let mut rf = Refiner::for_window(&cfg, &w, Some(&depth), &PtuLimits::default(), 0);
         let wiggle = [0.3, -0.8, 1.1, -0.2, 0.6, -1.4, 0.1, 0.9, -0.5, 0.4];
         for (k, dz) in (0..10).zip(wiggle) {
-            let quiet = Reading {
-                time_s: k as f64 * 0.1,
-                pan_deg: -20.0 + 4.0 * k as f64,
-                tilt_deg: 2.0,
-                ppm_m: 1.9 * 4.2 + 2.2 * dz,
-            };
+            let quiet = Reading::at(
+                k as f64 * 0.1,
+                -20.0 + 4.0 * k as f64,
+                2.0,
+                1.9 * 4.2 + 2.2 * dz,
+            );
             assert!(rf.on_reading(&quiet, Risk::Low).is_empty(), "{quiet:?}");
         }
-        let weak = Reading {
-            time_s: 2.0,
-            pan_deg: 18.0,
-            tilt_deg: 2.0,
-            ppm_m: 17.8,
-        };
+        let weak = Reading::at(2.0, 18.0, 2.0, 17.8);
         assert!(!rf.on_reading(&weak, Risk::Low).is_empty());
         assert_eq!(rf.refined(), &[[18.0, 2.0]]);
     }

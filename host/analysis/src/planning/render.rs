@@ -462,12 +462,12 @@ mod tests {
                 let blob = |p0: f64, t0: f64, a: f64| {
                     a * (-((pan - p0).powi(2) + (tilt - t0).powi(2)) / 2.0).exp()
                 };
-                readings.push(Reading {
-                    time_s: 0.0,
-                    pan_deg: pan,
-                    tilt_deg: tilt,
-                    ppm_m: 8.0 + blob(5.0, 1.0, 1500.0) + blob(-5.0, -2.0, 600.0),
-                });
+                readings.push(Reading::at(
+                    0.0,
+                    pan,
+                    tilt,
+                    8.0 + blob(5.0, 1.0, 1500.0) + blob(-5.0, -2.0, 600.0),
+                ));
             }
         }
         GasImage::build(&readings, &w, &PlannerConfig::default(), None)

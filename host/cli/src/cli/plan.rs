@@ -5,9 +5,8 @@ use std::time::Instant;
 
 use anyhow::{bail, Context};
 use apache_analysis::planning::{
-    angles_of, build_risk_map, coverage, grid_from_points, plan_raster, plan_regions,
-    read_points, render,
-    segment_cloud, PlannerConfig, PtuLimits, Risk, RiskPlan, Window,
+    angles_of, build_risk_map, coverage, grid_from_points, plan_raster, plan_regions, read_points,
+    render, segment_cloud, PlannerConfig, PtuLimits, Risk, RiskPlan, Window,
 };
 use serde::Serialize;
 
