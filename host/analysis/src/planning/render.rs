@@ -449,34 +449,41 @@ mod tests {
     }
 
     fn two_leaks() -> GasImage {
-        use crate::planning::{PlannerConfig, Reading, Window};
+        use crate::planning::{DepthGrid, PlannerConfig, Reading, Window};
         let w = Window {
             pan_deg: [-10.0, 10.0],
             tilt_deg: [-5.0, 5.0],
         };
+        // A wall 4 m away: the background is the ambient 1.9 ppm over 4 m, as the detector
+        // models it. The plumes are narrow (σ 0.5°): noise-free tails of wider ones add up to
+        // significant evidence far out and link the two into one source.
+        let mut depth = DepthGrid::for_window(&w, 1.0);
+        for r in depth.ranges_m.iter_mut() {
+            *r = Some(4.0);
+        }
         let mut readings = Vec::new();
         for k in 0..=20 {
             let tilt = -5.0 + 0.5 * k as f64;
             for j in 0..=200 {
                 let pan = -10.0 + j as f64 * 0.1;
                 let blob = |p0: f64, t0: f64, a: f64| {
-                    a * (-((pan - p0).powi(2) + (tilt - t0).powi(2)) / 2.0).exp()
+                    a * (-((pan - p0).powi(2) + (tilt - t0).powi(2)) / 0.5).exp()
                 };
                 readings.push(Reading::at(
                     0.0,
                     pan,
                     tilt,
-                    8.0 + blob(5.0, 1.0, 1500.0) + blob(-5.0, -2.0, 600.0),
+                    1.9 * 4.0 + blob(5.0, 1.0, 1500.0) + blob(-5.0, -2.0, 600.0),
                 ));
             }
         }
-        GasImage::build(&readings, &w, &PlannerConfig::default(), None)
+        GasImage::build(&readings, &w, &PlannerConfig::default(), Some(&depth))
     }
 
     #[test]
     fn gas_picture_bar_spans_the_pixels_and_leaks_are_marked_at_their_pixel() {
         let g = two_leaks();
-        assert_eq!(g.leaks().len(), 2);
+        assert_eq!(g.leaks().len(), 2, "{:?}", g.leaks());
         let (lo, hi) = gas_colour_range(&g).unwrap();
         assert_eq!(hi, g.max_excess());
         let ctx = PictureContext {
