@@ -377,7 +377,7 @@ pub fn transforms(
     }
 }
 
-/// The pan and tilt (degrees) of a transform tree made by [`transforms`], if it has them.
+/// The pan and tilt (degrees) of a transform tree made by `transforms`, if it has them.
 pub fn pose_of(t: &FrameTransforms) -> Option<[f64; 2]> {
     let angle = |child: &str, axis: usize| {
         let q = t
