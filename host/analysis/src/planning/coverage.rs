@@ -49,6 +49,9 @@ pub enum CoverageError {
     /// Encoding or writing the image failed.
     #[error("coverage image: {0}")]
     Image(#[from] image::ImageError),
+    /// Drawing the axes, colour bar or legend failed.
+    #[error("coverage picture: {0}")]
+    Plot(#[from] crate::plot::PlotError),
 }
 
 /// The smallest plume diameter (degrees) a lattice of footprints `spacing` × `step` apart
@@ -171,32 +174,87 @@ const PIXEL_DEG: f64 = 0.25;
 /// Distance at which the picture's colour ramp saturates, degrees.
 const RAMP_DEG: f64 = 3.0;
 
-/// Writes the coverage picture of `plan` over `window`: each pixel (0.25°, row 0 at the top =
-/// highest tilt) shows the distance to the nearest planned reading: white inside a footprint,
-/// then yellow to dark red as the gap grows to 3° and beyond, so what the plan cannot see
-/// stands out. Pixels outside every region's lines by more than 3° stay dark red too.
+/// Writes the coverage picture of `plan` over `window`, 1 000 px wide: the map of
+/// [`coverage_image`] on pan/tilt axes (pan growing to the left and tilt up, as in the other
+/// pictures), with a colour bar of the distance beyond the nearest planned footprint and a
+/// legend, so what the plan cannot see stands out.
 pub fn write_coverage_png(
     path: &Path,
     plan: &Plan,
     window: &Window,
     cfg: &PlannerConfig,
 ) -> Result<(), CoverageError> {
-    let img = coverage_image(plan, window, cfg);
-    img.save(path)?;
+    draw_coverage(plan, window, cfg)?.save(path)?;
     Ok(())
 }
 
-/// The coverage picture (see [`write_coverage_png`]).
-pub fn coverage_image(plan: &Plan, window: &Window, cfg: &PlannerConfig) -> RgbImage {
+/// The plotted coverage picture (see [`write_coverage_png`]).
+pub fn draw_coverage(
+    plan: &Plan,
+    window: &Window,
+    cfg: &PlannerConfig,
+) -> Result<RgbImage, CoverageError> {
+    use crate::plot::{self, Axis, ColourBar, Figure, LegendEntry, Mark};
     let b = beam(cfg);
-    let w = if window.validate().is_ok() {
+    let w = valid_window(window);
+    // Column 0 of the map is the lowest pan; the axes put the highest pan on the left.
+    let raster = image::imageops::flip_horizontal(&coverage_image(plan, window, cfg));
+    let sweeps = plan
+        .segments
+        .iter()
+        .filter(|s| matches!(s, Segment::Sweep { .. }))
+        .count();
+    let fig = Figure {
+        title: "Coverage of the planned readings".into(),
+        subtitle: format!("{sweeps} scan lines · beam {b:.2}° full angle · pixel {PIXEL_DEG}°"),
+        x: Axis {
+            label: "pan (°)".into(),
+            start: w.pan_deg[1],
+            end: w.pan_deg[0],
+        },
+        y: Axis {
+            label: "tilt (°)".into(),
+            start: w.tilt_deg[0],
+            end: w.tilt_deg[1],
+        },
+        raster: &raster,
+        colour_bar: Some(ColourBar {
+            label: "gap beyond the nearest footprint (°)",
+            min: 0.0,
+            max: RAMP_DEG - b / 2.0,
+            map: gap_colour,
+        }),
+        legend: vec![
+            LegendEntry {
+                mark: Mark::Swatch(Rgb([255, 255, 255])),
+                label: "inside a planned footprint".into(),
+            },
+            LegendEntry {
+                mark: Mark::Note,
+                label: format!("dark red: ≥ {RAMP_DEG}° from readings"),
+            },
+        ],
+        overlays: Vec::new(),
+    };
+    Ok(plot::draw(&fig, 1000)?.0)
+}
+
+/// `window` if it is valid, else a unit square (the picture of an empty plan).
+fn valid_window(window: &Window) -> Window {
+    if window.validate().is_ok() {
         *window
     } else {
         Window {
             pan_deg: [0.0, 1.0],
             tilt_deg: [0.0, 1.0],
         }
-    };
+    }
+}
+
+/// The coverage picture (see [`write_coverage_png`]).
+pub fn coverage_image(plan: &Plan, window: &Window, cfg: &PlannerConfig) -> RgbImage {
+    let b = beam(cfg);
+    let w = valid_window(window);
     let mut px = PIXEL_DEG;
     let dims = |s: f64| {
         (
@@ -236,7 +294,16 @@ fn ramp(d: f64, beam: f64) -> Rgb<u8> {
     if d <= beam / 2.0 {
         return Rgb([255, 255, 255]);
     }
-    let t = ((d - beam / 2.0) / (RAMP_DEG - beam / 2.0)).clamp(0.0, 1.0);
+    gap_colour((d - beam / 2.0) / (RAMP_DEG - beam / 2.0))
+}
+
+/// The colour of a gap at fraction `t` (0..=1) of the ramp: yellow to dark red.
+fn gap_colour(t: f64) -> Rgb<u8> {
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        1.0
+    };
     let lerp = |a: f64, b: f64| (a + (b - a) * t).round() as u8;
     Rgb([lerp(255.0, 110.0), lerp(220.0, 0.0), lerp(60.0, 0.0)])
 }
@@ -245,6 +312,28 @@ fn ramp(d: f64, beam: f64) -> Rgb<u8> {
 mod tests {
     use super::*;
     use crate::planning::{plan_raster, LevelParams, PtuLimits};
+
+    #[test]
+    fn the_plotted_picture_puts_the_map_on_axes_1000_px_wide() {
+        let w = Window {
+            pan_deg: [-10.0, 10.0],
+            tilt_deg: [-5.0, 5.0],
+        };
+        let cfg = PlannerConfig::default();
+        let lp = LevelParams {
+            spacing_deg: 4.0,
+            velocity_deg_s: 40.0,
+        };
+        let plan = plan_raster(&w, &lp, &PtuLimits::default()).unwrap();
+        let raw = coverage_image(&plan, &w, &cfg);
+        let img = draw_coverage(&plan, &w, &cfg).unwrap();
+        assert_eq!(img.width(), 1000);
+        assert!(img.height() > raw.height(), "{}", img.height());
+        // Both ends of the ramp appear: sampled (white) and far from every reading.
+        let has = |c: Rgb<u8>| img.pixels().any(|p| *p == c);
+        assert!(has(Rgb([255, 255, 255])));
+        assert!(has(gap_colour(0.5)) || has(gap_colour(1.0)));
+    }
 
     #[test]
     fn raster_coverage_is_what_its_spacing_gives() {
