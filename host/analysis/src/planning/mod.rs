@@ -31,6 +31,7 @@ pub mod risk;
 mod scene_tests;
 pub mod segment;
 pub mod synthetic;
+pub mod triangulate;
 
 use serde::{Deserialize, Serialize};
 
