@@ -155,7 +155,8 @@ pub fn triangulate(
         let (o, d) = (v(r.origin_m), v(r.direction));
         let n = d.norm();
         let finite = o.iter().chain(d.iter()).all(|c| c.is_finite());
-        if !finite || !(n > 1e-12) || !(r.sigma_deg.is_finite() && r.sigma_deg > 0.0) {
+        let usable = finite && n > 1e-12 && r.sigma_deg.is_finite() && r.sigma_deg > 0.0;
+        if !usable {
             return Err(TriangulationError::BadRay(i));
         }
         lines.push((o, d / n));
@@ -168,7 +169,8 @@ pub fn triangulate(
             baseline_m = baseline_m.max((oi - oj).norm());
         }
     }
-    if !(angle_deg >= limits.min_angle_deg.max(0.0)) {
+    // NaN angles (impossible for finite unit vectors) would be refused too.
+    if angle_deg.is_nan() || angle_deg < limits.min_angle_deg.max(0.0) {
         return Err(TriangulationError::NearParallel {
             angle_deg,
             min_deg: limits.min_angle_deg,
@@ -201,7 +203,7 @@ pub fn triangulate(
         let t = d.dot(&(x - o));
         let miss = ((x - o) - d * t).norm();
         let allowed = limits.max_miss_m.max(0.0) + 3.0 * sig[i];
-        if !(miss <= allowed) {
+        if miss.is_nan() || miss > allowed {
             return Err(TriangulationError::TooFarApart {
                 ray: i,
                 miss_m: miss,
