@@ -57,6 +57,28 @@ pub struct ReportRefinement {
     pub confirmed: bool,
 }
 
+/// A leak of this job triangulated with beams of earlier jobs taken from other head poses
+/// (inspection points): where the beams towards it cross, in the world frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReportTriangulated {
+    /// Index of the leak in `leaks`.
+    pub leak: usize,
+    /// The least-squares point closest to the beams, world frame, m.
+    pub position_m: [f64; 3],
+    /// 1-σ uncertainty of `position_m` along its worst direction, m.
+    pub sigma_m: f64,
+    /// The jobs whose beams were used, this job first.
+    pub jobs: Vec<u32>,
+    /// Largest distance between `position_m` and one of the beams, m.
+    pub miss_m: f64,
+    /// Largest angle between two of the beams, degrees.
+    #[serde(default)]
+    pub angle_deg: f64,
+    /// Largest distance between two of the head positions, m.
+    #[serde(default)]
+    pub baseline_m: f64,
+}
+
 /// Coverage of one scanned region: the gaps between sampled footprints and the smallest
 /// plume sure to be sampled at least once.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -176,6 +198,9 @@ pub struct Report {
     /// Fine rasters flown around significant excesses (adaptive risk jobs).
     #[serde(default)]
     pub refinements: Vec<ReportRefinement>,
+    /// Leaks also seen from other head poses by earlier jobs, triangulated.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub triangulated: Vec<ReportTriangulated>,
     /// Confirm jobs: whether a leak was confirmed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub confirmed: Option<bool>,

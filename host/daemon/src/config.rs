@@ -41,6 +41,35 @@ impl HeadGeometry {
     }
 }
 
+/// Triangulation of a job's leaks with the beams of earlier jobs taken from other head poses.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TriangulationConfig {
+    /// Look for earlier jobs' leaks at all.
+    pub enabled: bool,
+    /// Smallest distance between two head positions for their views to be combined, m.
+    pub min_baseline_m: f64,
+    /// Smallest angle between two beams at one source, degrees (the depth along near-parallel
+    /// beams is not observable).
+    pub min_angle_deg: f64,
+    /// Size of a plume, m: beams passing further apart look at different sources.
+    pub max_miss_m: f64,
+    /// Floor of a leak's angular uncertainty, degrees (a leak of one reading states none).
+    pub min_uncertainty_deg: f64,
+}
+
+impl Default for TriangulationConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            min_baseline_m: 0.5,
+            min_angle_deg: 3.0,
+            max_miss_m: 0.3,
+            min_uncertainty_deg: 0.05,
+        }
+    }
+}
+
 /// A pan/tilt box the beams must never enter (people, windows, ...).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -255,6 +284,8 @@ pub struct DaemonConfig {
     pub ptu_link: PtuLinkConfig,
     /// Job recordings (`recording.mcap`) and the live Foxglove view.
     pub recording: crate::record::RecordingConfig,
+    /// Triangulation of leaks seen from several head poses.
+    pub triangulation: TriangulationConfig,
 }
 
 impl Default for DaemonConfig {
@@ -290,6 +321,7 @@ impl Default for DaemonConfig {
             planner_link: PlannerLinkConfig::default(),
             ptu_link: PtuLinkConfig::default(),
             recording: Default::default(),
+            triangulation: TriangulationConfig::default(),
         }
     }
 }
@@ -421,6 +453,19 @@ impl DaemonConfig {
             if !ok(k.pan_deg) || !ok(k.tilt_deg) {
                 return bad("keep_out boxes need finite [min, max] with min < max");
             }
+        }
+        let t = &self.triangulation;
+        let nonneg = |x: f64| x.is_finite() && x >= 0.0;
+        if !(nonneg(t.min_baseline_m)
+            && nonneg(t.max_miss_m)
+            && nonneg(t.min_uncertainty_deg)
+            && t.min_angle_deg.is_finite()
+            && (0.0..90.0).contains(&t.min_angle_deg))
+        {
+            return bad(
+                "triangulation: min_baseline_m, max_miss_m and min_uncertainty_deg must be \
+                 finite and not negative, min_angle_deg in [0, 90)",
+            );
         }
         if self.journal_batch == 0 {
             return bad("journal_batch must be positive");

@@ -112,6 +112,17 @@ pub struct DepthParts {
     pub gap_cells: usize,
 }
 
+/// A fine raster the refiner asked for: the reading whose excess triggered it and the centre
+/// it was flown around. Journaled with the splice that put the raster into the plan, so a
+/// resumed job knows both or neither.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Refined {
+    /// Journal index of the triggering reading.
+    pub reading: u32,
+    /// Centre of the fine raster, `[pan, tilt]` degrees.
+    pub center_deg: [f64; 2],
+}
+
 /// One journal line.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "t", rename_all = "snake_case")]
@@ -169,6 +180,10 @@ pub enum Record {
         remove: usize,
         /// What replaces them.
         insert: Vec<Segment>,
+        /// The refinements this splice flies (none in journals of older daemons and in
+        /// splices of resumed sweeps).
+        #[serde(default, skip_serializing_if = "Vec::is_empty")]
+        refined: Vec<Refined>,
     },
     /// Segment `index` was flown completely.
     SegmentDone {
@@ -441,6 +456,10 @@ pub struct Replay {
     pub segments_done: usize,
     /// Every journaled reading, in index order (an index whose record was lost is missing).
     pub readings: Vec<Reading>,
+    /// The journal index of each of `readings`.
+    pub reading_indices: Vec<u32>,
+    /// The refinements spliced into the plan, in the order they were asked for.
+    pub refined: Vec<Refined>,
     /// The index the next reading takes: one past the highest journaled index, so a reading
     /// taken after a lost record never reuses a surviving index.
     pub next_reading_index: u32,
@@ -489,7 +508,13 @@ impl Replay {
                     r.planned_time_s = *planned_time_s;
                     r.segments_done = 0;
                 }
-                Record::Splice { at, remove, insert } => {
+                Record::Splice {
+                    at,
+                    remove,
+                    insert,
+                    refined,
+                } => {
+                    r.refined.extend_from_slice(refined);
                     if let Some(s) = r.segments.as_mut() {
                         let at = (*at).min(s.len());
                         // Saturating: a damaged count must not wrap (or panic) the range.
@@ -513,6 +538,7 @@ impl Replay {
             .keys()
             .next_back()
             .map_or(0, |i| i.saturating_add(1));
+        r.reading_indices = readings.keys().copied().collect();
         r.readings = readings.into_values().collect();
         r
     }

@@ -47,7 +47,8 @@ use tokio::task::JoinHandle;
 
 pub use self::core::DaemonError;
 pub use config::{
-    ConfigError, DaemonConfig, HeadGeometry, KeepOut, PlannerLinkConfig, PortsConfig, PtuLinkConfig,
+    ConfigError, DaemonConfig, HeadGeometry, KeepOut, PlannerLinkConfig, PortsConfig,
+    PtuLinkConfig, TriangulationConfig,
 };
 pub use journal::{JobKind, JobSpec};
 pub use safety::{Safety, SafetyError};

@@ -14,10 +14,13 @@ use apache_analysis::planning::{
 };
 
 pub use apache_client::report::{
-    Report, ReportCoverage, ReportDepth, ReportLeak, ReportRefinement, ReportRegion, ReportWindow,
+    Report, ReportCoverage, ReportDepth, ReportLeak, ReportRefinement, ReportRegion,
+    ReportTriangulated, ReportWindow,
 };
 
-use crate::config::HeadGeometry;
+use apache_analysis::planning::triangulate::{self, Ray, TriangulationLimits};
+
+use crate::config::{HeadGeometry, TriangulationConfig};
 
 /// The report's view of a planned region.
 pub(crate) fn region(r: &RegionSummary) -> ReportRegion {
@@ -146,11 +149,143 @@ pub fn build(
         faults: inputs.faults.clone(),
         coverage: inputs.coverage.clone(),
         refinements,
+        // Needs the other jobs of the data directory: added by the daemon (see
+        // [`triangulated`]), not by a replay of this job alone.
+        triangulated: Vec::new(),
         segments_done: inputs.segments_done,
         segments_total: inputs.segments_total,
         center_deg: confirm,
     };
     (gas, report)
+}
+
+/// What an earlier job saw from its head pose: the leaks of its report.
+#[derive(Debug, Clone, PartialEq)]
+pub struct View {
+    /// The job.
+    pub job_id: u32,
+    /// Where the head stood (from its readings.meta.json).
+    pub head: HeadGeometry,
+    /// Its leaks.
+    pub leaks: Vec<ReportLeak>,
+}
+
+/// The views of the finished jobs (`done` or `incomplete`) in `<data_dir>/jobs/` other than
+/// `except`, in job id order. A job whose report or readings header cannot be read is left
+/// out (it may be running, or written by an older daemon without the header).
+pub fn earlier_views(jobs_dir: &Path, except: u32) -> Vec<View> {
+    let Ok(entries) = std::fs::read_dir(jobs_dir) else {
+        return Vec::new();
+    };
+    let mut views: Vec<View> = entries
+        .filter_map(Result::ok)
+        .filter_map(|e| {
+            let dir = e.path();
+            let report = Report::from_json(&std::fs::read(dir.join("report.json")).ok()?).ok()?;
+            let meta: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(dir.join("readings.meta.json")).ok()?)
+                    .ok()?;
+            let head: HeadGeometry = serde_json::from_value(meta.get("head")?.clone()).ok()?;
+            let finished = report.state == "done" || report.state == "incomplete";
+            (finished && report.job_id != except && !report.leaks.is_empty()).then(|| View {
+                job_id: report.job_id,
+                head,
+                leaks: report.leaks,
+            })
+        })
+        .collect();
+    views.sort_by_key(|v| v.job_id);
+    views
+}
+
+/// The beam of `leak` seen from `head`, in the world frame.
+fn ray(head: &HeadGeometry, leak: &ReportLeak, cfg: &TriangulationConfig) -> Ray {
+    let sigma = if leak.uncertainty_deg.is_finite() {
+        leak.uncertainty_deg.max(cfg.min_uncertainty_deg)
+    } else {
+        cfg.min_uncertainty_deg
+    };
+    Ray {
+        // The gas lies between the head and the first return.
+        max_range_m: leak.range_m.map(|r| r[1]),
+        ..Ray::from_pan_tilt(
+            head.position_m,
+            head.yaw_deg,
+            leak.pan_deg,
+            leak.tilt_deg,
+            sigma,
+        )
+    }
+}
+
+/// Leaks of `report` (seen from `head`) triangulated with the leaks of `earlier` jobs seen
+/// from head poses at least `min_baseline_m` away: from each such job the leak whose beam
+/// passes closest to this one (within a plume's size) is taken, and all the beams found are
+/// triangulated together. Leaks no other view matches are left out.
+pub fn triangulated(
+    report: &Report,
+    head: &HeadGeometry,
+    earlier: &[View],
+    cfg: &TriangulationConfig,
+) -> Vec<ReportTriangulated> {
+    if !cfg.enabled {
+        return Vec::new();
+    }
+    let limits = TriangulationLimits {
+        min_angle_deg: cfg.min_angle_deg,
+        max_miss_m: cfg.max_miss_m,
+    };
+    let dist = |a: [f64; 3], b: [f64; 3]| {
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    };
+    let others: Vec<&View> = earlier
+        .iter()
+        .filter(|v| {
+            v.job_id != report.job_id
+                && dist(v.head.position_m, head.position_m) >= cfg.min_baseline_m
+        })
+        .collect();
+    let mut out = Vec::new();
+    for (i, leak) in report.leaks.iter().enumerate() {
+        let mine = ray(head, leak, cfg);
+        let mut rays = vec![mine];
+        let mut jobs = vec![report.job_id];
+        let mut best_pair = None;
+        for v in &others {
+            let best = v
+                .leaks
+                .iter()
+                .filter_map(|l| {
+                    let r = ray(&v.head, l, cfg);
+                    triangulate::triangulate(&[mine, r], &limits)
+                        .ok()
+                        .map(|t| (r, t))
+                })
+                .min_by(|a, b| a.1.miss_m.total_cmp(&b.1.miss_m));
+            if let Some((r, t)) = best {
+                rays.push(r);
+                jobs.push(v.job_id);
+                best_pair.get_or_insert((t, v.job_id));
+            }
+        }
+        // All the views together; should they disagree, the first pair that matched.
+        let found = match triangulate::triangulate(&rays, &limits) {
+            Ok(t) => Some((t, jobs)),
+            Err(_) => best_pair.map(|(t, j)| (t, vec![report.job_id, j])),
+        };
+        if let Some((t, jobs)) = found {
+            out.push(ReportTriangulated {
+                leak: i,
+                position_m: t.position_m,
+                sigma_m: t.sigma_m,
+                jobs,
+                miss_m: t.miss_m,
+                angle_deg: t.angle_deg,
+                baseline_m: t.baseline_m,
+            });
+        }
+    }
+    out
 }
 
 /// One line of readings.jsonl.

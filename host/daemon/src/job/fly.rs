@@ -243,8 +243,15 @@ impl Job {
             self.last_sample_pose = Some(p);
             if let Some(rf) = self.refiner.as_mut() {
                 let segs = rf.on_reading(&r, risk);
-                if !segs.is_empty() && refine.is_none() {
-                    refine = Some(segs);
+                if !segs.is_empty() {
+                    // Journaled with the splice, so a resumed job's refiner knows the place.
+                    if let Some(&center_deg) = rf.refined().last() {
+                        self.pending_refined.push(crate::journal::Refined {
+                            reading: index,
+                            center_deg,
+                        });
+                    }
+                    refine.get_or_insert(segs);
                 }
             }
         }

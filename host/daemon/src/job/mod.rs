@@ -89,6 +89,8 @@ struct Job {
     /// (raster, confirm), so its leaks can still be placed in 3-D.
     beam_depth: Option<DepthGrid>,
     refiner: Option<Refiner>,
+    /// Refinements asked for and not yet journaled (with the splice that flies them).
+    pending_refined: Vec<crate::journal::Refined>,
     /// The LRF's latest ranges during a gas scan, oldest first (see [`Job::range_near`]).
     recent_ranges: std::collections::VecDeque<(Instant, Option<f64>)>,
     last_sample_pose: Option<[f64; 2]>,
@@ -107,6 +109,42 @@ struct Job {
     queued: Option<Segment>,
     /// RMLD sub-readings taken during blended turns between lines.
     turn_readings: usize,
+}
+
+/// Brings a resumed job's refiner back to where the journal left it: every journaled reading
+/// is fed again in order (the detector's background and evidence are rebuilt as they were),
+/// as if on a high-risk line, which never triggers, except the readings that did trigger a
+/// journaled refinement, fed as on a coarse line so the refiner marks their places done
+/// again. A refinement triggered but never spliced into the plan is not restored: the
+/// interrupted line is flown again and triggers it again.
+fn restore_refiner(rf: &mut Refiner, replay: &Replay) {
+    if replay.refined.is_empty() && replay.readings.is_empty() {
+        return;
+    }
+    let triggers: std::collections::BTreeSet<u32> =
+        replay.refined.iter().map(|r| r.reading).collect();
+    for (r, i) in replay.readings.iter().zip(&replay.reading_indices) {
+        let risk = if triggers.contains(i) {
+            Risk::Low
+        } else {
+            Risk::High
+        };
+        // The fine raster it returns is already in the journaled plan.
+        let _ = rf.on_reading(r, risk);
+    }
+    let want: Vec<[f64; 2]> = replay.refined.iter().map(|r| r.center_deg).collect();
+    if rf.refined() != want.as_slice() {
+        tracing::warn!(
+            journaled = want.len(),
+            restored = rf.refined().len(),
+            "the refiner's places differ from the journal's (damaged records?)"
+        );
+    } else if !want.is_empty() {
+        tracing::info!(
+            refinements = want.len(),
+            "refiner restored from the journal"
+        );
+    }
 }
 
 /// Runs one job to its end (or until the task is aborted, which leaves it resumable).
@@ -156,6 +194,7 @@ pub(crate) async fn run(
             filled: Vec::new(),
             beam_depth: None,
             refiner: None,
+            pending_refined: Vec::new(),
             recent_ranges: std::collections::VecDeque::new(),
             last_sample_pose: None,
             segments_done: replay.segments_done,
@@ -255,12 +294,10 @@ impl Job {
                 let rp = blocking(move || planning::plan_risk(&g, &cfg, &limits))
                     .map_err(|e| Stop::Fail(format!("planning failed: {e}")))?;
                 if adaptive {
-                    self.refiner = Some(Refiner::new(
-                        &self.spec.planner,
-                        &rp,
-                        Some(&grid),
-                        self.motion.limits(),
-                    ));
+                    let mut rf =
+                        Refiner::new(&self.spec.planner, &rp, Some(&grid), self.motion.limits());
+                    restore_refiner(&mut rf, replay);
+                    self.refiner = Some(rf);
                 }
                 self.record(Item::Cloud {
                     grid: Box::new(grid.clone()),
@@ -334,6 +371,7 @@ impl Job {
             at: done,
             remove: rest.len(),
             insert: safe.clone(),
+            refined: Vec::new(),
         })?;
         let mut out = segs[..done].to_vec();
         out.extend(safe);

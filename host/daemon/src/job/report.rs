@@ -106,7 +106,17 @@ impl Job {
             rec.send_final(Item::Outcome(Box::new(inputs.clone())));
         }
         let readings = self.readings.clone();
-        let (gas, report) = blocking(move || report::build(&inputs, &readings, depth.as_ref()));
+        let (gas, mut report) = blocking(move || report::build(&inputs, &readings, depth.as_ref()));
+        if self.inner.cfg.triangulation.enabled && !report.leaks.is_empty() {
+            let (jobs, id) = (self.inner.cfg.data_dir.join("jobs"), self.id());
+            let views = blocking(move || report::earlier_views(&jobs, id));
+            report.triangulated = report::triangulated(
+                &report,
+                &self.inner.cfg.head,
+                &views,
+                &self.inner.cfg.triangulation,
+            );
+        }
         for l in &report.leaks {
             let (Ok(pose), Ok(peak_ppm_m_x10)) = (
                 PanTilt::from_deg(l.pan_deg, l.tilt_deg),

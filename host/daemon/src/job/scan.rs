@@ -492,10 +492,12 @@ impl Job {
         at: usize,
         insert: Vec<Segment>,
     ) -> Result<(), Stop> {
+        let refined = std::mem::take(&mut self.pending_refined);
         self.journal(&Record::Splice {
             at,
             remove: 1,
             insert: insert.clone(),
+            refined,
         })?;
         segs.splice(at..at + 1, insert);
         Ok(())

@@ -13,6 +13,8 @@ mod paperlab;
 mod plan_paperlab;
 mod ptu_link;
 mod recording;
+mod refine_resume;
 mod requests;
 mod restart;
 mod rmld_jitter;
+mod triangulation;

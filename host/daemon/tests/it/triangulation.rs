@@ -1,0 +1,135 @@
+//! Two jobs on one scene from two head poses (inspection points): a plume in free air, which
+//! one view can only place somewhere along its beam, is triangulated from both.
+
+use std::time::Duration;
+
+use crate::common::*;
+use apache_daemon::{DaemonConfig, HeadGeometry};
+use apache_hil_sim::scene::{GasVolume, Scene};
+use apache_hil_sim::world::{World, WorldConfig};
+use apache_protocol::planner::{InspectionRequest, LineParams, RequestBody, Strategy, Window};
+use apache_protocol::ptu::PanTilt;
+use nalgebra::Vector3;
+
+/// The plume: in free air, 2 m in front of paper-lab's wall.
+const PLUME: [f64; 3] = [2.5, 0.4, 1.05];
+
+/// Paper-lab with the cell replaced by the plume and the head at `head`.
+fn scene(head: HeadGeometry) -> Scene {
+    let mut s = Scene::paper_lab();
+    s.head.position = Vector3::from(head.position_m);
+    s.head.yaw_deg = head.yaw_deg;
+    s.gas = vec![GasVolume::Gaussian {
+        center: Vector3::from(PLUME),
+        sigma: Vector3::new(0.06, 0.06, 0.06),
+        // ≈ 750 ppm·m through its centre.
+        peak_ppm: 5_000.0,
+    }];
+    s
+}
+
+/// A 1° raster over ±4° around where the plume is seen from `head`.
+fn raster_at(job_id: u32, head: &HeadGeometry) -> RequestBody {
+    let d = [
+        PLUME[0] - head.position_m[0],
+        PLUME[1] - head.position_m[1],
+        PLUME[2] - head.position_m[2],
+    ];
+    let pan = d[1].atan2(d[0]).to_degrees() - head.yaw_deg;
+    let tilt = d[2].atan2(d[0].hypot(d[1])).to_degrees();
+    let mdeg = |a: f64| (a * 1000.0).round() as i32;
+    RequestBody::StartInspection(InspectionRequest {
+        job_id,
+        window: Window {
+            min: PanTilt::new(mdeg(pan - 4.0), mdeg(tilt - 4.0)),
+            max: PanTilt::new(mdeg(pan + 4.0), mdeg(tilt + 4.0)),
+        },
+        strategy: Strategy::Raster(LineParams {
+            spacing: 1_000,
+            velocity: 10_000,
+        }),
+        depth_resolution: 0,
+    })
+}
+
+fn dist(a: &serde_json::Value, b: [f64; 3]) -> f64 {
+    (0..3)
+        .map(|i| (a[i].as_f64().unwrap() - b[i]).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_plume_in_free_air_seen_from_two_poses_is_triangulated() {
+    let dir = data_dir("triangulation");
+    let a = HeadGeometry {
+        position_m: [0.0, 0.0, 1.0],
+        yaw_deg: 0.0,
+    };
+    // 2 m to the right, turned towards the plume: the beams cross at about 35°.
+    let b = HeadGeometry {
+        position_m: [0.0, -2.0, 1.0],
+        yaw_deg: 40.0,
+    };
+    let (ha, run_a) = sim(World::new(scene(a), WorldConfig::default()));
+    let (hb, run_b) = sim(World::new(scene(b), WorldConfig::default()));
+    let cfg_at = |head| DaemonConfig {
+        head,
+        ..config(&dir)
+    };
+    let test = async {
+        let cfg = cfg_at(a);
+        let (d, mut c) = start(ha, &cfg).await;
+        c.run_job(raster_at(1, &a), 1, Duration::from_secs(300))
+            .await;
+        d.shutdown().await;
+        let one = report(&dir, 1);
+        let leaks = one["leaks"].as_array().unwrap();
+        assert_eq!(leaks.len(), 1, "{one}");
+        // One view: the plume is somewhere along the beam, in front of the wall.
+        assert!(leaks[0]["ambiguous"].as_bool().unwrap(), "{one}");
+        assert!(leaks[0]["position_m"].is_null(), "{one}");
+        assert!(
+            one.get("triangulated").is_none(),
+            "nothing to pair with yet: {one}"
+        );
+        drop(c);
+
+        let cfg = cfg_at(b);
+        let (d, mut c) = start(hb, &cfg).await;
+        c.run_job(raster_at(2, &b), 2, Duration::from_secs(300))
+            .await;
+        d.shutdown().await;
+        let two = report(&dir, 2);
+        assert_eq!(two["leaks"].as_array().unwrap().len(), 1, "{two}");
+        let tri = two["triangulated"].as_array().expect("triangulated");
+        assert_eq!(tri.len(), 1, "{two}");
+        let t = &tri[0];
+        let err = dist(&t["position_m"], PLUME);
+        println!(
+            "triangulated {} sigma {} m, miss {} m, angle {} deg: {err:.3} m from the plume",
+            t["position_m"], t["sigma_m"], t["miss_m"], t["angle_deg"]
+        );
+        assert!(err < 0.1, "{err} m off: {t}");
+        assert_eq!(t["jobs"], serde_json::json!([2, 1]));
+        assert_eq!(t["leak"], 0);
+        let sigma = t["sigma_m"].as_f64().unwrap();
+        assert!(sigma > 0.0 && sigma < 0.1, "{t}");
+        // Far better than the single view: the plume could be anywhere in its range interval.
+        let r = &two["leaks"][0]["range_m"];
+        let span = r[1].as_f64().unwrap() - r[0].as_f64().unwrap();
+        assert!(span > 10.0 * err, "range interval {r} vs error {err}");
+        drop(c);
+    };
+    // The first simulator ends when its daemon shuts down; the test goes on with the other.
+    let run_a = async {
+        let _ = run_a.run().await;
+        std::future::pending::<()>().await
+    };
+    tokio::select! {
+        _ = run_a => unreachable!(),
+        _ = run_b.run() => unreachable!(),
+        _ = test => {}
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
