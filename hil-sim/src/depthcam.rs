@@ -25,9 +25,14 @@
 //! its optical axis stays parallel to them. A grab request is exposed at the next frame
 //! instant (`1 / fps`), at the PTU's actual pose then, and the frame leaves `latency_s`
 //! later. Everything is seeded: equal seeds give equal frames.
+//!
+//! Faults (from the fault schedule, `crate::faults`): a **sensor fault** makes the camera
+//! answer every request with the frame's FAULT status bit set and no depths, as a real
+//! camera reports a failed imager; a **silent** camera drops the requests it gets (a hung
+//! firmware or a pulled cable).
 
 use apache_protocol::depthcam::{
-    emit_frame, FrameHeader, GrabRequest, Intrinsics, REQUEST_LEN, REQUEST_MAGIC,
+    emit_frame, DepthStatus, FrameHeader, GrabRequest, Intrinsics, REQUEST_LEN, REQUEST_MAGIC,
 };
 use nalgebra::Vector3;
 use rand::{RngExt, SeedableRng};
@@ -244,6 +249,8 @@ pub struct DepthCam {
     /// Frames exposed, with the time they are sent.
     outgoing: Vec<(f64, Vec<u8>)>,
     next_k: u64,
+    fault: bool,
+    silent: bool,
 }
 
 impl DepthCam {
@@ -258,6 +265,23 @@ impl DepthCam {
             pending: Vec::new(),
             outgoing: Vec::new(),
             next_k: 1,
+            fault: false,
+            silent: false,
+        }
+    }
+
+    /// Switches the sensor fault on or off: while on, frames carry the FAULT bit and no
+    /// depths.
+    pub fn set_fault(&mut self, on: bool) {
+        self.fault = on;
+    }
+
+    /// Switches silence on or off: while on, requests are dropped unanswered (including
+    /// those waiting for the next frame instant).
+    pub fn set_silent(&mut self, on: bool) {
+        self.silent = on;
+        if on {
+            self.pending.clear();
         }
     }
 
@@ -282,7 +306,7 @@ impl DepthCam {
             }
             match GrabRequest::parse(&self.rx) {
                 Ok(r) => {
-                    if self.cfg.enabled && self.pending.len() < 16 {
+                    if self.cfg.enabled && !self.silent && self.pending.len() < 16 {
                         self.pending.push(r.id);
                     }
                     self.rx.drain(..REQUEST_LEN);
@@ -310,7 +334,15 @@ impl DepthCam {
                 continue;
             }
             let ids = std::mem::take(&mut self.pending);
-            let depth = self.render(pan_deg, tilt_deg, scene);
+            let (depth, status) = if self.fault {
+                let n = usize::from(self.cfg.width) * usize::from(self.cfg.height);
+                (vec![0u16; n], DepthStatus(DepthStatus::FAULT))
+            } else {
+                (
+                    self.render(pan_deg, tilt_deg, scene),
+                    DepthStatus::default(),
+                )
+            };
             for id in ids {
                 let h = FrameHeader {
                     request_id: id,
@@ -319,6 +351,7 @@ impl DepthCam {
                     width: self.cfg.width,
                     height: self.cfg.height,
                     intrinsics: self.cfg.intrinsics(),
+                    status,
                 };
                 self.seq = self.seq.wrapping_add(1);
                 let mut out = vec![0u8; h.frame_len()];
@@ -492,6 +525,42 @@ mod tests {
         // Beyond the maximum range there is no return at all.
         let mut c = DepthCam::new(DepthCamConfig::default(), 3);
         assert!(c.render(0.0, 0.0, &wall(12.0)).iter().all(|&m| m == 0));
+    }
+
+    /// The first frame the camera sends within a simulated second, if any.
+    fn grab(cam: &mut DepthCam, scene: &Scene, id: u32) -> Option<Vec<u8>> {
+        cam.push_rx(&GrabRequest { id }.emit());
+        let mut out = Vec::new();
+        for k in 1..=1000 {
+            cam.step(f64::from(k) * 0.001 + f64::from(id), 0.0, 0.0, scene);
+            cam.drain_tx(&mut out);
+            if !out.is_empty() {
+                return Some(out);
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn a_faulted_camera_says_so_and_a_silent_one_says_nothing() {
+        let scene = wall(3.0);
+        let mut cam = DepthCam::new(DepthCamConfig::default(), 6);
+        let good = grab(&mut cam, &scene, 1).unwrap();
+        let (h, raw) = parse_frame(&good).unwrap();
+        assert!(h.status.usable());
+        assert!((0..h.pixels()).any(|k| depth_at(raw, k).unwrap() > 0));
+        cam.set_fault(true);
+        let bad = grab(&mut cam, &scene, 2).unwrap();
+        let (h, raw) = parse_frame(&bad).unwrap();
+        assert_eq!(h.request_id, 2);
+        assert!(h.status.has(DepthStatus::FAULT) && !h.status.usable());
+        assert!((0..h.pixels()).all(|k| depth_at(raw, k) == Some(0)));
+        cam.set_fault(false);
+        cam.set_silent(true);
+        assert!(grab(&mut cam, &scene, 3).is_none());
+        cam.set_silent(false);
+        let back = grab(&mut cam, &scene, 4).unwrap();
+        assert_eq!(parse_frame(&back).unwrap().0.request_id, 4);
     }
 
     #[test]

@@ -15,6 +15,13 @@
 //! [[rmld_silent]]                           # the RMLD stops answering
 //! from_s = 20.0
 //! to_s = 25.0
+//! [depthcam]                               # the depth camera's link, as the others
+//! disconnect = [{ from_s = 5.0, to_s = 6.0 }]
+//! [[depthcam_fault]]                        # the camera answers with its FAULT bit set
+//! from_s = 0.0                              # (no `to_s`: until the end of the run)
+//! [[depthcam_silent]]                       # the camera stops answering
+//! from_s = 40.0
+//! to_s = 45.0
 //! [[ptu_events]]
 //! kind = "stall"                            # "stall" | "encoder" | "estop" | "reset"
 //! axis = 0                                  # 0 = pan, 1 = tilt (stall, encoder)
@@ -162,6 +169,13 @@ pub struct FaultConfig {
     pub rmld: LinkFaults,
     /// Windows in which the RMLD stops answering.
     pub rmld_silent: Vec<Window>,
+    /// The depth camera's link.
+    pub depthcam: LinkFaults,
+    /// Windows in which the depth camera reports a sensor fault (it answers every grab with
+    /// the fault bit set and no depths).
+    pub depthcam_fault: Vec<Window>,
+    /// Windows in which the depth camera stops answering.
+    pub depthcam_silent: Vec<Window>,
     /// Scheduled PTU faults.
     pub ptu_events: Vec<PtuEvent>,
 }
@@ -216,7 +230,12 @@ impl FaultConfig {
         let window_ok = |w: &Window| {
             w.from_s.is_finite() && w.from_s >= 0.0 && !w.to_s.is_nan() && w.to_s >= w.from_s
         };
-        for (name, l) in [("ptu", &self.ptu), ("lrf", &self.lrf), ("rmld", &self.rmld)] {
+        for (name, l) in [
+            ("ptu", &self.ptu),
+            ("lrf", &self.lrf),
+            ("rmld", &self.rmld),
+            ("depthcam", &self.depthcam),
+        ] {
             for (k, v) in [
                 ("loss_rate", l.loss_rate),
                 ("bit_flip_rate", l.bit_flip_rate),
@@ -238,8 +257,14 @@ impl FaultConfig {
                 );
             }
         }
-        if let Some(i) = self.rmld_silent.iter().position(|w| !window_ok(w)) {
-            return bad(format!("rmld_silent[{i}]"), "needs 0 <= from_s <= to_s");
+        for (name, list) in [
+            ("rmld_silent", &self.rmld_silent),
+            ("depthcam_fault", &self.depthcam_fault),
+            ("depthcam_silent", &self.depthcam_silent),
+        ] {
+            if let Some(i) = list.iter().position(|w| !window_ok(w)) {
+                return bad(format!("{name}[{i}]"), "needs 0 <= from_s <= to_s");
+            }
         }
         for (i, e) in self.ptu_events.iter().enumerate() {
             if !window_ok(&Window {
@@ -333,6 +358,8 @@ impl LinkInjector {
 #[derive(Debug, Clone, Default)]
 pub struct DeviceFaultSchedule {
     rmld_silent: Vec<(Window, bool)>,
+    depthcam_fault: Vec<(Window, bool)>,
+    depthcam_silent: Vec<(Window, bool)>,
     ptu: Vec<(PtuEvent, bool)>,
 }
 
@@ -341,6 +368,10 @@ pub struct DeviceFaultSchedule {
 pub enum DeviceFault {
     /// RMLD silent on/off.
     RmldSilent(bool),
+    /// Depth camera sensor fault on/off.
+    DepthCamFault(bool),
+    /// Depth camera silent on/off.
+    DepthCamSilent(bool),
     /// PTU axis stall on/off.
     Stall(usize, bool),
     /// PTU encoder failure on/off.
@@ -356,22 +387,34 @@ impl DeviceFaultSchedule {
     pub fn new(cfg: &FaultConfig) -> Self {
         DeviceFaultSchedule {
             rmld_silent: cfg.rmld_silent.iter().map(|w| (*w, false)).collect(),
+            depthcam_fault: cfg.depthcam_fault.iter().map(|w| (*w, false)).collect(),
+            depthcam_silent: cfg.depthcam_silent.iter().map(|w| (*w, false)).collect(),
             ptu: cfg.ptu_events.iter().map(|e| (*e, false)).collect(),
         }
     }
 
     /// Whether there is nothing scheduled.
     pub fn is_empty(&self) -> bool {
-        self.rmld_silent.is_empty() && self.ptu.is_empty()
+        self.rmld_silent.is_empty()
+            && self.depthcam_fault.is_empty()
+            && self.depthcam_silent.is_empty()
+            && self.ptu.is_empty()
     }
 
     /// Calls `apply` for every fault whose window was entered or left by time `t_s`.
     pub fn update(&mut self, t_s: f64, mut apply: impl FnMut(DeviceFault)) {
-        for (w, on) in &mut self.rmld_silent {
-            let now = w.contains(t_s);
-            if now != *on {
-                *on = now;
-                apply(DeviceFault::RmldSilent(now));
+        let windows: [(&mut Vec<(Window, bool)>, fn(bool) -> DeviceFault); 3] = [
+            (&mut self.rmld_silent, DeviceFault::RmldSilent),
+            (&mut self.depthcam_fault, DeviceFault::DepthCamFault),
+            (&mut self.depthcam_silent, DeviceFault::DepthCamSilent),
+        ];
+        for (list, fault) in windows {
+            for (w, on) in list.iter_mut() {
+                let now = w.contains(t_s);
+                if now != *on {
+                    *on = now;
+                    apply(fault(now));
+                }
             }
         }
         for (e, on) in &mut self.ptu {

@@ -109,9 +109,7 @@ pub struct Faults {
 impl Faults {
     fn new(cfg: &FaultConfig, world_seed: u64) -> Self {
         let seed = cfg.seed.unwrap_or_else(|| derive_seed(world_seed, 4));
-        // The camera's link has no faults of its own in the fault file (yet): a clean link.
-        let clean = LinkFaults::default();
-        let links = [&cfg.ptu, &cfg.lrf, &cfg.rmld, &clean];
+        let links = [&cfg.ptu, &cfg.lrf, &cfg.rmld, &cfg.depthcam];
         let inj = |dir: u64| {
             std::array::from_fn(|i| {
                 LinkInjector::new(links[i].clone(), derive_seed(seed, 16 + 2 * i as u64 + dir))
@@ -299,9 +297,11 @@ impl World {
                 self.ptu.push_can_rx(f);
             }
         }
-        let (ptu, rmld) = (&mut self.ptu, &mut self.rmld);
+        let (ptu, rmld, cam) = (&mut self.ptu, &mut self.rmld, &mut self.depthcam);
         self.faults.schedule.update(t, |f| match f {
             DeviceFault::RmldSilent(on) => rmld.set_silent(on),
+            DeviceFault::DepthCamFault(on) => cam.set_fault(on),
+            DeviceFault::DepthCamSilent(on) => cam.set_silent(on),
             DeviceFault::Stall(axis, on) => ptu.set_stall(axis, on),
             DeviceFault::Encoder(axis, on) => ptu.set_encoder_fault(axis, on),
             DeviceFault::Estop(on) => ptu.set_estop(on),

@@ -7,9 +7,14 @@
 //! - Request, [`REQUEST_LEN`] bytes: `b"DCRQ"`, request id `u32`, CRC-32 of the first 8 bytes.
 //! - Frame: `b"DCFR"`, request id `u32`, frame counter `u32`, exposure time `u64` (µs of the
 //!   camera's clock), width `u16`, height `u16`, `fx fy cx cy` as `f32` (pixels; pinhole,
-//!   depth optical frame: x right, y down, z forward) — [`HEADER_LEN`] bytes — then
-//!   `width · height` depths `u16` in millimetres along the optical axis (0 = no return), row
-//!   by row, then the CRC-32 of everything before it. Every integer is little-endian.
+//!   depth optical frame: x right, y down, z forward), status bits `u8` ([`DepthStatus`]) and
+//!   three reserved bytes (sent as 0, ignored) — [`HEADER_LEN`] bytes — then `width · height`
+//!   depths `u16` in millimetres along the optical axis (0 = no return), row by row, then the
+//!   CRC-32 of everything before it. Every integer is little-endian.
+//!
+//! A camera with a fault still answers every grab request, with its fault bits set (the
+//! depths of such a frame are not measurements), so the host learns of the fault at once
+//! instead of waiting out a timeout; a camera that cannot answer at all is silent.
 //!
 //! The CRC is [`crate::frame::FRAME_CRC`]. A reader resynchronises at the next magic.
 //! Nothing here panics on any input; sizes are bounded by [`MAX_WIDTH`] × [`MAX_HEIGHT`].
@@ -23,7 +28,7 @@ pub const FRAME_MAGIC: [u8; 4] = *b"DCFR";
 /// Length of a grab request, bytes.
 pub const REQUEST_LEN: usize = 12;
 /// Length of a frame header, bytes.
-pub const HEADER_LEN: usize = 40;
+pub const HEADER_LEN: usize = 44;
 /// Length of the CRC after a frame's depths, bytes.
 pub const CRC_LEN: usize = 4;
 /// Widest image a frame may carry, pixels.
@@ -142,6 +147,30 @@ pub struct Intrinsics {
     pub cy: f32,
 }
 
+/// Status bits of a frame, the way the LRF and RMLD readings carry theirs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct DepthStatus(pub u8);
+
+impl DepthStatus {
+    /// Sensor fault (imager or stereo processor): the frame's depths are not measurements.
+    pub const FAULT: u8 = 0x01;
+    /// The IR projector is off or failed: the depths are unreliable.
+    pub const EMITTER_OFF: u8 = 0x02;
+    /// The sensor is over its temperature limit: the depths are unreliable.
+    pub const OVER_TEMPERATURE: u8 = 0x04;
+
+    /// Whether every bit of `mask` is set.
+    pub const fn has(self, mask: u8) -> bool {
+        self.0 & mask == mask
+    }
+
+    /// Whether the frame's depths may be used: no fault bit is set (unknown bits count as
+    /// faults, so a newer camera's fault is never taken for a good frame).
+    pub const fn usable(self) -> bool {
+        self.0 == 0
+    }
+}
+
 /// The header of a depth frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameHeader {
@@ -157,6 +186,8 @@ pub struct FrameHeader {
     pub height: u16,
     /// The intrinsics.
     pub intrinsics: Intrinsics,
+    /// The camera's status when it took the frame.
+    pub status: DepthStatus,
 }
 
 impl FrameHeader {
@@ -198,7 +229,8 @@ impl FrameHeader {
         put(out, 24, &i.fx.to_le_bytes())?;
         put(out, 28, &i.fy.to_le_bytes())?;
         put(out, 32, &i.cx.to_le_bytes())?;
-        put(out, 36, &i.cy.to_le_bytes())
+        put(out, 36, &i.cy.to_le_bytes())?;
+        put(out, 40, &[self.status.0, 0, 0, 0])
     }
 
     /// Parses a header from the start of `b` (magic, size and intrinsics checked; the CRC is
@@ -223,6 +255,7 @@ impl FrameHeader {
                 cx: f32_at(b, 32).ok_or(short)?,
                 cy: f32_at(b, 36).ok_or(short)?,
             },
+            status: DepthStatus(*b.get(40).ok_or(short)?),
         };
         h.check()?;
         Ok(h)
@@ -290,12 +323,15 @@ mod tests {
                 cx: 1.0,
                 cy: 0.5,
             },
+            status: DepthStatus(DepthStatus::FAULT),
         };
         let d = [1u16, 2, 3, 0, 5, 65535];
         let mut out = [0u8; HEADER_LEN + 12 + CRC_LEN];
         emit_frame(&h, &d, &mut out).unwrap();
         let (p, raw) = parse_frame(&out).unwrap();
         assert_eq!(p, h);
+        assert!(!p.status.usable() && p.status.has(DepthStatus::FAULT));
+        assert!(DepthStatus::default().usable() && !DepthStatus(0x80).usable());
         assert_eq!(depth_at(raw, 5), Some(65535));
         assert_eq!(depth_at(raw, 6), None);
         out[HEADER_LEN] ^= 1;

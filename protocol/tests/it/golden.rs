@@ -1001,7 +1001,7 @@ fn signed_ptu_frame_golden() {
 #[test]
 fn depthcam_golden() {
     use apache_protocol::depthcam::{
-        emit_frame, parse_frame, FrameHeader, GrabRequest, Intrinsics, MAX_FRAME_LEN,
+        emit_frame, parse_frame, DepthStatus, FrameHeader, GrabRequest, Intrinsics, MAX_FRAME_LEN,
     };
     let req = GrabRequest { id: 0x0102_0304 };
     let bytes = req.emit();
@@ -1019,17 +1019,33 @@ fn depthcam_golden() {
             cx: 1.0,
             cy: 0.5,
         },
+        status: DepthStatus::default(),
     };
     let mut out = vec![0u8; h.frame_len()];
     emit_frame(&h, &[1000, 0], &mut out).unwrap();
+    // The status byte and three reserved bytes follow the intrinsics.
     assert_eq!(
         hex(&out),
         "44 43 46 52 07 00 00 00 03 00 00 00 40 42 0f 00 00 00 00 00 02 00 01 00 00 00 00 40 \
-         00 00 00 40 00 00 80 3f 00 00 00 3f e8 03 00 00 f7 c4 c0 0f"
+         00 00 00 40 00 00 80 3f 00 00 00 3f 00 00 00 00 e8 03 00 00 86 f6 46 87"
     );
     let (back, raw) = parse_frame(&out).unwrap();
     assert_eq!(back, h);
     assert_eq!(raw, &[0xe8, 0x03, 0x00, 0x00]);
+    // A faulted camera's frame: the same with the fault bit (and so another CRC).
+    let faulted = FrameHeader {
+        status: DepthStatus(DepthStatus::FAULT),
+        ..h
+    };
+    let mut bad = vec![0u8; faulted.frame_len()];
+    emit_frame(&faulted, &[0, 0], &mut bad).unwrap();
+    assert_eq!(
+        hex(&bad),
+        "44 43 46 52 07 00 00 00 03 00 00 00 40 42 0f 00 00 00 00 00 02 00 01 00 00 00 00 40 \
+         00 00 00 40 00 00 80 3f 00 00 00 3f 01 00 00 00 00 00 00 00 96 21 61 5a"
+    );
+    let (back, _) = parse_frame(&bad).unwrap();
+    assert!(!back.status.usable() && back.status.has(DepthStatus::FAULT));
     // The largest frame: 1280 × 800 depths, the header and the CRC.
-    assert_eq!(MAX_FRAME_LEN, 40 + 2 * 1280 * 800 + 4);
+    assert_eq!(MAX_FRAME_LEN, 44 + 2 * 1280 * 800 + 4);
 }

@@ -4,6 +4,10 @@
 //! simulator, an in-memory stream), and the pure geometry that turns a frame taken at a PTU
 //! pose into head-frame points and pan/tilt grid cells.
 //!
+//! A frame whose status carries a fault bit, and a camera that does not answer within the
+//! timeout, are errors of [`DepthCamera::grab`], never a frame: the depth scan then leaves
+//! that pose's cells to the LRF (`depth_source = "auto"`) and says so in the job's faults.
+//!
 //! The camera is on the tilt stage, beside the beams: its optical axis is parallel to the
 //! LRF/RMLD beam and its optical centre is [`CameraMount::offset_m`] from the axes'
 //! intersection (the head-frame origin). Pixels are reprojected through that offset and the
@@ -223,6 +227,9 @@ pub enum DepthCamError {
     /// The camera sent a frame that does not decode.
     #[error("bad depth frame: {0}")]
     Wire(DepthWireError),
+    /// The camera answered with fault bits set: its depths are not measurements.
+    #[error("the depth camera reports a fault (status 0x{0:02x})")]
+    Fault(u8),
 }
 
 /// The future of a [`DepthCamera::grab`].
@@ -305,6 +312,10 @@ impl StreamDepthCamera {
                         let len = h.frame_len();
                         match parse_frame(buf) {
                             Ok((h, raw)) if h.request_id == id => {
+                                if !h.status.usable() {
+                                    buf.drain(..len);
+                                    return Err(DepthCamError::Fault(h.status.0));
+                                }
                                 let frame = self.frame(&h, raw);
                                 buf.drain(..len);
                                 return Ok(frame);

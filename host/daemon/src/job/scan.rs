@@ -221,6 +221,7 @@ impl Job {
         let mut fov = None;
         let mut failures = 0;
         let mut got = 0;
+        let mut last_error = None;
         while got < cfg.frames_per_pose && failures < 3 {
             match cam.grab().await {
                 Ok(frame) => {
@@ -242,13 +243,21 @@ impl Job {
                 }
                 Err(e) => {
                     tracing::warn!(error = %e, camera = cam.describe(), "depth frame failed");
+                    last_error = Some(e.to_string());
                     failures += 1;
                 }
             }
         }
         parts.frames += got;
         if got == 0 {
-            self.note_fault(format!("depth camera: no frame at pose {index}"))?;
+            // A faulted or silent camera is "no frame" here: in `auto` the LRF ranges what
+            // this pose would have covered (its cells stay gaps of the camera).
+            let why = last_error.map_or_else(String::new, |e| format!(" ({e})"));
+            let then = match self.inner.cfg.depth_source {
+                DepthSource::Auto => "; LRF rows range its part of the window",
+                _ => "",
+            };
+            self.note_fault(format!("depth camera: no frame at pose {index}{why}{then}"))?;
             return Ok(None);
         }
         let Some(grid) = self.grid.as_mut() else {
