@@ -185,6 +185,10 @@ pub struct Report {
     /// Confirm jobs: the centre asked for, `[pan, tilt]` degrees.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub center_deg: Option<[f64; 2]>,
+    /// Risk jobs: why the raster over the window was flown instead of the risk plan (the
+    /// risk plan would have taken longer), as `apache-head plan --json` gives it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fallback: Option<String>,
 }
 
 impl Report {

@@ -80,6 +80,9 @@ pub struct ReportInputs {
     /// Coverage of the plan flown, per region.
     #[serde(default)]
     pub coverage: Vec<ReportCoverage>,
+    /// Why a risk job flew the raster instead of its risk plan, if it did.
+    #[serde(default)]
+    pub fallback: Option<String>,
 }
 
 /// The gas image of `readings` and the report: leaks from the image, placed in 3-D through
@@ -149,6 +152,7 @@ pub fn build(
         segments_done: inputs.segments_done,
         segments_total: inputs.segments_total,
         center_deg: confirm,
+        fallback: inputs.fallback.clone(),
     };
     (gas, report)
 }

@@ -717,3 +717,36 @@ pub fn plan_risk_cloud(
         risk_map,
     })
 }
+
+/// The raster over `window` at the high-risk level, and why, when `plan` would take longer
+/// than it: a risk plan is never longer than the raster with the high-risk spacing over the
+/// same window (labels that fragment the window into many small regions, or slow low-risk
+/// levels, can make it so). `None` keeps `plan`. The reason is what `plan --json` and a
+/// risk job's report give as `fallback`.
+pub fn raster_if_shorter(
+    plan: &Plan,
+    window: &Window,
+    cfg: &PlannerConfig,
+    limits: &PtuLimits,
+) -> Result<Option<(Plan, String)>, PlanError> {
+    let hi = cfg.level(Risk::High).ok_or(PlanError::InvalidParameter {
+        name: "high",
+        value: f64::NAN,
+    })?;
+    let raster = plan_raster(window, &hi, limits)?;
+    Ok(fallback_reason(plan, &raster).map(|why| (raster, why)))
+}
+
+/// Why `raster` replaces `plan`, when `plan` takes longer (see [`raster_if_shorter`]).
+pub fn fallback_reason(plan: &Plan, raster: &Plan) -> Option<String> {
+    (plan.estimated_time_s > raster.estimated_time_s).then(|| {
+        format!(
+            "the risk plan ({:.1} s, {} lines over {} regions) would take longer than the \
+             raster ({:.1} s): planning the raster instead",
+            plan.estimated_time_s,
+            plan.lines,
+            plan.regions.len(),
+            raster.estimated_time_s
+        )
+    })
+}

@@ -215,16 +215,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // A risk plan is never longer than the raster with the high-risk spacing over the same
     // window: if it would be (labels that fragment the window into many small regions), the
     // raster is the plan.
-    let mut fallback = None;
-    let plan = if plan.estimated_time_s > raster.estimated_time_s {
-        fallback = Some(format!(
-            "the risk plan ({:.1} s, {} lines over {} regions) would take longer than the \
-             raster ({:.1} s): planning the raster instead",
-            plan.estimated_time_s,
-            plan.lines,
-            plan.regions.len(),
-            raster.estimated_time_s
-        ));
+    let fallback = apache_analysis::planning::fallback_reason(&plan, &raster);
+    let plan = if fallback.is_some() {
         raster.clone()
     } else {
         plan

@@ -107,6 +107,9 @@ struct Job {
     queued: Option<Segment>,
     /// RMLD sub-readings taken during blended turns between lines.
     turn_readings: usize,
+    /// Why the risk job flies the raster instead of its risk plan (see
+    /// [`planning::raster_if_shorter`]).
+    fallback: Option<String>,
 }
 
 /// Runs one job to its end (or until the task is aborted, which leaves it resumable).
@@ -164,6 +167,7 @@ pub(crate) async fn run(
             lookahead: None,
             queued: None,
             turn_readings: 0,
+            fallback: None,
             spec,
             recorder,
         };
@@ -252,8 +256,26 @@ impl Job {
                 self.enter(HeadState::Planning, "planning")?;
                 let (cfg, limits) = (self.spec.planner.clone(), *self.motion.limits());
                 let g = grid.clone();
-                let rp = blocking(move || planning::plan_risk(&g, &cfg, &limits))
-                    .map_err(|e| Stop::Fail(format!("planning failed: {e}")))?;
+                let window = self.spec.window;
+                let (rp, fallback) = blocking(move || {
+                    let mut rp = planning::plan_risk(&g, &cfg, &limits)?;
+                    // The same rule as `apache-head plan`: never longer than the raster.
+                    let fallback = planning::raster_if_shorter(&rp.plan, &window, &cfg, &limits)?
+                        .map(|(raster, why)| {
+                            rp.plan = raster;
+                            why
+                        });
+                    Ok::<_, planning::PlanError>((rp, fallback))
+                })
+                .map_err(|e| Stop::Fail(format!("planning failed: {e}")))?;
+                if let Some(why) = &fallback {
+                    tracing::warn!("{why}");
+                    self.record(Item::Log {
+                        level: LogLevel::Warning,
+                        text: why.clone(),
+                    });
+                }
+                self.fallback = fallback;
                 if adaptive {
                     self.refiner = Some(Refiner::new(
                         &self.spec.planner,

@@ -99,6 +99,7 @@ impl Job {
                 .map(|r| r.refined().to_vec())
                 .unwrap_or_default(),
             coverage,
+            fallback: self.fallback.clone(),
         };
         // What the replay needs, recorded before the report is built from the same values.
         if let Some(rec) = self.recorder.as_ref() {
