@@ -139,8 +139,9 @@ where
     ) -> Result<Self, ConfigError> {
         config.validate()?;
         let [pan, tilt] = config.axes;
-        let nv = Nv::open(store);
-        let saved = nv.saved;
+        // A signing firmware reserves a block of counters in its boot write; it starts
+        // signing above the block reserved before this start.
+        let (nv, saved) = Nv::open(store, config.link_key.is_some());
         let mut c = Self {
             cfg: config,
             nv,
@@ -170,7 +171,7 @@ where
             chain: Chain::new(),
             telemetry_hz: config.telemetry_hz.min(MAX_TELEMETRY_HZ),
             telemetry_acc_us: 0,
-            serial: SerialState::new(config.link_key, saved.floor),
+            serial: SerialState::new(config.link_key, saved.floor, saved.tx_reserved),
             can_rx: Reassembler::new(),
             can_active: false,
             stats: LinkStats::default(),
@@ -426,13 +427,35 @@ where
     pub(super) fn persist_latch(&mut self) {
         let floor = self.serial.high_water().max(self.nv.saved.floor);
         if self.nv.saved.estop != self.estop_cmd || self.nv.saved.floor != floor {
-            let boots = self.nv.saved.boots;
-            self.nv.save(NvState {
-                estop: self.estop_cmd,
-                floor,
-                boots,
-            });
-            self.nv_since_us = 0;
+            self.save_nv(floor, self.nv.saved.tx_reserved);
+        }
+    }
+
+    /// Writes a record with the latch in force, `floor` and `tx_reserved`.
+    fn save_nv(&mut self, floor: u64, tx_reserved: u64) {
+        let boots = self.nv.saved.boots;
+        self.nv.save(NvState {
+            estop: self.estop_cmd,
+            floor,
+            boots,
+            tx_reserved,
+        });
+        self.nv_since_us = 0;
+    }
+
+    /// Reserves the next [`crate::nv::TX_BLOCK`] signing counters when the firmware's own
+    /// counter has used up half of its reservation (and at start): the record must name a
+    /// counter above every one signed, so a reset never makes the firmware sign with a
+    /// counter it used before. Without a key nothing is reserved.
+    pub(super) fn reserve_tx_counters(&mut self) {
+        let Some(next) = self.serial.next_tx_counter() else {
+            return;
+        };
+        let reserved = self.nv.saved.tx_reserved;
+        if next.saturating_add(crate::nv::TX_BLOCK / 2) > reserved {
+            let floor = self.serial.high_water().max(self.nv.saved.floor);
+            let want = next.saturating_add(crate::nv::TX_BLOCK).max(reserved);
+            self.save_nv(floor, want);
         }
     }
 

@@ -34,6 +34,10 @@ pub struct LinkStats {
     /// CAN commands refused because a key is provisioned and CAN cannot be signed (only
     /// stops and `GetState` pass).
     pub can_unauthenticated: u32,
+    /// Serial replies and telemetry not sent because the store could not reserve signing
+    /// counters for them (a keyed firmware never signs with a counter it cannot keep
+    /// above after a reset).
+    pub serial_tx_unreserved: u32,
 }
 
 /// Capacity of the serial transmit ring, bytes (about ten `State` frames).

@@ -10,33 +10,7 @@
 mod fake;
 
 use apache_protocol::ptu::{KeepOut, Limits, NackCode, PanTilt, PtuCommand, StateFlags};
-use fake::{controller, tick, FakeController};
-
-const SESSION: u32 = 0x5EED;
-
-/// Ticks `ms` periods, heartbeating as the live controller every 50 ms.
-fn run(c: &mut FakeController, ms: u32) {
-    for i in 0..ms {
-        if i % 50 == 0 {
-            let _ = c.command(PtuCommand::Heartbeat { session: SESSION });
-        }
-        tick(c);
-    }
-}
-
-fn homed() -> FakeController {
-    let (mut c, _) = controller(3.0, -2.0);
-    c.command(PtuCommand::Heartbeat { session: SESSION })
-        .unwrap();
-    c.command(PtuCommand::Home).unwrap();
-    for _ in 0..5000 {
-        run(&mut c, 1);
-        if c.homed() {
-            return c;
-        }
-    }
-    panic!("not homed");
-}
+use fake::{homed, run, tick, FakeController, SESSION};
 
 fn move_to(pan: i32, tilt: i32) -> PtuCommand {
     PtuCommand::MoveTo {

@@ -11,42 +11,27 @@
 
 mod fake;
 
-use std::cell::Cell;
-use std::rc::Rc;
-
-use apache_firmware::{Config, Controller, Hardware, LinkKey, RamStore};
+use apache_firmware::{Config, Controller, LinkKey, RamStore};
 use apache_protocol::can::{encode_command, CanMessage, Reassembler};
-use apache_protocol::frame::{encode, encode_signed, Decoder, MAX_PTU_FRAME};
-use apache_protocol::ptu::{Limits, NackCode, PtuCommand, PtuReply, StateFlags, PTU_HOST_LINK_ID};
-use apache_protocol::sign::{Key, Signer};
-use fake::{FakeAxis, FakeCan, FakeEstop, FakeSerial, SPEED_AT_FULL_DUTY};
+use apache_protocol::frame::{encode, encode_signed, Decoder, FrameDecoder, MAX_PTU_FRAME};
+use apache_protocol::ptu::{
+    Limits, NackCode, PtuCommand, PtuReply, StateFlags, PTU_FIRMWARE_LINK_ID, PTU_HOST_LINK_ID,
+};
+use apache_protocol::sign::{Key, SignError, Signer, Verifier};
+use fake::{FakeAxis, FakeCan, FakeEstop, FakeHardware, FakeSerial};
 
 const KEY: [u8; 32] = [0x42; 32];
 
 type Keyed = Controller<FakeAxis, FakeAxis, FakeEstop, FakeSerial, FakeCan, RamStore>;
 
 fn config(key: Option<[u8; 32]>) -> Config {
-    let mut cfg = Config::default();
-    for ax in &mut cfg.axes {
-        ax.gains.kff_vel = (1.0 / SPEED_AT_FULL_DUTY) as f32;
-        ax.gains.kff_friction = 0.0;
-        ax.gains.kff_acc = 0.0;
-    }
+    let mut cfg = fake::fake_config();
     cfg.link_key = key.map(LinkKey);
     cfg
 }
 
-fn hardware() -> Hardware<FakeAxis, FakeAxis, FakeEstop, FakeSerial, FakeCan> {
-    Hardware {
-        pan: FakeAxis {
-            angle: 2.0,
-            ..FakeAxis::default()
-        },
-        tilt: FakeAxis::default(),
-        estop: FakeEstop(Rc::new(Cell::new(false))),
-        serial: FakeSerial::default(),
-        can: FakeCan::default(),
-    }
+fn hardware() -> FakeHardware {
+    fake::fake_hardware(2.0, 0.0).0
 }
 
 fn keyed(store: RamStore) -> Keyed {
@@ -355,4 +340,124 @@ fn an_unreadable_store_starts_latched() {
     });
     assert!(c.estop_command_latched());
     assert!(c.nv_errors() > 0);
+}
+
+/// Every frame the firmware sent since the last call, as (signature check, reply), checked
+/// with `verifier` as the host checks them.
+fn sent_checked(
+    c: &mut Keyed,
+    verifier: &mut Verifier<1>,
+) -> Vec<(Result<(), SignError>, PtuReply)> {
+    let out: Vec<u8> = c.hardware_mut().serial.tx.drain().collect();
+    let mut dec: FrameDecoder<MAX_PTU_FRAME> = FrameDecoder::new();
+    let mut got = Vec::new();
+    for b in out {
+        if let Some(raw) = dec.push(b) {
+            let raw = raw.unwrap();
+            let check = raw.verify(verifier);
+            let (_, reply) = apache_protocol::frame::decode::<PtuReply>(raw).unwrap();
+            got.push((check, reply));
+        }
+    }
+    got
+}
+
+#[test]
+fn with_a_key_replies_and_telemetry_are_signed_and_never_reuse_a_counter() {
+    let mut c = keyed(RamStore::default());
+    let mut s = host(1_000);
+    let mut v: Verifier<1> = Verifier::new(Key::new(KEY), 0).only_from(PTU_FIRMWARE_LINK_ID);
+    let hb = PtuCommand::Heartbeat { session: 9 };
+    let rate = PtuCommand::SetTelemetryRate { hz: 100 };
+    c.hardware_mut().serial.rx.extend(&signed(&mut s, 1, &rate));
+    c.hardware_mut().serial.rx.extend(&signed(&mut s, 2, &hb));
+    let mut replies = Vec::new();
+    for i in 0..200u32 {
+        if i % 50 == 49 {
+            c.hardware_mut().serial.rx.extend(&signed(&mut s, 3, &hb));
+        }
+        tick(&mut c);
+        replies.extend(sent_checked(&mut c, &mut v));
+    }
+    // Acks and telemetry, every one signed as the firmware with a fresh counter.
+    assert!(replies
+        .iter()
+        .any(|(_, r)| matches!(r, PtuReply::Ack { seq: 1 })));
+    let states = replies
+        .iter()
+        .filter(|(_, r)| matches!(r, PtuReply::State(_)))
+        .count();
+    assert!(states >= 15, "{states} telemetry frames");
+    for (check, reply) in &replies {
+        assert_eq!(*check, Ok(()), "{reply:?}");
+    }
+    // A refused (unsigned) command's Nack is signed too: a forger cannot fake refusals.
+    c.hardware_mut()
+        .serial
+        .rx
+        .extend(&unsigned(4, &PtuCommand::Home));
+    tick(&mut c);
+    let got = sent_checked(&mut c, &mut v);
+    assert!(got.contains(&(
+        Ok(()),
+        PtuReply::Nack {
+            seq: 4,
+            code: NackCode::Unauthenticated
+        }
+    )));
+    let high = v.high_water();
+    assert!(high > 0);
+    // After a reset the firmware continues above every counter it used: the host's
+    // verifier (not reset) accepts its frames at once.
+    let mut c = reset(c);
+    assert!(c.nv_state().tx_reserved > high, "{:?}", c.nv_state());
+    c.hardware_mut().serial.rx.extend(&signed(&mut s, 5, &rate));
+    for _ in 0..20 {
+        tick(&mut c);
+    }
+    let after = sent_checked(&mut c, &mut v);
+    assert!(!after.is_empty());
+    for (check, reply) in &after {
+        assert_eq!(*check, Ok(()), "after the reset: {reply:?}");
+    }
+    assert!(v.high_water() > high);
+}
+
+#[test]
+fn reply_counters_are_reserved_in_blocks_and_a_failing_store_sends_nothing_signed() {
+    use apache_firmware::nv::TX_BLOCK;
+    let mut c = keyed(RamStore::default());
+    let reserved = c.nv_state().tx_reserved;
+    assert_eq!(reserved, TX_BLOCK, "one block reserved in the boot write");
+    let writes = c.nv_store().writes;
+    let mut s = host(1_000);
+    let rate = PtuCommand::SetTelemetryRate { hz: 1000 };
+    c.hardware_mut().serial.rx.extend(&signed(&mut s, 1, &rate));
+    // 900 frames (inside the 1 s before the host's floor is written): well inside the
+    // block, no write for the counter.
+    for _ in 0..900 {
+        tick(&mut c);
+        c.hardware_mut().serial.tx.clear();
+    }
+    assert_eq!(c.nv_store().writes, writes);
+    // Without a key nothing is reserved.
+    let open = Controller::with_store(config(None), hardware(), RamStore::default()).unwrap();
+    assert_eq!(open.nv_state().tx_reserved, 0);
+    // A store that cannot be written reserves nothing: the keyed firmware stays silent
+    // rather than sign with a counter it could use again after a reset.
+    let mut broken = keyed(RamStore {
+        failing: true,
+        ..RamStore::default()
+    });
+    let mut s = host(5_000);
+    broken
+        .hardware_mut()
+        .serial
+        .rx
+        .extend(&signed(&mut s, 1, &rate));
+    for _ in 0..10 {
+        tick(&mut broken);
+    }
+    assert_eq!(broken.hardware_mut().serial.tx.drain().count(), 0);
+    assert!(broken.stats().serial_tx_unreserved > 0);
 }

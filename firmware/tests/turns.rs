@@ -12,30 +12,7 @@ mod fake;
 
 use apache_firmware::trajectory::blend_duration;
 use apache_protocol::ptu::{KeepOut, NackCode, PanTilt, PtuCommand, StateFlags};
-use fake::{controller, tick, FakeController};
-
-const SESSION: u32 = 0x7A5;
-
-fn step(c: &mut FakeController, i: u32) {
-    if i.is_multiple_of(50) {
-        let _ = c.command(PtuCommand::Heartbeat { session: SESSION });
-    }
-    tick(c);
-}
-
-fn homed() -> FakeController {
-    let (mut c, _) = controller(3.0, -2.0);
-    c.command(PtuCommand::Heartbeat { session: SESSION })
-        .unwrap();
-    c.command(PtuCommand::Home).unwrap();
-    for i in 0..5000 {
-        step(&mut c, i);
-        if c.homed() {
-            return c;
-        }
-    }
-    panic!("not homed");
-}
+use fake::{homed, step, FakeController};
 
 fn queue(from: (i32, i32), to: (i32, i32), v: u32) -> PtuCommand {
     PtuCommand::QueueSweep {

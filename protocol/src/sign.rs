@@ -235,6 +235,12 @@ impl Signer {
         self.link_id
     }
 
+    /// The counter of the last signature made (the start value before the first one); the
+    /// next signature carries this plus one.
+    pub fn counter(&self) -> u64 {
+        self.counter
+    }
+
     /// Raises the counter to at least `now` (a sender whose clock moved on between frames
     /// keeps counters tied to time, which a verifier's floor relies on after a restart).
     pub fn advance_to(&mut self, now: u64) {

@@ -7,11 +7,19 @@
 //! `Nack(Unauthenticated)`, counted, and never reaches the command handler, so it neither
 //! moves the head, nor changes its limits, nor feeds the watchdog. CAN frames carry no
 //! signature: with a key, CAN takes only `Stop`, `EStop` and `GetState`.
+//!
+//! With a key the firmware also signs every serial frame it sends (replies and telemetry)
+//! as [`PTU_FIRMWARE_LINK_ID`], so a device on the line cannot feed the host a forged pose or
+//! E-stop state. Its counter continues across resets from the block reserved in the
+//! non-volatile store ([`crate::nv::TX_BLOCK`]); a frame the store could not reserve a
+//! counter for is not sent (the host then sees silence, never a reused counter).
 
 use apache_protocol::can::{encode_reply, CanFrame, CanMessage};
 use apache_protocol::frame::{self, FrameDecoder, MAX_PTU_FRAME};
-use apache_protocol::ptu::{NackCode, PtuCommand, PtuReply, PTU_HOST_LINK_ID};
-use apache_protocol::sign::{Key, Verifier};
+use apache_protocol::ptu::{
+    NackCode, PtuCommand, PtuReply, PTU_FIRMWARE_LINK_ID, PTU_HOST_LINK_ID,
+};
+use apache_protocol::sign::{Key, Signer, Verifier};
 use embedded_hal::digital::InputPin;
 use embedded_io::{Read, ReadReady, Write, WriteReady};
 
@@ -36,19 +44,27 @@ pub(super) struct SerialState {
     pub(super) tx_seq: u16,
     /// With a link key: the verifier of the host's signatures.
     pub(super) auth: Option<Verifier<1>>,
+    /// With a link key: signs the firmware's own frames.
+    pub(super) signer: Option<Signer>,
 }
 
 impl SerialState {
-    /// Nothing received, nothing to send; signed frames only if `key` is set, with
-    /// counters above `floor`.
-    pub(super) fn new(key: Option<LinkKey>, floor: u64) -> Self {
+    /// Nothing received, nothing to send; if `key` is set, signed frames only, with
+    /// counters above `floor`, and its own frames signed with counters above `tx_start`.
+    pub(super) fn new(key: Option<LinkKey>, floor: u64, tx_start: u64) -> Self {
         Self {
             decoder: FrameDecoder::new(),
             tx: TxRing::new(),
             active: false,
             tx_seq: 0,
             auth: key.map(|k| Verifier::new(Key::new(k.0), floor).only_from(PTU_HOST_LINK_ID)),
+            signer: key.map(|k| Signer::new(Key::new(k.0), PTU_FIRMWARE_LINK_ID, tx_start)),
         }
+    }
+
+    /// The counter the next signed frame will carry (`None` without a key).
+    pub(super) fn next_tx_counter(&self) -> Option<u64> {
+        self.signer.as_ref().map(|s| s.counter().saturating_add(1))
     }
 
     /// The highest counter accepted (0 without a key).
@@ -204,10 +220,22 @@ where
     fn send(&mut self, link: Link, reply: PtuReply) {
         match link {
             Link::Serial => {
+                self.reserve_tx_counters();
+                let reserved = self.nv.saved.tx_reserved;
+                if self.serial.next_tx_counter().is_some_and(|c| c > reserved) {
+                    // The store refused the reservation: silence, never a reusable counter.
+                    self.stats.serial_tx_unreserved =
+                        self.stats.serial_tx_unreserved.saturating_add(1);
+                    return;
+                }
                 let mut buf = [0u8; MAX_PTU_FRAME];
                 let seq = self.serial.tx_seq;
                 self.serial.tx_seq = seq.wrapping_add(1);
-                let ok = match frame::encode(seq, &reply, &mut buf) {
+                let encoded = match self.serial.signer.as_mut() {
+                    Some(signer) => frame::encode_signed(seq, &reply, signer, &mut buf),
+                    None => frame::encode(seq, &reply, &mut buf),
+                };
+                let ok = match encoded {
                     Ok(n) => buf.get(..n).is_some_and(|b| self.serial.tx.push_all(b)),
                     Err(_) => false,
                 };

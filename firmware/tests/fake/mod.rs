@@ -9,6 +9,7 @@ use std::rc::Rc;
 
 use apache_firmware::{AxisInputs, AxisIo, CanBus, Config, Controller, Hardware, QueueSerial};
 use apache_protocol::can::CanFrame;
+use apache_protocol::ptu::PtuCommand;
 
 /// Degrees per second at full duty.
 pub const SPEED_AT_FULL_DUTY: f64 = 86.0;
@@ -84,8 +85,23 @@ impl CanBus for FakeCan {
 
 pub type FakeController = Controller<FakeAxis, FakeAxis, FakeEstop, FakeSerial, FakeCan>;
 
-/// A controller on fake hardware; pan starts at `pan0`, tilt at `tilt0` (degrees).
-pub fn controller(pan0: f64, tilt0: f64) -> (FakeController, Rc<Cell<bool>>) {
+/// The configuration of a controller on fake hardware: velocity feedforward 1/86 per °/s,
+/// no friction, no inertia (the fake axis is a pure velocity source).
+pub fn fake_config() -> Config {
+    let mut cfg = Config::default();
+    for ax in &mut cfg.axes {
+        ax.gains.kff_vel = (1.0 / SPEED_AT_FULL_DUTY) as f32;
+        ax.gains.kff_friction = 0.0;
+        ax.gains.kff_acc = 0.0;
+    }
+    cfg
+}
+
+/// The fake peripherals of a controller.
+pub type FakeHardware = Hardware<FakeAxis, FakeAxis, FakeEstop, FakeSerial, FakeCan>;
+
+/// Fake hardware with pan at `pan0`, tilt at `tilt0` (degrees), and the E-stop input.
+pub fn fake_hardware(pan0: f64, tilt0: f64) -> (FakeHardware, Rc<Cell<bool>>) {
     let estop = Rc::new(Cell::new(false));
     let hw = Hardware {
         pan: FakeAxis {
@@ -100,15 +116,16 @@ pub fn controller(pan0: f64, tilt0: f64) -> (FakeController, Rc<Cell<bool>>) {
         serial: FakeSerial::default(),
         can: FakeCan::default(),
     };
-    // The fake axis is a pure velocity source: velocity feedforward 1/86 per °/s, no
-    // friction, no inertia.
-    let mut cfg = Config::default();
-    for ax in &mut cfg.axes {
-        ax.gains.kff_vel = (1.0 / SPEED_AT_FULL_DUTY) as f32;
-        ax.gains.kff_friction = 0.0;
-        ax.gains.kff_acc = 0.0;
-    }
-    (Controller::new(cfg, hw).expect("valid config"), estop)
+    (hw, estop)
+}
+
+/// A controller on fake hardware; pan starts at `pan0`, tilt at `tilt0` (degrees).
+pub fn controller(pan0: f64, tilt0: f64) -> (FakeController, Rc<Cell<bool>>) {
+    let (hw, estop) = fake_hardware(pan0, tilt0);
+    (
+        Controller::new(fake_config(), hw).expect("valid config"),
+        estop,
+    )
 }
 
 /// One 1 ms period: controller step, then the fake axes integrate its outputs.
@@ -117,4 +134,40 @@ pub fn tick(c: &mut FakeController) {
     let hw = c.hardware_mut();
     hw.pan.integrate(1e-3);
     hw.tilt.integrate(1e-3);
+}
+
+/// The session id the tests' controller heartbeats with.
+pub const SESSION: u32 = 0x5EED;
+
+/// Period `i` of a run: a heartbeat of [`SESSION`] every 50th period, then one tick.
+pub fn step(c: &mut FakeController, i: u32) {
+    if i.is_multiple_of(50) {
+        let _ = c.command(PtuCommand::Heartbeat { session: SESSION });
+    }
+    tick(c);
+}
+
+/// Ticks `ms` periods, heartbeating as [`SESSION`] every 50 ms (and at the first).
+pub fn run(c: &mut FakeController, ms: u32) {
+    for i in 0..ms {
+        step(c, i);
+    }
+}
+
+/// A controller on fake hardware (pan 3°, tilt −2°) with [`SESSION`] open, homed, its
+/// watchdog just fed (a full 250 ms ahead of the caller).
+pub fn homed() -> FakeController {
+    let (mut c, _) = controller(3.0, -2.0);
+    c.command(PtuCommand::Heartbeat { session: SESSION })
+        .unwrap();
+    c.command(PtuCommand::Home).unwrap();
+    for i in 0..5000 {
+        step(&mut c, i);
+        if c.homed() {
+            c.command(PtuCommand::Heartbeat { session: SESSION })
+                .unwrap();
+            return c;
+        }
+    }
+    panic!("not homed");
 }
