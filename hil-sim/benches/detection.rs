@@ -66,6 +66,10 @@ struct Source {
     pan_deg: f64,
     tilt_deg: f64,
     range_m: f64,
+    /// A compact cell (else a Gaussian plume).
+    compact: bool,
+    /// Column through the centre, ppm·m.
+    column_ppm_m: f64,
 }
 
 /// A plant-like scene: back wall, floor, horizontal pipes, risers and boxes, as TOML.
@@ -149,7 +153,8 @@ fn add_source(scene: &mut Scene, rng: &mut ChaCha8Rng) -> Option<Source> {
         }
         let center = head + d * range;
         let column = (200f64.ln() + rng.random_range(0.0..1.0) * 100f64.ln()).exp();
-        let gas = if rng.random_bool(0.5) {
+        let compact = rng.random_bool(0.5);
+        let gas = if compact {
             let radius = size / 2.0;
             planning_gas_sphere(center, radius, column / (2.0 * radius))
         } else {
@@ -169,6 +174,8 @@ fn add_source(scene: &mut Scene, rng: &mut ChaCha8Rng) -> Option<Source> {
             pan_deg: pan,
             tilt_deg: tilt,
             range_m: range,
+            compact,
+            column_ppm_m: column,
         });
     }
     None
@@ -184,6 +191,27 @@ fn planning_gas_sphere(
         radius,
         ppm,
     }
+}
+
+/// Distance from `p` to the nearest sweep of `segments`, degrees, and that sweep's level.
+fn nearest_sweep(segments: &[Segment], p: [f64; 2]) -> Option<(f64, Risk)> {
+    segments
+        .iter()
+        .filter_map(|s| match *s {
+            Segment::Sweep { from, to, risk, .. } => {
+                let d = [to[0] - from[0], to[1] - from[1]];
+                let l2 = d[0] * d[0] + d[1] * d[1];
+                let f = if l2 > 0.0 {
+                    (((p[0] - from[0]) * d[0] + (p[1] - from[1]) * d[1]) / l2).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                let q = [from[0] + f * d[0], from[1] + f * d[1]];
+                Some(((q[0] - p[0]).hypot(q[1] - p[1]), risk))
+            }
+            _ => None,
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))
 }
 
 /// What one strategy found in one scene.
@@ -238,6 +266,9 @@ struct Tally {
     time: Vec<f64>,
     reduction: Vec<f64>,
     refinements: usize,
+    refinements_gas_free: usize,
+    /// Raster finds this strategy's lines never saw above the trigger threshold (noise-free).
+    unseen: usize,
     by_place: [(usize, usize); 4],
 }
 
@@ -321,6 +352,7 @@ fn main() {
                 (&rp_dense.plan.segments, true),
             ];
             let mut raster_hit = false;
+            let mut raster_z = 0.0;
             let mut raster_time = 0.0;
             let mut detectable = false;
             for (i, (segs, adaptive)) in plans.into_iter().enumerate() {
@@ -336,29 +368,61 @@ fn main() {
                 let t = &mut tally[i];
                 t.time.push(scan.time_s);
                 t.refinements += scan.refinements;
+                if src.is_none() {
+                    t.refinements_gas_free += scan.refinements;
+                }
                 if i == 0 {
                     raster_time = scan.time_s;
                     detectable = scan.best_z >= 5.0;
+                    raster_z = scan.best_z;
                     raster_hit = o.matched > 0;
                 } else {
                     t.reduction.push(100.0 * (1.0 - scan.time_s / raster_time));
                 }
                 if let Some(s) = src.filter(|_| {
                     std::env::var_os("DETECTION_MISSES").is_some()
-                        && detectable
+                        && raster_hit
                         && o.matched == 0
                         && i == 2
                 }) {
+                    let at = [s.pan_deg, s.tilt_deg];
+                    let (line_deg, line_risk) =
+                        nearest_sweep(segs, at).unwrap_or((f64::NAN, Risk::Out));
+                    // The reading that saw most of the source (noise-free), and where.
+                    let seen = scan
+                        .readings
+                        .iter()
+                        .zip(&scan.clean_z)
+                        .max_by(|a, b| a.1.total_cmp(b.1))
+                        .map(|(r, z)| (*z, (r.pan_deg - at[0]).hypot(r.tilt_deg - at[1])));
+                    let near_refinements = scan
+                        .refined
+                        .iter()
+                        .filter(|q| (q[0] - at[0]).hypot(q[1] - at[1]) <= 6.0)
+                        .count();
                     eprintln!(
-                        "missed {} at ({:.1}, {:.1}) {:.1} m, risk {:?}, best {:.1} σ, {} leaks",
+                        "missed {} {} r {:.2}° {:.0} ppm·m at ({:.1}, {:.1}) {:.1} m, risk {:?}, \
+                         nearest line {:.2}° ({:?}), raster best {:.1} σ, risk best {:.1} σ \
+                         {:.1}° away, refinements within 6°: {}, leaks {}",
                         s.place.name(),
+                        if s.compact { "cell" } else { "plume" },
+                        s.radius_deg,
+                        s.column_ppm_m,
                         s.pan_deg,
                         s.tilt_deg,
                         s.range_m,
                         rp.risk_map.risk_at(s.pan_deg, s.tilt_deg),
-                        scan.best_z,
+                        line_deg,
+                        line_risk,
+                        raster_z,
+                        seen.map_or(0.0, |x| x.0),
+                        seen.map_or(f64::NAN, |x| x.1),
+                        near_refinements,
                         img.leaks().len()
                     );
+                }
+                if raster_hit && scan.best_z < cfg.detect.alarm_z() {
+                    t.unseen += 1;
                 }
                 match src {
                     None => {
@@ -434,6 +498,13 @@ fn main() {
                 format!("{:.1} %", quantile(&t.reduction, 0.5))
             },
             t.refinements
+        );
+    }
+    println!("\nrefinements in gas-free scenes; raster finds never seen above the trigger's {:.2} σ (noise-free):", cfg.detect.alarm_z());
+    for (name, t) in names.iter().zip(&tally) {
+        println!(
+            "  {name}: {} refinements in {} gas-free scenes; {} of {} raster finds unseen",
+            t.refinements_gas_free, t.gas_free, t.unseen, t.raster_detected
         );
     }
     println!("\ndetectable sources found, by place:");

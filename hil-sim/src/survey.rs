@@ -6,7 +6,7 @@
 //! Readings come at the RMLD rate along every sweep, each the footprint column
 //! ([`Rmld::footprint`]: the cone of rays, ambient + gas) averaged over the configured blur
 //! poses across its interval and tagged with the pose at its middle, plus noise of
-//! σ = a + b·column. A [`Refiner`] may interrupt a line: its fine raster is flown at once and
+//! σ = a + b·column. The last reading of a line covers what is left of it. A [`Refiner`] may interrupt a line: its fine raster is flown at once and
 //! the rest of the line afterwards, as the daemon does.
 
 use apache_analysis::planning::{path, DepthGrid, PtuLimits, Reading, Refiner, Segment, Window};
@@ -50,6 +50,11 @@ pub struct Scan {
     pub refinements: usize,
     /// Largest noise-free excess of a reading over its gas-free column, in σ.
     pub best_z: f64,
+    /// Where the refiner flew its fine rasters, `[pan, tilt]` degrees.
+    pub refined: Vec<[f64; 2]>,
+    /// Noise-free excess of each reading over its gas-free column, in σ (parallel to
+    /// `readings`).
+    pub clean_z: Vec<f64>,
 }
 
 /// Flies `segments` from pan = tilt = 0 over `scene` (`clean`: the same scene without gas, for
@@ -71,6 +76,7 @@ pub fn fly(
     let mut flown = Vec::new();
     let mut readings = Vec::new();
     let mut best_z = 0.0f64;
+    let mut clean_z = Vec::new();
     let mut refinements = 0;
     let mut t = 0.0;
     while let Some(seg) = queue.pop() {
@@ -87,7 +93,10 @@ pub fn fly(
         };
         let len = (to[0] - from[0]).hypot(to[1] - from[1]);
         let v = velocity_deg_s.min(limits.max_vel_deg_s).max(1e-3);
-        let n = (len / v / dt).floor() as usize;
+        // The RMLD reads on through the end of a line (the daemon keeps the readings it
+        // takes as the head turns): the last, partial interval is read too, its later poses
+        // held at the line's end where the head slows and turns.
+        let n = (len / v / dt - 1e-9).ceil().max(0.0) as usize;
         let mut interrupted = false;
         for k in 0..n {
             // The reading integrates over [k dt, (k+1) dt]; it is tagged at the middle.
@@ -115,12 +124,14 @@ pub fn fly(
             }
             let (col, bg) = (sum.0 / sum.2 as f64, sum.1 / sum.2 as f64);
             let sigma = cfg.noise_abs_ppm_m + cfg.noise_rel * col;
-            best_z = best_z.max((col - bg) / sigma);
+            let z = (col - bg) / sigma;
+            best_z = best_z.max(z);
             let noise: f64 = StandardNormal.sample(rng);
             let p = at(0.5);
             let r = Reading::at(t, p[0], p[1], col + sigma * noise);
             t += dt;
             readings.push(r);
+            clean_z.push(z);
             if let Some(rf) = refiner.as_mut() {
                 let fine = rf.on_reading(&r, risk);
                 if !fine.is_empty() {
@@ -155,5 +166,7 @@ pub fn fly(
         time_s: path::estimate_time(&flown, [0.0, 0.0], limits),
         refinements,
         best_z,
+        refined: refiner.map(|r| r.refined().to_vec()).unwrap_or_default(),
+        clean_z,
     }
 }

@@ -52,7 +52,7 @@ pub struct DetectConfig {
 impl Default for DetectConfig {
     fn default() -> Self {
         DetectConfig {
-            false_alarm_rate: 1e-4,
+            false_alarm_rate: 1e-3,
             leak_false_alarm_rate: 1e-6,
             noise_abs_ppm_m: 2.0,
             noise_rel: 0.02,
@@ -505,7 +505,14 @@ impl OnlineDetector {
         let p = [r.pan_deg, r.tilt_deg];
         let near = self.index.within(p, self.cfg.combine_radius_deg);
         let sum: f64 = near.iter().map(|&i| self.z[i]).sum::<f64>() + z;
-        let neighbourhood_z = sum / ((near.len() + 1) as f64).sqrt();
+        // The footprint of a compact source can fall across the boundary of two readings of
+        // a fast line (4° apart at the low-risk level, beyond the neighbourhood radius): the
+        // pair's Stouffer sum is the matched filter for that case.
+        let pair = match (self.z.last(), a != b) {
+            (Some(&zp), true) => (zp + z) / std::f64::consts::SQRT_2,
+            _ => f64::NEG_INFINITY,
+        };
+        let neighbourhood_z = (sum / ((near.len() + 1) as f64).sqrt()).max(pair);
         self.index.push(p);
         self.z.push(z);
         let t = self.cfg.alarm_z();

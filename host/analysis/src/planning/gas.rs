@@ -272,36 +272,87 @@ fn evidence(members: &[usize], z: &[f64], nz: &[f64]) -> f64 {
     best
 }
 
-/// Single-linkage clusters of the significant readings (link `link_deg`).
-fn clusters(readings: &[&Reading], significant: &[bool], link_deg: f64) -> Vec<Vec<usize>> {
+/// A dip between two peaks deeper than this fraction of the lower peak separates two sources.
+const SPLIT_DIP: f64 = 0.75;
+
+/// A dip must also be this many σ (of the reading at the dip) deep to separate sources, so
+/// noise on one plume does not split it.
+const SPLIT_SIGMA: f64 = 5.0;
+
+/// Clusters of the significant readings: single linkage at `link_deg`, split at deep dips.
+///
+/// Readings join in decreasing excess (a watershed on the scattered readings, as in
+/// persistence-based clustering): a reading that links two groups merges them unless both
+/// groups' peaks stand well above it (by [`SPLIT_DIP`] of the lower peak and [`SPLIT_SIGMA`]
+/// of its own σ), which is two plumes whose weak tails touch, not one plume. Faint tails of
+/// two wide plumes add up to significant evidence far out, so linkage alone would make them
+/// one source.
+fn clusters(
+    readings: &[&Reading],
+    significant: &[bool],
+    excess: &[f64],
+    sigma: &[f64],
+    link_deg: f64,
+) -> Vec<Vec<usize>> {
+    let mut order: Vec<usize> = (0..readings.len()).filter(|&i| significant[i]).collect();
+    order.sort_by(|&a, &b| excess[b].total_cmp(&excess[a]).then(a.cmp(&b)));
     let mut idx = super::detect::Neighbours::new(link_deg);
-    let ids: Vec<usize> = (0..readings.len()).filter(|&i| significant[i]).collect();
-    for &i in &ids {
-        idx.push([readings[i].pan_deg, readings[i].tilt_deg]);
-    }
-    let mut comp = vec![usize::MAX; ids.len()];
-    let mut out = Vec::new();
-    for s in 0..ids.len() {
-        if comp[s] != usize::MAX {
-            continue;
+    // Position in `order` of each indexed point, its group, and each group's parent and peak.
+    let mut group_of: Vec<usize> = Vec::with_capacity(order.len());
+    let mut parent: Vec<usize> = Vec::new();
+    let mut peak: Vec<f64> = Vec::new();
+    fn root(parent: &mut [usize], mut g: usize) -> usize {
+        while parent[g] != g {
+            parent[g] = parent[parent[g]];
+            g = parent[g];
         }
-        let id = out.len();
-        comp[s] = id;
-        let mut stack = vec![s];
-        let mut members = Vec::new();
-        while let Some(k) = stack.pop() {
-            members.push(ids[k]);
-            let r = readings[ids[k]];
-            for j in idx.within([r.pan_deg, r.tilt_deg], link_deg) {
-                if comp[j] == usize::MAX {
-                    comp[j] = id;
-                    stack.push(j);
-                }
+        g
+    }
+    for &i in &order {
+        let r = readings[i];
+        let p = [r.pan_deg, r.tilt_deg];
+        let mut roots: Vec<usize> = idx
+            .within(p, link_deg)
+            .into_iter()
+            .map(|k| root(&mut parent, group_of[k]))
+            .collect();
+        roots.sort_unstable();
+        roots.dedup();
+        // The highest neighbouring group takes the reading.
+        roots.sort_by(|&a, &b| peak[b].total_cmp(&peak[a]));
+        let g = match roots.first() {
+            Some(&g) => g,
+            None => {
+                parent.push(parent.len());
+                peak.push(excess[i]);
+                parent.len() - 1
+            }
+        };
+        for &other in roots.iter().skip(1) {
+            let lower = peak[other];
+            let dip = lower - excess[i];
+            let separate = dip > SPLIT_DIP * lower && dip > SPLIT_SIGMA * sigma[i];
+            if !separate {
+                parent[other] = g;
             }
         }
-        members.sort_unstable();
-        out.push(members);
+        idx.push(p);
+        group_of.push(g);
     }
+    let mut out: Vec<Vec<usize>> = Vec::new();
+    let mut slot = vec![usize::MAX; parent.len()];
+    for (k, &i) in order.iter().enumerate() {
+        let g = root(&mut parent, group_of[k]);
+        if slot[g] == usize::MAX {
+            slot[g] = out.len();
+            out.push(Vec::new());
+        }
+        out[slot[g]].push(i);
+    }
+    for m in &mut out {
+        m.sort_unstable();
+    }
+    out.sort_by_key(|m| m[0]);
     out
 }
 
@@ -439,7 +490,9 @@ impl GasImage {
             .zip(&nz)
             .map(|(&a, &b)| a > alarm_z || b > alarm_z)
             .collect();
-        let found: Vec<Cluster> = clusters(&valid, &significant, det.cluster_link_deg.max(0.0))
+        let sigmas: Vec<f64> = scores.iter().map(|s| s.sigma_ppm_m).collect();
+        let link = det.cluster_link_deg.max(0.0);
+        let found: Vec<Cluster> = clusters(&valid, &significant, &excess, &sigmas, link)
             .into_iter()
             .map(|members| Cluster {
                 evidence: evidence(&members, &z, &nz),
@@ -681,6 +734,45 @@ mod tests {
             .leaks()
             .to_vec();
         assert_eq!(leaks.len(), 1, "{leaks:?}");
+    }
+
+    #[test]
+    fn two_close_wide_plumes_stay_two() {
+        // Noise-free dense readings (0.1° along, 0.5° across): the faint tails between the two
+        // plumes add up to significant neighbourhood evidence all the way across, so linkage
+        // alone makes one source of them.
+        let depth = flat(&W);
+        let cfg = PlannerConfig::default();
+        let blob = |pan: f64, tilt: f64, p0: f64, t0: f64, a: f64, s: f64| {
+            a * (-((pan - p0).powi(2) + (tilt - t0).powi(2)) / (2.0 * s * s)).exp()
+        };
+        let mut readings = Vec::new();
+        for k in 0..=20 {
+            let tilt = -5.0 + 0.5 * k as f64;
+            for j in 0..=200 {
+                let pan = -10.0 + j as f64 * 0.1;
+                let c = 1.9 * 4.0
+                    + blob(pan, tilt, 5.0, 1.0, 1500.0, 1.0)
+                    + blob(pan, tilt, -5.0, -2.0, 600.0, 1.0);
+                readings.push(Reading::at(readings.len() as f64 * 0.01, pan, tilt, c));
+            }
+        }
+        let leaks = GasImage::build(&readings, &W, &cfg, Some(&depth))
+            .leaks()
+            .to_vec();
+        assert_eq!(leaks.len(), 2, "{leaks:?}");
+        assert!((leaks[0].pan_deg - 5.0).abs() < 0.3 && (leaks[0].tilt_deg - 1.0).abs() < 0.3);
+        assert!((leaks[1].pan_deg + 5.0).abs() < 0.3 && (leaks[1].tilt_deg + 2.0).abs() < 0.3);
+        // Closer still, wider, with noise, on the 1° raster: a clear valley between them.
+        for seed in 0..5 {
+            let two = scan(&W, 1.0, 10 + seed, |p, t| {
+                blob(p, t, -3.5, 0.0, 400.0, 1.3) + blob(p, t, 3.5, 0.0, 250.0, 1.3)
+            });
+            let leaks = GasImage::build(&two, &W, &cfg, Some(&depth))
+                .leaks()
+                .to_vec();
+            assert_eq!(leaks.len(), 2, "seed {seed}: {leaks:?}");
+        }
     }
 
     #[test]

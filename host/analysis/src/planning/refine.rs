@@ -15,6 +15,8 @@ pub struct Refiner {
     window: Window,
     detector: OnlineDetector,
     done: Vec<[f64; 2]>,
+    /// The windows flown, for "once per place".
+    flown: Vec<Window>,
     region_id: usize,
 }
 
@@ -52,6 +54,7 @@ impl Refiner {
                 cfg.alarm_ppm_m,
             ),
             done: Vec::new(),
+            flown: Vec::new(),
             region_id,
         }
     }
@@ -59,6 +62,26 @@ impl Refiner {
     /// Locations already refined, `[pan, tilt]` degrees.
     pub fn refined(&self) -> &[[f64; 2]] {
         &self.done
+    }
+
+    /// Half-width of the fine raster around an excess seen on a line of level `risk`: where
+    /// the source can be. Across the lines, the next line samples everything beyond half the
+    /// spacing, so the source is within half a spacing plus a beam width (its tail reaches
+    /// this line, its centre may be nearer the next); along the line, within half the
+    /// distance the beam moves during one reading plus a beam width. Lines may run in either
+    /// direction, so the larger of the two; capped by `refine_radius_deg`, at least one beam
+    /// width. A medium line's excess (2° lines, 2° per reading) costs a 4° raster, a low
+    /// line's (4°, 4°) the full 6°.
+    pub fn half_width_deg(&self, risk: Risk) -> f64 {
+        let cap = self.cfg.refine_radius_deg.max(0.0);
+        let beam = self.cfg.beam_full_angle_deg.clamp(0.0, cap);
+        let Some(l) = self.cfg.level(risk) else {
+            return cap;
+        };
+        let rate = self.cfg.rmld_rate_hz.max(f64::MIN_POSITIVE);
+        let across = l.spacing_deg / 2.0 + beam;
+        let along = l.velocity_deg_s / rate / 2.0 + beam;
+        across.max(along).clamp(beam, cap)
     }
 
     /// Handles one reading taken while scanning a region of level `current_risk`; returns the
@@ -72,32 +95,29 @@ impl Refiner {
         if !verdict.alarm || !matches!(current_risk, Risk::Medium | Risk::Low) {
             return Vec::new();
         }
-        let rad = self.cfg.refine_radius_deg.max(0.0);
         let here = [r.pan_deg, r.tilt_deg];
-        if self
-            .done
-            .iter()
-            .any(|d| (d[0] - here[0]).hypot(d[1] - here[1]) <= rad)
-        {
+        if self.flown.iter().any(|w| w.contains(here, 1e-9)) {
             return Vec::new();
         }
         let Some(hi) = self.cfg.level(Risk::High) else {
             return Vec::new();
         };
+        let half = self.half_width_deg(current_risk);
         let local = Window {
             pan_deg: [
-                (here[0] - rad).max(self.window.pan_deg[0]),
-                (here[0] + rad).min(self.window.pan_deg[1]),
+                (here[0] - half).max(self.window.pan_deg[0]),
+                (here[0] + half).min(self.window.pan_deg[1]),
             ],
             tilt_deg: [
-                (here[1] - rad).max(self.window.tilt_deg[0]),
-                (here[1] + rad).min(self.window.tilt_deg[1]),
+                (here[1] - half).max(self.window.tilt_deg[0]),
+                (here[1] + half).min(self.window.tilt_deg[1]),
             ],
         };
         let Ok(plan) = path::plan_raster(&local, &hi, &self.limits) else {
             return Vec::new();
         };
         self.done.push(here);
+        self.flown.push(local);
         let mut segs: Vec<Segment> = plan
             .segments
             .into_iter()
@@ -178,6 +198,44 @@ mod tests {
             "once per location"
         );
         assert_eq!(rf.refined().len(), 1);
+    }
+
+    #[test]
+    fn the_fine_raster_covers_where_the_source_can_be() {
+        let cfg = PlannerConfig::default();
+        let w = Window {
+            pan_deg: [-20.0, 20.0],
+            tilt_deg: [-10.0, 10.0],
+        };
+        let rf = Refiner::for_window(&cfg, &w, None, &PtuLimits::default(), 0);
+        // Low: 4° lines, 4° per reading: half of that plus a beam width, capped at 3°.
+        assert!((rf.half_width_deg(Risk::Low) - 3.0).abs() < 1e-9);
+        // Medium: 2° lines, 2° per reading: 1° + 1.05°.
+        assert!((rf.half_width_deg(Risk::Medium) - 2.05).abs() < 1e-9);
+        let mut rf = rf;
+        let quiet = Reading::at(0.0, 0.0, 0.0, 8.0);
+        assert!(rf.on_reading(&quiet, Risk::Medium).is_empty());
+        let hot = Reading {
+            ppm_m: 500.0,
+            pan_deg: 5.0,
+            ..quiet
+        };
+        let segs = rf.on_reading(&hot, Risk::Medium);
+        let sweeps: Vec<_> = segs
+            .iter()
+            .filter_map(|s| match s {
+                Segment::Sweep { from, to, .. } => Some((*from, *to)),
+                _ => None,
+            })
+            .collect();
+        assert!(!sweeps.is_empty());
+        for (a, b) in &sweeps {
+            for p in [a, b] {
+                assert!((p[0] - 5.0).abs() <= 2.05 + 1e-9 && p[1].abs() <= 2.05 + 1e-9);
+            }
+        }
+        // Smaller than the low level's 6° square.
+        assert!(sweeps.len() < 6, "{sweeps:?}");
     }
 
     #[test]
