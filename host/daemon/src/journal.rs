@@ -87,6 +87,11 @@ pub struct JobSpec {
     pub depth_step_deg: f64,
     /// Planner settings in effect for the job (request overrides applied).
     pub planner: apache_analysis::planning::PlannerConfig,
+    /// The head's pose in the world when the job began (`None` in journals of older
+    /// daemons: the configuration's `[head]` then), so a job resumed after the head was
+    /// reconfigured keeps its own inspection point.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub head: Option<crate::config::HeadGeometry>,
 }
 
 /// How a job's depth map was made: which source, how long each part took.
@@ -586,6 +591,7 @@ mod tests {
             },
             depth_step_deg: 0.5,
             planner: Default::default(),
+            head: None,
         };
         j.commit(&Record::Start {
             spec: Box::new(spec.clone()),
@@ -635,6 +641,7 @@ mod tests {
             },
             depth_step_deg: 1.0,
             planner: Default::default(),
+            head: None,
         };
         let mut v = vec![
             Record::Start {

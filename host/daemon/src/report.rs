@@ -187,7 +187,7 @@ pub fn earlier_views(jobs_dir: &Path, except: u32) -> Vec<View> {
                     .ok()?;
             let head: HeadGeometry = serde_json::from_value(meta.get("head")?.clone()).ok()?;
             let finished = report.state == "done" || report.state == "incomplete";
-            (finished && report.job_id != except && !report.leaks.is_empty()).then(|| View {
+            (finished && report.job_id != except && !report.leaks.is_empty()).then_some(View {
                 job_id: report.job_id,
                 head,
                 leaks: report.leaks,
@@ -442,4 +442,91 @@ pub fn write_all(
         write_json(&dir.join("report.json"), &report),
     );
     errors
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A leak seen from `head` towards world point `p`.
+    fn leak_towards(head: &HeadGeometry, p: [f64; 3]) -> ReportLeak {
+        let d = [
+            p[0] - head.position_m[0],
+            p[1] - head.position_m[1],
+            p[2] - head.position_m[2],
+        ];
+        ReportLeak {
+            pan_deg: d[1].atan2(d[0]).to_degrees() - head.yaw_deg,
+            tilt_deg: d[2].atan2(d[0].hypot(d[1])).to_degrees(),
+            position_m: None,
+            peak_ppm_m: 500.0,
+            integrated_ppm_m_deg2: 0.0,
+            significance_sigma: 50.0,
+            readings: 10,
+            uncertainty_deg: 0.2,
+            range_m: Some([0.5, 8.0]),
+            position_sigma_m: None,
+            ambiguous: true,
+            from_refinement: false,
+        }
+    }
+
+    fn report_with(job_id: u32, leaks: Vec<ReportLeak>) -> Report {
+        let text = format!(
+            r#"{{"job_id": {job_id}, "strategy": "raster", "state": "done", "scan_time_s": 1,
+            "samples": 1, "window": {{"pan_deg": [-1, 1], "tilt_deg": [-1, 1]}}}}"#
+        );
+        let mut r = Report::from_json(text.as_bytes()).unwrap();
+        r.leaks = leaks;
+        r
+    }
+
+    #[test]
+    fn leaks_are_paired_with_the_matching_leak_of_another_pose_only() {
+        let (a, b) = (
+            HeadGeometry {
+                position_m: [0.0, 0.0, 1.0],
+                yaw_deg: 0.0,
+            },
+            HeadGeometry {
+                position_m: [0.0, -3.0, 1.0],
+                yaw_deg: 30.0,
+            },
+        );
+        let (src, other) = ([5.0, 0.5, 1.2], [5.0, -2.5, 0.3]);
+        // The earlier job from B saw both sources; this one from A sees the first and a third
+        // that B never saw.
+        let earlier = vec![
+            View {
+                job_id: 1,
+                head: b,
+                leaks: vec![leak_towards(&b, other), leak_towards(&b, src)],
+            },
+            // Same pose as this job: not a second view.
+            View {
+                job_id: 2,
+                head: a,
+                leaks: vec![leak_towards(&a, src)],
+            },
+        ];
+        let now = report_with(
+            3,
+            vec![leak_towards(&a, [4.0, 3.0, 2.0]), leak_towards(&a, src)],
+        );
+        let cfg = TriangulationConfig::default();
+        let t = triangulated(&now, &a, &earlier, &cfg);
+        assert_eq!(t.len(), 1, "{t:?}");
+        assert_eq!((t[0].leak, t[0].jobs.clone()), (1, vec![3, 1]));
+        let err = (0..3)
+            .map(|k| (t[0].position_m[k] - src[k]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(err < 1e-6, "{t:?}");
+        assert!((t[0].baseline_m - 3.0).abs() < 1e-9);
+        let off = TriangulationConfig {
+            enabled: false,
+            ..cfg
+        };
+        assert!(triangulated(&now, &a, &earlier, &off).is_empty());
+    }
 }

@@ -201,6 +201,7 @@ impl Inner {
             window,
             depth_step_deg: step,
             planner,
+            head: Some(self.cfg.head),
         })
     }
 
@@ -239,6 +240,7 @@ impl Inner {
             window,
             depth_step_deg: self.cfg.depth_resolution_deg,
             planner,
+            head: Some(self.cfg.head),
         })
     }
 }

@@ -619,7 +619,8 @@ fn start_recorder(inner: &Inner, spec: &JobSpec) -> Option<Recorder> {
         return None;
     }
     let path = inner.job_dir(spec.job_id).join(RECORDING_FILE);
-    match Recorder::start(&inner.foxglove, &path, cfg.queue, spec, inner.cfg.head) {
+    let head = spec.head.unwrap_or(inner.cfg.head);
+    match Recorder::start(&inner.foxglove, &path, cfg.queue, spec, head) {
         Ok(r) => Some(r),
         Err(e) => {
             tracing::warn!(error = %e, "job runs without a recording");
@@ -633,5 +634,89 @@ fn blocking<T>(f: impl FnOnce() -> T) -> T {
     match tokio::runtime::Handle::try_current().map(|h| h.runtime_flavor()) {
         Ok(tokio::runtime::RuntimeFlavor::MultiThread) => tokio::task::block_in_place(f),
         _ => f(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::journal::Refined;
+    use apache_analysis::planning::{PlannerConfig, PtuLimits, Window};
+
+    /// Two coarse lines 1° apart over a hot spot, background 8 ppm·m with a small wiggle.
+    fn lines() -> Vec<Reading> {
+        let mut out = Vec::new();
+        for (row, tilt) in [0.0, 1.0].into_iter().enumerate() {
+            for k in 0..100 {
+                let pan = -20.0 + 0.4 * k as f64;
+                let hot = (pan - 0.2 * row as f64).abs() < 0.5;
+                let wiggle = ((k * 7 + row * 3) % 11) as f64 * 0.2 - 1.0;
+                let ppm = if hot { 400.0 } else { 8.0 + wiggle };
+                out.push(Reading::at((row * 100 + k) as f64 * 0.05, pan, tilt, ppm));
+            }
+        }
+        out
+    }
+
+    fn refiner() -> Refiner {
+        let w = Window {
+            pan_deg: [-20.0, 20.0],
+            tilt_deg: [-10.0, 10.0],
+        };
+        Refiner::for_window(
+            &PlannerConfig::default(),
+            &w,
+            None,
+            &PtuLimits::default(),
+            0,
+        )
+    }
+
+    #[test]
+    fn a_restored_refiner_continues_as_the_uninterrupted_one() {
+        let rs = lines();
+        let kill = 100;
+        // Uninterrupted, noting what the journal would hold at the kill.
+        let mut whole = refiner();
+        let mut refined = Vec::new();
+        let mut after = Vec::new();
+        for (i, r) in rs.iter().enumerate() {
+            let segs = whole.on_reading(r, Risk::Low);
+            if i < kill && !segs.is_empty() {
+                refined.push(Refined {
+                    reading: i as u32 + 5,
+                    center_deg: *whole.refined().last().unwrap(),
+                });
+            }
+            if i >= kill {
+                after.push(segs);
+            }
+        }
+        assert_eq!(refined.len(), 1, "the first line refines once");
+        // Journal indices need not start at 0 (here 5, 6, ...).
+        let replay = Replay {
+            readings: rs[..kill].to_vec(),
+            reading_indices: (5..kill as u32 + 5).collect(),
+            refined: refined.clone(),
+            ..Replay::default()
+        };
+        let mut resumed = refiner();
+        restore_refiner(&mut resumed, &replay);
+        assert_eq!(resumed.refined(), &[refined[0].center_deg]);
+        let again: Vec<Vec<Segment>> = rs[kill..]
+            .iter()
+            .map(|r| resumed.on_reading(r, Risk::Low))
+            .collect();
+        assert_eq!(
+            again, after,
+            "the second line, 1° away, is not refined again"
+        );
+        assert_eq!(resumed.refined(), whole.refined());
+        // A refiner that forgot would fly the place a second time.
+        let mut fresh = refiner();
+        let twice = rs[kill..]
+            .iter()
+            .any(|r| !fresh.on_reading(r, Risk::Low).is_empty());
+        assert!(twice, "the test must tell a forgetful refiner apart");
     }
 }

@@ -15,6 +15,12 @@ use crate::record::Item;
 use crate::report::{self, ReportInputs};
 
 impl Job {
+    /// Where the head stood for this job (the configuration's `[head]` for a job journaled
+    /// by an older daemon).
+    fn head(&self) -> crate::config::HeadGeometry {
+        self.spec.head.unwrap_or(self.inner.cfg.head)
+    }
+
     pub(super) async fn report(&mut self, rp: Option<&RiskPlan>, state: &str) {
         let depth = self
             .grid
@@ -81,7 +87,7 @@ impl Job {
             },
             window: self.spec.window,
             planner: self.spec.planner.clone(),
-            head: self.inner.cfg.head,
+            head: self.head(),
             depth: self.depth_parts.as_ref().map(|d| report::ReportDepth {
                 source: d.source.clone(),
                 camera_time_s: d.camera_time_s,
@@ -110,12 +116,8 @@ impl Job {
         if self.inner.cfg.triangulation.enabled && !report.leaks.is_empty() {
             let (jobs, id) = (self.inner.cfg.data_dir.join("jobs"), self.id());
             let views = blocking(move || report::earlier_views(&jobs, id));
-            report.triangulated = report::triangulated(
-                &report,
-                &self.inner.cfg.head,
-                &views,
-                &self.inner.cfg.triangulation,
-            );
+            report.triangulated =
+                report::triangulated(&report, &self.head(), &views, &self.inner.cfg.triangulation);
         }
         for l in &report.leaks {
             let (Ok(pose), Ok(peak_ppm_m_x10)) = (
@@ -149,14 +151,7 @@ impl Job {
         let n_leaks = report.leaks.len() as u16;
         self.inner.update_job(self.id(), |j| j.leaks = n_leaks);
         let dir = self.inner.job_dir(self.id());
-        let mut errors = report::write_all(
-            &dir,
-            &report,
-            &self.readings,
-            &self.inner.cfg.head,
-            &gas,
-            rp,
-        );
+        let mut errors = report::write_all(&dir, &report, &self.readings, &self.head(), &gas, rp);
         if let Some(plan) = flown {
             let (w, cfg) = (self.spec.window, self.spec.planner.clone());
             let path = dir.join("coverage.png");

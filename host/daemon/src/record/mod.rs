@@ -283,6 +283,7 @@ mod tests {
             },
             depth_step_deg: 1.0,
             planner: PlannerConfig::default(),
+            head: None,
         }
     }
 

@@ -51,6 +51,22 @@ fn journaled_refinements(dir: &std::path::Path) -> Vec<serde_json::Value> {
         .collect()
 }
 
+/// Whether every leak of `b` has one of `a` within 1°.
+fn finds_leak_near(a: &serde_json::Value, b: &serde_json::Value) -> bool {
+    let pose = |l: &serde_json::Value| {
+        [
+            l["pan_deg"].as_f64().unwrap(),
+            l["tilt_deg"].as_f64().unwrap(),
+        ]
+    };
+    b["leaks"].as_array().unwrap().iter().all(|lb| {
+        a["leaks"].as_array().unwrap().iter().any(|la| {
+            let (p, q) = (pose(la), pose(lb));
+            (p[0] - q[0]).hypot(p[1] - q[1]) < 1.0
+        })
+    })
+}
+
 fn flags(r: &serde_json::Value) -> Vec<bool> {
     r["leaks"]
         .as_array()
@@ -117,22 +133,35 @@ async fn a_resumed_job_remembers_where_it_refined() {
             resumed["refinements"],
             flags(&resumed)
         );
-        // Not lost: the report still names every refinement; not flown twice: the journal
-        // asked for each place once, as the uninterrupted job did.
+        // Not lost: every refinement asked for before the kill is in the report, at its place.
         let again = resumed["refinements"].as_array().unwrap();
-        assert_eq!(again.len(), refs.len(), "{resumed}");
-        for (a, b) in refs.iter().zip(again) {
-            for k in 0..2 {
-                let (x, y) = (
-                    a["center_deg"][k].as_f64().unwrap(),
-                    b["center_deg"][k].as_f64().unwrap(),
-                );
-                assert!((x - y).abs() < 0.5, "{a} vs {b}");
-            }
-            assert_eq!(a["confirmed"], b["confirmed"]);
+        let journaled = journaled_refinements(&dir_b);
+        for r in journaled.iter().take(before) {
+            assert!(
+                again.iter().any(|a| a["center_deg"] == r["center_deg"]),
+                "refinement {r} lost: {resumed}"
+            );
         }
-        assert_eq!(journaled_refinements(&dir_b).len(), refs.len());
+        // Not flown twice: each place once (the refiner's rule), each one journaled once.
+        let radius = apache_analysis::planning::PlannerConfig::default().refine_radius_deg;
+        for (i, a) in again.iter().enumerate() {
+            for b in again.iter().skip(i + 1) {
+                let d = (0..2)
+                    .map(|k| {
+                        (a["center_deg"][k].as_f64().unwrap()
+                            - b["center_deg"][k].as_f64().unwrap())
+                        .powi(2)
+                    })
+                    .sum::<f64>()
+                    .sqrt();
+                assert!(d > radius, "{a} and {b} refine one place twice: {resumed}");
+            }
+        }
+        assert_eq!(journaled.len(), again.len(), "{resumed}");
+        // The leaks and their flags are the uninterrupted job's (the two runs' readings are
+        // not bit-identical, so the refinements' exact places may differ after the kill).
         assert_eq!(flags(&resumed), flags(&whole), "{resumed}");
+        assert!(finds_leak_near(&resumed, &whole), "{resumed}");
     };
     // The first simulator ends when its daemon shuts down; the test goes on with the other.
     let run_a = async {
