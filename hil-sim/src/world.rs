@@ -236,6 +236,12 @@ impl World {
         self.host_in[port.index()].extend_from_slice(bytes);
     }
 
+    /// Bytes onto a port's line toward the host, as a foreign device spliced into the line
+    /// would send them (tests of the host's checks of what devices send).
+    pub fn device_write(&mut self, port: Port, bytes: &[u8]) {
+        self.host_out[port.index()].extend_from_slice(bytes);
+    }
+
     /// Moves the bytes that have reached the host from a device into `out`.
     pub fn host_read(&mut self, port: Port, out: &mut Vec<u8>) {
         out.append(&mut self.host_out[port.index()]);

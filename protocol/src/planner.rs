@@ -188,6 +188,9 @@ pub enum RequestBody {
     },
     /// The planner link's counters (authentication and damaged frames).
     GetLinkStats,
+    /// The PTU link's counters as the daemon sees them: the firmware's replies and
+    /// telemetry it accepted and refused (unsigned, forged, replayed) and damaged frames.
+    GetPtuLinkStats,
 }
 
 /// The daemon's state.
@@ -428,6 +431,9 @@ pub enum ResponseBody {
     },
     /// Answer to `GetLinkStats`.
     LinkStats(LinkCounters),
+    /// Answer to `GetPtuLinkStats`: the same counters for the frames from the PTU (`signed`:
+    /// the daemon requires the firmware's signature).
+    PtuLinkStats(LinkCounters),
 }
 
 /// Capability: risk-based inspection.

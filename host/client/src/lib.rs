@@ -457,6 +457,15 @@ impl PlannerClient {
         }
     }
 
+    /// The daemon's counters of the frames from the PTU (the firmware's signatures accepted
+    /// and refused, damaged frames).
+    pub async fn ptu_link_stats(&self) -> Result<LinkCounters, ClientError> {
+        match self.call(RequestBody::GetPtuLinkStats).await? {
+            ResponseBody::PtuLinkStats(c) => Ok(c),
+            other => Err(unexpected("GetPtuLinkStats", &other)),
+        }
+    }
+
     /// Homes the PTU (returns when the daemon accepted the command).
     pub async fn home(&self) -> Result<(), ClientError> {
         self.expect_ok(RequestBody::Home, "Home").await
@@ -691,6 +700,7 @@ fn request_name(body: &RequestBody) -> &'static str {
         RequestBody::GetReport { .. } => "GetReport",
         RequestBody::ListJobs { .. } => "ListJobs",
         RequestBody::GetLinkStats => "GetLinkStats",
+        RequestBody::GetPtuLinkStats => "GetPtuLinkStats",
     }
 }
 

@@ -447,6 +447,7 @@ fn requests() -> Vec<(&'static str, Request)> {
         ),
         ("list_jobs", RequestBody::ListJobs { start: 0 }),
         ("get_link_stats", RequestBody::GetLinkStats),
+        ("get_ptu_link_stats", RequestBody::GetPtuLinkStats),
     ];
     bodies
         .into_iter()
@@ -594,6 +595,22 @@ fn head_to_planner() -> Vec<(&'static str, HeadToPlanner)> {
             ),
         ),
         (
+            "r_ptu_link_stats",
+            resp(
+                109,
+                ResponseBody::PtuLinkStats(LinkCounters {
+                    signed: true,
+                    accepted: 70_000,
+                    unsigned: 7,
+                    bad_tag: 8,
+                    replayed: 9,
+                    refused_other: 0,
+                    bad_crc: 1,
+                    bad_frames: 2,
+                }),
+            ),
+        ),
+        (
             "e_progress",
             HeadToPlanner::Event(Event::Progress {
                 job_id: 4,
@@ -656,6 +673,7 @@ const REQUEST_GOLDEN: &[(&str, &str, &str)] = &[
     ("get_report", "71 0c 04 01 80 03", "03 01 01 0b 71 0c 04 01 80 03 87 07 7c 14 00"),
     ("list_jobs", "72 0d 00", "03 01 01 03 72 0d 05 c5 99 25 a5 00"),
     ("get_link_stats", "73 0e", "03 01 01 07 73 0e fa be 54 a0 00"),
+    ("get_ptu_link_stats", "74 0f", "03 01 01 07 74 0f ab 18 12 98 00"),
 ];
 
 const HEAD_TO_PLANNER_GOLDEN: &[(&str, &str, &str)] = &[
@@ -672,6 +690,7 @@ const HEAD_TO_PLANNER_GOLDEN: &[(&str, &str, &str)] = &[
     ("r_nack_unauthenticated", "00 6a 07 08 0d 62 61 64 20 73 69 67 6e 61 74 75 72 65", "04 01 34 12 16 6a 07 08 0d 62 61 64 20 73 69 67 6e 61 74 75 72 65 90 1b 35 f3 00"),
     ("r_nack_corrupted", "00 6b 07 09 00", "04 01 34 12 04 6b 07 09 05 e8 20 10 83 00"),
     ("r_link_stats", "00 6c 08 01 ac 02 01 02 03 04 05 06", "04 01 34 12 10 6c 08 01 ac 02 01 02 03 04 05 06 14 65 22 0c 00"),
+    ("r_ptu_link_stats", "00 6d 09 01 f0 a2 04 07 08 09 00 01 02", "04 01 34 12 0a 6d 09 01 f0 a2 04 07 08 09 07 01 02 0c bd 1f 8c 00"),
     ("e_progress", "01 00 04 02 0a c8 01", "05 01 34 12 01 0a 04 02 0a c8 01 39 29 46 c1 00"),
     ("e_gas_reading", "01 01 04 4d b9 60 a0 1f ef 2e a4 13", "14 01 34 12 01 01 04 4d b9 60 a0 1f ef 2e a4 13 d7 45 ad 3f 00"),
     ("e_leak_found", "01 02 04 c0 3e d0 0f de 86 03 01 90 35 bf 0c cc 08", "19 01 34 12 01 02 04 c0 3e d0 0f de 86 03 01 90 35 bf 0c cc 08 4c 38 57 ca 00"),
@@ -995,6 +1014,45 @@ fn signed_ptu_frame_golden() {
     assert!(matches!(
         out[..],
         [Err(frame::FrameError::Unauthenticated(_))]
+    ));
+}
+
+/// A signed firmware frame, byte for byte: a `State` (telemetry, the largest reply) signed
+/// by the firmware as `PTU_FIRMWARE_LINK_ID`, within `MAX_PTU_FRAME`, accepted by the
+/// daemon's verifier (firmware link only) and refused as a replay the second time.
+#[test]
+fn signed_ptu_telemetry_golden() {
+    use apache_protocol::ptu::PTU_FIRMWARE_LINK_ID;
+    use apache_protocol::sign::{Key, Signer, Verifier};
+    let key = Key::new([0x5a; 32]);
+    let mut signer = Signer::new(key.clone(), PTU_FIRMWARE_LINK_ID, 0x0001_0000);
+    let msg = PtuReply::State(state());
+    let mut buf = [0u8; frame::MAX_PTU_FRAME];
+    let n = frame::encode_signed(0x0102, &msg, &mut signer, &mut buf).unwrap();
+    let want = "15 02 02 01 02 95 9a ef 3a f1 c0 01 8a 6a a0 9c 01 f3 03 83 02 03 11 01 02 01 01 01 01 01 0d a9 fb 42 b2 71 14 a5 2c 11 6d 57 57 00";
+    if hex(&buf[..n]) != want {
+        eprintln!("GOLDEN signed_ptu_state frame=\"{}\"", hex(&buf[..n]));
+        if printing() {
+            return;
+        }
+    }
+    assert_eq!(hex(&buf[..n]), want);
+    let mut dec: Decoder<PtuReply, { frame::MAX_PTU_FRAME }> = Decoder::new();
+    let mut v: Verifier<1> = Verifier::new(key, 0).only_from(PTU_FIRMWARE_LINK_ID);
+    let out: Vec<_> = buf[..n]
+        .iter()
+        .filter_map(|b| dec.push_verified(*b, &mut v))
+        .collect();
+    assert_eq!(out, vec![Ok((0x0102, msg))]);
+    let again: Vec<_> = buf[..n]
+        .iter()
+        .filter_map(|b| dec.push_verified(*b, &mut v))
+        .collect();
+    assert!(matches!(
+        again[..],
+        [Err(frame::FrameError::Unauthenticated(
+            apache_protocol::sign::SignError::Stale { .. }
+        ))]
     ));
 }
 

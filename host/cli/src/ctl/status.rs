@@ -18,9 +18,12 @@ struct StatusJson {
     job: Option<u32>,
     /// The planner link's counters; absent from a daemon that does not report them.
     link: Option<LinkJson>,
+    /// The counters of the frames from the PTU as the daemon checked them (the firmware's
+    /// signatures); absent from a daemon that does not report them.
+    ptu_link: Option<LinkJson>,
 }
 
-/// The planner link counters in `status --json`.
+/// The counters of one link in `status --json`.
 #[derive(Debug, Serialize)]
 struct LinkJson {
     signed: bool,
@@ -37,16 +40,8 @@ struct LinkJson {
 pub async fn run(client: &PlannerClient, json: bool) -> anyhow::Result<u8> {
     let s = client.status().await?;
     // A daemon without the request answers with a Nack; the status stands without it.
-    let link = client.link_stats().await.ok().map(|c| LinkJson {
-        signed: c.signed,
-        accepted: c.accepted,
-        unsigned: c.unsigned,
-        bad_tag: c.bad_tag,
-        replayed: c.replayed,
-        refused_other: c.refused_other,
-        bad_crc: c.bad_crc,
-        bad_frames: c.bad_frames,
-    });
+    let link = client.link_stats().await.ok().map(LinkJson::from);
+    let ptu_link = client.ptu_link_stats().await.ok().map(LinkJson::from);
     let out = StatusJson {
         state: s.state.as_str(),
         pan_deg: mdeg_to_deg(s.pose.pan),
@@ -55,6 +50,7 @@ pub async fn run(client: &PlannerClient, json: bool) -> anyhow::Result<u8> {
         faults: fault_names(s.faults),
         job: s.job,
         link,
+        ptu_link,
     };
     if json {
         print_json(&out)?;
@@ -75,22 +71,47 @@ pub async fn run(client: &PlannerClient, json: bool) -> anyhow::Result<u8> {
     println!("faults  {faults}");
     println!("job     {job}");
     if let Some(l) = &out.link {
-        println!(
-            "link    {}  accepted {}  refused: unsigned {} bad tag {} replayed {} other {}  \
+        println!("link    {}", l.line());
+    }
+    if let Some(l) = &out.ptu_link {
+        println!("ptu     {}", l.line());
+    }
+    Ok(0)
+}
+
+impl From<apache_protocol::planner::LinkCounters> for LinkJson {
+    fn from(c: apache_protocol::planner::LinkCounters) -> Self {
+        Self {
+            signed: c.signed,
+            accepted: c.accepted,
+            unsigned: c.unsigned,
+            bad_tag: c.bad_tag,
+            replayed: c.replayed,
+            refused_other: c.refused_other,
+            bad_crc: c.bad_crc,
+            bad_frames: c.bad_frames,
+        }
+    }
+}
+
+impl LinkJson {
+    /// The counters as one line of `status`.
+    fn line(&self) -> String {
+        format!(
+            "{}  accepted {}  refused: unsigned {} bad tag {} replayed {} other {}  \
              damaged: crc {} other {}",
-            if l.signed {
+            if self.signed {
                 "signed"
             } else {
                 "UNAUTHENTICATED"
             },
-            l.accepted,
-            l.unsigned,
-            l.bad_tag,
-            l.replayed,
-            l.refused_other,
-            l.bad_crc,
-            l.bad_frames
-        );
+            self.accepted,
+            self.unsigned,
+            self.bad_tag,
+            self.replayed,
+            self.refused_other,
+            self.bad_crc,
+            self.bad_frames
+        )
     }
-    Ok(0)
 }

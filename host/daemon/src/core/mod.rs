@@ -236,6 +236,7 @@ impl Inner {
             } => self.report_chunk(job_id, part, offset),
             R::ListJobs { start } => self.list_jobs(start),
             R::GetLinkStats => ResponseBody::LinkStats(self.link.counters()),
+            R::GetPtuLinkStats => ResponseBody::PtuLinkStats(self.devices.ptu.link_counters()),
         }
     }
 

@@ -16,6 +16,13 @@
 //! (so a restarted daemon's counters continue above its predecessor's), and a firmware
 //! provisioned with the same key runs nothing else. Refusals (`Nack(Unauthenticated)`:
 //! a key mismatch, or frames a forger sent) are counted and logged at WARN.
+//!
+//! The other direction too: with a key, every frame from the firmware (Acks, Nacks and
+//! telemetry) must be signed as [`PTU_FIRMWARE_LINK_ID`] with a counter above the last one
+//! accepted ([`ReplyCheck`], kept across reconnects). An unsigned, forged or replayed frame
+//! is counted, logged at WARN and dropped before it is decoded: it answers no command and
+//! never changes the pose or the E-stop state the daemon sees. A line that carries only such
+//! frames is a silent PTU (link loss: the job pauses).
 
 use std::collections::HashMap;
 use std::future::Future;
@@ -25,9 +32,12 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use apache_protocol::frame::{self, FrameDecoder, MAX_PTU_FRAME};
-use apache_protocol::ptu::{NackCode, PtuCommand, PtuReply, PtuState, PTU_HOST_LINK_ID};
-use apache_protocol::sign::{Key, Signer};
+use apache_protocol::frame::{self, FrameDecoder, FrameError, RawFrame, MAX_PTU_FRAME};
+use apache_protocol::planner::LinkCounters;
+use apache_protocol::ptu::{
+    NackCode, PtuCommand, PtuReply, PtuState, PTU_FIRMWARE_LINK_ID, PTU_HOST_LINK_ID,
+};
+use apache_protocol::sign::{Key, SignError, Signer, Verifier};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::sync::{mpsc, oneshot, watch};
 use tokio::time::{Instant, MissedTickBehavior};
@@ -91,34 +101,136 @@ pub trait PtuOpener: Send + Sync + 'static {
     fn describe(&self) -> String;
 }
 
+/// The daemon's check of the frames that come from the PTU, and its counts of what it
+/// refused; one per PTU link, shared by every transport the link reopens (so a frame
+/// captured before a reconnect is still a replay after it).
+#[derive(Debug)]
+pub struct ReplyCheck {
+    /// With a key: the verifier of the firmware's signatures (firmware link id only).
+    verifier: Option<Mutex<Verifier<1>>>,
+    /// Frames that failed their CRC.
+    bad_crc: AtomicU32,
+    /// Other damaged or undecodable frames.
+    bad_frames: AtomicU32,
+}
+
+impl ReplyCheck {
+    /// With a `key`, frames count only when signed by the firmware with that key; without
+    /// one every intact frame counts.
+    ///
+    /// The floor is 0: the firmware's counters come from its own store, not a clock the
+    /// daemon shares, so a restarted daemon accepts the first signed frame it sees and
+    /// only newer ones after it.
+    pub fn new(key: Option<Key>) -> Self {
+        Self {
+            verifier: key.map(|k| Mutex::new(Verifier::new(k, 0).only_from(PTU_FIRMWARE_LINK_ID))),
+            bad_crc: AtomicU32::new(0),
+            bad_frames: AtomicU32::new(0),
+        }
+    }
+
+    /// Whether `raw` may be decoded: always without a key, else only if its signature is
+    /// the firmware's and newer than the last one accepted. A refusal is counted and
+    /// logged at WARN (the first and then every hundredth: a forger may send many).
+    pub fn accept(&self, raw: &RawFrame<'_>) -> bool {
+        let Some(v) = &self.verifier else {
+            return true;
+        };
+        let mut v = v.lock().unwrap_or_else(|e| e.into_inner());
+        match raw.verify(&mut *v) {
+            Ok(()) => true,
+            Err(e) => {
+                let refused = v.stats().refused();
+                if refused % 100 == 1 {
+                    tracing::warn!(
+                        error = %e,
+                        refused,
+                        "refused a frame from the PTU link: {} (someone else writes the                          daemon's side of the line, or the firmware's key differs)",
+                        why(&e)
+                    );
+                }
+                false
+            }
+        }
+    }
+
+    /// Counts a frame that did not survive the line.
+    fn damaged(&self, e: &FrameError) {
+        let c = if *e == FrameError::BadCrc {
+            &self.bad_crc
+        } else {
+            &self.bad_frames
+        };
+        c.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// What was accepted and refused so far.
+    pub fn counters(&self) -> LinkCounters {
+        let mut c = LinkCounters {
+            signed: self.verifier.is_some(),
+            bad_crc: self.bad_crc.load(Ordering::Relaxed),
+            bad_frames: self.bad_frames.load(Ordering::Relaxed),
+            ..LinkCounters::default()
+        };
+        if let Some(v) = &self.verifier {
+            let st = v.lock().unwrap_or_else(|e| e.into_inner()).stats();
+            c.accepted = st.accepted;
+            c.unsigned = st.unsigned;
+            c.bad_tag = st.bad_tag;
+            c.replayed = st.stale;
+            c.refused_other = st.too_many_links.saturating_add(st.wrong_link);
+        }
+        c
+    }
+}
+
+/// A few words on a refusal, for the log.
+fn why(e: &SignError) -> &'static str {
+    match e {
+        SignError::Unsigned => "unsigned",
+        SignError::BadTag => "forged or damaged",
+        SignError::Stale { .. } => "replayed",
+        SignError::WrongLink(_) => "not signed as the firmware (a reflected frame?)",
+        _ => "refused",
+    }
+}
+
 /// The PTU protocol in COBS frames over a byte stream (serial, pty, in-memory duplex).
 pub struct FramedTransport {
     stream: BoxStream,
     /// Signs every outgoing frame (a key is configured).
     signer: Option<Signer>,
+    /// Checks every incoming frame (the firmware's signature, with a key).
+    check: Arc<ReplyCheck>,
     decoder: Box<FrameDecoder<MAX_PTU_FRAME>>,
     pending: std::collections::VecDeque<PtuReply>,
     buf: Box<[u8; 512]>,
-    /// Damaged or undecodable frames seen (byte loss on the line).
-    pub bad_frames: u64,
 }
 
 impl FramedTransport {
-    /// Wraps an open stream; frames go out unsigned.
+    /// Wraps an open stream; frames go out unsigned and any intact reply is taken.
     pub fn new(stream: BoxStream) -> Self {
         Self::signed(stream, None)
     }
 
     /// Wraps an open stream; with a `key`, every frame goes out signed as
-    /// [`PTU_HOST_LINK_ID`] with a counter from the wall clock.
+    /// [`PTU_HOST_LINK_ID`] with a counter from the wall clock, and only frames the
+    /// firmware signed with it come in.
     pub fn signed(stream: BoxStream, key: Option<Key>) -> Self {
+        let check = Arc::new(ReplyCheck::new(key.clone()));
+        Self::checked(stream, key, check)
+    }
+
+    /// As [`FramedTransport::signed`], checking incoming frames with `check` (the link's
+    /// one, shared across reopens).
+    pub fn checked(stream: BoxStream, key: Option<Key>, check: Arc<ReplyCheck>) -> Self {
         Self {
             stream,
             signer: key.map(|k| Signer::new(k, PTU_HOST_LINK_ID, now_us())),
+            check,
             decoder: Box::new(FrameDecoder::new()),
             pending: Default::default(),
             buf: Box::new([0; 512]),
-            bad_frames: 0,
         }
     }
 }
@@ -153,11 +265,13 @@ impl PtuTransport for FramedTransport {
             for &b in &self.buf[..n] {
                 match self.decoder.push(b) {
                     None => {}
+                    // The signature first: a refused frame's payload is never looked at.
+                    Some(Ok(raw)) if !self.check.accept(&raw) => {}
                     Some(Ok(raw)) => match frame::decode::<PtuReply>(raw) {
                         Ok((_, reply)) => self.pending.push_back(reply),
-                        Err(_) => self.bad_frames += 1,
+                        Err(e) => self.check.damaged(&e),
                     },
-                    Some(Err(_)) => self.bad_frames += 1,
+                    Some(Err(e)) => self.check.damaged(&e),
                 }
             }
         }
@@ -173,17 +287,18 @@ fn now_us() -> u64 {
 }
 
 /// Opens a [`FramedTransport`] through a [`Connector`], signing with the key if one is
-/// given.
-pub struct FramedOpener(pub Arc<dyn Connector>, pub Option<Key>);
+/// given and checking what comes back with the link's [`ReplyCheck`].
+pub struct FramedOpener(pub Arc<dyn Connector>, pub Option<Key>, pub Arc<ReplyCheck>);
 
 impl PtuOpener for FramedOpener {
     type Transport = FramedTransport;
 
     async fn open(&self) -> io::Result<FramedTransport> {
         // One attempt: the driver's own loop retries with backoff.
-        Ok(FramedTransport::signed(
+        Ok(FramedTransport::checked(
             self.0.open().await?,
             self.1.clone(),
+            self.2.clone(),
         ))
     }
 
@@ -278,6 +393,8 @@ pub struct Ptu {
     shared: Arc<Shared>,
     state: watch::Receiver<Option<(Instant, PtuState)>>,
     link: watch::Receiver<LinkState>,
+    /// The check of incoming frames (framed links only).
+    replies: Option<Arc<ReplyCheck>>,
 }
 
 impl Ptu {
@@ -304,7 +421,10 @@ impl Ptu {
                 }
             },
         };
-        Self::spawn(FramedOpener(connector, key), cfg)
+        let check = Arc::new(ReplyCheck::new(key.clone()));
+        let mut ptu = Self::spawn(FramedOpener(connector, key, check.clone()), cfg);
+        ptu.replies = Some(check);
+        ptu
     }
 
     /// Starts a driver over a CAN bus.
@@ -331,6 +451,7 @@ impl Ptu {
             shared,
             state,
             link,
+            replies: None,
         }
     }
 
@@ -348,6 +469,14 @@ impl Ptu {
     /// mismatch between daemon and firmware, or a forger's frames answered on the line.
     pub fn unauthenticated_nacks(&self) -> u32 {
         self.shared.unauthenticated.load(Ordering::Relaxed)
+    }
+
+    /// What the daemon accepted and refused of the frames from the PTU (`GetPtuLinkStats`);
+    /// the default (nothing counted, unsigned) for a link without framing (CAN).
+    pub fn link_counters(&self) -> LinkCounters {
+        self.replies
+            .as_ref()
+            .map_or_else(LinkCounters::default, |c| c.counters())
     }
 
     /// The controller session id this driver's heartbeats carry.

@@ -1,7 +1,9 @@
 //! The signed PTU link and the firmware's non-volatile E-stop latch, daemon and simulated
 //! firmware together (in memory, paused clock): with the key provisioned on both ends the
 //! head works, a foreign `SetLimits` or jog written onto the PTU line is refused and
-//! counted by the firmware; an E-stop survives a firmware reset and a daemon restart.
+//! counted by the firmware; forged telemetry written toward the daemon is refused and
+//! counted by the daemon and changes nothing it sees; a PTU signing with another key is a
+//! lost PTU; an E-stop survives a firmware reset and a daemon restart.
 
 use std::time::Duration;
 
@@ -9,8 +11,13 @@ use crate::common::*;
 use apache_daemon::devices::Devices;
 use apache_hil_sim::world::{Port, WorldConfig};
 use apache_protocol::frame::{encode, encode_signed, MAX_PTU_FRAME};
-use apache_protocol::planner::{HeadState, RequestBody, ResponseBody, Status};
-use apache_protocol::ptu::{Limits, PanTilt, PtuCommand, PTU_HOST_LINK_ID};
+use apache_protocol::planner::{
+    HeadFault, HeadState, LinkCounters, RequestBody, ResponseBody, Status,
+};
+use apache_protocol::ptu::{
+    Limits, PanTilt, PtuCommand, PtuReply, PtuState, StateFlags, PTU_FIRMWARE_LINK_ID,
+    PTU_HOST_LINK_ID,
+};
 use apache_protocol::sign::{Key, Signer};
 
 const KEY_HEX: &str = "3f2a9c0d11b7e4f5a6c8d9e0f1a2b3c4d5e6f708192a3b4c5d6e7f8091a2b3c4";
@@ -184,6 +191,122 @@ async fn estop_survives_a_firmware_reset_and_a_daemon_restart() {
         assert_eq!(c.request(RequestBody::ClearEStop).await, ResponseBody::Ok);
         assert!(!control.with(|w| w.ptu.controller().estop_command_latched()));
         home(&mut c).await;
+        d.shutdown().await;
+    };
+    drive(runner, &dir, test).await;
+}
+
+/// A frame as the PTU would send it, after a lone delimiter (it ends whatever partial frame
+/// of the firmware's is on the line, as a device spliced into it would).
+fn reply_frame(reply: &PtuReply, signer: Option<&mut Signer>) -> Vec<u8> {
+    let mut buf = [0u8; MAX_PTU_FRAME];
+    let n = match signer {
+        Some(s) => encode_signed(0x0101, reply, s, &mut buf).unwrap(),
+        None => encode(0x0101, reply, &mut buf).unwrap(),
+    };
+    let mut out = vec![0u8];
+    out.extend_from_slice(&buf[..n]);
+    out
+}
+
+async fn ptu_counters(c: &mut Client) -> LinkCounters {
+    match c.request(RequestBody::GetPtuLinkStats).await {
+        ResponseBody::PtuLinkStats(s) => s,
+        other => panic!("{other:?}"),
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn forged_telemetry_on_a_signed_ptu_link_is_refused_and_counted() {
+    let (dir, wc, cfg) = keyed_rig("ptu-forged-telemetry");
+    let (h, runner) = sim(world(wc));
+    let control = h.control.clone();
+    let test = async {
+        let (d, mut c) = start(h, &cfg).await;
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        home(&mut c).await;
+        let goto = RequestBody::GoTo {
+            target: PanTilt::new(10_000, 5_000),
+            speed: 0,
+        };
+        assert_eq!(c.request(goto).await, ResponseBody::Ok);
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let before = ptu_counters(&mut c).await;
+        assert!(before.signed);
+        assert!(before.accepted > 100, "{before:?}");
+        assert_eq!(
+            (
+                before.unsigned,
+                before.bad_tag,
+                before.replayed,
+                before.refused_other
+            ),
+            (0, 0, 0, 0),
+            "the firmware's own frames are all accepted: {before:?}"
+        );
+        // Forged telemetry: the head far away and E-stopped, then "not E-stopped" at 0/0;
+        // unsigned, signed with another key, signed with the right key as the host (a
+        // reflected frame) and signed by the firmware with an old counter (a replay).
+        let flags = StateFlags(StateFlags::HOMED | StateFlags::ESTOP);
+        let far = PtuReply::State(PtuState {
+            position: PanTilt::new(-120_000, 40_000),
+            flags,
+            ..PtuState::default()
+        });
+        let calm = PtuReply::State(PtuState {
+            position: PanTilt::new(0, 0),
+            flags: StateFlags(StateFlags::HOMED),
+            ..PtuState::default()
+        });
+        let key = Key::from_hex(KEY_HEX).unwrap();
+        let mut other_key = Signer::new(Key::new([9; 32]), PTU_FIRMWARE_LINK_ID, u64::MAX / 2);
+        let mut as_host = Signer::new(key.clone(), PTU_HOST_LINK_ID, u64::MAX / 2);
+        let mut replayer = Signer::new(key, PTU_FIRMWARE_LINK_ID, 0);
+        let mut bytes = Vec::new();
+        for r in [&far, &calm] {
+            bytes.extend(reply_frame(r, None));
+            bytes.extend(reply_frame(r, Some(&mut other_key)));
+            bytes.extend(reply_frame(r, Some(&mut as_host)));
+            bytes.extend(reply_frame(r, Some(&mut replayer)));
+        }
+        control.with(|w| w.device_write(Port::Ptu, &bytes));
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let after = ptu_counters(&mut c).await;
+        assert_eq!(after.unsigned, 2, "{after:?}");
+        assert_eq!(after.bad_tag, 2, "{after:?}");
+        assert_eq!(after.refused_other, 2, "{after:?}");
+        assert_eq!(after.replayed, 2, "{after:?}");
+        assert!(after.accepted > before.accepted, "telemetry goes on");
+        // The daemon's view never took the forged pose or E-stop.
+        assert_eq!(d.state(), HeadState::Idle);
+        let s = status(&mut c).await;
+        assert!(
+            (s.pose.pan - 10_000).abs() < 100 && (s.pose.tilt - 5_000).abs() < 100,
+            "{:?}",
+            s.pose
+        );
+        d.shutdown().await;
+    };
+    drive(runner, &dir, test).await;
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_ptu_signing_with_another_key_is_a_lost_link() {
+    let (dir, mut wc, cfg) = keyed_rig("ptu-other-key");
+    wc.ptu.provision_key(&Key::new([7; 32]));
+    let (h, runner) = sim(world(wc));
+    let test = async {
+        let (d, mut c) = start(h, &cfg).await;
+        // Past the daemon's start-up grace, after which an absent PTU is a fault.
+        tokio::time::sleep(Duration::from_secs(3)).await;
+        let s = status(&mut c).await;
+        assert!(
+            s.faults & HeadFault::PtuLost.bit() != 0,
+            "every frame from the PTU refused: the PTU counts as lost ({s:?})"
+        );
+        let n = ptu_counters(&mut c).await;
+        assert_eq!(n.accepted, 0, "{n:?}");
+        assert!(n.bad_tag > 10, "{n:?}");
         d.shutdown().await;
     };
     drive(runner, &dir, test).await;
