@@ -20,7 +20,7 @@ use apache_firmware::{
     AxisInputs, AxisIo, CanBus, Config, Controller, Hardware, LinkKey, QueueSerial, RamStore,
 };
 use apache_protocol::can::CanFrame;
-use apache_protocol::frame::FRAME_CRC;
+use apache_protocol::frame;
 use apache_protocol::ptu::{Limits, PTU_HOST_LINK_ID};
 use apache_protocol::sign::{Key, Signer};
 use libfuzzer_sys::fuzz_target;
@@ -114,46 +114,11 @@ fn tick(c: &mut Ctl) {
     hw.serial.tx.clear();
 }
 
-/// COBS-stuffs `raw` and appends the delimiter.
-fn cobs(raw: &[u8]) -> Vec<u8> {
-    let mut out = vec![0u8];
-    let (mut code_idx, mut code) = (0usize, 1u8);
-    for &b in raw {
-        if b == 0 {
-            out[code_idx] = code;
-            code_idx = out.len();
-            out.push(0);
-            code = 1;
-        } else {
-            out.push(b);
-            code += 1;
-            if code == 0xFF {
-                out[code_idx] = code;
-                code_idx = out.len();
-                out.push(0);
-                code = 1;
-            }
-        }
-    }
-    out[code_idx] = code;
-    out.push(0);
-    out
-}
-
 /// A frame around `payload` with a valid CRC: version 1, or version 2 signed by `signer`.
-fn frame(seq: u16, payload: &[u8], signer: Option<&mut Signer>) -> Vec<u8> {
-    let [lo, hi] = seq.to_le_bytes();
-    let version = if signer.is_some() { 2 } else { 1 };
-    let mut raw = vec![version, lo, hi];
-    raw.extend_from_slice(payload);
-    if let Some(s) = signer {
-        let mut t = s.begin();
-        t.update(&raw);
-        raw.extend_from_slice(&t.finish().to_bytes());
-    }
-    let crc = FRAME_CRC.checksum(&raw);
-    raw.extend_from_slice(&crc.to_le_bytes());
-    cobs(&raw)
+fn framed(seq: u16, payload: &[u8], signer: Option<&mut Signer>) -> Vec<u8> {
+    let mut buf = [0u8; 2048];
+    let n = frame::encode_payload(seq, payload, signer, &mut buf).expect("room for any payload");
+    buf[..n].to_vec()
 }
 
 fn within(inner: &Limits, outer: &Limits) -> bool {
@@ -182,9 +147,9 @@ fuzz_target!(|data: &[u8]| {
             (payload.to_vec(), payload.to_vec())
         } else if flags & 1 != 0 {
             signed += 1;
-            (frame(seq, payload, None), frame(seq, payload, Some(&mut signer)))
+            (framed(seq, payload, None), framed(seq, payload, Some(&mut signer)))
         } else {
-            let f = frame(seq, payload, None);
+            let f = framed(seq, payload, None);
             (f.clone(), f)
         };
         open.hardware_mut().serial.rx.extend(&to_open);

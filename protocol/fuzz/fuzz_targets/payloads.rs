@@ -6,52 +6,18 @@
 //! decoded must re-encode within its link's `MAX_*_FRAME` and decode back to itself.
 #![no_main]
 
-use apache_protocol::frame::{self, FrameDecoder, FRAME_CRC, MAX_PLANNER_FRAME, MAX_PTU_FRAME};
+use apache_protocol::frame::{self, FrameDecoder, MAX_PLANNER_FRAME, MAX_PTU_FRAME};
 use apache_protocol::planner::{HeadToPlanner, Request};
 use apache_protocol::ptu::{PtuCommand, PtuReply};
 use apache_protocol::sign::{Key, Signer, Verifier};
 use libfuzzer_sys::fuzz_target;
 use serde::{de::DeserializeOwned, Serialize};
 
-/// COBS-stuffs `raw` and appends the delimiter.
-fn cobs(raw: &[u8]) -> Vec<u8> {
-    let mut out = vec![0u8];
-    let (mut code_idx, mut code) = (0usize, 1u8);
-    for &b in raw {
-        if b == 0 {
-            out[code_idx] = code;
-            code_idx = out.len();
-            out.push(0);
-            code = 1;
-        } else {
-            out.push(b);
-            code += 1;
-            if code == 0xFF {
-                out[code_idx] = code;
-                code_idx = out.len();
-                out.push(0);
-                code = 1;
-            }
-        }
-    }
-    out[code_idx] = code;
-    out.push(0);
-    out
-}
-
 /// A frame around `payload` with a valid CRC: version 1, or version 2 signed by `signer`.
 fn frame_around(seq: u16, payload: &[u8], signer: Option<&mut Signer>) -> Vec<u8> {
-    let [lo, hi] = seq.to_le_bytes();
-    let mut raw = vec![if signer.is_some() { 2 } else { 1 }, lo, hi];
-    raw.extend_from_slice(payload);
-    if let Some(s) = signer {
-        let mut t = s.begin();
-        t.update(&raw);
-        raw.extend_from_slice(&t.finish().to_bytes());
-    }
-    let crc = FRAME_CRC.checksum(&raw);
-    raw.extend_from_slice(&crc.to_le_bytes());
-    cobs(&raw)
+    let mut buf = [0u8; 2048];
+    let n = frame::encode_payload(seq, payload, signer, &mut buf).expect("room for any payload");
+    buf[..n].to_vec()
 }
 
 /// Decodes `wire` (one frame) with a decoder big enough for any payload.

@@ -308,6 +308,39 @@ pub fn encode_signed<T: Serialize + ?Sized>(
     encode_with(w, SIGNED_VERSION, seq, msg)
 }
 
+/// Frames `payload`, bytes already serialised (or any bytes: fuzzers and tests build
+/// frames around arbitrary content this way), with sequence number `seq`: version 1, or
+/// version 2 signed by `signer`; returns the frame's length in `out`.
+///
+/// ```
+/// use apache_protocol::frame::{encode, encode_payload};
+///
+/// let (mut a, mut b) = ([0u8; 32], [0u8; 32]);
+/// let n = encode(7, &42u32, &mut a).unwrap();
+/// let m = encode_payload(7, &postcard::to_slice(&42u32, &mut [0u8; 8]).unwrap(), None, &mut b);
+/// assert_eq!(a[..n], b[..m.unwrap()]);
+/// ```
+pub fn encode_payload(
+    seq: u16,
+    payload: &[u8],
+    signer: Option<&mut Signer>,
+    out: &mut [u8],
+) -> Result<usize, FrameError> {
+    let mut w = CobsWriter::new(out);
+    let version = match signer {
+        Some(s) => {
+            w.tag = Some(s.begin());
+            SIGNED_VERSION
+        }
+        None => PROTOCOL_VERSION,
+    };
+    let [lo, hi] = seq.to_le_bytes();
+    for b in [version, lo, hi].into_iter().chain(payload.iter().copied()) {
+        w.push_raw(b);
+    }
+    w.finish()
+}
+
 fn encode_with<T: Serialize + ?Sized>(
     mut w: CobsWriter<'_>,
     version: u8,
