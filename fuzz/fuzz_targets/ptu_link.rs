@@ -147,7 +147,10 @@ fuzz_target!(|data: &[u8]| {
             (payload.to_vec(), payload.to_vec())
         } else if flags & 1 != 0 {
             signed += 1;
-            (framed(seq, payload, None), framed(seq, payload, Some(&mut signer)))
+            (
+                framed(seq, payload, None),
+                framed(seq, payload, Some(&mut signer)),
+            )
         } else {
             let f = framed(seq, payload, None);
             (f.clone(), f)
@@ -159,7 +162,11 @@ fuzz_target!(|data: &[u8]| {
             tick(&mut open);
             tick(&mut keyed);
             let env = open.config().envelope;
-            assert!(within(open.limits(), &env), "limits {:?} beyond {env:?}", open.limits());
+            assert!(
+                within(open.limits(), &env),
+                "limits {:?} beyond {env:?}",
+                open.limits()
+            );
             if open.homed() {
                 let l = *open.limits();
                 let r = open.reference_deg();
@@ -175,7 +182,11 @@ fuzz_target!(|data: &[u8]| {
         }
     }
     // Only the frames signed here reached the keyed controller's handler.
-    assert!(keyed.stats().commands <= signed, "{} > {signed}", keyed.stats().commands);
+    assert!(
+        keyed.stats().commands <= signed,
+        "{} > {signed}",
+        keyed.stats().commands
+    );
     if signed == 0 {
         assert_eq!(*keyed.limits(), keyed_limits);
         assert_eq!(keyed.session(), None);
