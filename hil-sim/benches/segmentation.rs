@@ -15,7 +15,10 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use apache_analysis::planning::{plan_risk, PlannerConfig, PtuLimits, Window};
+use apache_analysis::planning::{
+    cloud_from_grid, grid_from_points, plan_risk, segment_cloud_timed, PlannerConfig, PtuLimits,
+    StageTimes, Window,
+};
 use apache_hil_sim::corpus::clouds::Tag;
 use apache_hil_sim::corpus::clouds::{
     depth_camera, lrf_scan, uniform_samples, DepthCamera, LrfScan,
@@ -165,6 +168,9 @@ fn main() {
         t0.elapsed().as_secs_f64()
     );
     timing(&cfg, &limits);
+    if verbose {
+        stage_timing(&cfg);
+    }
     if let Some(python) = open3d {
         let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/open3d_planes.py");
         match std::process::Command::new(&python)
@@ -223,6 +229,53 @@ fn timing(cfg: &PlannerConfig, limits: &PtuLimits) {
         println!(
             "segmentation + planning {label} ({n} points, {} scene, 1 thread): median {:.1} ms (min {:.1}, max {:.1})",
             cs.entry.name, times[2], times[0], times[4]
+        );
+    }
+}
+
+/// Per-stage segmentation times (median of 5 per stage) of the timing clouds and of one
+/// 80 000-point sampled cloud (`--verbose`).
+fn stage_timing(cfg: &PlannerConfig) {
+    let cs: CorpusScene = corpus::build(&corpus::entries()[4]);
+    let mut clouds = Vec::new();
+    for (label, step) in [("10k lrf", 0.62), ("100k lrf", 0.196)] {
+        let scan = lrf_scan(
+            &cs.scene,
+            &LrfScan {
+                window: Window {
+                    pan_deg: [-35.0, 35.0],
+                    tilt_deg: [-30.0, 25.0],
+                },
+                step_deg: step,
+                ..LrfScan::default()
+            },
+        );
+        let cloud = cloud_from_grid(&scan.grid, cfg);
+        clouds.push((label, scan.grid, cloud));
+    }
+    let uni = uniform_samples(&cs.scene, 80_000, 0.0, cfg.max_range_m, cs.entry.seed);
+    if let Ok((grid, cloud)) = grid_from_points(&uni.points, None, None, cfg) {
+        clouds.push(("80k uniform", grid, cloud));
+    }
+    for (label, grid, cloud) in &clouds {
+        let runs: Vec<StageTimes> = (0..5)
+            .map(|_| segment_cloud_timed(cloud, grid, cfg).1)
+            .collect();
+        let med = |f: fn(&StageTimes) -> f64| {
+            let mut v: Vec<f64> = runs.iter().map(f).collect();
+            v.sort_by(f64::total_cmp);
+            v[2]
+        };
+        println!(
+            "stages {label} ({} points{}, step {:.2}°): prepare {:.1} ms, normals {:.1}, noise {:.1}, planes {:.1}, cylinders {:.1}",
+            cloud.points.len(),
+            if runs[0].unorganised { ", unorganised" } else { "" },
+            runs[0].step_deg,
+            med(|t| t.prepare_ms),
+            med(|t| t.normals_ms),
+            med(|t| t.noise_ms),
+            med(|t| t.planes_ms),
+            med(|t| t.cylinders_ms),
         );
     }
 }

@@ -324,11 +324,25 @@ pub fn score(
         if matched_truth[i] {
             s.cylinders_found += 1;
         } else {
+            // Where its points went: planes, other cylinders or left unlabelled.
+            let mut went = [0usize; 3];
+            for (l, t) in seg.labels.iter().zip(tags) {
+                if *t == Some((HitKind::Cylinder, i)) {
+                    went[match l {
+                        Label::Plane(_) => 0,
+                        Label::Cylinder(_) => 1,
+                        Label::None => 2,
+                    }] += 1;
+                }
+            }
             s.notes.push(format!(
-                "missed {} ({:.1} across, {} pts)",
+                "missed {} ({:.1} across, {} pts: {} plane, {} cylinder, {} none)",
                 describe(cs, (HitKind::Cylinder, i)),
                 across[i],
-                seen_cyl[i]
+                seen_cyl[i],
+                went[0],
+                went[1],
+                went[2]
             ));
         }
     }

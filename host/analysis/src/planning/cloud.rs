@@ -119,6 +119,18 @@ fn hole_free_step(angles: &[[f64; 2]], window: &Window, s0: f64) -> f64 {
 
 /// Grid step from the angular nearest-neighbour distances of (a sample of) the points, degrees.
 fn median_angular_spacing(angles: &[[f64; 2]]) -> Option<f64> {
+    let d = nearest_angular_distances(angles)?;
+    let q = |f: f64| d[((d.len() - 1) as f64 * f) as usize];
+    let (q1, med, q3) = (q(0.25), q(0.5), q(0.75));
+    // A scan grid has nearly equal neighbour distances; an irregular (resampled, merged) cloud
+    // does not, and cells one spacing wide would then be mostly empty: use twice the spacing.
+    let regular = q3 - q1 < 0.1 * med;
+    Some(if regular { med } else { 2.0 * med })
+}
+
+/// Angular distances (degrees) from (a sample of about 2000 of) the points to their
+/// nearest distinct neighbour, ascending; `None` for fewer than two points.
+fn nearest_angular_distances(angles: &[[f64; 2]]) -> Option<Vec<f64>> {
     if angles.len() < 2 {
         return None;
     }
@@ -177,12 +189,115 @@ fn median_angular_spacing(angles: &[[f64; 2]]) -> Option<f64> {
         return None;
     }
     d.sort_by(f64::total_cmp);
+    Some(d)
+}
+
+/// Mean points per occupied cell above which a cloud is treated as unorganised (surface
+/// samples or merged scans binned coarsely): an organised scan has one point per cell, a
+/// depth camera resampled to pan/tilt about one or two.
+pub(crate) const UNORGANISED_POINTS_PER_CELL: f64 = 2.5;
+
+/// Most cells of a segmentation grid per point of the cloud: a finer grid would be mostly
+/// holes and cost its index for nothing.
+const SEGMENTATION_CELLS_PER_POINT: usize = 16;
+
+/// Quantile of the points' nearest-neighbour spacing taken as the sparse surfaces' spacing.
+const SPARSE_QUANTILE: f64 = 0.9;
+
+/// Widest connectivity reach of a segmentation grid, cells.
+const MAX_REACH: i64 = 4;
+
+/// The grid an unorganised cloud is segmented on, with each point's cell in it and the
+/// smallest connectivity reach (cells) that bridges the holes of its sparsest surfaces;
+/// `None` when the cloud is organised on `grid` already (about one point per cell).
+///
+/// The planning grid of a surface-sampled cloud is coarse (its step grows until the grid has
+/// few holes, up to 2°), and the segmentation reads the grid step as the sampling footprint:
+/// at 2° a box face 0.5 m wide at 5 m is under three "footprints", too narrow for a plane and
+/// wide enough for a thin pipe. Segmenting on a grid at the points' own angular spacing keeps
+/// the footprint what it is on the surfaces, while the risk map stays on the planning grid.
+pub(crate) fn segmentation_grid(
+    cloud: &Cloud,
+    grid: &DepthGrid,
+) -> Option<(DepthGrid, Vec<usize>, i64)> {
+    let n = cloud.points.len();
+    let n_cells = grid.cols * grid.rows;
+    let mut seen = vec![false; n_cells];
+    let mut occupied = 0usize;
+    for &c in &cloud.cells {
+        if let Some(s) = seen.get_mut(c) {
+            if !*s {
+                *s = true;
+                occupied += 1;
+            }
+        }
+    }
+    if (n as f64) <= UNORGANISED_POINTS_PER_CELL * occupied.max(1) as f64 {
+        return None;
+    }
+    let angles: Vec<[f64; 2]> = cloud
+        .points
+        .iter()
+        .map(|&p| {
+            let (pan, tilt, _) = angles_of(p);
+            [pan, tilt]
+        })
+        .collect();
+    let span = [
+        grid.cols as f64 * grid.step_deg,
+        grid.rows as f64 * grid.step_deg,
+    ];
+    let max_cells = n
+        .saturating_mul(SEGMENTATION_CELLS_PER_POINT)
+        .min(super::MAX_GRID_CELLS);
+    // The sparsest surfaces (the nearest, for samples spread by area) set the step: cells
+    // finer than their spacing would split them into islands of single points.
+    let d = nearest_angular_distances(&angles)?;
     let q = |f: f64| d[((d.len() - 1) as f64 * f) as usize];
-    let (q1, med, q3) = (q(0.25), q(0.5), q(0.75));
-    // A scan grid has nearly equal neighbour distances; an irregular (resampled, merged) cloud
-    // does not, and cells one spacing wide would then be mostly empty: use twice the spacing.
-    let regular = q3 - q1 < 0.1 * med;
-    Some(if regular { med } else { 2.0 * med })
+    let mut step = (2.0 * q(0.5)).clamp(0.01, grid.step_deg);
+    while (span[0] / step).ceil() * (span[1] / step).ceil() > max_cells as f64 {
+        step *= 1.1;
+    }
+    if step >= grid.step_deg {
+        return None;
+    }
+    // The sparsest surfaces (the nearest, for samples spread by area) have holes at this
+    // step: connectivity bridges them.
+    let reach = ((2.0 * q(SPARSE_QUANTILE) / step).ceil() as i64).clamp(1, MAX_REACH);
+    let (cols, rows) = (
+        ((span[0] / step).ceil() as usize).max(1),
+        ((span[1] / step).ceil() as usize).max(1),
+    );
+    // Cell edges aligned with the planning grid's outer edges, so every point of it lands
+    // inside (clamped against rounding at the border).
+    let pan0 = grid.pan0_deg - 0.5 * grid.step_deg + 0.5 * step;
+    let tilt0 = grid.tilt0_deg - 0.5 * grid.step_deg + 0.5 * step;
+    let mut fine = DepthGrid {
+        pan0_deg: pan0,
+        tilt0_deg: tilt0,
+        step_deg: step,
+        cols,
+        rows,
+        ranges_m: vec![None; cols * rows],
+    };
+    let mut cells = Vec::with_capacity(n);
+    for (p, a) in cloud.points.iter().zip(&angles) {
+        let at = |x: f64, x0: f64, len: usize| {
+            let k = ((x - x0) / step).round();
+            if k.is_finite() {
+                (k.max(0.0) as usize).min(len - 1)
+            } else {
+                0
+            }
+        };
+        let (c, r) = (at(a[0], pan0, cols), at(a[1], tilt0, rows));
+        let cell = r * cols + c;
+        let range = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+        let old = fine.ranges_m[cell];
+        fine.ranges_m[cell] = Some(old.map_or(range, |o: f64| o.min(range)));
+        cells.push(cell);
+    }
+    Some((fine, cells, reach))
 }
 
 /// Bins a recorded cloud (head frame) into a pan/tilt depth grid and the in-range cloud.

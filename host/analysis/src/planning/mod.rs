@@ -39,7 +39,9 @@ pub use gas::{GasImage, Leak, Reading};
 pub use path::{estimate_time, plan_raster, plan_regions};
 pub use refine::Refiner;
 pub use risk::{build_risk_map, Region, RiskMap};
-pub use segment::{segment_cloud, CylinderModel, Label, PlaneModel, Segmentation};
+pub use segment::{
+    segment_cloud, segment_cloud_timed, CylinderModel, Label, PlaneModel, Segmentation, StageTimes,
+};
 
 /// Errors of the planner (bad input; the planner itself never panics on data).
 #[derive(Debug, thiserror::Error, PartialEq)]

@@ -142,6 +142,9 @@ struct CellIndex {
     comp: Vec<u32>,
     slot: Vec<u32>,
     generation: u32,
+    /// Smallest reach of [`grid_components`] (more than 1 on an unorganised cloud's grid,
+    /// whose sparse surfaces leave holes between their cells).
+    min_reach: i64,
 }
 
 impl CellIndex {
@@ -173,6 +176,7 @@ impl CellIndex {
             comp: vec![0; n],
             slot: vec![0; n],
             generation: 0,
+            min_reach: 1,
         }
     }
 
@@ -200,6 +204,7 @@ fn grid_components(
         ci.generation = 1;
     }
     let generation = ci.generation;
+    let reach = reach.max(ci.min_reach);
     const UNSEEN: u32 = u32::MAX;
     // Mark the cells holding selected points; per occupied cell keep its selected points.
     let mut occupied: Vec<usize> = Vec::new();
@@ -383,9 +388,48 @@ fn cylinder_tol(cfg: &PlannerConfig, sigma: f64) -> f64 {
     cfg.cylinder.distance_m.max(2.5 * sigma)
 }
 
+/// Wall time of each stage of one segmentation, milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    /// Checking the cloud, the segmentation grid and its cell index.
+    pub prepare_ms: f64,
+    /// Normals (grid neighbours, or k-NN for unorganised clouds).
+    pub normals_ms: f64,
+    /// The range-noise model.
+    pub noise_ms: f64,
+    /// Layer 2 (planes).
+    pub planes_ms: f64,
+    /// Layer 3 (cylinders, local planes, thin pipes).
+    pub cylinders_ms: f64,
+    /// Whether the cloud was treated as unorganised (k-NN normals, its own grid).
+    pub unorganised: bool,
+    /// Step of the grid the segmentation ran on, degrees.
+    pub step_deg: f64,
+}
+
 /// Runs layers 2 and 3 on the in-range cloud.
 pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Segmentation {
+    segment_cloud_timed(cloud, grid, cfg).0
+}
+
+/// [`segment_cloud`] with the wall time of each stage (for benchmarks).
+///
+/// An unorganised cloud (several points per cell of `grid`, as surface samples binned on a
+/// coarse planning grid) is segmented on a grid at its own angular spacing with normals from
+/// its 3-D nearest neighbours; the returned cells are those of `grid` either way.
+pub fn segment_cloud_timed(
+    cloud: &Cloud,
+    grid: &DepthGrid,
+    cfg: &PlannerConfig,
+) -> (Segmentation, StageTimes) {
     let _span = tracing::debug_span!("segment", points = cloud.points.len()).entered();
+    let mut times = StageTimes::default();
+    let mut clock = std::time::Instant::now();
+    let mut lap = |slot: &mut f64| {
+        let now = std::time::Instant::now();
+        *slot = (now - clock).as_secs_f64() * 1e3;
+        clock = now;
+    };
     let n_cells = grid.cols * grid.rows;
     let consistent = cloud.points.len() == cloud.cells.len()
         && cloud.cells.iter().all(|&c| c < n_cells)
@@ -407,42 +451,56 @@ pub fn segment_cloud(cloud: &Cloud, grid: &DepthGrid, cfg: &PlannerConfig) -> Se
         &sanitized
     };
     let pts = &cloud.points;
-    let ci = CellIndex::new(grid, &cloud.cells);
-    let (normals, curvature, spread) = normals::estimate_normals(
-        pts,
-        &ci,
-        &cloud.cells,
-        cfg.cylinder.k_neighbours,
-        cfg.threads,
-    );
+    let own = super::cloud::segmentation_grid(cloud, grid);
+    let (seg_grid, seg_cells, reach) = match &own {
+        Some((g, c, reach)) => (g, c.as_slice(), *reach),
+        None => (grid, cloud.cells.as_slice(), 1),
+    };
+    times.unorganised = own.is_some();
+    times.step_deg = seg_grid.step_deg;
+    let mut ci = CellIndex::new(seg_grid, seg_cells);
+    ci.min_reach = reach;
+    lap(&mut times.prepare_ms);
+    let (normals, curvature, spread) = if own.is_some() {
+        normals::estimate_normals_knn(pts, cfg.cylinder.k_neighbours, cfg.threads)
+    } else {
+        normals::estimate_normals(pts, &ci, seg_cells, cfg.cylinder.k_neighbours, cfg.threads)
+    };
+    lap(&mut times.normals_ms);
     let noise = noise_model(pts, &spread);
+    lap(&mut times.noise_ms);
     let mut seg = Segmenter {
         noise: &noise,
         pts,
-        cells: &cloud.cells,
+        cells: seg_cells,
         normals: &normals,
-        grid,
+        grid: seg_grid,
         cfg,
         ci,
         rng: ChaCha8Rng::seed_from_u64(cfg.seed),
         labels: vec![Label::None; pts.len()],
     };
     let mut planes = seg.planes(&curvature);
+    lap(&mut times.planes_ms);
     let cylinders = seg.cylinders(&mut planes);
+    lap(&mut times.cylinders_ms);
     tracing::debug!(
         planes = planes.len(),
         cylinders = cylinders.len(),
         "segmentation done"
     );
     let labels = seg.labels;
-    Segmentation {
-        points: cloud.points.clone(),
-        cells: cloud.cells.clone(),
-        normals,
-        labels,
-        planes,
-        cylinders,
-    }
+    (
+        Segmentation {
+            points: cloud.points.clone(),
+            cells: cloud.cells.clone(),
+            normals,
+            labels,
+            planes,
+            cylinders,
+        },
+        times,
+    )
 }
 
 #[cfg(test)]

@@ -134,7 +134,7 @@ impl Segmenter<'_> {
                 let Some(hc) = fit_plane(pts, &comp) else {
                     continue;
                 };
-                if !is_flat_patch(&hc, pts, &comp, grid, cfg) {
+                if !is_flat_patch(&hc, pts, normals, &comp, grid, cfg) {
                     // A strip of a pipe or a facet of a tank: keep it for the cylinder layer and
                     // never seed planes from it again.
                     for &i in &comp {
@@ -238,7 +238,7 @@ pub(super) fn local_plane(
         return None;
     }
     let hc = fit_plane(pts, &comp)?;
-    if !is_flat_patch(&hc, pts, &comp, grid, cfg) {
+    if !is_flat_patch(&hc, pts, normals, &comp, grid, cfg) {
         return None;
     }
     Some((
@@ -294,12 +294,41 @@ pub(super) fn fit_plane(pts: &[[f64; 3]], idx: &[usize]) -> Option<PlaneHyp> {
     Some(PlaneHyp { n, d: -n.dot(&c) })
 }
 
-/// A plane component is accepted only when it is wide (not a strip along a pipe) and not
-/// curved (a quadratic fit in the plane's frame shows no curvature radius below the largest
+/// Fewest footprints across a narrow patch accepted as a face (its normals must be
+/// estimated from points of the face itself for their turn to mean anything).
+const NARROW_FACE_FOOTPRINTS: f64 = 3.0;
+
+/// How fast the normals of the points `idx` turn across the patch (centroid `c`, in-plane
+/// axes `axes`), 1/m: the larger least-squares slope of each in-plane normal component
+/// against the position along its axis (1/r on a cylinder's strip, about 0 on a face).
+fn normal_turn(pts: &[[f64; 3]], normals: &[[f64; 3]], idx: &[usize], c: V3, axes: [V3; 2]) -> f64 {
+    let mut turn = 0.0f64;
+    for e in axes {
+        let (mut sx, mut sy, mut sxx, mut sxy, mut n) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for &i in idx {
+            let x = (v(pts[i]) - c).dot(&e);
+            let y = v(normals[i]).dot(&e);
+            sx += x;
+            sy += y;
+            sxx += x * x;
+            sxy += x * y;
+            n += 1.0;
+        }
+        let var = sxx - sx * sx / n.max(1.0);
+        if var > 1e-12 {
+            turn = turn.max(((sxy - sx * sy / n) / var).abs());
+        }
+    }
+    turn
+}
+
+/// A plane component is accepted only when it is wide (not a strip along a pipe) or narrow
+/// with normals that do not turn, and not curved (a quadratic fit in the plane's frame shows no curvature radius below the largest
 /// cylinder radius while explaining the residuals clearly better than the plane).
 fn is_flat_patch(
     h: &PlaneHyp,
     pts: &[[f64; 3]],
+    normals: &[[f64; 3]],
     idx: &[usize],
     grid: &DepthGrid,
     cfg: &PlannerConfig,
@@ -308,10 +337,16 @@ fn is_flat_patch(
     let (vals, vecs) = eigen_sorted(m);
     let width = (12.0 * vals[1].max(0.0)).sqrt();
     let footprint = grid.step_deg.to_radians() * c.norm();
-    if width < (5.0 * footprint).max(0.15) {
-        return false;
-    }
     let (e1, e2) = (vecs[2], vecs[1]);
+    if width < (5.0 * footprint).max(0.15) {
+        // Narrow: the flange of a beam, the side of a small box, or the front strip of a
+        // pipe, which the points' positions cannot tell apart (the strip's sagitta is within
+        // the noise). Its normals can: across a strip of a cylinder of radius r they turn
+        // by 1/r per metre, on a face not at all.
+        return width >= NARROW_FACE_FOOTPRINTS * footprint
+            && normal_turn(pts, normals, idx, c, [e1, e2])
+                < 0.5 / cfg.cylinder.max_radius_m.max(0.1);
+    }
     let stride = (idx.len() / 2000).max(1);
     let mut ata = SMatrix::<f64, 6, 6>::zeros();
     let mut atb = SVector::<f64, 6>::zeros();
