@@ -153,9 +153,9 @@ fn five_centimetre_pipe_radius_within_ten_percent() {
     assert!(s.radius_errors[0].abs() <= 0.1, "{:?}", s.radius_errors);
 }
 
+/// Segmented on a grid at the samples' own spacing with k-NN normals (the planning grid of
+/// such a cloud is 2°, at which boxes and beams would pass for thin pipes).
 #[test]
-#[ignore = "target not met: at the 2° step inferred for sampled clouds boxes and beams are \
-            under-resolved and the thin-pipe fallback labels most of their area cylinder"]
 fn unorganised_80k_samples_segment_sensibly() {
     let cs = corpus::build(&corpus::entries()[0]);
     let pts = uniform_samples(&cs.scene, 80_000, 0.0, 30.0, 7);
