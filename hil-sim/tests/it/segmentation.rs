@@ -175,3 +175,92 @@ fn unorganised_80k_samples_segment_sensibly() {
     assert!(s.cylinder_high() >= 0.9, "{:.3}", s.cylinder_high());
     assert!(rp.plan.estimated_time_s.is_finite() && rp.plan.lines > 0);
 }
+
+#[test]
+fn flange_on_a_pipe_is_found() {
+    // A 6 cm pipe at 4 m with a flange of 15 cm radius, 8 cm long: at 0.2° the flange is
+    // about 20 samples across but only about 6 along its axis.
+    let pipe = Cylinder {
+        start: v3(4.0, -1.8, 0.2),
+        end: v3(4.0, 1.2, 0.2),
+        radius: 0.06,
+    };
+    let flange = Cylinder {
+        start: v3(4.0, -0.34, 0.2),
+        end: v3(4.0, -0.26, 0.2),
+        radius: 0.15,
+    };
+    let cs = room(vec![(pipe, Role::Pipe), (flange, Role::Flange)], Vec::new());
+    let scan = lrf_scan(
+        &cs.scene,
+        &LrfScan {
+            step_deg: 0.2,
+            ..LrfScan::default()
+        },
+    );
+    let (_, s) = score_lrf(&cs, &scan, &cfg(), &PtuLimits::default()).unwrap();
+    assert_eq!(
+        (s.cylinders_found, s.cylinders_resolved),
+        (2, 2),
+        "{:?}",
+        s.notes
+    );
+    assert_eq!(s.found_correct, s.found, "wrong cylinders: {:?}", s.notes);
+}
+
+#[test]
+fn pipe_four_samples_across_is_found() {
+    // A 2.5 cm pipe at 3.5 m in front of the wall: 4.1 samples across at 0.2°.
+    let pipe = Cylinder {
+        start: v3(3.5, -1.5, 0.4),
+        end: v3(3.5, 1.5, 0.4),
+        radius: 0.025,
+    };
+    let step = 0.2;
+    let across = samples_across(&pipe, step);
+    assert!((4.0..4.5).contains(&across), "{across}");
+    let cs = room(vec![(pipe, Role::Pipe)], Vec::new());
+    let scan = lrf_scan(
+        &cs.scene,
+        &LrfScan {
+            step_deg: step,
+            ..LrfScan::default()
+        },
+    );
+    let (_, s) = score_lrf(&cs, &scan, &cfg(), &PtuLimits::default()).unwrap();
+    assert_eq!(
+        (s.cylinders_found, s.cylinders_resolved),
+        (1, 1),
+        "{:?}",
+        s.notes
+    );
+    assert_eq!(s.found_correct, s.found, "wrong cylinders: {:?}", s.notes);
+}
+
+#[test]
+fn box_edge_bands_at_a_coarse_step_are_not_pipes() {
+    // At 0.6° a cabinet's and a beam's edges are bands too few samples wide for normals:
+    // the thin-pipe fallback must not take them (a face continues beside the band).
+    let b = |c: Vector3<f64>, s: Vector3<f64>, yaw: f64| BoxObj {
+        center: c,
+        size: s,
+        yaw_deg: yaw,
+    };
+    let boxes = vec![
+        (b(v3(4.5, -1.2, -0.9), v3(0.8, 0.6, 1.2), 35.0), Role::Box),
+        (b(v3(4.0, 1.0, -0.4), v3(0.3, 0.3, 2.2), 45.0), Role::Box),
+        (b(v3(3.8, 0.0, 1.2), v3(0.15, 2.5, 0.15), 0.0), Role::Beam),
+    ];
+    let cs = room(Vec::new(), boxes);
+    let scan = lrf_scan(
+        &cs.scene,
+        &LrfScan {
+            step_deg: 0.6,
+            ..LrfScan::default()
+        },
+    );
+    let (_, s) = score_lrf(&cs, &scan, &cfg(), &PtuLimits::default()).unwrap();
+    assert!(s.boxy_points > 300, "{s:?}");
+    assert_eq!(s.found, 0, "wrong cylinders: {:?}", s.notes);
+    assert!(s.boxy_cylinder() <= 0.03, "{:.3}", s.boxy_cylinder());
+}

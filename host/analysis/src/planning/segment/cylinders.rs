@@ -154,6 +154,16 @@ impl Segmenter<'_> {
         for pool in &mut pools {
             take_strays(pool, labels, &mut cylinders, &extents);
         }
+        coaxial_fittings(
+            &mut cylinders,
+            &mut extents,
+            &mut pools,
+            labels,
+            pts,
+            noise,
+            grid,
+            cfg,
+        );
         for mut pool in pools {
             // Under-resolved pipes: thin, elongated, non-planar clusters. A component can hold
             // several (a riser crossing a pipe, a valve on it), so lines are taken out one by one
@@ -181,9 +191,10 @@ impl Segmenter<'_> {
                     }
                     // The edge band of a flat object (a box's or a beam's faces, too narrow
                     // here for normals) borders its faces without a depth jump along most of
-                    // its length; a pipe is separated from what is behind it, and one resting
-                    // on the floor touches it along one rim only.
-                    if borders_planes(&sub, pts, cells, labels, ci, grid) * 2 >= sub.len() {
+                    // its length, whether the faces were found as planes or not; a pipe is
+                    // separated from what is behind it, and one resting on the floor touches
+                    // it along one rim only.
+                    if borders_surface(&sub, pts, cells, labels, ci, grid) * 2 >= sub.len() {
                         continue;
                     }
                     if let Some(c) = thin_cylinder(pts, &sub, grid, cfg) {
@@ -220,10 +231,201 @@ impl Segmenter<'_> {
     }
 }
 
-/// How many of the points `idx` have a point labelled plane in one of the 8 neighbouring
-/// grid cells at nearly the same range (2 cm plus three footprints: the same surface
-/// continuing, not a wall a little behind a pipe).
-fn borders_planes(
+/// Flanges and valves: short cylinders coaxial with a found pipe and fatter than it. With
+/// few samples along their axis they rarely hold enough well-estimated normals for a fit
+/// of their own, but the pipe's axis is known: the points left near it (within three pipe
+/// radii plus 15 cm and the pipe's extent plus a margin) are cut into runs along the axis,
+/// and a run is a fitting when most of its points lie at one distance from the axis (the
+/// mode of the radial distances, within the inlier distance) over an arc, not on a line.
+#[allow(clippy::too_many_arguments)]
+fn coaxial_fittings(
+    cylinders: &mut Vec<CylinderModel>,
+    extents: &mut Vec<(f64, f64)>,
+    pools: &mut [Vec<usize>],
+    labels: &mut [Label],
+    pts: &[[f64; 3]],
+    noise: &[f64],
+    grid: &DepthGrid,
+    cfg: &PlannerConfig,
+) {
+    let cp = cfg.cylinder;
+    let step_rad = grid.step_deg.to_radians();
+    snap_to_pipes(cylinders, extents);
+    let pipes = cylinders.len();
+    for id in 0..pipes {
+        if cylinders.len() >= cp.max_cylinders {
+            break;
+        }
+        let pipe = cylinders[id];
+        if pipe.thin {
+            continue;
+        }
+        let (lo, hi) = extents[id];
+        let a = v(pipe.axis);
+        let margin = 2.0 * pipe.radius + 0.1;
+        let outer = (3.0 * pipe.radius + 0.15).min(cp.max_radius_m);
+        // (axial position, radial distance, point) of the candidates, by axial position.
+        let mut cand: Vec<(f64, f64, usize)> = pools
+            .iter()
+            .flatten()
+            .copied()
+            .filter(|&i| labels[i] == Label::None)
+            .filter_map(|i| {
+                let p = v(pts[i]);
+                let s = (p - v(pipe.point)).dot(&a);
+                let (rho, _) = radial(&pipe, p);
+                let tol = cylinder_tol(cfg, noise[i]);
+                (s >= lo - margin
+                    && s <= hi + margin
+                    && rho > pipe.radius + 2.0 * tol
+                    && rho < outer)
+                    .then_some((s, rho, i))
+            })
+            .collect();
+        if cand.len() < cp.min_points {
+            continue;
+        }
+        cand.sort_by(|p, q| p.0.total_cmp(&q.0));
+        let mut start = 0;
+        while start < cand.len() {
+            // A run ends at a gap along the axis of two footprints plus the inlier distance.
+            let mut end = start + 1;
+            while end < cand.len() {
+                let gap = cand[end].0 - cand[end - 1].0;
+                let i = cand[end].2;
+                if gap > 2.0 * step_rad * v(pts[i]).norm() + cylinder_tol(cfg, noise[i]) {
+                    break;
+                }
+                end += 1;
+            }
+            let run = &cand[start..end];
+            start = end;
+            if run.len() < cp.min_points || cylinders.len() >= cp.max_cylinders {
+                continue;
+            }
+            let Some(fit) = coaxial_radius(run, noise, cfg, &pipe, pts) else {
+                continue;
+            };
+            let new_id = cylinders.len();
+            let mut members = Vec::new();
+            for &(_, rho, i) in run {
+                // The fitting's face (the annulus between pipe and rim) belongs to it too.
+                if rho <= fit.radius + cylinder_tol(cfg, noise[i]) {
+                    labels[i] = Label::Cylinder(new_id);
+                    members.push(i);
+                }
+            }
+            let model = CylinderModel {
+                inliers: members.len(),
+                ..fit
+            };
+            extents.push(axial_extent(&model, pts, &members));
+            cylinders.push(model);
+        }
+    }
+    for pool in pools.iter_mut() {
+        pool.retain(|&i| labels[i] == Label::None);
+    }
+}
+
+/// A fitting fitted on its own (a short fat cylinder) has an axis its few samples along it
+/// tell badly; when it sits on a found pipe (axes within 10°, its axis line within a third
+/// of its radius from the pipe's, fatter than the pipe and shorter along the axis) it takes
+/// the pipe's axis, which the pipe's length determines far better.
+fn snap_to_pipes(cylinders: &mut [CylinderModel], extents: &[(f64, f64)]) {
+    let cos_max = 10f64.to_radians().cos();
+    for j in 0..cylinders.len() {
+        let f = cylinders[j];
+        if f.thin {
+            continue;
+        }
+        let len = |e: (f64, f64)| e.1 - e.0;
+        let host = (0..cylinders.len()).find(|&i| {
+            let p = &cylinders[i];
+            i != j
+                && !p.thin
+                && p.radius < f.radius
+                && len(extents[i]) > 2.0 * len(extents[j])
+                && v(p.axis).dot(&v(f.axis)).abs() >= cos_max
+                && radial(p, v(f.point)).0 <= f.radius / 3.0
+        });
+        if let Some(i) = host {
+            let p = cylinders[i];
+            // The foot of the fitting's own axis point on the pipe's axis.
+            let d = v(f.point) - v(p.point);
+            let foot = v(p.point) + v(p.axis) * d.dot(&v(p.axis));
+            cylinders[j] = CylinderModel {
+                point: arr(&foot),
+                axis: p.axis,
+                ..f
+            };
+        }
+    }
+}
+
+/// The radius of a fitting on `pipe`'s axis from one run of candidates `(s, rho, point)`:
+/// the radial distance most points agree with (within the inlier distance); `None` unless
+/// at least half the run and `min_points` agree, spread around the axis over 30° at least
+/// (points of a plane's edge or a strut crossing near the pipe lie at one angle).
+fn coaxial_radius(
+    run: &[(f64, f64, usize)],
+    noise: &[f64],
+    cfg: &PlannerConfig,
+    pipe: &CylinderModel,
+    pts: &[[f64; 3]],
+) -> Option<CylinderModel> {
+    let cp = cfg.cylinder;
+    let stride = (run.len() / 200).max(1);
+    let mut best: Option<(usize, f64)> = None;
+    for &(_, r0, i0) in run.iter().step_by(stride) {
+        let tol = cylinder_tol(cfg, noise[i0]);
+        let n = run.iter().filter(|c| (c.1 - r0).abs() < tol).count();
+        if best.is_none_or(|b| n > b.0) {
+            best = Some((n, r0));
+        }
+    }
+    let (n, r0) = best?;
+    if n < cp.min_points || 2 * n < run.len() {
+        return None;
+    }
+    let inl: Vec<&(f64, f64, usize)> = run
+        .iter()
+        .filter(|c| (c.1 - r0).abs() < cylinder_tol(cfg, noise[c.2]))
+        .collect();
+    let radius = inl.iter().map(|c| c.1).sum::<f64>() / inl.len() as f64;
+    if !(radius >= cp.min_radius_m && radius <= cp.max_radius_m) {
+        return None;
+    }
+    // Angular spread around the axis, from the sensor's side.
+    let a = v(pipe.axis);
+    let centre = v(pipe.point);
+    let to_sensor = -centre - a * (-centre).dot(&a);
+    let e1 = to_sensor.try_normalize(1e-12)?;
+    let e2 = a.cross(&e1);
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for c in &inl {
+        let d = v(pts[c.2]) - centre;
+        let ang = d.dot(&e2).atan2(d.dot(&e1));
+        lo = lo.min(ang);
+        hi = hi.max(ang);
+    }
+    if hi - lo < 30f64.to_radians() {
+        return None;
+    }
+    Some(CylinderModel {
+        radius,
+        inliers: inl.len(),
+        thin: false,
+        ..*pipe
+    })
+}
+
+/// How many of the points `idx` have, within two grid cells, a point that is not one of
+/// them and not a cylinder's at nearly the same range (2 cm plus three footprints): the same
+/// surface continuing sideways (a box's face beyond its edge band), not a wall a little
+/// behind a pipe. Two cells, so that the middle of a strip three samples wide sees beyond
+/// its rims.
+fn borders_surface(
     idx: &[usize],
     pts: &[[f64; 3]],
     cells: &[usize],
@@ -232,19 +434,17 @@ fn borders_planes(
     grid: &DepthGrid,
 ) -> usize {
     let step_rad = grid.step_deg.to_radians();
+    let mut own = idx.to_vec();
+    own.sort_unstable();
+    const REACH: i64 = 2;
     idx.iter()
         .filter(|&&i| {
             let r0 = v(pts[i]).norm();
             let (col, row) = ((cells[i] % ci.cols) as i64, (cells[i] / ci.cols) as i64);
-            (-1i64..=1).any(|dr| {
-                (-1i64..=1).any(|dc| {
+            (-REACH..=REACH).any(|dr| {
+                (-REACH..=REACH).any(|dc| {
                     let (c2, r2) = (col + dc, row + dr);
-                    if (dr == 0 && dc == 0)
-                        || c2 < 0
-                        || r2 < 0
-                        || c2 >= ci.cols as i64
-                        || r2 >= ci.rows as i64
-                    {
+                    if c2 < 0 || r2 < 0 || c2 >= ci.cols as i64 || r2 >= ci.rows as i64 {
                         return false;
                     }
                     ci.points_in(r2 as usize * ci.cols + c2 as usize)
@@ -252,7 +452,8 @@ fn borders_planes(
                         .any(|&j| {
                             let j = j as usize;
                             let r1 = v(pts[j]).norm();
-                            matches!(labels[j], Label::Plane(_))
+                            !matches!(labels[j], Label::Cylinder(_))
+                                && own.binary_search(&j).is_err()
                                 && (r1 - r0).abs() <= 0.02 + 3.0 * step_rad * r0.min(r1)
                         })
                 })
@@ -433,7 +634,11 @@ fn ransac_cylinder(
     } else {
         idx.to_vec()
     };
-    let mut best: Option<(f64, usize, CylinderModel)> = None;
+    // The best few distinct hypotheses, best first: when the best is refused (two facets
+    // of a box beside the pipe, a flat patch), the next distinct one is validated instead of
+    // giving the whole point set up to the thin-pipe stage.
+    let mut tops: Vec<(f64, usize, CylinderModel)> = Vec::with_capacity(MAX_HYPOTHESES + 1);
+    let cos_same = 5f64.to_radians().cos();
     let mut iters = cp.max_iterations.max(1);
     let mut it = 0;
     while it < iters {
@@ -483,15 +688,58 @@ fn ransac_cylinder(
                 }
             }
         }
-        if best.as_ref().is_none_or(|b| score > b.0) {
+        if count == 0 {
+            continue;
+        }
+        if tops.first().is_none_or(|b| score > b.0) {
             iters = adaptive_iterations(0.999, count as f64 / sub.len() as f64, 2, iters)
                 .max(30)
                 .min(cp.max_iterations.max(1));
-            best = Some((score, count, model));
+        }
+        // Same surface as a kept hypothesis: axes within 5°, axis lines and radii within a
+        // third of the radius; keep the better of the two.
+        let same = tops.iter().position(|(_, _, m)| {
+            v(m.axis).dot(&a).abs() >= cos_same
+                && (m.radius - r).abs() <= m.radius.max(r) / 3.0
+                && radial(m, centre).0 <= m.radius.max(r) / 3.0
+        });
+        match same {
+            Some(k) if tops[k].0 >= score => continue,
+            Some(k) => {
+                tops.remove(k);
+            }
+            None => {}
+        }
+        let at = tops.iter().position(|t| t.0 < score).unwrap_or(tops.len());
+        if at < MAX_HYPOTHESES {
+            tops.insert(at, (score, count, model));
+            tops.truncate(MAX_HYPOTHESES);
         }
     }
-    let (_, count, mut model) = best?;
-    if count < cp.min_points.min(sub.len()) / 2 {
+    tops.into_iter().find_map(|(_, count, model)| {
+        validate_cylinder(model, count, sub.len(), pts, normals, noise, idx, cfg)
+    })
+}
+
+/// Distinct hypotheses kept per point set for validation.
+const MAX_HYPOTHESES: usize = 4;
+
+/// Refines a scored hypothesis on the point set `idx` and accepts it when it is one curved
+/// surface with enough support (`count` of the `scored` points it was scored on).
+#[allow(clippy::too_many_arguments)]
+fn validate_cylinder(
+    model: CylinderModel,
+    count: usize,
+    scored: usize,
+    pts: &[[f64; 3]],
+    normals: &[[f64; 3]],
+    noise: &[f64],
+    idx: &[usize],
+    cfg: &PlannerConfig,
+) -> Option<CylinderModel> {
+    let cp = cfg.cylinder;
+    let mut model = model;
+    if count < cp.min_points.min(scored) / 2 {
         return None;
     }
     for _ in 0..2 {
@@ -526,26 +774,47 @@ fn ransac_cylinder(
     {
         return None;
     }
-    // A flat patch fits a large cylinder too: reject when a plane explains it as well.
-    if let Some(h) = fit_plane(pts, &inl) {
-        let plane_rms = (inl
+    // A flat patch fits a large cylinder too: reject when a plane explains it as well. Judged
+    // on every point near the surface, whatever its normal: on a pipe a few samples across
+    // only the middle of the arc has normals near the radial direction, and that strip alone
+    // is nearly flat, while the whole visible arc curves by the radius.
+    let band = cylinder_band(&model, pts, noise, idx, cfg, 1.0);
+    let band = if band.len() >= inl.len() {
+        band
+    } else {
+        inl.clone()
+    };
+    if let Some(h) = fit_plane(pts, &band) {
+        let plane_rms = (band
             .iter()
             .map(|&i| (h.n.dot(&v(pts[i])) + h.d).powi(2))
             .sum::<f64>()
-            / inl.len() as f64)
+            / band.len() as f64)
             .sqrt();
-        let cyl_rms = (inl
+        let cyl_rms = (band
             .iter()
             .map(|&i| (radial(&model, v(pts[i])).0 - model.radius).powi(2))
             .sum::<f64>()
-            / inl.len() as f64)
+            / band.len() as f64)
             .sqrt();
-        let tol = inl
+        let tol = band
             .iter()
             .map(|&i| cylinder_tol(cfg, noise[i]))
             .sum::<f64>()
-            / inl.len().max(1) as f64;
-        if plane_rms < 1.5 * cyl_rms + 0.2 * tol {
+            / band.len().max(1) as f64;
+        // On a flat patch the two residuals are the same noise. A pipe whose radius is many
+        // inlier distances curves far beyond it: the plane's residuals are at least half
+        // again the circle's. One whose radius is only a few inlier distances (a pipe about
+        // four samples across) curves by less, but over many points that is still well
+        // beyond the residuals' own scatter (a relative standard error of 1/√(2n)): there
+        // three standard errors suffice.
+        let small = model.radius < 4.0 * tol;
+        let factor = if small {
+            1.0 + (3.0 / (2.0 * band.len() as f64).sqrt()).max(0.1)
+        } else {
+            1.5
+        };
+        if plane_rms < factor * cyl_rms + if small { 0.05 } else { 0.2 } * tol {
             return None;
         }
     }
