@@ -395,6 +395,24 @@ fn main() {
                         .zip(&scan.clean_z)
                         .max_by(|a, b| a.1.total_cmp(b.1))
                         .map(|(r, z)| (*z, (r.pan_deg - at[0]).hypot(r.tilt_deg - at[1])));
+                    // What the online detector made of the readings near the source: its
+                    // best own z and neighbourhood score there (the trigger is at
+                    // `alarm_z`).
+                    let mut det = planning::detect::OnlineDetector::new(
+                        &cfg.detect,
+                        Some(&grid),
+                        cfg.beam_full_angle_deg,
+                        cfg.ambient_ppm,
+                        cfg.alarm_ppm_m,
+                    );
+                    let (mut seen_z, mut seen_nz) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+                    for r in &scan.readings {
+                        let v = det.observe(r);
+                        if (r.pan_deg - at[0]).hypot(r.tilt_deg - at[1]) <= 2.5 + s.radius_deg {
+                            seen_z = seen_z.max(v.score.z);
+                            seen_nz = seen_nz.max(v.neighbourhood_z);
+                        }
+                    }
                     let near_refinements = scan
                         .refined
                         .iter()
@@ -403,7 +421,8 @@ fn main() {
                     eprintln!(
                         "missed {} {} r {:.2}° {:.0} ppm·m at ({:.1}, {:.1}) {:.1} m, risk {:?}, \
                          nearest line {:.2}° ({:?}), raster best {:.1} σ, risk best {:.1} σ \
-                         {:.1}° away, refinements within 6°: {}, leaks {}",
+                         {:.1}° away, detector z {:.1} / neighbourhood {:.1}, \
+                         refinements within 6°: {}, leaks {}",
                         s.place.name(),
                         if s.compact { "cell" } else { "plume" },
                         s.radius_deg,
@@ -417,6 +436,8 @@ fn main() {
                         raster_z,
                         seen.map_or(0.0, |x| x.0),
                         seen.map_or(f64::NAN, |x| x.1),
+                        seen_z,
+                        seen_nz,
                         near_refinements,
                         img.leaks().len()
                     );

@@ -16,7 +16,9 @@
 //! Weak excesses that are spatially consistent add up: a reading's neighbourhood score is
 //! the Stouffer sum `Σ z / √n` over the readings within `combine_radius_deg` of it (a matched
 //! filter for the beam footprint, covering neighbouring samples and the next line of a
-//! medium-spaced region). A reading alarms when its own z or its neighbourhood score passes
+//! medium-spaced region), or of the reading and the one before it on the same line (a compact
+//! source falling across the boundary of two readings of a fast low-risk line, 4° apart,
+//! beyond the radius). A reading alarms when its own z or its neighbourhood score passes
 //! the threshold of [`DetectConfig::false_alarm_rate`] (split between the two tests). A leak
 //! is reported only when a cluster's evidence passes the stricter
 //! [`DetectConfig::leak_false_alarm_rate`]: the trigger flies a fine raster, whose readings
@@ -32,7 +34,9 @@ use super::{DepthGrid, Reading};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct DetectConfig {
-    /// False alarms per gas-free reading accepted for the trigger that flies a refinement.
+    /// False alarms per gas-free reading accepted for the trigger that flies a refinement
+    /// (loose: the fine raster confirms or clears the place, so a false trigger costs seconds,
+    /// not a false leak).
     pub false_alarm_rate: f64,
     /// False alarms per gas-free reading accepted for a reported leak (much stricter: a
     /// report is read by people, a refinement costs seconds).

@@ -2,7 +2,9 @@
 //! triggers a local fine raster at the high-risk spacing, once per location. Significance is
 //! statistical ([`super::detect::OnlineDetector`]): a weak excess of a few σ triggers, so a
 //! plume that only grazes a coarse line is looked at closely; the fine raster's readings then
-//! confirm it (a leak in the report) or clear it.
+//! confirm it (a leak in the report) or clear it. The fine raster spans where the source can
+//! be given the line it was seen on ([`Refiner::half_width_deg`]), so a medium line's excess
+//! costs a smaller raster than a low line's.
 
 use super::detect::OnlineDetector;
 use super::{path, DepthGrid, PlannerConfig, PtuLimits, Reading, Risk, RiskPlan, Segment, Window};
