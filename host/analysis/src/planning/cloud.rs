@@ -485,6 +485,56 @@ mod tests {
     }
 
     #[test]
+    fn unorganised_clouds_get_a_segmentation_grid_at_their_spacing() {
+        use rand::{RngExt, SeedableRng};
+        let cfg = PlannerConfig::default();
+        // An organised scan: one point per cell, segmented on its own grid.
+        let w = Window {
+            pan_deg: [-10.0, 10.0],
+            tilt_deg: [-5.0, 5.0],
+        };
+        let mut g = DepthGrid::for_window(&w, 0.5);
+        for r in g.ranges_m.iter_mut() {
+            *r = Some(4.0);
+        }
+        assert!(segmentation_grid(&cloud_from_grid(&g, &cfg), &g).is_none());
+        // Surface samples binned on a 2° grid: a grid at about their spacing, every point in it.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let pts: Vec<[f64; 3]> = (0..20_000)
+            .map(|_| {
+                [
+                    4.0,
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-0.7..0.7),
+                ]
+            })
+            .collect();
+        let (g, c) = grid_from_points(&pts, None, Some(2.0), &cfg).unwrap();
+        let (fine, cells, reach) = segmentation_grid(&c, &g).expect("unorganised");
+        assert_eq!(cells.len(), c.points.len());
+        assert!(cells.iter().all(|&k| k < fine.cols * fine.rows));
+        // 20 000 points on 2.8 m² at 4 m: about 1.2 cm apart, 0.17°; twice the median
+        // nearest-neighbour spacing is about that.
+        assert!(
+            fine.step_deg > 0.08 && fine.step_deg < 0.4,
+            "{}",
+            fine.step_deg
+        );
+        assert!((1..=MAX_REACH).contains(&reach));
+        // Each point's cell is the one around its own direction.
+        for (p, &k) in c.points.iter().zip(&cells) {
+            let (pan, tilt, _) = angles_of(*p);
+            let (col, row) = (k % fine.cols, k / fine.cols);
+            let (cp, ct) = fine.angles(col, row);
+            assert!((pan - cp).abs() <= 0.5 * fine.step_deg + 1e-9, "{pan} {cp}");
+            assert!(
+                (tilt - ct).abs() <= 0.5 * fine.step_deg + 1e-9,
+                "{tilt} {ct}"
+            );
+        }
+    }
+
+    #[test]
     fn empty_and_bad_clouds_are_errors() {
         let cfg = PlannerConfig::default();
         assert_eq!(

@@ -409,3 +409,69 @@ fn fit_normal(
         *sp = (cv * m.trace() / n).max(0.0).sqrt();
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+
+    #[test]
+    fn voxel_knn_matches_brute_force() {
+        // A wall, a floor and a sphere: dense, sparse and curved parts at once.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut pts = Vec::new();
+        for _ in 0..4000 {
+            pts.push([
+                5.0,
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-1.0..1.0),
+            ]);
+            pts.push([
+                rng.random_range(1.0..5.0),
+                rng.random_range(-2.0..2.0),
+                -1.5,
+            ]);
+        }
+        for _ in 0..500 {
+            let (a, b): (f64, f64) = (rng.random_range(0.0..6.28), rng.random_range(-1.5..1.5));
+            pts.push([
+                3.0 + 0.3 * b.cos() * a.cos(),
+                0.3 * b.cos() * a.sin(),
+                0.3 * b.sin(),
+            ]);
+        }
+        let k = 12;
+        let index = VoxelIndex::for_knn(&pts, k);
+        let mut got = Vec::new();
+        for q in (0..pts.len()).step_by(37) {
+            index.knn(&pts, pts[q], k, &mut got);
+            let mut mine: Vec<f64> = got.iter().map(|c| c.0).collect();
+            mine.sort_by(f64::total_cmp);
+            let mut all: Vec<f64> = pts
+                .iter()
+                .map(|p| (0..3).map(|a| (p[a] - pts[q][a]).powi(2)).sum())
+                .collect();
+            all.sort_by(f64::total_cmp);
+            assert_eq!(mine, all[..k].to_vec(), "query {q}");
+        }
+    }
+
+    #[test]
+    fn knn_normals_of_a_plane_are_its_normal() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let pts: Vec<[f64; 3]> = (0..3000)
+            .map(|_| {
+                [
+                    4.0,
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                ]
+            })
+            .collect();
+        let (normals, curvature, _) = estimate_normals_knn(&pts, 12, 1);
+        for (n, c) in normals.iter().zip(&curvature) {
+            assert!(n[0] < -0.999, "{n:?}");
+            assert!(*c < 1e-9, "{c}");
+        }
+    }
+}
