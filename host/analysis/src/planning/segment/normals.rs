@@ -433,7 +433,10 @@ mod tests {
             ]);
         }
         for _ in 0..500 {
-            let (a, b): (f64, f64) = (rng.random_range(0.0..6.28), rng.random_range(-1.5..1.5));
+            let (a, b): (f64, f64) = (
+                rng.random_range(0.0..std::f64::consts::TAU),
+                rng.random_range(-1.5..1.5),
+            );
             pts.push([
                 3.0 + 0.3 * b.cos() * a.cos(),
                 0.3 * b.cos() * a.sin(),
