@@ -287,7 +287,7 @@ impl Drop for Proc {
     }
 }
 
-/// The simulator on real pseudo-terminals, and its three device paths.
+/// The simulator on real pseudo-terminals, and its device paths.
 pub struct Sim {
     /// The process.
     pub proc: Proc,
@@ -297,6 +297,36 @@ pub struct Sim {
     pub lrf: String,
     /// RMLD serial path.
     pub rmld: String,
+    /// Depth camera serial path (the daemon uses it only when told: [`Sim::camera_args`]).
+    pub depthcam: String,
+}
+
+impl Sim {
+    /// The `apache-head run` arguments that give the daemon the simulator's depth camera
+    /// (`ports.depthcam_serial`), for [`start_head`]'s `extra`.
+    pub fn camera_args(&self) -> [String; 2] {
+        [
+            "--set".to_owned(),
+            format!("ports.depthcam_serial={}", toml_string(&self.depthcam)),
+        ]
+    }
+}
+
+/// `s` as a TOML basic string (for `--set key=value`).
+fn toml_string(s: &str) -> String {
+    let mut out = String::with_capacity(s.len() + 2);
+    out.push('"');
+    for c in s.chars() {
+        match c {
+            '"' | '\\' => {
+                out.push('\\');
+                out.push(c);
+            }
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
 }
 
 /// Starts `hil-sim --scene SCENE --realtime [extra...]` and reads its port line.
@@ -315,6 +345,7 @@ pub fn start_sim(scene: &Path, extra: &[&str], dir: &Path) -> Result<Sim> {
         ptu: get("ptu_serial")?,
         lrf: get("lrf_serial")?,
         rmld: get("rmld_serial")?,
+        depthcam: get("depthcam_serial")?,
         proc,
     })
 }

@@ -6,12 +6,14 @@
 mod bad_numbers;
 mod control_socket;
 mod demo;
+mod depth_camera;
 mod estop_kill9;
 mod faults_and_restart;
 mod in_process;
 mod malformed_requests;
 mod ptu_safety;
 mod pty_inspection;
+mod sane_plans;
 mod signed_link;
 
 use std::path::PathBuf;

@@ -365,20 +365,25 @@ fn a_resumed_job_never_enters_a_keep_out_added_at_the_restart() {
     );
 }
 
-/// Seconds since midnight UTC of a tracing timestamp `YYYY-MM-DDTHH:MM:SS.ffffffZ` that
-/// starts `line` (colour escapes, if any, removed first).
-fn log_time_of_day(line: &str) -> Option<f64> {
-    let mut plain = String::with_capacity(line.len());
+/// `line` without its ANSI colour escapes (the daemon's log may be coloured).
+fn plain(line: &str) -> String {
+    let mut out = String::with_capacity(line.len());
     let mut escape = false;
     for c in line.chars() {
         match (escape, c) {
             (false, '\x1b') => escape = true,
             (true, 'm') => escape = false,
             (true, _) => {}
-            (false, c) => plain.push(c),
+            (false, c) => out.push(c),
         }
     }
-    let t = plain.split_whitespace().next()?;
+    out
+}
+
+/// Seconds since midnight UTC of a tracing timestamp `YYYY-MM-DDTHH:MM:SS.ffffffZ` that
+/// starts `line` (already [`plain`]).
+fn log_time_of_day(line: &str) -> Option<f64> {
+    let t = line.split_whitespace().next()?;
     let hms = t.split('T').nth(1)?.trim_end_matches('Z');
     let mut it = hms.split(':');
     let h: f64 = it.next()?.parse().ok()?;
@@ -394,8 +399,28 @@ fn now_time_of_day() -> f64 {
     (d.as_secs() % 86_400) as f64 + f64::from(d.subsec_micros()) * 1e-6
 }
 
+/// The time of day at which the daemon logged its state change to `Paused` at or after
+/// `after` (its `state from=.. to=Paused` line: the moment the state a client sees
+/// changed; the job's "job paused" line comes only once the stop over the dead link has
+/// been tried), polling its log for up to `wait`.
+fn paused_logged_at(head: &Head, after: f64, wait: Duration) -> Option<f64> {
+    let t0 = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(&head.proc.log).unwrap_or_default();
+        let found = text
+            .lines()
+            .map(plain)
+            .filter(|l| l.contains(" state ") && l.contains("to=Paused"))
+            .filter_map(|l| log_time_of_day(&l))
+            .find(|t| *t >= after);
+        if found.is_some() || t0.elapsed() > wait {
+            return found;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 #[test]
-#[ignore = "the daemon's pause is not found in its log by this test yet; the in-process test covers the 300 ms"]
 fn a_lost_ptu_link_pauses_the_job_within_300_ms() {
     let _one = crate::one_at_a_time();
     let dir = scratch("ptu_link_loss");
@@ -408,13 +433,15 @@ fn a_lost_ptu_link_pauses_the_job_within_300_ms() {
     raster_running(&head, &dir, 1.0);
     let pid = sim.proc.pid().to_string();
     // The PTU goes silent: the simulator is frozen (its firmware, its telemetry, its time).
+    // Its last telemetry left it before this instant, so the latency measured from here is
+    // at most the true one.
     let t0 = now_time_of_day();
     assert!(std::process::Command::new("kill")
         .args(["-STOP", &pid])
         .status()
         .unwrap()
         .success());
-    std::thread::sleep(Duration::from_secs(1));
+    let paused = paused_logged_at(&head, t0 - 0.001, Duration::from_secs(2));
     let v = status(&head, &dir);
     assert!(std::process::Command::new("kill")
         .args(["-CONT", &pid])
@@ -422,13 +449,8 @@ fn a_lost_ptu_link_pauses_the_job_within_300_ms() {
         .unwrap()
         .success());
     assert_eq!(v["state"], "paused", "{v}");
-    let text = std::fs::read_to_string(&head.proc.log).unwrap();
-    let paused = text
-        .lines()
-        .filter(|l| l.contains("job paused"))
-        .filter_map(log_time_of_day)
-        .find(|t| *t >= t0 - 0.001)
-        .unwrap_or_else(|| panic!("no 'job paused' logged\n{}", head.proc.log_tail()));
+    let paused = paused
+        .unwrap_or_else(|| panic!("no state change to Paused logged\n{}", head.proc.log_tail()));
     let latency = paused - t0;
     eprintln!("PTU link loss to pause: {:.0} ms", latency * 1e3);
     assert!(
@@ -436,4 +458,8 @@ fn a_lost_ptu_link_pauses_the_job_within_300_ms() {
         "paused {:.0} ms after the link went silent",
         latency * 1e3
     );
+    // The job goes on once the PTU speaks again.
+    wait_status(&head, &dir, Duration::from_secs(20), |v| {
+        v["state"] == "gas_scan" || v["state"] == "idle"
+    });
 }

@@ -212,3 +212,88 @@ async fn resumed_job_keeps_the_camera_frames() {
     })
     .await;
 }
+
+/// A world whose depth camera reports a sensor fault (`fault`) or is silent, from the start.
+fn broken_camera(silent: bool) -> WorldConfig {
+    let always = vec![apache_hil_sim::faults::Window {
+        from_s: 0.0,
+        to_s: f64::INFINITY,
+    }];
+    let mut faults = apache_hil_sim::faults::FaultConfig::default();
+    if silent {
+        faults.depthcam_silent = always;
+    } else {
+        faults.depthcam_fault = always;
+    }
+    WorldConfig {
+        faults,
+        ..Default::default()
+    }
+}
+
+fn fault_texts(j: &[Value]) -> Vec<String> {
+    records(j, "fault")
+        .iter()
+        .filter_map(|r| r["detail"].as_str().map(str::to_owned))
+        .collect()
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_faulted_camera_is_no_frame_and_the_lrf_rows_take_over() {
+    let (t, parts, j) = depth_of("dc-fault", DepthSource::Auto, broken_camera(false)).await;
+    assert_eq!(parts["source"], "lrf", "{parts}");
+    assert_eq!(parts["frames"], 0, "{parts}");
+    assert!(parts["lrf_cells"].as_u64().unwrap() > 50, "{parts}");
+    let faults = fault_texts(&j);
+    assert!(
+        faults
+            .iter()
+            .any(|f| f.contains("no frame at pose 0") && f.contains("reports a fault")),
+        "{faults:?}"
+    );
+    // The faulted frames are answered at once: the camera costs well under a second.
+    assert!(parts["camera_time_s"].as_f64().unwrap() < 1.5, "{parts}");
+    assert!(t < 120.0, "{t}");
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_silent_camera_times_out_and_never_hangs_the_job() {
+    let (t, parts, j) = depth_of("dc-silent", DepthSource::Auto, broken_camera(true)).await;
+    assert_eq!(parts["source"], "lrf", "{parts}");
+    let faults = fault_texts(&j);
+    assert!(
+        faults
+            .iter()
+            .any(|f| f.contains("no frame at pose 0") && f.contains("no depth frame within")),
+        "{faults:?}"
+    );
+    // Three grabs of at most the configured timeout each, then the LRF.
+    let cam_s = parts["camera_time_s"].as_f64().unwrap();
+    let timeout_s = DaemonConfig::default().depth_camera.timeout_ms as f64 / 1000.0;
+    assert!(cam_s <= 3.0 * timeout_s + 3.0, "{parts}");
+    assert!(t < 130.0, "{t}");
+}
+
+#[tokio::test(start_paused = true)]
+async fn camera_only_depth_with_a_faulted_camera_fails_with_a_clear_reason() {
+    let (dir, h, runner, mut cfg) = rig("dc-fault-only", broken_camera(false));
+    cfg.depth_source = DepthSource::Camera;
+    cfg.planner_silence_timeout_s = 0.0;
+    let d2 = dir.clone();
+    drive(runner, &dir, async {
+        let (_d, mut c) = start_with(&cfg, devices(h, &cfg)).await;
+        assert_eq!(
+            c.request(risk_1deg(5)).await,
+            ResponseBody::JobStarted { job_id: 5 }
+        );
+        assert!(
+            c.wait_job(5, JobState::Failed, Duration::from_secs(60))
+                .await
+        );
+        let r = report(&d2, 5);
+        let faults = r["faults"].to_string();
+        assert!(faults.contains("no usable frame"), "{r}");
+        assert!(faults.contains("reports a fault"), "{r}");
+    })
+    .await;
+}

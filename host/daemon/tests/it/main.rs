@@ -5,6 +5,7 @@ mod bad_numbers;
 mod common;
 mod depthcam;
 mod estop_restart;
+mod fallback;
 mod faults;
 mod jobs;
 mod link_auth;
