@@ -353,6 +353,22 @@ impl LinkInjector {
     }
 }
 
+/// Calls `apply(fault(on))` for every window of `list` entered or left by `t_s`.
+fn switch(
+    list: &mut [(Window, bool)],
+    t_s: f64,
+    fault: fn(bool) -> DeviceFault,
+    apply: &mut impl FnMut(DeviceFault),
+) {
+    for (w, on) in list.iter_mut() {
+        let now = w.contains(t_s);
+        if now != *on {
+            *on = now;
+            apply(fault(now));
+        }
+    }
+}
+
 /// Schedules the time-windowed device faults, switching them on transitions only (so faults
 /// set by hand through the control handle are left alone in between).
 #[derive(Debug, Clone, Default)]
@@ -403,20 +419,24 @@ impl DeviceFaultSchedule {
 
     /// Calls `apply` for every fault whose window was entered or left by time `t_s`.
     pub fn update(&mut self, t_s: f64, mut apply: impl FnMut(DeviceFault)) {
-        let windows: [(&mut Vec<(Window, bool)>, fn(bool) -> DeviceFault); 3] = [
-            (&mut self.rmld_silent, DeviceFault::RmldSilent),
-            (&mut self.depthcam_fault, DeviceFault::DepthCamFault),
-            (&mut self.depthcam_silent, DeviceFault::DepthCamSilent),
-        ];
-        for (list, fault) in windows {
-            for (w, on) in list.iter_mut() {
-                let now = w.contains(t_s);
-                if now != *on {
-                    *on = now;
-                    apply(fault(now));
-                }
-            }
-        }
+        switch(
+            &mut self.rmld_silent,
+            t_s,
+            DeviceFault::RmldSilent,
+            &mut apply,
+        );
+        switch(
+            &mut self.depthcam_fault,
+            t_s,
+            DeviceFault::DepthCamFault,
+            &mut apply,
+        );
+        switch(
+            &mut self.depthcam_silent,
+            t_s,
+            DeviceFault::DepthCamSilent,
+            &mut apply,
+        );
         for (e, on) in &mut self.ptu {
             // A reset is an instant, not a window: once, when its time is reached.
             let now = match e.kind {
