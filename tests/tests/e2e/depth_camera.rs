@@ -143,7 +143,12 @@ fn risk_inspection_with_the_depth_camera_finds_the_cell_in_a_fraction_of_the_dep
         }
         std::thread::sleep(Duration::from_millis(100));
     };
-    let _ = ctl_json(&head.planner, &["abort", "2"], Duration::from_secs(20), &dir);
+    let _ = ctl_json(
+        &head.planner,
+        &["abort", "2"],
+        Duration::from_secs(20),
+        &dir,
+    );
     eprintln!("depth map: camera {camera_s:.2} s, LRF rows {lrf_s:.2} s (or more)");
     assert!(
         lrf_s >= bound_s,
