@@ -321,8 +321,9 @@ impl Job {
         self.lrf_rows(grid, &rest, replay, parts).await
     }
 
-    /// Sweeps the LRF over `rows` (row index and column spans), boustrophedon; rows a replay
-    /// finished are skipped. Each row's filled cells are journaled when its last span is
+    /// Sweeps the LRF over `rows` (row index and column spans), boustrophedon, each sweep
+    /// queued on the PTU behind the one before (blended turns); rows a replay finished are
+    /// skipped. Each row's filled cells are journaled when its last span is
     /// flown.
     async fn lrf_rows(
         &mut self,
@@ -379,6 +380,9 @@ impl Job {
         while i < segs.len() {
             self.checkpoint(HeadState::DepthScan, Some(Phase::Depth))
                 .await?;
+            // The next row is queued on the PTU behind this one, as in the gas scan: the
+            // head turns into it without stopping.
+            self.lookahead = super::fly::chained_after(&segs, i);
             match self.fly(segs[i], Phase::Depth).await {
                 Ok(()) => {
                     if let Segment::Sweep { region: row, .. } = segs[i] {

@@ -28,9 +28,11 @@ mod tour;
 
 use timing::sweep_dir;
 pub use timing::{
-    axis_time, blend_duration, estimate_time, ramp_deg, ramp_points, slew_time, turn_time,
+    axis_time, blend_duration, estimate_time, ramp_deg, ramp_points, slew_time, time_breakdown,
+    turn_time, RegionTime,
 };
 
+#[derive(Clone)]
 struct RegionPlan {
     summary: RegionSummary,
     variants: Vec<Traversal>,
@@ -90,7 +92,8 @@ fn best_time(r: &RegionPlan) -> f64 {
 /// Splits a region's cells into the parts that extend further along pan than along tilt (their
 /// run of region cells in the row is at least the run in the column) and the rest, each part
 /// then into 4-connected pieces. Every cell lands in exactly one piece; no pieces (empty) when
-/// either direction holds under a fifth of the cells.
+/// either direction holds under a tenth of the cells (a riser on a long pipe is worth its
+/// own tilt sweeps; the planner keeps the split only when the toured plan is faster).
 /// `mask` is scratch of one flag per map cell, all false on entry and on return.
 fn split_by_extent(map: &RiskMap, cells: &[usize], mask: &mut [u8]) -> Vec<Vec<usize>> {
     // 0 = not in the region, 1 = runs along tilt, 2 = runs along pan, |4 = visited.
@@ -171,7 +174,7 @@ fn split_by_extent(map: &RiskMap, cells: &[usize], mask: &mut [u8]) -> Vec<Vec<u
     for &c in cells {
         mask[c] = 0;
     }
-    if minor * 5 < cells.len() {
+    if minor * 10 < cells.len() {
         return Vec::new();
     }
     out
@@ -275,7 +278,13 @@ pub fn plan_regions(
     limits.validate()?;
     let window = map.window();
     let bounds = window.clipped_to(limits)?;
+    // Two candidate region sets: every region whole, and the regions split by line direction
+    // where the split's own rasters look faster. The split's estimate counts one typical
+    // transfer per piece, the tour may find better or worse ones, so both sets are toured and
+    // the faster plan is kept: a split never makes the plan slower.
+    let mut whole_regs = Vec::new();
     let mut regs = Vec::new();
+    let mut any_split = false;
     let mut mask = vec![0u8; map.cells.len()];
     for reg in &map.regions {
         let Some(lp) = cfg.level(reg.risk) else {
@@ -316,13 +325,25 @@ pub fn plan_regions(
                 split.iter().map(best_time).sum::<f64>() + transfer * (split.len() as f64 - 1.0);
             if split.len() == parts.len() && t_split < best_time(&whole) {
                 regs.extend(split);
+                whole_regs.push(whole);
+                any_split = true;
                 continue;
             }
         }
-        regs.push(whole);
+        regs.push(whole.clone());
+        whole_regs.push(whole);
     }
     let start = [bounds.pan_deg[0], bounds.tilt_deg[0]];
-    Ok(assemble(regs, start, limits))
+    let plan = assemble(regs, start, limits);
+    if !any_split {
+        return Ok(plan);
+    }
+    let unsplit = assemble(whole_regs, start, limits);
+    Ok(if unsplit.estimated_time_s < plan.estimated_time_s {
+        unsplit
+    } else {
+        plan
+    })
 }
 
 /// The plain raster baseline over the whole window with one level's spacing and velocity,
@@ -475,6 +496,101 @@ mod tests {
         let expect = 4.0 + 4.0 * 10.0 / 120.0 + slew_time(post, w, &l) + slew_time(w, pre2, &l);
         assert!((t2 - expect).abs() < 1e-6, "{t2}");
         assert!(t < t2);
+    }
+
+    /// A map of `cols`×`rows` 1° cells starting at (0, 0), high risk where `high` says.
+    fn map_of(cols: usize, rows: usize, high: impl Fn(usize, usize) -> bool) -> RiskMap {
+        let cells = (0..rows)
+            .flat_map(|r| (0..cols).map(move |c| (c, r)))
+            .map(|(c, r)| if high(c, r) { Risk::High } else { Risk::Out })
+            .collect();
+        RiskMap::from_levels(0.0, 0.0, 1.0, cols, rows, cells)
+    }
+
+    fn sweeps_of(p: &Plan) -> Vec<([f64; 2], [f64; 2])> {
+        p.segments
+            .iter()
+            .filter_map(|s| match *s {
+                Segment::Sweep { from, to, .. } => Some((from, to)),
+                Segment::Slew { .. } => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_tall_region_is_swept_along_tilt_and_its_time_parts_add_up() {
+        // A riser 3 cells wide and 30 high: three tilt lines, not thirty pan lines.
+        let map = map_of(10, 30, |c, _| (4..7).contains(&c));
+        let l = PtuLimits::default();
+        let p = plan_regions(&map, &PlannerConfig::default(), &l).unwrap();
+        let sw = sweeps_of(&p);
+        assert_eq!(sw.len(), 3, "{sw:?}");
+        assert!(sw.iter().all(|(a, b)| a[0] == b[0]), "{sw:?}");
+        let parts = time_breakdown(&p.segments, p.start, &l);
+        assert_eq!(parts.len(), 1);
+        let r = parts[0];
+        assert_eq!((r.lines, r.turns, r.stops), (3, 2, 0));
+        assert!((r.line_s - p.line_time_s).abs() < 1e-9);
+        let total = r.line_s + r.turn_s + r.stop_s + r.transfer_s;
+        assert!(
+            (total - p.estimated_time_s).abs() < 1e-9,
+            "{total} {}",
+            p.estimated_time_s
+        );
+        // The bound holds and is close: lines, two tilt steps, a ramp in and out.
+        assert!(p.lower_bound_s <= p.estimated_time_s + 1e-9);
+        assert!(p.estimated_time_s < 1.1 * p.lower_bound_s, "{p:?}");
+    }
+
+    #[test]
+    fn a_riser_on_a_long_pipe_gets_its_own_tilt_lines_when_that_is_faster() {
+        // A pipe 60 cells long and 3 high with a riser 3 wide and 20 high on it (12 % of the
+        // region): pan lines over the pipe, tilt lines up the riser.
+        let map = map_of(60, 23, |c, r| r < 3 || (10..13).contains(&c));
+        let l = PtuLimits::default();
+        let cfg = PlannerConfig::default();
+        let p = plan_regions(&map, &cfg, &l).unwrap();
+        let sw = sweeps_of(&p);
+        let along_tilt = sw.iter().filter(|(a, b)| a[0] == b[0]).count();
+        let along_pan = sw.iter().filter(|(a, b)| a[1] == b[1]).count();
+        assert!(along_tilt >= 3 && along_pan >= 3, "{sw:?}");
+        // Every cell of the region still has a line through it (spacing = grid step).
+        for &c in &map.regions[0].cells {
+            let q = map.angles(c);
+            assert!(
+                sw.iter().any(|&(a, b)| {
+                    let lo = [a[0].min(b[0]), a[1].min(b[1])];
+                    let hi = [a[0].max(b[0]), a[1].max(b[1])];
+                    (0..2).all(|k| q[k] >= lo[k] - 0.5 - 1e-9 && q[k] <= hi[k] + 0.5 + 1e-9)
+                        && ((a[0] == b[0] && (q[0] - a[0]).abs() <= 0.5)
+                            || (a[1] == b[1] && (q[1] - a[1]).abs() <= 0.5))
+                }),
+                "cell {q:?} not swept"
+            );
+        }
+        // Faster than one line direction for all of it, and the parts add up.
+        let whole = plan_one_region(
+            &map,
+            &map.regions[0].cells,
+            Risk::High,
+            cfg.high,
+            &l,
+            &map.window(),
+        )
+        .unwrap();
+        let one = assemble(vec![whole], p.start, &l);
+        assert!(
+            p.estimated_time_s < one.estimated_time_s,
+            "{} {}",
+            p.estimated_time_s,
+            one.estimated_time_s
+        );
+        let total: f64 = time_breakdown(&p.segments, p.start, &l)
+            .iter()
+            .map(|r| r.line_s + r.turn_s + r.stop_s + r.transfer_s)
+            .sum();
+        assert!((total - p.estimated_time_s).abs() < 1e-9);
+        assert!(p.lower_bound_s <= p.estimated_time_s + 1e-9);
     }
 
     #[test]

@@ -229,3 +229,136 @@ pub fn estimate_time(segments: &[Segment], start: [f64; 2], limits: &PtuLimits) 
     }
     t
 }
+
+/// Where the predicted time of one region's sweeps goes (see [`time_breakdown`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RegionTime {
+    /// Index of the region (`Segment::Sweep::region`).
+    pub region: usize,
+    /// Number of sweeps.
+    pub lines: usize,
+    /// Σ length / velocity of its sweeps, s.
+    pub line_s: f64,
+    /// Blended turns between two of its sweeps: how many.
+    pub turns: usize,
+    /// Their time, s.
+    pub turn_s: f64,
+    /// Changes of line inside the region where the PTU stops (ramp-out, slew, ramp-in).
+    pub stops: usize,
+    /// Their time, s.
+    pub stop_s: f64,
+    /// Getting into the region from the plan's start or the previous region (a blended turn,
+    /// or ramp-out, slews and ramp-in), and for the plan's last region its final ramp-out, s.
+    pub transfer_s: f64,
+}
+
+/// Splits [`estimate_time`] of `segments` by region: line time, blended turns and stops
+/// inside each region, and the transfers into it. The parts add up to `estimate_time`
+/// (up to rounding). Regions appear in the order the plan first enters them.
+pub fn time_breakdown(
+    segments: &[Segment],
+    start: [f64; 2],
+    limits: &PtuLimits,
+) -> Vec<RegionTime> {
+    let mut out: Vec<RegionTime> = Vec::new();
+    let mut pos = start;
+    // Time since the last sweep (slews), attributed to the next sweep's approach.
+    let mut pending = 0.0;
+    // The last sweep (from, to, velocity) and its region.
+    type Line = ([f64; 2], [f64; 2], f64);
+    let mut prev: Option<(Line, usize)> = None;
+    let slot = |out: &mut Vec<RegionTime>, region: usize| -> usize {
+        match out.iter().position(|r| r.region == region) {
+            Some(i) => i,
+            None => {
+                out.push(RegionTime {
+                    region,
+                    ..RegionTime::default()
+                });
+                out.len() - 1
+            }
+        }
+    };
+    for (i, s) in segments.iter().enumerate() {
+        match *s {
+            Segment::Slew { to } => {
+                // The same rule as `estimate_time`: a slew straight to the next sweep's
+                // ramp-in after a sweep is the PTU's (blended or flown as this slew).
+                if let (
+                    Some(_),
+                    Some(Segment::Sweep {
+                        from,
+                        to: end,
+                        velocity_deg_s,
+                        ..
+                    }),
+                ) = (prev, segments.get(i + 1))
+                {
+                    let pre = ramp_points(*from, *end, velocity_deg_s.max(1e-6), limits).0;
+                    if (pre[0] - to[0]).hypot(pre[1] - to[1]) < 1e-6 {
+                        continue;
+                    }
+                }
+                pending += slew_time(pos, to, limits);
+                pos = to;
+                if let Some((p, r)) = prev.take() {
+                    // The PTU stops after that sweep: its ramp-out.
+                    let k = slot(&mut out, r);
+                    out[k].transfer_s += p.2 / limits.max_acc_deg_s2;
+                }
+            }
+            Segment::Sweep {
+                from,
+                to,
+                velocity_deg_s,
+                region,
+                ..
+            } => {
+                let v = velocity_deg_s.max(1e-6);
+                let ramp_t = v / limits.max_acc_deg_s2;
+                let (pre, post) = ramp_points(from, to, v, limits);
+                let (_, len) = sweep_dir(from, to);
+                let line = (from, to, v);
+                let k = slot(&mut out, region);
+                let same = prev.is_some_and(|(_, r)| r == region);
+                match prev.and_then(|(p, _)| turn_time(p, line, limits)) {
+                    Some(tt) if same => {
+                        out[k].turns += 1;
+                        out[k].turn_s += tt;
+                    }
+                    Some(tt) => out[k].transfer_s += tt,
+                    None => {
+                        let approach = pending + slew_time(pos, pre, limits) + ramp_t;
+                        let ramp_out = prev.map_or(0.0, |(p, _)| p.2 / limits.max_acc_deg_s2);
+                        if same {
+                            out[k].stops += 1;
+                            out[k].stop_s += approach + ramp_out;
+                        } else {
+                            if let Some((_, r)) = prev {
+                                let j = slot(&mut out, r);
+                                out[j].transfer_s += ramp_out;
+                            }
+                            out[k].transfer_s += approach;
+                        }
+                    }
+                }
+                pending = 0.0;
+                out[k].lines += 1;
+                out[k].line_s += len / v;
+                pos = post;
+                prev = Some((line, region));
+            }
+        }
+    }
+    if let Some((p, r)) = prev {
+        let k = slot(&mut out, r);
+        out[k].transfer_s += p.2 / limits.max_acc_deg_s2;
+    }
+    // Slews after the last sweep.
+    if pending > 0.0 {
+        if let Some(last) = out.last_mut() {
+            last.transfer_s += pending;
+        }
+    }
+    out
+}

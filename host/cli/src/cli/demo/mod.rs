@@ -88,11 +88,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut doc = DemoReport::new(&scene, &raster, &risk, &thermal, args.seed, wall_s);
     // The risk job's plan as the daemon wrote it (its efficiency and lower bound).
     let plan_path = args.out.join("risk").join("plan.json");
+    let mut plan = None;
     if let Ok(text) = std::fs::read_to_string(&plan_path) {
-        let plan: apache_analysis::planning::Plan = serde_json::from_str(&text)
+        let p: apache_analysis::planning::Plan = serde_json::from_str(&text)
             .with_context(|| format!("cannot parse {}", plan_path.display()))?;
-        doc.risk.plan_efficiency = plan.efficiency();
-        doc.risk.lower_bound_s = plan.lower_bound_s;
+        doc.risk.plan_efficiency = p.efficiency();
+        doc.risk.lower_bound_s = p.lower_bound_s;
+        plan = Some(p);
     }
     // Through `Value`, whose objects keep their keys sorted: demo.json and stdout list the
     // keys in the same order whatever order the structs declare them in.
@@ -107,6 +109,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "{}",
             output::table(&scene, &raster, &risk, args.seed, wall_s, &args.out)
         );
+        if let Some(p) = &plan {
+            // The limits the demo's daemon flew with.
+            let limits = inspect::daemon_config(&scene, args.out.clone()).limits;
+            print!("{}", output::plan_table(p, &limits));
+        }
         print!("{}", output::thermal_table(&scene, &thermal, &args.out));
     }
     Ok(())

@@ -7,6 +7,7 @@
 
 use std::path::Path;
 
+use apache_analysis::planning::{path, PtuLimits};
 use apache_client::report::{Report, ReportLeak, ReportRegion};
 use apache_hil_sim::scene::Scene;
 use serde::{Deserialize, Serialize};
@@ -400,6 +401,42 @@ pub fn table(
         out.join("raster").display(),
         out.join("risk").display()
     );
+    s
+}
+
+/// The risk plan's time, where it goes: per region the line time, the blended turns and
+/// stops between its lines and the transfers into it, with the plan's efficiency and lower
+/// bound (printed after [`table`]).
+pub fn plan_table(plan: &apache_analysis::planning::Plan, limits: &PtuLimits) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "\nrisk plan: predicted {:.1} s, lines {:.1} s (efficiency {:.2}), lower bound {:.1} s \
+         ({:.1} % above it)",
+        plan.estimated_time_s,
+        plan.line_time_s,
+        plan.efficiency(),
+        plan.lower_bound_s,
+        if plan.lower_bound_s > 0.0 {
+            100.0 * (plan.estimated_time_s / plan.lower_bound_s - 1.0)
+        } else {
+            0.0
+        }
+    );
+    let _ = writeln!(
+        s,
+        "{:>6} {:<7} {:>6} {:>8} {:>6} {:>8} {:>6} {:>8} {:>10}",
+        "region", "risk", "lines", "line s", "turns", "turn s", "stops", "stop s", "transfer s"
+    );
+    for r in path::time_breakdown(&plan.segments, plan.start, limits) {
+        let risk = plan.regions.get(r.region).map_or("?", |g| g.risk.name());
+        let _ = writeln!(
+            s,
+            "{:>6} {:<7} {:>6} {:>8.2} {:>6} {:>8.2} {:>6} {:>8.2} {:>10.2}",
+            r.region, risk, r.lines, r.line_s, r.turns, r.turn_s, r.stops, r.stop_s, r.transfer_s
+        );
+    }
     s
 }
 
