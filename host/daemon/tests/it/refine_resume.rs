@@ -142,19 +142,27 @@ async fn a_resumed_job_remembers_where_it_refined() {
                 "refinement {r} lost: {resumed}"
             );
         }
-        // Not flown twice: each place once (the refiner's rule), each one journaled once.
+        // Not flown twice: each place once (the refiner's rule: an excess inside a window
+        // already flown, i.e. a low line's ±refine radius clipped to the job's window, does
+        // not trigger again), each one journaled once.
         let radius = apache_analysis::planning::PlannerConfig::default().refine_radius_deg;
+        let win = |axis: &str, k: usize| resumed["window"][axis][k].as_f64().unwrap();
+        let inside_job = |p: &serde_json::Value| {
+            let (pan, tilt) = (p[0].as_f64().unwrap(), p[1].as_f64().unwrap());
+            (win("pan_deg", 0)..=win("pan_deg", 1)).contains(&pan)
+                && (win("tilt_deg", 0)..=win("tilt_deg", 1)).contains(&tilt)
+        };
         for (i, a) in again.iter().enumerate() {
             for b in again.iter().skip(i + 1) {
-                let d = (0..2)
-                    .map(|k| {
-                        (a["center_deg"][k].as_f64().unwrap()
-                            - b["center_deg"][k].as_f64().unwrap())
-                        .powi(2)
-                    })
-                    .sum::<f64>()
-                    .sqrt();
-                assert!(d > radius, "{a} and {b} refine one place twice: {resumed}");
+                let near = (0..2).all(|k| {
+                    (a["center_deg"][k].as_f64().unwrap() - b["center_deg"][k].as_f64().unwrap())
+                        .abs()
+                        <= radius
+                });
+                assert!(
+                    !(near && inside_job(&b["center_deg"])),
+                    "{a} and {b} refine one place twice: {resumed}"
+                );
             }
         }
         assert_eq!(journaled.len(), again.len(), "{resumed}");

@@ -191,10 +191,9 @@ impl Segmenter<'_> {
                     }
                     // The edge band of a flat object (a box's or a beam's faces, too narrow
                     // here for normals) borders its faces without a depth jump along most of
-                    // its length, whether the faces were found as planes or not; a pipe is
-                    // separated from what is behind it, and one resting on the floor touches
-                    // it along one rim only.
-                    if borders_surface(&sub, pts, cells, labels, ci, grid) * 2 >= sub.len() {
+                    // its length; a pipe is separated from what is behind it, and one resting
+                    // on the floor touches it along one rim only.
+                    if borders_planes(&sub, pts, cells, labels, ci, grid) * 2 >= sub.len() {
                         continue;
                     }
                     if let Some(c) = thin_cylinder(pts, &sub, grid, cfg) {
@@ -420,12 +419,10 @@ fn coaxial_radius(
     })
 }
 
-/// How many of the points `idx` have, within two grid cells, a point that is not one of
-/// them and not a cylinder's at nearly the same range (2 cm plus three footprints): the same
-/// surface continuing sideways (a box's face beyond its edge band), not a wall a little
-/// behind a pipe. Two cells, so that the middle of a strip three samples wide sees beyond
-/// its rims.
-fn borders_surface(
+/// How many of the points `idx` have a point labelled plane in one of the 8 neighbouring
+/// grid cells at nearly the same range (2 cm plus three footprints: the same surface
+/// continuing, not a wall a little behind a pipe).
+fn borders_planes(
     idx: &[usize],
     pts: &[[f64; 3]],
     cells: &[usize],
@@ -434,17 +431,19 @@ fn borders_surface(
     grid: &DepthGrid,
 ) -> usize {
     let step_rad = grid.step_deg.to_radians();
-    let mut own = idx.to_vec();
-    own.sort_unstable();
-    const REACH: i64 = 2;
     idx.iter()
         .filter(|&&i| {
             let r0 = v(pts[i]).norm();
             let (col, row) = ((cells[i] % ci.cols) as i64, (cells[i] / ci.cols) as i64);
-            (-REACH..=REACH).any(|dr| {
-                (-REACH..=REACH).any(|dc| {
+            (-1i64..=1).any(|dr| {
+                (-1i64..=1).any(|dc| {
                     let (c2, r2) = (col + dc, row + dr);
-                    if c2 < 0 || r2 < 0 || c2 >= ci.cols as i64 || r2 >= ci.rows as i64 {
+                    if (dr == 0 && dc == 0)
+                        || c2 < 0
+                        || r2 < 0
+                        || c2 >= ci.cols as i64
+                        || r2 >= ci.rows as i64
+                    {
                         return false;
                     }
                     ci.points_in(r2 as usize * ci.cols + c2 as usize)
@@ -452,8 +451,7 @@ fn borders_surface(
                         .any(|&j| {
                             let j = j as usize;
                             let r1 = v(pts[j]).norm();
-                            !matches!(labels[j], Label::Cylinder(_))
-                                && own.binary_search(&j).is_err()
+                            matches!(labels[j], Label::Plane(_))
                                 && (r1 - r0).abs() <= 0.02 + 3.0 * step_rad * r0.min(r1)
                         })
                 })
