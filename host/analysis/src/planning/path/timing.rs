@@ -130,16 +130,19 @@ fn blend_extent(p0: f64, v0: f64, (a1, a2): (f64, f64), h: f64) -> (f64, f64, f6
             p0 + h * (v0 + 0.5 * a1 * h) + r * (vm + 0.5 * a2 * r)
         }
     };
-    let mut ts = vec![0.0, h, 2.0 * h];
+    // The ends, the middle and the stationary points inside each half (a fixed array, not
+    // a vector: this runs for every candidate junction of the region tour).
+    let mut ts = [0.0, h, 2.0 * h, f64::NAN, f64::NAN];
     if a1 != 0.0 && (-v0 / a1) > 0.0 && (-v0 / a1) < h {
-        ts.push(-v0 / a1);
+        ts[3] = -v0 / a1;
     }
     let vm = v0 + a1 * h;
     if a2 != 0.0 && (-vm / a2) > 0.0 && (-vm / a2) < h {
-        ts.push(h - vm / a2);
+        ts[4] = h - vm / a2;
     }
     let (lo, hi) = ts
         .iter()
+        .filter(|t| !t.is_nan())
         .map(|&t| at(t))
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
             (lo.min(p), hi.max(p))
@@ -174,12 +177,53 @@ pub fn turn_time(
     Some(t)
 }
 
-/// Predicted execution time of `segments` starting at rest at `start`. A sweep right after
-/// a sweep is joined to it by a blended turn where the firmware would fly one.
-pub fn estimate_time(segments: &[Segment], start: [f64; 2], limits: &PtuLimits) -> f64 {
+/// How a sweep of the walk (see [`walk`]) is reached.
+#[derive(Debug, Clone, Copy)]
+enum Join {
+    /// A blended turn from the previous sweep, of this duration (it replaces the previous
+    /// sweep's ramp-out and this one's ramp-in).
+    Turn(f64),
+    /// From rest: the slew from where the head is to the sweep's ramp-in.
+    Approach(f64),
+}
+
+/// One step of the time model's walk over a plan's segments.
+#[derive(Debug, Clone, Copy)]
+enum Step {
+    /// A slew flown on its own; `stopped` is the region and ramp-out time of the sweep it
+    /// follows (the head stops after that sweep), if one.
+    Slew {
+        time: f64,
+        stopped: Option<(usize, f64)>,
+    },
+    /// A sweep of `region`: its line time, its ramp time (each of ramp-in and ramp-out),
+    /// the region and ramp time of the sweep right before it (no slew between), and how
+    /// it is reached.
+    Sweep {
+        region: usize,
+        line_s: f64,
+        ramp_s: f64,
+        prev: Option<(usize, f64)>,
+        join: Join,
+    },
+}
+
+/// Walks `segments` from rest at `start` as the firmware flies them, handing each step to
+/// `f`; returns the last sweep's region and ramp-out time when no slew follows it. A sweep
+/// right after a sweep is joined to it by a blended turn where the firmware would fly one.
+/// The one walk behind [`estimate_time`] and [`time_breakdown`].
+fn walk(
+    segments: &[Segment],
+    start: [f64; 2],
+    limits: &PtuLimits,
+    mut f: impl FnMut(Step),
+) -> Option<(usize, f64)> {
     let mut pos = start;
-    let mut t = 0.0;
-    let mut prev: Option<([f64; 2], [f64; 2], f64)> = None;
+    // The last sweep (from, to, velocity) and its region, while no slew followed it.
+    let mut prev: Option<(([f64; 2], [f64; 2], f64), usize)> = None;
+    let ramp_of = |p: Option<(([f64; 2], [f64; 2], f64), usize)>| {
+        p.map(|(l, r)| (r, l.2 / limits.max_acc_deg_s2))
+    };
     for (i, s) in segments.iter().enumerate() {
         match *s {
             Segment::Slew { to } => {
@@ -202,31 +246,61 @@ pub fn estimate_time(segments: &[Segment], start: [f64; 2], limits: &PtuLimits) 
                         continue;
                     }
                 }
-                t += slew_time(pos, to, limits);
+                f(Step::Slew {
+                    time: slew_time(pos, to, limits),
+                    stopped: ramp_of(prev.take()),
+                });
                 pos = to;
-                prev = None;
             }
             Segment::Sweep {
                 from,
                 to,
                 velocity_deg_s,
+                region,
                 ..
             } => {
                 let v = velocity_deg_s.max(1e-6);
-                let ramp_t = v / limits.max_acc_deg_s2;
                 let (pre, post) = ramp_points(from, to, v, limits);
                 let (_, len) = sweep_dir(from, to);
                 let line = (from, to, v);
-                match prev.and_then(|p| turn_time(p, line, limits).map(|tt| (p, tt))) {
-                    // The previous line's ramp-out (counted already) is replaced by the turn.
-                    Some((p, tt)) => t += tt - p.2 / limits.max_acc_deg_s2 + len / v + ramp_t,
-                    None => t += slew_time(pos, pre, limits) + len / v + 2.0 * ramp_t,
-                }
+                let join = match prev.and_then(|(p, _)| turn_time(p, line, limits)) {
+                    Some(tt) => Join::Turn(tt),
+                    None => Join::Approach(slew_time(pos, pre, limits)),
+                };
+                f(Step::Sweep {
+                    region,
+                    line_s: len / v,
+                    ramp_s: v / limits.max_acc_deg_s2,
+                    prev: ramp_of(prev),
+                    join,
+                });
                 pos = post;
-                prev = Some(line);
+                prev = Some((line, region));
             }
         }
     }
+    ramp_of(prev)
+}
+
+/// Predicted execution time of `segments` starting at rest at `start`. A sweep right after
+/// a sweep is joined to it by a blended turn where the firmware would fly one.
+pub fn estimate_time(segments: &[Segment], start: [f64; 2], limits: &PtuLimits) -> f64 {
+    let mut t = 0.0;
+    walk(segments, start, limits, |step| match step {
+        Step::Slew { time, .. } => t += time,
+        Step::Sweep {
+            line_s,
+            ramp_s,
+            prev,
+            join,
+            ..
+        } => match join {
+            // The previous line's ramp-out (counted already) is replaced by the turn (a turn
+            // always has a previous line).
+            Join::Turn(tt) => t += tt - prev.map_or(0.0, |(_, ramp)| ramp) + line_s + ramp_s,
+            Join::Approach(slew) => t += slew + line_s + 2.0 * ramp_s,
+        },
+    });
     t
 }
 
@@ -261,12 +335,8 @@ pub fn time_breakdown(
     limits: &PtuLimits,
 ) -> Vec<RegionTime> {
     let mut out: Vec<RegionTime> = Vec::new();
-    let mut pos = start;
     // Time since the last sweep (slews), attributed to the next sweep's approach.
     let mut pending = 0.0;
-    // The last sweep (from, to, velocity) and its region.
-    type Line = ([f64; 2], [f64; 2], f64);
-    let mut prev: Option<(Line, usize)> = None;
     let slot = |out: &mut Vec<RegionTime>, region: usize| -> usize {
         match out.iter().position(|r| r.region == region) {
             Some(i) => i,
@@ -279,80 +349,53 @@ pub fn time_breakdown(
             }
         }
     };
-    for (i, s) in segments.iter().enumerate() {
-        match *s {
-            Segment::Slew { to } => {
-                // The same rule as `estimate_time`: a slew straight to the next sweep's
-                // ramp-in after a sweep is the PTU's (blended or flown as this slew).
-                if let (
-                    Some(_),
-                    Some(Segment::Sweep {
-                        from,
-                        to: end,
-                        velocity_deg_s,
-                        ..
-                    }),
-                ) = (prev, segments.get(i + 1))
-                {
-                    let pre = ramp_points(*from, *end, velocity_deg_s.max(1e-6), limits).0;
-                    if (pre[0] - to[0]).hypot(pre[1] - to[1]) < 1e-6 {
-                        continue;
-                    }
-                }
-                pending += slew_time(pos, to, limits);
-                pos = to;
-                if let Some((p, r)) = prev.take() {
-                    // The PTU stops after that sweep: its ramp-out.
-                    let k = slot(&mut out, r);
-                    out[k].transfer_s += p.2 / limits.max_acc_deg_s2;
-                }
-            }
-            Segment::Sweep {
-                from,
-                to,
-                velocity_deg_s,
-                region,
-                ..
-            } => {
-                let v = velocity_deg_s.max(1e-6);
-                let ramp_t = v / limits.max_acc_deg_s2;
-                let (pre, post) = ramp_points(from, to, v, limits);
-                let (_, len) = sweep_dir(from, to);
-                let line = (from, to, v);
-                let k = slot(&mut out, region);
-                let same = prev.is_some_and(|(_, r)| r == region);
-                match prev.and_then(|(p, _)| turn_time(p, line, limits)) {
-                    Some(tt) if same => {
-                        out[k].turns += 1;
-                        out[k].turn_s += tt;
-                    }
-                    Some(tt) => out[k].transfer_s += tt,
-                    None => {
-                        let approach = pending + slew_time(pos, pre, limits) + ramp_t;
-                        let ramp_out = prev.map_or(0.0, |(p, _)| p.2 / limits.max_acc_deg_s2);
-                        if same {
-                            out[k].stops += 1;
-                            out[k].stop_s += approach + ramp_out;
-                        } else {
-                            if let Some((_, r)) = prev {
-                                let j = slot(&mut out, r);
-                                out[j].transfer_s += ramp_out;
-                            }
-                            out[k].transfer_s += approach;
-                        }
-                    }
-                }
-                pending = 0.0;
-                out[k].lines += 1;
-                out[k].line_s += len / v;
-                pos = post;
-                prev = Some((line, region));
+    let last = walk(segments, start, limits, |step| match step {
+        Step::Slew { time, stopped } => {
+            pending += time;
+            if let Some((r, ramp_out)) = stopped {
+                // The PTU stops after that sweep: its ramp-out.
+                let k = slot(&mut out, r);
+                out[k].transfer_s += ramp_out;
             }
         }
-    }
-    if let Some((p, r)) = prev {
+        Step::Sweep {
+            region,
+            line_s,
+            ramp_s,
+            prev,
+            join,
+        } => {
+            let k = slot(&mut out, region);
+            let same = prev.is_some_and(|(r, _)| r == region);
+            match join {
+                Join::Turn(tt) if same => {
+                    out[k].turns += 1;
+                    out[k].turn_s += tt;
+                }
+                Join::Turn(tt) => out[k].transfer_s += tt,
+                Join::Approach(slew) => {
+                    let approach = pending + slew + ramp_s;
+                    let ramp_out = prev.map_or(0.0, |(_, ramp)| ramp);
+                    if same {
+                        out[k].stops += 1;
+                        out[k].stop_s += approach + ramp_out;
+                    } else {
+                        if let Some((r, _)) = prev {
+                            let j = slot(&mut out, r);
+                            out[j].transfer_s += ramp_out;
+                        }
+                        out[k].transfer_s += approach;
+                    }
+                }
+            }
+            pending = 0.0;
+            out[k].lines += 1;
+            out[k].line_s += line_s;
+        }
+    });
+    if let Some((r, ramp_out)) = last {
         let k = slot(&mut out, r);
-        out[k].transfer_s += p.2 / limits.max_acc_deg_s2;
+        out[k].transfer_s += ramp_out;
     }
     // Slews after the last sweep.
     if pending > 0.0 {
