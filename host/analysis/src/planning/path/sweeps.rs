@@ -182,14 +182,31 @@ pub(super) fn rows_of_cells(
     horizontal: bool,
     bounds: &Window,
 ) -> Vec<(f64, Vec<[f64; 2]>)> {
-    use std::collections::BTreeMap;
     let g = map.step_deg;
-    let mut by_row: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+    // Cells bucketed by row (a dense vector over the region's key range, not a tree: this
+    // runs for both line directions of every region and of every split piece).
+    let layout = map.layout();
+    let key_along = |c: usize| {
+        let (col, row) = layout.col_row(c);
+        if horizontal {
+            (row, col)
+        } else {
+            (col, row)
+        }
+    };
+    let k0 = cells.iter().map(|&c| key_along(c).0).min().unwrap_or(0);
+    let k1 = cells.iter().map(|&c| key_along(c).0).max().unwrap_or(0);
+    let mut buckets: Vec<Vec<usize>> =
+        vec![Vec::new(); if cells.is_empty() { 0 } else { k1 - k0 + 1 }];
     for &c in cells {
-        let (col, row) = map.layout().col_row(c);
-        let (key, along) = if horizontal { (row, col) } else { (col, row) };
-        by_row.entry(key).or_default().push(along);
+        let (key, along) = key_along(c);
+        buckets[key - k0].push(along);
     }
+    let by_row = buckets
+        .into_iter()
+        .enumerate()
+        .filter(|(_, idx)| !idx.is_empty())
+        .map(|(k, idx)| (k + k0, idx));
     let (lo_b, hi_b) = if horizontal {
         (bounds.pan_deg[0], bounds.pan_deg[1])
     } else {
@@ -201,7 +218,6 @@ pub(super) fn rows_of_cells(
         (map.tilt0_deg, map.pan0_deg)
     };
     by_row
-        .into_iter()
         .map(|(key, mut idx)| {
             idx.sort_unstable();
             let mut spans = Vec::new();

@@ -218,12 +218,12 @@ fn walk(
     limits: &PtuLimits,
     mut f: impl FnMut(Step),
 ) -> Option<(usize, f64)> {
+    /// A sweep's (from, to, velocity) and its region.
+    type Line = (([f64; 2], [f64; 2], f64), usize);
     let mut pos = start;
-    // The last sweep (from, to, velocity) and its region, while no slew followed it.
-    let mut prev: Option<(([f64; 2], [f64; 2], f64), usize)> = None;
-    let ramp_of = |p: Option<(([f64; 2], [f64; 2], f64), usize)>| {
-        p.map(|(l, r)| (r, l.2 / limits.max_acc_deg_s2))
-    };
+    // The last sweep, while no slew followed it.
+    let mut prev: Option<Line> = None;
+    let ramp_of = |p: Option<Line>| p.map(|(l, r)| (r, l.2 / limits.max_acc_deg_s2));
     for (i, s) in segments.iter().enumerate() {
         match *s {
             Segment::Slew { to } => {

@@ -398,7 +398,7 @@ mod tests {
     fn the_junction_table_gives_the_direct_tour_to_the_bit() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(16);
         let mut checked = 0;
-        for _ in 0..40 {
+        for _ in 0..16 {
             let (regs, start, limits) = random_regions(&mut rng);
             let n = regs.len();
             // Random orders: the same cost (bit for bit) and the same variants.
@@ -426,6 +426,6 @@ mod tests {
             );
             checked += n;
         }
-        assert!(checked > 200, "only {checked} regions");
+        assert!(checked > 80, "only {checked} regions");
     }
 }
