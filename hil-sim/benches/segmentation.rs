@@ -162,6 +162,19 @@ fn main() {
         all.add(t);
     }
     println!("{}", line("ALL", &all));
+    for (i, t) in totals.iter().enumerate() {
+        let [own, near_ok, near_wrong, other] = t.boxy_high_sources.map(|k| {
+            if t.boxy_points == 0 {
+                0.0
+            } else {
+                k as f64 / t.boxy_points as f64
+            }
+        });
+        println!(
+            "box/beam area high, {}: {own:.3} labelled cylinder, {near_ok:.3} margin of a matched cylinder, {near_wrong:.3} margin of a wrong one, {other:.3} other",
+            kinds[i]
+        );
+    }
     println!(
         "({} scenes, {:.1} s)",
         entries.len(),

@@ -65,6 +65,11 @@ pub struct SceneScore {
     pub boxy_points_cylinder: usize,
     /// Of those, in a high-risk cell (includes the margin around nearby pipes).
     pub boxy_points_high: usize,
+    /// Where the box/beam high area comes from: `[labelled cylinder, within the margin of a
+    /// matched cylinder, within the margin of a wrong cylinder only, neither]` (cells holding
+    /// a cylinder point; else cylinder cells within the default margin; else the blob
+    /// clean-up or a coarser map cell).
+    pub boxy_high_sources: [usize; 4],
     /// One line per missed resolved cylinder and per wrong found cylinder.
     pub notes: Vec<String>,
     /// Points segmented.
@@ -88,6 +93,9 @@ impl SceneScore {
         self.boxy_points += o.boxy_points;
         self.boxy_points_cylinder += o.boxy_points_cylinder;
         self.boxy_points_high += o.boxy_points_high;
+        for (a, b) in self.boxy_high_sources.iter_mut().zip(o.boxy_high_sources) {
+            *a += b;
+        }
         self.points += o.points;
     }
 
@@ -282,6 +290,8 @@ pub fn score(
         }
     }
     let mut matched_truth = vec![false; n_cyl];
+    // Whether each found cylinder matches a true one (for the sources of the box/beam area).
+    let mut correct = vec![false; nf];
     for (j, f) in seg.cylinders.iter().enumerate() {
         let hits: Vec<usize> = (0..n_cyl)
             .filter(|&i| matches(f, &inl[j], &scene.cylinders[i]))
@@ -308,6 +318,7 @@ pub fn score(
         }
         s.found += 1;
         s.found_correct += 1;
+        correct[j] = true;
         for &i in &hits {
             matched_truth[i] = true;
             if across[i] >= MIN_ACROSS_RADIUS && majority == Some((HitKind::Cylinder, i)) {
@@ -375,6 +386,43 @@ pub fn score(
             ));
         }
     }
+    // Per risk-map cell: 1 when it holds a point of a matched cylinder, 2 of a wrong one only.
+    let map = &rp.risk_map;
+    let mut cyl_cell = vec![0u8; map.cells.len()];
+    for (i, l) in seg.labels.iter().enumerate() {
+        if let (Label::Cylinder(j), Some(&c)) = (*l, seg.cells.get(i)) {
+            if c < cyl_cell.len() && j < nf {
+                let k = if correct[j] { 1 } else { 2 };
+                if cyl_cell[c] == 0 || k < cyl_cell[c] {
+                    cyl_cell[c] = k;
+                }
+            }
+        }
+    }
+    let reach = (PlannerConfig::default().margin_deg / map.step_deg - 1e-9)
+        .ceil()
+        .max(0.0) as i64;
+    let source = |cell: usize| -> usize {
+        if cyl_cell[cell] != 0 {
+            return 0;
+        }
+        let (col, row) = ((cell % map.cols) as i64, (cell / map.cols) as i64);
+        let mut best = 3;
+        for dr in -reach..=reach {
+            for dc in -reach..=reach {
+                let (c2, r2) = (col + dc, row + dr);
+                if c2 < 0 || r2 < 0 || c2 >= map.cols as i64 || r2 >= map.rows as i64 {
+                    continue;
+                }
+                match cyl_cell[r2 as usize * map.cols + c2 as usize] {
+                    1 => return 1,
+                    2 => best = 2,
+                    _ => {}
+                }
+            }
+        }
+        best
+    };
     // Area fractions.
     for (i, t) in tags.iter().enumerate() {
         let Some(t) = *t else { continue };
@@ -391,6 +439,11 @@ pub fn score(
             HitKind::Box if cs.truth.boxes.get(t.1).is_some_and(|r| r.is_boxy()) => {
                 s.boxy_points += 1;
                 s.boxy_points_high += usize::from(high);
+                if high {
+                    if let Some(&c) = seg.cells.get(i) {
+                        s.boxy_high_sources[source(c)] += 1;
+                    }
+                }
                 s.boxy_points_cylinder += usize::from(matches!(seg.labels[i], Label::Cylinder(_)));
             }
             _ => {}
