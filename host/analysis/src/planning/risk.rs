@@ -189,35 +189,18 @@ pub fn build_risk_map(grid: &DepthGrid, seg: &Segmentation, cfg: &PlannerConfig)
             Risk::Medium
         };
     }
-    // Safety margin around high risk (square dilation, in range cells only). It covers the
-    // uncertain border of a pipe and the beam passing beside it onto what lies behind; a
-    // cell whose points are all inliers of a plane not behind the pipe (farther than 5 cm
-    // plus three footprints: the background the beam passes the pipe onto) is a
-    // different surface next to it (a box face, a beam flange, the floor it rests on), not
-    // the pipe's border, and keeps its own level.
+    // Safety margin around high risk (square dilation, in range cells only).
     let m = (cfg.margin_deg / grid.step_deg - 1e-9).ceil().max(0.0) as i64;
     if m > 0 {
         let src = cells.clone();
-        let step_rad = grid.step_deg.to_radians();
         for (c, _) in src.iter().enumerate().filter(|(_, &r)| r == Risk::High) {
             let (col, row) = ((c % cols) as i64, (c / cols) as i64);
-            let rc = grid.ranges_m.get(c).copied().flatten();
             for dr in -m..=m {
                 for dc in -m..=m {
                     let (c2, r2) = (col + dc, row + dr);
                     if c2 >= 0 && r2 >= 0 && (c2 as usize) < cols && (r2 as usize) < rows {
                         let k = r2 as usize * cols + c2 as usize;
-                        if cells[k] == Risk::Out {
-                            continue;
-                        }
-                        let beside = src[k] == Risk::Low
-                            && match (rc, grid.ranges_m.get(k).copied().flatten()) {
-                                (Some(r0), Some(r1)) => {
-                                    r1 - r0 <= 0.05 + 3.0 * step_rad * r0.min(r1)
-                                }
-                                _ => false,
-                            };
-                        if !beside {
+                        if cells[k] != Risk::Out {
                             cells[k] = Risk::High;
                         }
                     }
@@ -299,48 +282,5 @@ mod tests {
         let highs = map.cells.iter().filter(|&&r| r == Risk::High).count();
         assert_eq!(highs, 9, "3x3 margin around the cylinder cell");
         assert_eq!(map.regions.len(), 2);
-    }
-
-    #[test]
-    fn margin_paints_the_background_not_a_surface_beside_the_pipe() {
-        let w = Window {
-            pan_deg: [0.0, 19.0],
-            tilt_deg: [0.0, 9.0],
-        };
-        let mut g = DepthGrid::for_window(&w, 1.0);
-        // Left half a box face at the pipe's range (4 m), right half a wall 1 m behind it.
-        for row in 0..g.rows {
-            for col in 0..g.cols {
-                g.set(col, row, Some(if col < 10 { 4.0 } else { 5.0 }));
-            }
-        }
-        let n = g.cols * g.rows;
-        let mut seg = Segmentation {
-            cells: (0..n).collect(),
-            labels: vec![Label::Plane(0); n],
-            ..Default::default()
-        };
-        // A vertical pipe in column 10 at 4 m, with an unlabelled rim cell beside it.
-        for row in 0..g.rows {
-            seg.labels[row * 20 + 10] = Label::Cylinder(0);
-            g.set(10, row, Some(4.0));
-        }
-        seg.labels[5 * 20 + 9] = Label::None;
-        let map = build_risk_map(&g, &seg, &PlannerConfig::default());
-        assert_eq!(
-            map.cells[5 * 20 + 11],
-            Risk::High,
-            "the wall behind is in the margin"
-        );
-        assert_eq!(
-            map.cells[5 * 20 + 9],
-            Risk::High,
-            "the pipe's unlabelled rim is"
-        );
-        assert_eq!(
-            map.cells[3 * 20 + 9],
-            Risk::Low,
-            "the box face beside it is not"
-        );
     }
 }

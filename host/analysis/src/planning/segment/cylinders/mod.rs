@@ -101,15 +101,7 @@ impl Segmenter<'_> {
                     continue;
                 }
             }
-            let Some(cyl) = ransac_cylinder(
-                pts,
-                normals,
-                noise,
-                &left,
-                cfg,
-                grid.step_deg.to_radians(),
-                rng,
-            ) else {
+            let Some(cyl) = ransac_cylinder(pts, normals, noise, &left, cfg, rng) else {
                 pools.push(left);
                 continue;
             };

@@ -16,7 +16,6 @@ pub(super) fn ransac_cylinder(
     noise: &[f64],
     idx: &[usize],
     cfg: &PlannerConfig,
-    step_rad: f64,
     rng: &mut ChaCha8Rng,
 ) -> Option<CylinderModel> {
     let cp = cfg.cylinder;
@@ -109,17 +108,7 @@ pub(super) fn ransac_cylinder(
         }
     }
     tops.into_iter().find_map(|(_, count, model)| {
-        validate_cylinder(
-            model,
-            count,
-            sub.len(),
-            pts,
-            normals,
-            noise,
-            idx,
-            cfg,
-            step_rad,
-        )
+        validate_cylinder(model, count, sub.len(), pts, normals, noise, idx, cfg)
     })
 }
 

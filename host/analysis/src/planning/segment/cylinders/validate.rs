@@ -18,7 +18,6 @@ pub(super) fn validate_cylinder(
     noise: &[f64],
     idx: &[usize],
     cfg: &PlannerConfig,
-    step_rad: f64,
 ) -> Option<CylinderModel> {
     let cp = cfg.cylinder;
     let mut model = model;
@@ -104,9 +103,6 @@ pub(super) fn validate_cylinder(
     if !surface_consistent(&model, pts, &inl) {
         return None;
     }
-    if !normals_turn(&model, pts, normals, &inl, step_rad) {
-        return None;
-    }
     Some(CylinderModel {
         inliers: inl.len(),
         ..model
@@ -190,129 +186,4 @@ fn surface_consistent(c: &CylinderModel, pts: &[[f64; 3]], inl: &[usize]) -> boo
         })
         .fold(f64::INFINITY, f64::min);
     best_corner >= 0.5 * circle
-}
-
-/// Whether the normals of a hypothesis' inliers turn around the axis with their position,
-/// as on a curved surface, and not in steps, as on the two or three planar facets of a
-/// box's or beam's edge (a web and its flanges), where a large circle through the facets
-/// passes the distance and normal-angle tests. The visible arc is cut into bins about one
-/// grid footprint wide (at most 8; a pipe under 3 samples across is not judged): on a
-/// cylinder the median normal angle rises from bin to bin, on facets it stays flat within
-/// each facet and jumps at the corners. More than half the steps flat (under a quarter of
-/// the mean step) is facets.
-fn normals_turn(
-    c: &CylinderModel,
-    pts: &[[f64; 3]],
-    normals: &[[f64; 3]],
-    inl: &[usize],
-    step_rad: f64,
-) -> bool {
-    let a = v(c.axis).normalize();
-    let centre = v(c.point);
-    let to_sensor = -centre - a * (-centre).dot(&a);
-    let Some(e1) = to_sensor.try_normalize(1e-12) else {
-        return true;
-    };
-    let e2 = a.cross(&e1);
-    // (position angle, normal angle) around the axis, 0 facing the sensor.
-    let mut xs: Vec<(f64, f64)> = inl
-        .iter()
-        .filter_map(|&i| {
-            let d = v(pts[i]) - centre;
-            let n = v(normals[i]);
-            let (nx, ny) = (n.dot(&e1), n.dot(&e2));
-            (nx.hypot(ny) > 0.5).then(|| (d.dot(&e2).atan2(d.dot(&e1)), ny.atan2(nx)))
-        })
-        .collect();
-    let n = xs.len();
-    if n < 16 {
-        return true;
-    }
-    xs.sort_by(|p, q| p.0.total_cmp(&q.0));
-    let (lo, hi) = (xs[n / 20].0, xs[n - 1 - n / 20].0);
-    let span = hi - lo;
-    let range = (centre.norm() - c.radius).max(0.1);
-    let across = 2.0 * c.radius * (span / 2.0).sin() / (step_rad * range).max(1e-9);
-    if across < 3.0 || span <= 1e-9 {
-        return true;
-    }
-    let bins = (across as usize).clamp(3, 8);
-    let mut per: Vec<Vec<f64>> = vec![Vec::new(); bins];
-    for p in &xs {
-        if p.0 >= lo && p.0 <= hi {
-            per[(((p.0 - lo) / span * bins as f64) as usize).min(bins - 1)].push(p.1);
-        }
-    }
-    let mut med = Vec::with_capacity(bins);
-    for b in per.iter_mut() {
-        if b.len() < 2 {
-            return true; // a gap: the coverage test's business
-        }
-        let k = b.len() / 2;
-        let (_, m, _) = b.select_nth_unstable_by(k, f64::total_cmp);
-        med.push(*m);
-    }
-    let total = med[bins - 1] - med[0];
-    let mean_step = total / (bins - 1) as f64;
-    // Normals not turning with the position (or wrapping past the visible half-turn) are
-    // not a convex surface seen from the sensor.
-    if mean_step <= 0.0 {
-        return false;
-    }
-    let flat = med
-        .windows(2)
-        .filter(|w| w[1] - w[0] < 0.25 * mean_step)
-        .count();
-    2 * flat <= bins - 1
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// Points and normals over the visible arc of a vertical cylinder at 4 m (axis along z,
-    /// sensor at the origin), on the circle or on the two chords meeting at its front.
-    fn arc(facets: bool) -> (CylinderModel, Vec<[f64; 3]>, Vec<[f64; 3]>) {
-        let c = CylinderModel {
-            point: [4.0, 0.0, 0.0],
-            axis: [0.0, 0.0, 1.0],
-            radius: 0.3,
-            inliers: 0,
-            thin: false,
-        };
-        let (mut pts, mut normals) = (Vec::new(), Vec::new());
-        let half = 60f64.to_radians();
-        for k in 0..=60 {
-            let t = -half + 2.0 * half * k as f64 / 60.0;
-            // e1 towards the sensor (-x), e2 = z × e1 (-y).
-            let dir = |a: f64| [-a.cos(), -a.sin(), 0.0];
-            let (p, n) = if facets {
-                // The chord from the front (angle 0) to the edge of the arc on t's side.
-                let end = half * t.signum();
-                let f = t / end;
-                let (d0, d1) = (dir(0.0), dir(end));
-                let q = [0, 1].map(|i| c.radius * (d0[i] + f * (d1[i] - d0[i])));
-                let mid = dir(end / 2.0);
-                ([4.0 + q[0], q[1]], mid)
-            } else {
-                let d = dir(t);
-                ([4.0 + c.radius * d[0], c.radius * d[1]], d)
-            };
-            for z in 0..5 {
-                pts.push([p[0], p[1], 0.02 * z as f64]);
-                normals.push(n);
-            }
-        }
-        (c, pts, normals)
-    }
-
-    #[test]
-    fn normals_turn_on_an_arc_not_on_two_facets() {
-        let step = 0.2f64.to_radians();
-        let (c, pts, normals) = arc(false);
-        let idx: Vec<usize> = (0..pts.len()).collect();
-        assert!(normals_turn(&c, &pts, &normals, &idx, step));
-        let (c, pts, normals) = arc(true);
-        assert!(!normals_turn(&c, &pts, &normals, &idx, step));
-    }
 }
