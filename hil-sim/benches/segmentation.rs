@@ -1,7 +1,8 @@
 //! Segmentation and planning on the generated scene corpus, scored against its truth: per
 //! scene and overall cylinder precision/recall, radius error, plane recall, the fraction of
 //! true cylinder area planned high risk and of box/beam area labelled cylinder, for the LRF
-//! scan, the depth camera and uniformly sampled clouds; then segmentation + planning time of
+//! scan, the depth camera (its frames fused onto the LRF's grid as the daemon's depth scan
+//! fuses them) and uniformly sampled clouds; then segmentation + planning time of
 //! ~10k and ~100k points on one thread (median of 5 runs).
 //!
 //! Run: `cargo bench -p apache-hil-sim --bench segmentation` (whole corpus) or
@@ -107,11 +108,13 @@ fn main() {
                 ..LrfScan::default()
             },
         );
+        // The camera's frames fused onto the same grid the LRF scans (as the daemon's depth
+        // scan fuses them), so both kinds meet the same scorer at the same step.
         let cam = depth_camera(
             &cs.scene,
             &DepthCamera {
                 seed: e.seed,
-                pan_deg: [-10.0, 0.0, 10.0][k % 3],
+                step_deg: step,
                 ..DepthCamera::default()
             },
         );
@@ -136,7 +139,7 @@ fn main() {
         }
         let results = [
             score_lrf(&cs, &scan, &cfg, &limits),
-            score_points(&cs, &cam, &cfg, &limits),
+            score_lrf(&cs, &cam, &cfg, &limits),
             score_points(&cs, &uni, &cfg, &limits),
         ];
         for (i, r) in results.into_iter().enumerate() {

@@ -391,6 +391,13 @@ impl DepthCam {
 
     /// One depth image (mm, 0 = no return) at a PTU pose, with the sensor's artefacts.
     pub fn render(&mut self, pan_deg: f64, tilt_deg: f64, scene: &Scene) -> Vec<u16> {
+        let truth = self.truth(pan_deg, tilt_deg, scene);
+        self.expose(&truth)
+    }
+
+    /// What the camera's pixels see at a PTU pose, before any noise: cast once, exposed as
+    /// many times as frames are taken there ([`DepthCam::expose`]).
+    pub fn truth(&self, pan_deg: f64, tilt_deg: f64, scene: &Scene) -> FrameTruth {
         let c = &self.cfg;
         let (w, h) = (usize::from(c.width), usize::from(c.height));
         let k = c.intrinsics();
@@ -401,24 +408,57 @@ impl DepthCam {
             f64::from(k.cy),
         );
         let (o, [f, l, u]) = self.pose_world(scene, pan_deg, tilt_deg);
-        let mut truth: Vec<Option<Px>> = Vec::with_capacity(w * h);
+        let mut px: Vec<Option<Px>> = Vec::with_capacity(w * h);
         for v in 0..h {
             for x in 0..w {
                 let xr = (x as f64 + 0.5 - cx) / fx;
                 let yd = (v as f64 + 0.5 - cy) / fy;
                 let d = (f - l * xr - u * yd).normalize();
-                let px = scene.cast(o, d).map(|hit| Px {
+                px.push(scene.cast(o, d).map(|hit| Px {
                     z: hit.range_m * d.dot(&f),
                     cos_inc: hit.cos_incidence(&d),
                     kind: hit.kind,
                     object: hit.object,
-                });
-                truth.push(px);
+                }));
             }
+        }
+        FrameTruth {
+            width: w,
+            height: h,
+            origin: o,
+            axes: [f, l, u],
+            px,
+        }
+    }
+
+    /// One depth image (mm, 0 = no return) of `truth` with the sensor's artefacts drawn
+    /// afresh (noise, dropouts, flying pixels).
+    pub fn expose(&mut self, truth: &FrameTruth) -> Vec<u16> {
+        let mut out = vec![0u16; truth.px.len()];
+        self.expose_into(truth, &mut out, None);
+        out
+    }
+
+    /// [`DepthCam::expose`] into `out`, marking in `flying` (when given) the pixels whose
+    /// depth was blended across an edge.
+    pub fn expose_into(
+        &mut self,
+        truth: &FrameTruth,
+        out: &mut [u16],
+        mut flying: Option<&mut [bool]>,
+    ) {
+        let c = &self.cfg;
+        let (w, h) = (truth.width, truth.height);
+        let truth = &truth.px;
+        out.iter_mut().for_each(|m| *m = 0);
+        if let Some(f) = flying.as_deref_mut() {
+            f.iter_mut().for_each(|b| *b = false);
+        }
+        if out.len() < w * h || truth.len() < w * h {
+            return;
         }
         let cos_graze = c.grazing_max_deg.to_radians().cos();
         let cos_lobe = c.shiny_lobe_deg.to_radians().cos();
-        let mut out = vec![0u16; w * h];
         for v in 0..h {
             for x in 0..w {
                 let i = v * w + x;
@@ -455,10 +495,12 @@ impl DepthCam {
                 if near.is_some() && self.rng.random_bool(c.edge_dropout.clamp(0.0, 1.0)) {
                     continue;
                 }
+                let mut blended = false;
                 if let Some(other) = near.or(far) {
                     if self.rng.random_bool(c.flying_prob.clamp(0.0, 1.0)) {
                         let t: f64 = self.rng.random_range(0.1..0.9);
                         z = p.z + t * (other - p.z);
+                        blended = true;
                     }
                 }
                 let n: f64 = StandardNormal.sample(&mut self.rng);
@@ -467,9 +509,43 @@ impl DepthCam {
                     continue;
                 }
                 out[i] = (z * 1000.0).round().clamp(1.0, 65535.0) as u16;
+                if let Some(f) = flying.as_deref_mut() {
+                    f[i] = blended;
+                }
             }
         }
-        out
+    }
+}
+
+/// What each pixel of a camera pose sees before the sensor's artefacts (from
+/// [`DepthCam::truth`]).
+#[derive(Debug, Clone)]
+pub struct FrameTruth {
+    /// Image width, pixels.
+    pub width: usize,
+    /// Image height, pixels.
+    pub height: usize,
+    /// Optical centre, world frame.
+    pub origin: Vector3<f64>,
+    /// Forward, left and up axes of the camera, world frame.
+    pub axes: [Vector3<f64>; 3],
+    px: Vec<Option<Px>>,
+}
+
+impl FrameTruth {
+    /// The object pixel `i` (row-major) sees, if any.
+    pub fn object(&self, i: usize) -> Option<(HitKind, usize)> {
+        self.px.get(i).copied().flatten().map(|p| (p.kind, p.object))
+    }
+
+    /// The world point of pixel `i` (row-major) at depth `z` along the optical axis, m, as
+    /// a receiver reprojects it through the pixel's centre.
+    pub fn point(&self, intrinsics: &Intrinsics, i: usize, z: f64) -> Vector3<f64> {
+        let (x, y) = ((i % self.width.max(1)) as f64, (i / self.width.max(1)) as f64);
+        let xr = (x + 0.5 - f64::from(intrinsics.cx)) / f64::from(intrinsics.fx);
+        let yd = (y + 0.5 - f64::from(intrinsics.cy)) / f64::from(intrinsics.fy);
+        let [f, l, u] = self.axes;
+        self.origin + (f - l * xr - u * yd) * z
     }
 }
 

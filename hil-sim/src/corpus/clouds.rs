@@ -5,17 +5,21 @@
 //! - [`lrf_scan`]: the LRF's organised pan/tilt scan as the daemon takes it, range noise
 //!   σ = `sigma0_m + sigma_per_m · range`, and mixed pixels at depth edges (a beam straddling
 //!   an edge returns a range between the two surfaces).
-//! - [`depth_camera`]: a pinhole depth camera's organised cloud, noise σ = `k · z²` along the
-//!   ray, flying pixels at depth edges too.
+//! - [`depth_camera`]: the simulated depth camera's frames ([`crate::depthcam`], D435-like:
+//!   noise σ ∝ z², grazing and edge dropouts, flying pixels at depth edges) fused onto the
+//!   planner's pan/tilt grid as the daemon's depth scan fuses them: organised like the LRF
+//!   scan, with the camera's own noise.
 //! - [`uniform_samples`]: unorganised points drawn uniformly by area over every surface
 //!   (seen or not), as Open3D's `sample_points_uniformly` draws them from a mesh.
 
-use apache_analysis::planning::{direction, DepthGrid, Window};
+use apache_analysis::planning::cloud::{camera_poses, fuse_points};
+use apache_analysis::planning::{angles_of, direction, DepthGrid, Window};
 use nalgebra::Vector3;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
+use crate::depthcam::{DepthCam, DepthCamConfig};
 use crate::scene::{HitKind, Scene};
 
 /// The object a point came from: its kind and index in the scene's list of that kind.
@@ -162,25 +166,24 @@ pub fn lrf_scan(scene: &Scene, cfg: &LrfScan) -> TaggedGrid {
     TaggedGrid { grid, tags }
 }
 
-/// Settings of [`depth_camera`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Settings of [`depth_camera`]: the simulated camera of [`crate::depthcam`] and the
+/// daemon's depth scan with it (its `depth_camera` defaults: 24 frames per pose, 2° overlap,
+/// 2 points per cell).
+#[derive(Debug, Clone, PartialEq)]
 pub struct DepthCamera {
-    /// Image width, px.
-    pub width: usize,
-    /// Image height, px.
-    pub height: usize,
-    /// Focal length, px (square pixels, principal point at the centre).
-    pub focal_px: f64,
-    /// Where the camera looks (PTU pose), degrees.
-    pub pan_deg: f64,
-    /// Where the camera looks (PTU pose), degrees.
-    pub tilt_deg: f64,
-    /// Depth noise σ = `noise_per_m2 · z²`, m.
-    pub noise_per_m2: f64,
-    /// Valid depth `[min, max]`, m.
-    pub range_m: [f64; 2],
-    /// Probability of a flying pixel at a depth edge.
-    pub mixed_probability: f64,
+    /// Scan window (the poses cover it as the daemon's do).
+    pub window: Window,
+    /// Planner grid step the frames are fused onto, degrees.
+    pub step_deg: f64,
+    /// The camera (noise σ = z² · subpixel / (focal · baseline), range limits, grazing,
+    /// edge dropouts and flying pixels).
+    pub camera: DepthCamConfig,
+    /// Frames fused per pose.
+    pub frames_per_pose: usize,
+    /// Overlap of neighbouring frames and beyond the window's edges, degrees.
+    pub overlap_deg: f64,
+    /// Points a cell needs to get a camera range.
+    pub min_points: usize,
     /// Noise seed.
     pub seed: u64,
 }
@@ -188,70 +191,114 @@ pub struct DepthCamera {
 impl Default for DepthCamera {
     fn default() -> Self {
         DepthCamera {
-            width: 320,
-            height: 240,
-            focal_px: 285.0,
-            pan_deg: 0.0,
-            tilt_deg: -5.0,
-            noise_per_m2: 0.0012,
-            range_m: [0.4, 8.0],
-            mixed_probability: 0.3,
+            window: LrfScan::default().window,
+            step_deg: 0.25,
+            // The D435 at its native 848 x 480 depth resolution (0.13° per pixel at the
+            // centre): pixels finer than the planner's grid, so every cell in view gets some.
+            camera: DepthCamConfig {
+                width: 848,
+                height: 480,
+                ..DepthCamConfig::default()
+            },
+            frames_per_pose: 24,
+            overlap_deg: 2.0,
+            min_points: 2,
             seed: 2,
         }
     }
 }
 
-/// A depth camera's organised cloud (head frame; invalid pixels dropped).
-pub fn depth_camera(scene: &Scene, cfg: &DepthCamera) -> TaggedPoints {
-    let fwd = Vector3::from(direction(cfg.pan_deg, cfg.tilt_deg));
-    let left = Vector3::from(direction(cfg.pan_deg + 90.0, 0.0));
-    let right = -left;
-    let down = right.cross(&fwd);
-    let (cx, cy) = (
-        (cfg.width as f64 - 1.0) / 2.0,
-        (cfg.height as f64 - 1.0) / 2.0,
+/// The depth camera's cloud as the daemon's depth scan makes it: frames at the poses that
+/// cover the window (the first at its centre), each pixel reprojected into the head frame
+/// and the frames of a pose fused onto the planner's pan/tilt grid by
+/// [`apache_analysis::planning::cloud::fuse_points`] (robust per-cell mean; cells an
+/// earlier pose measured are kept). A cell's tag is the object most of its averaged pixels
+/// saw when at least two thirds of them saw it, `None` otherwise (an edge cell or a
+/// flying-pixel mix). The scene's head must sit at the origin with yaw 0 (corpus scenes do).
+pub fn depth_camera(scene: &Scene, cfg: &DepthCamera) -> TaggedGrid {
+    let mut grid = DepthGrid::for_window(&cfg.window, cfg.step_deg);
+    let mut tags = vec![None; grid.ranges_m.len()];
+    let mut cam = DepthCam::new(cfg.camera.clone(), cfg.seed);
+    let k = cfg.camera.intrinsics();
+    let fov = (
+        2.0 * (f64::from(cfg.camera.width) / 2.0 / f64::from(k.fx))
+            .atan()
+            .to_degrees(),
+        2.0 * (f64::from(cfg.camera.height) / 2.0 / f64::from(k.fy))
+            .atan()
+            .to_degrees(),
     );
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let n = cfg.width * cfg.height;
-    let mut depth: Vec<Option<f64>> = vec![None; n];
-    let mut tags = vec![None; n];
-    let mut rays = vec![Vector3::zeros(); n];
-    for v in 0..cfg.height {
-        for u in 0..cfg.width {
-            let k = v * cfg.width + u;
-            // Unit forward component: the point is `ray · z`.
-            let ray = fwd
-                + right * ((u as f64 - cx) / cfg.focal_px)
-                + down * ((v as f64 - cy) / cfg.focal_px);
-            rays[k] = ray;
-            let Some(hit) = scene.cast(Vector3::zeros(), ray) else {
+    let w = cfg.window;
+    let centre = [
+        (w.pan_deg[0] + w.pan_deg[1]) / 2.0,
+        (w.tilt_deg[0] + w.tilt_deg[1]) / 2.0,
+    ];
+    let mut poses = vec![centre];
+    let cover = camera_poses(w.pan_deg, w.tilt_deg, fov, cfg.overlap_deg);
+    if cover.len() > 1 {
+        poses.extend(cover);
+    }
+    let n_px = usize::from(cfg.camera.width) * usize::from(cfg.camera.height);
+    let mut depth = vec![0u16; n_px];
+    let mut flying = vec![false; n_px];
+    for pose in poses {
+        let truth = cam.truth(pose[0], pose[1], scene);
+        let mut points: Vec<[f64; 3]> = Vec::new();
+        let mut point_tags: Vec<Option<Tag>> = Vec::new();
+        for _ in 0..cfg.frames_per_pose.max(1) {
+            cam.expose_into(&truth, &mut depth, Some(&mut flying));
+            for (i, &mm) in depth.iter().enumerate() {
+                if mm == 0 {
+                    continue;
+                }
+                // Millimetres as the frame carries them, reprojected as the daemon does.
+                let p = truth.point(&k, i, f64::from(mm) / 1000.0);
+                points.push([p.x, p.y, p.z]);
+                point_tags.push(if flying[i] { None } else { truth.object(i) });
+            }
+        }
+        let fused = fuse_points(&grid, &points, cfg.min_points);
+        // Cells this pose measures first, with their range and spread.
+        let mut at: Vec<Option<(f64, f64)>> = vec![None; grid.ranges_m.len()];
+        for c in &fused {
+            if grid.get(c.col, c.row).is_none() {
+                at[c.row * grid.cols + c.col] = Some((c.range_m, c.spread_m));
+            }
+        }
+        // The tags of each cell's averaged points: those within three spreads of the cell's
+        // range (the fusion's own inlier rule, about its mean instead of its median).
+        let mut votes: Vec<Vec<(Option<Tag>, usize)>> = vec![Vec::new(); at.len()];
+        for (p, t) in points.iter().zip(&point_tags) {
+            let (pan, tilt, r) = angles_of(*p);
+            let Some((c, row)) = grid.cell_of(pan, tilt) else {
                 continue;
             };
-            let z = hit.range_m / ray.norm();
-            if !(z >= cfg.range_m[0] && z <= cfg.range_m[1]) {
-                continue;
+            let cell = row * grid.cols + c;
+            if let Some((range, spread)) = at[cell] {
+                if (r - range).abs() <= 3.0 * spread {
+                    let v = &mut votes[cell];
+                    match v.iter_mut().find(|(u, _)| u == t) {
+                        Some((_, n)) => *n += 1,
+                        None => v.push((*t, 1)),
+                    }
+                }
             }
-            depth[k] = Some(z + cfg.noise_per_m2 * z * z * gauss(&mut rng));
-            tags[k] = Some((hit.kind, hit.object));
+        }
+        for (cell, a) in at.iter().enumerate() {
+            let Some((range, _)) = *a else { continue };
+            grid.ranges_m[cell] = Some(range);
+            let n: usize = votes[cell].iter().map(|(_, m)| m).sum();
+            // The first of equal counts (the order points came in): deterministic.
+            let best = votes[cell]
+                .iter()
+                .fold(None, |b: Option<&(Option<Tag>, usize)>, x| match b {
+                    Some(y) if y.1 >= x.1 => Some(y),
+                    _ => Some(x),
+                });
+            tags[cell] = best.filter(|(_, m)| 3 * m >= 2 * n).and_then(|(t, _)| *t);
         }
     }
-    mix_edges(
-        &mut depth,
-        &mut tags,
-        cfg.width,
-        1.0 / cfg.focal_px,
-        cfg.mixed_probability,
-        &mut rng,
-    );
-    let mut out = TaggedPoints::default();
-    for k in 0..n {
-        if let Some(z) = depth[k] {
-            let p = rays[k] * z;
-            out.points.push([p.x, p.y, p.z]);
-            out.tags.push(tags[k]);
-        }
-    }
-    out
+    TaggedGrid { grid, tags }
 }
 
 /// Area of a plane's rectangle less its holes (holes assumed inside and disjoint), m².
@@ -389,17 +436,25 @@ mod tests {
             .count();
         assert!(hits > 1000, "{hits}");
         assert!(mixed > 0 && mixed * 10 < hits, "{mixed} of {hits}");
-        let cam = depth_camera(
-            &cs.scene,
-            &DepthCamera {
-                width: 80,
-                height: 60,
-                focal_px: 70.0,
-                ..DepthCamera::default()
+        // A small camera on a coarse grid (the test's speed): every fused cell has a
+        // range, most a tag, and deterministically so.
+        let small = DepthCamera {
+            step_deg: 1.0,
+            camera: DepthCamConfig {
+                width: 160,
+                height: 90,
+                ..DepthCamConfig::default()
             },
-        );
-        assert_eq!(cam.points.len(), cam.tags.len());
-        assert!(cam.points.len() > 2000, "{}", cam.points.len());
+            frames_per_pose: 4,
+            ..DepthCamera::default()
+        };
+        let cam = depth_camera(&cs.scene, &small);
+        assert_eq!(cam.grid, depth_camera(&cs.scene, &small).grid);
+        assert_eq!(cam.tags.len(), cam.grid.ranges_m.len());
+        let cells = cam.grid.ranges_m.iter().filter(|r| r.is_some()).count();
+        let tagged = cam.tags.iter().filter(|t| t.is_some()).count();
+        assert!(cells > 2000, "{cells}");
+        assert!(tagged * 10 > cells * 8 && tagged <= cells, "{tagged} of {cells}");
         let u = uniform_samples(&cs.scene, 5000, 0.0, 30.0, 3);
         assert!(u.points.len() > 4500);
         // Exact samples lie on their surface: a cylinder's points at its radius.

@@ -149,7 +149,8 @@ fn ratio(a: usize, b: usize) -> f64 {
     }
 }
 
-/// Plans on an LRF scan and scores it.
+/// Plans on an organised scan (the LRF's, or camera frames fused onto the grid) and scores
+/// it.
 pub fn score_lrf(
     cs: &CorpusScene,
     scan: &TaggedGrid,

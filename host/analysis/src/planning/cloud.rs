@@ -1,4 +1,5 @@
-//! Depth grid <-> point cloud in the head frame, keeping each point's grid cell.
+//! Depth grid <-> point cloud in the head frame, keeping each point's grid cell, and depth
+//! camera points fused onto the pan/tilt grid.
 
 use std::path::Path;
 
@@ -389,6 +390,125 @@ pub fn grid_from_points(
     Ok((grid, cloud))
 }
 
+/// The median of `v` (sorted in place); `v` is not empty.
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// One pan/tilt cell fused from depth-camera points by [`fuse_points`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FusedCell {
+    /// Column in the grid.
+    pub col: usize,
+    /// Row in the grid.
+    pub row: usize,
+    /// The cell's range from the head origin, m: the robust mean of its points' ranges.
+    pub range_m: f64,
+    /// Robust spread of the points' ranges (1.4826 · MAD, at least 5 mm), m: points farther
+    /// than three of these from the median were left out of the mean.
+    pub spread_m: f64,
+    /// Points averaged into `range_m`.
+    pub points: usize,
+}
+
+/// Pan/tilt cells of `grid` measured by `points` (head frame): in each cell with at least
+/// `min_points` points, the mean range of the points within 3 robust σ (1.4826 · MAD) of
+/// their median, which drops flying pixels and averages the range noise. Row-major order.
+pub fn fuse_points(grid: &DepthGrid, points: &[[f64; 3]], min_points: usize) -> Vec<FusedCell> {
+    let mut bins: Vec<Vec<f64>> = vec![Vec::new(); grid.cols * grid.rows];
+    for &p in points {
+        let (pan, tilt, r) = angles_of(p);
+        if !r.is_finite() {
+            continue;
+        }
+        if let Some((c, row)) = grid.cell_of(pan, tilt) {
+            if let Some(b) = bins.get_mut(row * grid.cols + c) {
+                b.push(r);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for (i, mut b) in bins.into_iter().enumerate() {
+        if b.len() < min_points.max(1) {
+            continue;
+        }
+        let med = median(&mut b);
+        // The mean of the points within 3 robust σ of the median: as robust as the median
+        // (flying pixels and the other side of an edge are dropped) but with the variance of
+        // a mean, which the per-pixel noise of a stereo camera at several metres needs.
+        let mut dev: Vec<f64> = b.iter().map(|r| (r - med).abs()).collect();
+        let sigma = (1.4826 * median(&mut dev)).max(0.005);
+        let (sum, n) = b
+            .iter()
+            .filter(|r| (*r - med).abs() <= 3.0 * sigma)
+            .fold((0.0, 0usize), |(s, n), r| (s + r, n + 1));
+        let range = if n > 0 { sum / n as f64 } else { med };
+        out.push(FusedCell {
+            col: i % grid.cols,
+            row: i / grid.cols,
+            range_m: range,
+            spread_m: sigma,
+            points: n,
+        });
+    }
+    out
+}
+
+/// [`fuse_points`] as `(col, row, range_m)`, the cells a depth scan writes into its grid.
+pub fn cells_from_points(
+    grid: &DepthGrid,
+    points: &[[f64; 3]],
+    min_points: usize,
+) -> Vec<(usize, usize, f64)> {
+    fuse_points(grid, points, min_points)
+        .into_iter()
+        .map(|c| (c.col, c.row, c.range_m))
+        .collect()
+}
+
+/// PTU poses whose frames cover `window` (pan/tilt, degrees) with a camera of field of view
+/// `fov_deg` (h, v), each frame overlapping its neighbours by `overlap_deg`: as few as the
+/// field of view allows, centred on the window, row by row (boustrophedon).
+pub fn camera_poses(
+    pan_deg: [f64; 2],
+    tilt_deg: [f64; 2],
+    fov_deg: (f64, f64),
+    overlap_deg: f64,
+) -> Vec<[f64; 2]> {
+    let axis = |a: [f64; 2], fov: f64| -> Vec<f64> {
+        let span = (a[1] - a[0]).max(0.0);
+        let step = (fov - overlap_deg).max(1.0);
+        // n frames of `fov` with overlaps cover n·step + overlap.
+        let n = ((span + 2.0 * overlap_deg - fov) / step).ceil().max(0.0) as usize + 1;
+        let n = n.min(64);
+        let pitch = if n > 1 {
+            (span + 2.0 * overlap_deg - fov) / (n - 1) as f64
+        } else {
+            0.0
+        };
+        let first = (a[0] + a[1]) / 2.0 - pitch * (n - 1) as f64 / 2.0;
+        (0..n).map(|k| first + pitch * k as f64).collect()
+    };
+    let pans = axis(pan_deg, fov_deg.0);
+    let tilts = axis(tilt_deg, fov_deg.1);
+    let mut out = Vec::new();
+    for (j, &t) in tilts.iter().enumerate() {
+        let row: Vec<[f64; 2]> = pans.iter().map(|&p| [p, t]).collect();
+        if j % 2 == 0 {
+            out.extend(row);
+        } else {
+            out.extend(row.into_iter().rev());
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -549,5 +669,65 @@ mod tests {
         assert!(
             grid_from_points(&[[1.0, 0.0, 0.0], [1.0, 1.0, 0.0]], None, Some(1e-6), &cfg).is_err()
         );
+    }
+    #[test]
+    fn fused_cells_average_the_noise_and_drop_flying_pixels() {
+        use rand::{RngExt, SeedableRng};
+        // 40 noisy samples per 1° cell of a wall 5 m ahead (σ 5 cm, a stereo camera's
+        // per-pixel noise there), a tenth of them flying pixels half-way to a wall behind.
+        let w = Window {
+            pan_deg: [-5.0, 5.0],
+            tilt_deg: [-3.0, 3.0],
+        };
+        let g = DepthGrid::for_window(&w, 1.0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        // Box-Muller: a normal deviate from two uniform ones.
+        let mut gauss = move || {
+            let (u, v): (f64, f64) = (rng.random_range(1e-12..1.0), rng.random_range(0.0..1.0));
+            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        };
+        let mut pts = Vec::new();
+        for row in 0..g.rows {
+            for col in 0..g.cols {
+                let (p, t) = g.angles(col, row);
+                for k in 0..40 {
+                    let r = if k % 10 == 0 {
+                        6.0
+                    } else {
+                        5.0 + 0.05 * gauss()
+                    };
+                    let d = direction(p, t);
+                    pts.push([d[0] * r, d[1] * r, d[2] * r]);
+                }
+            }
+        }
+        let cells = fuse_points(&g, &pts, 2);
+        assert_eq!(cells.len(), g.cols * g.rows);
+        let err: Vec<f64> = cells.iter().map(|c| c.range_m - 5.0).collect();
+        let rms = (err.iter().map(|e| e * e).sum::<f64>() / err.len() as f64).sqrt();
+        // 36 inliers: σ/6 ≈ 8 mm; the flyers (a 10 % bias of 10 cm if kept) are gone.
+        assert!(rms < 0.013, "{rms}");
+        assert!(err.iter().sum::<f64>().abs() / (err.len() as f64) < 0.006);
+        for c in &cells {
+            assert!(c.points >= 30 && c.points <= 36, "{}", c.points);
+            assert!(c.spread_m > 0.03 && c.spread_m < 0.09, "{}", c.spread_m);
+        }
+        assert_eq!(
+            cells_from_points(&g, &pts, 2)[3],
+            (cells[3].col, cells[3].row, cells[3].range_m)
+        );
+        // Fewer points than asked for: no cell.
+        assert!(fuse_points(&g, &pts[..1], 2).is_empty());
+    }
+
+    #[test]
+    fn camera_poses_cover_the_window() {
+        let one = camera_poses([-25.0, 25.0], [-25.0, 25.0], (87.0, 58.0), 2.0);
+        assert_eq!(one, vec![[0.0, 0.0]]);
+        let many = camera_poses([-35.0, 35.0], [-30.0, 25.0], (87.0, 58.0), 2.0);
+        assert_eq!(many.len(), 2);
+        // Each reaches 2° beyond the window's tilt edges.
+        assert!((many[0][1] - 29.0 - (-32.0)).abs() < 1e-9, "{many:?}");
+        assert!((many[1][1] + 29.0 - 27.0).abs() < 1e-9, "{many:?}");
     }
 }

@@ -21,7 +21,9 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use apache_analysis::planning::{angles_of, DepthGrid};
+/// The fusion of frames onto the pan/tilt grid and the poses that cover a window: pure
+/// geometry, in the planner crate so simulators and benches fuse frames as the daemon does.
+pub use apache_analysis::planning::cloud::{camera_poses, cells_from_points, fuse_points, FusedCell};
 use apache_protocol::depthcam::{
     depth_at, parse_frame, DepthWireError, FrameHeader, GrabRequest, FRAME_MAGIC, HEADER_LEN,
 };
@@ -123,96 +125,6 @@ impl DepthFrame {
         }
         out
     }
-}
-
-/// The median of `v` (sorted in place); `v` is not empty.
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
-
-/// Pan/tilt cells of `grid` measured by `points` (head frame): in each cell with at least
-/// `min_points` points, the mean range of the points within 3 robust σ (1.4826 · MAD) of
-/// their median, which drops flying pixels and averages the range noise. Returned as
-/// `(col, row, range_m)`, row-major order.
-pub fn cells_from_points(
-    grid: &DepthGrid,
-    points: &[[f64; 3]],
-    min_points: usize,
-) -> Vec<(usize, usize, f64)> {
-    let mut bins: Vec<Vec<f64>> = vec![Vec::new(); grid.cols * grid.rows];
-    for &p in points {
-        let (pan, tilt, r) = angles_of(p);
-        if !r.is_finite() {
-            continue;
-        }
-        if let Some((c, row)) = grid.cell_of(pan, tilt) {
-            if let Some(b) = bins.get_mut(row * grid.cols + c) {
-                b.push(r);
-            }
-        }
-    }
-    let mut out = Vec::new();
-    for (i, mut b) in bins.into_iter().enumerate() {
-        if b.len() < min_points.max(1) {
-            continue;
-        }
-        let med = median(&mut b);
-        // The mean of the points within 3 robust σ of the median: as robust as the median
-        // (flying pixels and the other side of an edge are dropped) but with the variance of
-        // a mean, which the per-pixel noise of a stereo camera at several metres needs.
-        let mut dev: Vec<f64> = b.iter().map(|r| (r - med).abs()).collect();
-        let sigma = (1.4826 * median(&mut dev)).max(0.005);
-        let (sum, n) = b
-            .iter()
-            .filter(|r| (*r - med).abs() <= 3.0 * sigma)
-            .fold((0.0, 0usize), |(s, n), r| (s + r, n + 1));
-        let range = if n > 0 { sum / n as f64 } else { med };
-        out.push((i % grid.cols, i / grid.cols, range));
-    }
-    out
-}
-
-/// PTU poses whose frames cover `window` (pan/tilt, degrees) with a camera of field of view
-/// `fov_deg` (h, v), each frame overlapping its neighbours by `overlap_deg`: as few as the
-/// field of view allows, centred on the window, row by row (boustrophedon).
-pub fn camera_poses(
-    pan_deg: [f64; 2],
-    tilt_deg: [f64; 2],
-    fov_deg: (f64, f64),
-    overlap_deg: f64,
-) -> Vec<[f64; 2]> {
-    let axis = |a: [f64; 2], fov: f64| -> Vec<f64> {
-        let span = (a[1] - a[0]).max(0.0);
-        let step = (fov - overlap_deg).max(1.0);
-        // n frames of `fov` with overlaps cover n·step + overlap.
-        let n = ((span + 2.0 * overlap_deg - fov) / step).ceil().max(0.0) as usize + 1;
-        let n = n.min(64);
-        let pitch = if n > 1 {
-            (span + 2.0 * overlap_deg - fov) / (n - 1) as f64
-        } else {
-            0.0
-        };
-        let first = (a[0] + a[1]) / 2.0 - pitch * (n - 1) as f64 / 2.0;
-        (0..n).map(|k| first + pitch * k as f64).collect()
-    };
-    let pans = axis(pan_deg, fov_deg.0);
-    let tilts = axis(tilt_deg, fov_deg.1);
-    let mut out = Vec::new();
-    for (j, &t) in tilts.iter().enumerate() {
-        let row: Vec<[f64; 2]> = pans.iter().map(|&p| [p, t]).collect();
-        if j % 2 == 0 {
-            out.extend(row);
-        } else {
-            out.extend(row.into_iter().rev());
-        }
-    }
-    out
 }
 
 /// Why a frame could not be had.
@@ -402,7 +314,7 @@ impl DepthCamera for StreamDepthCamera {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use apache_analysis::planning::Window;
+    use apache_analysis::planning::{DepthGrid, Window};
 
     /// A frame of a flat wall `x_wall` m in front of the head, seen from `mount` at `pose`.
     fn wall_frame(x_wall: f64, mount: [f64; 3], pose: [f64; 2]) -> DepthFrame {
