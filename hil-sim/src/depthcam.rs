@@ -535,13 +535,20 @@ pub struct FrameTruth {
 impl FrameTruth {
     /// The object pixel `i` (row-major) sees, if any.
     pub fn object(&self, i: usize) -> Option<(HitKind, usize)> {
-        self.px.get(i).copied().flatten().map(|p| (p.kind, p.object))
+        self.px
+            .get(i)
+            .copied()
+            .flatten()
+            .map(|p| (p.kind, p.object))
     }
 
     /// The world point of pixel `i` (row-major) at depth `z` along the optical axis, m, as
     /// a receiver reprojects it through the pixel's centre.
     pub fn point(&self, intrinsics: &Intrinsics, i: usize, z: f64) -> Vector3<f64> {
-        let (x, y) = ((i % self.width.max(1)) as f64, (i / self.width.max(1)) as f64);
+        let (x, y) = (
+            (i % self.width.max(1)) as f64,
+            (i / self.width.max(1)) as f64,
+        );
         let xr = (x + 0.5 - f64::from(intrinsics.cx)) / f64::from(intrinsics.fx);
         let yd = (y + 0.5 - f64::from(intrinsics.cy)) / f64::from(intrinsics.fy);
         let [f, l, u] = self.axes;

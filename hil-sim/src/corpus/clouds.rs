@@ -289,12 +289,13 @@ pub fn depth_camera(scene: &Scene, cfg: &DepthCamera) -> TaggedGrid {
             grid.ranges_m[cell] = Some(range);
             let n: usize = votes[cell].iter().map(|(_, m)| m).sum();
             // The first of equal counts (the order points came in): deterministic.
-            let best = votes[cell]
-                .iter()
-                .fold(None, |b: Option<&(Option<Tag>, usize)>, x| match b {
-                    Some(y) if y.1 >= x.1 => Some(y),
-                    _ => Some(x),
-                });
+            let best =
+                votes[cell]
+                    .iter()
+                    .fold(None, |b: Option<&(Option<Tag>, usize)>, x| match b {
+                        Some(y) if y.1 >= x.1 => Some(y),
+                        _ => Some(x),
+                    });
             tags[cell] = best.filter(|(_, m)| 3 * m >= 2 * n).and_then(|(t, _)| *t);
         }
     }
@@ -454,7 +455,10 @@ mod tests {
         let cells = cam.grid.ranges_m.iter().filter(|r| r.is_some()).count();
         let tagged = cam.tags.iter().filter(|t| t.is_some()).count();
         assert!(cells > 2000, "{cells}");
-        assert!(tagged * 10 > cells * 8 && tagged <= cells, "{tagged} of {cells}");
+        assert!(
+            tagged * 10 > cells * 8 && tagged <= cells,
+            "{tagged} of {cells}"
+        );
         let u = uniform_samples(&cs.scene, 5000, 0.0, 30.0, 3);
         assert!(u.points.len() > 4500);
         // Exact samples lie on their surface: a cylinder's points at its radius.

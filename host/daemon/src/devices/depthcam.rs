@@ -23,7 +23,9 @@ use std::time::Duration;
 
 /// The fusion of frames onto the pan/tilt grid and the poses that cover a window: pure
 /// geometry, in the planner crate so simulators and benches fuse frames as the daemon does.
-pub use apache_analysis::planning::cloud::{camera_poses, cells_from_points, fuse_points, FusedCell};
+pub use apache_analysis::planning::cloud::{
+    camera_poses, cells_from_points, fuse_points, FusedCell,
+};
 use apache_protocol::depthcam::{
     depth_at, parse_frame, DepthWireError, FrameHeader, GrabRequest, FRAME_MAGIC, HEADER_LEN,
 };
