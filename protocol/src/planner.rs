@@ -95,6 +95,43 @@ pub struct InspectionRequest {
     pub depth_resolution: u32,
 }
 
+/// Where the head stands in the world for one job: a robot carries it between inspection
+/// points, so the planner names the point with the job (`StartInspectionAt`). World frame as
+/// in the contracts: metres become millimetres, x forward, y left, z up; `yaw` is the world
+/// heading of pan = 0, about +z.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, MaxSize)]
+pub struct HeadPose {
+    /// Position of the pan/tilt axes' intersection `[x, y, z]`, world frame, millimetres
+    /// (each within ±[`MAX_HEAD_POSITION_MM`]).
+    pub position_mm: [i32; 3],
+    /// World heading of pan = 0, millidegrees (within ±[`MAX_HEAD_YAW_MDEG`]).
+    pub yaw: i32,
+}
+
+/// Largest head position coordinate a request may name, millimetres (10 km: a plant, not a
+/// typo or a saturated number).
+pub const MAX_HEAD_POSITION_MM: i32 = 10_000_000;
+
+/// Largest head yaw a request may name, millidegrees (one turn either way).
+pub const MAX_HEAD_YAW_MDEG: i32 = 360_000;
+
+impl HeadPose {
+    /// Whether every coordinate lies within [`MAX_HEAD_POSITION_MM`] and the yaw within
+    /// [`MAX_HEAD_YAW_MDEG`] (the daemon refuses other poses; `i32::MIN` has no absolute
+    /// value and is outside).
+    pub const fn in_range(&self) -> bool {
+        let mut i = 0;
+        while i < 3 {
+            let v = self.position_mm[i];
+            if v < -MAX_HEAD_POSITION_MM || v > MAX_HEAD_POSITION_MM {
+                return false;
+            }
+            i += 1;
+        }
+        self.yaw >= -MAX_HEAD_YAW_MDEG && self.yaw <= MAX_HEAD_YAW_MDEG
+    }
+}
+
 /// What `StartConfirm` asks for: a confirming gas scan around a suspected leak.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
 pub struct ConfirmRequest {
@@ -191,6 +228,15 @@ pub enum RequestBody {
     /// The PTU link's counters as the daemon sees them: the firmware's replies and
     /// telemetry it accepted and refused (unsigned, forged, replayed) and damaged frames.
     GetPtuLinkStats,
+    /// Start an inspection job from a head pose of its own (appended after every older
+    /// variant, so older frames decode unchanged; a daemon without [`CAP_HEAD_POSE`]
+    /// answers it `InvalidArgument` "malformed request" and starts nothing).
+    StartInspectionAt {
+        /// The inspection, as `StartInspection` carries it.
+        request: InspectionRequest,
+        /// Where the head stands for this job, instead of the daemon's configured `[head]`.
+        head: HeadPose,
+    },
 }
 
 /// The daemon's state.
@@ -444,6 +490,8 @@ pub const CAP_ADAPTIVE: u32 = 1 << 1;
 pub const CAP_CONFIRM: u32 = 1 << 2;
 /// Capability: jobs survive a restart and can be resumed.
 pub const CAP_RESUME: u32 = 1 << 3;
+/// Capability: `StartInspectionAt` (a head pose per job).
+pub const CAP_HEAD_POSE: u32 = 1 << 4;
 
 /// An unsolicited event.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
@@ -561,6 +609,20 @@ mod tests {
         assert_eq!(HeadState::DepthScan.as_str(), "depth_scan");
         assert_eq!(HeadState::EStop.as_str(), "estop");
         assert_eq!(JobState::Resumable.as_str(), "resumable");
+    }
+
+    #[test]
+    fn head_poses_beyond_the_bounds_are_out_of_range() {
+        let p = |x: i32, yaw: i32| HeadPose {
+            position_mm: [0, x, 0],
+            yaw,
+        };
+        assert!(p(0, 0).in_range());
+        assert!(p(MAX_HEAD_POSITION_MM, -MAX_HEAD_YAW_MDEG).in_range());
+        assert!(!p(MAX_HEAD_POSITION_MM + 1, 0).in_range());
+        assert!(!p(i32::MIN, 0).in_range());
+        assert!(!p(0, MAX_HEAD_YAW_MDEG + 1).in_range());
+        assert!(!p(0, i32::MIN).in_range());
     }
 
     #[test]

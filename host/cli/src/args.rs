@@ -80,6 +80,25 @@ pub fn window(s: &str) -> Result<[f64; 4], String> {
     Ok(w)
 }
 
+/// Largest head position coordinate an argument may name, m (as the planner link's
+/// `MAX_HEAD_POSITION_MM`).
+pub const MAX_HEAD_POSITION_M: f64 = 10_000.0;
+
+/// A head pose `X,Y,Z,YAW_DEG` in the world frame: three finite coordinates in metres within
+/// ±[`MAX_HEAD_POSITION_M`] and a yaw in degrees within ±[`MAX_ANGLE_DEG`].
+pub fn head_pose(s: &str) -> Result<[f64; 4], String> {
+    let p = finite_list::<4>(s, "X,Y,Z in metres and YAW in degrees")?;
+    if p[..3].iter().any(|x| x.abs() > MAX_HEAD_POSITION_M) {
+        return Err(format!(
+            "head position must be within ±{MAX_HEAD_POSITION_M} m"
+        ));
+    }
+    if p[3].abs() > MAX_ANGLE_DEG {
+        return Err(format!("head yaw must be within ±{MAX_ANGLE_DEG} degrees"));
+    }
+    Ok(p)
+}
+
 /// Parses the command line of `bin`. A refused value prints one line on stderr
 /// (`bin: invalid value ...`) and exits with code 2; help, version and other usage errors
 /// are clap's own.
@@ -136,6 +155,11 @@ mod tests {
             "-400,0,0,1",
         ] {
             assert!(window(bad).is_err(), "{bad}");
+        }
+        assert_eq!(head_pose("0,-2,1,40"), Ok([0.0, -2.0, 1.0, 40.0]));
+        assert_eq!(head_pose(" 1.5, 2 ,0,-360"), Ok([1.5, 2.0, 0.0, -360.0]));
+        for bad in ["nan,0,1,0", "0,inf,1,0", "0,0,1", "0,0,1,0,0", "0,0,1e5,0", "0,0,1,361"] {
+            assert!(head_pose(bad).is_err(), "{bad}");
         }
         assert_eq!(finite_list::<2>("1,2", "A,B"), Ok([1.0, 2.0]));
         assert!(finite_list::<2>("1", "A,B").is_err());

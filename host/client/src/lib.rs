@@ -38,7 +38,7 @@ use std::time::Duration;
 
 use apache_protocol::frame::{self, FeedResult, FrameDecoder, MAX_PLANNER_FRAME};
 use apache_protocol::planner::{
-    ConfirmRequest, Event, HeadState, HeadToPlanner, InspectionRequest, JobState, JobSummary,
+    ConfirmRequest, Event, HeadPose, HeadState, HeadToPlanner, InspectionRequest, JobState, JobSummary,
     LinkCounters, NackCode, ReportPart, Request, RequestBody, Response, ResponseBody, Status,
     DAEMON_LINK_ID, PLANNER_LINK_VERSION,
 };
@@ -508,6 +508,23 @@ impl PlannerClient {
             .await
     }
 
+    /// Starts an inspection job with the head standing at `head` (an inspection point the
+    /// robot moved it to) instead of the daemon's configured `[head]`; returns its id.
+    /// `None` sends the plain `StartInspection`, which every daemon understands.
+    pub async fn inspect_at(
+        &self,
+        req: InspectionRequest,
+        head: Option<HeadPose>,
+    ) -> Result<u32, ClientError> {
+        match head {
+            None => self.inspect(req).await,
+            Some(head) => {
+                let body = RequestBody::StartInspectionAt { request: req, head };
+                self.expect_job(body, "StartInspectionAt").await
+            }
+        }
+    }
+
     /// Starts a confirming gas scan around a suspected leak; returns the job id.
     pub async fn confirm(&self, req: ConfirmRequest) -> Result<u32, ClientError> {
         self.expect_job(RequestBody::StartConfirm(req), "StartConfirm")
@@ -701,6 +718,7 @@ fn request_name(body: &RequestBody) -> &'static str {
         RequestBody::ListJobs { .. } => "ListJobs",
         RequestBody::GetLinkStats => "GetLinkStats",
         RequestBody::GetPtuLinkStats => "GetPtuLinkStats",
+        RequestBody::StartInspectionAt { .. } => "StartInspectionAt",
     }
 }
 

@@ -130,6 +130,16 @@ pub struct ReportWindow {
     pub tilt_deg: [f64; 2],
 }
 
+/// Where the head stood for a job, world frame: the pose its leaks' world positions and
+/// beams are taken from.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ReportHead {
+    /// Position of the pan/tilt axes' intersection, m.
+    pub position_m: [f64; 3],
+    /// World heading of pan = 0, degrees.
+    pub yaw_deg: f64,
+}
+
 /// How a risk job's depth map was made.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct ReportDepth {
@@ -183,6 +193,10 @@ pub struct Report {
     pub regions: Vec<ReportRegion>,
     /// The window inspected.
     pub window: ReportWindow,
+    /// Where the head stood (the `[head]` of the daemon, or the job's own pose); absent in
+    /// reports of older daemons.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub head: Option<ReportHead>,
     /// Faults met during the job, and products that could not be written.
     #[serde(default)]
     pub faults: Vec<String>,

@@ -14,8 +14,9 @@
 //! assert_eq!(validate::rate("speed", 0.0).unwrap(), 0); // 0 asks for the daemon's default
 //! ```
 
+use apache_protocol::planner::{HeadPose, MAX_HEAD_POSITION_MM, MAX_HEAD_YAW_MDEG};
 use apache_protocol::ptu::PanTilt;
-use apache_protocol::units::{deg_to_mdeg, deg_to_umdeg, UnitError};
+use apache_protocol::units::{deg_to_mdeg, deg_to_umdeg, m_to_mm, mdeg_to_deg, mm_to_m, UnitError};
 
 use crate::ClientError;
 
@@ -42,6 +43,33 @@ pub fn pose(pan_deg: f64, tilt_deg: f64) -> Result<PanTilt, ClientError> {
         angle("pan", pan_deg)?,
         angle("tilt", tilt_deg)?,
     ))
+}
+
+/// A head pose in the world (position in metres, yaw in degrees) as the wire's
+/// [`HeadPose`]: finite, each coordinate within ±[`MAX_HEAD_POSITION_MM`] (10 km) and the
+/// yaw within ±[`MAX_HEAD_YAW_MDEG`] (360°), the bounds the daemon checks again.
+pub fn head_pose(position_m: [f64; 3], yaw_deg: f64) -> Result<HeadPose, ClientError> {
+    const AXES: [&str; 3] = ["head x", "head y", "head z"];
+    let mut position_mm = [0; 3];
+    let max_m = mm_to_m(MAX_HEAD_POSITION_MM);
+    for ((mm, &m), field) in position_mm.iter_mut().zip(&position_m).zip(AXES) {
+        // Compared in metres first: beyond the bound is refused as such, not as a wire
+        // overflow, and NaN fails `<=` and goes on to the unit's own message.
+        if m.is_finite() && m.abs() > max_m {
+            return Err(invalid(field, m, format!("must be within ±{max_m} m")));
+        }
+        *mm = m_to_mm(m).map_err(unit(field, m))?;
+    }
+    let max_yaw = mdeg_to_deg(MAX_HEAD_YAW_MDEG);
+    if yaw_deg.is_finite() && yaw_deg.abs() > max_yaw {
+        return Err(invalid(
+            "head yaw",
+            yaw_deg,
+            format!("must be within ±{max_yaw} degrees"),
+        ));
+    }
+    let yaw = angle("head yaw", yaw_deg)?;
+    Ok(HeadPose { position_mm, yaw })
 }
 
 /// A rate, step or radius in degrees (per second) as wire millidegrees, where 0 asks for
@@ -108,5 +136,25 @@ mod tests {
         assert!(positive_rate("spacing", 0.0).is_err());
         assert!(positive_rate("spacing", 0.0001).is_err());
         assert_eq!(positive_rate("spacing", 0.5).unwrap(), 500);
+    }
+
+    #[test]
+    fn head_poses_are_checked_axis_by_axis() {
+        let p = head_pose([2.5, -2.0, 1.0], 40.0).unwrap();
+        assert_eq!(p.position_mm, [2_500, -2_000, 1_000]);
+        assert_eq!(p.yaw, 40_000);
+        assert!(p.in_range());
+        for (pos, yaw, field) in [
+            ([f64::NAN, 0.0, 1.0], 0.0, "head x"),
+            ([0.0, f64::INFINITY, 1.0], 0.0, "head y"),
+            ([0.0, 0.0, -1e9], 0.0, "head z"),
+            ([0.0, 10_000.001, 1.0], 0.0, "head y"),
+            ([0.0, 0.0, 1.0], f64::NEG_INFINITY, "head yaw"),
+            ([0.0, 0.0, 1.0], 360.5, "head yaw"),
+        ] {
+            let e = head_pose(pos, yaw).unwrap_err();
+            assert!(matches!(e, ClientError::Invalid { field: f, .. } if f == field), "{e}");
+        }
+        assert!(head_pose([-10_000.0, 10_000.0, 0.0], -360.0).is_ok());
     }
 }

@@ -9,12 +9,14 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use apache_analysis::planning::coverage::RegionCoverage;
 use apache_analysis::planning::{
-    ply, render, DepthGrid, GasImage, PlannerConfig, Reading, RegionSummary, RiskPlan, Window,
+    ply, render, DepthGrid, GasImage, Leak, PlannerConfig, Reading, RegionSummary, RiskPlan,
+    Window,
 };
 
 pub use apache_client::report::{
-    Report, ReportCoverage, ReportDepth, ReportLeak, ReportRefinement, ReportRegion,
+    Report, ReportCoverage, ReportDepth, ReportHead, ReportLeak, ReportRefinement, ReportRegion,
     ReportTriangulated, ReportWindow,
 };
 
@@ -30,6 +32,61 @@ pub(crate) fn region(r: &RegionSummary) -> ReportRegion {
         velocity_deg_s: r.velocity_deg_s,
         area_deg2: r.area_deg2,
         cells: r.cells,
+    }
+}
+
+/// The report's view of a leak of the gas image: its head-frame position turned into the
+/// world frame of `head`. The one place the analysis' `Leak` becomes the client's
+/// `ReportLeak` (the client crate does not depend on the analysis).
+pub(crate) fn leak(l: &Leak, head: &HeadGeometry, from_refinement: bool) -> ReportLeak {
+    ReportLeak {
+        pan_deg: l.pan_deg,
+        tilt_deg: l.tilt_deg,
+        position_m: l.position_m.map(|p| head.to_world(p)),
+        peak_ppm_m: l.peak_ppm_m,
+        integrated_ppm_m_deg2: l.integrated_ppm_m_deg2,
+        significance_sigma: l.significance_sigma,
+        readings: l.readings,
+        uncertainty_deg: l.uncertainty_deg,
+        range_m: l.range_m,
+        position_sigma_m: l.position_sigma_m,
+        ambiguous: l.ambiguous,
+        from_refinement,
+    }
+}
+
+/// The report's view of a region's coverage (the one place `RegionCoverage` becomes
+/// `ReportCoverage`).
+pub(crate) fn coverage(c: RegionCoverage) -> ReportCoverage {
+    ReportCoverage {
+        region: c.region,
+        risk: c.risk,
+        spacing_deg: c.spacing_deg,
+        sample_step_deg: c.sample_step_deg,
+        beam_deg: c.beam_deg,
+        gap_across_deg: c.gap_across_deg,
+        gap_along_deg: c.gap_along_deg,
+        min_plume_deg: c.min_plume_deg,
+        range_m: c.range_m,
+        min_plume_m: c.min_plume_m,
+    }
+}
+
+impl From<HeadGeometry> for ReportHead {
+    fn from(h: HeadGeometry) -> Self {
+        Self {
+            position_m: h.position_m,
+            yaw_deg: h.yaw_deg,
+        }
+    }
+}
+
+impl From<ReportHead> for HeadGeometry {
+    fn from(h: ReportHead) -> Self {
+        Self {
+            position_m: h.position_m,
+            yaw_deg: h.yaw_deg,
+        }
     }
 }
 
@@ -86,6 +143,20 @@ pub struct ReportInputs {
     /// Why a risk job flew the raster instead of its risk plan, if it did.
     #[serde(default)]
     pub fallback: Option<String>,
+    /// The earlier jobs' views the leaks were triangulated with, and the settings (`None`:
+    /// triangulation off, no leak, or a recording of an older daemon).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub triangulation: Option<TriangulationInputs>,
+}
+
+/// What the triangulation of a job's leaks used besides the job itself: recorded with the
+/// other inputs, so a replay rebuilds `triangulated` from the recording alone.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TriangulationInputs {
+    /// The `[triangulation]` settings in force.
+    pub config: TriangulationConfig,
+    /// The earlier finished jobs' leaks seen from head positions far enough away.
+    pub views: Vec<View>,
 }
 
 /// The gas image of `readings` and the report: leaks from the image, placed in 3-D through
@@ -107,20 +178,7 @@ pub fn build(
     let leaks: Vec<ReportLeak> = gas
         .leaks()
         .iter()
-        .map(|l| ReportLeak {
-            pan_deg: l.pan_deg,
-            tilt_deg: l.tilt_deg,
-            position_m: l.position_m.map(|p| head.to_world(p)),
-            peak_ppm_m: l.peak_ppm_m,
-            integrated_ppm_m_deg2: l.integrated_ppm_m_deg2,
-            significance_sigma: l.significance_sigma,
-            readings: l.readings,
-            uncertainty_deg: l.uncertainty_deg,
-            range_m: l.range_m,
-            position_sigma_m: l.position_sigma_m,
-            ambiguous: l.ambiguous,
-            from_refinement: inputs.refined_deg.iter().any(|c| inside(l, c)),
-        })
+        .map(|l| leak(l, &head, inputs.refined_deg.iter().any(|c| inside(l, c))))
         .collect();
     let refinements: Vec<ReportRefinement> = inputs
         .refined_deg
@@ -135,7 +193,7 @@ pub fn build(
         .iter()
         .map(|l| l.peak_ppm_m)
         .fold(gas.max_excess(), f64::max);
-    let report = Report {
+    let mut report = Report {
         job_id: inputs.job_id,
         strategy: inputs.strategy.clone(),
         state: inputs.state.clone(),
@@ -149,22 +207,30 @@ pub fn build(
         peak_ppm_m: confirm.map(|_| peak),
         leaks,
         window: window(&inputs.window),
+        head: Some(head.into()),
         faults: inputs.faults.clone(),
         coverage: inputs.coverage.clone(),
         refinements,
-        // Needs the other jobs of the data directory: added by the daemon (see
-        // [`triangulated`]), not by a replay of this job alone.
         triangulated: Vec::new(),
         segments_done: inputs.segments_done,
         segments_total: inputs.segments_total,
         center_deg: confirm,
         fallback: inputs.fallback.clone(),
     };
+    report.triangulated = triangulated_with(inputs, &report);
     (gas, report)
 }
 
+/// The leaks of `report` triangulated with the views recorded in `inputs` (none without).
+pub fn triangulated_with(inputs: &ReportInputs, report: &Report) -> Vec<ReportTriangulated> {
+    match &inputs.triangulation {
+        Some(t) => triangulated(report, &inputs.head, &t.views, &t.config),
+        None => Vec::new(),
+    }
+}
+
 /// What an earlier job saw from its head pose: the leaks of its report.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct View {
     /// The job.
     pub job_id: u32,
@@ -174,9 +240,10 @@ pub struct View {
     pub leaks: Vec<ReportLeak>,
 }
 
-/// The views of the finished jobs (`done` or `incomplete`) in `<data_dir>/jobs/` other than
-/// `except`, in job id order. A job whose report or readings header cannot be read is left
-/// out (it may be running, or written by an older daemon without the header).
+/// The views of the finished jobs (`done` or `incomplete`) with leaks in `<data_dir>/jobs/`
+/// other than `except`, in job id order. The head pose is the report's `head`, or for
+/// reports of older daemons the `head` of readings.meta.json; a job with neither, or whose
+/// report cannot be read, is left out (it may be running).
 pub fn earlier_views(jobs_dir: &Path, except: u32) -> Vec<View> {
     let Ok(entries) = std::fs::read_dir(jobs_dir) else {
         return Vec::new();
@@ -186,10 +253,16 @@ pub fn earlier_views(jobs_dir: &Path, except: u32) -> Vec<View> {
         .filter_map(|e| {
             let dir = e.path();
             let report = Report::from_json(&std::fs::read(dir.join("report.json")).ok()?).ok()?;
-            let meta: serde_json::Value =
-                serde_json::from_slice(&std::fs::read(dir.join("readings.meta.json")).ok()?)
+            let head = match report.head {
+                Some(h) => h.into(),
+                None => {
+                    let meta: serde_json::Value = serde_json::from_slice(
+                        &std::fs::read(dir.join("readings.meta.json")).ok()?,
+                    )
                     .ok()?;
-            let head: HeadGeometry = serde_json::from_value(meta.get("head")?.clone()).ok()?;
+                    serde_json::from_value(meta.get("head")?.clone()).ok()?
+                }
+            };
             let finished = report.state == "done" || report.state == "incomplete";
             (finished && report.job_id != except && !report.leaks.is_empty()).then_some(View {
                 job_id: report.job_id,
@@ -200,6 +273,12 @@ pub fn earlier_views(jobs_dir: &Path, except: u32) -> Vec<View> {
         .collect();
     views.sort_by_key(|v| v.job_id);
     views
+}
+
+/// Distance between two head positions, m (views closer than `min_baseline_m` are one).
+pub fn baseline_m(a: &HeadGeometry, b: &HeadGeometry) -> f64 {
+    let (p, q) = (a.position_m, b.position_m);
+    ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
 }
 
 /// The beam of `leak` seen from `head`, in the world frame.
@@ -239,15 +318,9 @@ pub fn triangulated(
         min_angle_deg: cfg.min_angle_deg,
         max_miss_m: cfg.max_miss_m,
     };
-    let dist = |a: [f64; 3], b: [f64; 3]| {
-        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-    };
     let others: Vec<&View> = earlier
         .iter()
-        .filter(|v| {
-            v.job_id != report.job_id
-                && dist(v.head.position_m, head.position_m) >= cfg.min_baseline_m
-        })
+        .filter(|v| v.job_id != report.job_id && baseline_m(&v.head, head) >= cfg.min_baseline_m)
         .collect();
     let mut out = Vec::new();
     for (i, leak) in report.leaks.iter().enumerate() {

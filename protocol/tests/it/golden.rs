@@ -9,7 +9,7 @@ use apache_protocol::can::{self, CanFrame, CanMessage, Reassembler};
 use apache_protocol::frame::{self, Decoder};
 use apache_protocol::lrf::{LrfCommand, LrfReading, LrfSentence, LrfStatus};
 use apache_protocol::planner::{
-    truncated, ConfirmRequest, Event, HeadFault, HeadState, HeadToPlanner, InspectionRequest,
+    truncated, ConfirmRequest, Event, HeadFault, HeadPose, HeadState, HeadToPlanner, InspectionRequest,
     JobState, JobSummary, LineParams, LinkCounters, NackCode as PlannerNack, ReportPart, Request,
     RequestBody, Response, ResponseBody, RiskParams, Status, Strategy, Window,
 };
@@ -448,6 +448,21 @@ fn requests() -> Vec<(&'static str, Request)> {
         ("list_jobs", RequestBody::ListJobs { start: 0 }),
         ("get_link_stats", RequestBody::GetLinkStats),
         ("get_ptu_link_stats", RequestBody::GetPtuLinkStats),
+        (
+            "start_inspection_at",
+            RequestBody::StartInspectionAt {
+                request: InspectionRequest {
+                    job_id: 5,
+                    window,
+                    strategy: Strategy::Raster(line(1_000, 10_000)),
+                    depth_resolution: 0,
+                },
+                head: HeadPose {
+                    position_mm: [2_500, -2_000, 1_000],
+                    yaw: 40_000,
+                },
+            },
+        ),
     ];
     bodies
         .into_iter()
@@ -674,6 +689,8 @@ const REQUEST_GOLDEN: &[(&str, &str, &str)] = &[
     ("list_jobs", "72 0d 00", "03 01 01 03 72 0d 05 c5 99 25 a5 00"),
     ("get_link_stats", "73 0e", "03 01 01 07 73 0e fa be 54 a0 00"),
     ("get_ptu_link_stats", "74 0f", "03 01 01 07 74 0f ab 18 12 98 00"),
+    // Appended variant 16: every row above decodes as before.
+    ("start_inspection_at", "75 10 05 cf 86 03 cf 86 03 d0 86 03 d0 86 03 00 e8 07 90 4e 00 88 27 9f 1f d0 0f 80 f1 04", "03 01 01 10 75 10 05 cf 86 03 cf 86 03 d0 86 03 d0 86 03 05 e8 07 90 4e 0e 88 27 9f 1f d0 0f 80 f1 04 b8 9b bf c2 00"),
 ];
 
 const HEAD_TO_PLANNER_GOLDEN: &[(&str, &str, &str)] = &[

@@ -9,7 +9,7 @@ use apache_protocol::frame::{
 use apache_protocol::line::LineBuffer;
 use apache_protocol::lrf::{self, LrfReading, LrfSentence, LrfStatus};
 use apache_protocol::planner::{
-    truncated, ConfirmRequest, Event, HeadFault, HeadState, HeadToPlanner, InspectionRequest,
+    truncated, ConfirmRequest, Event, HeadFault, HeadPose, HeadState, HeadToPlanner, InspectionRequest,
     JobState, JobSummary, LineParams, NackCode as PlannerNack, ReportPart, Request, RequestBody,
     Response, ResponseBody, RiskParams, Status, Strategy as ScanStrategy, Window, DETAIL_LEN,
     JOBS_PER_PAGE, REPORT_CHUNK,
@@ -178,6 +178,16 @@ fn request() -> BoxedStrategy<Request> {
                 })
             ),
     ];
+    let inspection = (any::<u32>(), any_pt(), any_pt(), strategy, any::<u32>())
+        .prop_map(
+            |(job_id, min, max, strategy, depth_resolution)| InspectionRequest {
+                job_id,
+                window: Window { min, max },
+                strategy,
+                depth_resolution,
+            },
+        )
+        .boxed();
     let body = prop_oneof![
         (any::<u16>(), string::<32>())
             .prop_map(|(version, client)| RequestBody::Hello { version, client }),
@@ -188,16 +198,7 @@ fn request() -> BoxedStrategy<Request> {
         Just(RequestBody::Stop),
         Just(RequestBody::EStop),
         Just(RequestBody::ClearEStop),
-        (any::<u32>(), any_pt(), any_pt(), strategy, any::<u32>()).prop_map(
-            |(job_id, min, max, strategy, depth_resolution)| {
-                RequestBody::StartInspection(InspectionRequest {
-                    job_id,
-                    window: Window { min, max },
-                    strategy,
-                    depth_resolution,
-                })
-            }
-        ),
+        inspection.clone().prop_map(RequestBody::StartInspection),
         (any::<u32>(), any_pt(), any::<u32>()).prop_map(|(job_id, center, radius)| {
             RequestBody::StartConfirm(ConfirmRequest {
                 job_id,
@@ -215,6 +216,14 @@ fn request() -> BoxedStrategy<Request> {
             }
         }),
         any::<u32>().prop_map(|start| RequestBody::ListJobs { start }),
+        Just(RequestBody::GetLinkStats),
+        Just(RequestBody::GetPtuLinkStats),
+        (inspection, any::<[i32; 3]>(), any::<i32>()).prop_map(
+            |(request, position_mm, yaw)| RequestBody::StartInspectionAt {
+                request,
+                head: HeadPose { position_mm, yaw },
+            }
+        ),
     ];
     (any::<u32>(), body)
         .prop_map(|(id, body)| Request { id, body })

@@ -28,6 +28,12 @@ pub struct InspectArgs {
     /// Grid step of the depth scan, degrees (default: the daemon's).
     #[arg(long, value_parser = args::positive)]
     pub depth_resolution: Option<f64>,
+    /// Where the head stands for this job, X,Y,Z,YAW_DEG: the world position of the PTU
+    /// axes in metres and the world heading of pan = 0 in degrees (a robot's inspection
+    /// point). Default: the daemon's configured `[head]`. Leaks seen from two poses at
+    /// least `triangulation.min_baseline_m` apart are triangulated in the report.
+    #[arg(long, value_name = "X,Y,Z,YAW_DEG", value_parser = args::head_pose, allow_hyphen_values = true)]
+    pub head_pose: Option<[f64; 4]>,
     /// The job id and how to wait for it.
     #[command(flatten)]
     pub wait: wait::JobWait,
@@ -81,8 +87,53 @@ pub async fn run(client: &PlannerClient, args: InspectArgs, json: bool) -> anyho
             None => 0,
         },
     };
+    let head = args
+        .head_pose
+        .map(|[x, y, z, yaw]| validate::head_pose([x, y, z], yaw))
+        .transpose()?;
     let events = client.subscribe();
-    let job = client.inspect(req).await?;
+    let job = client.inspect_at(req, head).await?;
     let finish = wait::finish_job(client, job, events, args.wait.no_wait, json);
     wait::stop_on_interrupt(client, args.wait.detach, finish).await
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::super::{Cli, Command};
+
+    fn inspect(args: &[&str]) -> Result<super::InspectArgs, clap::Error> {
+        let full = ["apache-ctl", "--tcp", "127.0.0.1:9", "inspect"];
+        let cli = Cli::try_parse_from(full.iter().chain(args))?;
+        match cli.command {
+            Command::Inspect(a) => Ok(a),
+            other => panic!("not inspect: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn head_pose_parses_as_metres_and_degrees() {
+        let a = inspect(&["--head-pose", "0,-2,1,40"]).unwrap();
+        assert_eq!(a.head_pose, Some([0.0, -2.0, 1.0, 40.0]));
+        let a = inspect(&["--head-pose=-1.5,2.25,0.8,-90", "--strategy", "raster"]).unwrap();
+        assert_eq!(a.head_pose, Some([-1.5, 2.25, 0.8, -90.0]));
+        assert_eq!(inspect(&[]).unwrap().head_pose, None);
+    }
+
+    #[test]
+    fn bad_head_poses_are_refused_by_the_parser() {
+        for bad in [
+            "nan,0,1,0",
+            "0,0,inf,0",
+            "0,0,1",
+            "0,0,1,0,5",
+            "20000,0,1,0",
+            "0,0,1,400",
+            "x,0,1,0",
+        ] {
+            let e = inspect(&["--head-pose", bad]).unwrap_err();
+            assert_eq!(e.kind(), clap::error::ErrorKind::ValueValidation, "{bad}: {e}");
+        }
+    }
 }

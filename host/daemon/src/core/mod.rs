@@ -209,7 +209,8 @@ impl Inner {
                     capabilities: pl::CAP_RISK_BASED
                         | pl::CAP_ADAPTIVE
                         | pl::CAP_CONFIRM
-                        | pl::CAP_RESUME,
+                        | pl::CAP_RESUME
+                        | pl::CAP_HEAD_POSE,
                 }
             }
             R::Ping { nonce } => ResponseBody::Pong { nonce },
@@ -219,10 +220,16 @@ impl Inner {
             R::Stop => self.stop().await,
             R::EStop => self.estop().await,
             R::ClearEStop => self.clear_estop().await,
-            R::StartInspection(r) => match self.inspection_spec(&r) {
+            R::StartInspection(r) => match self.inspection_spec(&r, None) {
                 Ok(spec) => self.start_job(spec, Replay::default()),
                 Err(n) => n.into(),
             },
+            R::StartInspectionAt { request, head } => {
+                match self.inspection_spec(&request, Some(&head)) {
+                    Ok(spec) => self.start_job(spec, Replay::default()),
+                    Err(n) => n.into(),
+                }
+            }
             R::StartConfirm(r) => match self.confirm_spec(&r) {
                 Ok(spec) => self.start_job(spec, Replay::default()),
                 Err(n) => n.into(),

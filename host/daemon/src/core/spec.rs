@@ -3,7 +3,7 @@
 //! moves the head or touches the journal.
 //!
 //! The numbers arrive as wire integers, so NaN cannot reach here; what is checked is their
-//! range: rates above zero and within the PTU's limit, spacings at least
+//! range: a head pose within 10 km and one turn of yaw, rates above zero and within the PTU's limit, spacings at least
 //! `min_spacing_deg`, windows non-empty and inside the soft limits, and the estimated time
 //! of the job at most `max_job_s` (rasters and confirms from their plan, risk jobs from
 //! their depth scan here and from their gas-scan plan once it is made).
@@ -11,9 +11,10 @@
 use apache_analysis::planning::{self, LevelParams, PtuLimits, Window};
 use apache_protocol::planner::{self as pl, NackCode};
 use apache_protocol::ptu::PanTilt;
-use apache_protocol::units::{mdeg_to_deg, umdeg_to_deg};
+use apache_protocol::units::{mdeg_to_deg, mm_to_m, umdeg_to_deg};
 
 use super::{refuse, Refusal};
+use crate::config::HeadGeometry;
 use crate::journal::{JobKind, JobSpec};
 use crate::state::Inner;
 
@@ -39,6 +40,21 @@ fn depth_scan_time(w: &Window, step: f64, lrf_rate_hz: f64, l: &PtuLimits) -> f6
     let rows = ((w.tilt_deg[1] - w.tilt_deg[0]) / step).floor() + 1.0;
     let v = (step * lrf_rate_hz * 0.8).min(l.max_vel_deg_s * 0.9);
     rows * (w.pan_deg[1] - w.pan_deg[0]) / v
+}
+
+/// A request's head pose in the world frame, refused beyond the wire's stated bounds (10 km,
+/// one turn of yaw): a corrupted or saturated number must not place the job's leaks.
+fn head_geometry(h: &pl::HeadPose) -> Result<HeadGeometry, Refusal> {
+    if !h.in_range() {
+        return Err(refuse(
+            NackCode::InvalidArgument,
+            "head pose beyond 10 km or yaw beyond 360 deg",
+        ));
+    }
+    Ok(HeadGeometry {
+        position_m: h.position_mm.map(mm_to_m),
+        yaw_deg: mdeg_to_deg(h.yaw),
+    })
 }
 
 /// The request's window in degrees.
@@ -143,8 +159,18 @@ impl Inner {
         Ok(())
     }
 
-    pub(super) fn inspection_spec(&self, r: &pl::InspectionRequest) -> Result<JobSpec, Refusal> {
+    /// The job's spec; `head` is the pose `StartInspectionAt` named (the configuration's
+    /// `[head]` without one).
+    pub(super) fn inspection_spec(
+        &self,
+        r: &pl::InspectionRequest,
+        head: Option<&pl::HeadPose>,
+    ) -> Result<JobSpec, Refusal> {
         self.check_job_id(r.job_id)?;
+        let head = match head {
+            Some(h) => head_geometry(h)?,
+            None => self.cfg.head,
+        };
         let mut window = window_deg(&r.window);
         if r.window.min == PanTilt::default() && r.window.max == PanTilt::default() {
             window = self
@@ -201,7 +227,7 @@ impl Inner {
             window,
             depth_step_deg: step,
             planner,
-            head: Some(self.cfg.head),
+            head: Some(head),
         })
     }
 

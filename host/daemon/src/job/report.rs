@@ -44,18 +44,7 @@ impl Job {
             .map(|p| coverage::coverage(p, depth.as_ref(), &self.spec.planner))
             .unwrap_or_default()
             .into_iter()
-            .map(|c| ReportCoverage {
-                region: c.region,
-                risk: c.risk,
-                spacing_deg: c.spacing_deg,
-                sample_step_deg: c.sample_step_deg,
-                beam_deg: c.beam_deg,
-                gap_across_deg: c.gap_across_deg,
-                gap_along_deg: c.gap_along_deg,
-                min_plume_deg: c.min_plume_deg,
-                range_m: c.range_m,
-                min_plume_m: c.min_plume_m,
-            })
+            .map(report::coverage)
             .collect();
         let mut faults = self.faults.clone();
         if let Some(n) = self
@@ -106,19 +95,31 @@ impl Job {
                 .unwrap_or_default(),
             coverage,
             fallback: self.fallback.clone(),
+            triangulation: None,
         };
-        // What the replay needs, recorded before the report is built from the same values.
-        if let Some(rec) = self.recorder.as_ref() {
-            rec.send_final(Item::Depth(depth.clone()));
-            rec.send_final(Item::Outcome(Box::new(inputs.clone())));
-        }
         let readings = self.readings.clone();
-        let (gas, mut report) = blocking(move || report::build(&inputs, &readings, depth.as_ref()));
-        if self.inner.cfg.triangulation.enabled && !report.leaks.is_empty() {
-            let (jobs, id) = (self.inner.cfg.data_dir.join("jobs"), self.id());
-            let views = blocking(move || report::earlier_views(&jobs, id));
-            report.triangulated =
-                report::triangulated(&report, &self.head(), &views, &self.inner.cfg.triangulation);
+        let recorded_depth = depth.clone();
+        let (mut inputs, gas, mut report) = blocking(move || {
+            let (gas, report) = report::build(&inputs, &readings, depth.as_ref());
+            (inputs, gas, report)
+        });
+        let tri = self.inner.cfg.triangulation;
+        if tri.enabled && !report.leaks.is_empty() {
+            // The other jobs' views are read once, here, and recorded with the inputs: a
+            // replay triangulates with the same ones without the data directory.
+            let (jobs, id, head) = (self.inner.cfg.data_dir.join("jobs"), self.id(), self.head());
+            let mut views = blocking(move || report::earlier_views(&jobs, id));
+            views.retain(|v| report::baseline_m(&v.head, &head) >= tri.min_baseline_m);
+            inputs.triangulation = Some(report::TriangulationInputs {
+                config: tri,
+                views,
+            });
+            report.triangulated = report::triangulated_with(&inputs, &report);
+        }
+        // What the replay needs: the report above is built from exactly these values.
+        if let Some(rec) = self.recorder.as_ref() {
+            rec.send_final(Item::Depth(recorded_depth));
+            rec.send_final(Item::Outcome(Box::new(inputs)));
         }
         for l in &report.leaks {
             let (Ok(pose), Ok(peak_ppm_m_x10)) = (

@@ -1,5 +1,7 @@
 //! Two jobs on one scene from two head poses (inspection points): a plume in free air, which
-//! one view can only place somewhere along its beam, is triangulated from both.
+//! one view can only place somewhere along its beam, is triangulated from both; once with
+//! the daemon restarted on a new `[head]`, once with one daemon told each job's pose by
+//! `StartInspectionAt` while a robot moves the head between the jobs.
 
 use std::time::Duration;
 
@@ -7,7 +9,9 @@ use crate::common::*;
 use apache_daemon::{DaemonConfig, HeadGeometry};
 use apache_hil_sim::scene::{GasVolume, Scene};
 use apache_hil_sim::world::{World, WorldConfig};
-use apache_protocol::planner::{InspectionRequest, LineParams, RequestBody, Strategy, Window};
+use apache_protocol::planner::{
+    HeadPose, InspectionRequest, LineParams, NackCode, RequestBody, ResponseBody, Strategy, Window,
+};
 use apache_protocol::ptu::PanTilt;
 use nalgebra::Vector3;
 
@@ -30,6 +34,27 @@ fn scene(head: HeadGeometry) -> Scene {
 
 /// A 1° raster over ±4° around where the plume is seen from `head`.
 fn raster_at(job_id: u32, head: &HeadGeometry) -> RequestBody {
+    RequestBody::StartInspection(inspection_towards(job_id, head))
+}
+
+/// `head` as the wire carries it.
+fn wire_pose(head: &HeadGeometry) -> HeadPose {
+    let mm = |m: f64| (m * 1000.0).round() as i32;
+    HeadPose {
+        position_mm: head.position_m.map(mm),
+        yaw: (head.yaw_deg * 1000.0).round() as i32,
+    }
+}
+
+/// The raster of [`raster_at`] from `head`, which the request names.
+fn raster_from(job_id: u32, head: &HeadGeometry) -> RequestBody {
+    RequestBody::StartInspectionAt {
+        request: inspection_towards(job_id, head),
+        head: wire_pose(head),
+    }
+}
+
+fn inspection_towards(job_id: u32, head: &HeadGeometry) -> InspectionRequest {
     let d = [
         PLUME[0] - head.position_m[0],
         PLUME[1] - head.position_m[1],
@@ -38,7 +63,7 @@ fn raster_at(job_id: u32, head: &HeadGeometry) -> RequestBody {
     let pan = d[1].atan2(d[0]).to_degrees() - head.yaw_deg;
     let tilt = d[2].atan2(d[0].hypot(d[1])).to_degrees();
     let mdeg = |a: f64| (a * 1000.0).round() as i32;
-    RequestBody::StartInspection(InspectionRequest {
+    InspectionRequest {
         job_id,
         window: Window {
             min: PanTilt::new(mdeg(pan - 4.0), mdeg(tilt - 4.0)),
@@ -49,7 +74,14 @@ fn raster_at(job_id: u32, head: &HeadGeometry) -> RequestBody {
             velocity: 10_000,
         }),
         depth_resolution: 0,
-    })
+    }
+}
+
+/// The head pose a job's file `name` (report.json, readings.meta.json) states.
+fn stated_head(dir: &std::path::Path, job: u32, name: &str) -> HeadGeometry {
+    let b = std::fs::read(dir.join("jobs").join(job.to_string()).join(name)).unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&b).unwrap();
+    serde_json::from_value(v["head"].clone()).unwrap()
 }
 
 fn dist(a: &serde_json::Value, b: [f64; 3]) -> f64 {
@@ -129,6 +161,120 @@ async fn a_plume_in_free_air_seen_from_two_poses_is_triangulated() {
     tokio::select! {
         _ = run_a => unreachable!(),
         _ = run_b.run() => unreachable!(),
+        _ = test => {}
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test(start_paused = true)]
+async fn one_daemon_told_each_jobs_head_pose_triangulates_across_them() {
+    let dir = data_dir("triangulation-pose");
+    let a = HeadGeometry {
+        position_m: [0.0, 0.0, 1.0],
+        yaw_deg: 0.0,
+    };
+    let b = HeadGeometry {
+        position_m: [0.0, -2.0, 1.0],
+        yaw_deg: 40.0,
+    };
+    // The simulated head starts at A; the daemon's `[head]` is somewhere else again, so a
+    // job that fell back on it would place its beams wrongly and miss the plume.
+    let (h, runner) = sim(World::new(scene(a), WorldConfig::default()));
+    let robot = runner.control();
+    let cfg = DaemonConfig {
+        head: HeadGeometry {
+            position_m: [5.0, 5.0, 3.0],
+            yaw_deg: -120.0,
+        },
+        ..config(&dir)
+    };
+    let test = async {
+        let (d, mut c) = start(h, &cfg).await;
+        c.run_job(raster_from(1, &a), 1, Duration::from_secs(300))
+            .await;
+        let one = report(&dir, 1);
+        assert_eq!(one["leaks"].as_array().unwrap().len(), 1, "{one}");
+        assert!(one.get("triangulated").is_none(), "{one}");
+        assert_eq!(stated_head(&dir, 1, "report.json"), a);
+        assert_eq!(stated_head(&dir, 1, "readings.meta.json"), a);
+
+        // The robot drives to the second inspection point.
+        robot.with(|w| {
+            w.scene.head.position = Vector3::from(b.position_m);
+            w.scene.head.yaw_deg = b.yaw_deg;
+        });
+        // Poses the wire can carry but no plant has are refused before anything moves.
+        let before = robot.pose_deg();
+        for bad in [
+            HeadPose {
+                position_mm: [0, i32::MIN, 1_000],
+                yaw: 0,
+            },
+            HeadPose {
+                position_mm: [0, 0, 10_000_001],
+                yaw: 0,
+            },
+            HeadPose {
+                position_mm: [0, 0, 1_000],
+                yaw: 360_001,
+            },
+        ] {
+            let r = c
+                .request(RequestBody::StartInspectionAt {
+                    request: inspection_towards(9, &b),
+                    head: bad,
+                })
+                .await;
+            assert!(
+                matches!(
+                    r,
+                    ResponseBody::Nack {
+                        code: NackCode::InvalidArgument,
+                        ..
+                    }
+                ),
+                "{bad:?}: {r:?}"
+            );
+        }
+        c.drain_for(Duration::from_secs(2)).await;
+        assert_eq!(robot.pose_deg(), before, "a refused pose moved the head");
+        assert!(!dir.join("jobs").join("9").exists(), "a refused job was journaled");
+
+        c.run_job(raster_from(2, &b), 2, Duration::from_secs(300))
+            .await;
+        d.shutdown().await;
+        let two = report(&dir, 2);
+        assert_eq!(two["leaks"].as_array().unwrap().len(), 1, "{two}");
+        assert_eq!(stated_head(&dir, 2, "report.json"), b);
+        assert_eq!(stated_head(&dir, 2, "readings.meta.json"), b);
+        // The journal keeps the job's pose, so a resumed job keeps its inspection point.
+        let journal =
+            std::fs::read_to_string(dir.join("jobs").join("2").join("journal.jsonl")).unwrap();
+        let start = journal.lines().next().unwrap();
+        assert!(
+            start.contains(r#""head":{"position_m":[0.0,-2.0,1.0],"yaw_deg":40.0}"#),
+            "{start}"
+        );
+        let tri = two["triangulated"].as_array().expect("triangulated");
+        assert_eq!(tri.len(), 1, "{two}");
+        let t = &tri[0];
+        let err = dist(&t["position_m"], PLUME);
+        println!(
+            "triangulated {} sigma {} m, baseline {} m: {err:.3} m from the plume",
+            t["position_m"], t["sigma_m"], t["baseline_m"]
+        );
+        assert!(err < 0.1, "{err} m off: {t}");
+        assert_eq!(t["jobs"], serde_json::json!([2, 1]));
+        assert!((t["baseline_m"].as_f64().unwrap() - 2.0).abs() < 1e-6, "{t}");
+        drop(c);
+    };
+    // The simulator may end as the daemon shuts down, before the checks after it.
+    let run = async {
+        runner.run().await;
+        std::future::pending::<()>().await
+    };
+    tokio::select! {
+        _ = run => unreachable!(),
         _ = test => {}
     }
     let _ = std::fs::remove_dir_all(&dir);
