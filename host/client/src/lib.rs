@@ -38,9 +38,9 @@ use std::time::Duration;
 
 use apache_protocol::frame::{self, FeedResult, FrameDecoder, MAX_PLANNER_FRAME};
 use apache_protocol::planner::{
-    ConfirmRequest, Event, HeadPose, HeadState, HeadToPlanner, InspectionRequest, JobState, JobSummary,
-    LinkCounters, NackCode, ReportPart, Request, RequestBody, Response, ResponseBody, Status,
-    DAEMON_LINK_ID, PLANNER_LINK_VERSION,
+    ConfirmRequest, Event, HeadPose, HeadState, HeadToPlanner, InspectionRequest, JobState,
+    JobSummary, LinkCounters, NackCode, ReportPart, Request, RequestBody, Response, ResponseBody,
+    Status, DAEMON_LINK_ID, PLANNER_LINK_VERSION,
 };
 use apache_protocol::ptu::PanTilt;
 pub use apache_protocol::sign::Key;

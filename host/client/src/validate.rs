@@ -153,7 +153,10 @@ mod tests {
             ([0.0, 0.0, 1.0], 360.5, "head yaw"),
         ] {
             let e = head_pose(pos, yaw).unwrap_err();
-            assert!(matches!(e, ClientError::Invalid { field: f, .. } if f == field), "{e}");
+            assert!(
+                matches!(e, ClientError::Invalid { field: f, .. } if f == field),
+                "{e}"
+            );
         }
         assert!(head_pose([-10_000.0, 10_000.0, 0.0], -360.0).is_ok());
     }

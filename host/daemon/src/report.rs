@@ -11,8 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use apache_analysis::planning::coverage::RegionCoverage;
 use apache_analysis::planning::{
-    ply, render, DepthGrid, GasImage, Leak, PlannerConfig, Reading, RegionSummary, RiskPlan,
-    Window,
+    ply, render, DepthGrid, GasImage, Leak, PlannerConfig, Reading, RegionSummary, RiskPlan, Window,
 };
 
 pub use apache_client::report::{

@@ -9,9 +9,9 @@ use apache_protocol::can::{self, CanFrame, CanMessage, Reassembler};
 use apache_protocol::frame::{self, Decoder};
 use apache_protocol::lrf::{LrfCommand, LrfReading, LrfSentence, LrfStatus};
 use apache_protocol::planner::{
-    truncated, ConfirmRequest, Event, HeadFault, HeadPose, HeadState, HeadToPlanner, InspectionRequest,
-    JobState, JobSummary, LineParams, LinkCounters, NackCode as PlannerNack, ReportPart, Request,
-    RequestBody, Response, ResponseBody, RiskParams, Status, Strategy, Window,
+    truncated, ConfirmRequest, Event, HeadFault, HeadPose, HeadState, HeadToPlanner,
+    InspectionRequest, JobState, JobSummary, LineParams, LinkCounters, NackCode as PlannerNack,
+    ReportPart, Request, RequestBody, Response, ResponseBody, RiskParams, Status, Strategy, Window,
 };
 use apache_protocol::ptu::{
     FaultCode, KeepOut, Limits, NackCode, PanTilt, PtuCommand, PtuReply, PtuState, StateFlags,

@@ -9,10 +9,10 @@ use apache_protocol::frame::{
 use apache_protocol::line::LineBuffer;
 use apache_protocol::lrf::{self, LrfReading, LrfSentence, LrfStatus};
 use apache_protocol::planner::{
-    truncated, ConfirmRequest, Event, HeadFault, HeadPose, HeadState, HeadToPlanner, InspectionRequest,
-    JobState, JobSummary, LineParams, NackCode as PlannerNack, ReportPart, Request, RequestBody,
-    Response, ResponseBody, RiskParams, Status, Strategy as ScanStrategy, Window, DETAIL_LEN,
-    JOBS_PER_PAGE, REPORT_CHUNK,
+    truncated, ConfirmRequest, Event, HeadFault, HeadPose, HeadState, HeadToPlanner,
+    InspectionRequest, JobState, JobSummary, LineParams, NackCode as PlannerNack, ReportPart,
+    Request, RequestBody, Response, ResponseBody, RiskParams, Status, Strategy as ScanStrategy,
+    Window, DETAIL_LEN, JOBS_PER_PAGE, REPORT_CHUNK,
 };
 use apache_protocol::ptu::{
     FaultCode, KeepOut, Limits, NackCode, PanTilt, PtuCommand, PtuReply, PtuState, StateFlags,
@@ -218,12 +218,12 @@ fn request() -> BoxedStrategy<Request> {
         any::<u32>().prop_map(|start| RequestBody::ListJobs { start }),
         Just(RequestBody::GetLinkStats),
         Just(RequestBody::GetPtuLinkStats),
-        (inspection, any::<[i32; 3]>(), any::<i32>()).prop_map(
-            |(request, position_mm, yaw)| RequestBody::StartInspectionAt {
+        (inspection, any::<[i32; 3]>(), any::<i32>()).prop_map(|(request, position_mm, yaw)| {
+            RequestBody::StartInspectionAt {
                 request,
                 head: HeadPose { position_mm, yaw },
             }
-        ),
+        }),
     ];
     (any::<u32>(), body)
         .prop_map(|(id, body)| Request { id, body })

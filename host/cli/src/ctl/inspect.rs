@@ -133,7 +133,11 @@ mod tests {
             "x,0,1,0",
         ] {
             let e = inspect(&["--head-pose", bad]).unwrap_err();
-            assert_eq!(e.kind(), clap::error::ErrorKind::ValueValidation, "{bad}: {e}");
+            assert_eq!(
+                e.kind(),
+                clap::error::ErrorKind::ValueValidation,
+                "{bad}: {e}"
+            );
         }
     }
 }

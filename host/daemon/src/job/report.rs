@@ -110,10 +110,7 @@ impl Job {
             let (jobs, id, head) = (self.inner.cfg.data_dir.join("jobs"), self.id(), self.head());
             let mut views = blocking(move || report::earlier_views(&jobs, id));
             views.retain(|v| report::baseline_m(&v.head, &head) >= tri.min_baseline_m);
-            inputs.triangulation = Some(report::TriangulationInputs {
-                config: tri,
-                views,
-            });
+            inputs.triangulation = Some(report::TriangulationInputs { config: tri, views });
             report.triangulated = report::triangulated_with(&inputs, &report);
         }
         // What the replay needs: the report above is built from exactly these values.

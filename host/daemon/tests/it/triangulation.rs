@@ -238,7 +238,10 @@ async fn one_daemon_told_each_jobs_head_pose_triangulates_across_them() {
         }
         c.drain_for(Duration::from_secs(2)).await;
         assert_eq!(robot.pose_deg(), before, "a refused pose moved the head");
-        assert!(!dir.join("jobs").join("9").exists(), "a refused job was journaled");
+        assert!(
+            !dir.join("jobs").join("9").exists(),
+            "a refused job was journaled"
+        );
 
         c.run_job(raster_from(2, &b), 2, Duration::from_secs(300))
             .await;
@@ -265,7 +268,10 @@ async fn one_daemon_told_each_jobs_head_pose_triangulates_across_them() {
         );
         assert!(err < 0.1, "{err} m off: {t}");
         assert_eq!(t["jobs"], serde_json::json!([2, 1]));
-        assert!((t["baseline_m"].as_f64().unwrap() - 2.0).abs() < 1e-6, "{t}");
+        assert!(
+            (t["baseline_m"].as_f64().unwrap() - 2.0).abs() < 1e-6,
+            "{t}"
+        );
         drop(c);
     };
     // The simulator may end as the daemon shuts down, before the checks after it.
