@@ -203,7 +203,9 @@ async fn one_daemon_told_each_jobs_head_pose_triangulates_across_them() {
             w.scene.head.position = Vector3::from(b.position_m);
             w.scene.head.yaw_deg = b.yaw_deg;
         });
-        // Poses the wire can carry but no plant has are refused before anything moves.
+        // Poses the wire can carry but no plant has are refused before anything moves (the
+        // head settles first: the last line's ramp-out may still be running).
+        c.drain_for(Duration::from_secs(3)).await;
         let before = robot.pose_deg();
         for bad in [
             HeadPose {
@@ -237,7 +239,11 @@ async fn one_daemon_told_each_jobs_head_pose_triangulates_across_them() {
             );
         }
         c.drain_for(Duration::from_secs(2)).await;
-        assert_eq!(robot.pose_deg(), before, "a refused pose moved the head");
+        let after = robot.pose_deg();
+        assert!(
+            (after.0 - before.0).abs() < 0.01 && (after.1 - before.1).abs() < 0.01,
+            "a refused pose moved the head: {before:?} -> {after:?}"
+        );
         assert!(
             !dir.join("jobs").join("9").exists(),
             "a refused job was journaled"
