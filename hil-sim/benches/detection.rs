@@ -267,6 +267,11 @@ struct Tally {
     reduction: Vec<f64>,
     refinements: usize,
     refinements_gas_free: usize,
+    /// Fine rasters stopped once they had bounded their source.
+    stopped_early: usize,
+    /// Gas-scan time the refinements added (this strategy's time minus the same plan flown
+    /// without refinement), s.
+    refine_time_s: f64,
     /// Raster finds this strategy's lines never saw above the trigger threshold (noise-free).
     unseen: usize,
     by_place: [(usize, usize); 4],
@@ -354,6 +359,7 @@ fn main() {
             let mut raster_hit = false;
             let mut raster_z = 0.0;
             let mut raster_time = 0.0;
+            let mut plain_time = 0.0;
             let mut detectable = false;
             for (i, (segs, adaptive)) in plans.into_iter().enumerate() {
                 let (c, p) = if i == 3 {
@@ -368,6 +374,12 @@ fn main() {
                 let t = &mut tally[i];
                 t.time.push(scan.time_s);
                 t.refinements += scan.refinements;
+                t.stopped_early += scan.stopped_early;
+                if i == 1 {
+                    plain_time = scan.time_s;
+                } else if i == 2 {
+                    t.refine_time_s += scan.time_s - plain_time;
+                }
                 if src.is_none() {
                     t.refinements_gas_free += scan.refinements;
                 }
@@ -528,6 +540,14 @@ fn main() {
             t.refinements_gas_free, t.gas_free, t.unseen, t.raster_detected
         );
     }
+    let t = &tally[2];
+    println!(
+        "\nrisk + refinement: {} fine rasters, {} stopped once they had bounded their source, \
+         {:.1} s of gas scan per refinement on average",
+        t.refinements,
+        t.stopped_early,
+        t.refine_time_s / t.refinements.max(1) as f64
+    );
     println!("\ndetectable sources found, by place:");
     for (name, t) in names.iter().zip(&tally) {
         let parts: Vec<String> = [Place::Pipe, Place::Box, Place::Wall, Place::FreeAir]

@@ -5,9 +5,13 @@
 //!
 //! Readings come at the RMLD rate along every sweep, each the footprint column
 //! ([`Rmld::footprint`]: the cone of rays, ambient + gas) averaged over the configured blur
-//! poses across its interval and tagged with the pose at its middle, plus noise of
-//! σ = a + b·column. The last reading of a line covers what is left of it. A [`Refiner`] may interrupt a line: its fine raster is flown at once and
-//! the rest of the line afterwards, as the daemon does.
+//! poses across its interval and tagged with the pose at its end (as the daemon tags a
+//! sub-reading with the pose at its time stamp, the end of its interval), plus noise of
+//! σ = a + b·column. Readings of different lines are more than half a second apart (the
+//! turn between them takes that long; the survey reads along the lines only). The last
+//! reading of a line covers what is left of it. A [`Refiner`] may interrupt a line: its fine
+//! raster is flown at once and the rest of the line afterwards, as the daemon does; a fine
+//! raster that has bounded its source stops there and the head slews back.
 
 use apache_analysis::planning::{path, DepthGrid, PtuLimits, Reading, Refiner, Segment, Window};
 use rand_chacha::ChaCha8Rng;
@@ -39,6 +43,11 @@ pub fn depth_grid(
     g
 }
 
+/// Time between the last reading of one line and the first of the next, s (a turn takes at
+/// least that; more than the half second within which the detector takes two readings to be
+/// on one line).
+const LINE_GAP_S: f64 = 1.0;
+
 /// A simulated gas scan.
 #[derive(Debug, Clone)]
 pub struct Scan {
@@ -52,6 +61,8 @@ pub struct Scan {
     pub best_z: f64,
     /// Where the refiner flew its fine rasters, `[pan, tilt]` degrees.
     pub refined: Vec<[f64; 2]>,
+    /// Fine rasters stopped once they had bounded their source ([`Refiner::take_stop`]).
+    pub stopped_early: usize,
     /// Noise-free excess of each reading over its gas-free column, in σ (parallel to
     /// `readings`).
     pub clean_z: Vec<f64>,
@@ -79,7 +90,11 @@ pub fn fly(
     let mut clean_z = Vec::new();
     let mut refinements = 0;
     let mut t = 0.0;
+    // Segments of the fine raster in flight still queued before its slew back.
+    let mut fine_left = 0usize;
+    let mut stopped_early = 0;
     while let Some(seg) = queue.pop() {
+        fine_left = fine_left.saturating_sub(1);
         let Segment::Sweep {
             from,
             to,
@@ -99,7 +114,7 @@ pub fn fly(
         let n = (len / v / dt - 1e-9).ceil().max(0.0) as usize;
         let mut interrupted = false;
         for k in 0..n {
-            // The reading integrates over [k dt, (k+1) dt]; it is tagged at the middle.
+            // The reading integrates over [k dt, (k+1) dt]; it is tagged at the end.
             let at = |f: f64| {
                 let s = ((k as f64 + f) * dt * v / len.max(1e-9)).min(1.0);
                 [
@@ -127,7 +142,7 @@ pub fn fly(
             let z = (col - bg) / sigma;
             best_z = best_z.max(z);
             let noise: f64 = StandardNormal.sample(rng);
-            let p = at(0.5);
+            let p = at(1.0);
             let r = Reading::at(t, p[0], p[1], col + sigma * noise);
             t += dt;
             readings.push(r);
@@ -151,7 +166,26 @@ pub fn fly(
                         risk,
                         region,
                     });
+                    fine_left = fine.len().saturating_sub(1);
                     queue.extend(fine.into_iter().rev());
+                    interrupted = true;
+                    break;
+                }
+                if rf.take_stop() {
+                    // The fine raster has bounded its source: the rest of it is skipped and
+                    // the head slews back to the interrupted line, as the daemon does.
+                    stopped_early += 1;
+                    flown.push(Segment::Sweep {
+                        from,
+                        to: at(1.0),
+                        velocity_deg_s,
+                        risk,
+                        region,
+                    });
+                    for _ in 0..fine_left {
+                        queue.pop();
+                    }
+                    fine_left = 0;
                     interrupted = true;
                     break;
                 }
@@ -160,6 +194,8 @@ pub fn fly(
         if !interrupted {
             flown.push(seg);
         }
+        // The turn or slew to the next line: its first reading is not on this one.
+        t += LINE_GAP_S;
     }
     Scan {
         readings,
@@ -167,6 +203,7 @@ pub fn fly(
         refinements,
         best_z,
         refined: refiner.map(|r| r.refined().to_vec()).unwrap_or_default(),
+        stopped_early,
         clean_z,
     }
 }

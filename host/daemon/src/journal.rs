@@ -126,6 +126,10 @@ pub struct Refined {
     pub reading: u32,
     /// Centre of the fine raster, `[pan, tilt]` degrees.
     pub center_deg: [f64; 2],
+    /// Risk level of the line the trigger was read on (it sizes the raster); absent in
+    /// journals of older daemons, taken as low.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub risk: Option<apache_analysis::planning::Risk>,
 }
 
 /// One journal line.

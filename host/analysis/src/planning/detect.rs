@@ -3,12 +3,15 @@
 //! derived from false-alarm rates instead of a fixed ppm·m.
 //!
 //! A TDLAS reading is the column from the head to the first return, so without gas it reads
-//! `ambient × range`. The range comes from the depth grid (the depth scan or the co-aligned
-//! LRF's ranges), averaged over the cells inside the beam footprint as it sweeps during the
-//! reading interval (4° at the low-risk level's 40 °/s); the spread of those
-//! ranges (an edge between a pipe and the wall behind it) widens σ, since the footprint's
-//! true mean range is only known to within it. The ambient concentration itself is refined
-//! by a robust estimate: the median of `reading / range` over readings without an alarm
+//! `ambient × range`. The range is what the reading's footprint swept: the RMLD's weighted
+//! cone of rays at several poses across the stretch of line it moved over during the reading
+//! interval (4° at the low-risk level's 40 °/s), each ray ranged by interpolating the depth
+//! grid (the depth scan or the co-aligned LRF's ranges) ([`swept_background`]). Where a ray
+//! falls between two cells with a range step between them (an edge between a pipe and the
+//! wall behind it) the edge may lie anywhere between the cells; that uncertainty, weighted as
+//! the footprint weighs the ray, widens σ, while a smooth slope (the floor at grazing
+//! incidence, metres of range per degree) is interpolated and widens nothing. The ambient
+//! concentration itself is refined by a robust estimate: the median of `reading / range` over readings without an alarm
 //! (online a running window, offline all readings). Readings with no range known (a cell the
 //! depth grid missed) are scored against the median of recent readings, with σ widened by
 //! their spread.
@@ -226,10 +229,171 @@ pub fn swept_range(
     (k > 0).then(|| (sum / k as f64, (hi - lo) / 2.0))
 }
 
-/// The stretch of the line a reading may have integrated over: from the previous reading to
-/// half a step ahead (whether a reading is tagged at the end or the middle of its interval,
-/// that covers it), when the previous one is on the same line (within `max_gap_deg` and half a
-/// second), else the point itself.
+/// The RMLD footprint as the device weighs it: a centre ray and two rings of 6 and 12 rays
+/// at ½ and 1 × the beam's half angle, Gaussian-weighted with the 1/e² radius at the cone's
+/// edge, each ring's weight spread by its share of the area; `(offset as a fraction of the
+/// half angle, azimuth rad, weight)`.
+fn footprint_rays() -> [(f64, f64, f64); 19] {
+    let mut rays = [(0.0, 0.0, 1.0); 19];
+    let mut i = 1;
+    for k in 1..=2usize {
+        let frac = k as f64 / 2.0;
+        let n = 6 * k;
+        let w = (-2.0 * frac * frac).exp() * 4.0 * k as f64 / n as f64;
+        for j in 0..n {
+            let az = (j as f64 + 0.5 * (k % 2) as f64) * std::f64::consts::TAU / n as f64;
+            rays[i] = (frac, az, w);
+            i += 1;
+        }
+    }
+    rays
+}
+
+/// Poses sampled across a reading's stretch of line (the device averages its footprint over
+/// the motion during the reading interval).
+const BLUR_POSES: usize = 5;
+
+/// Range at an angle interpolated bilinearly between the four depth cells around it, and the
+/// 1-σ error of that interpolation: where a range step (an edge, not a smooth slope) lies
+/// between two cells, the edge may be anywhere between them, so a ray a fraction `f` of the
+/// way across errs by `|step|·√(f(1−f))` for an edge position uniform over the gap. A step is
+/// the jump between the two cells beyond what the cells on either side predict (a slope, even
+/// a curved one such as the floor at grazing incidence, is interpolated, not widened; a step
+/// in the next gap is that gap's). Cells
+/// without a return are left out (the error is then the spread of the rest); `None` without
+/// any return around.
+fn interpolated_range(depth: &DepthGrid, pan_deg: f64, tilt_deg: f64) -> Option<(f64, f64)> {
+    let step = depth.step_deg;
+    let x = (pan_deg - depth.pan0_deg) / step;
+    let y = (tilt_deg - depth.tilt0_deg) / step;
+    if !(x.is_finite() && y.is_finite())
+        || x < -1.0
+        || y < -1.0
+        || x > depth.cols as f64
+        || y > depth.rows as f64
+    {
+        return None;
+    }
+    let (c, r) = (x.floor() as i64, y.floor() as i64);
+    let (fx, fy) = (x - c as f64, y - r as f64);
+    let at = |c: i64, r: i64| -> Option<f64> {
+        if c < 0 || r < 0 {
+            return None;
+        }
+        depth.get(c as usize, r as usize)
+    };
+    let corners = [
+        (at(c, r), (1.0 - fx) * (1.0 - fy)),
+        (at(c + 1, r), fx * (1.0 - fy)),
+        (at(c, r + 1), (1.0 - fx) * fy),
+        (at(c + 1, r + 1), fx * fy),
+    ];
+    let (mut sw, mut sv, mut lo, mut hi, mut n) =
+        (0.0, 0.0, f64::INFINITY, f64::NEG_INFINITY, 0);
+    for (v, w) in corners {
+        if let Some(v) = v {
+            sw += w;
+            sv += w * v;
+            lo = lo.min(v);
+            hi = hi.max(v);
+            n += 1;
+        }
+    }
+    if n == 0 {
+        return None;
+    }
+    let value = if sw > 1e-12 {
+        sv / sw
+    } else {
+        (lo + hi) / 2.0
+    };
+    if n < 4 {
+        return Some((value, (hi - lo) / 2.0));
+    }
+    // The step across a gap (a → b, with cells before a and after b): its jump beyond the
+    // slope the neighbours predict, whichever prediction fits best (the mean slope of both
+    // sides for a curved surface, one side's when the other side holds a step of its own),
+    // or the whole jump when a side is unknown.
+    let excess = |before: Option<f64>, a: f64, b: f64, after: Option<f64>| -> f64 {
+        let mid = b - a;
+        match (before, after) {
+            (Some(p), Some(q)) => {
+                let (l, r) = (a - p, q - b);
+                (mid - (l + r) / 2.0)
+                    .abs()
+                    .min((mid - l).abs())
+                    .min((mid - r).abs())
+            }
+            _ => mid.abs(),
+        }
+    };
+    let v = |c: i64, r: i64| at(c, r).unwrap_or(0.0);
+    let along_pan = excess(at(c - 1, r), v(c, r), v(c + 1, r), at(c + 2, r)).max(excess(
+        at(c - 1, r + 1),
+        v(c, r + 1),
+        v(c + 1, r + 1),
+        at(c + 2, r + 1),
+    ));
+    let along_tilt = excess(at(c, r - 1), v(c, r), v(c, r + 1), at(c, r + 2)).max(excess(
+        at(c + 1, r - 1),
+        v(c + 1, r),
+        v(c + 1, r + 1),
+        at(c + 1, r + 2),
+    ));
+    let err = (along_pan * (fx * (1.0 - fx)).sqrt()).hypot(along_tilt * (fy * (1.0 - fy)).sqrt());
+    Some((value, err))
+}
+
+/// The gas-free path length a moving reading predicts: the footprint's rays (weighted as the
+/// RMLD weighs them) at [`BLUR_POSES`] poses across the stretch `from`..`to` it swept, each
+/// ranged in the depth grid by interpolation; a pose counts when rays of at least half the
+/// footprint's weight return, as on the device. Returns the mean range and its 1-σ error
+/// (the interpolation errors added as if all correlated, a bound), or `None` without a
+/// return.
+pub fn swept_background(
+    depth: &DepthGrid,
+    from: [f64; 2],
+    to: [f64; 2],
+    beam_deg: f64,
+) -> Option<(f64, f64)> {
+    if !(depth.step_deg.is_finite() && depth.step_deg > 0.0) {
+        return None;
+    }
+    let half = (beam_deg.max(0.0) / 2.0).min(10.0);
+    let rays = footprint_rays();
+    let w_all: f64 = rays.iter().map(|r| r.2).sum();
+    let moving = from != to;
+    let poses = if moving { BLUR_POSES } else { 1 };
+    let (mut sum, mut err, mut k) = (0.0, 0.0, 0usize);
+    for b in 0..poses {
+        let f = (b as f64 + 0.5) / poses as f64;
+        let p = [
+            from[0] + f * (to[0] - from[0]),
+            from[1] + f * (to[1] - from[1]),
+        ];
+        let cos_t = p[1].to_radians().cos().max(0.1);
+        let (mut w_hit, mut rs, mut es) = (0.0, 0.0, 0.0);
+        for &(frac, az, w) in &rays {
+            let off = frac * half;
+            let q = [p[0] + off * az.cos() / cos_t, p[1] + off * az.sin()];
+            if let Some((range, e)) = interpolated_range(depth, q[0], q[1]) {
+                w_hit += w;
+                rs += w * range;
+                es += w * e;
+            }
+        }
+        if w_hit >= 0.5 * w_all && w_hit > 0.0 {
+            sum += rs / w_hit;
+            err += es / w_hit;
+            k += 1;
+        }
+    }
+    (k > 0).then(|| (sum / k as f64, err / k as f64))
+}
+
+/// The stretch of the line a reading integrated over: from the previous reading to this one
+/// (the daemon tags a reading with the pose at the end of its interval), when the previous one
+/// is on the same line (within `max_gap_deg` and half a second), else the point itself.
 fn blur_span(prev: Option<&Reading>, r: &Reading, max_gap_deg: f64) -> ([f64; 2], [f64; 2]) {
     let here = [r.pan_deg, r.tilt_deg];
     match prev {
@@ -237,11 +401,7 @@ fn blur_span(prev: Option<&Reading>, r: &Reading, max_gap_deg: f64) -> ([f64; 2]
             if (r.time_s - q.time_s).abs() <= 0.5
                 && (q.pan_deg - r.pan_deg).hypot(q.tilt_deg - r.tilt_deg) <= max_gap_deg =>
         {
-            let h = [
-                (r.pan_deg - q.pan_deg) / 2.0,
-                (r.tilt_deg - q.tilt_deg) / 2.0,
-            ];
-            ([q.pan_deg, q.tilt_deg], [here[0] + h[0], here[1] + h[1]])
+            ([q.pan_deg, q.tilt_deg], here)
         }
         _ => (here, here),
     }
@@ -261,7 +421,7 @@ pub struct Score {
     pub excess_ppm_m: f64,
     /// Excess in σ.
     pub z: f64,
-    /// Range of the footprint (mean of the depth cells), m, when known.
+    /// Range of the footprint (its weighted mean over the swept stretch), m, when known.
     pub range_m: Option<f64>,
 }
 
@@ -328,7 +488,7 @@ pub fn score_all(
             let prev = i.checked_sub(1).and_then(|j| readings.get(j));
             let (a, b) = blur_span(prev, r, MAX_BLUR_DEG);
             depth
-                .and_then(|d| swept_range(d, a, b, beam_deg))
+                .and_then(|d| swept_background(d, a, b, beam_deg))
                 .filter(|x| x.0 > 0.0)
         })
         .collect();
@@ -500,7 +660,7 @@ impl OnlineDetector {
         let range = self
             .depth
             .as_ref()
-            .and_then(|d| swept_range(d, a, b, self.beam_deg))
+            .and_then(|d| swept_background(d, a, b, self.beam_deg))
             .filter(|x| x.0 > 0.0);
         let ambient = ambient_estimate(&self.ratios, self.ambient_ppm);
         let fallback = robust(&self.recent);
@@ -551,6 +711,81 @@ mod tests {
         let u: f64 = rng.random_range(1e-12..1.0);
         let v: f64 = rng.random_range(0.0..1.0);
         (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+
+    /// The footprint-weighted mean of an exact range function at one pose, as the device
+    /// sees it.
+    fn exact(range: impl Fn(f64, f64) -> f64, p: [f64; 2]) -> f64 {
+        let (mut w, mut s) = (0.0, 0.0);
+        for (frac, az, wt) in footprint_rays() {
+            let off = frac * 1.05 / 2.0;
+            let cos_t = p[1].to_radians().cos();
+            s += wt * range(p[0] + off * az.cos() / cos_t, p[1] + off * az.sin());
+            w += wt;
+        }
+        s / w
+    }
+
+    #[test]
+    fn a_grazing_floor_is_interpolated_not_widened() {
+        let w = super::super::Window {
+            pan_deg: [-10.0, 10.0],
+            tilt_deg: [-20.0, -3.0],
+        };
+        let floor = |_: f64, t: f64| 1.5 / (-t).to_radians().sin();
+        let mut depth = DepthGrid::for_window(&w, 1.0);
+        for r in 0..depth.rows {
+            for c in 0..depth.cols {
+                let (p, t) = depth.angles(c, r);
+                depth.set(c, r, Some(floor(p, t)));
+            }
+        }
+        for tilt in [-7.3, -8.5, -10.6, -14.2] {
+            let p = [1.3, tilt];
+            let (m, e) = swept_background(&depth, p, p, 1.05).unwrap();
+            let truth = exact(floor, p);
+            // About 1.7 m of range per degree at -7°: the old half-spread widened σ by that.
+            assert!((m - truth).abs() < 0.1, "{tilt}: {m} vs {truth}");
+            assert!(e < 0.1, "{tilt}: error {e}");
+            let (_, spread) = swept_range(&depth, p, p, 1.05).unwrap();
+            assert!(spread > 4.0 * e, "{tilt}: {spread} vs {e}");
+        }
+    }
+
+    #[test]
+    fn an_edge_between_cells_widens_sigma_by_where_it_may_be() {
+        let w = super::super::Window {
+            pan_deg: [-10.0, 10.0],
+            tilt_deg: [-10.0, 10.0],
+        };
+        // A pipe 5 m away in front of a wall at 10 m, its lower edge anywhere between two
+        // cells of the 1° grid: the grid is the same for every edge in (0, 1).
+        for edge in [0.05, 0.3, 0.5, 0.7, 0.95] {
+            let scene = move |_: f64, t: f64| if t >= edge && t <= 3.0 + edge { 5.0 } else { 10.0 };
+            let mut depth = DepthGrid::for_window(&w, 1.0);
+            for r in 0..depth.rows {
+                for c in 0..depth.cols {
+                    let (p, t) = depth.angles(c, r);
+                    depth.set(c, r, Some(scene(p, t)));
+                }
+            }
+            for tilt in [-0.2, 0.2, 0.5, 0.8, 1.2] {
+                // A horizontal stretch of 4° (a low-risk reading along the edge).
+                let (a, b) = ([-2.0, tilt], [2.0, tilt]);
+                let (m, e) = swept_background(&depth, a, b, 1.05).unwrap();
+                let truth = (0..BLUR_POSES)
+                    .map(|k| {
+                        let f = (k as f64 + 0.5) / BLUR_POSES as f64;
+                        exact(scene, [a[0] + f * (b[0] - a[0]), tilt])
+                    })
+                    .sum::<f64>()
+                    / BLUR_POSES as f64;
+                assert!(
+                    (m - truth).abs() <= 3.0 * e + 0.05,
+                    "edge {edge}, tilt {tilt}: {m} ± {e} vs {truth}"
+                );
+            }
+        }
     }
 
     #[test]

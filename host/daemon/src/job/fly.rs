@@ -60,6 +60,9 @@ impl SegError {
 pub(super) enum Interrupt {
     Pause,
     Refine(Vec<Segment>),
+    /// The fine raster in flight has bounded its source ([`Refiner::take_stop`]): the rest
+    /// of it is skipped.
+    Bounded,
     Seg(SegError),
 }
 
@@ -113,9 +116,13 @@ impl Job {
                     if !sweeping.load(Ordering::Relaxed) {
                         continue;
                     }
-                    if let Some(refine) = self.on_rmld(&s, risk).map_err(|_| Interrupt::Pause)? {
+                    let (refine, bounded) = self.on_rmld(&s, risk).map_err(|_| Interrupt::Pause)?;
+                    if let Some(refine) = refine {
                         self.record(Item::Plan { segments: refine.clone(), refinement: true });
                         return Err(Interrupt::Refine(refine));
+                    }
+                    if bounded {
+                        return Err(Interrupt::Bounded);
                     }
                 }
                 s = self.lrf_rx.recv() => {
@@ -201,14 +208,15 @@ impl Job {
     }
 
     /// Tags, journals and buffers the sub-readings of one RMLD sample; returns refinement
-    /// segments when the refiner asks for them.
+    /// segments when the refiner asks for them, and whether the fine raster in flight has
+    /// bounded its source.
     fn on_rmld(
         &mut self,
         s: &Stamped<RmldSample>,
         risk: Risk,
-    ) -> Result<Option<Vec<Segment>>, Stop> {
+    ) -> Result<(Option<Vec<Segment>>, bool), Stop> {
         if !s.sample.valid {
-            return Ok(None);
+            return Ok((None, false));
         }
         let period = self.inner.devices.rmld.config().period();
         let times = s.sample.sub_times(s.taken, period);
@@ -218,6 +226,7 @@ impl Job {
             self.turn_readings = self.turn_readings.saturating_add(times.len());
         }
         let mut refine = None;
+        let mut bounded = false;
         for (t, &v) in times.into_iter().zip(&s.sample.ppm_m) {
             let Some(p) = self.motion.pose_at(t) else {
                 continue;
@@ -249,14 +258,16 @@ impl Job {
                         self.pending_refined.push(crate::journal::Refined {
                             reading: index,
                             center_deg,
+                            risk: Some(risk),
                         });
                     }
                     refine.get_or_insert(segs);
                 }
+                bounded |= rf.take_stop();
             }
         }
         self.maybe_flush()?;
-        Ok(refine)
+        Ok((refine, bounded && refine.is_none()))
     }
 }
 

@@ -117,23 +117,24 @@ struct Job {
 /// Brings a resumed job's refiner back to where the journal left it: every journaled reading
 /// is fed again in order (the detector's background and evidence are rebuilt as they were),
 /// as if on a high-risk line, which never triggers, except the readings that did trigger a
-/// journaled refinement, fed as on a coarse line so the refiner marks their places done
-/// again. A refinement triggered but never spliced into the plan is not restored: the
+/// journaled refinement, fed as on a line of their journaled level so the refiner marks
+/// their places done again and sizes their rasters as it did. A refinement triggered but never spliced into the plan is not restored: the
 /// interrupted line is flown again and triggers it again.
 fn restore_refiner(rf: &mut Refiner, replay: &Replay) {
     if replay.refined.is_empty() && replay.readings.is_empty() {
         return;
     }
-    let triggers: std::collections::BTreeSet<u32> =
-        replay.refined.iter().map(|r| r.reading).collect();
+    let triggers: std::collections::BTreeMap<u32, Risk> = replay
+        .refined
+        .iter()
+        .map(|r| (r.reading, r.risk.unwrap_or(Risk::Low)))
+        .collect();
     for (r, i) in replay.readings.iter().zip(&replay.reading_indices) {
-        let risk = if triggers.contains(i) {
-            Risk::Low
-        } else {
-            Risk::High
-        };
-        // The fine raster it returns is already in the journaled plan.
+        let risk = triggers.get(i).copied().unwrap_or(Risk::High);
+        // The fine raster it returns is already in the journaled plan, and so is the end of
+        // a fine raster stopped once it had bounded its source.
         let _ = rf.on_reading(r, risk);
+        let _ = rf.take_stop();
     }
     let want: Vec<[f64; 2]> = replay.refined.iter().map(|r| r.center_deg).collect();
     if rf.refined() != want.as_slice() {
@@ -708,6 +709,7 @@ mod tests {
                 refined.push(Refined {
                     reading: i as u32 + 5,
                     center_deg: *whole.refined().last().unwrap(),
+                    risk: Some(Risk::Low),
                 });
             }
             if i >= kill {

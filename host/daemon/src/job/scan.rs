@@ -465,7 +465,31 @@ impl Job {
                         insert.extend(self.secure_piece(rest, i)?);
                     }
                     tracing::info!(inserted = insert.len(), "refinement inserted");
-                    self.splice(&mut segs, i, insert)?;
+                    self.splice(&mut segs, i, 1, insert)?;
+                }
+                Err(Interrupt::Bounded) => {
+                    // The fine raster has bounded its source: its remaining lines (and the
+                    // slews between them) go, the slew back to the interrupted line stays.
+                    let _ = self.motion.stop().await;
+                    self.flush()?;
+                    let rid = self.refiner.as_ref().map(|r| r.region());
+                    let fine = |s: &Segment| {
+                        matches!(s, Segment::Sweep { region, risk: Risk::High, .. } if Some(*region) == rid)
+                    };
+                    if !fine(&segs[i]) {
+                        // Not a fine raster's line after all: fly it again.
+                        continue;
+                    }
+                    let mut end = i;
+                    for (j, s) in segs.iter().enumerate().skip(i) {
+                        if fine(s) {
+                            end = j;
+                        } else if !matches!(s, Segment::Slew { .. }) {
+                            break;
+                        }
+                    }
+                    tracing::info!(skipped = end + 1 - i, "fine raster bounded its source");
+                    self.splice(&mut segs, i, end + 1 - i, Vec::new())?;
                 }
                 Err(int) => {
                     if self.recover(&mut segs, i, int).await? {
@@ -498,21 +522,24 @@ impl Job {
             .max(self.scan_base_s)
     }
 
-    /// Replaces segment `at` by `insert`, journaled first so a resume replays it.
+    /// Replaces `remove` segments at `at` by `insert`, journaled first so a resume replays
+    /// it.
     fn splice(
         &mut self,
         segs: &mut Vec<Segment>,
         at: usize,
+        remove: usize,
         insert: Vec<Segment>,
     ) -> Result<(), Stop> {
         let refined = std::mem::take(&mut self.pending_refined);
+        let end = at.saturating_add(remove).min(segs.len());
         self.journal(&Record::Splice {
             at,
-            remove: 1,
+            remove: end - at,
             insert: insert.clone(),
             refined,
         })?;
-        segs.splice(at..at + 1, insert);
+        segs.splice(at..end, insert);
         Ok(())
     }
 
@@ -603,7 +630,7 @@ impl Job {
                     Some(rest) if rest != seg => {
                         let pieces = self.secure_piece(rest, i)?;
                         let empty = pieces.is_empty();
-                        self.splice(segs, i, pieces)?;
+                        self.splice(segs, i, 1, pieces)?;
                         if empty {
                             // Nothing of it is left to fly: the next segment is at `i` now.
                             return Ok(false);
@@ -649,7 +676,7 @@ impl Job {
                 self.drop_work(format!("segment {i} unreachable ({e}); skipped"))?;
                 Ok(true)
             }
-            Interrupt::Refine(_) => Ok(false),
+            Interrupt::Refine(_) | Interrupt::Bounded => Ok(false),
         }
     }
 }
