@@ -267,7 +267,8 @@ impl Job {
             }
         }
         self.maybe_flush()?;
-        Ok((refine, bounded && refine.is_none()))
+        let bounded = bounded && refine.is_none();
+        Ok((refine, bounded))
     }
 }
 
