@@ -288,8 +288,7 @@ fn interpolated_range(depth: &DepthGrid, pan_deg: f64, tilt_deg: f64) -> Option<
         (at(c, r + 1), (1.0 - fx) * fy),
         (at(c + 1, r + 1), fx * fy),
     ];
-    let (mut sw, mut sv, mut lo, mut hi, mut n) =
-        (0.0, 0.0, f64::INFINITY, f64::NEG_INFINITY, 0);
+    let (mut sw, mut sv, mut lo, mut hi, mut n) = (0.0, 0.0, f64::INFINITY, f64::NEG_INFINITY, 0);
     for (v, w) in corners {
         if let Some(v) = v {
             sw += w;
@@ -302,11 +301,7 @@ fn interpolated_range(depth: &DepthGrid, pan_deg: f64, tilt_deg: f64) -> Option<
     if n == 0 {
         return None;
     }
-    let value = if sw > 1e-12 {
-        sv / sw
-    } else {
-        (lo + hi) / 2.0
-    };
+    let value = if sw > 1e-12 { sv / sw } else { (lo + hi) / 2.0 };
     if n < 4 {
         return Some((value, (hi - lo) / 2.0));
     }
@@ -761,7 +756,13 @@ mod tests {
         // A pipe 5 m away in front of a wall at 10 m, its lower edge anywhere between two
         // cells of the 1° grid: the grid is the same for every edge in (0, 1).
         for edge in [0.05, 0.3, 0.5, 0.7, 0.95] {
-            let scene = move |_: f64, t: f64| if t >= edge && t <= 3.0 + edge { 5.0 } else { 10.0 };
+            let scene = move |_: f64, t: f64| {
+                if t >= edge && t <= 3.0 + edge {
+                    5.0
+                } else {
+                    10.0
+                }
+            };
             let mut depth = DepthGrid::for_window(&w, 1.0);
             for r in 0..depth.rows {
                 for c in 0..depth.cols {

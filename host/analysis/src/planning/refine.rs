@@ -579,7 +579,10 @@ mod tests {
             .iter()
             .flat_map(|(a, b)| [a[0], b[0]])
             .fold(f64::NEG_INFINITY, f64::max);
-        assert!((lo + 1.0).abs() < 1e-6 && (hi - 5.0).abs() < 1e-6, "{lo} {hi}");
+        assert!(
+            (lo + 1.0).abs() < 1e-6 && (hi - 5.0).abs() < 1e-6,
+            "{lo} {hi}"
+        );
     }
 
     #[test]
@@ -643,7 +646,10 @@ mod tests {
         for (k, (a, b)) in lines.iter().enumerate() {
             let gas = if k == 0 { 200.0 } else { 0.0 };
             for p in [*a, *b] {
-                let _ = rf2.on_reading(&Reading::at(1.0 + k as f64, p[0], p[1], bg + gas), Risk::High);
+                let _ = rf2.on_reading(
+                    &Reading::at(1.0 + k as f64, p[0], p[1], bg + gas),
+                    Risk::High,
+                );
                 assert!(!rf2.take_stop());
             }
         }

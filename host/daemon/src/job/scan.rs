@@ -473,9 +473,7 @@ impl Job {
                     let _ = self.motion.stop().await;
                     self.flush()?;
                     let rid = self.refiner.as_ref().map(|r| r.region());
-                    let fine = |s: &Segment| {
-                        matches!(s, Segment::Sweep { region, risk: Risk::High, .. } if Some(*region) == rid)
-                    };
+                    let fine = |s: &Segment| matches!(s, Segment::Sweep { region, risk: Risk::High, .. } if Some(*region) == rid);
                     if !fine(&segs[i]) {
                         // Not a fine raster's line after all: fly it again.
                         continue;
