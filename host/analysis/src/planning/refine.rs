@@ -616,7 +616,7 @@ mod tests {
         let mut stopped_at = None;
         'fly: for (k, (a, b)) in lines.iter().enumerate() {
             t += 1.0;
-            let n = ((b[0] - a[0]).hypot(b[1] - a[1]) / 1.0).ceil() as usize;
+            let n = (b[0] - a[0]).hypot(b[1] - a[1]).ceil() as usize;
             for j in 1..=n {
                 let f = j as f64 / n as f64;
                 let p = [a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])];
