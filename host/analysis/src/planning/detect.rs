@@ -340,7 +340,7 @@ fn interpolated_range(depth: &DepthGrid, pan_deg: f64, tilt_deg: f64) -> Option<
 }
 
 /// The gas-free path length a moving reading predicts: the footprint's rays (weighted as the
-/// RMLD weighs them) at [`BLUR_POSES`] poses across the stretch `from`..`to` it swept, each
+/// RMLD weighs them) at 5 poses across the stretch `from`..`to` it swept, each
 /// ranged in the depth grid by interpolation; a pose counts when rays of at least half the
 /// footprint's weight return, as on the device. Returns the mean range and its 1-σ error
 /// (the interpolation errors added as if all correlated, a bound), or `None` without a
