@@ -204,7 +204,7 @@ impl Segmenter<'_> {
                     if borders_planes(&sub, pts, cells, labels, ci, grid) * 2 >= sub.len() {
                         continue;
                     }
-                    if let Some(c) = thin_cylinder(pts, &sub, grid, cfg) {
+                    if let Some(c) = thin_cylinder(pts, noise, &sub, grid, cfg) {
                         let id = cylinders.len();
                         for &i in &sub {
                             labels[i] = Label::Cylinder(id);

@@ -97,6 +97,7 @@ pub(super) fn ransac_line(
 /// A thin, elongated, non-planar cluster as a cylinder: principal direction + visible width.
 pub(super) fn thin_cylinder(
     pts: &[[f64; 3]],
+    noise: &[f64],
     idx: &[usize],
     grid: &DepthGrid,
     cfg: &PlannerConfig,
@@ -141,7 +142,9 @@ pub(super) fn thin_cylinder(
     }
     // A strip 3-5 samples wide is flat in depth where a pipe's surface curves away from the
     // sensor by a quarter of its radius: the best plane's residuals of an arc are about a
-    // tenth of its width, a strip's are the range noise.
+    // tenth of its width (0.11 for a half circle), a strip's are the range noise alone. The
+    // cut sits between the two in quadrature, so a far strip whose noise exceeds 5 % of its
+    // width is still recognised as flat.
     if width >= 3.0 * footprint {
         if let Some(h) = fit_plane(pts, idx) {
             let rms = (idx
@@ -150,7 +153,8 @@ pub(super) fn thin_cylinder(
                 .sum::<f64>()
                 / idx.len() as f64)
                 .sqrt();
-            if rms < 0.05 * width {
+            let sigma = idx.iter().map(|&i| noise[i]).sum::<f64>() / idx.len() as f64;
+            if rms * rms < sigma * sigma + (0.05 * width).powi(2) {
                 return None;
             }
         }
