@@ -120,15 +120,15 @@ impl HeadPose {
     /// [`MAX_HEAD_YAW_MDEG`] (the daemon refuses other poses; `i32::MIN` has no absolute
     /// value and is outside).
     pub const fn in_range(&self) -> bool {
-        let mut i = 0;
-        while i < 3 {
-            let v = self.position_mm[i];
-            if v < -MAX_HEAD_POSITION_MM || v > MAX_HEAD_POSITION_MM {
-                return false;
-            }
-            i += 1;
+        // `unsigned_abs` has no overflow (i32::MIN gives 2^31, outside every bound).
+        const fn within(v: i32, max: i32) -> bool {
+            v.unsigned_abs() <= max.unsigned_abs()
         }
-        self.yaw >= -MAX_HEAD_YAW_MDEG && self.yaw <= MAX_HEAD_YAW_MDEG
+        let [x, y, z] = self.position_mm;
+        within(x, MAX_HEAD_POSITION_MM)
+            && within(y, MAX_HEAD_POSITION_MM)
+            && within(z, MAX_HEAD_POSITION_MM)
+            && within(self.yaw, MAX_HEAD_YAW_MDEG)
     }
 }
 
