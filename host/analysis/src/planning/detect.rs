@@ -483,7 +483,15 @@ pub fn score_all(
             let prev = i.checked_sub(1).and_then(|j| readings.get(j));
             let (a, b) = blur_span(prev, r, MAX_BLUR_DEG);
             depth
-                .and_then(|d| swept_background(d, a, b, beam_deg))
+                .and_then(|d| {
+                    let (mean, err) = swept_background(d, a, b, beam_deg)?;
+                    // The report's leaks are what an operator acts on: they keep the worst
+                    // case of the range inside the swept footprint (its half-spread), while
+                    // the online trigger uses the interpolation error alone and lets a cheap
+                    // refinement settle a weak excess with fine readings, whose spread is small.
+                    let spread = swept_range(d, a, b, beam_deg).map_or(err, |(_, h)| h);
+                    Some((mean, err.max(spread)))
+                })
                 .filter(|x| x.0 > 0.0)
         })
         .collect();
