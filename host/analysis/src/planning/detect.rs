@@ -459,6 +459,26 @@ fn score_with(
     }
 }
 
+/// Whether `p` lies beyond the depth grid's extent by more than a cell and half a beam: the
+/// grid says nothing of such a reading's path (the head brakes and turns past a window's edge
+/// and the RMLD reads on), and the fallback, the median of other readings, is a different
+/// path: such a reading is kept but carries no evidence either way.
+fn beyond_grid(depth: &DepthGrid, p: [f64; 2], beam_deg: f64) -> bool {
+    let eps = depth.step_deg.max(0.0) + beam_deg.max(0.0) / 2.0;
+    !depth.window().contains(p, eps)
+}
+
+/// The score of a reading that carries no evidence (see [`beyond_grid`]).
+fn unscored(cfg: &DetectConfig, r: &Reading) -> Score {
+    Score {
+        background_ppm_m: r.ppm_m,
+        sigma_ppm_m: cfg.sigma(r.ppm_m),
+        excess_ppm_m: 0.0,
+        z: 0.0,
+        range_m: None,
+    }
+}
+
 /// Median and 1.4826 × MAD of a set of readings (a robust mean and σ).
 fn robust(v: &[f64]) -> Option<(f64, f64)> {
     let med = median(v.to_vec())?;
@@ -506,7 +526,12 @@ pub fn score_all(
     readings
         .iter()
         .zip(&ranges)
-        .map(|(r, g)| score_with(cfg, r, *g, ambient, fallback))
+        .map(|(r, g)| match depth {
+            Some(d) if g.is_none() && beyond_grid(d, [r.pan_deg, r.tilt_deg], beam_deg) => {
+                unscored(cfg, r)
+            }
+            _ => score_with(cfg, r, *g, ambient, fallback),
+        })
         .collect()
 }
 
@@ -667,7 +692,16 @@ impl OnlineDetector {
             .filter(|x| x.0 > 0.0);
         let ambient = ambient_estimate(&self.ratios, self.ambient_ppm);
         let fallback = robust(&self.recent);
-        let score = score_with(&self.cfg, r, range, ambient, fallback);
+        let off = range.is_none()
+            && self
+                .depth
+                .as_ref()
+                .is_some_and(|d| beyond_grid(d, [r.pan_deg, r.tilt_deg], self.beam_deg));
+        let score = if off {
+            unscored(&self.cfg, r)
+        } else {
+            score_with(&self.cfg, r, range, ambient, fallback)
+        };
         let z = if score.z.is_finite() { score.z } else { 0.0 };
         let p = [r.pan_deg, r.tilt_deg];
         let near = self.index.within(p, self.cfg.combine_radius_deg);
@@ -727,6 +761,39 @@ mod tests {
             w += wt;
         }
         s / w
+    }
+
+    #[test]
+    fn a_reading_beyond_the_depth_grid_carries_no_evidence() {
+        // A wall at 5 m over the window; the head turns 3° past its edge, where the RMLD
+        // reads a farther surface: no path length there, so no alarm and no leak evidence.
+        let w = super::super::Window {
+            pan_deg: [-10.0, 10.0],
+            tilt_deg: [-5.0, 5.0],
+        };
+        let mut depth = DepthGrid::for_window(&w, 1.0);
+        for r in 0..depth.rows {
+            for c in 0..depth.cols {
+                depth.set(c, r, Some(5.0));
+            }
+        }
+        let cfg = DetectConfig::default();
+        let mut det = OnlineDetector::new(&cfg, Some(&depth), 1.05, 2.0, 50.0);
+        let mut readings = Vec::new();
+        for k in 0..40 {
+            let r = Reading::at(k as f64 * 0.1, -10.0 + k as f64 * 0.5, 0.0, 10.0);
+            assert!(!det.observe(&r).alarm);
+            readings.push(r);
+        }
+        let past = Reading::at(10.0, 13.0, 0.0, 40.0);
+        let v = det.observe(&past);
+        assert!(!v.alarm && v.score.z == 0.0, "{v:?}");
+        readings.push(past);
+        let scores = score_all(&cfg, &readings, Some(&depth), 1.05, 2.0);
+        assert_eq!(scores.last().map(|s| s.z), Some(0.0));
+        // Inside the grid the same excess alarms.
+        let inside = Reading::at(20.0, 9.0, 0.0, 40.0);
+        assert!(det.observe(&inside).alarm);
     }
 
     #[test]

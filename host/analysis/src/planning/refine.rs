@@ -297,15 +297,32 @@ impl Refiner {
         let span = self.cfg.level(current_risk).map_or(0.0, |l| {
             l.velocity_deg_s / self.cfg.rmld_rate_hz.max(f64::MIN_POSITIVE)
         });
-        let center = match prev {
+        let from = match prev {
             Some((p, t))
                 if (r.time_s - t).abs() <= 0.5
                     && (p[0] - here[0]).hypot(p[1] - here[1]) <= span + 1e-6 =>
             {
-                [(p[0] + here[0]) / 2.0, (p[1] + here[1]) / 2.0]
+                p
             }
             _ => here,
         };
+        let center = [(from[0] + here[0]) / 2.0, (from[1] + here[1]) / 2.0];
+        // The excess came from inside the footprint the beam swept. Where fine lines sample
+        // all of it (a coarse line bridging over a pipe's region, say), they see the same
+        // gas at the fine spacing, before or after this line: nothing to refine.
+        let r_beam = self.cfg.beam_full_angle_deg.max(0.0) / 2.0;
+        let footprint = Window {
+            pan_deg: [from[0].min(here[0]) - r_beam, from[0].max(here[0]) + r_beam],
+            tilt_deg: [from[1].min(here[1]) - r_beam, from[1].max(here[1]) + r_beam],
+        };
+        if self.uncovered(&footprint, &hi).is_none() {
+            tracing::debug!(
+                pan = here[0],
+                tilt = here[1],
+                "significant excess inside fine lines' coverage: no refinement"
+            );
+            return Vec::new();
+        }
         let half = self.half_width_deg(current_risk);
         let square = Window {
             pan_deg: [
@@ -523,6 +540,18 @@ mod tests {
             }
         }
         assert!(sweeps.len() < 6, "{sweeps:?}");
+        // A low line bridging over the band: its excess in the band's middle flies nothing
+        // (the band's lines sample all of the footprint), one past the band's edge does.
+        let mut rf3 = Refiner::for_window(&cfg, &w, None, &PtuLimits::default(), 0);
+        rf3.fine = rf.fine[..6].to_vec();
+        assert!(rf3.on_reading(&quiet, Risk::Low).is_empty());
+        assert!(rf3
+            .on_reading(&Reading::at(10.0, 5.0, 2.5, 500.0), Risk::Low)
+            .is_empty());
+        assert!(rf3.refined().is_empty());
+        assert!(!rf3
+            .on_reading(&Reading::at(20.0, 5.0, 5.5, 500.0), Risk::Low)
+            .is_empty());
         // An excess inside the band (already sampled at 1°) flies nothing.
         let mut rf2 = Refiner::for_window(&cfg, &w, None, &PtuLimits::default(), 0);
         rf2.fine = (-10..=10)
