@@ -178,6 +178,19 @@ fn main() {
             kinds[i]
         );
     }
+    for (i, t) in totals.iter().enumerate() {
+        let [own, near_ok, near_wrong, other] = t.cylinder_high_sources.map(|k| {
+            if t.cylinder_points == 0 {
+                0.0
+            } else {
+                k as f64 / t.cylinder_points as f64
+            }
+        });
+        println!(
+            "true cylinder area high, {}: {own:.3} labelled cylinder, {near_ok:.3} margin of a matched cylinder, {near_wrong:.3} margin of a wrong one, {other:.3} other",
+            kinds[i]
+        );
+    }
     println!(
         "({} scenes, {:.1} s)",
         entries.len(),

@@ -70,6 +70,10 @@ pub struct SceneScore {
     /// a cylinder point; else cylinder cells within the default margin; else the blob
     /// clean-up or a coarser map cell).
     pub boxy_high_sources: [usize; 4],
+    /// Where the resolved true cylinders' high area comes from, split as
+    /// [`SceneScore::boxy_high_sources`] (a pipe's rims and fittings left unlabelled or
+    /// labelled plane are high through the margin of the cylinder found on it).
+    pub cylinder_high_sources: [usize; 4],
     /// One line per missed resolved cylinder and per wrong found cylinder.
     pub notes: Vec<String>,
     /// Points segmented.
@@ -94,6 +98,13 @@ impl SceneScore {
         self.boxy_points_cylinder += o.boxy_points_cylinder;
         self.boxy_points_high += o.boxy_points_high;
         for (a, b) in self.boxy_high_sources.iter_mut().zip(o.boxy_high_sources) {
+            *a += b;
+        }
+        for (a, b) in self
+            .cylinder_high_sources
+            .iter_mut()
+            .zip(o.cylinder_high_sources)
+        {
             *a += b;
         }
         self.points += o.points;
@@ -436,6 +447,11 @@ pub fn score(
             HitKind::Cylinder if t.1 < n_cyl && resolved[t.1] => {
                 s.cylinder_points += 1;
                 s.cylinder_points_high += usize::from(high);
+                if high {
+                    if let Some(&c) = seg.cells.get(i) {
+                        s.cylinder_high_sources[source(c)] += 1;
+                    }
+                }
             }
             HitKind::Box if cs.truth.boxes.get(t.1).is_some_and(|r| r.is_boxy()) => {
                 s.boxy_points += 1;

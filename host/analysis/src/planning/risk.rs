@@ -139,7 +139,8 @@ fn neighbours4(c: usize, cols: usize, rows: usize) -> impl Iterator<Item = usize
 }
 
 /// Merges segmentation labels into a risk map: low = planar, high = cylinder, medium = rest,
-/// out = no return / out of range; dilates high by `margin_deg`, absorbs blobs smaller than
+/// out = no return / out of range; dilates high by `margin_deg` (not onto planar surfaces in
+/// front of the pipe, which hide it from the beam), absorbs blobs smaller than
 /// `min_blob_cells` into their most common neighbour (high is never downgraded) and splits the
 /// result into regions.
 pub fn build_risk_map(grid: &DepthGrid, seg: &Segmentation, cfg: &PlannerConfig) -> RiskMap {
@@ -189,18 +190,46 @@ pub fn build_risk_map(grid: &DepthGrid, seg: &Segmentation, cfg: &PlannerConfig)
             Risk::Medium
         };
     }
-    // Safety margin around high risk (square dilation, in range cells only).
+    // Safety margin around high risk (square dilation, in range cells only): the beam's
+    // footprint and the labels' uncertain border around a pipe, and the fittings and rims a
+    // fit left out. A cell whose points are all planar and nearer than the pipe by more than
+    // its fittings stand proud (1.5 radii; a flange is at most 1.2 radii + 2 cm larger), 5 cm
+    // and three footprints of range noise is a surface in front of it (a box face, a beam
+    // flange, a cabinet): the beam stops there, short of the pipe and the gas around it, so
+    // the cell keeps its own level. Unlabelled cells in front keep the margin (a pipe the
+    // fits missed may be there), and so does everything beside and behind the pipe, which
+    // the beam reaches past the pipe's surroundings.
     let m = (cfg.margin_deg / grid.step_deg - 1e-9).ceil().max(0.0) as i64;
     if m > 0 {
+        // Largest radius of the cylinders with a point in each cell.
+        let mut cyl_r = vec![0.0f64; n];
+        for (&cell, &label) in seg.cells.iter().zip(&seg.labels) {
+            if let (Label::Cylinder(j), Some(r)) = (label, cyl_r.get_mut(cell)) {
+                if let Some(c) = seg.cylinders.get(j) {
+                    *r = r.max(c.radius);
+                }
+            }
+        }
         let src = cells.clone();
+        let step_rad = grid.step_deg.to_radians();
+        let range = |c: usize| grid.ranges_m.get(c).copied().flatten();
         for (c, _) in src.iter().enumerate().filter(|(_, &r)| r == Risk::High) {
             let (col, row) = ((c % cols) as i64, (c / cols) as i64);
+            let r0 = range(c);
+            let proud = r0.map(|r0| 1.5 * cyl_r[c] + 0.05 + 3.0 * step_rad * r0);
             for dr in -m..=m {
                 for dc in -m..=m {
                     let (c2, r2) = (col + dc, row + dr);
                     if c2 >= 0 && r2 >= 0 && (c2 as usize) < cols && (r2 as usize) < rows {
                         let k = r2 as usize * cols + c2 as usize;
-                        if cells[k] != Risk::Out {
+                        if cells[k] == Risk::Out {
+                            continue;
+                        }
+                        let in_front = match (r0, proud, range(k)) {
+                            (Some(r0), Some(p), Some(r1)) => src[k] == Risk::Low && r1 < r0 - p,
+                            _ => false,
+                        };
+                        if !in_front {
                             cells[k] = Risk::High;
                         }
                     }
@@ -282,5 +311,51 @@ mod tests {
         let highs = map.cells.iter().filter(|&&r| r == Risk::High).count();
         assert_eq!(highs, 9, "3x3 margin around the cylinder cell");
         assert_eq!(map.regions.len(), 2);
+    }
+
+    #[test]
+    fn margin_skips_planar_surfaces_in_front_of_the_pipe() {
+        let w = Window {
+            pan_deg: [0.0, 19.0],
+            tilt_deg: [0.0, 9.0],
+        };
+        let mut g = DepthGrid::for_window(&w, 1.0);
+        // Left of the pipe a box face 1 m in front of it (3 m), right a wall behind (5 m).
+        for row in 0..g.rows {
+            for col in 0..g.cols {
+                g.set(col, row, Some(if col < 10 { 3.0 } else { 5.0 }));
+            }
+        }
+        let n = g.cols * g.rows;
+        let mut seg = Segmentation {
+            cells: (0..n).collect(),
+            labels: vec![Label::Plane(0); n],
+            cylinders: vec![crate::planning::CylinderModel {
+                point: [4.0, 0.0, 0.0],
+                axis: [0.0, 0.0, 1.0],
+                radius: 0.05,
+                inliers: 10,
+                thin: false,
+            }],
+            ..Default::default()
+        };
+        // A vertical pipe in column 10 at 4 m; one unlabelled cell on the box face.
+        for row in 0..g.rows {
+            seg.labels[row * 20 + 10] = Label::Cylinder(0);
+            g.set(10, row, Some(4.0));
+        }
+        seg.labels[5 * 20 + 9] = Label::None;
+        let map = build_risk_map(&g, &seg, &PlannerConfig::default());
+        assert_eq!(map.cells[5 * 20 + 11], Risk::High, "the wall behind");
+        assert_eq!(map.cells[5 * 20 + 9], Risk::High, "unlabelled, in front");
+        assert_eq!(map.cells[3 * 20 + 9], Risk::Low, "the box face in front");
+        // The same face at the pipe's range (a box beside it) keeps the margin.
+        for row in 0..g.rows {
+            for col in 0..10 {
+                g.set(col, row, Some(4.0));
+            }
+        }
+        let map = build_risk_map(&g, &seg, &PlannerConfig::default());
+        assert_eq!(map.cells[3 * 20 + 9], Risk::High, "the box face beside it");
     }
 }
