@@ -294,6 +294,69 @@ fn quantile(v: &[f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
+/// Why a gas-free scene gave leaks (`DETECTION_FALSE=1`): per leak, the readings near it that
+/// the report's scoring found significant, with their true (noise-free, gas-free) column, the
+/// predicted background and σ, and the noise the simulator drew in its own σ.
+fn explain_false_leaks(
+    name: &str,
+    seed: u64,
+    k: usize,
+    scan: &apache_hil_sim::survey::Scan,
+    leaks: &[planning::Leak],
+    grid: &planning::DepthGrid,
+    c: &PlannerConfig,
+) {
+    let scores = planning::detect::score_all(
+        &c.detect,
+        &scan.readings,
+        Some(grid),
+        c.beam_full_angle_deg,
+        c.ambient_ppm,
+    );
+    let rmld = RmldConfig::default();
+    for l in leaks {
+        eprintln!(
+            "false leak {name} scene {seed}/{k}: ({:.2}, {:.2}) peak {:.1} ppm·m, {:.1} σ, {} readings",
+            l.pan_deg, l.tilt_deg, l.peak_ppm_m, l.significance_sigma, l.readings
+        );
+        for (j, (r, s)) in scan.readings.iter().zip(&scores).enumerate() {
+            let d = (r.pan_deg - l.pan_deg).hypot(r.tilt_deg - l.tilt_deg);
+            if d > c.detect.cluster_link_deg + 1.0 || s.z < 2.0 {
+                continue;
+            }
+            let prev = j.checked_sub(1).and_then(|i| scan.readings.get(i));
+            let from = prev
+                .filter(|q| (r.time_s - q.time_s).abs() <= 0.5)
+                .map_or([r.pan_deg, r.tilt_deg], |q| [q.pan_deg, q.tilt_deg]);
+            let to = [r.pan_deg, r.tilt_deg];
+            let swept = planning::detect::swept_footprint(grid, from, to, c.beam_full_angle_deg);
+            let next = scan.readings.get(j + 1);
+            eprintln!(
+                "    prev {:?} next {:?}",
+                prev.map(|q| (q.time_s - r.time_s, q.pan_deg, q.tilt_deg)),
+                next.map(|q| (q.time_s - r.time_s, q.pan_deg, q.tilt_deg))
+            );
+            let bg = scan.background_ppm_m[j];
+            let true_sigma = rmld.noise_abs_ppm_m + rmld.noise_rel * bg;
+            eprintln!(
+                "  #{j} ({:.2}, {:.2}) from ({:.2}, {:.2}): {:.1} ppm·m, true bg {:.1}, \
+                 predicted {:.1} ± σ {:.1} -> z {:.1}; noise drawn {:.1} true σ; {:?}",
+                r.pan_deg,
+                r.tilt_deg,
+                from[0],
+                from[1],
+                r.ppm_m,
+                bg,
+                s.background_ppm_m,
+                s.sigma_ppm_m,
+                s.z,
+                (r.ppm_m - bg) / true_sigma,
+                swept,
+            );
+        }
+    }
+}
+
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
     let (n_gas, n_free, seeds): (usize, usize, &[u64]) = if quick {
@@ -371,6 +434,12 @@ fn main() {
                 let scan = fly(&scene, &clean, &rmld, segs, refiner, &limits, &mut rng);
                 let img = GasImage::build(&scan.readings, &WINDOW, c, Some(&grid));
                 let o = judge(img.leaks(), src.as_ref(), head);
+                if src.is_none()
+                    && o.false_leaks > 0
+                    && std::env::var_os("DETECTION_FALSE").is_some()
+                {
+                    explain_false_leaks(names[i], seed, k, &scan, img.leaks(), &grid, c);
+                }
                 let t = &mut tally[i];
                 t.time.push(scan.time_s);
                 t.refinements += scan.refinements;
@@ -391,12 +460,16 @@ fn main() {
                 } else {
                     t.reduction.push(100.0 * (1.0 - scan.time_s / raster_time));
                 }
-                if let Some(s) = src.filter(|_| {
-                    std::env::var_os("DETECTION_MISSES").is_some()
-                        && raster_hit
-                        && o.matched == 0
-                        && i == 2
-                }) {
+                // `DETECTION_MISSES=1` explains the misses of the adaptive strategy (row 2) among
+                // the raster's finds; `DETECTION_MISSES=raster` the raster's misses of
+                // detectable sources.
+                let explain = std::env::var("DETECTION_MISSES").ok();
+                let missed = match explain.as_deref() {
+                    Some("raster") => i == 0 && detectable && o.matched == 0,
+                    Some(_) => i == 2 && raster_hit && o.matched == 0,
+                    None => false,
+                };
+                if let Some(s) = src.filter(|_| missed) {
                     let at = [s.pan_deg, s.tilt_deg];
                     let (line_deg, line_risk) =
                         nearest_sweep(segs, at).unwrap_or((f64::NAN, Risk::Out));

@@ -66,6 +66,9 @@ pub struct Scan {
     /// Noise-free excess of each reading over its gas-free column, in σ (parallel to
     /// `readings`).
     pub clean_z: Vec<f64>,
+    /// Noise-free column of each reading over the scene without gas (its true background),
+    /// ppm·m (parallel to `readings`).
+    pub background_ppm_m: Vec<f64>,
 }
 
 /// Flies `segments` from pan = tilt = 0 over `scene` (`clean`: the same scene without gas, for
@@ -88,6 +91,7 @@ pub fn fly(
     let mut readings = Vec::new();
     let mut best_z = 0.0f64;
     let mut clean_z = Vec::new();
+    let mut background_ppm_m = Vec::new();
     let mut refinements = 0;
     let mut t = 0.0;
     // Segments of the fine raster in flight still queued before its slew back.
@@ -147,6 +151,7 @@ pub fn fly(
             t += dt;
             readings.push(r);
             clean_z.push(z);
+            background_ppm_m.push(bg);
             if let Some(rf) = refiner.as_mut() {
                 let fine = rf.on_reading(&r, risk);
                 if !fine.is_empty() {
@@ -205,5 +210,6 @@ pub fn fly(
         refined: refiner.map(|r| r.refined().to_vec()).unwrap_or_default(),
         stopped_early,
         clean_z,
+        background_ppm_m,
     }
 }

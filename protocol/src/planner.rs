@@ -96,9 +96,9 @@ pub struct InspectionRequest {
 }
 
 /// Where the head stands in the world for one job: a robot carries it between inspection
-/// points, so the planner names the point with the job (`StartInspectionAt`). World frame as
-/// in the contracts: metres become millimetres, x forward, y left, z up; `yaw` is the world
-/// heading of pan = 0, about +z.
+/// points, so the planner names the point with the job (`StartInspectionAt`,
+/// `StartConfirmAt`). World frame as in the contracts: metres become millimetres, x forward,
+/// y left, z up; `yaw` is the world heading of pan = 0, about +z.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, MaxSize)]
 pub struct HeadPose {
     /// Position of the pan/tilt axes' intersection `[x, y, z]`, world frame, millimetres
@@ -234,6 +234,16 @@ pub enum RequestBody {
     StartInspectionAt {
         /// The inspection, as `StartInspection` carries it.
         request: InspectionRequest,
+        /// Where the head stands for this job, instead of the daemon's configured `[head]`.
+        head: HeadPose,
+    },
+    /// Start a confirming gas scan from a head pose of its own (appended after every older
+    /// variant, so older frames decode unchanged; a daemon without
+    /// [`CAP_CONFIRM_HEAD_POSE`], even one with [`CAP_HEAD_POSE`], answers it
+    /// `InvalidArgument` "malformed request" and starts nothing).
+    StartConfirmAt {
+        /// The confirming scan, as `StartConfirm` carries it.
+        request: ConfirmRequest,
         /// Where the head stands for this job, instead of the daemon's configured `[head]`.
         head: HeadPose,
     },
@@ -490,8 +500,11 @@ pub const CAP_ADAPTIVE: u32 = 1 << 1;
 pub const CAP_CONFIRM: u32 = 1 << 2;
 /// Capability: jobs survive a restart and can be resumed.
 pub const CAP_RESUME: u32 = 1 << 3;
-/// Capability: `StartInspectionAt` (a head pose per job).
+/// Capability: `StartInspectionAt` (a head pose per inspection job).
 pub const CAP_HEAD_POSE: u32 = 1 << 4;
+/// Capability: `StartConfirmAt` (a head pose per confirm job; a daemon of the stop that added
+/// [`CAP_HEAD_POSE`] has that bit but not this one, nor the variant).
+pub const CAP_CONFIRM_HEAD_POSE: u32 = 1 << 5;
 
 /// An unsolicited event.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, MaxSize)]

@@ -531,6 +531,23 @@ impl PlannerClient {
             .await
     }
 
+    /// Starts a confirming gas scan with the head standing at `head` (the inspection point
+    /// the robot moved it to) instead of the daemon's configured `[head]`; returns the job id.
+    /// `None` sends the plain `StartConfirm`, which every daemon understands.
+    pub async fn confirm_at(
+        &self,
+        req: ConfirmRequest,
+        head: Option<HeadPose>,
+    ) -> Result<u32, ClientError> {
+        match head {
+            None => self.confirm(req).await,
+            Some(head) => {
+                let body = RequestBody::StartConfirmAt { request: req, head };
+                self.expect_job(body, "StartConfirmAt").await
+            }
+        }
+    }
+
     /// Aborts a job.
     pub async fn abort(&self, job_id: u32) -> Result<(), ClientError> {
         self.expect_ok(RequestBody::Abort { job_id }, "Abort").await
@@ -719,6 +736,7 @@ fn request_name(body: &RequestBody) -> &'static str {
         RequestBody::GetLinkStats => "GetLinkStats",
         RequestBody::GetPtuLinkStats => "GetPtuLinkStats",
         RequestBody::StartInspectionAt { .. } => "StartInspectionAt",
+        RequestBody::StartConfirmAt { .. } => "StartConfirmAt",
     }
 }
 

@@ -463,6 +463,20 @@ fn requests() -> Vec<(&'static str, Request)> {
                 },
             },
         ),
+        (
+            "start_confirm_at",
+            RequestBody::StartConfirmAt {
+                request: ConfirmRequest {
+                    job_id: 6,
+                    center: PanTilt::new(3_000, -1_000),
+                    radius: 2_000,
+                },
+                head: HeadPose {
+                    position_mm: [2_500, -2_000, 1_000],
+                    yaw: 40_000,
+                },
+            },
+        ),
     ];
     bodies
         .into_iter()
@@ -691,6 +705,8 @@ const REQUEST_GOLDEN: &[(&str, &str, &str)] = &[
     ("get_ptu_link_stats", "74 0f", "03 01 01 07 74 0f ab 18 12 98 00"),
     // Appended variant 16: every row above decodes as before.
     ("start_inspection_at", "75 10 05 cf 86 03 cf 86 03 d0 86 03 d0 86 03 00 e8 07 90 4e 00 88 27 9f 1f d0 0f 80 f1 04", "03 01 01 10 75 10 05 cf 86 03 cf 86 03 d0 86 03 d0 86 03 05 e8 07 90 4e 0e 88 27 9f 1f d0 0f 80 f1 04 b8 9b bf c2 00"),
+    // Appended variant 17: the confirm request's bytes, then the head pose's.
+    ("start_confirm_at", "76 11 06 f0 2e cf 0f d0 0f 88 27 9f 1f d0 0f 80 f1 04", "03 01 01 17 76 11 06 f0 2e cf 0f d0 0f 88 27 9f 1f d0 0f 80 f1 04 2c 3b ef b8 00"),
 ];
 
 const HEAD_TO_PLANNER_GOLDEN: &[(&str, &str, &str)] = &[

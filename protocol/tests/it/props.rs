@@ -188,6 +188,13 @@ fn request() -> BoxedStrategy<Request> {
             },
         )
         .boxed();
+    let confirm = (any::<u32>(), any_pt(), any::<u32>())
+        .prop_map(|(job_id, center, radius)| ConfirmRequest {
+            job_id,
+            center,
+            radius,
+        })
+        .boxed();
     let body = prop_oneof![
         (any::<u16>(), string::<32>())
             .prop_map(|(version, client)| RequestBody::Hello { version, client }),
@@ -199,13 +206,7 @@ fn request() -> BoxedStrategy<Request> {
         Just(RequestBody::EStop),
         Just(RequestBody::ClearEStop),
         inspection.clone().prop_map(RequestBody::StartInspection),
-        (any::<u32>(), any_pt(), any::<u32>()).prop_map(|(job_id, center, radius)| {
-            RequestBody::StartConfirm(ConfirmRequest {
-                job_id,
-                center,
-                radius,
-            })
-        }),
+        confirm.clone().prop_map(RequestBody::StartConfirm),
         any::<u32>().prop_map(|job_id| RequestBody::Abort { job_id }),
         any::<u32>().prop_map(|job_id| RequestBody::Resume { job_id }),
         (any::<u32>(), report_part(), any::<u32>()).prop_map(|(job_id, part, offset)| {
@@ -220,6 +221,12 @@ fn request() -> BoxedStrategy<Request> {
         Just(RequestBody::GetPtuLinkStats),
         (inspection, any::<[i32; 3]>(), any::<i32>()).prop_map(|(request, position_mm, yaw)| {
             RequestBody::StartInspectionAt {
+                request,
+                head: HeadPose { position_mm, yaw },
+            }
+        }),
+        (confirm, any::<[i32; 3]>(), any::<i32>()).prop_map(|(request, position_mm, yaw)| {
+            RequestBody::StartConfirmAt {
                 request,
                 head: HeadPose { position_mm, yaw },
             }

@@ -6,7 +6,7 @@
 //! `ambient × range`. The range is what the reading's footprint swept: the RMLD's weighted
 //! cone of rays at several poses across the stretch of line it moved over during the reading
 //! interval (4° at the low-risk level's 40 °/s), each ray ranged by interpolating the depth
-//! grid (the depth scan or the co-aligned LRF's ranges) ([`swept_background`]). Where a ray
+//! grid (the depth scan or the co-aligned LRF's ranges) ([`swept_footprint`]). Where a ray
 //! falls between two cells with a range step between them (an edge between a pipe and the
 //! wall behind it) the edge may lie anywhere between the cells; that uncertainty, weighted as
 //! the footprint weighs the ray, widens σ, while a smooth slope (the floor at grazing
@@ -155,80 +155,6 @@ pub fn z_for_rate(p: f64) -> f64 {
     (-lower).max(0.0)
 }
 
-/// Mean and half-spread of the depth-grid ranges inside the beam footprint around an angle
-/// (the nearest return within one cell when none lies inside), or `None` without a return.
-pub fn footprint_range(
-    depth: &DepthGrid,
-    pan_deg: f64,
-    tilt_deg: f64,
-    beam_deg: f64,
-) -> Option<(f64, f64)> {
-    let step = depth.step_deg;
-    if !(step.is_finite() && step > 0.0 && pan_deg.is_finite() && tilt_deg.is_finite()) {
-        return None;
-    }
-    let reach = (beam_deg.max(0.0) / 2.0 + step / 2.0).max(step / 2.0);
-    let k = (reach / step).ceil() as i64;
-    let c0 = ((pan_deg - depth.pan0_deg) / step).round() as i64;
-    let r0 = ((tilt_deg - depth.tilt0_deg) / step).round() as i64;
-    let (mut sum, mut n, mut lo, mut hi) = (0.0, 0usize, f64::INFINITY, f64::NEG_INFINITY);
-    for dr in -k..=k {
-        for dc in -k..=k {
-            let (c, r) = (c0 + dc, r0 + dr);
-            if c < 0 || r < 0 {
-                continue;
-            }
-            let (p, t) = depth.angles(c as usize, r as usize);
-            if (p - pan_deg).hypot(t - tilt_deg) > reach + 1e-9 {
-                continue;
-            }
-            if let Some(x) = depth.get(c as usize, r as usize) {
-                sum += x;
-                n += 1;
-                lo = lo.min(x);
-                hi = hi.max(x);
-            }
-        }
-    }
-    if n == 0 {
-        return super::gas::range_at(depth, pan_deg, tilt_deg).map(|x| (x, 0.0));
-    }
-    Some((sum / n as f64, (hi - lo) / 2.0))
-}
-
-/// The ranges a moving reading integrates over: the footprint swept from `from` to `to` (the
-/// beam moves during the reading interval, 4° at the low-risk level's 40 °/s), as the mean
-/// and half-spread of the depth cells it covers.
-pub fn swept_range(
-    depth: &DepthGrid,
-    from: [f64; 2],
-    to: [f64; 2],
-    beam_deg: f64,
-) -> Option<(f64, f64)> {
-    let len = (to[0] - from[0]).hypot(to[1] - from[1]);
-    let step = if depth.step_deg.is_finite() && depth.step_deg > 0.0 {
-        depth.step_deg
-    } else {
-        1.0
-    };
-    let n = ((len / (step / 2.0)).ceil() as usize).clamp(0, 64);
-    let (mut sum, mut k, mut lo, mut hi) = (0.0, 0usize, f64::INFINITY, f64::NEG_INFINITY);
-    for i in 0..=n {
-        let f = if n == 0 { 0.5 } else { i as f64 / n as f64 };
-        let p = [
-            from[0] + f * (to[0] - from[0]),
-            from[1] + f * (to[1] - from[1]),
-        ];
-        if let Some((m, h)) = footprint_range(depth, p[0], p[1], beam_deg) {
-            sum += m;
-            k += 1;
-            lo = lo.min(m - h);
-            hi = hi.max(m + h);
-        }
-    }
-    (k > 0).then(|| (sum / k as f64, (hi - lo) / 2.0))
-}
-
 /// The RMLD footprint as the device weighs it: a centre ray and two rings of 6 and 12 rays
 /// at ½ and 1 × the beam's half angle, Gaussian-weighted with the 1/e² radius at the cone's
 /// edge, each ring's weight spread by its share of the area; `(offset as a fraction of the
@@ -262,7 +188,16 @@ const BLUR_POSES: usize = 5;
 /// in the next gap is that gap's). Cells
 /// without a return are left out (the error is then the spread of the rest); `None` without
 /// any return around.
-fn interpolated_range(depth: &DepthGrid, pan_deg: f64, tilt_deg: f64) -> Option<(f64, f64)> {
+///
+/// Beyond the grid's outermost samples (a footprint at the window's edge reaches half a beam
+/// past it) the range is extrapolated from the edge cells, which says nothing of what lies
+/// there: the sampled surface may end anywhere before the next, unsampled, cell and show what
+/// is behind it. Such a ray errs as across a gap whose step is unknown, taken as large as the
+/// range itself (a surface ending in front of one about twice as far, or of no return), at
+/// its distance `d` past the last sample (capped at half a cell, where an edge is as likely
+/// before as after): `range·√(d(1−d))`. Also returned: the range of the cell the ray falls
+/// in (the footprint's spread is that of its rays' cells).
+fn interpolated_range(depth: &DepthGrid, pan_deg: f64, tilt_deg: f64) -> Option<Ranged> {
     let step = depth.step_deg;
     let x = (pan_deg - depth.pan0_deg) / step;
     let y = (tilt_deg - depth.tilt0_deg) / step;
@@ -282,7 +217,7 @@ fn interpolated_range(depth: &DepthGrid, pan_deg: f64, tilt_deg: f64) -> Option<
         }
         depth.get(c as usize, r as usize)
     };
-    let corners = [
+    let corners: [(Option<f64>, f64); 4] = [
         (at(c, r), (1.0 - fx) * (1.0 - fy)),
         (at(c + 1, r), fx * (1.0 - fy)),
         (at(c, r + 1), (1.0 - fx) * fy),
@@ -302,8 +237,24 @@ fn interpolated_range(depth: &DepthGrid, pan_deg: f64, tilt_deg: f64) -> Option<
         return None;
     }
     let value = if sw > 1e-12 { sv / sw } else { (lo + hi) / 2.0 };
+    // How far past the outermost samples the ray lies, in cells, on each axis.
+    let past = |u: f64, last: usize| (-u).max(u - last.saturating_sub(1) as f64).clamp(0.0, 0.5);
+    let (dx, dy) = (past(x, depth.cols), past(y, depth.rows));
+    let extrapolated = value * (dx * (1.0 - dx)).sqrt().hypot((dy * (1.0 - dy)).sqrt());
+    // The cell the ray falls in: the footprint's spread is that of the cells its rays hit.
+    let nearest = corners
+        .iter()
+        .filter_map(|&(v, w)| v.map(|v| (v, w)))
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .map_or(value, |(v, _)| v);
+    let ranged = |err: f64| Ranged {
+        value,
+        err,
+        extrapolated,
+        nearest,
+    };
     if n < 4 {
-        return Some((value, (hi - lo) / 2.0));
+        return Some(ranged((hi - lo) / 2.0));
     }
     // The step across a gap (a → b, with cells before a and after b): its jump beyond the
     // slope the neighbours predict, whichever prediction fits best (the mean slope of both
@@ -336,21 +287,50 @@ fn interpolated_range(depth: &DepthGrid, pan_deg: f64, tilt_deg: f64) -> Option<
         at(c + 1, r + 2),
     ));
     let err = (along_pan * (fx * (1.0 - fx)).sqrt()).hypot(along_tilt * (fy * (1.0 - fy)).sqrt());
-    Some((value, err))
+    Some(ranged(err))
+}
+
+/// A ray's range interpolated in the depth grid ([`interpolated_range`]).
+#[derive(Debug, Clone, Copy)]
+struct Ranged {
+    /// Interpolated range, m.
+    value: f64,
+    /// Its 1-σ interpolation error (an edge between cells), m.
+    err: f64,
+    /// Its 1-σ extrapolation error (a ray past the grid's outermost samples), m.
+    extrapolated: f64,
+    /// Range of the cell the ray falls in (the nearest sample with a return), m.
+    nearest: f64,
+}
+
+/// What a moving reading's footprint swept, ranged in one pass over the depth grid
+/// ([`swept_footprint`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SweptFootprint {
+    /// The gas-free path length the reading predicts: the footprint-weighted mean range, m.
+    pub range_m: f64,
+    /// Its 1-σ interpolation error: the rays' errors across edges between cells, weighted and
+    /// added as if all correlated (a bound), m.
+    pub error_m: f64,
+    /// Its 1-σ extrapolation error: the same for the rays past the grid's outermost samples
+    /// (a footprint at the window's border), m.
+    pub past_grid_m: f64,
+    /// Half the spread of the ranges of the depth cells the footprint's rays fall in over the
+    /// swept stretch (the worst case of the range inside the footprint), m.
+    pub half_spread_m: f64,
 }
 
 /// The gas-free path length a moving reading predicts: the footprint's rays (weighted as the
-/// RMLD weighs them) at 5 poses across the stretch `from`..`to` it swept, each
-/// ranged in the depth grid by interpolation; a pose counts when rays of at least half the
-/// footprint's weight return, as on the device. Returns the mean range and its 1-σ error
-/// (the interpolation errors added as if all correlated, a bound), or `None` without a
-/// return.
-pub fn swept_background(
+/// RMLD weighs them) at 5 poses across the stretch `from`..`to` it swept, each ranged in the
+/// depth grid by interpolation; a pose counts when rays of at least half the footprint's
+/// weight return, as on the device. One pass gives the mean range, its 1-σ error and the
+/// half-spread of the cells the rays fall between; `None` without a return.
+pub fn swept_footprint(
     depth: &DepthGrid,
     from: [f64; 2],
     to: [f64; 2],
     beam_deg: f64,
-) -> Option<(f64, f64)> {
+) -> Option<SweptFootprint> {
     if !(depth.step_deg.is_finite() && depth.step_deg > 0.0) {
         return None;
     }
@@ -359,7 +339,8 @@ pub fn swept_background(
     let w_all: f64 = rays.iter().map(|r| r.2).sum();
     let moving = from != to;
     let poses = if moving { BLUR_POSES } else { 1 };
-    let (mut sum, mut err, mut k) = (0.0, 0.0, 0usize);
+    let (mut sum, mut err, mut past, mut k) = (0.0, 0.0, 0.0, 0usize);
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for b in 0..poses {
         let f = (b as f64 + 0.5) / poses as f64;
         let p = [
@@ -367,23 +348,46 @@ pub fn swept_background(
             from[1] + f * (to[1] - from[1]),
         ];
         let cos_t = p[1].to_radians().cos().max(0.1);
-        let (mut w_hit, mut rs, mut es) = (0.0, 0.0, 0.0);
+        let (mut w_hit, mut rs, mut es, mut xs) = (0.0, 0.0, 0.0, 0.0);
+        let (mut pose_lo, mut pose_hi) = (f64::INFINITY, f64::NEG_INFINITY);
         for &(frac, az, w) in &rays {
             let off = frac * half;
             let q = [p[0] + off * az.cos() / cos_t, p[1] + off * az.sin()];
-            if let Some((range, e)) = interpolated_range(depth, q[0], q[1]) {
+            if let Some(r) = interpolated_range(depth, q[0], q[1]) {
                 w_hit += w;
-                rs += w * range;
-                es += w * e;
+                rs += w * r.value;
+                es += w * r.err;
+                xs += w * r.extrapolated;
+                pose_lo = pose_lo.min(r.nearest);
+                pose_hi = pose_hi.max(r.nearest);
             }
         }
         if w_hit >= 0.5 * w_all && w_hit > 0.0 {
             sum += rs / w_hit;
             err += es / w_hit;
+            past += xs / w_hit;
             k += 1;
+            lo = lo.min(pose_lo);
+            hi = hi.max(pose_hi);
         }
     }
-    (k > 0).then(|| (sum / k as f64, err / k as f64))
+    (k > 0).then(|| SweptFootprint {
+        range_m: sum / k as f64,
+        error_m: err / k as f64,
+        past_grid_m: past / k as f64,
+        half_spread_m: (hi - lo) / 2.0,
+    })
+}
+
+/// [`swept_footprint`]'s mean range and its 1-σ error (interpolation and extrapolation), m:
+/// the online trigger's background.
+pub fn swept_background(
+    depth: &DepthGrid,
+    from: [f64; 2],
+    to: [f64; 2],
+    beam_deg: f64,
+) -> Option<(f64, f64)> {
+    swept_footprint(depth, from, to, beam_deg).map(|s| (s.range_m, s.error_m.hypot(s.past_grid_m)))
 }
 
 /// The stretch of the line a reading integrated over: from the previous reading to this one
@@ -401,6 +405,38 @@ fn blur_span(prev: Option<&Reading>, r: &Reading, max_gap_deg: f64) -> ([f64; 2]
         _ => (here, here),
     }
 }
+
+/// The stretch reading `i` of a whole job swept, as [`blur_span`]; the first reading of a
+/// line has no predecessor on it, yet it integrated over one interval too (a line's readings
+/// come at the RMLD rate, evenly spaced), so its stretch is the next reading's, mirrored back.
+/// `None` for a reading alone on its line (a line piece shorter than two intervals, read
+/// without the turns around it): it swept a stretch of unknown direction and length, which
+/// the depth grid cannot range.
+fn offline_span(readings: &[Reading], i: usize, r: &Reading) -> Option<([f64; 2], [f64; 2])> {
+    let here = [r.pan_deg, r.tilt_deg];
+    let on_line = |q: &Reading| {
+        (r.time_s - q.time_s).abs() <= 0.5
+            && (q.pan_deg - r.pan_deg).hypot(q.tilt_deg - r.tilt_deg) <= MAX_BLUR_DEG
+    };
+    if let Some(q) = i
+        .checked_sub(1)
+        .and_then(|j| readings.get(j))
+        .filter(|q| on_line(q))
+    {
+        return Some(([q.pan_deg, q.tilt_deg], here));
+    }
+    let n = readings.get(i.wrapping_add(1)).filter(|n| on_line(n))?;
+    Some((
+        [2.0 * here[0] - n.pan_deg, 2.0 * here[1] - n.tilt_deg],
+        here,
+    ))
+}
+
+/// Readings whose z a source's evidence may add up (the report sums up to nine of a
+/// cluster's strongest in a Stouffer sum, `Σz/√n`): a range error they share would grow as
+/// `√n` there, so the report's σ counts it `√9` times, which keeps the sum of nine readings
+/// that share it at one σ of that error.
+const CORRELATED_READINGS: f64 = 9.0;
 
 /// Largest distance between consecutive readings of one line that still counts as blur, °.
 const MAX_BLUR_DEG: f64 = 8.0;
@@ -480,17 +516,21 @@ pub fn score_all(
         .iter()
         .enumerate()
         .map(|(i, r)| {
-            let prev = i.checked_sub(1).and_then(|j| readings.get(j));
-            let (a, b) = blur_span(prev, r, MAX_BLUR_DEG);
+            let (a, b) = offline_span(readings, i, r)?;
             depth
-                .and_then(|d| {
-                    let (mean, err) = swept_background(d, a, b, beam_deg)?;
+                .and_then(|d| swept_footprint(d, a, b, beam_deg))
+                .map(|s| {
                     // The report's leaks are what an operator acts on: they keep the worst
                     // case of the range inside the swept footprint (its half-spread), while
                     // the online trigger uses the interpolation error alone and lets a cheap
                     // refinement settle a weak excess with fine readings, whose spread is small.
-                    let spread = swept_range(d, a, b, beam_deg).map_or(err, |(_, h)| h);
-                    Some((mean, err.max(spread)))
+                    // Past the grid's border no cell bounds the range: the extrapolation error
+                    // is shared by the readings along the border (a line there looks past the
+                    // same edge), so it does not average out when a cluster's evidence sums
+                    // their z and counts as the error of that sum's readings together.
+                    let inside = s.error_m.max(s.half_spread_m);
+                    let past = s.past_grid_m * CORRELATED_READINGS.sqrt();
+                    (s.range_m, inside.hypot(past))
                 })
                 .filter(|x| x.0 > 0.0)
         })
@@ -750,7 +790,7 @@ mod tests {
             // About 1.7 m of range per degree at -7°: the old half-spread widened σ by that.
             assert!((m - truth).abs() < 0.1, "{tilt}: {m} vs {truth}");
             assert!(e < 0.1, "{tilt}: error {e}");
-            let (_, spread) = swept_range(&depth, p, p, 1.05).unwrap();
+            let spread = swept_footprint(&depth, p, p, 1.05).unwrap().half_spread_m;
             assert!(spread > 4.0 * e, "{tilt}: {spread} vs {e}");
         }
     }

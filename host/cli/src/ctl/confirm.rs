@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use anyhow::{bail, Context};
 use apache_client::{pan_tilt, validate, CandidatesFile, ClientError, PlannerClient};
-use apache_protocol::planner::{ConfirmRequest, JobState};
+use apache_protocol::planner::{ConfirmRequest, HeadPose, JobState};
 use serde::Serialize;
 
 use crate::args;
@@ -40,6 +40,13 @@ pub struct ConfirmArgs {
     /// Half-width of the scanned window, degrees, above zero (default: the daemon's).
     #[arg(long, value_parser = args::positive)]
     pub radius: Option<f64>,
+    /// Where the head stands for the job(s), X,Y,Z,YAW_DEG: the world position of the PTU
+    /// axes in metres and the world heading of pan = 0 in degrees (a robot's inspection
+    /// point; every candidate of `--candidates` is confirmed from it). Default: the daemon's
+    /// configured `[head]`. A leak confirmed from a pose at least
+    /// `triangulation.min_baseline_m` from an earlier job's is triangulated in the report.
+    #[arg(long, value_name = "X,Y,Z,YAW_DEG", value_parser = args::head_pose, allow_hyphen_values = true)]
+    pub head_pose: Option<[f64; 4]>,
     /// The job id and how to wait for it.
     #[command(flatten)]
     pub wait: wait::JobWait,
@@ -75,19 +82,21 @@ pub async fn run(client: &PlannerClient, args: ConfirmArgs, json: bool) -> anyho
             bail!("--candidates runs the jobs one after another; it cannot --no-wait");
         }
         let list = read_candidates(path)?;
-        let all = confirm_candidates(client, &list, radius(&args), args.wait.job, json);
+        let head = head_pose(&args)?;
+        let all = confirm_candidates(client, &list, radius(&args), head, args.wait.job, json);
         return wait::stop_on_interrupt(client, args.wait.detach, all).await;
     }
     let (Some(pan), Some(tilt)) = (args.pan, args.tilt) else {
         bail!("give PAN TILT or --candidates FILE");
     };
+    let head = head_pose(&args)?;
     let job_id = match args.wait.job {
         Some(j) => j,
         None => next_job_id(client).await?,
     };
     let events = client.subscribe();
     let req = confirm_request(job_id, pan, tilt, radius(&args))?;
-    let job = client.confirm(req).await?;
+    let job = client.confirm_at(req, head).await?;
     let finish = wait::finish_job(client, job, events, args.wait.no_wait, json);
     wait::stop_on_interrupt(client, args.wait.detach, finish).await
 }
@@ -95,6 +104,13 @@ pub async fn run(client: &PlannerClient, args: ConfirmArgs, json: bool) -> anyho
 /// `--radius`, or 0 for the daemon's default.
 fn radius(args: &ConfirmArgs) -> f64 {
     args.radius.unwrap_or(0.0)
+}
+
+/// `--head-pose` as the wire carries it (`None`: the daemon's `[head]`, plain `StartConfirm`).
+fn head_pose(args: &ConfirmArgs) -> Result<Option<HeadPose>, ClientError> {
+    args.head_pose
+        .map(|[x, y, z, yaw]| validate::head_pose([x, y, z], yaw))
+        .transpose()
 }
 
 /// A confirm job around `pan`/`tilt` (degrees) of half-width `radius` (degrees, 0 = the
@@ -129,10 +145,11 @@ async fn confirm_candidates(
     client: &PlannerClient,
     list: &[[f64; 2]],
     radius: f64,
+    head: Option<HeadPose>,
     first_job: Option<u32>,
     json: bool,
 ) -> anyhow::Result<u8> {
-    let rows = run_confirms(client, list, radius, first_job).await?;
+    let rows = run_confirms(client, list, radius, head, first_job).await?;
     if json {
         print_json(&CandidatesJson { candidates: &rows })?;
     } else if rows.is_empty() {
@@ -162,11 +179,13 @@ async fn confirm_candidates(
     })
 }
 
-/// Runs the confirm jobs in order; one row per candidate.
+/// Runs the confirm jobs in order, from `head` (or the daemon's `[head]`); one row per
+/// candidate.
 async fn run_confirms(
     client: &PlannerClient,
     list: &[[f64; 2]],
     radius: f64,
+    head: Option<HeadPose>,
     first_job: Option<u32>,
 ) -> anyhow::Result<Vec<ConfirmRow>> {
     let mut job_id = match first_job {
@@ -176,7 +195,7 @@ async fn run_confirms(
     let mut rows = Vec::new();
     for &[pan, tilt] in list {
         let job = client
-            .confirm(confirm_request(job_id, pan, tilt, radius)?)
+            .confirm_at(confirm_request(job_id, pan, tilt, radius)?, head)
             .await?;
         let summary = client
             .wait_job_done(job, Duration::from_millis(500))
@@ -206,6 +225,56 @@ async fn run_confirms(
 mod tests {
     use super::*;
     use std::path::Path;
+
+    use clap::Parser;
+
+    use super::super::{Cli, Command};
+
+    fn confirm(args: &[&str]) -> Result<ConfirmArgs, clap::Error> {
+        let full = ["apache-ctl", "--tcp", "127.0.0.1:9", "confirm"];
+        let cli = Cli::try_parse_from(full.iter().chain(args))?;
+        match cli.command {
+            Command::Confirm(a) => Ok(a),
+            other => panic!("not confirm: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn head_pose_parses_as_metres_and_degrees() {
+        let a = confirm(&["5.5", "-2.5", "--head-pose", "0,-2,1,40"]).unwrap();
+        assert_eq!(a.head_pose, Some([0.0, -2.0, 1.0, 40.0]));
+        assert_eq!(
+            head_pose(&a).unwrap(),
+            Some(HeadPose {
+                position_mm: [0, -2_000, 1_000],
+                yaw: 40_000
+            })
+        );
+        let a = confirm(&["--candidates", "c.json", "--head-pose=-1.5,2.25,0.8,-90"]).unwrap();
+        assert_eq!(a.head_pose, Some([-1.5, 2.25, 0.8, -90.0]));
+        let a = confirm(&["1", "2"]).unwrap();
+        assert_eq!(a.head_pose, None);
+        assert_eq!(head_pose(&a).unwrap(), None);
+    }
+
+    #[test]
+    fn bad_head_poses_are_refused_by_the_parser() {
+        for bad in [
+            "nan,0,1,0",
+            "0,0,inf,0",
+            "0,0,1",
+            "0,0,1,0,5",
+            "0,-1e5,1,0",
+            "0,0,1,400",
+        ] {
+            let e = confirm(&["1", "2", "--head-pose", bad]).unwrap_err();
+            assert_eq!(
+                e.kind(),
+                clap::error::ErrorKind::ValueValidation,
+                "{bad}: {e}"
+            );
+        }
+    }
 
     fn write(name: &str, text: &str) -> PathBuf {
         let p = std::env::temp_dir().join(format!("apache-ctl-{name}-{}.json", std::process::id()));
@@ -278,7 +347,7 @@ mod tests {
                 while client.status().await.unwrap().faults != 0 {
                     tokio::time::sleep(Duration::from_millis(50)).await;
                 }
-                let rows = run_confirms(&client, &[[5.57, -2.57], [-12.0, 15.0]], 0.0, None)
+                let rows = run_confirms(&client, &[[5.57, -2.57], [-12.0, 15.0]], 0.0, None, None)
                     .await
                     .unwrap();
                 link.abort();

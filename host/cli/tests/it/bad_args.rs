@@ -39,6 +39,9 @@ fn apache_ctl_refuses_bad_numbers_with_exit_code_2() {
         &["confirm", "-inf", "0"],
         &["confirm", "1", "2", "--radius", "0"],
         &["confirm", "1", "2", "--radius=-3"],
+        &["confirm", "1", "2", "--head-pose", "nan,0,1,0"],
+        &["confirm", "1", "2", "--head-pose=0,0,1,-361"],
+        &["confirm", "1", "2", "--head-pose", "0,0,1"],
     ] {
         let mut full = tcp.to_vec();
         full.extend_from_slice(args);

@@ -210,7 +210,8 @@ impl Inner {
                         | pl::CAP_ADAPTIVE
                         | pl::CAP_CONFIRM
                         | pl::CAP_RESUME
-                        | pl::CAP_HEAD_POSE,
+                        | pl::CAP_HEAD_POSE
+                        | pl::CAP_CONFIRM_HEAD_POSE,
                 }
             }
             R::Ping { nonce } => ResponseBody::Pong { nonce },
@@ -230,7 +231,11 @@ impl Inner {
                     Err(n) => n.into(),
                 }
             }
-            R::StartConfirm(r) => match self.confirm_spec(&r) {
+            R::StartConfirm(r) => match self.confirm_spec(&r, None) {
+                Ok(spec) => self.start_job(spec, Replay::default()),
+                Err(n) => n.into(),
+            },
+            R::StartConfirmAt { request, head } => match self.confirm_spec(&request, Some(&head)) {
                 Ok(spec) => self.start_job(spec, Replay::default()),
                 Err(n) => n.into(),
             },

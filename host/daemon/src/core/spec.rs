@@ -231,8 +231,18 @@ impl Inner {
         })
     }
 
-    pub(super) fn confirm_spec(&self, r: &pl::ConfirmRequest) -> Result<JobSpec, Refusal> {
+    /// The confirm job's spec; `head` is the pose `StartConfirmAt` named (the configuration's
+    /// `[head]` without one), refused like an inspection's before anything moves.
+    pub(super) fn confirm_spec(
+        &self,
+        r: &pl::ConfirmRequest,
+        head: Option<&pl::HeadPose>,
+    ) -> Result<JobSpec, Refusal> {
         self.check_job_id(r.job_id)?;
+        let head = match head {
+            Some(h) => head_geometry(h)?,
+            None => self.cfg.head,
+        };
         let c = [mdeg_to_deg(r.center.pan), mdeg_to_deg(r.center.tilt)];
         if let Err(e) = self.motion.safety().check_point(c) {
             return Err(refuse(NackCode::OutOfLimits, &e.to_string()));
@@ -266,7 +276,7 @@ impl Inner {
             window,
             depth_step_deg: self.cfg.depth_resolution_deg,
             planner,
-            head: Some(self.cfg.head),
+            head: Some(head),
         })
     }
 }

@@ -14,6 +14,7 @@ mod paperlab;
 mod plan_paperlab;
 mod ptu_link;
 mod recording;
+mod refine_bounded;
 mod refine_resume;
 mod requests;
 mod restart;
