@@ -1,7 +1,8 @@
 //! Two jobs on one scene from two head poses (inspection points): a plume in free air, which
 //! one view can only place somewhere along its beam, is triangulated from both; once with
-//! the daemon restarted on a new `[head]`, once with one daemon told each job's pose by
-//! `StartInspectionAt` while a robot moves the head between the jobs.
+//! the daemon restarted on a new `[head]`, once with one daemon told each job's pose
+//! (`StartInspectionAt`, then a confirming scan `StartConfirmAt`) while a robot moves the
+//! head between the jobs.
 
 use std::time::Duration;
 
@@ -10,7 +11,8 @@ use apache_daemon::{DaemonConfig, HeadGeometry};
 use apache_hil_sim::scene::{GasVolume, Scene};
 use apache_hil_sim::world::{World, WorldConfig};
 use apache_protocol::planner::{
-    HeadPose, InspectionRequest, LineParams, NackCode, RequestBody, ResponseBody, Strategy, Window,
+    ConfirmRequest, HeadPose, InspectionRequest, LineParams, NackCode, RequestBody, ResponseBody,
+    Strategy, Window,
 };
 use apache_protocol::ptu::PanTilt;
 use nalgebra::Vector3;
@@ -54,7 +56,8 @@ fn raster_from(job_id: u32, head: &HeadGeometry) -> RequestBody {
     }
 }
 
-fn inspection_towards(job_id: u32, head: &HeadGeometry) -> InspectionRequest {
+/// Pan and tilt (degrees, head frame) at which `head` sees the plume.
+fn plume_seen_from(head: &HeadGeometry) -> (f64, f64) {
     let d = [
         PLUME[0] - head.position_m[0],
         PLUME[1] - head.position_m[1],
@@ -62,7 +65,15 @@ fn inspection_towards(job_id: u32, head: &HeadGeometry) -> InspectionRequest {
     ];
     let pan = d[1].atan2(d[0]).to_degrees() - head.yaw_deg;
     let tilt = d[2].atan2(d[0].hypot(d[1])).to_degrees();
-    let mdeg = |a: f64| (a * 1000.0).round() as i32;
+    (pan, tilt)
+}
+
+fn mdeg(a: f64) -> i32 {
+    (a * 1000.0).round() as i32
+}
+
+fn inspection_towards(job_id: u32, head: &HeadGeometry) -> InspectionRequest {
+    let (pan, tilt) = plume_seen_from(head);
     InspectionRequest {
         job_id,
         window: Window {
@@ -74,6 +85,90 @@ fn inspection_towards(job_id: u32, head: &HeadGeometry) -> InspectionRequest {
             velocity: 10_000,
         }),
         depth_resolution: 0,
+    }
+}
+
+/// A confirming scan (the daemon's default radius) around where `head`, which the request
+/// names, sees the plume.
+fn confirm_from(job_id: u32, head: &HeadGeometry) -> RequestBody {
+    let (pan, tilt) = plume_seen_from(head);
+    RequestBody::StartConfirmAt {
+        request: ConfirmRequest {
+            job_id,
+            center: PanTilt::new(mdeg(pan), mdeg(tilt)),
+            radius: 0,
+        },
+        head: wire_pose(head),
+    }
+}
+
+/// The two inspection points: A in front of the plume, B 2 m to the right, turned towards it
+/// (the beams cross at about 35°).
+fn poses() -> (HeadGeometry, HeadGeometry) {
+    (
+        HeadGeometry {
+            position_m: [0.0, 0.0, 1.0],
+            yaw_deg: 0.0,
+        },
+        HeadGeometry {
+            position_m: [0.0, -2.0, 1.0],
+            yaw_deg: 40.0,
+        },
+    )
+}
+
+/// The one leak of job `job` from a single view: somewhere along the beam, not placed.
+fn one_ambiguous_leak(dir: &std::path::Path, job: u32) {
+    let one = report(dir, job);
+    let leaks = one["leaks"].as_array().unwrap();
+    assert_eq!(leaks.len(), 1, "{one}");
+    assert!(leaks[0]["ambiguous"].as_bool().unwrap(), "{one}");
+    assert!(leaks[0]["position_m"].is_null(), "{one}");
+    assert!(
+        one.get("triangulated").is_none(),
+        "nothing to pair with yet: {one}"
+    );
+}
+
+/// Job `job`'s one leak, triangulated with job `earlier`'s within 0.1 m of the plume;
+/// returns the report.
+fn triangulated_with(dir: &std::path::Path, job: u32, earlier: u32) -> serde_json::Value {
+    let two = report(dir, job);
+    assert_eq!(two["leaks"].as_array().unwrap().len(), 1, "{two}");
+    let tri = two["triangulated"].as_array().expect("triangulated");
+    assert_eq!(tri.len(), 1, "{two}");
+    let t = &tri[0];
+    let err = dist(&t["position_m"], PLUME);
+    println!(
+        "triangulated {} sigma {} m, miss {} m, angle {} deg, baseline {} m: {err:.3} m from \
+         the plume",
+        t["position_m"], t["sigma_m"], t["miss_m"], t["angle_deg"], t["baseline_m"]
+    );
+    assert!(err < 0.1, "{err} m off: {t}");
+    assert_eq!(t["jobs"], serde_json::json!([job, earlier]));
+    assert_eq!(t["leak"], 0);
+    let sigma = t["sigma_m"].as_f64().unwrap();
+    assert!(sigma > 0.0 && sigma < 0.1, "{t}");
+    // Far better than the single view: the plume could be anywhere in its range interval.
+    let r = &two["leaks"][0]["range_m"];
+    let span = r[1].as_f64().unwrap() - r[0].as_f64().unwrap();
+    assert!(span > 10.0 * err, "range interval {r} vs error {err}");
+    two
+}
+
+/// Runs `test` while the simulators run; a simulator ending as its daemon shuts down does
+/// not end the test.
+async fn with_sims(
+    runners: Vec<apache_hil_sim::ports::SimRunner<tokio::io::DuplexStream>>,
+    test: impl std::future::Future<Output = ()>,
+) {
+    let sims = futures_util::future::join_all(runners.into_iter().map(|r| async move {
+        r.run().await;
+        std::future::pending::<()>().await
+    }));
+    tokio::select! {
+        _ = sims => unreachable!(),
+        _ = test => {}
     }
 }
 
@@ -94,15 +189,7 @@ fn dist(a: &serde_json::Value, b: [f64; 3]) -> f64 {
 #[tokio::test(start_paused = true)]
 async fn a_plume_in_free_air_seen_from_two_poses_is_triangulated() {
     let dir = data_dir("triangulation");
-    let a = HeadGeometry {
-        position_m: [0.0, 0.0, 1.0],
-        yaw_deg: 0.0,
-    };
-    // 2 m to the right, turned towards the plume: the beams cross at about 35°.
-    let b = HeadGeometry {
-        position_m: [0.0, -2.0, 1.0],
-        yaw_deg: 40.0,
-    };
+    let (a, b) = poses();
     let (ha, run_a) = sim(World::new(scene(a), WorldConfig::default()));
     let (hb, run_b) = sim(World::new(scene(b), WorldConfig::default()));
     let cfg_at = |head| DaemonConfig {
@@ -115,16 +202,7 @@ async fn a_plume_in_free_air_seen_from_two_poses_is_triangulated() {
         c.run_job(raster_at(1, &a), 1, Duration::from_secs(300))
             .await;
         d.shutdown().await;
-        let one = report(&dir, 1);
-        let leaks = one["leaks"].as_array().unwrap();
-        assert_eq!(leaks.len(), 1, "{one}");
-        // One view: the plume is somewhere along the beam, in front of the wall.
-        assert!(leaks[0]["ambiguous"].as_bool().unwrap(), "{one}");
-        assert!(leaks[0]["position_m"].is_null(), "{one}");
-        assert!(
-            one.get("triangulated").is_none(),
-            "nothing to pair with yet: {one}"
-        );
+        one_ambiguous_leak(&dir, 1);
         drop(c);
 
         let cfg = cfg_at(b);
@@ -132,51 +210,17 @@ async fn a_plume_in_free_air_seen_from_two_poses_is_triangulated() {
         c.run_job(raster_at(2, &b), 2, Duration::from_secs(300))
             .await;
         d.shutdown().await;
-        let two = report(&dir, 2);
-        assert_eq!(two["leaks"].as_array().unwrap().len(), 1, "{two}");
-        let tri = two["triangulated"].as_array().expect("triangulated");
-        assert_eq!(tri.len(), 1, "{two}");
-        let t = &tri[0];
-        let err = dist(&t["position_m"], PLUME);
-        println!(
-            "triangulated {} sigma {} m, miss {} m, angle {} deg: {err:.3} m from the plume",
-            t["position_m"], t["sigma_m"], t["miss_m"], t["angle_deg"]
-        );
-        assert!(err < 0.1, "{err} m off: {t}");
-        assert_eq!(t["jobs"], serde_json::json!([2, 1]));
-        assert_eq!(t["leak"], 0);
-        let sigma = t["sigma_m"].as_f64().unwrap();
-        assert!(sigma > 0.0 && sigma < 0.1, "{t}");
-        // Far better than the single view: the plume could be anywhere in its range interval.
-        let r = &two["leaks"][0]["range_m"];
-        let span = r[1].as_f64().unwrap() - r[0].as_f64().unwrap();
-        assert!(span > 10.0 * err, "range interval {r} vs error {err}");
+        triangulated_with(&dir, 2, 1);
         drop(c);
     };
-    // The first simulator ends when its daemon shuts down; the test goes on with the other.
-    let run_a = async {
-        let _ = run_a.run().await;
-        std::future::pending::<()>().await
-    };
-    tokio::select! {
-        _ = run_a => unreachable!(),
-        _ = run_b.run() => unreachable!(),
-        _ = test => {}
-    }
+    with_sims(vec![run_a, run_b], test).await;
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[tokio::test(start_paused = true)]
 async fn one_daemon_told_each_jobs_head_pose_triangulates_across_them() {
     let dir = data_dir("triangulation-pose");
-    let a = HeadGeometry {
-        position_m: [0.0, 0.0, 1.0],
-        yaw_deg: 0.0,
-    };
-    let b = HeadGeometry {
-        position_m: [0.0, -2.0, 1.0],
-        yaw_deg: 40.0,
-    };
+    let (a, b) = poses();
     // The simulated head starts at A; the daemon's `[head]` is somewhere else again, so a
     // job that fell back on it would place its beams wrongly and miss the plume.
     let (h, runner) = sim(World::new(scene(a), WorldConfig::default()));
@@ -192,9 +236,7 @@ async fn one_daemon_told_each_jobs_head_pose_triangulates_across_them() {
         let (d, mut c) = start(h, &cfg).await;
         c.run_job(raster_from(1, &a), 1, Duration::from_secs(300))
             .await;
-        let one = report(&dir, 1);
-        assert_eq!(one["leaks"].as_array().unwrap().len(), 1, "{one}");
-        assert!(one.get("triangulated").is_none(), "{one}");
+        one_ambiguous_leak(&dir, 1);
         assert_eq!(stated_head(&dir, 1, "report.json"), a);
         assert_eq!(stated_head(&dir, 1, "readings.meta.json"), a);
 
@@ -203,8 +245,9 @@ async fn one_daemon_told_each_jobs_head_pose_triangulates_across_them() {
             w.scene.head.position = Vector3::from(b.position_m);
             w.scene.head.yaw_deg = b.yaw_deg;
         });
-        // Poses the wire can carry but no plant has are refused before anything moves (the
-        // head settles first: the last line's ramp-out may still be running).
+        // Poses the wire can carry but no plant has are refused, for an inspection and a
+        // confirming scan alike, before anything moves (the head settles first: the last
+        // line's ramp-out may still be running).
         c.drain_for(Duration::from_secs(3)).await;
         let before = robot.pose_deg();
         for bad in [
@@ -221,22 +264,28 @@ async fn one_daemon_told_each_jobs_head_pose_triangulates_across_them() {
                 yaw: 360_001,
             },
         ] {
-            let r = c
-                .request(RequestBody::StartInspectionAt {
+            let RequestBody::StartConfirmAt { request, .. } = confirm_from(9, &b) else {
+                unreachable!()
+            };
+            for body in [
+                RequestBody::StartInspectionAt {
                     request: inspection_towards(9, &b),
                     head: bad,
-                })
-                .await;
-            assert!(
-                matches!(
-                    r,
-                    ResponseBody::Nack {
-                        code: NackCode::InvalidArgument,
-                        ..
-                    }
-                ),
-                "{bad:?}: {r:?}"
-            );
+                },
+                RequestBody::StartConfirmAt { request, head: bad },
+            ] {
+                let r = c.request(body.clone()).await;
+                assert!(
+                    matches!(
+                        r,
+                        ResponseBody::Nack {
+                            code: NackCode::InvalidArgument,
+                            ..
+                        }
+                    ),
+                    "{body:?}: {r:?}"
+                );
+            }
         }
         c.drain_for(Duration::from_secs(2)).await;
         let after = robot.pose_deg();
@@ -249,11 +298,10 @@ async fn one_daemon_told_each_jobs_head_pose_triangulates_across_them() {
             "a refused job was journaled"
         );
 
-        c.run_job(raster_from(2, &b), 2, Duration::from_secs(300))
+        // From B, a confirming scan where the plume should be.
+        c.run_job(confirm_from(2, &b), 2, Duration::from_secs(300))
             .await;
         d.shutdown().await;
-        let two = report(&dir, 2);
-        assert_eq!(two["leaks"].as_array().unwrap().len(), 1, "{two}");
         assert_eq!(stated_head(&dir, 2, "report.json"), b);
         assert_eq!(stated_head(&dir, 2, "readings.meta.json"), b);
         // The journal keeps the job's pose, so a resumed job keeps its inspection point.
@@ -264,30 +312,14 @@ async fn one_daemon_told_each_jobs_head_pose_triangulates_across_them() {
             start.contains(r#""head":{"position_m":[0.0,-2.0,1.0],"yaw_deg":40.0}"#),
             "{start}"
         );
-        let tri = two["triangulated"].as_array().expect("triangulated");
-        assert_eq!(tri.len(), 1, "{two}");
-        let t = &tri[0];
-        let err = dist(&t["position_m"], PLUME);
-        println!(
-            "triangulated {} sigma {} m, baseline {} m: {err:.3} m from the plume",
-            t["position_m"], t["sigma_m"], t["baseline_m"]
-        );
-        assert!(err < 0.1, "{err} m off: {t}");
-        assert_eq!(t["jobs"], serde_json::json!([2, 1]));
+        let two = triangulated_with(&dir, 2, 1);
+        let t = &two["triangulated"][0];
         assert!(
             (t["baseline_m"].as_f64().unwrap() - 2.0).abs() < 1e-6,
             "{t}"
         );
         drop(c);
     };
-    // The simulator may end as the daemon shuts down, before the checks after it.
-    let run = async {
-        runner.run().await;
-        std::future::pending::<()>().await
-    };
-    tokio::select! {
-        _ = run => unreachable!(),
-        _ = test => {}
-    }
+    with_sims(vec![runner], test).await;
     let _ = std::fs::remove_dir_all(&dir);
 }
