@@ -837,6 +837,102 @@ mod tests {
         }
     }
 
+    /// The window's top line runs along a pipe whose upper edge the grid's last row does not
+    /// see past: the upper half of each footprint looks over the pipe at the wall 7 m further
+    /// on. Gas-free readings there read more than the grid predicts, all alike; the report's
+    /// scoring counts the range past the grid as unknown and shared along the line, so nine of
+    /// them summed stay below a leak, while a reading one row inside is ranged as before.
+    #[test]
+    fn a_line_along_the_grids_border_is_not_a_leak() {
+        let cfg = DetectConfig::default();
+        let w = super::super::Window {
+            pan_deg: [-15.0, 15.0],
+            tilt_deg: [-5.0, 10.0],
+        };
+        // The pipe covers tilt 7.5..10.05 at 5 m, the wall behind is at 12 m.
+        let scene = |_: f64, t: f64| if (7.5..=10.05).contains(&t) { 5.0 } else { 12.0 };
+        let mut depth = DepthGrid::for_window(&w, 1.0);
+        for r in 0..depth.rows {
+            for c in 0..depth.cols {
+                let (p, t) = depth.angles(c, r);
+                depth.set(c, r, Some(scene(p, t)));
+            }
+        }
+        let past = |p: [f64; 2]| swept_footprint(&depth, p, p, 1.05).unwrap().past_grid_m;
+        assert!(past([0.0, 10.0]) > 0.3, "{}", past([0.0, 10.0]));
+        assert_eq!(past([0.0, 9.0]), 0.0);
+        let ambient = 1.9;
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut readings = Vec::new();
+        // Lines 1° apart at 10 °/s, ten readings a second, along pan (the top one at 10°).
+        for (line, tilt) in [-4.0, -1.0, 2.0, 5.0, 8.0, 10.0].into_iter().enumerate() {
+            for k in 0..=28 {
+                let pan = -14.0 + k as f64;
+                let col = ambient
+                    * (0..BLUR_POSES)
+                        .map(|b| {
+                            exact(
+                                scene,
+                                [pan - 1.0 + (b as f64 + 0.5) / BLUR_POSES as f64, tilt],
+                            )
+                        })
+                        .sum::<f64>()
+                    / BLUR_POSES as f64;
+                let t = line as f64 * 10.0 + k as f64 * 0.1;
+                readings.push(Reading::at(
+                    t,
+                    pan,
+                    tilt,
+                    col + cfg.sigma(col) * normal(&mut rng),
+                ));
+            }
+        }
+        let scores = score_all(&cfg, &readings, Some(&depth), 1.05, ambient);
+        let mut top: Vec<f64> = readings
+            .iter()
+            .zip(&scores)
+            .filter(|(r, _)| r.tilt_deg == 10.0)
+            .map(|(_, s)| s.z)
+            .collect();
+        top.sort_by(|a, b| b.total_cmp(a));
+        let stouffer = top.iter().take(9).sum::<f64>() / 3.0;
+        assert!(
+            stouffer < cfg.leak_z(),
+            "{stouffer} σ along the border: {top:?}"
+        );
+        // The excess is real (the footprint sees the wall): the grid alone would call it gas.
+        let excess: f64 = readings
+            .iter()
+            .zip(&scores)
+            .filter(|(r, _)| r.tilt_deg == 10.0)
+            .map(|(_, s)| s.excess_ppm_m)
+            .sum::<f64>()
+            / top.len() as f64;
+        assert!(excess > 2.0 * cfg.sigma(9.5), "mean excess {excess}");
+    }
+
+    #[test]
+    fn the_first_reading_of_a_line_spans_like_the_next_and_a_lone_one_is_unranged() {
+        let r = |t: f64, pan: f64| Reading::at(t, pan, 0.0, 10.0);
+        let line = [
+            r(0.0, 4.0),
+            r(0.1, 8.0),
+            r(0.2, 12.0),
+            r(5.0, 3.0),
+            r(9.0, 6.0),
+        ];
+        assert_eq!(
+            offline_span(&line, 0, &line[0]),
+            Some(([0.0, 0.0], [4.0, 0.0]))
+        );
+        assert_eq!(
+            offline_span(&line, 1, &line[1]),
+            Some(([4.0, 0.0], [8.0, 0.0]))
+        );
+        assert_eq!(offline_span(&line, 3, &line[3]), None);
+        assert_eq!(offline_span(&line, 4, &line[4]), None);
+    }
+
     #[test]
     fn quantiles() {
         for (p, z) in [(0.5, 0.0), (0.1587, 1.0), (2.275e-2, 2.0), (2.867e-7, 5.0)] {
