@@ -850,7 +850,13 @@ mod tests {
             tilt_deg: [-5.0, 10.0],
         };
         // The pipe covers tilt 7.5..10.05 at 5 m, the wall behind is at 12 m.
-        let scene = |_: f64, t: f64| if (7.5..=10.05).contains(&t) { 5.0 } else { 12.0 };
+        let scene = |_: f64, t: f64| {
+            if (7.5..=10.05).contains(&t) {
+                5.0
+            } else {
+                12.0
+            }
+        };
         let mut depth = DepthGrid::for_window(&w, 1.0);
         for r in 0..depth.rows {
             for c in 0..depth.cols {
