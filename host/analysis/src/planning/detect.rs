@@ -10,7 +10,11 @@
 //! falls between two cells with a range step between them (an edge between a pipe and the
 //! wall behind it) the edge may lie anywhere between the cells; that uncertainty, weighted as
 //! the footprint weighs the ray, widens σ, while a smooth slope (the floor at grazing
-//! incidence, metres of range per degree) is interpolated and widens nothing. The ambient
+//! incidence, metres of range per degree) is interpolated and widens nothing. A ray past the
+//! grid's outermost samples (a footprint on the window's border) is extrapolated with the
+//! error of an edge of unknown height; the report counts that error as shared by the
+//! readings along the border, so their summed evidence does not grow with their number. The
+//! ambient
 //! concentration itself is refined by a robust estimate: the median of `reading / range` over readings without an alarm
 //! (online a running window, offline all readings). Readings with no range known (a cell the
 //! depth grid missed) are scored against the median of recent readings, with σ widened by
@@ -504,7 +508,8 @@ fn robust(v: &[f64]) -> Option<(f64, f64)> {
 
 /// Offline scoring of a whole job's readings (the report's gas image): the ambient
 /// concentration is the median of `reading / range` over all readings with a range (robust
-/// to gas in under half of them), readings without one use the median of all readings.
+/// to gas in under half of them), readings without one (no return, or alone on their line:
+/// see `offline_span`) use the median of all readings.
 pub fn score_all(
     cfg: &DetectConfig,
     readings: &[Reading],
