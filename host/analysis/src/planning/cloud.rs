@@ -439,7 +439,8 @@ const MIN_SUPPORT: f64 = 0.15;
 /// Reach of the neighbourhood whose fullest cell is a cell's expected support, cells.
 const SUPPORT_REACH: i64 = 2;
 
-/// A cell whose spread exceeds this many times the median spread of the cells at its range
+/// A cell whose noise about the plane fitted to its points ([`plane_residual`]) exceeds this
+/// many times the median of that noise over the cells at its range
 /// mixes depths that no single surface gives: flying pixels (blended anywhere between two
 /// surfaces), a surface and the flyers off its edge. The median is the camera's own range
 /// noise at that range (a surface's spread is 0.5-1.5 times it; flyer-made cells reach
@@ -464,10 +465,10 @@ const SPREAD_BIN_MIN_CELLS: usize = 20;
 /// median of a near half-half split) would be a point on neither, a flying point that
 /// widens pipes and bends box edges. The larger part of a cell's footprint is the surface
 /// at its centre ray, the one the LRF would range there.
-fn surface_layer(sorted: &[f64]) -> &[f64] {
+fn surface_layer(sorted: &[f64]) -> std::ops::Range<usize> {
     let n = sorted.len();
     if n < 2 * LAYER_MIN_POINTS {
-        return sorted;
+        return 0..n;
     }
     let total: f64 = sorted.iter().sum();
     let mut best: Option<(f64, usize)> = None;
@@ -483,7 +484,7 @@ fn surface_layer(sorted: &[f64]) -> &[f64] {
             best = Some((between, k));
         }
     }
-    let Some((_, k)) = best else { return sorted };
+    let Some((_, k)) = best else { return 0..n };
     let (near, far) = sorted.split_at(k);
     let stats = |g: &[f64]| {
         let m = g.iter().sum::<f64>() / g.len() as f64;
@@ -492,13 +493,42 @@ fn surface_layer(sorted: &[f64]) -> &[f64] {
     };
     let ((ma, sa), (mb, sb)) = (stats(near), stats(far));
     if mb - ma <= LAYER_SEPARATION * (sa + sb) {
-        return sorted;
+        return 0..n;
     }
     if near.len() >= far.len() {
-        near
+        0..k
     } else {
-        far
+        k..n
     }
+}
+
+/// The range noise of a cell's points `(range, pan offset, tilt offset)` about the plane
+/// `r = a + b·pan + c·tilt` fitted to them (m, with the fit's degrees of freedom): the spread
+/// a single surface gives once its slope across the cell is taken out (a wall or floor seen
+/// obliquely spans many noise σ within one cell of a coarse grid; mixed depths do not fit a
+/// plane). `None` with fewer than 6 points.
+fn plane_residual(pts: &[(f64, f64, f64)]) -> Option<f64> {
+    if pts.len() < 6 {
+        return None;
+    }
+    let mut m = nalgebra::Matrix3::<f64>::zeros();
+    let mut rhs = nalgebra::Vector3::<f64>::zeros();
+    for &(r, dp, dt) in pts {
+        let x = nalgebra::Vector3::new(1.0, dp, dt);
+        m += x * x.transpose();
+        rhs += x * r;
+    }
+    // A cell whose pixels share one column or row has no slope that way: a small ridge
+    // keeps the fit defined and that slope zero.
+    m[(1, 1)] += 1e-9;
+    m[(2, 2)] += 1e-9;
+    let beta = m.lu().solve(&rhs)?;
+    let ss: f64 = pts
+        .iter()
+        .map(|&(r, dp, dt)| (r - beta[0] - beta[1] * dp - beta[2] * dt).powi(2))
+        .sum();
+    let rms = (ss / (pts.len() - 3) as f64).sqrt();
+    rms.is_finite().then_some(rms)
 }
 
 /// Pan/tilt cells of `grid` measured by `points` (head frame): in each cell with at least
@@ -506,23 +536,27 @@ fn surface_layer(sorted: &[f64]) -> &[f64] {
 /// layers when the cell straddles an edge, see [`surface_layer`]) within 3 robust σ
 /// (1.4826 · MAD) of their median, which drops flying pixels and averages the range noise.
 /// Cells that are not a surface are left out: those with under [`MIN_SUPPORT`] of the points
-/// of the fullest cell near them, and those whose spread is over [`MAX_SPREAD_RATIO`] times
-/// the median spread at their range (`points` should be the frames of one camera pose, whose
+/// of the fullest cell near them, and those whose noise about their in-cell plane is over
+/// [`MAX_SPREAD_RATIO`] times the median at their range (`points` should be the frames of one camera pose, whose
 /// pixel density and noise vary smoothly over the grid). Row-major order.
 pub fn fuse_points(grid: &DepthGrid, points: &[[f64; 3]], min_points: usize) -> Vec<FusedCell> {
-    let mut bins: Vec<Vec<f64>> = vec![Vec::new(); grid.cols * grid.rows];
+    // Per cell: (range, pan and tilt offsets from the cell's centre in steps).
+    let mut bins: Vec<Vec<(f64, f64, f64)>> = vec![Vec::new(); grid.cols * grid.rows];
     for &p in points {
         let (pan, tilt, r) = angles_of(p);
         if !r.is_finite() {
             continue;
         }
         if let Some((c, row)) = grid.cell_of(pan, tilt) {
+            let (cp, ct) = grid.angles(c, row);
             if let Some(b) = bins.get_mut(row * grid.cols + c) {
-                b.push(r);
+                b.push((r, (pan - cp) / grid.step_deg, (tilt - ct) / grid.step_deg));
             }
         }
     }
     let min_points = min_points.max(1);
+    // The slope-free noise of each kept cell (same order as `cells`).
+    let mut noise: Vec<f64> = Vec::new();
     let counts: Vec<usize> = bins.iter().map(Vec::len).collect();
     let mut cells = Vec::new();
     for (i, mut b) in bins.into_iter().enumerate() {
@@ -542,8 +576,10 @@ pub fn fuse_points(grid: &DepthGrid, points: &[[f64; 3]], min_points: usize) -> 
         if (b.len() as f64) < MIN_SUPPORT * fullest as f64 {
             continue;
         }
-        b.sort_by(f64::total_cmp);
-        let mut layer = surface_layer(&b).to_vec();
+        b.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let ranges: Vec<f64> = b.iter().map(|x| x.0).collect();
+        let part = surface_layer(&ranges);
+        let mut layer = ranges[part.clone()].to_vec();
         let med = median(&mut layer);
         // The mean of the points within 3 robust σ of the median: as robust as the median
         // (flying pixels are dropped) but with the variance of a mean, which the per-pixel
@@ -555,6 +591,12 @@ pub fn fuse_points(grid: &DepthGrid, points: &[[f64; 3]], min_points: usize) -> 
             .filter(|r| (*r - med).abs() <= 3.0 * sigma)
             .fold((0.0, 0usize), |(s, n), r| (s + r, n + 1));
         let range = if n > 0 { sum / n as f64 } else { med };
+        let kept: Vec<(f64, f64, f64)> = b[part]
+            .iter()
+            .copied()
+            .filter(|x| (x.0 - med).abs() <= 3.0 * sigma)
+            .collect();
+        noise.push(plane_residual(&kept).map_or(sigma, |s| s.max(0.005)));
         cells.push(FusedCell {
             col,
             row,
@@ -563,18 +605,23 @@ pub fn fuse_points(grid: &DepthGrid, points: &[[f64; 3]], min_points: usize) -> 
             points: n,
         });
     }
-    let typical = typical_spread(&cells);
-    cells.retain(|c| c.spread_m <= MAX_SPREAD_RATIO * typical(c.range_m));
+    let typical = typical_spread(&cells, &noise);
+    let mut k = 0;
+    cells.retain(|c| {
+        let keep = noise[k] <= MAX_SPREAD_RATIO * typical(c.range_m);
+        k += 1;
+        keep
+    });
     cells
 }
 
-/// The median spread of the cells at each range (bins of [`SPREAD_BIN_RATIO`]; a bin with
+/// The median in-cell plane noise `noise` of the cells at each range (bins of [`SPREAD_BIN_RATIO`]; a bin with
 /// too few cells takes the nearest bin's value), as a function of the range.
-fn typical_spread(cells: &[FusedCell]) -> impl Fn(f64) -> f64 {
+fn typical_spread(cells: &[FusedCell], noise: &[f64]) -> impl Fn(f64) -> f64 {
     let bin = |r: f64| -> i64 { (r.max(0.01).ln() / SPREAD_BIN_RATIO.ln()).floor() as i64 };
     let mut by_bin: std::collections::BTreeMap<i64, Vec<f64>> = Default::default();
-    for c in cells {
-        by_bin.entry(bin(c.range_m)).or_default().push(c.spread_m);
+    for (c, &s) in cells.iter().zip(noise) {
+        by_bin.entry(bin(c.range_m)).or_default().push(s);
     }
     let medians: Vec<(i64, f64)> = by_bin
         .into_iter()
