@@ -533,12 +533,13 @@ fn plane_residual(pts: &[(f64, f64, f64)]) -> Option<f64> {
 
 /// Pan/tilt cells of `grid` measured by `points` (head frame): in each cell with at least
 /// `min_points` points, the mean range of the points of its surface (the larger of two depth
-/// layers when the cell straddles an edge, see [`surface_layer`]) within 3 robust σ
-/// (1.4826 · MAD) of their median, which drops flying pixels and averages the range noise.
-/// Cells that are not a surface are left out: those with under [`MIN_SUPPORT`] of the points
-/// of the fullest cell near them, and those whose noise about their in-cell plane is over
-/// [`MAX_SPREAD_RATIO`] times the median at their range (`points` should be the frames of one camera pose, whose
-/// pixel density and noise vary smoothly over the grid). Row-major order.
+/// layers more than 3 of their spreads apart when the cell straddles an edge) within 3
+/// robust σ (1.4826 · MAD) of their median, which drops flying pixels and averages the range
+/// noise. Cells that are not a surface are left out: those with under 15 % of the points of
+/// the fullest cell within 2 cells, and those whose noise about a plane fitted to their
+/// points (range against pan/tilt) is over 2.5 times the median of that noise at their
+/// range. `points` should be the frames of one camera pose, whose pixel density and noise
+/// vary smoothly over the grid. Row-major order.
 pub fn fuse_points(grid: &DepthGrid, points: &[[f64; 3]], min_points: usize) -> Vec<FusedCell> {
     // Per cell: (range, pan and tilt offsets from the cell's centre in steps).
     let mut bins: Vec<Vec<(f64, f64, f64)>> = vec![Vec::new(); grid.cols * grid.rows];
