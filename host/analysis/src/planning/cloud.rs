@@ -408,234 +408,56 @@ pub struct FusedCell {
     pub col: usize,
     /// Row in the grid.
     pub row: usize,
-    /// The cell's range from the head origin, m: the robust mean of its surface's points'
-    /// ranges.
+    /// The cell's range from the head origin, m: the robust mean of its points' ranges.
     pub range_m: f64,
-    /// Robust spread of that surface's points' ranges (1.4826 · MAD, at least 5 mm), m:
-    /// points farther than three of these from their median were left out of the mean.
+    /// Robust spread of the points' ranges (1.4826 · MAD, at least 5 mm), m: points farther
+    /// than three of these from the median were left out of the mean.
     pub spread_m: f64,
     /// Points averaged into `range_m`.
     pub points: usize,
 }
 
-/// Fewest points of each side of a split cell (fewer are a flying pixel or two, which the
-/// robust mean drops anyway).
-const LAYER_MIN_POINTS: usize = 3;
-
-/// Separation of two depth layers in a cell, in the sum of their own spreads: a single
-/// surface's ranges split at their Otsu threshold give means 1.3 (Gaussian noise) to 1.7
-/// (a steep surface's even spread) times the sum of the halves' spreads apart; two surfaces
-/// at least this far apart are not one.
-const LAYER_SEPARATION: f64 = 3.0;
-
-/// A cell with fewer points than this fraction of the most its neighbours within
-/// [`SUPPORT_REACH`] cells have is not a surface of its own: flying pixels blended across an
-/// edge, in the camera's parallax shadow or beyond its range, where no surface returns. A
-/// surface returns in (nearly) every frame; the pixel grid against the cell grid makes
-/// neighbouring cells of one surface differ by up to 4x (1 or 2 pixels each way), a dark
-/// surface's dropouts take some more.
-const MIN_SUPPORT: f64 = 0.15;
-
-/// Reach of the neighbourhood whose fullest cell is a cell's expected support, cells.
-const SUPPORT_REACH: i64 = 2;
-
-/// A cell whose noise about the plane fitted to its points ([`plane_residual`]) exceeds this
-/// many times the median of that noise over the cells at its range
-/// mixes depths that no single surface gives: flying pixels (blended anywhere between two
-/// surfaces), a surface and the flyers off its edge. The median is the camera's own range
-/// noise at that range (a surface's spread is 0.5-1.5 times it; flyer-made cells reach
-/// many times it).
-const MAX_SPREAD_RATIO: f64 = 2.5;
-
-/// Width of the range bins of the spread reference, as a ratio (range noise grows with a
-/// power of the range, so bins of equal ratio hold comparable noise).
-const SPREAD_BIN_RATIO: f64 = 1.1;
-
-/// Fewest cells of a range bin for its median spread to count (else the nearest bin's).
-const SPREAD_BIN_MIN_CELLS: usize = 20;
-
-/// The depth layer of a cell's sorted ranges that its surface is: when the ranges split
-/// into two groups (at the threshold that maximises the between-group variance, Otsu's)
-/// whose means are more than [`LAYER_SEPARATION`] times their spreads apart, the group
-/// with more points (the nearer on a tie), else all of them.
-///
-/// A cell at a depth edge holds pixels of both surfaces, and so does one beside a near
-/// object, whose far side the camera sees past the object's edge from its mount offset
-/// while the head origin's ray to that cell meets the object: the mean of both (or the
-/// median of a near half-half split) would be a point on neither, a flying point that
-/// widens pipes and bends box edges. The larger part of a cell's footprint is the surface
-/// at its centre ray, the one the LRF would range there.
-fn surface_layer(sorted: &[f64]) -> std::ops::Range<usize> {
-    let n = sorted.len();
-    if n < 2 * LAYER_MIN_POINTS {
-        return 0..n;
-    }
-    let total: f64 = sorted.iter().sum();
-    let mut best: Option<(f64, usize)> = None;
-    let mut left = 0.0;
-    for k in 1..n {
-        left += sorted[k - 1];
-        if k < LAYER_MIN_POINTS || n - k < LAYER_MIN_POINTS {
-            continue;
-        }
-        let (ma, mb) = (left / k as f64, (total - left) / (n - k) as f64);
-        let between = (k * (n - k)) as f64 * (mb - ma).powi(2);
-        if best.is_none_or(|(b, _)| between > b) {
-            best = Some((between, k));
-        }
-    }
-    let Some((_, k)) = best else { return 0..n };
-    let (near, far) = sorted.split_at(k);
-    let stats = |g: &[f64]| {
-        let m = g.iter().sum::<f64>() / g.len() as f64;
-        let var = g.iter().map(|r| (r - m).powi(2)).sum::<f64>() / g.len() as f64;
-        (m, var.sqrt())
-    };
-    let ((ma, sa), (mb, sb)) = (stats(near), stats(far));
-    if mb - ma <= LAYER_SEPARATION * (sa + sb) {
-        return 0..n;
-    }
-    if near.len() >= far.len() {
-        0..k
-    } else {
-        k..n
-    }
-}
-
-/// The range noise of a cell's points `(range, pan offset, tilt offset)` about the plane
-/// `r = a + b·pan + c·tilt` fitted to them (m, with the fit's degrees of freedom): the spread
-/// a single surface gives once its slope across the cell is taken out (a wall or floor seen
-/// obliquely spans many noise σ within one cell of a coarse grid; mixed depths do not fit a
-/// plane). `None` with fewer than 6 points.
-fn plane_residual(pts: &[(f64, f64, f64)]) -> Option<f64> {
-    if pts.len() < 6 {
-        return None;
-    }
-    let mut m = nalgebra::Matrix3::<f64>::zeros();
-    let mut rhs = nalgebra::Vector3::<f64>::zeros();
-    for &(r, dp, dt) in pts {
-        let x = nalgebra::Vector3::new(1.0, dp, dt);
-        m += x * x.transpose();
-        rhs += x * r;
-    }
-    // A cell whose pixels share one column or row has no slope that way: a small ridge
-    // keeps the fit defined and that slope zero.
-    m[(1, 1)] += 1e-9;
-    m[(2, 2)] += 1e-9;
-    let beta = m.lu().solve(&rhs)?;
-    let ss: f64 = pts
-        .iter()
-        .map(|&(r, dp, dt)| (r - beta[0] - beta[1] * dp - beta[2] * dt).powi(2))
-        .sum();
-    let rms = (ss / (pts.len() - 3) as f64).sqrt();
-    rms.is_finite().then_some(rms)
-}
-
 /// Pan/tilt cells of `grid` measured by `points` (head frame): in each cell with at least
-/// `min_points` points, the mean range of the points of its surface (the larger of two depth
-/// layers more than 3 of their spreads apart when the cell straddles an edge) within 3
-/// robust σ (1.4826 · MAD) of their median, which drops flying pixels and averages the range
-/// noise. Cells that are not a surface are left out: those with under 15 % of the points of
-/// the fullest cell within 2 cells, and those whose noise about a plane fitted to their
-/// points (range against pan/tilt) is over 2.5 times the median of that noise at their
-/// range. `points` should be the frames of one camera pose, whose pixel density and noise
-/// vary smoothly over the grid. Row-major order.
+/// `min_points` points, the mean range of the points within 3 robust σ (1.4826 · MAD) of
+/// their median, which drops flying pixels and averages the range noise. Row-major order.
 pub fn fuse_points(grid: &DepthGrid, points: &[[f64; 3]], min_points: usize) -> Vec<FusedCell> {
-    // Per cell: (range, pan and tilt offsets from the cell's centre in steps).
-    let mut bins: Vec<Vec<(f64, f64, f64)>> = vec![Vec::new(); grid.cols * grid.rows];
+    let mut bins: Vec<Vec<f64>> = vec![Vec::new(); grid.cols * grid.rows];
     for &p in points {
         let (pan, tilt, r) = angles_of(p);
         if !r.is_finite() {
             continue;
         }
         if let Some((c, row)) = grid.cell_of(pan, tilt) {
-            let (cp, ct) = grid.angles(c, row);
             if let Some(b) = bins.get_mut(row * grid.cols + c) {
-                b.push((r, (pan - cp) / grid.step_deg, (tilt - ct) / grid.step_deg));
+                b.push(r);
             }
         }
     }
-    let min_points = min_points.max(1);
-    // The slope-free noise of each kept cell (same order as `cells`).
-    let mut noise: Vec<f64> = Vec::new();
-    let counts: Vec<usize> = bins.iter().map(Vec::len).collect();
-    let mut cells = Vec::new();
+    let mut out = Vec::new();
     for (i, mut b) in bins.into_iter().enumerate() {
-        if b.len() < min_points {
+        if b.len() < min_points.max(1) {
             continue;
         }
-        let (col, row) = (i % grid.cols, i / grid.cols);
-        let mut fullest = 0;
-        for dr in -SUPPORT_REACH..=SUPPORT_REACH {
-            for dc in -SUPPORT_REACH..=SUPPORT_REACH {
-                let (c2, r2) = (col as i64 + dc, row as i64 + dr);
-                if c2 >= 0 && r2 >= 0 && c2 < grid.cols as i64 && r2 < grid.rows as i64 {
-                    fullest = fullest.max(counts[r2 as usize * grid.cols + c2 as usize]);
-                }
-            }
-        }
-        if (b.len() as f64) < MIN_SUPPORT * fullest as f64 {
-            continue;
-        }
-        b.sort_by(|x, y| x.0.total_cmp(&y.0));
-        let ranges: Vec<f64> = b.iter().map(|x| x.0).collect();
-        let part = surface_layer(&ranges);
-        let mut layer = ranges[part.clone()].to_vec();
-        let med = median(&mut layer);
+        let med = median(&mut b);
         // The mean of the points within 3 robust σ of the median: as robust as the median
-        // (flying pixels are dropped) but with the variance of a mean, which the per-pixel
-        // noise of a stereo camera at several metres needs.
-        let mut dev: Vec<f64> = layer.iter().map(|r| (r - med).abs()).collect();
+        // (flying pixels and the other side of an edge are dropped) but with the variance of
+        // a mean, which the per-pixel noise of a stereo camera at several metres needs.
+        let mut dev: Vec<f64> = b.iter().map(|r| (r - med).abs()).collect();
         let sigma = (1.4826 * median(&mut dev)).max(0.005);
-        let (sum, n) = layer
+        let (sum, n) = b
             .iter()
             .filter(|r| (*r - med).abs() <= 3.0 * sigma)
             .fold((0.0, 0usize), |(s, n), r| (s + r, n + 1));
         let range = if n > 0 { sum / n as f64 } else { med };
-        let kept: Vec<(f64, f64, f64)> = b[part]
-            .iter()
-            .copied()
-            .filter(|x| (x.0 - med).abs() <= 3.0 * sigma)
-            .collect();
-        noise.push(plane_residual(&kept).map_or(sigma, |s| s.max(0.005)));
-        cells.push(FusedCell {
-            col,
-            row,
+        out.push(FusedCell {
+            col: i % grid.cols,
+            row: i / grid.cols,
             range_m: range,
             spread_m: sigma,
             points: n,
         });
     }
-    let typical = typical_spread(&cells, &noise);
-    let mut k = 0;
-    cells.retain(|c| {
-        let keep = noise[k] <= MAX_SPREAD_RATIO * typical(c.range_m);
-        k += 1;
-        keep
-    });
-    cells
-}
-
-/// The median in-cell plane noise `noise` of the cells at each range (bins of [`SPREAD_BIN_RATIO`]; a bin with
-/// too few cells takes the nearest bin's value), as a function of the range.
-fn typical_spread(cells: &[FusedCell], noise: &[f64]) -> impl Fn(f64) -> f64 {
-    let bin = |r: f64| -> i64 { (r.max(0.01).ln() / SPREAD_BIN_RATIO.ln()).floor() as i64 };
-    let mut by_bin: std::collections::BTreeMap<i64, Vec<f64>> = Default::default();
-    for (c, &s) in cells.iter().zip(noise) {
-        by_bin.entry(bin(c.range_m)).or_default().push(s);
-    }
-    let medians: Vec<(i64, f64)> = by_bin
-        .into_iter()
-        .filter(|(_, v)| v.len() >= SPREAD_BIN_MIN_CELLS)
-        .map(|(k, mut v)| (k, median(&mut v)))
-        .collect();
-    move |r: f64| {
-        let k = bin(r);
-        medians
-            .iter()
-            .min_by_key(|(b, _)| b.abs_diff(k))
-            .map_or(f64::INFINITY, |&(_, m)| m)
-    }
+    out
 }
 
 /// [`fuse_points`] as `(col, row, range_m)`, the cells a depth scan writes into its grid.
