@@ -7,8 +7,7 @@
 //! ([`Rmld::footprint`]: the cone of rays, ambient + gas) averaged over the configured blur
 //! poses across its interval and tagged with the pose at its end (as the daemon tags a
 //! sub-reading with the pose at its time stamp, the end of its interval), plus noise of
-//! σ = a + b·column, through the line's ramps as well (the stretch the head brakes and
-//! turns over). Readings of different lines are more than half a second apart (the
+//! σ = a + b·column. Readings of different lines are more than half a second apart (the
 //! turn between them takes that long; the survey reads along the lines only). The last
 //! reading of a line covers what is left of it. A [`Refiner`] may interrupt a line: its fine
 //! raster is flown at once and the rest of the line afterwards, as the daemon does; a fine
@@ -113,41 +112,20 @@ pub fn fly(
         };
         let len = (to[0] - from[0]).hypot(to[1] - from[1]);
         let v = velocity_deg_s.min(limits.max_vel_deg_s).max(1e-3);
-        // The RMLD reads through the line's ramps (the daemon keeps the readings it takes as
-        // the head brakes and turns; the planner moves line ends that turn inwards by the
-        // braking distance, so the turn sweeps the span's end): from rest `r` before the
-        // line's start, at `v` along it, to rest `r` past its end, at the PTU's acceleration.
-        // A turn's tilt step is not modelled: its readings stay on the line.
-        let acc = if limits.max_acc_deg_s2.is_finite() && limits.max_acc_deg_s2 > 0.0 {
-            limits.max_acc_deg_s2
-        } else {
-            f64::INFINITY
-        };
-        let (ramp_t, r) = (v / acc, v * v / (2.0 * acc));
-        let cruise_t = len / v;
-        let along = |tau: f64| -> f64 {
-            if tau <= ramp_t {
-                -r + 0.5 * acc * tau * tau
-            } else if tau <= ramp_t + cruise_t {
-                (tau - ramp_t) * v
-            } else {
-                let t = (tau - ramp_t - cruise_t).min(ramp_t);
-                len + v * t - 0.5 * acc * t * t
-            }
-        };
-        let dir = if len > 1e-12 {
-            [(to[0] - from[0]) / len, (to[1] - from[1]) / len]
-        } else {
-            [1.0, 0.0]
-        };
-        let pose = |s: f64| [from[0] + s * dir[0], from[1] + s * dir[1]];
-        let n = ((2.0 * ramp_t + cruise_t) / dt - 1e-9).ceil().max(0.0) as usize;
+        // The RMLD reads on through the end of a line (the daemon keeps the readings it
+        // takes as the head turns): the last, partial interval is read too, its later poses
+        // held at the line's end where the head slows and turns.
+        let n = (len / v / dt - 1e-9).ceil().max(0.0) as usize;
         let mut interrupted = false;
         for k in 0..n {
             // The reading integrates over [k dt, (k+1) dt]; it is tagged at the end.
-            let at = |f: f64| pose(along((k as f64 + f) * dt));
-            // Where the line is split when a refinement interrupts it: on the line proper.
-            let split = pose(along((k as f64 + 1.0) * dt).clamp(0.0, len));
+            let at = |f: f64| {
+                let s = ((k as f64 + f) * dt * v / len.max(1e-9)).min(1.0);
+                [
+                    from[0] + s * (to[0] - from[0]),
+                    from[1] + s * (to[1] - from[1]),
+                ]
+            };
             let blur = cfg.blur_samples.max(1);
             let mut sum = (0.0, 0.0, 0usize);
             for b in 0..blur {
@@ -178,7 +156,7 @@ pub fn fly(
                 let fine = rf.on_reading(&r, risk);
                 if !fine.is_empty() {
                     refinements += 1;
-                    let here = split;
+                    let here = at(1.0);
                     flown.push(Segment::Sweep {
                         from,
                         to: here,
@@ -204,7 +182,7 @@ pub fn fly(
                     stopped_early += 1;
                     flown.push(Segment::Sweep {
                         from,
-                        to: split,
+                        to: at(1.0),
                         velocity_deg_s,
                         risk,
                         region,

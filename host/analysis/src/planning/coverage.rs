@@ -75,9 +75,7 @@ fn beam(cfg: &PlannerConfig) -> f64 {
     }
 }
 
-/// Reading positions along the plan's sweeps at the RMLD rate, with each sweep's region;
-/// a sweep is read over its ramps too ([`Plan::swept_extent`] beyond each end: the head
-/// brakes and turns over a line's end, readings tagged and used).
+/// Reading positions along the plan's sweeps at the RMLD rate, with each sweep's region.
 pub fn sample_points(plan: &Plan, cfg: &PlannerConfig) -> Vec<([f64; 2], usize)> {
     let rate = if cfg.rmld_rate_hz.is_finite() && cfg.rmld_rate_hz > 0.0 {
         cfg.rmld_rate_hz
@@ -94,7 +92,6 @@ pub fn sample_points(plan: &Plan, cfg: &PlannerConfig) -> Vec<([f64; 2], usize)>
             ..
         } = *s
         {
-            let (from, to) = extend(from, to, plan.swept_extent(velocity_deg_s));
             let len = (to[0] - from[0]).hypot(to[1] - from[1]);
             let step = (velocity_deg_s / rate).max(1e-3);
             let n = ((len / step).floor() as usize).min(100_000);
@@ -115,20 +112,6 @@ pub fn sample_points(plan: &Plan, cfg: &PlannerConfig) -> Vec<([f64; 2], usize)>
         }
     }
     out
-}
-
-/// The sweep `from`-`to` lengthened by `e` at both ends (a zero-length one stays put).
-pub(super) fn extend(from: [f64; 2], to: [f64; 2], e: f64) -> ([f64; 2], [f64; 2]) {
-    let d = [to[0] - from[0], to[1] - from[1]];
-    let len = d[0].hypot(d[1]);
-    if !(len > 1e-12 && e.is_finite() && e > 0.0) {
-        return (from, to);
-    }
-    let u = [d[0] / len * e, d[1] / len * e];
-    (
-        [from[0] - u[0], from[1] - u[1]],
-        [to[0] + u[0], to[1] + u[1]],
-    )
 }
 
 /// Coverage of every region of `plan`; ranges from `depth` where given.

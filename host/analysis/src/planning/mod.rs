@@ -646,38 +646,20 @@ pub struct Plan {
     pub estimated_time_s: f64,
     /// Where the plan assumes the PTU starts, `[pan, tilt]` degrees.
     pub start: [f64; 2],
-    /// Time the lines' spans take at line velocity, Σ span / velocity, s. A line's span is
-    /// its sweep plus the ends a turn or ramp sweeps: the planner moves each line end that
-    /// turns into another line inwards by the braking distance `v²/2a`, so the head brakes
-    /// and turns over the span's end (readings tagged and used) instead of beyond it.
+    /// Time spent on the lines themselves, Σ length / velocity, s.
     #[serde(default)]
     pub line_time_s: f64,
     /// A lower bound of the execution time of these lines, each region flown as one block:
     /// the line time, one ramp in and out, and per change of line within a region the
     /// unavoidable turn at the PTU's limits (the larger of the pan reversal `2v/a` and the
-    /// tilt step `2√(spacing/a)`, less the part of it over the line ends' insets), s.
+    /// tilt step `2√(spacing/a)`), s.
     #[serde(default)]
     pub lower_bound_s: f64,
-    /// The PTU acceleration the plan's ramps and turns assume, °/s² (0 when unknown): a
-    /// sweep's ramps sweep `v²/2a` beyond each of its ends (see [`Plan::swept_extent`]).
-    #[serde(default)]
-    pub max_acc_deg_s2: f64,
 }
 
 impl Plan {
-    /// How far beyond each end the beam sweeps along a sweep at `velocity_deg_s`: its ramp
-    /// in and out, or the turn into the next line, brakes over `v²/2a` at least (0 when the
-    /// plan does not say its acceleration).
-    pub fn swept_extent(&self, velocity_deg_s: f64) -> f64 {
-        if self.max_acc_deg_s2.is_finite() && self.max_acc_deg_s2 > 0.0 {
-            velocity_deg_s * velocity_deg_s / (2.0 * self.max_acc_deg_s2)
-        } else {
-            0.0
-        }
-    }
-
-    /// Plan efficiency: the lines' span time over the predicted time, the share a head
-    /// sweeping at line velocity without ever turning would need (0 for an empty plan).
+    /// Plan efficiency: the share of the predicted time spent on the lines (0 for an
+    /// empty plan).
     pub fn efficiency(&self) -> f64 {
         if self.estimated_time_s > 0.0 {
             self.line_time_s / self.estimated_time_s

@@ -85,18 +85,11 @@ impl Active {
     }
 }
 
-/// Sweeps of `segments` flown at the fine level (risk high, no coarser than `hi`), each
-/// lengthened by the stretch its ramps or turns sweep beyond its ends
-/// ([`super::Plan::swept_extent`] with `limits`' acceleration).
-fn fine_sweeps(
-    segments: &[Segment],
-    hi: Option<LevelParams>,
-    limits: &PtuLimits,
-) -> Vec<([f64; 2], [f64; 2])> {
+/// Sweeps of `segments` flown at the fine level (risk high, no coarser than `hi`).
+fn fine_sweeps(segments: &[Segment], hi: Option<LevelParams>) -> Vec<([f64; 2], [f64; 2])> {
     let Some(hi) = hi else {
         return Vec::new();
     };
-    let ramp = |v: f64| path::ramp_deg(v, limits).max(0.0);
     let rate_ok = |v: f64| v <= hi.velocity_deg_s + 1e-9;
     segments
         .iter()
@@ -107,9 +100,7 @@ fn fine_sweeps(
                 velocity_deg_s,
                 risk: Risk::High,
                 ..
-            } if rate_ok(velocity_deg_s) => {
-                Some(super::coverage::extend(from, to, ramp(velocity_deg_s)))
-            }
+            } if rate_ok(velocity_deg_s) => Some((from, to)),
             _ => None,
         })
         .collect()
@@ -139,7 +130,7 @@ impl Refiner {
         let m = &risk_plan.risk_map;
         let window = m.window();
         let mut rf = Self::for_window(cfg, &window, depth, limits, risk_plan.plan.regions.len());
-        rf.fine = fine_sweeps(&risk_plan.plan.segments, cfg.level(Risk::High), limits);
+        rf.fine = fine_sweeps(&risk_plan.plan.segments, cfg.level(Risk::High));
         rf
     }
 
@@ -356,7 +347,7 @@ impl Refiner {
         };
         self.done.push(here);
         self.flown.push(local);
-        let lines = fine_sweeps(&plan.segments, Some(hi), &self.limits);
+        let lines = fine_sweeps(&plan.segments, Some(hi));
         self.fine.extend(lines.iter().copied());
         let n = lines.len();
         self.active = Some(Active {
@@ -548,6 +539,7 @@ mod tests {
                 assert!(p[1] <= -0.5 + 1e-9 && p[1] >= -3.0 - 1e-9, "{sweeps:?}");
             }
         }
+        assert!(sweeps.len() < 6, "{sweeps:?}");
         // A low line bridging over the band: its excess in the band's middle flies nothing
         // (the band's lines sample all of the footprint), one past the band's edge does.
         let mut rf3 = Refiner::for_window(&cfg, &w, None, &PtuLimits::default(), 0);
@@ -616,11 +608,10 @@ mod tests {
             .iter()
             .flat_map(|(a, b)| [a[0], b[0]])
             .fold(f64::NEG_INFINITY, f64::max);
-        // Line ends that turn are moved inwards by the braking distance (the turn sweeps
-        // them): the raster's span is pan -1..5.
-        let r = path::ramp_deg(cfg.high.velocity_deg_s, &PtuLimits::default());
-        assert!(lo >= -1.0 - 1e-6 && hi <= 5.0 + 1e-6, "{lo} {hi}");
-        assert!(lo - r <= -1.0 + 1e-6 && hi + r >= 5.0 - 1e-6, "{lo} {hi}");
+        assert!(
+            (lo + 1.0).abs() < 1e-6 && (hi - 5.0).abs() < 1e-6,
+            "{lo} {hi}"
+        );
     }
 
     #[test]

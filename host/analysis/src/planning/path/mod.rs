@@ -182,34 +182,24 @@ fn split_by_extent(map: &RiskMap, cells: &[usize], mask: &mut [u8]) -> Vec<Vec<u
 
 /// Lower bound of the time of a region's sweeps (see [`Plan::lower_bound_s`]) without the
 /// plan's one ramp in and out: the line time and the unavoidable turn per change of line.
-/// `sweeps` are `(from, to, velocity, [start inset, end inset])`: the turn at a change of
-/// line cannot be shorter than the pan reversal or the tilt step, but the part of it spent
-/// over the insets (see [`Plan::line_time_s`]) is line time already.
-fn region_bound(sweeps: &[Flown], spacing: f64, limits: &PtuLimits) -> f64 {
+fn region_bound(sweeps: &[([f64; 2], [f64; 2], f64)], spacing: f64, limits: &PtuLimits) -> f64 {
     let a = limits.max_acc_deg_s2;
     let mut t = 0.0;
     for w in sweeps.windows(2) {
-        let ((a0, b0, v0, e0), (a1, _, v1, e1)) = (w[0], w[1]);
+        let ((a0, b0, v0), (a1, _, v1)) = (w[0], w[1]);
         // Lines of one direction share their across coordinate; a change of line steps
         // across by a spacing at least.
         let horizontal = (b0[1] - a0[1]).abs() < 1e-9;
         let across = |p: [f64; 2]| if horizontal { p[1] } else { p[0] };
         if (across(a1) - across(b0)).abs() > 1e-9 {
             let v = v0.min(v1);
-            let turn = (2.0 * v / a).max(2.0 * (spacing / a).sqrt());
-            t += (turn - e0[1] / v0 - e1[0] / v1).max(0.0);
+            t += (2.0 * v / a).max(2.0 * (spacing / a).sqrt());
         }
     }
-    t + sweeps.iter().map(|&f| span_time(f)).sum::<f64>()
-}
-
-/// A sweep as assembled: from, to, velocity and the insets of its start and end.
-type Flown = ([f64; 2], [f64; 2], f64, [f64; 2]);
-
-/// Time a sweep's span takes at its velocity: the sweep plus the insets its ramps and turns
-/// cover.
-fn span_time((from, to, v, e): Flown) -> f64 {
-    (sweep_dir(from, to).1 + e[0] + e[1]) / v
+    t + sweeps
+        .iter()
+        .map(|&(f, to, v)| sweep_dir(f, to).1 / v)
+        .sum::<f64>()
 }
 
 fn assemble(regs: Vec<RegionPlan>, start: [f64; 2], limits: &PtuLimits) -> Plan {
@@ -218,17 +208,14 @@ fn assemble(regs: Vec<RegionPlan>, start: [f64; 2], limits: &PtuLimits) -> Plan 
     let mut summaries = Vec::with_capacity(order.len());
     let mut lines = 0;
     let mut lower_bound_s = 0.0;
-    let mut line_time_s = 0.0;
     let mut first_last_v: Option<(f64, f64)> = None;
     for (k, &r) in order.iter().enumerate() {
         let reg = &regs[r];
         let id = summaries.len();
         summaries.push(reg.summary.clone());
         let mut flown = Vec::new();
-        let var = &reg.variants[choice[k]];
-        for (&(from, to), &inset) in var.sweeps.iter().zip(&var.insets) {
+        for &(from, to) in &reg.variants[choice[k]].sweeps {
             let v = reg.v;
-            let span = span_time((from, to, v, inset));
             let Some((from, to)) = fit_ramps(from, to, v, limits) else {
                 continue;
             };
@@ -245,10 +232,7 @@ fn assemble(regs: Vec<RegionPlan>, start: [f64; 2], limits: &PtuLimits) -> Plan 
                 risk: reg.risk,
                 region: id,
             });
-            flown.push((from, to, v, inset));
-            // The span is what the line covers: where fit_ramps moved an end inwards, its
-            // ramp sweeps over the rest, as a turn over an inset.
-            line_time_s += span;
+            flown.push((from, to, v));
             lines += 1;
         }
         lower_bound_s += region_bound(&flown, reg.summary.spacing_deg, limits);
@@ -259,6 +243,18 @@ fn assemble(regs: Vec<RegionPlan>, start: [f64; 2], limits: &PtuLimits) -> Plan 
     if let Some((v0, v1)) = first_last_v {
         lower_bound_s += (v0 + v1) / limits.max_acc_deg_s2;
     }
+    let line_time_s = segments
+        .iter()
+        .map(|s| match *s {
+            Segment::Sweep {
+                from,
+                to,
+                velocity_deg_s,
+                ..
+            } => sweep_dir(from, to).1 / velocity_deg_s,
+            Segment::Slew { .. } => 0.0,
+        })
+        .sum();
     let estimated_time_s = estimate_time(&segments, start, limits);
     Plan {
         segments,
@@ -268,7 +264,6 @@ fn assemble(regs: Vec<RegionPlan>, start: [f64; 2], limits: &PtuLimits) -> Plan 
         start,
         line_time_s,
         lower_bound_s,
-        max_acc_deg_s2: limits.max_acc_deg_s2,
     }
 }
 
@@ -522,10 +517,6 @@ mod tests {
             .collect()
     }
 
-    fn cfg_high_velocity() -> f64 {
-        PlannerConfig::default().high.velocity_deg_s
-    }
-
     #[test]
     fn a_tall_region_is_swept_along_tilt_and_its_time_parts_add_up() {
         // A riser 3 cells wide and 30 high: three tilt lines, not thirty pan lines.
@@ -539,14 +530,7 @@ mod tests {
         assert_eq!(parts.len(), 1);
         let r = parts[0];
         assert_eq!((r.lines, r.turns, r.stops), (3, 2, 0));
-        // The plan's line time is the lines' spans: the sweeps plus the four ends moved
-        // inwards by the braking distance where the two turns are.
-        let v = cfg_high_velocity();
-        let inset = 4.0 * ramp_deg(v, &l) / v;
-        assert!(
-            (p.line_time_s - r.line_s - inset).abs() < 1e-9,
-            "{p:?} {r:?}"
-        );
+        assert!((r.line_s - p.line_time_s).abs() < 1e-9);
         let total = r.line_s + r.turn_s + r.stop_s + r.transfer_s;
         assert!(
             (total - p.estimated_time_s).abs() < 1e-9,

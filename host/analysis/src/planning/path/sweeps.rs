@@ -76,9 +76,6 @@ fn merge_gaps(spans: &[[f64; 2]], v: f64, limits: &PtuLimits) -> Vec<[f64; 2]> {
 #[derive(Debug, Clone)]
 pub(super) struct Traversal {
     pub(super) sweeps: Vec<([f64; 2], [f64; 2])>,
-    /// Per sweep, how far its start and its end were moved inwards ([`inset_turns`]): the
-    /// span it covers reaches that much beyond each end.
-    pub(super) insets: Vec<[f64; 2]>,
     pub(super) entry: [f64; 2],
     pub(super) exit: [f64; 2],
     pub(super) time: f64,
@@ -148,7 +145,6 @@ pub(super) fn variants(
                         .map(|(a, b)| (bounds.clamp(a), bounds.clamp(b))),
                 );
             }
-            let insets = inset_turns(&mut sweeps, ramp_deg(v, limits));
             let Some(first) = sweeps.first() else {
                 continue;
             };
@@ -168,35 +164,12 @@ pub(super) fn variants(
             let time = estimate_time(&segs, entry, limits);
             out.push(Traversal {
                 sweeps,
-                insets,
                 entry,
                 exit,
                 time,
                 v,
             });
         }
-    }
-    out
-}
-
-/// Moves every end of a sweep that joins another sweep of the traversal inwards by the ramp
-/// length `ramp` (at most a quarter of the sweep): the head turns, or ramps in and out, over
-/// the span's end instead of beyond it. A turn runs out at least `ramp` past where the pan
-/// starts to brake (the braking distance `v²/2a`; more when the tilt step is the slower
-/// axis), so the span's end is still swept, by the turn, whose readings are tagged and used;
-/// what is saved is the time a turn spent outside the span, `v/a` per end joined.
-/// Returns, per sweep, how far its start and end moved.
-fn inset_turns(sweeps: &mut [([f64; 2], [f64; 2])], ramp: f64) -> Vec<[f64; 2]> {
-    let n = sweeps.len();
-    let mut out = Vec::with_capacity(n);
-    for (k, s) in sweeps.iter_mut().enumerate() {
-        let (dir, len) = sweep_dir(s.0, s.1);
-        let e = ramp.min(len / 4.0).max(0.0);
-        let e0 = if k > 0 { e } else { 0.0 };
-        let e1 = if k + 1 < n { e } else { 0.0 };
-        s.0 = [s.0[0] + dir[0] * e0, s.0[1] + dir[1] * e0];
-        s.1 = [s.1[0] - dir[0] * e1, s.1[1] - dir[1] * e1];
-        out.push([e0, e1]);
     }
     out
 }

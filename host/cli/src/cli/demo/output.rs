@@ -70,8 +70,7 @@ pub struct RiskRun {
     pub leaks: Vec<DemoLeak>,
     /// The risk regions of the plan.
     pub regions: Vec<DemoRegion>,
-    /// The plan's efficiency: the lines' span time at line velocity ÷ predicted time (0
-    /// without a plan).
+    /// The plan's efficiency: time on the lines ÷ predicted time (0 without a plan).
     #[serde(default)]
     pub plan_efficiency: f64,
     /// Lower bound of the plan's time: line time plus the unavoidable turns at the PTU's
@@ -413,7 +412,7 @@ pub fn plan_table(plan: &apache_analysis::planning::Plan, limits: &PtuLimits) ->
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "\nrisk plan: predicted {:.1} s, line spans {:.1} s (efficiency {:.2}), lower bound {:.1} s \
+        "\nrisk plan: predicted {:.1} s, lines {:.1} s (efficiency {:.2}), lower bound {:.1} s \
          ({:.1} % above it)",
         plan.estimated_time_s,
         plan.line_time_s,
