@@ -210,6 +210,32 @@ impl Client {
     }
 }
 
+/// The records of job `job`'s journal, in order (`<crc> <json>` per line; none when absent).
+pub fn journal(dir: &std::path::Path, job: u32) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("jobs").join(job.to_string()).join("journal.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l.split_once(' ').map_or(l, |(_, j)| j)).ok())
+        .collect()
+}
+
+/// An adaptive risk job over paper-lab's bare wall above the pipes (pan -12..6°, tilt
+/// 10..24°, a low-risk plane the plan crosses with coarse lines), at a 1° depth grid.
+pub fn wall_risk_job(job_id: u32) -> RequestBody {
+    RequestBody::StartInspection(InspectionRequest {
+        job_id,
+        window: Window {
+            min: PanTilt::new(-12_000, 10_000),
+            max: PanTilt::new(6_000, 24_000),
+        },
+        strategy: Strategy::RiskBased(RiskParams {
+            adaptive: true,
+            ..Default::default()
+        }),
+        depth_resolution: 1_000,
+    })
+}
+
 pub fn report(dir: &std::path::Path, job: u32) -> serde_json::Value {
     let b = std::fs::read(dir.join("jobs").join(job.to_string()).join("report.json"))
         .expect("report.json");

@@ -29,15 +29,6 @@ fn risk_1deg(job_id: u32) -> RequestBody {
     })
 }
 
-fn journal(dir: &Path, job: u32) -> Vec<Value> {
-    std::fs::read_to_string(dir.join(format!("jobs/{job}/journal.jsonl")))
-        .unwrap_or_default()
-        .lines()
-        // `<crc> <json>` per line.
-        .filter_map(|l| serde_json::from_str(l.split_once(' ').map_or(l, |(_, j)| j)).ok())
-        .collect()
-}
-
 fn records<'a>(j: &'a [Value], t: &str) -> Vec<&'a Value> {
     j.iter().filter(|r| r["t"] == t).collect()
 }

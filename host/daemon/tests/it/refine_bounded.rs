@@ -8,8 +8,6 @@ use std::time::Duration;
 use crate::common::*;
 use apache_hil_sim::scene::{GasVolume, Scene};
 use apache_hil_sim::world::{World, WorldConfig};
-use apache_protocol::planner::{InspectionRequest, RequestBody, RiskParams, Strategy, Window};
-use apache_protocol::ptu::PanTilt;
 use nalgebra::Vector3;
 
 /// Paper-lab with a small compact cell (8 cm, 240 ppm·m through its centre, 1° across) just
@@ -26,14 +24,6 @@ fn scene() -> Scene {
     s
 }
 
-/// The journal's records, in order.
-fn journal(dir: &std::path::Path) -> Vec<serde_json::Value> {
-    let text = std::fs::read_to_string(dir.join("jobs/1/journal.jsonl")).unwrap();
-    text.lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l.get(9..)?).ok())
-        .collect()
-}
-
 fn sweeps(segs: &serde_json::Value) -> usize {
     segs.as_array()
         .map_or(0, |v| v.iter().filter(|s| s["kind"] == "sweep").count())
@@ -46,22 +36,11 @@ async fn a_fine_raster_stops_once_it_has_bounded_its_source() {
     let test = async {
         let cfg = config(&dir);
         let (d, mut c) = start(h, &cfg).await;
-        let job = RequestBody::StartInspection(InspectionRequest {
-            job_id: 1,
-            window: Window {
-                min: PanTilt::new(-12_000, 10_000),
-                max: PanTilt::new(6_000, 24_000),
-            },
-            strategy: Strategy::RiskBased(RiskParams {
-                adaptive: true,
-                ..Default::default()
-            }),
-            depth_resolution: 1_000,
-        });
-        c.run_job(job, 1, Duration::from_secs(900)).await;
+        c.run_job(wall_risk_job(1), 1, Duration::from_secs(900))
+            .await;
         d.shutdown().await;
         drop(c);
-        let records = journal(&dir);
+        let records = journal(&dir, 1);
         let splices: Vec<&serde_json::Value> =
             records.iter().filter(|r| r["t"] == "splice").collect();
         // Each refinement's splice inserts its fine raster (and the rest of the interrupted

@@ -8,10 +8,7 @@ use crate::common::*;
 use apache_daemon::devices::Devices;
 use apache_hil_sim::scene::{GasVolume, Scene};
 use apache_hil_sim::world::{World, WorldConfig};
-use apache_protocol::planner::{
-    InspectionRequest, JobState, RequestBody, ResponseBody, RiskParams, Strategy, Window,
-};
-use apache_protocol::ptu::PanTilt;
+use apache_protocol::planner::{JobState, RequestBody, ResponseBody};
 use nalgebra::Vector3;
 
 /// Paper-lab with the cell moved onto the bare wall above the pipes (a low-risk plane, so the
@@ -27,25 +24,13 @@ fn scene() -> Scene {
 }
 
 fn job() -> RequestBody {
-    RequestBody::StartInspection(InspectionRequest {
-        job_id: 1,
-        window: Window {
-            min: PanTilt::new(-12_000, 10_000),
-            max: PanTilt::new(6_000, 24_000),
-        },
-        strategy: Strategy::RiskBased(RiskParams {
-            adaptive: true,
-            ..Default::default()
-        }),
-        depth_resolution: 1_000,
-    })
+    wall_risk_job(1)
 }
 
 /// The refinements journaled by splices, in journal order.
 fn journaled_refinements(dir: &std::path::Path) -> Vec<serde_json::Value> {
-    let text = std::fs::read_to_string(dir.join("jobs/1/journal.jsonl")).unwrap_or_default();
-    text.lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l.get(9..)?).ok())
+    journal(dir, 1)
+        .into_iter()
         .filter(|r| r["t"] == "splice")
         .flat_map(|r| r["refined"].as_array().cloned().unwrap_or_default())
         .collect()
