@@ -11,6 +11,7 @@
 //! loss_rate = 0.001                         # probability that a byte is dropped
 //! bit_flip_rate = 0.0005                    # probability that a byte has one bit flipped
 //! latency_ms = 5.0                          # added one-way delay
+//! burst_ms = 16.0                           # bytes leave in bursts at multiples of 16 ms
 //! disconnect = [{ from_s = 10.0, to_s = 12.0 }]   # bytes dropped both ways in [from, to)
 //! [[rmld_silent]]                           # the RMLD stops answering
 //! from_s = 20.0
@@ -105,6 +106,11 @@ pub struct LinkFaults {
     pub bit_flip_rate: f64,
     /// Added one-way latency, ms.
     pub latency_ms: f64,
+    /// Bytes leave the link only at multiples of this period of simulated time, ms (0 =
+    /// at once): what was held since the last release leaves together, as behind a
+    /// USB-serial adapter's latency timer (16 ms on FTDI parts) or a host that reads its
+    /// buffer late.
+    pub burst_ms: f64,
     /// Windows in which the link is cut (bytes dropped both ways).
     pub disconnect: Vec<Window>,
 }
@@ -115,6 +121,7 @@ impl LinkFaults {
         self.loss_rate <= 0.0
             && self.bit_flip_rate <= 0.0
             && self.latency_ms <= 0.0
+            && self.burst_ms <= 0.0
             && self.disconnect.is_empty()
     }
 
@@ -244,11 +251,10 @@ impl FaultConfig {
                     return bad(format!("{name}.{k}"), "must be a probability in 0..=1");
                 }
             }
-            if !(l.latency_ms.is_finite() && l.latency_ms >= 0.0) {
-                return bad(
-                    format!("{name}.latency_ms"),
-                    "must be a non-negative number",
-                );
+            for (k, v) in [("latency_ms", l.latency_ms), ("burst_ms", l.burst_ms)] {
+                if !(v.is_finite() && v >= 0.0) {
+                    return bad(format!("{name}.{k}"), "must be a non-negative number");
+                }
             }
             if let Some(i) = l.disconnect.iter().position(|w| !window_ok(w)) {
                 return bad(
@@ -327,6 +333,15 @@ impl LinkInjector {
         }
         let cut = self.cfg.disconnected(t_s);
         let delay = self.cfg.latency_ms / 1000.0;
+        let burst = self.cfg.burst_ms / 1000.0;
+        let due = |t: f64| {
+            let t = t + delay;
+            if burst > 0.0 {
+                (t / burst - 1e-9).ceil() * burst
+            } else {
+                t
+            }
+        };
         for &b in bytes {
             if cut || (self.cfg.loss_rate > 0.0 && self.rng.random_bool(self.cfg.loss_rate)) {
                 self.dropped += 1;
@@ -337,7 +352,7 @@ impl LinkInjector {
                 b ^= 1 << self.rng.random_range(0..8);
                 self.flipped += 1;
             }
-            self.delayed.push_back((t_s + delay, b));
+            self.delayed.push_back((due(t_s), b));
         }
         while let Some(&(due, b)) = self.delayed.front() {
             if due > t_s + 1e-12 {
@@ -524,6 +539,21 @@ mod tests {
         assert!(out.is_empty());
         slow.pass(1.005, b"z", &mut out);
         assert_eq!(out, b"xy");
+
+        let mut bursty = LinkInjector::new(
+            LinkFaults {
+                burst_ms: 16.0,
+                ..Default::default()
+            },
+            5,
+        );
+        let mut out = Vec::new();
+        bursty.pass(0.001, b"p", &mut out);
+        bursty.pass(0.009, b"q", &mut out);
+        bursty.pass(0.0155, b"", &mut out);
+        assert!(out.is_empty());
+        bursty.pass(0.016, b"r", &mut out);
+        assert_eq!(out, b"pqr");
 
         let cut = LinkFaults {
             disconnect: vec![Window {

@@ -1,6 +1,6 @@
 //! Generic driver of a line-protocol device (LRF, RMLD): opens the port, starts streaming,
 //! cuts the byte stream into lines, parses them with the device's [`LineModel`], stamps each
-//! sample with its arrival time and broadcasts it; reopens lost ports and restarts a device
+//! sample with the time its device counter says it was taken and broadcasts it; reopens lost ports and restarts a device
 //! that went silent.
 //!
 //! The device-specific part (command words, parsing) lives in one module per model
@@ -16,7 +16,7 @@ use tokio::sync::{broadcast, watch};
 use tokio::time::Instant;
 use tracing::Instrument;
 
-use super::{Backoff, Connector, LinkState};
+use super::{Backoff, Connector, DeviceClock, LinkState};
 
 /// Longest line accepted from any line device (both protocols' maxima are shorter).
 pub const LINE_CAPACITY: usize = 256;
@@ -31,6 +31,9 @@ pub trait LineModel: Send + Sync + 'static {
     fn stop_command(&self) -> Vec<u8>;
     /// Parses one line (`$...*hh`, without the line ending).
     fn parse(&self, line: &[u8]) -> Result<Self::Sample, LineError>;
+    /// The sample's device counter (one count per native sample period, 32 bits), which
+    /// stamps it at its own time however late it arrives (see [`DeviceClock`]).
+    fn counter(&self, sample: &Self::Sample) -> u32;
 }
 
 /// A sample with its host arrival time (tokio clock) and the time it was taken.
@@ -38,7 +41,8 @@ pub trait LineModel: Send + Sync + 'static {
 pub struct Stamped<S> {
     /// When the line arrived.
     pub arrived: Instant,
-    /// When the sample was taken: arrival minus the configured latency.
+    /// When the sample was taken: its device counter mapped onto host time (see
+    /// [`DeviceClock`]) minus the configured latency.
     pub taken: Instant,
     /// The sample.
     pub sample: S,
@@ -197,6 +201,8 @@ async fn driver<M: LineModel>(
         };
         stats.send_modify(|s| s.opens += 1);
         lines.reset();
+        // A reopened port may lead to a restarted device: its counter starts a new epoch.
+        let mut clock = DeviceClock::for_rate(cfg.rate_hz);
         tracing::info!("port open");
         let start = model.start_command();
         let mut last_rx = Instant::now();
@@ -233,7 +239,8 @@ async fn driver<M: LineModel>(
                                         let _ = link.send(LinkState::Up);
                                     }
                                     stats.send_modify(|s| s.samples += 1);
-                                    let taken = arrived.checked_sub(cfg.latency).unwrap_or(arrived);
+                                    let at = clock.stamp(u64::from(model.counter(&sample)), arrived);
+                                    let taken = at.checked_sub(cfg.latency).unwrap_or(at);
                                     let st = Stamped { arrived, taken, sample };
                                     latest.send_replace(Some(st.clone()));
                                     let _ = out.send(st);

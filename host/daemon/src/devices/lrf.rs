@@ -45,6 +45,10 @@ impl LineModel for LrfModel {
             fault: r.status.has(apache_protocol::lrf::LrfStatus::FAULT),
         })
     }
+
+    fn counter(&self, sample: &LrfSample) -> u32 {
+        sample.seq
+    }
 }
 
 #[cfg(test)]

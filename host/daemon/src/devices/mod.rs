@@ -12,6 +12,7 @@
 //! [`can::CanBus`]).
 
 pub mod can;
+pub mod clock;
 pub mod depthcam;
 pub mod line;
 pub mod lrf;
@@ -28,6 +29,7 @@ use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncWrite};
 use tokio::sync::mpsc;
 
+pub use clock::DeviceClock;
 pub use depthcam::{DepthCamera, DepthFrame, StreamDepthCamera};
 pub use line::{LineDevice, LineDeviceConfig, LineModel, Stamped};
 pub use lrf::{LrfModel, LrfSample};

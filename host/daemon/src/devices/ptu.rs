@@ -484,7 +484,7 @@ impl Ptu {
         self.session
     }
 
-    /// The newest telemetry sample and its arrival time.
+    /// The newest telemetry sample and the instant it was taken (host clock).
     pub fn latest(&self) -> Option<(Instant, PtuState)> {
         *self.state.borrow()
     }
@@ -624,6 +624,8 @@ async fn session<T: PtuTransport>(
     let mut last_rx = Instant::now();
     let mut silent = false;
     let mut rate_sent = false;
+    // The firmware's 32-bit µs clock; a new session may face a reset firmware.
+    let mut clock = super::DeviceClock::new(Duration::from_micros(1), 32);
     let end = loop {
         // Ask for telemetry (again after silence: the firmware may have restarted).
         if !rate_sent {
@@ -704,9 +706,10 @@ async fn session<T: PtuTransport>(
                             }
                         }
                         PtuReply::State(s) => {
-                            let now = Instant::now();
-                            if let Ok(mut ring) = shared.ring.lock() { ring.push(now, s); }
-                            let _ = state_tx.send(Some((now, s)));
+                            // Stamped at the firmware's sample instant, not on arrival.
+                            let at = clock.stamp(u64::from(s.time_us), Instant::now());
+                            if let Ok(mut ring) = shared.ring.lock() { ring.push(at, s); }
+                            let _ = state_tx.send(Some((at, s)));
                         }
                     }
                 }

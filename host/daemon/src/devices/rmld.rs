@@ -77,6 +77,10 @@ impl LineModel for RmldModel {
             warming_up: r.status.has(RmldStatus::WARMING_UP),
         })
     }
+
+    fn counter(&self, sample: &RmldSample) -> u32 {
+        sample.seq
+    }
 }
 
 #[cfg(test)]

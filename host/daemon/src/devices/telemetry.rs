@@ -1,7 +1,8 @@
 //! Time-stamped PTU telemetry, so a reading can be tagged with the pose at its own time.
 //!
-//! Samples are stamped with the host's `tokio::time::Instant` on arrival (simulated time under
-//! a paused clock); [`TelemetryRing::pose_at`] interpolates linearly between the two samples
+//! Samples are stamped with the host's `tokio::time::Instant` at which the firmware took them
+//! (its microsecond clock mapped onto host time by [`super::DeviceClock`]; simulated time
+//! under a paused clock); [`TelemetryRing::pose_at`] interpolates linearly between the two samples
 //! around an instant and extrapolates a little past the newest one with its velocity.
 
 use std::collections::VecDeque;

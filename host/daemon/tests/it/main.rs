@@ -2,6 +2,7 @@
 //! requests, faults, restarts and RMLD timing, in one test binary.
 
 mod bad_numbers;
+mod bursts;
 mod common;
 mod depthcam;
 mod estop_restart;
