@@ -368,6 +368,8 @@ struct Pending {
 
 struct Shared {
     ring: Mutex<TelemetryRing>,
+    /// When the newest telemetry sample arrived (its stamp is when it was taken).
+    arrived: Mutex<Option<Instant>>,
     /// Frames the firmware refused as unauthenticated.
     unauthenticated: AtomicU32,
 }
@@ -439,6 +441,7 @@ impl Ptu {
         let (link_tx, link) = watch::channel(LinkState::Connecting);
         let shared = Arc::new(Shared {
             ring: Mutex::new(TelemetryRing::new(cfg.ring_capacity)),
+            arrived: Mutex::new(None),
             unauthenticated: AtomicU32::new(0),
         });
         let session = random_session();
@@ -487,6 +490,12 @@ impl Ptu {
     /// The newest telemetry sample and the instant it was taken (host clock).
     pub fn latest(&self) -> Option<(Instant, PtuState)> {
         *self.state.borrow()
+    }
+
+    /// When the newest telemetry sample arrived (host clock): the link's liveness, where
+    /// [`Ptu::latest`]'s stamp is the sample's own time.
+    pub fn telemetry_arrived(&self) -> Option<Instant> {
+        self.shared.arrived.lock().ok().and_then(|a| *a)
     }
 
     /// The pose `[pan, tilt]` (degrees) at host time `t`, interpolated from telemetry.
@@ -707,7 +716,9 @@ async fn session<T: PtuTransport>(
                         }
                         PtuReply::State(s) => {
                             // Stamped at the firmware's sample instant, not on arrival.
-                            let at = clock.stamp(u64::from(s.time_us), Instant::now());
+                            let now = Instant::now();
+                            let at = clock.stamp(u64::from(s.time_us), now);
+                            if let Ok(mut a) = shared.arrived.lock() { *a = Some(now); }
                             if let Ok(mut ring) = shared.ring.lock() { ring.push(at, s); }
                             let _ = state_tx.send(Some((at, s)));
                         }

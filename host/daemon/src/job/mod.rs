@@ -36,7 +36,7 @@ use apache_analysis::planning::{
 /// (journaled, so it survives a restart) ends `incomplete`, never `done`.
 pub(crate) const DROPPED: &str = "dropped: ";
 
-/// Telemetry older than this means the PTU link is lost: the job pauses (100 Hz telemetry,
+/// No telemetry arriving for this long means the PTU link is lost: the job pauses (100 Hz telemetry,
 /// so 20 samples missing; with the 50 ms poll the job is paused within 250 ms).
 const TELEMETRY_STALE: Duration = Duration::from_millis(200);
 
@@ -473,10 +473,11 @@ impl Job {
             return Some("E-stop or fault");
         }
         let d = &self.inner.devices;
+        // Liveness is when telemetry last arrived, not how old its sample was.
         let fresh = d
             .ptu
-            .latest()
-            .is_some_and(|(t, _)| Instant::now() - t < TELEMETRY_STALE);
+            .telemetry_arrived()
+            .is_some_and(|t| Instant::now() - t < TELEMETRY_STALE);
         if d.ptu.link_state() != LinkState::Up || !fresh {
             return Some("PTU link down");
         }
