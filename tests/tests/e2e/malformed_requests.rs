@@ -236,6 +236,12 @@ fn junk_payload_frame(rng: &mut impl Rng) -> Vec<u8> {
         if frame::decode::<Request>(raw).is_ok() {
             continue;
         }
+        // The daemon answers junk whose payload starts with a varint with a Nack to that id:
+        // keep it clear of the ids this test numbers its requests with, or that Nack would
+        // answer a later request (how many requests precede depends on homing's timing).
+        if leading_varint(&payload).is_some_and(|id| id < 1 << 16) {
+            continue;
+        }
         // Frame the bytes by hand: `encode` would wrap them as a postcard byte string.
         let mut raw = vec![frame::PROTOCOL_VERSION, 0, 0];
         raw.extend_from_slice(&payload);
@@ -243,6 +249,18 @@ fn junk_payload_frame(rng: &mut impl Rng) -> Vec<u8> {
         raw.extend_from_slice(&crc);
         return cobs(&raw);
     }
+}
+
+/// The LEB128 `u32` at the start of `b` (postcard's varint), if it is one.
+fn leading_varint(b: &[u8]) -> Option<u32> {
+    let mut v: u64 = 0;
+    for (i, &byte) in b.iter().take(5).enumerate() {
+        v |= u64::from(byte & 0x7f) << (7 * i);
+        if byte & 0x80 == 0 {
+            return u32::try_from(v).ok();
+        }
+    }
+    None
 }
 
 /// COBS-encodes `raw` and appends the delimiter.
