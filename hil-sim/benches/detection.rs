@@ -220,6 +220,8 @@ struct Outcome {
     matched: usize,
     false_leaks: usize,
     loc_err_m: Option<f64>,
+    /// Angle between the leak's direction and the source's centre, °.
+    angle_err_deg: f64,
     ambiguous: bool,
     honest_interval: bool,
 }
@@ -237,6 +239,7 @@ fn judge(leaks: &[planning::Leak], src: Option<&Source>, head: Vector3<f64>) -> 
         o.matched += 1;
         let Some(s) = src else { continue };
         if o.matched == 1 {
+            o.angle_err_deg = (l.pan_deg - s.pan_deg).hypot(l.tilt_deg - s.tilt_deg);
             o.ambiguous = l.ambiguous;
             o.honest_interval = l
                 .range_m
@@ -261,6 +264,7 @@ struct Tally {
     false_with_gas: usize,
     gas_free: usize,
     errors: Vec<f64>,
+    angle_errors: Vec<f64>,
     ambiguous: usize,
     honest: usize,
     time: Vec<f64>,
@@ -562,6 +566,7 @@ fn main() {
                             if let Some(e) = o.loc_err_m {
                                 t.errors.push(e);
                             }
+                            t.angle_errors.push(o.angle_err_deg);
                         }
                     }
                 }
@@ -575,13 +580,15 @@ fn main() {
         t0.elapsed().as_secs_f64()
     );
     println!(
-        "| strategy | detectable found | of raster's finds | false leaks / gas-free scene | false leaks, gas scenes | exactly 1 leak per found source | loc. error median / p90, m | ambiguous (range holds truth) | gas scan mean, s | median reduction vs raster | refinements |"
+        "| strategy | detectable found | of raster's finds | false leaks / gas-free scene | false leaks, gas scenes | exactly 1 leak per found source | loc. error median / p90, m | direction error median / p90, ° | ambiguous (range holds truth) | gas scan mean, s | median reduction vs raster | refinements |"
     );
-    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    println!(
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    );
     for (name, t) in names.iter().zip(&tally) {
         let found = t.found_sources;
         println!(
-            "| {name} | {}/{} ({:.1} %) | {}/{} ({:.1} %) | {:.3} ({} in {}) | {} | {:.1} % | {:.2} / {:.2} | {} ({}) | {:.1} | {} | {} |",
+            "| {name} | {}/{} ({:.1} %) | {}/{} ({:.1} %) | {:.3} ({} in {}) | {} | {:.1} % | {:.2} / {:.2} | {:.2} / {:.2} | {} ({}) | {:.1} | {} | {} |",
             t.detected,
             t.detectable,
             pct(t.detected, t.detectable),
@@ -595,6 +602,8 @@ fn main() {
             pct(t.exactly_one, found),
             quantile(&t.errors, 0.5),
             quantile(&t.errors, 0.9),
+            quantile(&t.angle_errors, 0.5),
+            quantile(&t.angle_errors, 0.9),
             t.ambiguous,
             t.honest,
             t.time.iter().sum::<f64>() / t.time.len().max(1) as f64,

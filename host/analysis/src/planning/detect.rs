@@ -416,7 +416,11 @@ fn blur_span(prev: Option<&Reading>, r: &Reading, max_gap_deg: f64) -> ([f64; 2]
 /// `None` for a reading alone on its line (a line piece shorter than two intervals, read
 /// without the turns around it): it swept a stretch of unknown direction and length, which
 /// the depth grid cannot range.
-fn offline_span(readings: &[Reading], i: usize, r: &Reading) -> Option<([f64; 2], [f64; 2])> {
+pub(super) fn offline_span(
+    readings: &[Reading],
+    i: usize,
+    r: &Reading,
+) -> Option<([f64; 2], [f64; 2])> {
     let here = [r.pan_deg, r.tilt_deg];
     let on_line = |q: &Reading| {
         (r.time_s - q.time_s).abs() <= 0.5
@@ -529,7 +533,7 @@ fn robust(v: &[f64]) -> Option<(f64, f64)> {
 /// Offline scoring of a whole job's readings (the report's gas image): the ambient
 /// concentration is the median of `reading / range` over all readings with a range (robust
 /// to gas in under half of them), readings without one (no return, or alone on their line:
-/// see `offline_span`) use the median of all readings.
+/// see `offline_span`) use the median of the readings the depth map covers.
 pub fn score_all(
     cfg: &DetectConfig,
     readings: &[Reading],
@@ -566,16 +570,31 @@ pub fn score_all(
         .filter_map(|(r, g)| g.map(|g| r.ppm_m / g.0))
         .collect();
     let ambient = ambient_estimate(&ratios, ambient_ppm);
-    let all: Vec<f64> = readings.iter().map(|r| r.ppm_m).collect();
+    let off: Vec<bool> = readings
+        .iter()
+        .zip(&ranges)
+        .map(|(r, g)| {
+            g.is_none() && depth.is_some_and(|d| beyond_grid(d, [r.pan_deg, r.tilt_deg], beam_deg))
+        })
+        .collect();
+    // The fallback background, as online: from the readings the depth map covers.
+    let all: Vec<f64> = readings
+        .iter()
+        .zip(&off)
+        .filter(|(_, &o)| !o)
+        .map(|(r, _)| r.ppm_m)
+        .collect();
     let fallback = robust(&all);
     readings
         .iter()
         .zip(&ranges)
-        .map(|(r, g)| match depth {
-            Some(d) if g.is_none() && beyond_grid(d, [r.pan_deg, r.tilt_deg], beam_deg) => {
+        .zip(&off)
+        .map(|((r, g), &o)| {
+            if o {
                 unscored(cfg, r)
+            } else {
+                score_with(cfg, r, *g, ambient, fallback)
             }
-            _ => score_with(cfg, r, *g, ambient, fallback),
         })
         .collect()
 }
@@ -763,7 +782,9 @@ impl OnlineDetector {
         self.z.push(z);
         let t = self.cfg.alarm_z();
         let alarm = z > t || neighbourhood_z > t || score.excess_ppm_m > self.absolute_ppm_m;
-        if !alarm {
+        // A reading past the depth map is no sample of the background the fallback stands
+        // for (its column's path is unknown): it stays out of the running estimates.
+        if !alarm && !off {
             if let Some((range, _)) = range {
                 Self::push_window(
                     &mut self.ratios,

@@ -121,6 +121,29 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
     Some(v[m])
 }
 
+/// Each reading moved to the middle of the sweep it integrated over.
+///
+/// The RMLD averages the column over its sample interval, and a reading is tagged with the
+/// pose at the interval's end (its time stamp, as the daemon and the simulator both do), so
+/// along a sweep the tag leads the beam's mean direction by half the step between readings:
+/// 0.5° on a 10 °/s line at 10 Hz, 2° at 40 °/s. The stretch a reading swept is the
+/// detector's (`detect::offline_span`: from the reading before on its line, a line's first
+/// reading mirroring the step to the next); a reading alone on its line keeps its tag.
+fn integration_centres(readings: &[Reading]) -> Vec<Reading> {
+    readings
+        .iter()
+        .enumerate()
+        .map(|(i, r)| {
+            let mut c = *r;
+            if let Some((a, b)) = super::detect::offline_span(readings, i, r) {
+                c.pan_deg = (a[0] + b[0]) / 2.0;
+                c.tilt_deg = (a[1] + b[1]) / 2.0;
+            }
+            c
+        })
+        .collect()
+}
+
 /// Range at an angle from the depth grid: the nearest cell with a return within one cell.
 pub fn range_at(depth: &DepthGrid, pan_deg: f64, tilt_deg: f64) -> Option<f64> {
     let (c, r) = depth.cell_of(pan_deg, tilt_deg)?;
@@ -370,7 +393,8 @@ impl GasImage {
 
     /// Builds the image: each reading is scored against its background and noise (see
     /// [`super::detect`]); its excess is splatted with a Gaussian footprint of the beam's
-    /// full angle. Readings that alarm (alone or with their neighbours) are linked into
+    /// full angle at the middle of the sweep it integrated over (see `integration_centres`).
+    /// Readings that alarm (alone or with their neighbours) are linked into
     /// sources; a source whose evidence passes the leak threshold is a leak, placed along its
     /// beam by [`place_source`].
     ///
@@ -386,7 +410,8 @@ impl GasImage {
     ///     .collect();
     /// let img = GasImage::build(&readings, &w, &PlannerConfig::default(), None);
     /// assert_eq!(img.leaks().len(), 1);
-    /// assert!((img.leaks()[0].pan_deg - 2.0).abs() < 0.3);
+    /// // Lines at 10 °/s read at 10 Hz: the reading tagged at pan 2° swept from 1° to 2°.
+    /// assert!((img.leaks()[0].pan_deg - 1.5).abs() < 0.3);
     /// ```
     pub fn build(
         readings: &[Reading],
@@ -428,6 +453,10 @@ impl GasImage {
             1.05
         };
         let owned: Vec<Reading> = valid.iter().map(|r| **r).collect();
+        // Scored and linked into sources as tagged (the detector models each reading's sweep
+        // itself); imaged and located where the beam pointed on average.
+        let centred = integration_centres(&owned);
+        let located: Vec<&Reading> = centred.iter().collect();
         let det = &cfg.detect;
         let scores = super::detect::score_all(det, &owned, depth, beam, cfg.ambient_ppm);
         let excess: Vec<f64> = scores.iter().map(|s| s.excess_ppm_m).collect();
@@ -442,7 +471,7 @@ impl GasImage {
         let mut wsum = vec![0.0; cols * rows];
         let mut vsum = vec![0.0; cols * rows];
         let k = (reach / step).ceil() as i64;
-        for (r, &e) in valid.iter().zip(&excess) {
+        for (r, &e) in located.iter().zip(&excess) {
             let c0 = ((r.pan_deg - w.pan_deg[0]) / step).round() as i64;
             let r0 = ((r.tilt_deg - w.tilt_deg[0]) / step).round() as i64;
             for dr in -k..=k {
@@ -508,7 +537,14 @@ impl GasImage {
                 .then(Segmentation::default)
                 .unwrap_or_else(|| super::segment_cloud(&cloud, d, cfg))
         });
-        img.leaks = img.localise(&found, &valid, &excess, depth.zip(seg.as_ref()), beam, cfg);
+        img.leaks = img.localise(
+            &found,
+            &located,
+            &excess,
+            depth.zip(seg.as_ref()),
+            beam,
+            cfg,
+        );
         img
     }
 
@@ -628,6 +664,37 @@ mod tests {
     use super::*;
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+
+    /// One line across a compact source at pan 1.3°: each reading integrates over the
+    /// stretch its 10 Hz interval swept (as the RMLD does) and is tagged at its end. The
+    /// leak sits on the source whichever way the line runs; the tags alone lead it.
+    #[test]
+    fn a_swept_reading_is_located_where_it_integrated() {
+        let (source, half) = (1.3, 0.525);
+        let w = Window {
+            pan_deg: [-5.0, 5.0],
+            tilt_deg: [-3.0, 3.0],
+        };
+        for dir in [1.0, -1.0] {
+            let readings: Vec<Reading> = (0..=20)
+                .map(|k| {
+                    // 5 °/s at 10 Hz: 0.5° per reading, tagged at the interval's end.
+                    let end = dir * (-5.0 + 0.5 * k as f64);
+                    let start = end - dir * 0.5;
+                    let (lo, hi) = (start.min(end), start.max(end));
+                    let cover = (hi.min(source + half) - lo.max(source - half)).max(0.0) / 0.5;
+                    Reading::at(k as f64 * 0.1, end, 0.0, 8.0 + 600.0 * cover)
+                })
+                .collect();
+            let img = GasImage::build(&readings, &w, &PlannerConfig::default(), None);
+            assert_eq!(img.leaks().len(), 1, "{:?}", img.leaks());
+            let pan = img.leaks()[0].pan_deg;
+            assert!(
+                (pan - source).abs() < 0.2,
+                "direction {dir}: leak at {pan:.2}°"
+            );
+        }
+    }
 
     /// Standard normal draws (Box-Muller).
     fn normal(rng: &mut ChaCha8Rng) -> f64 {
