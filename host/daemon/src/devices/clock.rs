@@ -9,7 +9,9 @@
 //! counts its samples (the LRF's and RMLD's sequence numbers at their native rate, the PTU
 //! firmware's microsecond clock), so [`DeviceClock`] maps device time onto host time with the
 //! smallest `arrival − device time` offset seen over a sliding window: the least delayed
-//! sample fixes the offset, late ones are stamped at their device time. The window is short
+//! sample fixes the offset, late ones are stamped at their device time (the last second's
+//! smallest, when no sample of that second came as early: a counter slower than configured
+//! then errs by its drift over a second, not over the window). The window is short
 //! enough that crystal drift (tens of ppm) stays far below a millisecond, long enough to span
 //! a stall of the host.
 //!
@@ -25,6 +27,15 @@ use tokio::time::Instant;
 
 /// How long the smallest offset is remembered.
 pub const WINDOW: Duration = Duration::from_secs(4);
+
+/// The recent stretch whose smallest offset must agree with the window's (see `DRIFT`).
+const RECENT: Duration = Duration::from_secs(1);
+
+/// When the smallest offset of the last `RECENT` exceeds the window's by more than this, no
+/// sample of that second arrived as early as the window's best: the counter runs slower
+/// than configured (or the host stalled throughout), and the recent minimum is used, so a
+/// wrong rate costs at most its drift over one second, not over the window.
+const DRIFT: Duration = Duration::from_millis(50);
 
 /// A sample this much later than its mapped time means the mapping is off: start over.
 const MAX_LAG: Duration = Duration::from_secs(1);
@@ -69,6 +80,8 @@ struct Epoch {
     /// `(device ns since the epoch, arrival − device ns)`, increasing offsets (a monotone
     /// queue: its front is the window's minimum).
     mins: VecDeque<(u64, i64)>,
+    /// The same over the last `RECENT`.
+    recent: VecDeque<(u64, i64)>,
     /// The window minimum once the first window had passed (the rate check's reference).
     first_min: Option<i64>,
 }
@@ -76,6 +89,22 @@ struct Epoch {
 /// Nanoseconds as a signed count (saturating).
 fn ns(d: Duration) -> i64 {
     i64::try_from(d.as_nanos()).unwrap_or(i64::MAX)
+}
+
+/// Pushes `(device_ns, offset)` into the monotone queue `q` of the last `span` ns of device
+/// time and returns the queue's minimum offset.
+fn sliding_min(q: &mut VecDeque<(u64, i64)>, device_ns: u64, offset: i64, span: u64) -> i64 {
+    while q.back().is_some_and(|&(_, o)| o >= offset) {
+        q.pop_back();
+    }
+    q.push_back((device_ns, offset));
+    while q
+        .front()
+        .is_some_and(|&(d, _)| device_ns.saturating_sub(d) > span)
+    {
+        q.pop_front();
+    }
+    q.front().map_or(offset, |&(_, o)| o)
 }
 
 impl DeviceClock {
@@ -132,6 +161,7 @@ impl DeviceClock {
                 last_raw: raw,
                 counts: 0,
                 mins: VecDeque::from([(0, 0)]),
+                recent: VecDeque::from([(0, 0)]),
                 first_min: None,
             });
             return arrived;
@@ -142,19 +172,15 @@ impl DeviceClock {
         let device_ns = e.counts.saturating_mul(self.tick_ns);
         let arrival_ns = ns(arrived.saturating_duration_since(e.origin));
         let offset = arrival_ns.saturating_sub(i64::try_from(device_ns).unwrap_or(i64::MAX));
-        while e.mins.back().is_some_and(|&(_, o)| o >= offset) {
-            e.mins.pop_back();
-        }
-        e.mins.push_back((device_ns, offset));
         let window = u64::try_from(WINDOW.as_nanos()).unwrap_or(u64::MAX);
-        while e
-            .mins
-            .front()
-            .is_some_and(|&(d, _)| device_ns.saturating_sub(d) > window)
-        {
-            e.mins.pop_front();
-        }
-        let min = e.mins.front().map_or(offset, |&(_, o)| o);
+        let recent = u64::try_from(RECENT.as_nanos()).unwrap_or(u64::MAX);
+        let window_min = sliding_min(&mut e.mins, device_ns, offset, window);
+        let recent_min = sliding_min(&mut e.recent, device_ns, offset, recent);
+        let min = if recent_min.saturating_sub(window_min) > ns(DRIFT) {
+            recent_min
+        } else {
+            window_min
+        };
         // The rate check: with the right rate the window minimum stays put (drift aside);
         // with a wrong one it walks by the rate error times the device time.
         if device_ns >= window && e.first_min.is_none() {
@@ -283,6 +309,22 @@ mod tests {
             assert!(at - s < 50 * MS, "sample {k}: {:?}", at - s);
         }
         assert!(!c.unusable());
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_wrong_rate_costs_at_most_a_second_of_its_drift() {
+        // Configured 10 Hz, the device runs 10 % slow: before the rate check gives the
+        // counter up, stamps are early by at most its drift over a second (100 ms) and the
+        // DRIFT tolerance (50 ms); over the whole window it would be 400 ms.
+        let mut c = DeviceClock::for_rate(10.0);
+        let t0 = Instant::now();
+        let period = Duration::from_secs_f64(0.11);
+        let mut worst = Duration::ZERO;
+        for k in 0..60u32 {
+            let at = t0 + period * k;
+            worst = worst.max(at - c.stamp(u64::from(k), at));
+        }
+        assert!(worst <= Duration::from_millis(151), "{worst:?}");
     }
 
     #[tokio::test(start_paused = true)]
