@@ -17,8 +17,11 @@
 //!
 //! When the counters and the arrivals disagree (a device restarted and counts from zero, its
 //! counter wrapped or jumped, it runs at another rate than configured) the clock starts over
-//! from the next arrival, and falls back to arrival stamps when the rate is wrong: never
-//! worse than stamping on arrival.
+//! from the next arrival, and falls back to arrival stamps when the rate is wrong. One case
+//! it cannot tell from a burst at once: a counter that pauses (a device that neither samples
+//! nor counts while silent) for less than `MAX_LAG` stamps the samples after the pause early
+//! by the pause until the last second's minimum takes over (at most `RECENT`); a longer
+//! pause starts the clock over.
 
 use std::collections::VecDeque;
 use std::time::Duration;
