@@ -52,6 +52,9 @@ const RATE_CHECK_AFTER: Duration = Duration::from_secs(5);
 /// Relative rate error above which the configured rate counts as wrong.
 const MAX_RATE_ERROR: f64 = 0.02;
 
+/// Samples in a row repeating the counter after which it counts as unusable.
+const MAX_REPEATS: u32 = 3;
+
 /// Start-overs forced by a lagging counter, in a row, after which it counts as unusable.
 const MAX_STRIKES: u32 = 3;
 
@@ -66,6 +69,8 @@ pub struct DeviceClock {
     epoch: Option<Epoch>,
     /// Start-overs forced by a lagging counter, each within `MAX_GAP` of its epoch's start.
     strikes: u32,
+    /// Samples in a row that repeated the previous counter.
+    repeats: u32,
     /// The counter was found unusable (wrong rate, stuck): arrival stamps from now on.
     unusable: bool,
     /// Start-overs so far (for logs and tests).
@@ -123,6 +128,7 @@ impl DeviceClock {
             },
             epoch: None,
             strikes: 0,
+            repeats: 0,
             unusable: false,
             restarts: 0,
         }
@@ -170,6 +176,18 @@ impl DeviceClock {
             return arrived;
         };
         let step = raw.wrapping_sub(e.last_raw) & self.mask;
+        // A line sent twice repeats its counter; a device that does not count at all (a
+        // constant sequence number) repeats it every time: give it up at once.
+        self.repeats = if step == 0 {
+            self.repeats.saturating_add(1)
+        } else {
+            0
+        };
+        if self.repeats >= MAX_REPEATS {
+            tracing::warn!("the device's counter does not advance: stamping samples on arrival");
+            self.unusable = true;
+            return arrived;
+        }
         e.last_raw = raw;
         e.counts = e.counts.saturating_add(step);
         let device_ns = e.counts.saturating_mul(self.tick_ns);
@@ -340,7 +358,8 @@ mod tests {
             worst = worst.max(at - c.stamp(7, at));
         }
         assert!(c.unusable());
-        assert!(worst <= MAX_LAG, "{worst:?}");
+        // Given up at the third repeat: two samples stamped at the first one's time.
+        assert!(worst <= Duration::from_millis(200), "{worst:?}");
         let at = t0 + 10_001 * MS;
         assert_eq!(c.stamp(7, at), at);
     }
