@@ -112,6 +112,9 @@ struct Job {
     /// Why the risk job flies the raster instead of its risk plan (see
     /// [`planning::raster_if_shorter`]).
     fallback: Option<String>,
+    /// When the PTU first and last refused a segment for want of a controller session
+    /// (see `Job::recover`).
+    ptu_held: Option<(Instant, Instant)>,
 }
 
 /// Brings a resumed job's refiner back to where the journal left it: every journaled reading
@@ -208,6 +211,7 @@ pub(crate) async fn run(
             queued: None,
             turn_readings: 0,
             fallback: None,
+            ptu_held: None,
             spec,
             recorder,
         };

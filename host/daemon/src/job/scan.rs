@@ -17,6 +17,9 @@ use crate::devices::{DepthCamera, PtuError};
 use crate::journal::{DepthParts, Record, Replay};
 use crate::safety::dist;
 
+/// How long a segment refused for want of a controller session is retried.
+const PTU_HELD_WAIT: Duration = Duration::from_secs(3);
+
 impl Job {
     /// Makes the depth grid of the window from the configured source (see
     /// [`DepthSource`]): depth camera frames at as few poses as its field of view allows,
@@ -653,6 +656,31 @@ impl Job {
                     N::Busy | N::BadFrame => {
                         tokio::time::sleep(Duration::from_millis(100)).await;
                         Ok(false)
+                    }
+                    N::NoSession => {
+                        // The firmware has no controller session open: its watchdog closed
+                        // the last one (a link loss, a restart: the killed daemon's) and no
+                        // heartbeat of ours has opened one yet (the driver's one retry
+                        // behind a heartbeat can lose that heartbeat on a lossy link). Ours
+                        // come every 50 ms: wait for one, then give the segment up as for
+                        // any refusal.
+                        let now = Instant::now();
+                        let first = match self.ptu_held {
+                            Some((first, last)) if now - last < Duration::from_secs(1) => first,
+                            _ => now,
+                        };
+                        if now - first < PTU_HELD_WAIT {
+                            self.ptu_held = Some((first, now));
+                            tokio::time::sleep(Duration::from_millis(100)).await;
+                            return Ok(false);
+                        }
+                        self.ptu_held = None;
+                        self.drop_work(format!(
+                            "segment {i} refused by the PTU (NoSession for {:.1} s: no \
+                             controller session opened); skipped",
+                            (now - first).as_secs_f64()
+                        ))?;
+                        Ok(true)
                     }
                     N::FaultActive => {
                         // The monitor latches Fault; checkpoint waits for ClearEStop + Resume.
