@@ -295,6 +295,32 @@ fn evidence(members: &[usize], z: &[f64], nz: &[f64]) -> f64 {
     best
 }
 
+/// Distance between two segments of the pan/tilt plane, degrees.
+fn segment_distance(a: ([f64; 2], [f64; 2]), b: ([f64; 2], [f64; 2])) -> f64 {
+    let point_seg = |p: [f64; 2], s: ([f64; 2], [f64; 2])| {
+        let d = [s.1[0] - s.0[0], s.1[1] - s.0[1]];
+        let l2 = d[0] * d[0] + d[1] * d[1];
+        let t = if l2 > 0.0 {
+            (((p[0] - s.0[0]) * d[0] + (p[1] - s.0[1]) * d[1]) / l2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        (p[0] - s.0[0] - t * d[0]).hypot(p[1] - s.0[1] - t * d[1])
+    };
+    let cross = |o: [f64; 2], p: [f64; 2], q: [f64; 2]| {
+        (p[0] - o[0]) * (q[1] - o[1]) - (p[1] - o[1]) * (q[0] - o[0])
+    };
+    let (d1, d2) = (cross(a.0, a.1, b.0), cross(a.0, a.1, b.1));
+    let (d3, d4) = (cross(b.0, b.1, a.0), cross(b.0, b.1, a.1));
+    if d1 * d2 < 0.0 && d3 * d4 < 0.0 {
+        return 0.0; // they cross
+    }
+    point_seg(a.0, b)
+        .min(point_seg(a.1, b))
+        .min(point_seg(b.0, a))
+        .min(point_seg(b.1, a))
+}
+
 /// A dip between two peaks deeper than this fraction of the lower peak separates two sources.
 const SPLIT_DIP: f64 = 0.75;
 
@@ -302,7 +328,8 @@ const SPLIT_DIP: f64 = 0.75;
 /// noise on one plume does not split it.
 const SPLIT_SIGMA: f64 = 5.0;
 
-/// Clusters of the significant readings: single linkage at `link_deg`, split at deep dips.
+/// Clusters of the significant readings: single linkage at `link_deg` between the
+/// `stretches` they swept (a point for a short stretch), split at deep dips.
 ///
 /// Readings join in decreasing excess (a watershed on the scattered readings, as in
 /// persistence-based clustering): a reading that links two groups merges them unless both
@@ -312,6 +339,7 @@ const SPLIT_SIGMA: f64 = 5.0;
 /// one source.
 fn clusters(
     readings: &[&Reading],
+    stretches: &[([f64; 2], [f64; 2])],
     significant: &[bool],
     excess: &[f64],
     sigma: &[f64],
@@ -319,6 +347,12 @@ fn clusters(
 ) -> Vec<Vec<usize>> {
     let mut order: Vec<usize> = (0..readings.len()).filter(|&i| significant[i]).collect();
     order.sort_by(|&a, &b| excess[b].total_cmp(&excess[a]).then(a.cmp(&b)));
+    let half_len = |s: &([f64; 2], [f64; 2])| (s.1[0] - s.0[0]).hypot(s.1[1] - s.0[1]) / 2.0;
+    let mid = |s: &([f64; 2], [f64; 2])| [(s.0[0] + s.1[0]) / 2.0, (s.0[1] + s.1[1]) / 2.0];
+    let longest = order
+        .iter()
+        .map(|&i| half_len(&stretches[i]))
+        .fold(0.0, f64::max);
     let mut idx = super::detect::Neighbours::new(link_deg);
     // Position in `order` of each indexed point, its group, and each group's parent and peak.
     let mut group_of: Vec<usize> = Vec::with_capacity(order.len());
@@ -332,11 +366,15 @@ fn clusters(
         g
     }
     for &i in &order {
-        let r = readings[i];
-        let p = [r.pan_deg, r.tilt_deg];
+        let si = stretches[i];
+        let p = mid(&si);
+        // Linked when the stretches the two readings swept come within `link_deg`: a fast
+        // line's reading saw its source anywhere along its stretch.
+        let reach = link_deg + half_len(&si) + longest;
         let mut roots: Vec<usize> = idx
-            .within(p, link_deg)
+            .within(p, reach)
             .into_iter()
+            .filter(|&k| segment_distance(si, stretches[order[k]]) <= link_deg)
             .map(|k| root(&mut parent, group_of[k]))
             .collect();
         roots.sort_unstable();
@@ -457,6 +495,20 @@ impl GasImage {
         // itself); imaged and located where the beam pointed on average.
         let centred = integration_centres(&owned);
         let located: Vec<&Reading> = centred.iter().collect();
+        // What links readings into sources: a reading whose stretch is longer than the link
+        // distance (a fast line's, 2-4°) links along all of it, where its source may be; a
+        // shorter one is its tag, as the link distance is set for.
+        let link_deg = cfg.detect.cluster_link_deg.max(0.0);
+        let stretches: Vec<([f64; 2], [f64; 2])> = owned
+            .iter()
+            .enumerate()
+            .map(|(i, r)| {
+                let tag = [r.pan_deg, r.tilt_deg];
+                super::detect::offline_span(&owned, i, r)
+                    .filter(|(a, b)| (b[0] - a[0]).hypot(b[1] - a[1]) > link_deg)
+                    .unwrap_or((tag, tag))
+            })
+            .collect();
         let det = &cfg.detect;
         let scores = super::detect::score_all(det, &owned, depth, beam, cfg.ambient_ppm);
         let excess: Vec<f64> = scores.iter().map(|s| s.excess_ppm_m).collect();
@@ -521,14 +573,15 @@ impl GasImage {
             .collect();
         let sigmas: Vec<f64> = scores.iter().map(|s| s.sigma_ppm_m).collect();
         let link = det.cluster_link_deg.max(0.0);
-        let found: Vec<Cluster> = clusters(&valid, &significant, &excess, &sigmas, link)
-            .into_iter()
-            .map(|members| Cluster {
-                evidence: evidence(&members, &z, &nz),
-                members,
-            })
-            .filter(|c| c.evidence >= leak_z)
-            .collect();
+        let found: Vec<Cluster> =
+            clusters(&valid, &stretches, &significant, &excess, &sigmas, link)
+                .into_iter()
+                .map(|members| Cluster {
+                    evidence: evidence(&members, &z, &nz),
+                    members,
+                })
+                .filter(|c| c.evidence >= leak_z)
+                .collect();
         // Segment the depth grid once (only when there is a source) so sources can be put on
         // gas-carrying equipment rather than the wall behind the plume.
         let seg = depth.filter(|_| !found.is_empty()).map(|d| {
@@ -694,6 +747,33 @@ mod tests {
                 "direction {dir}: leak at {pan:.2}°"
             );
         }
+    }
+
+    /// A compact source on the boundary of two readings of a 40 °/s line (4° of sweep each):
+    /// both read its gas, their tags are 4° apart, beyond the link distance, but the
+    /// stretches they swept meet at the source: one leak, not two.
+    #[test]
+    fn a_fast_lines_readings_link_along_their_stretches() {
+        let w = Window {
+            pan_deg: [-20.0, 20.0],
+            tilt_deg: [-3.0, 3.0],
+        };
+        let (source, half) = (0.1, 0.525);
+        let readings: Vec<Reading> = (0..=10)
+            .map(|k| {
+                let end = -20.0 + 4.0 * k as f64;
+                let (lo, hi) = (end - 4.0, end);
+                let cover = (hi.min(source + half) - lo.max(source - half)).max(0.0) / 4.0;
+                Reading::at(k as f64 * 0.1, end, 0.0, 8.0 + 4000.0 * cover)
+            })
+            .collect();
+        let img = GasImage::build(&readings, &w, &PlannerConfig::default(), None);
+        assert_eq!(img.leaks().len(), 1, "{:?}", img.leaks());
+        assert!(
+            (img.leaks()[0].pan_deg - source).abs() < 1.5,
+            "{:?}",
+            img.leaks()
+        );
     }
 
     /// Standard normal draws (Box-Muller).
