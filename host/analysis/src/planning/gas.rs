@@ -127,15 +127,19 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
 /// pose at the interval's end (its time stamp, as the daemon and the simulator both do), so
 /// along a sweep the tag leads the beam's mean direction by half the step between readings:
 /// 0.5° on a 10 °/s line at 10 Hz, 2° at 40 °/s. The stretch a reading swept is the
-/// detector's (`detect::offline_span`: from the reading before on its line, a line's first
-/// reading mirroring the step to the next); a reading alone on its line keeps its tag.
-fn integration_centres(readings: &[Reading]) -> Vec<Reading> {
+/// detector's (`spans`, from `detect::offline_span`: from the reading before on its line, a
+/// line's first reading mirroring the step to the next); a reading alone on its line keeps
+/// its tag.
+fn integration_centres(
+    readings: &[Reading],
+    spans: &[Option<([f64; 2], [f64; 2])>],
+) -> Vec<Reading> {
     readings
         .iter()
-        .enumerate()
-        .map(|(i, r)| {
+        .zip(spans)
+        .map(|(r, span)| {
             let mut c = *r;
-            if let Some((a, b)) = super::detect::offline_span(readings, i, r) {
+            if let Some((a, b)) = span {
                 c.pan_deg = (a[0] + b[0]) / 2.0;
                 c.tilt_deg = (a[1] + b[1]) / 2.0;
             }
@@ -338,14 +342,13 @@ const SPLIT_SIGMA: f64 = 5.0;
 /// two wide plumes add up to significant evidence far out, so linkage alone would make them
 /// one source.
 fn clusters(
-    readings: &[&Reading],
     stretches: &[([f64; 2], [f64; 2])],
     significant: &[bool],
     excess: &[f64],
     sigma: &[f64],
     link_deg: f64,
 ) -> Vec<Vec<usize>> {
-    let mut order: Vec<usize> = (0..readings.len()).filter(|&i| significant[i]).collect();
+    let mut order: Vec<usize> = (0..stretches.len()).filter(|&i| significant[i]).collect();
     order.sort_by(|&a, &b| excess[b].total_cmp(&excess[a]).then(a.cmp(&b)));
     let half_len = |s: &([f64; 2], [f64; 2])| (s.1[0] - s.0[0]).hypot(s.1[1] - s.0[1]) / 2.0;
     let mid = |s: &([f64; 2], [f64; 2])| [(s.0[0] + s.1[0]) / 2.0, (s.0[1] + s.1[1]) / 2.0];
@@ -491,21 +494,26 @@ impl GasImage {
             1.05
         };
         let owned: Vec<Reading> = valid.iter().map(|r| **r).collect();
-        // Scored and linked into sources as tagged (the detector models each reading's sweep
-        // itself); imaged and located where the beam pointed on average.
-        let centred = integration_centres(&owned);
+        // The stretch each reading swept (the detector's; `None` alone on its line).
+        let spans: Vec<Option<([f64; 2], [f64; 2])>> = owned
+            .iter()
+            .enumerate()
+            .map(|(i, r)| super::detect::offline_span(&owned, i, r))
+            .collect();
+        // Scored as tagged (the detector models each reading's sweep itself); imaged and
+        // located where the beam pointed on average.
+        let centred = integration_centres(&owned, &spans);
         let located: Vec<&Reading> = centred.iter().collect();
         // What links readings into sources: a reading whose stretch is longer than the link
         // distance (a fast line's, 2-4°) links along all of it, where its source may be; a
         // shorter one is its tag, as the link distance is set for.
-        let link_deg = cfg.detect.cluster_link_deg.max(0.0);
+        let link = cfg.detect.cluster_link_deg.max(0.0);
         let stretches: Vec<([f64; 2], [f64; 2])> = owned
             .iter()
-            .enumerate()
-            .map(|(i, r)| {
+            .zip(&spans)
+            .map(|(r, span)| {
                 let tag = [r.pan_deg, r.tilt_deg];
-                super::detect::offline_span(&owned, i, r)
-                    .filter(|(a, b)| (b[0] - a[0]).hypot(b[1] - a[1]) > link_deg)
+                span.filter(|(a, b)| (b[0] - a[0]).hypot(b[1] - a[1]) > link)
                     .unwrap_or((tag, tag))
             })
             .collect();
@@ -572,16 +580,14 @@ impl GasImage {
             .map(|(&a, &b)| a > alarm_z || b > alarm_z)
             .collect();
         let sigmas: Vec<f64> = scores.iter().map(|s| s.sigma_ppm_m).collect();
-        let link = det.cluster_link_deg.max(0.0);
-        let found: Vec<Cluster> =
-            clusters(&valid, &stretches, &significant, &excess, &sigmas, link)
-                .into_iter()
-                .map(|members| Cluster {
-                    evidence: evidence(&members, &z, &nz),
-                    members,
-                })
-                .filter(|c| c.evidence >= leak_z)
-                .collect();
+        let found: Vec<Cluster> = clusters(&stretches, &significant, &excess, &sigmas, link)
+            .into_iter()
+            .map(|members| Cluster {
+                evidence: evidence(&members, &z, &nz),
+                members,
+            })
+            .filter(|c| c.evidence >= leak_z)
+            .collect();
         // Segment the depth grid once (only when there is a source) so sources can be put on
         // gas-carrying equipment rather than the wall behind the plume.
         let seg = depth.filter(|_| !found.is_empty()).map(|d| {

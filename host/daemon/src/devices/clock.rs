@@ -99,6 +99,11 @@ fn ns(d: Duration) -> i64 {
     i64::try_from(d.as_nanos()).unwrap_or(i64::MAX)
 }
 
+/// Nanoseconds as an unsigned count (saturating).
+fn ns_u(d: Duration) -> u64 {
+    u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
+}
+
 /// Pushes `(device_ns, offset)` into the monotone queue `q` of the last `span` ns of device
 /// time and returns the queue's minimum offset.
 fn sliding_min(q: &mut VecDeque<(u64, i64)>, device_ns: u64, offset: i64, span: u64) -> i64 {
@@ -120,7 +125,7 @@ impl DeviceClock {
     pub fn new(tick: Duration, bits: u32) -> Self {
         let bits = bits.clamp(1, 64);
         Self {
-            tick_ns: u64::try_from(tick.as_nanos()).unwrap_or(u64::MAX).max(1),
+            tick_ns: ns_u(tick).max(1),
             mask: if bits == 64 {
                 u64::MAX
             } else {
@@ -157,7 +162,7 @@ impl DeviceClock {
             return arrived;
         }
         let raw = raw & self.mask;
-        let max_gap = u64::try_from(MAX_GAP.as_nanos()).unwrap_or(u64::MAX) / self.tick_ns;
+        let max_gap = ns_u(MAX_GAP) / self.tick_ns;
         let Some(e) = self.epoch.as_mut().filter(|e| {
             // Backwards (a restart) or a long jump: the counter no longer continues.
             raw.wrapping_sub(e.last_raw) & self.mask <= max_gap
@@ -193,8 +198,8 @@ impl DeviceClock {
         let device_ns = e.counts.saturating_mul(self.tick_ns);
         let arrival_ns = ns(arrived.saturating_duration_since(e.origin));
         let offset = arrival_ns.saturating_sub(i64::try_from(device_ns).unwrap_or(i64::MAX));
-        let window = u64::try_from(WINDOW.as_nanos()).unwrap_or(u64::MAX);
-        let recent = u64::try_from(RECENT.as_nanos()).unwrap_or(u64::MAX);
+        let window = ns_u(WINDOW);
+        let recent = ns_u(RECENT);
         let window_min = sliding_min(&mut e.mins, device_ns, offset, window);
         let recent_min = sliding_min(&mut e.recent, device_ns, offset, recent);
         let min = if recent_min.saturating_sub(window_min) > ns(DRIFT) {
@@ -211,9 +216,7 @@ impl DeviceClock {
         let walk = e
             .first_min
             .map_or(0, |f| min.saturating_sub(f).unsigned_abs());
-        if span >= u64::try_from(RATE_CHECK_AFTER.as_nanos()).unwrap_or(u64::MAX)
-            && walk as f64 > MAX_RATE_ERROR * span as f64
-        {
+        if span >= ns_u(RATE_CHECK_AFTER) && walk as f64 > MAX_RATE_ERROR * span as f64 {
             tracing::warn!(
                 rate_error = walk as f64 / span as f64,
                 "the device's counter and the host clock disagree (is the configured rate \
@@ -222,7 +225,7 @@ impl DeviceClock {
             self.unusable = true;
             return arrived;
         }
-        if span >= u64::try_from(MAX_GAP.as_nanos()).unwrap_or(u64::MAX) {
+        if span >= ns_u(MAX_GAP) {
             // This epoch has held long enough: earlier strikes were passing stalls.
             self.strikes = 0;
         }

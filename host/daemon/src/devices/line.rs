@@ -1,7 +1,7 @@
 //! Generic driver of a line-protocol device (LRF, RMLD): opens the port, starts streaming,
 //! cuts the byte stream into lines, parses them with the device's [`LineModel`], stamps each
-//! sample with the time its device counter says it was taken and broadcasts it; reopens lost ports and restarts a device
-//! that went silent.
+//! sample with the time its device counter says it was taken and broadcasts it; reopens lost
+//! ports and restarts a device that went silent.
 //!
 //! The device-specific part (command words, parsing) lives in one module per model
 //! ([`super::lrf`], [`super::rmld`]), so a different device needs one new module.

@@ -114,7 +114,7 @@ struct Job {
     fallback: Option<String>,
     /// When the PTU first and last refused a segment for want of a controller session
     /// (see `Job::recover`).
-    ptu_held: Option<(Instant, Instant)>,
+    no_session: Option<(Instant, Instant)>,
 }
 
 /// Brings a resumed job's refiner back to where the journal left it: every journaled reading
@@ -211,7 +211,7 @@ pub(crate) async fn run(
             queued: None,
             turn_readings: 0,
             fallback: None,
-            ptu_held: None,
+            no_session: None,
             spec,
             recorder,
         };

@@ -18,7 +18,7 @@ use crate::journal::{DepthParts, Record, Replay};
 use crate::safety::dist;
 
 /// How long a segment refused for want of a controller session is retried.
-const PTU_HELD_WAIT: Duration = Duration::from_secs(3);
+const NO_SESSION_WAIT: Duration = Duration::from_secs(3);
 
 impl Job {
     /// Makes the depth grid of the window from the configured source (see
@@ -665,16 +665,16 @@ impl Job {
                         // come every 50 ms: wait for one, then give the segment up as for
                         // any refusal.
                         let now = Instant::now();
-                        let first = match self.ptu_held {
+                        let first = match self.no_session {
                             Some((first, last)) if now - last < Duration::from_secs(1) => first,
                             _ => now,
                         };
-                        if now - first < PTU_HELD_WAIT {
-                            self.ptu_held = Some((first, now));
+                        if now - first < NO_SESSION_WAIT {
+                            self.no_session = Some((first, now));
                             tokio::time::sleep(Duration::from_millis(100)).await;
                             return Ok(false);
                         }
-                        self.ptu_held = None;
+                        self.no_session = None;
                         self.drop_work(format!(
                             "segment {i} refused by the PTU (NoSession for {:.1} s: no \
                              controller session opened); skipped",
